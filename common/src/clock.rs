@@ -1,0 +1,96 @@
+//! CLOCK_MONOTONIC time and absolute-deadline sleep.
+//!
+//! Why not `std::thread::sleep` or iceoryx2's `Node::wait`: both are relative sleeps and drift
+//! (measured 798-971 Hz for a "1 kHz" loop, see shared notes). `clock_nanosleep(TIMER_ABSTIME)`
+//! sleeps to an absolute deadline, so a late wake-up never shifts the next one.
+
+/// Nanoseconds per second.
+pub const NS_PER_S: u64 = 1_000_000_000;
+
+/// CLOCK_MONOTONIC now [ns].
+#[inline]
+pub fn monotonic_ns() -> u64 {
+    read_clock(libc::CLOCK_MONOTONIC)
+}
+
+/// CLOCK_REALTIME now [ns since the Unix epoch].
+pub fn realtime_ns() -> u64 {
+    read_clock(libc::CLOCK_REALTIME)
+}
+
+#[inline]
+fn read_clock(clock: libc::clockid_t) -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: ts is a valid, writable timespec; both clocks exist on every Linux.
+    unsafe { libc::clock_gettime(clock, &mut ts) };
+    ts.tv_sec as u64 * NS_PER_S + ts.tv_nsec as u64
+}
+
+/// Sleep until CLOCK_MONOTONIC reaches `deadline_ns` (absolute). Signals that interrupt the sleep
+/// (EINTR) resume it towards the same deadline. Returns at once if the deadline has passed.
+#[inline]
+pub fn sleep_until_ns(deadline_ns: u64) {
+    let ts = libc::timespec {
+        tv_sec: (deadline_ns / NS_PER_S) as libc::time_t,
+        tv_nsec: (deadline_ns % NS_PER_S) as libc::c_long,
+    };
+    // SAFETY: ts is valid; a null remainder is allowed with TIMER_ABSTIME.
+    while unsafe {
+        libc::clock_nanosleep(
+            libc::CLOCK_MONOTONIC,
+            libc::TIMER_ABSTIME,
+            &ts,
+            core::ptr::null_mut(),
+        )
+    } == libc::EINTR
+    {}
+}
+
+/// Maps CLOCK_MONOTONIC stamps to Unix time with one pair of readings taken at start, so every
+/// time in a log shares one epoch (real dates in Foxglove, never 1970 mixed with today).
+#[derive(Debug, Clone, Copy)]
+pub struct EpochMap {
+    mono0_ns: u64,
+    real0_ns: u64,
+}
+
+impl EpochMap {
+    /// Take the reference pair now.
+    pub fn now() -> Self {
+        Self {
+            mono0_ns: monotonic_ns(),
+            real0_ns: realtime_ns(),
+        }
+    }
+    /// Unix time [ns] of a CLOCK_MONOTONIC stamp.
+    pub fn to_unix_ns(&self, mono_ns: u64) -> u64 {
+        (self.real0_ns as i128 + mono_ns as i128 - self.mono0_ns as i128).max(0) as u64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn absolute_sleep_never_returns_early() {
+        let t0 = monotonic_ns();
+        let deadline = t0 + 2_000_000;
+        sleep_until_ns(deadline);
+        assert!(monotonic_ns() >= deadline);
+        // A deadline in the past returns immediately (well under the 2 ms slept above).
+        let t1 = monotonic_ns();
+        sleep_until_ns(t0);
+        assert!(monotonic_ns() - t1 < 2_000_000);
+    }
+
+    #[test]
+    fn epoch_map_gives_todays_date() {
+        let m = EpochMap::now();
+        let unix = m.to_unix_ns(monotonic_ns());
+        assert!(unix > 1_700_000_000 * NS_PER_S, "{unix}");
+    }
+}

@@ -1,0 +1,866 @@
+//! The one TOML config of the whole stack.
+//!
+//! Why one file: the plant simulator, the controller, the logger and the launcher must agree on
+//! the joint's parameters, the period and the instance name. Each process reads the same file and
+//! takes its own sections; nothing is passed on the command line that the file could disagree with
+//! (the CLI's `--scenario`, `--mode`, `--duration` flags are applied to the parsed config, once,
+//! before anything starts).
+//!
+//! Defaults are the paper's Table 1 (`Config::default()` is the only place they are written;
+//! `config/paper.toml` is checked against it by a test). Unknown keys are rejected and every value
+//! is validated: a [`ConfigError`] names the key, the value and the allowed range.
+//!
+//! Resolutions of the paper's gaps live here as documented defaults:
+//! - Kp and Kd are not given in the paper: `kp = 1.0`, `kd_s = 0.005` (about 50 deg phase margin and
+//!   12 dB gain margin at 1 kHz without delay, see docs/PHYSICS.md).
+//! - Where the disturbance enters is ambiguous: `placement = "motor"` (a load torque on the motor in
+//!   eq. 2') by default, `"lumped"` adds it to rho of eq. (7) instead.
+
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::path::Path;
+
+/// Default instance name: namespaces every iceoryx2 resource of a run.
+pub const DEFAULT_INSTANCE: &str = "flexjoint";
+
+/// The whole stack's configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Instance name: prefix of this run's iceoryx2 resources, so two stacks (or two parallel
+    /// tests) on one machine never see each other. `[A-Za-z0-9_-]`, 1..=32 characters.
+    pub instance: String,
+    /// The flexible joint's physical parameters (paper Table 1).
+    pub joint: JointParams,
+    /// Settings of the simulated plant only (integration, sensor model, safety limits).
+    pub plant: PlantParams,
+    /// The disturbance rho_m(t) = offset + amplitude sin(frequency t).
+    pub disturbance: DisturbanceParams,
+    /// The torque controller: gains, mode, DOB settings.
+    pub controller: ControllerParams,
+    /// The reference to follow and the run length.
+    pub scenario: ScenarioParams,
+    /// The control period and the controller's phase in it.
+    pub timing: TimingParams,
+    /// CPU placement, scheduling priority and memory locking.
+    pub realtime: RealtimeParams,
+    /// The MCAP logger.
+    pub logger: LoggerParams,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            instance: DEFAULT_INSTANCE.to_owned(),
+            joint: JointParams::default(),
+            plant: PlantParams::default(),
+            disturbance: DisturbanceParams::default(),
+            controller: ControllerParams::default(),
+            scenario: ScenarioParams::default(),
+            timing: TimingParams::default(),
+            realtime: RealtimeParams::default(),
+            logger: LoggerParams::default(),
+        }
+    }
+}
+
+/// Physical parameters of the one-degree-of-freedom flexible joint, paper Table 1.
+///
+/// The simulator takes them as the truth; the controller takes them as its model, except the link
+/// inertia, for which it uses [`ControllerParams::nominal_link_inertia_kgm2`] (the paper's Jn).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct JointParams {
+    /// ks, joint (torque sensor) stiffness [Nm/rad]. Table 1 prints "114 kNm/rad".
+    pub stiffness_nm_per_rad: f64,
+    /// m, link mass [kg].
+    pub link_mass_kg: f64,
+    /// n, gear ratio motor:link [-].
+    pub gear_ratio: f64,
+    /// l, link length (pivot to centre of mass) [m].
+    pub link_length_m: f64,
+    /// Jl, link inertia about the pivot [kg m^2].
+    pub link_inertia_kgm2: f64,
+    /// Jm, motor (rotor) inertia [kg m^2].
+    pub motor_inertia_kgm2: f64,
+    /// bm, motor viscous friction [Nm s/rad].
+    pub motor_damping_nms_per_rad: f64,
+    /// bl, link viscous friction [Nm s/rad]. Not in the paper (0 there); see docs/PHYSICS.md on
+    /// the link-pendulum mode under PD+DOB.
+    pub link_damping_nms_per_rad: f64,
+    /// g, gravity acceleration [m/s^2].
+    pub gravity_m_per_s2: f64,
+}
+
+impl Default for JointParams {
+    fn default() -> Self {
+        Self {
+            stiffness_nm_per_rad: 114_000.0,
+            link_mass_kg: 3.6,
+            gear_ratio: 300.0,
+            link_length_m: 0.5,
+            link_inertia_kgm2: 0.2219,
+            motor_inertia_kgm2: 0.004,
+            motor_damping_nms_per_rad: 0.001,
+            link_damping_nms_per_rad: 0.0,
+            gravity_m_per_s2: 9.81,
+        }
+    }
+}
+
+/// Settings of the simulated plant that a real joint would not have.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantParams {
+    /// Fixed RK4 step [s]. Must divide the control period into a whole number of steps.
+    pub integration_step_s: f64,
+    /// Standard deviation of additive Gaussian noise on the torque sensor [Nm]; 0 = ideal.
+    pub torque_noise_std_nm: f64,
+    /// Encoder resolution [counts per revolution] of both encoders; 0 = ideal (no quantisation).
+    pub encoder_counts_per_rev: u32,
+    /// Seed of the sensor-noise generator (runs are deterministic for a given seed).
+    pub noise_seed: u64,
+    /// Safety limit on |q| [rad]: the plant stops safely beyond it.
+    pub link_angle_limit_rad: f64,
+    /// Safety limit on |q'| [rad/s].
+    pub link_velocity_limit_rad_per_s: f64,
+    /// The actuator's torque limit [Nm]: commands beyond it are clamped by the plant.
+    pub motor_torque_limit_nm: f64,
+}
+
+impl Default for PlantParams {
+    fn default() -> Self {
+        Self {
+            integration_step_s: 1e-5,
+            torque_noise_std_nm: 0.0,
+            encoder_counts_per_rev: 0,
+            noise_seed: 1,
+            link_angle_limit_rad: 3.0,
+            link_velocity_limit_rad_per_s: 30.0,
+            motor_torque_limit_nm: 200.0,
+        }
+    }
+}
+
+/// Where the disturbance of the paper's simulations enters the model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DisturbancePlacement {
+    /// rho_m of eq. (2'): a load torque on the motor shaft [Nm]. The default: it is what eq. (2)
+    /// names rho_m, and with Table 1's stiffness it is the only reading under which an amplitude
+    /// of 40 has a visible effect on the joint torque, as the paper's figures show.
+    Motor,
+    /// Added to the lumped rho of eq. (7) [Nm/s^2]; with ks = 114 000 Nm/rad its effect on tau is
+    /// about 1e-4 Nm.
+    Lumped,
+}
+
+/// The disturbance rho_m(t) = offset + amplitude sin(frequency t).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DisturbanceParams {
+    /// Amplitude: Nm for `motor` placement, Nm/s^2 for `lumped` placement. The paper: 40.
+    pub amplitude: f64,
+    /// Angular frequency [rad/s]. The paper: 20 pi (10 Hz).
+    pub frequency_rad_per_s: f64,
+    /// Constant part, same unit as `amplitude` (0 in the paper; used to test the DOB).
+    pub offset: f64,
+    /// Where it enters: "motor" or "lumped".
+    pub placement: DisturbancePlacement,
+}
+
+impl Default for DisturbanceParams {
+    fn default() -> Self {
+        Self {
+            amplitude: 40.0,
+            frequency_rad_per_s: 20.0 * std::f64::consts::PI,
+            offset: 0.0,
+            placement: DisturbancePlacement::Motor,
+        }
+    }
+}
+
+/// Which control law runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ControlMode {
+    /// PD only, eq. (11): u = Kp (tau_d - tau) + Kd (tau_d' - tau').
+    #[serde(rename = "pd")]
+    Pd,
+    /// PD with the disturbance observer of Fig. 4: tau_m = u - d_hat.
+    #[serde(rename = "pd+dob")]
+    PdDob,
+    /// PD + DOB + nominal-plant inverse feedforward (an tau_d + tau_d'')/b (not in the paper).
+    #[serde(rename = "pd+dob+ff")]
+    PdDobFf,
+}
+
+impl ControlMode {
+    /// The name used in the config and on the command line.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ControlMode::Pd => "pd",
+            ControlMode::PdDob => "pd+dob",
+            ControlMode::PdDobFf => "pd+dob+ff",
+        }
+    }
+    /// Parse the config/CLI name.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "pd" => Some(ControlMode::Pd),
+            "pd+dob" => Some(ControlMode::PdDob),
+            "pd+dob+ff" => Some(ControlMode::PdDobFf),
+            _ => None,
+        }
+    }
+    /// Whether the disturbance observer is in the loop.
+    pub fn uses_dob(self) -> bool {
+        !matches!(self, ControlMode::Pd)
+    }
+}
+
+impl fmt::Display for ControlMode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// How the continuous DOB filter is turned into a discrete one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Discretisation {
+    /// Zero-order hold (exact for held inputs; matrix exponential). Q stays strictly proper, so
+    /// tau_m = u - d_hat has no algebraic loop.
+    Zoh,
+    /// Tustin (bilinear). Gives Q a direct feedthrough; the loop tau_m = u - d_hat is solved exactly.
+    Tustin,
+}
+
+/// Where the controller's tau' comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TorqueRateSource {
+    /// ks (theta_m'/n - q') from the encoder velocities: no lag.
+    Encoders,
+    /// A first-order low-pass filtered backward difference of the torque sensor signal.
+    FilteredDifference,
+}
+
+/// The torque controller.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerParams {
+    /// Control law: "pd", "pd+dob" or "pd+dob+ff".
+    pub mode: ControlMode,
+    /// Kp, proportional gain [Nm of motor torque per Nm of joint-torque error]. Not in the paper.
+    pub kp: f64,
+    /// Kd, derivative gain [s]. Not in the paper; Kd = 0 is unstable at 1 kHz.
+    pub kd_s: f64,
+    /// Jn, the DOB's nominal link inertia [kg m^2] (Table 1: 0.2, a 10 % error on Jl).
+    pub nominal_link_inertia_kgm2: f64,
+    /// fc, time constant of the Q31 filter, eq. (10) [s].
+    pub q_filter_time_constant_s: f64,
+    /// "zoh" or "tustin".
+    pub discretisation: Discretisation,
+    /// "encoders" or "filtered_difference".
+    pub torque_rate_source: TorqueRateSource,
+    /// Cut-off of the tau' low-pass when `torque_rate_source = "filtered_difference"` [Hz].
+    pub torque_rate_filter_hz: f64,
+    /// Saturation of the commanded motor torque [Nm].
+    pub motor_torque_limit_nm: f64,
+}
+
+impl Default for ControllerParams {
+    fn default() -> Self {
+        Self {
+            mode: ControlMode::PdDob,
+            kp: 1.0,
+            kd_s: 0.005,
+            nominal_link_inertia_kgm2: 0.2,
+            q_filter_time_constant_s: 0.01,
+            discretisation: Discretisation::Zoh,
+            torque_rate_source: TorqueRateSource::Encoders,
+            torque_rate_filter_hz: 150.0,
+            motor_torque_limit_nm: 200.0,
+        }
+    }
+}
+
+/// The reference trajectory.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Reference {
+    /// tau_d = step_nm from the first sample on, tau_d' = 0 (no derivative kick).
+    Step,
+    /// tau_d = A sin(w t), eq. (12), with the analytic tau_d' = A w cos(w t).
+    Tracking,
+}
+
+impl Reference {
+    /// The name used in the config and on the command line.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Reference::Step => "step",
+            Reference::Tracking => "tracking",
+        }
+    }
+}
+
+/// The scenario: reference and duration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ScenarioParams {
+    /// "step" or "tracking".
+    pub reference: Reference,
+    /// Step height [Nm] (the paper's regulation case: 2).
+    pub step_nm: f64,
+    /// Tracking amplitude A [Nm] of tau_d = A sin(w t) (eq. 12: 2).
+    pub tracking_amplitude_nm: f64,
+    /// Tracking frequency w [rad/s] (eq. 12: 2).
+    pub tracking_frequency_rad_per_s: f64,
+    /// Run length [s].
+    pub duration_s: f64,
+    /// Extra command delay in `flexjoint simulate` only [s] (0 = the command acts over
+    /// [t_k, t_k + period)). At most 10 periods.
+    pub command_delay_s: f64,
+}
+
+impl Default for ScenarioParams {
+    fn default() -> Self {
+        Self {
+            reference: Reference::Step,
+            step_nm: 2.0,
+            tracking_amplitude_nm: 2.0,
+            tracking_frequency_rad_per_s: 2.0,
+            duration_s: 10.0,
+            command_delay_s: 0.0,
+        }
+    }
+}
+
+/// The control period and phase.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TimingParams {
+    /// Control period [s] (1 kHz in the paper's setting: 0.001).
+    pub period_s: f64,
+    /// In real-time mode the controller wakes this long after each sensor tick [s].
+    pub controller_phase_offset_s: f64,
+}
+
+impl Default for TimingParams {
+    fn default() -> Self {
+        Self {
+            period_s: 0.001,
+            controller_phase_offset_s: 0.0002,
+        }
+    }
+}
+
+/// CPU placement, scheduling and memory locking of the processes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RealtimeParams {
+    /// CPU the controller's 1 kHz thread is pinned to.
+    pub controller_cpu: usize,
+    /// SCHED_FIFO priority of the controller thread, 1..=99.
+    pub controller_priority: u8,
+    /// CPU of the plant simulator.
+    pub plant_cpu: usize,
+    /// SCHED_FIFO priority of the plant simulator, 1..=99; 0 = normal scheduling.
+    pub plant_priority: u8,
+    /// CPU of the logger (runs at normal priority).
+    pub logger_cpu: usize,
+    /// Lock all memory of the real-time processes (mlockall) before their loops start.
+    pub lock_memory: bool,
+}
+
+impl Default for RealtimeParams {
+    fn default() -> Self {
+        Self {
+            controller_cpu: 1,
+            controller_priority: 80,
+            plant_cpu: 0,
+            plant_priority: 70,
+            logger_cpu: 0,
+            lock_memory: true,
+        }
+    }
+}
+
+/// MCAP compression of the logger's chunks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Compression {
+    /// zstd (Foxglove's and mcap's default).
+    Zstd,
+    /// lz4: faster, bigger.
+    Lz4,
+    /// No compression.
+    None,
+}
+
+/// The MCAP logger.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LoggerParams {
+    /// Directory for run files (MCAP, .hgrm), created if missing.
+    pub output_dir: String,
+    /// Uncompressed chunk size target [bytes]: bounds what a crash of the logger loses.
+    pub chunk_size_bytes: u64,
+    /// "zstd", "lz4" or "none".
+    pub compression: Compression,
+}
+
+impl Default for LoggerParams {
+    fn default() -> Self {
+        Self {
+            output_dir: "runs".to_owned(),
+            chunk_size_bytes: 256 * 1024,
+            compression: Compression::Zstd,
+        }
+    }
+}
+
+/// A config that could not be read or is invalid. Every variant says which key is wrong.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config file {path}: {source}")]
+    Read {
+        /// The file.
+        path: String,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The TOML is malformed, has an unknown key or a value of the wrong type.
+    #[error("{origin}: {message}")]
+    Parse {
+        /// File name or "<string>".
+        origin: String,
+        /// The parser's message (names the key and its line).
+        message: String,
+    },
+    /// A value is outside its allowed range.
+    #[error("invalid value for `{key}`: {value} (allowed: {allowed})")]
+    Invalid {
+        /// Dotted key, e.g. `joint.stiffness_nm_per_rad`.
+        key: &'static str,
+        /// The offending value, as written.
+        value: String,
+        /// The allowed range, in words.
+        allowed: String,
+    },
+}
+
+impl Config {
+    /// Parse and validate a TOML document.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            origin: origin.to_owned(),
+            message: e.to_string().trim_end().to_owned(),
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Read, parse and validate a TOML file.
+    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// The file if given, else the defaults (validated either way).
+    pub fn load(path: Option<&Path>) -> Result<Self, ConfigError> {
+        match path {
+            Some(p) => Self::from_file(p),
+            None => {
+                let cfg = Self::default();
+                cfg.validate()?;
+                Ok(cfg)
+            }
+        }
+    }
+
+    /// The effective config as TOML.
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string_pretty(self).expect("config serialises to TOML")
+    }
+
+    /// Number of control periods in the scenario.
+    pub fn cycles(&self) -> u64 {
+        (self.scenario.duration_s / self.timing.period_s).round() as u64
+    }
+
+    /// Number of RK4 steps per control period.
+    pub fn substeps_per_period(&self) -> u32 {
+        (self.timing.period_s / self.plant.integration_step_s).round() as u32
+    }
+
+    /// Check every value; the first bad one is reported.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        check_instance_name(&self.instance)?;
+
+        let j = &self.joint;
+        positive("joint.stiffness_nm_per_rad", j.stiffness_nm_per_rad)?;
+        positive("joint.link_mass_kg", j.link_mass_kg)?;
+        positive("joint.gear_ratio", j.gear_ratio)?;
+        positive("joint.link_length_m", j.link_length_m)?;
+        positive("joint.link_inertia_kgm2", j.link_inertia_kgm2)?;
+        positive("joint.motor_inertia_kgm2", j.motor_inertia_kgm2)?;
+        non_negative(
+            "joint.motor_damping_nms_per_rad",
+            j.motor_damping_nms_per_rad,
+        )?;
+        non_negative("joint.link_damping_nms_per_rad", j.link_damping_nms_per_rad)?;
+        non_negative("joint.gravity_m_per_s2", j.gravity_m_per_s2)?;
+
+        let t = &self.timing;
+        range("timing.period_s", t.period_s, 1e-5, 0.1, "1e-5 ..= 0.1 s")?;
+        range(
+            "timing.controller_phase_offset_s",
+            t.controller_phase_offset_s,
+            0.0,
+            t.period_s * 0.9,
+            &format!("0 ..= 0.9 period = {} s", t.period_s * 0.9),
+        )?;
+
+        let p = &self.plant;
+        range(
+            "plant.integration_step_s",
+            p.integration_step_s,
+            1e-7,
+            t.period_s,
+            "1e-7 s ..= timing.period_s",
+        )?;
+        let ratio = t.period_s / p.integration_step_s;
+        if (ratio - ratio.round()).abs() > 1e-6 * ratio || ratio.round() > 100_000.0 {
+            return Err(ConfigError::Invalid {
+                key: "plant.integration_step_s",
+                value: p.integration_step_s.to_string(),
+                allowed: format!(
+                    "a whole fraction (at most 1/100000) of timing.period_s = {} s, e.g. {}",
+                    t.period_s,
+                    t.period_s / 100.0
+                ),
+            });
+        }
+        non_negative("plant.torque_noise_std_nm", p.torque_noise_std_nm)?;
+        positive("plant.link_angle_limit_rad", p.link_angle_limit_rad)?;
+        positive(
+            "plant.link_velocity_limit_rad_per_s",
+            p.link_velocity_limit_rad_per_s,
+        )?;
+        positive("plant.motor_torque_limit_nm", p.motor_torque_limit_nm)?;
+
+        let d = &self.disturbance;
+        finite("disturbance.amplitude", d.amplitude)?;
+        non_negative("disturbance.frequency_rad_per_s", d.frequency_rad_per_s)?;
+        finite("disturbance.offset", d.offset)?;
+
+        let c = &self.controller;
+        non_negative("controller.kp", c.kp)?;
+        non_negative("controller.kd_s", c.kd_s)?;
+        positive(
+            "controller.nominal_link_inertia_kgm2",
+            c.nominal_link_inertia_kgm2,
+        )?;
+        // fc must be resolvable at the sampling rate: below one period the DOB's poles at -1/fc lie
+        // beyond Nyquist and the discrete filter no longer approximates Q31.
+        range(
+            "controller.q_filter_time_constant_s",
+            c.q_filter_time_constant_s,
+            t.period_s,
+            10.0,
+            &format!("timing.period_s ({} s) ..= 10 s", t.period_s),
+        )?;
+        range(
+            "controller.torque_rate_filter_hz",
+            c.torque_rate_filter_hz,
+            0.1,
+            0.5 / t.period_s,
+            &format!("0.1 Hz ..= Nyquist ({} Hz)", 0.5 / t.period_s),
+        )?;
+        positive("controller.motor_torque_limit_nm", c.motor_torque_limit_nm)?;
+
+        let s = &self.scenario;
+        finite("scenario.step_nm", s.step_nm)?;
+        finite("scenario.tracking_amplitude_nm", s.tracking_amplitude_nm)?;
+        non_negative(
+            "scenario.tracking_frequency_rad_per_s",
+            s.tracking_frequency_rad_per_s,
+        )?;
+        range(
+            "scenario.duration_s",
+            s.duration_s,
+            t.period_s,
+            7.0 * 24.0 * 3600.0,
+            "one period ..= 7 days",
+        )?;
+        range(
+            "scenario.command_delay_s",
+            s.command_delay_s,
+            0.0,
+            10.0 * t.period_s,
+            &format!("0 ..= 10 periods ({} s)", 10.0 * t.period_s),
+        )?;
+
+        let r = &self.realtime;
+        let cpus = online_cpus();
+        cpu("realtime.controller_cpu", r.controller_cpu, cpus)?;
+        cpu("realtime.plant_cpu", r.plant_cpu, cpus)?;
+        cpu("realtime.logger_cpu", r.logger_cpu, cpus)?;
+        if !(1..=99).contains(&r.controller_priority) {
+            return Err(invalid(
+                "realtime.controller_priority",
+                r.controller_priority,
+                "1 ..= 99 (SCHED_FIFO)",
+            ));
+        }
+        if r.plant_priority > 99 {
+            return Err(invalid(
+                "realtime.plant_priority",
+                r.plant_priority,
+                "0 (normal) or 1 ..= 99 (SCHED_FIFO)",
+            ));
+        }
+
+        let l = &self.logger;
+        if l.output_dir.is_empty() {
+            return Err(invalid("logger.output_dir", "\"\"", "a non-empty path"));
+        }
+        if !(4096..=64 * 1024 * 1024).contains(&l.chunk_size_bytes) {
+            return Err(invalid(
+                "logger.chunk_size_bytes",
+                l.chunk_size_bytes,
+                "4096 ..= 67108864",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Instance names become file-name prefixes of shared-memory segments.
+pub fn check_instance_name(name: &str) -> Result<(), ConfigError> {
+    let ok = (1..=32).contains(&name.len())
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+    if ok {
+        Ok(())
+    } else {
+        Err(invalid(
+            "instance",
+            format!("{name:?}"),
+            "1 ..= 32 characters of [A-Za-z0-9_-]",
+        ))
+    }
+}
+
+/// Number of CPUs the kernel has online.
+pub fn online_cpus() -> usize {
+    // SAFETY: sysconf has no preconditions.
+    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+    if n < 1 { 1 } else { n as usize }
+}
+
+fn invalid(key: &'static str, value: impl fmt::Display, allowed: &str) -> ConfigError {
+    ConfigError::Invalid {
+        key,
+        value: value.to_string(),
+        allowed: allowed.to_owned(),
+    }
+}
+
+fn finite(key: &'static str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(invalid(key, v, "a finite number"))
+    }
+}
+
+fn positive(key: &'static str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(key, v, "a finite number > 0"))
+    }
+}
+
+fn non_negative(key: &'static str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(key, v, "a finite number >= 0"))
+    }
+}
+
+fn range(key: &'static str, v: f64, lo: f64, hi: f64, allowed: &str) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(invalid(key, v, allowed))
+    }
+}
+
+fn cpu(key: &'static str, v: usize, cpus: usize) -> Result<(), ConfigError> {
+    if v < cpus {
+        Ok(())
+    } else {
+        Err(invalid(
+            key,
+            v,
+            &format!("0 ..= {} (CPUs online on this machine)", cpus - 1),
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn key_of(text: &str) -> String {
+        match Config::from_toml_str(text, "test") {
+            Err(ConfigError::Invalid { key, .. }) => key.to_owned(),
+            Err(e) => e.to_string(),
+            Ok(_) => panic!("config {text:?} was accepted"),
+        }
+    }
+
+    #[test]
+    fn defaults_are_table_1_and_valid() {
+        let c = Config::default();
+        c.validate().unwrap();
+        assert_eq!(c.joint.stiffness_nm_per_rad, 114_000.0);
+        assert_eq!(c.joint.link_mass_kg, 3.6);
+        assert_eq!(c.joint.gear_ratio, 300.0);
+        assert_eq!(c.joint.link_length_m, 0.5);
+        assert_eq!(c.joint.link_inertia_kgm2, 0.2219);
+        assert_eq!(c.joint.motor_inertia_kgm2, 0.004);
+        assert_eq!(c.joint.motor_damping_nms_per_rad, 0.001);
+        assert_eq!(c.joint.gravity_m_per_s2, 9.81);
+        assert_eq!(c.controller.nominal_link_inertia_kgm2, 0.2);
+        assert_eq!(c.controller.q_filter_time_constant_s, 0.01);
+        assert_eq!(c.timing.period_s, 0.001);
+        assert_eq!(c.disturbance.amplitude, 40.0);
+        assert!((c.disturbance.frequency_rad_per_s - 62.831_853_071_795_86).abs() < 1e-12);
+    }
+
+    #[test]
+    fn round_trips_through_toml() {
+        let c = Config::default();
+        let back = Config::from_toml_str(&c.to_toml_string(), "roundtrip").unwrap();
+        assert_eq!(c, back);
+    }
+
+    #[test]
+    fn empty_file_means_defaults() {
+        assert_eq!(
+            Config::from_toml_str("", "empty").unwrap(),
+            Config::default()
+        );
+    }
+
+    #[test]
+    fn rejects_negative_stiffness_nan_and_priority() {
+        assert_eq!(
+            key_of("[joint]\nstiffness_nm_per_rad = -1.0"),
+            "joint.stiffness_nm_per_rad"
+        );
+        assert_eq!(key_of("[joint]\nlink_mass_kg = nan"), "joint.link_mass_kg");
+        assert_eq!(
+            key_of("[disturbance]\namplitude = inf"),
+            "disturbance.amplitude"
+        );
+        assert_eq!(
+            key_of("[realtime]\ncontroller_priority = 0"),
+            "realtime.controller_priority"
+        );
+        assert_eq!(
+            key_of("[realtime]\nplant_priority = 100"),
+            "realtime.plant_priority"
+        );
+        assert_eq!(
+            key_of("[controller]\nq_filter_time_constant_s = 0.0"),
+            "controller.q_filter_time_constant_s"
+        );
+        assert_eq!(
+            key_of("[realtime]\ncontroller_cpu = 4096"),
+            "realtime.controller_cpu"
+        );
+        assert_eq!(key_of("instance = \"a/b\""), "instance");
+        assert_eq!(
+            key_of("[plant]\nintegration_step_s = 3e-4"),
+            "plant.integration_step_s"
+        );
+        assert_eq!(
+            key_of("[scenario]\ncommand_delay_s = 0.5"),
+            "scenario.command_delay_s"
+        );
+    }
+
+    #[test]
+    fn priority_above_u8_range_or_above_99_names_the_key() {
+        // 120 fits a u8, so it reaches validation; 300 fails in the parser, which names the key too.
+        assert_eq!(
+            key_of("[realtime]\ncontroller_priority = 120"),
+            "realtime.controller_priority"
+        );
+        let msg = key_of("[realtime]\ncontroller_priority = 300");
+        assert!(msg.contains("controller_priority"), "{msg}");
+    }
+
+    #[test]
+    fn rejects_unknown_keys_naming_them() {
+        let msg = key_of("[joint]\nstifness = 1.0");
+        assert!(msg.contains("stifness"), "{msg}");
+        let msg = key_of("bogus = 1");
+        assert!(msg.contains("bogus"), "{msg}");
+        let msg = key_of("[controller]\nmode = \"pid\"");
+        assert!(msg.contains("pid"), "{msg}");
+    }
+
+    #[test]
+    fn error_message_names_key_value_and_range() {
+        let e = Config::from_toml_str("[joint]\ngear_ratio = -3.0", "t")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("joint.gear_ratio") && e.contains("-3") && e.contains("> 0"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn mode_names_round_trip() {
+        for m in [ControlMode::Pd, ControlMode::PdDob, ControlMode::PdDobFf] {
+            assert_eq!(ControlMode::parse(m.as_str()), Some(m));
+        }
+        assert_eq!(ControlMode::parse("pid"), None);
+    }
+}
+
+#[cfg(test)]
+mod shipped_files {
+    use super::*;
+
+    #[test]
+    fn paper_toml_is_exactly_the_defaults() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/paper.toml");
+        assert_eq!(Config::from_file(&path).unwrap(), Config::default());
+    }
+
+    #[test]
+    fn sea_toml_changes_only_stiffness_and_gains() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/sea.toml");
+        let sea = Config::from_file(&path).unwrap();
+        let mut expected = Config::default();
+        expected.joint.stiffness_nm_per_rad = 114.0;
+        expected.controller.kp = 100.0;
+        expected.controller.kd_s = 2.0;
+        assert_eq!(sea, expected);
+    }
+}

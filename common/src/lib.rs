@@ -1,0 +1,27 @@
+//! flexjoint's shared vocabulary: what every process must agree on.
+//!
+//! - [`samples`]: the `#[repr(C)]` layouts of every topic (the wire contract).
+//! - [`services`]: service names, QoS, the instance namespace and one opener per service.
+//! - [`config`]: the stack's one TOML config, with the paper's Table 1 as defaults.
+//! - [`clock`]: CLOCK_MONOTONIC and absolute-deadline sleep.
+//! - [`metrics`]: the tracking metrics every command reports, defined once.
+//! - [`rt`]: memory locking, CPU pinning and SCHED_FIFO, with a report of what was refused.
+//!
+//! A process of the stack does, in this order:
+//! ```no_run
+//! use flexjoint_common::{config::Config, services};
+//! let cfg = Config::load(None)?;
+//! let instance = services::Instance::new(&cfg.instance)?;
+//! let node = instance.create_node("controller")?;
+//! let sensor = services::open_sensor(&node)?;
+//! let subscriber = sensor.subscriber_builder().create()?;
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+#![warn(missing_docs)]
+
+pub mod clock;
+pub mod config;
+pub mod metrics;
+pub mod rt;
+pub mod samples;
+pub mod services;

@@ -1,0 +1,306 @@
+//! Service names, QoS and the functions that open them: the one place that defines each topic.
+//!
+//! Why one function per service: iceoryx2 treats QoS values given on `open` as minimum
+//! requirements and fails on a mismatch (`IncompatibleOverflowBehavior`, ...). If every process
+//! opens a topic through the same function, no two crates can disagree about it.
+//!
+//! QoS policy, for every topic: safe overflow on (a ring buffer, newest overwrites oldest), so a
+//! publisher never blocks on a slow subscriber — the controller's 1 kHz loop must not wait for the
+//! logger. A subscriber that falls behind loses the oldest samples, which it sees as gaps in the
+//! samples' `seq` numbers and counts. Buffers of the logged topics hold one second at 1 kHz.
+//!
+//! Isolation: every run has an *instance* name. It becomes the iceoryx2 file prefix
+//! (`fj_<instance>_`) and root directory (`/tmp/flexjoint/<instance>/`), so two stacks or two
+//! parallel tests on one machine never see each other's services.
+
+use crate::config::{ConfigError, check_instance_name};
+use crate::samples::{ControllerState, JointSensorSample, MotorCommand, PlantTruth, TimingSummary};
+use iceoryx2::node::NodeCreationFailure;
+use iceoryx2::prelude::*;
+use iceoryx2::service::builder::event::EventOpenOrCreateError;
+use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
+use std::fmt::Debug;
+use std::path::PathBuf;
+
+/// A publish-subscribe service of this stack.
+pub type PubSub<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+/// An event service of this stack.
+pub type EventService = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+/// A node of this stack (one per process).
+pub type StackNode = Node<ipc::Service>;
+
+/// Service names (relative to the instance: the instance lives in the iceoryx2 prefix).
+pub mod names {
+    /// [`crate::samples::JointSensorSample`], plant → controller, logger.
+    pub const SENSOR: &str = "flexjoint/joint/sensor";
+    /// Event: "a new sensor sample was published" (wakes the controller in lockstep mode).
+    pub const SENSOR_EVENT: &str = "flexjoint/joint/sensor/event";
+    /// [`crate::samples::MotorCommand`], controller → plant, logger.
+    pub const COMMAND: &str = "flexjoint/motor/command";
+    /// Event: "a new command was published" (wakes the plant to apply it at its arrival time).
+    pub const COMMAND_EVENT: &str = "flexjoint/motor/command/event";
+    /// [`crate::samples::ControllerState`], controller → logger.
+    pub const CONTROLLER_STATE: &str = "flexjoint/controller/state";
+    /// [`crate::samples::PlantTruth`], plant → logger.
+    pub const PLANT_TRUTH: &str = "flexjoint/plant/truth";
+    /// [`crate::samples::TimingSummary`], controller → logger, launch.
+    pub const CONTROLLER_TIMING: &str = "flexjoint/controller/timing";
+}
+
+/// Largest subscriber buffer of a 1 kHz topic: one second of samples.
+pub const LOGGED_TOPIC_BUFFER: usize = 1000;
+
+/// Nodes that may open one service: plant, controller, logger, launcher, one inspector or
+/// test-only injector, and a restarted process whose dead predecessor is not cleaned yet.
+const MAX_NODES: usize = 6;
+
+/// What went wrong setting up iceoryx2 for an instance.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    /// The instance name is not usable as a file-name prefix.
+    #[error(transparent)]
+    InstanceName(#[from] ConfigError),
+    /// iceoryx2 rejected a path or a name built from the instance name.
+    #[error("iceoryx2 rejected the name {name:?}: {detail}")]
+    Name {
+        /// The name.
+        name: String,
+        /// iceoryx2's reason.
+        detail: String,
+    },
+    /// The node could not be created.
+    #[error("cannot create the iceoryx2 node {role:?} of instance {instance:?}: {source:?}")]
+    Node {
+        /// Process role.
+        role: String,
+        /// Instance name.
+        instance: String,
+        /// iceoryx2's error.
+        source: NodeCreationFailure,
+    },
+    /// A publish-subscribe service could not be opened.
+    #[error("cannot open service {service:?}: {source:?}")]
+    PubSub {
+        /// Service name.
+        service: &'static str,
+        /// iceoryx2's error.
+        source: PublishSubscribeOpenOrCreateError,
+    },
+    /// An event service could not be opened.
+    #[error("cannot open event service {service:?}: {source:?}")]
+    Event {
+        /// Service name.
+        service: &'static str,
+        /// iceoryx2's error.
+        source: EventOpenOrCreateError,
+    },
+}
+
+/// The iceoryx2 namespace of one run.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Instance {
+    name: String,
+}
+
+impl Instance {
+    /// A validated instance name (`[A-Za-z0-9_-]`, 1..=32 characters).
+    pub fn new(name: &str) -> Result<Self, ServiceError> {
+        check_instance_name(name)?;
+        Ok(Self {
+            name: name.to_owned(),
+        })
+    }
+
+    /// The name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Directory of this instance's iceoryx2 registry (nodes, static service configs, sockets).
+    pub fn root_path(&self) -> PathBuf {
+        PathBuf::from(format!("/tmp/flexjoint/{}/", self.name))
+    }
+
+    /// Prefix of this instance's files in `/dev/shm` and under [`Self::root_path`].
+    pub fn prefix(&self) -> String {
+        format!("fj_{}_", self.name)
+    }
+
+    /// The iceoryx2 config of this instance, built in code (never from a file in the CWD).
+    pub fn iceoryx_config(&self) -> Result<iceoryx2::config::Config, ServiceError> {
+        let mut cfg = iceoryx2::config::Config::default();
+        let root = self.root_path().display().to_string();
+        let path = Path::new(root.as_bytes()).map_err(|e| name_err(&root, e))?;
+        cfg.global.set_root_path(&path);
+        let prefix = self.prefix();
+        cfg.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| name_err(&prefix, e))?;
+        cfg.global.creation_timeout = core::time::Duration::from_millis(500);
+        Ok(cfg)
+    }
+
+    /// Create this process's node. Signal handling is ours, not iceoryx2's (see ARCHITECTURE.md).
+    /// Creating a node also removes the resources of dead nodes of this instance (iceoryx2's
+    /// `cleanup_dead_nodes_on_creation`), which is how a restart after `kill -9` starts clean.
+    pub fn create_node(&self, role: &str) -> Result<StackNode, ServiceError> {
+        let cfg = self.iceoryx_config()?;
+        let node_name = NodeName::new(role).map_err(|e| name_err(role, e))?;
+        NodeBuilder::new()
+            .name(&node_name)
+            .config(&cfg)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|source| ServiceError::Node {
+                role: role.to_owned(),
+                instance: self.name.clone(),
+                source,
+            })
+    }
+}
+
+fn name_err(name: &str, e: impl Debug) -> ServiceError {
+    ServiceError::Name {
+        name: name.to_owned(),
+        detail: format!("{e:?}"),
+    }
+}
+
+/// QoS of one publish-subscribe topic.
+struct TopicQos {
+    max_publishers: usize,
+    max_subscribers: usize,
+    buffer: usize,
+}
+
+fn open_pubsub<T: Debug + ZeroCopySend>(
+    node: &StackNode,
+    service: &'static str,
+    qos: TopicQos,
+) -> Result<PubSub<T>, ServiceError> {
+    let name = ServiceName::new(service).map_err(|e| name_err(service, e))?;
+    node.service_builder(&name)
+        .publish_subscribe::<T>()
+        .max_publishers(qos.max_publishers)
+        .max_subscribers(qos.max_subscribers)
+        .max_nodes(MAX_NODES)
+        .history_size(0)
+        .subscriber_max_buffer_size(qos.buffer)
+        .subscriber_max_borrowed_samples(2)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|source| ServiceError::PubSub { service, source })
+}
+
+fn open_event(node: &StackNode, service: &'static str) -> Result<EventService, ServiceError> {
+    let name = ServiceName::new(service).map_err(|e| name_err(service, e))?;
+    node.service_builder(&name)
+        .event()
+        .max_notifiers(2)
+        .max_listeners(2)
+        .max_nodes(MAX_NODES)
+        .open_or_create()
+        .map_err(|source| ServiceError::Event { service, source })
+}
+
+// Two publishers on the sensor and command topics: the real one plus a test-only injector of bad
+// samples (or a restarted process whose dead predecessor is not yet cleaned).
+const LOGGED: TopicQos = TopicQos {
+    max_publishers: 2,
+    max_subscribers: 4,
+    buffer: LOGGED_TOPIC_BUFFER,
+};
+
+/// The sensor topic.
+pub fn open_sensor(node: &StackNode) -> Result<PubSub<JointSensorSample>, ServiceError> {
+    open_pubsub(node, names::SENSOR, LOGGED)
+}
+
+/// The motor command topic.
+pub fn open_command(node: &StackNode) -> Result<PubSub<MotorCommand>, ServiceError> {
+    open_pubsub(node, names::COMMAND, LOGGED)
+}
+
+/// The controller state topic.
+pub fn open_controller_state(node: &StackNode) -> Result<PubSub<ControllerState>, ServiceError> {
+    open_pubsub(node, names::CONTROLLER_STATE, LOGGED)
+}
+
+/// The plant ground-truth topic.
+pub fn open_plant_truth(node: &StackNode) -> Result<PubSub<PlantTruth>, ServiceError> {
+    open_pubsub(node, names::PLANT_TRUTH, LOGGED)
+}
+
+/// The once-per-second timing summary topic.
+pub fn open_controller_timing(node: &StackNode) -> Result<PubSub<TimingSummary>, ServiceError> {
+    open_pubsub(
+        node,
+        names::CONTROLLER_TIMING,
+        TopicQos {
+            max_publishers: 2,
+            max_subscribers: 4,
+            buffer: 16,
+        },
+    )
+}
+
+/// The "sensor sample published" event.
+pub fn open_sensor_event(node: &StackNode) -> Result<EventService, ServiceError> {
+    open_event(node, names::SENSOR_EVENT)
+}
+
+/// The "command published" event.
+pub fn open_command_event(node: &StackNode) -> Result<EventService, ServiceError> {
+    open_event(node, names::COMMAND_EVENT)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn instance_names_are_validated() {
+        assert!(Instance::new("ok_name-1").is_ok());
+        assert!(Instance::new("").is_err());
+        assert!(Instance::new("../etc").is_err());
+        assert!(Instance::new(&"x".repeat(33)).is_err());
+    }
+
+    #[test]
+    fn instances_get_distinct_prefixes_and_roots() {
+        let a = Instance::new("a").unwrap();
+        let b = Instance::new("b").unwrap();
+        assert_ne!(a.prefix(), b.prefix());
+        assert_ne!(a.root_path(), b.root_path());
+        a.iceoryx_config().unwrap();
+    }
+
+    #[test]
+    fn every_topic_opens_with_its_qos_and_reopens() {
+        let inst = Instance::new(&format!("unit_{}", std::process::id())).unwrap();
+        let node = inst.create_node("unit").unwrap();
+        let s1 = open_sensor(&node).unwrap();
+        let _s2 = open_sensor(&node).unwrap(); // second open agrees with the first
+        open_command(&node).unwrap();
+        open_controller_state(&node).unwrap();
+        open_plant_truth(&node).unwrap();
+        open_controller_timing(&node).unwrap();
+        open_sensor_event(&node).unwrap();
+        open_command_event(&node).unwrap();
+        // A sample round-trips through the loan API.
+        let publisher = s1.publisher_builder().create().unwrap();
+        let subscriber = s1.subscriber_builder().buffer_size(4).create().unwrap();
+        let sample = publisher.loan_uninit().unwrap();
+        sample
+            .write_payload(JointSensorSample {
+                seq: 7,
+                tau_nm: 1.5,
+                ..Default::default()
+            })
+            .send()
+            .unwrap();
+        let got = subscriber.receive().unwrap().expect("sample");
+        assert_eq!((got.seq, got.tau_nm), (7, 1.5));
+        drop((got, subscriber, publisher, s1, _s2, node));
+        let _ = std::fs::remove_dir_all(inst.root_path());
+    }
+}

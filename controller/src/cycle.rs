@@ -1,0 +1,128 @@
+//! One control cycle in the stack's own vocabulary: a sensor sample in, a motor command and the
+//! controller state out. The real-time process, the lockstep process and `flexjoint simulate` all
+//! call [`ControlCycle::run`], which is why lockstep reproduces `simulate` bit for bit.
+
+use crate::torque::{ControlInput, TorqueController};
+use flexjoint_common::config::{Config, ControlMode};
+use flexjoint_common::samples::{
+    ControllerState, JointSensorSample, MotorCommand, SampleCheck, command_flags,
+};
+
+/// The torque controller plus the bookkeeping of commands.
+#[derive(Debug, Clone)]
+pub struct ControlCycle {
+    controller: TorqueController,
+    seq: u64,
+    rejected_samples: u64,
+}
+
+impl ControlCycle {
+    /// Build from the config.
+    pub fn new(cfg: &Config) -> Self {
+        Self {
+            controller: TorqueController::new(cfg),
+            seq: 0,
+            rejected_samples: 0,
+        }
+    }
+
+    /// The controller inside.
+    pub fn controller(&self) -> &TorqueController {
+        &self.controller
+    }
+
+    /// Sensor samples rejected as implausible so far.
+    pub fn rejected_samples(&self) -> u64 {
+        self.rejected_samples
+    }
+
+    /// Commands issued so far.
+    pub fn commands_issued(&self) -> u64 {
+        self.seq
+    }
+
+    /// Compute the answer to one sensor sample. The scenario time is the sample's `sim_time_s`.
+    /// An implausible sample is not used: the last safe command is repeated, flagged.
+    /// Allocation-free.
+    #[inline]
+    pub fn run(&mut self, s: &JointSensorSample, stamp_ns: u64) -> (MotorCommand, ControllerState) {
+        let out = if s.is_plausible() {
+            self.controller.step(&ControlInput {
+                t_s: s.sim_time_s,
+                tau_nm: s.tau_nm,
+                motor_velocity_rad_s: s.motor_velocity_rad_s,
+                link_velocity_rad_s: s.link_velocity_rad_s,
+            })
+        } else {
+            self.rejected_samples += 1;
+            let mut held = *self.controller.last_output();
+            held.flags |= command_flags::INPUT_REJECTED;
+            held
+        };
+        let seq = self.seq;
+        self.seq += 1;
+        let cmd = MotorCommand {
+            seq,
+            sensor_seq: s.seq,
+            stamp_ns,
+            tau_m_nm: out.tau_m,
+            mode: mode_code(self.controller.mode()),
+            flags: out.flags,
+        };
+        let state = ControllerState {
+            seq,
+            sensor_seq: s.seq,
+            stamp_ns,
+            tau_d_nm: out.tau_d,
+            tau_d_rate_nm_s: out.tau_d_rate,
+            tau_nm: out.tau,
+            tau_rate_nm_s: out.tau_rate,
+            e_nm: out.e,
+            u_nm: out.u,
+            d_hat_nm: out.d_hat,
+            tau_m_nm: out.tau_m,
+            wake_latency_ns: 0,
+            exec_ns: 0,
+            flags: out.flags,
+        };
+        (cmd, state)
+    }
+}
+
+/// The numeric code of a mode in [`MotorCommand::mode`].
+pub fn mode_code(m: ControlMode) -> u64 {
+    match m {
+        ControlMode::Pd => 0,
+        ControlMode::PdDob => 1,
+        ControlMode::PdDobFf => 2,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn implausible_sample_repeats_the_last_command_flagged() {
+        let mut c = ControlCycle::new(&Config::default());
+        let (good, _) = c.run(
+            &JointSensorSample {
+                seq: 0,
+                tau_nm: 0.2,
+                ..Default::default()
+            },
+            1,
+        );
+        let (bad, st) = c.run(
+            &JointSensorSample {
+                seq: 1,
+                tau_nm: f64::INFINITY,
+                ..Default::default()
+            },
+            2,
+        );
+        assert_eq!(bad.tau_m_nm, good.tau_m_nm);
+        assert!(bad.flags & command_flags::INPUT_REJECTED != 0 && st.flags == bad.flags);
+        assert_eq!((bad.seq, bad.sensor_seq, c.rejected_samples()), (1, 1, 1));
+    }
+}

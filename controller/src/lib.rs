@@ -1,0 +1,21 @@
+//! The torque controller: PD (eq. 11) with the paper's disturbance observer (eqs. 7-10).
+//!
+//! - [`qfilter`]: Q31 (eq. 10) and its Bode data (Fig. 3).
+//! - [`dob`]: the nominal plant (eq. 8) and the DOB as one discrete 3-state filter.
+//! - [`torque`]: reference, PD law, modes pd / pd+dob / pd+dob+ff, saturation, fault holding.
+//! - [`cycle`]: one cycle in the stack's vocabulary (sensor sample in, command and state out).
+//!
+//! All of it is allocation-free after construction; the `flexjoint controller` process runs
+//! [`torque::TorqueController::step`] inside its 1 kHz loop, and `flexjoint simulate` runs the
+//! same code in-process.
+#![warn(missing_docs)]
+
+pub mod cycle;
+pub mod dob;
+pub mod qfilter;
+pub mod torque;
+
+pub use cycle::ControlCycle;
+pub use dob::{DisturbanceObserver, NominalPlant};
+pub use qfilter::QFilter;
+pub use torque::{ControlInput, ControlOutput, TorqueController, TorqueReference};

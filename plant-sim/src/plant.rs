@@ -1,0 +1,258 @@
+//! The simulated plant as the rest of the stack sees it: a joint that publishes sensor samples
+//! and applies motor commands — what a real joint driver would do behind the same topics.
+//!
+//! It adds to the model what hardware has: an actuator torque clamp, and safety limits on link
+//! angle and velocity. Leaving a limit (or a non-finite state) latches a *safety stop*: zero motor
+//! torque from then on, flagged in every sample, with the reason kept for the report.
+
+use crate::joint::{Disturbance, FlexibleJoint, JointModel};
+use crate::sensors::JointSensors;
+use flexjoint_common::config::Config;
+use flexjoint_common::samples::{
+    JointSensorSample, MotorCommand, PlantTruth, SampleCheck, sensor_status,
+};
+
+/// Why the plant stopped itself.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SafetyStop {
+    /// |q| exceeded the limit [rad].
+    LinkAngle(f64),
+    /// |q'| exceeded the limit [rad/s].
+    LinkVelocity(f64),
+    /// The state became non-finite.
+    NonFinite,
+}
+
+impl std::fmt::Display for SafetyStop {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SafetyStop::LinkAngle(q) => write!(f, "link angle {q:.3} rad beyond its limit"),
+            SafetyStop::LinkVelocity(v) => write!(f, "link velocity {v:.3} rad/s beyond its limit"),
+            SafetyStop::NonFinite => write!(f, "state became non-finite"),
+        }
+    }
+}
+
+/// The simulated joint with sensors, limits and sample bookkeeping.
+#[derive(Debug, Clone)]
+pub struct PlantSim {
+    joint: FlexibleJoint,
+    sensors: JointSensors,
+    torque_limit_nm: f64,
+    angle_limit_rad: f64,
+    velocity_limit_rad_s: f64,
+    seq: u64,
+    tau_m_applied: f64,
+    cmd_seq: u64,
+    loop_delay_ns: u64,
+    status: u64,
+    stop: Option<SafetyStop>,
+    rejected_commands: u64,
+}
+
+impl PlantSim {
+    /// The plant of the config, at rest at q = 0.
+    pub fn new(cfg: &Config) -> Self {
+        let model = JointModel::from(&cfg.joint);
+        Self {
+            joint: FlexibleJoint::new(
+                model,
+                Disturbance::from(&cfg.disturbance),
+                cfg.plant.integration_step_s,
+            ),
+            sensors: JointSensors::new(&cfg.plant),
+            torque_limit_nm: cfg.plant.motor_torque_limit_nm,
+            angle_limit_rad: cfg.plant.link_angle_limit_rad,
+            velocity_limit_rad_s: cfg.plant.link_velocity_limit_rad_per_s,
+            seq: 0,
+            tau_m_applied: 0.0,
+            cmd_seq: u64::MAX,
+            loop_delay_ns: 0,
+            status: 0,
+            stop: None,
+            rejected_commands: 0,
+        }
+    }
+
+    /// The underlying joint.
+    pub fn joint(&self) -> &FlexibleJoint {
+        &self.joint
+    }
+
+    /// The safety stop, if one happened.
+    pub fn safety_stop(&self) -> Option<SafetyStop> {
+        self.stop
+    }
+
+    /// Commands rejected as implausible so far.
+    pub fn rejected_commands(&self) -> u64 {
+        self.rejected_commands
+    }
+
+    /// Set or clear status bits that the caller owns (watchdog, shutdown).
+    pub fn set_status(&mut self, bits: u64, on: bool) {
+        if on {
+            self.status |= bits
+        } else {
+            self.status &= !bits
+        }
+    }
+
+    /// Read the sensors now and build the next sensor sample (stamped `stamp_ns`).
+    pub fn sense(&mut self, stamp_ns: u64) -> JointSensorSample {
+        let r = self.sensors.read(self.joint.model(), self.joint.state());
+        let s = JointSensorSample {
+            seq: self.seq,
+            stamp_ns,
+            sim_time_s: self.joint.time_s(),
+            tau_nm: r.tau_nm,
+            motor_angle_rad: r.motor_angle_rad,
+            motor_velocity_rad_s: r.motor_velocity_rad_s,
+            link_angle_rad: r.link_angle_rad,
+            link_velocity_rad_s: r.link_velocity_rad_s,
+            status: self.status,
+        };
+        self.seq += 1;
+        s
+    }
+
+    /// Ground truth now, labelled with the seq of the last sensor sample.
+    pub fn truth(&self, stamp_ns: u64) -> PlantTruth {
+        let x = self.joint.state();
+        PlantTruth {
+            seq: self.seq.wrapping_sub(1),
+            stamp_ns,
+            sim_time_s: self.joint.time_s(),
+            q_rad: x.q,
+            q_rate_rad_s: x.q_dot,
+            theta_m_rad: x.theta_m,
+            theta_m_rate_rad_s: x.theta_m_dot,
+            tau_true_nm: self.joint.joint_torque(),
+            disturbance: self.joint.disturbance().value(self.joint.time_s()),
+            // Fig. 2's input disturbance Td: the plant sees tau_m + Td, and rho_m enters eq. (2') with a
+            // minus sign, so Td = -rho_m; d_hat estimates this (plus model error).
+            disturbance_equiv_nm: -self.joint.disturbance_equiv_nm(),
+            tau_m_applied_nm: self.tau_m_applied,
+            cmd_seq: self.cmd_seq,
+            loop_delay_ns: self.loop_delay_ns,
+            status: self.status,
+        }
+    }
+
+    /// Take a new command: from now on its torque (clamped to the actuator limit) is applied.
+    /// An implausible command (NaN, inf, absurd) is rejected: the previous torque stays, the
+    /// sample status says so. `loop_delay_ns` is arrival - stamp of the sensor sample answered.
+    pub fn apply(&mut self, cmd: &MotorCommand, loop_delay_ns: u64) {
+        if !cmd.is_plausible() {
+            self.rejected_commands += 1;
+            self.status |= sensor_status::COMMAND_REJECTED;
+            return;
+        }
+        self.status &= !sensor_status::COMMAND_REJECTED;
+        self.tau_m_applied = cmd
+            .tau_m_nm
+            .clamp(-self.torque_limit_nm, self.torque_limit_nm);
+        self.cmd_seq = cmd.seq;
+        self.loop_delay_ns = loop_delay_ns;
+    }
+
+    /// Apply zero torque (watchdog, shutdown) without a command.
+    pub fn apply_safe_torque(&mut self) {
+        self.tau_m_applied = 0.0;
+    }
+
+    /// The torque currently applied [Nm].
+    pub fn applied_torque(&self) -> f64 {
+        self.tau_m_applied
+    }
+
+    /// Integrate `dt_s` with the applied torque held, then check the safety limits.
+    /// After a safety stop the torque is zero and the state is no longer integrated.
+    pub fn advance(&mut self, dt_s: f64) {
+        if self.stop.is_some() {
+            return;
+        }
+        self.joint.advance(self.tau_m_applied, dt_s);
+        let x = *self.joint.state();
+        self.stop = if !x.is_finite() {
+            Some(SafetyStop::NonFinite)
+        } else if x.q.abs() > self.angle_limit_rad {
+            Some(SafetyStop::LinkAngle(x.q))
+        } else if x.q_dot.abs() > self.velocity_limit_rad_s {
+            Some(SafetyStop::LinkVelocity(x.q_dot))
+        } else {
+            None
+        };
+        if self.stop.is_some() {
+            self.tau_m_applied = 0.0;
+            self.status |= sensor_status::SAFETY_STOP;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn implausible_commands_never_reach_the_actuator() {
+        let mut p = PlantSim::new(&Config::default());
+        p.apply(
+            &MotorCommand {
+                tau_m_nm: 0.5,
+                seq: 1,
+                ..Default::default()
+            },
+            0,
+        );
+        p.apply(
+            &MotorCommand {
+                tau_m_nm: f64::NAN,
+                seq: 2,
+                ..Default::default()
+            },
+            0,
+        );
+        assert_eq!(p.applied_torque(), 0.5);
+        assert_eq!(p.rejected_commands(), 1);
+        assert!(p.sense(0).status & sensor_status::COMMAND_REJECTED != 0);
+    }
+
+    #[test]
+    fn actuator_clamps_to_its_limit() {
+        let mut p = PlantSim::new(&Config::default());
+        p.apply(
+            &MotorCommand {
+                tau_m_nm: 1e4,
+                ..Default::default()
+            },
+            0,
+        );
+        assert_eq!(p.applied_torque(), 200.0);
+    }
+
+    #[test]
+    fn leaving_a_limit_latches_a_safety_stop_with_zero_torque() {
+        let mut cfg = Config::default();
+        cfg.plant.link_angle_limit_rad = 0.05;
+        cfg.disturbance.amplitude = 0.0;
+        let mut p = PlantSim::new(&cfg);
+        p.apply(
+            &MotorCommand {
+                tau_m_nm: 1.0,
+                ..Default::default()
+            },
+            0,
+        ); // swings the link up
+        for _ in 0..2000 {
+            p.advance(1e-3);
+        }
+        assert!(
+            matches!(p.safety_stop(), Some(SafetyStop::LinkAngle(_))),
+            "{:?}",
+            p.safety_stop()
+        );
+        assert_eq!(p.applied_torque(), 0.0);
+        assert!(p.sense(0).status & sensor_status::SAFETY_STOP != 0);
+    }
+}

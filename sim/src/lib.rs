@@ -1,0 +1,169 @@
+//! `flexjoint simulate`: plant and controller stepped in lockstep, in one process, deterministic
+//! and much faster than real time. For studies, and as the reference the multi-process lockstep
+//! run must reproduce bit for bit.
+//!
+//! Per control period k (t_k = k T):
+//! 1. the plant's sensors are read at t_k → sensor sample k;
+//! 2. the controller answers it → command k (the same [`ControlCycle::run`] as the process);
+//! 3. the plant integrates [t_k, t_k + T) with command k held (zero-order hold), or, with a
+//!    configured delay d, switches to command k at t_k + d.
+//!
+//! One row is recorded per control sample, taken before the plant advances.
+#![warn(missing_docs)]
+
+use flexjoint_common::config::{Config, Reference};
+use flexjoint_common::metrics::{TrackingMetrics, tracking_metrics};
+use flexjoint_common::samples::MotorCommand;
+use flexjoint_controller::ControlCycle;
+use flexjoint_plant_sim::PlantSim;
+
+/// One control sample of a run (the CSV columns).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SimRow {
+    /// Scenario time [s].
+    pub t_s: f64,
+    /// tau_d [Nm].
+    pub tau_d: f64,
+    /// tau_d' [Nm/s].
+    pub tau_d_rate: f64,
+    /// Measured tau [Nm].
+    pub tau: f64,
+    /// tau' used by the controller [Nm/s].
+    pub tau_rate: f64,
+    /// e = tau_d - tau [Nm].
+    pub e: f64,
+    /// PD (+FF) output [Nm].
+    pub u: f64,
+    /// DOB estimate [Nm].
+    pub d_hat: f64,
+    /// Motor torque command [Nm].
+    pub tau_m: f64,
+    /// Link angle q [rad].
+    pub q: f64,
+    /// Motor angle on the link side, theta_m / n [rad].
+    pub theta_m_over_n: f64,
+    /// Motor-side disturbance torque rho_m(t) (its motor-torque equivalent for `lumped`) [Nm].
+    pub rho_m: f64,
+}
+
+impl SimRow {
+    /// CSV header matching [`SimRow::csv_line`].
+    pub const CSV_HEADER: &'static str = "t_s,tau_d_nm,tau_d_rate_nm_s,tau_nm,tau_rate_nm_s,e_nm,u_nm,d_hat_nm,tau_m_nm,q_rad,theta_m_over_n_rad,rho_m_nm";
+
+    /// One CSV line (full precision, round-trips f64).
+    pub fn csv_line(&self) -> String {
+        let v = [
+            self.t_s,
+            self.tau_d,
+            self.tau_d_rate,
+            self.tau,
+            self.tau_rate,
+            self.e,
+            self.u,
+            self.d_hat,
+            self.tau_m,
+            self.q,
+            self.theta_m_over_n,
+            self.rho_m,
+        ];
+        v.iter()
+            .map(|x| format!("{x:?}"))
+            .collect::<Vec<_>>()
+            .join(",")
+    }
+}
+
+/// The result of a run.
+#[derive(Debug, Clone)]
+pub struct SimResult {
+    /// One row per control sample.
+    pub rows: Vec<SimRow>,
+    /// Metrics over the rows.
+    pub metrics: TrackingMetrics,
+    /// Why the plant stopped itself, if it did (the run ends there).
+    pub safety_stop: Option<String>,
+}
+
+/// Run the configured scenario to its end (or to a safety stop).
+pub fn simulate(cfg: &Config) -> SimResult {
+    let mut plant = PlantSim::new(cfg);
+    let mut cycle = ControlCycle::new(cfg);
+    let period = cfg.timing.period_s;
+    let n = plant.joint().model().n;
+    // Delay d = m T + r: over [t_k, t_k + r) command k - m - 1 acts, over [t_k + r, t_k + T)
+    // command k - m. Commands before the first are zero torque.
+    let delay_periods = (cfg.scenario.command_delay_s / period + 1e-9).floor() as usize;
+    let remainder_s = (cfg.scenario.command_delay_s - delay_periods as f64 * period).max(0.0);
+    let mut history = vec![MotorCommand::default(); delay_periods + 2];
+    let cycles = cfg.cycles() as usize;
+    let mut rows = Vec::with_capacity(cycles);
+    let mut safety_stop = None;
+    for k in 0..cycles {
+        let sample = plant.sense(0);
+        let x = *plant.joint().state();
+        let rho_m = plant.joint().disturbance_equiv_nm();
+        let (cmd, st) = cycle.run(&sample, 0);
+        rows.push(SimRow {
+            t_s: sample.sim_time_s,
+            tau_d: st.tau_d_nm,
+            tau_d_rate: st.tau_d_rate_nm_s,
+            tau: st.tau_nm,
+            tau_rate: st.tau_rate_nm_s,
+            e: st.e_nm,
+            u: st.u_nm,
+            d_hat: st.d_hat_nm,
+            tau_m: st.tau_m_nm,
+            q: x.q,
+            theta_m_over_n: x.theta_m / n,
+            rho_m,
+        });
+        let len = history.len();
+        history[k % len] = cmd;
+        let current = history[(k + len - delay_periods) % len];
+        if delay_periods == 0 && remainder_s == 0.0 {
+            plant.apply(&cmd, 0);
+            plant.advance(period);
+        } else {
+            let previous = if k > delay_periods {
+                history[(k + len - delay_periods - 1) % len]
+            } else {
+                MotorCommand::default()
+            };
+            let current = if k >= delay_periods {
+                current
+            } else {
+                MotorCommand::default()
+            };
+            plant.apply(&previous, 0);
+            plant.advance(remainder_s);
+            plant.apply(&current, 0);
+            plant.advance(period - remainder_s);
+        }
+        if let Some(stop) = plant.safety_stop() {
+            safety_stop = Some(format!(
+                "safety stop at t = {:.3} s: {stop}",
+                plant.joint().time_s()
+            ));
+            break;
+        }
+    }
+    let metrics = metrics_of(&rows, cfg);
+    SimResult {
+        rows,
+        metrics,
+        safety_stop,
+    }
+}
+
+/// The standard metrics of a set of rows under a config.
+pub fn metrics_of(rows: &[SimRow], cfg: &Config) -> TrackingMetrics {
+    let t: Vec<f64> = rows.iter().map(|r| r.t_s).collect();
+    let e: Vec<f64> = rows.iter().map(|r| r.e).collect();
+    let tm: Vec<f64> = rows.iter().map(|r| r.tau_m).collect();
+    let tone = if cfg.disturbance.amplitude != 0.0 {
+        cfg.disturbance.frequency_rad_per_s
+    } else {
+        0.0
+    };
+    tracking_metrics(&t, &e, &tm, tone, cfg.scenario.reference == Reference::Step)
+}

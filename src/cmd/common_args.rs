@@ -1,0 +1,71 @@
+//! Arguments shared by the commands that run a scenario.
+
+use anyhow::Result;
+use clap::{Args, ValueEnum};
+use flexjoint_common::config::{Config, ConfigError, ControlMode, Reference};
+use std::path::PathBuf;
+
+/// The scenario's reference, as a CLI value.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum ScenarioArg {
+    /// tau_d = 2 Nm step (the paper's regulation case, Figs. 5-6).
+    Step,
+    /// tau_d = 2 sin 2t (eq. 12, the tracking case, Figs. 7-8).
+    Tracking,
+}
+
+/// The control mode, as a CLI value.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum ModeArg {
+    /// PD only, eq. (11).
+    #[value(name = "pd")]
+    Pd,
+    /// PD with the disturbance observer (the paper's proposal).
+    #[value(name = "pd+dob")]
+    PdDob,
+    /// PD + DOB + nominal-plant inverse feedforward (not in the paper).
+    #[value(name = "pd+dob+ff")]
+    PdDobFf,
+}
+
+/// `--config`, `--scenario`, `--mode`, `--duration`: the config file plus its common overrides.
+#[derive(Debug, Clone, Args)]
+pub struct ScenarioArgs {
+    /// TOML config file (defaults: the paper's Table 1; see `flexjoint config show`).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Reference to follow [default: from the config, `step`].
+    #[arg(long, value_enum)]
+    pub scenario: Option<ScenarioArg>,
+    /// Control law [default: from the config, `pd+dob`].
+    #[arg(long, value_enum)]
+    pub mode: Option<ModeArg>,
+    /// Run length in seconds [default: from the config, 10].
+    #[arg(long, value_name = "S", allow_hyphen_values = true)]
+    pub duration: Option<f64>,
+}
+
+impl ScenarioArgs {
+    /// Load the config, apply the overrides, validate again.
+    pub fn load(&self) -> Result<Config, ConfigError> {
+        let mut cfg = Config::load(self.config.as_deref())?;
+        if let Some(s) = self.scenario {
+            cfg.scenario.reference = match s {
+                ScenarioArg::Step => Reference::Step,
+                ScenarioArg::Tracking => Reference::Tracking,
+            };
+        }
+        if let Some(m) = self.mode {
+            cfg.controller.mode = match m {
+                ModeArg::Pd => ControlMode::Pd,
+                ModeArg::PdDob => ControlMode::PdDob,
+                ModeArg::PdDobFf => ControlMode::PdDobFf,
+            };
+        }
+        if let Some(d) = self.duration {
+            cfg.scenario.duration_s = d;
+        }
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}

@@ -1,0 +1,8 @@
+//! The subcommands. Each module parses its arguments and calls the libraries; no physics,
+//! control or IPC logic lives here.
+
+pub mod bode;
+pub mod common_args;
+pub mod config;
+pub mod roles;
+pub mod simulate;

@@ -1,0 +1,69 @@
+//! `flexjoint`: the one user-facing binary. Each role of the stack is a subcommand, and
+//! `launch` re-runs this executable once per role, so the three processes are always the same
+//! build (see ARCHITECTURE.md).
+//!
+//! Exit codes: 0 success, 1 runtime failure, 2 bad usage or bad config (nothing was started).
+
+mod cmd;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// DOB torque control of a flexible joint (Lee, Oh, Song): plant simulator, 1 kHz controller and
+/// MCAP logger as separate processes over iceoryx2 shared memory.
+///
+/// Start here: `flexjoint launch` runs the whole stack on the defaults (the paper's Table 1) and
+/// prints a report; `flexjoint simulate` runs plant and controller in one process, faster than
+/// real time; `flexjoint config show` prints every parameter.
+#[derive(Debug, Parser)]
+#[command(name = "flexjoint", version, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Print or validate the stack's TOML config.
+    #[command(subcommand)]
+    Config(cmd::config::ConfigCommand),
+    /// Run plant and controller in lockstep in this process (deterministic, faster than real
+    /// time) and print the tracking metrics.
+    Simulate(cmd::simulate::SimulateArgs),
+    /// Print the Q31 filter's Bode data (the paper's Fig. 3): |Q|, phase, |1 - Q|, -3 dB point, peak.
+    Bode(cmd::bode::BodeArgs),
+    /// Run the plant simulator process (publishes sensor samples, applies motor commands).
+    PlantSim(cmd::roles::RoleArgs),
+    /// Run the 1 kHz torque controller process (pinned, SCHED_FIFO, memory locked).
+    Controller(cmd::roles::RoleArgs),
+    /// Run the MCAP logger process (records every topic of the instance).
+    Logger(cmd::roles::RoleArgs),
+    /// Start plant-sim, controller and logger as three processes, supervise them, report.
+    Launch(cmd::roles::RoleArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Config(c) => cmd::config::run(c),
+        Command::Simulate(a) => cmd::simulate::run(a),
+        Command::Bode(a) => cmd::bode::run(a),
+        Command::PlantSim(a) => cmd::roles::not_yet("plant-sim", a),
+        Command::Controller(a) => cmd::roles::not_yet("controller", a),
+        Command::Logger(a) => cmd::roles::not_yet("logger", a),
+        Command::Launch(a) => cmd::roles::not_yet("launch", a),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("flexjoint: error: {e:#}");
+            if e.downcast_ref::<flexjoint_common::config::ConfigError>()
+                .is_some()
+            {
+                ExitCode::from(2)
+            } else {
+                ExitCode::from(1)
+            }
+        }
+    }
+}

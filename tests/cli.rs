@@ -1,0 +1,173 @@
+//! The `flexjoint` binary as a user meets it: help, config handling, simulate, bode.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn flexjoint(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_flexjoint"))
+        .args(args)
+        .output()
+        .expect("run flexjoint")
+}
+
+fn text(o: &Output) -> (String, String) {
+    (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+fn temp_file(name: &str, contents: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("flexjoint-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join(name);
+    std::fs::write(&p, contents).unwrap();
+    p
+}
+
+fn repo(path: &str) -> String {
+    format!("{}/{path}", env!("CARGO_MANIFEST_DIR"))
+}
+
+#[test]
+fn help_explains_every_subcommand() {
+    let o = flexjoint(&["--help"]);
+    assert!(o.status.success());
+    let (out, _) = text(&o);
+    for sub in [
+        "launch",
+        "plant-sim",
+        "controller",
+        "logger",
+        "simulate",
+        "bode",
+        "config",
+    ] {
+        assert!(out.contains(sub), "--help does not list {sub}:\n{out}");
+        let o = flexjoint(&[sub, "--help"]);
+        assert!(o.status.success(), "{sub} --help failed");
+        assert!(text(&o).0.len() > 80, "{sub} --help says too little");
+    }
+}
+
+#[test]
+fn config_show_prints_table_1() {
+    let o = flexjoint(&["config", "show"]);
+    assert!(o.status.success());
+    let (out, _) = text(&o);
+    for line in [
+        "stiffness_nm_per_rad = 114000.0",
+        "link_mass_kg = 3.6",
+        "gear_ratio = 300.0",
+        "link_length_m = 0.5",
+        "link_inertia_kgm2 = 0.2219",
+        "motor_inertia_kgm2 = 0.004",
+        "motor_damping_nms_per_rad = 0.001",
+        "gravity_m_per_s2 = 9.81",
+        "nominal_link_inertia_kgm2 = 0.2",
+        "q_filter_time_constant_s = 0.01",
+        "period_s = 0.001",
+    ] {
+        assert!(out.contains(line), "config show lacks {line:?}:\n{out}");
+    }
+}
+
+#[test]
+fn config_check_rejects_bad_values_with_exit_2_naming_the_key() {
+    for (name, body, key) in [
+        (
+            "neg.toml",
+            "[joint]\nstiffness_nm_per_rad = -114000.0\n",
+            "joint.stiffness_nm_per_rad",
+        ),
+        (
+            "nan.toml",
+            "[joint]\nlink_inertia_kgm2 = nan\n",
+            "joint.link_inertia_kgm2",
+        ),
+        ("unknown.toml", "[controller]\nkpp = 1.0\n", "kpp"),
+        (
+            "prio.toml",
+            "[realtime]\ncontroller_priority = 120\n",
+            "realtime.controller_priority",
+        ),
+        ("syntax.toml", "[joint\n", "joint"),
+    ] {
+        let f = temp_file(name, body);
+        let o = flexjoint(&["config", "check", f.to_str().unwrap()]);
+        let (_, err) = text(&o);
+        assert_eq!(o.status.code(), Some(2), "{name}: {err}");
+        assert!(
+            err.contains(key),
+            "{name}: message does not name {key}: {err}"
+        );
+    }
+    let o = flexjoint(&["config", "check", "/nonexistent/flexjoint.toml"]);
+    assert_eq!(o.status.code(), Some(2));
+}
+
+#[test]
+fn shipped_configs_are_valid() {
+    for f in ["config/paper.toml", "config/sea.toml"] {
+        let o = flexjoint(&["config", "check", &repo(f)]);
+        assert!(o.status.success(), "{f}: {}", text(&o).1);
+    }
+}
+
+#[test]
+fn bad_config_stops_simulate_before_anything_runs() {
+    let f = temp_file("bad_sim.toml", "[timing]\nperiod_s = 0.0\n");
+    let o = flexjoint(&["simulate", "--config", f.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o).1.contains("timing.period_s"));
+    let o = flexjoint(&["simulate", "--duration", "-1"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o).1.contains("scenario.duration_s"));
+}
+
+#[test]
+fn simulate_writes_csv_and_json_metrics() {
+    let csv = std::env::temp_dir().join(format!("flexjoint-cli-{}-sim.csv", std::process::id()));
+    let o = flexjoint(&[
+        "simulate",
+        "--duration",
+        "1",
+        "--json",
+        "--csv",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let (out, _) = text(&o);
+    for key in [
+        "\"rms_e\":",
+        "\"max_abs_e\":",
+        "\"ss_err\":",
+        "\"tone_amp\":",
+        "\"rms_tau_m\":",
+        "\"max_abs_tau_m\":",
+    ] {
+        assert!(out.contains(key), "{out}");
+    }
+    let body = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = body.lines();
+    assert_eq!(lines.next().unwrap().split(',').count(), 12);
+    assert_eq!(lines.count(), 1000, "one row per control sample");
+    let _ = std::fs::remove_file(csv);
+}
+
+#[test]
+fn bode_reports_the_minus_3db_point_and_peak() {
+    let o = flexjoint(&["bode"]);
+    assert!(o.status.success());
+    let (out, _) = text(&o);
+    assert!(out.contains("-3 dB at 26.14"), "{out}");
+    assert!(out.contains("peak 2.272 dB at 9.189 Hz"), "{out}");
+}
+
+#[test]
+fn unimplemented_roles_fail_loudly() {
+    // Until their issues land, the process roles must never pretend to run.
+    let o = flexjoint(&["logger"]);
+    assert!(!o.status.success());
+    assert!(text(&o).1.contains("not implemented"));
+}
