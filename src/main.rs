@@ -33,9 +33,9 @@ enum Command {
     /// Print the Q31 filter's Bode data (the paper's Fig. 3): |Q|, phase, |1 - Q|, -3 dB point, peak.
     Bode(cmd::bode::BodeArgs),
     /// Run the plant simulator process (publishes sensor samples, applies motor commands).
-    PlantSim(cmd::roles::RoleArgs),
+    PlantSim(cmd::roles::PlantArgs),
     /// Run the 1 kHz torque controller process (pinned, SCHED_FIFO, memory locked).
-    Controller(cmd::roles::RoleArgs),
+    Controller(cmd::roles::ControllerArgs),
     /// Run the MCAP logger process (records every topic of the instance).
     Logger(cmd::roles::RoleArgs),
     /// Start plant-sim, controller and logger as three processes, supervise them, report.
@@ -48,10 +48,10 @@ fn main() -> ExitCode {
         Command::Config(c) => cmd::config::run(c),
         Command::Simulate(a) => cmd::simulate::run(a),
         Command::Bode(a) => cmd::bode::run(a),
-        Command::PlantSim(a) => cmd::roles::not_yet("plant-sim", a),
-        Command::Controller(a) => cmd::roles::not_yet("controller", a),
-        Command::Logger(a) => cmd::roles::not_yet("logger", a),
-        Command::Launch(a) => cmd::roles::not_yet("launch", a),
+        Command::PlantSim(a) => cmd::roles::run_plant(a),
+        Command::Controller(a) => cmd::roles::run_controller(a),
+        Command::Logger(_) => cmd::roles::not_yet("logger"),
+        Command::Launch(_) => cmd::roles::not_yet("launch"),
     };
     match result {
         Ok(code) => code,

@@ -345,6 +345,9 @@ pub struct TimingParams {
     pub period_s: f64,
     /// In real-time mode the controller wakes this long after each sensor tick [s].
     pub controller_phase_offset_s: f64,
+    /// If the sample of this tick is not there at the wake-up (the plant is late), the controller
+    /// polls for it this much longer before it skips the cycle [s].
+    pub sensor_wait_s: f64,
 }
 
 impl Default for TimingParams {
@@ -352,6 +355,7 @@ impl Default for TimingParams {
         Self {
             period_s: 0.001,
             controller_phase_offset_s: 0.0002,
+            sensor_wait_s: 0.0003,
         }
     }
 }
@@ -525,6 +529,16 @@ impl Config {
             0.0,
             t.period_s * 0.9,
             &format!("0 ..= 0.9 period = {} s", t.period_s * 0.9),
+        )?;
+        range(
+            "timing.sensor_wait_s",
+            t.sensor_wait_s,
+            0.0,
+            t.period_s * 0.9 - t.controller_phase_offset_s,
+            &format!(
+                "0 ..= 0.9 period - controller_phase_offset_s = {} s",
+                t.period_s * 0.9 - t.controller_phase_offset_s
+            ),
         )?;
 
         let p = &self.plant;

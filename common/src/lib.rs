@@ -5,6 +5,10 @@
 //! - [`config`]: the stack's one TOML config, with the paper's Table 1 as defaults.
 //! - [`clock`]: CLOCK_MONOTONIC and absolute-deadline sleep.
 //! - [`metrics`]: the tracking metrics every command reports, defined once.
+//! - [`timing`]: loop-timing histograms, percentile tables, `.hgrm` files.
+//! - [`wakeup`]: wait for the next tick (absolute timerfd) or an iceoryx2 event, whichever is first.
+//! - [`signals`]: SIGINT/SIGTERM as a flag the loops poll.
+//! - [`alloc_count`]: a counting global allocator for the no-allocation tests.
 //! - [`rt`]: memory locking, CPU pinning and SCHED_FIFO, with a report of what was refused.
 //!
 //! A process of the stack does, in this order:
@@ -19,9 +23,13 @@
 //! ```
 #![warn(missing_docs)]
 
+pub mod alloc_count;
 pub mod clock;
 pub mod config;
 pub mod metrics;
 pub mod rt;
 pub mod samples;
 pub mod services;
+pub mod signals;
+pub mod timing;
+pub mod wakeup;

@@ -158,6 +158,71 @@ impl Instance {
     }
 }
 
+impl Instance {
+    /// Nodes of this instance whose process is alive.
+    pub fn alive_nodes(&self) -> Result<usize, ServiceError> {
+        let cfg = self.iceoryx_config()?;
+        let mut alive = 0;
+        Node::<ipc::Service>::list(&cfg, |state| {
+            if let NodeState::Alive(_) = state {
+                alive += 1;
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| name_err(&self.name, e))?;
+        Ok(alive)
+    }
+
+    /// Remove what this instance leaves behind after its last process ended: the resources of
+    /// dead nodes (a crash), the registry directory, and the small version-tagged management
+    /// segment iceoryx2 keeps in `/dev/shm` after a clean exit. Does nothing and returns `false`
+    /// while any node of the instance is alive (never pull shared memory from under a process).
+    pub fn remove_leftovers(&self) -> Result<bool, ServiceError> {
+        let cfg = self.iceoryx_config()?;
+        let mut alive = 0;
+        Node::<ipc::Service>::list(&cfg, |state| {
+            match state {
+                NodeState::Alive(_) => alive += 1,
+                NodeState::Dead(view) => {
+                    let _ = view.try_remove_stale_resources();
+                }
+                NodeState::Inaccessible(_) | NodeState::Undefined(_) => {}
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| name_err(&self.name, e))?;
+        if alive > 0 {
+            return Ok(false);
+        }
+        let _ = std::fs::remove_dir_all(self.root_path());
+        let prefix = self.prefix();
+        if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+            for e in entries.flatten() {
+                let name = e.file_name();
+                let name = name.to_string_lossy();
+                // Only this instance's files: the prefix ends with '_', so "fj_a_" never matches "fj_ab_".
+                if name.starts_with(&prefix) {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+        Ok(true)
+    }
+
+    /// Files of this instance in `/dev/shm` (for tests and diagnostics).
+    pub fn shm_files(&self) -> Vec<String> {
+        let prefix = self.prefix();
+        std::fs::read_dir("/dev/shm")
+            .map(|d| {
+                d.flatten()
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .filter(|n| n.starts_with(&prefix))
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+}
+
 fn name_err(name: &str, e: impl Debug) -> ServiceError {
     ServiceError::Name {
         name: name.to_owned(),
@@ -300,7 +365,15 @@ mod tests {
             .unwrap();
         let got = subscriber.receive().unwrap().expect("sample");
         assert_eq!((got.seq, got.tau_nm), (7, 1.5));
+        assert!(!inst.shm_files().is_empty());
+        assert!(
+            !inst.remove_leftovers().unwrap(),
+            "must refuse while our node is alive"
+        );
         drop((got, subscriber, publisher, s1, _s2, node));
-        let _ = std::fs::remove_dir_all(inst.root_path());
+        assert_eq!(inst.alive_nodes().unwrap(), 0);
+        assert!(inst.remove_leftovers().unwrap());
+        assert!(inst.shm_files().is_empty(), "{:?}", inst.shm_files());
+        assert!(!inst.root_path().exists());
     }
 }

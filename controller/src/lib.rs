@@ -4,6 +4,7 @@
 //! - [`dob`]: the nominal plant (eq. 8) and the DOB as one discrete 3-state filter.
 //! - [`torque`]: reference, PD law, modes pd / pd+dob / pd+dob+ff, saturation, fault holding.
 //! - [`cycle`]: one cycle in the stack's vocabulary (sensor sample in, command and state out).
+//! - [`process`]: the `flexjoint controller` process (the 1 kHz real-time loop, and lockstep).
 //!
 //! All of it is allocation-free after construction; the `flexjoint controller` process runs
 //! [`torque::TorqueController::step`] inside its 1 kHz loop, and `flexjoint simulate` runs the
@@ -12,6 +13,7 @@
 
 pub mod cycle;
 pub mod dob;
+pub mod process;
 pub mod qfilter;
 pub mod torque;
 

@@ -165,5 +165,12 @@ pub fn metrics_of(rows: &[SimRow], cfg: &Config) -> TrackingMetrics {
     } else {
         0.0
     };
-    tracking_metrics(&t, &e, &tm, tone, cfg.scenario.reference == Reference::Step)
+    tracking_metrics(
+        &t,
+        &e,
+        &tm,
+        tone,
+        cfg.scenario.reference == Reference::Step,
+        cfg.timing.period_s,
+    )
 }

@@ -1,41 +1,18 @@
 //! Proof that the per-cycle code of plant and controller allocates nothing: a counting global
 //! allocator, counting per thread (other test threads do not disturb the count).
 
+use flexjoint_common::alloc_count::{CountingAllocator, allocations_on_this_thread};
 use flexjoint_common::config::{Config, ControlMode, Discretisation, TorqueRateSource};
 use flexjoint_controller::ControlCycle;
 use flexjoint_plant_sim::PlantSim;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
-struct Counting;
-
-thread_local! {
-    static ALLOCS: Cell<u64> = const { Cell::new(0) };
-}
-
-// SAFETY: forwards to the system allocator; only adds a thread-local counter (const-initialised,
-// so touching it never allocates).
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCS.with(|c| c.set(c.get() + 1));
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 fn allocations_during(f: impl FnOnce()) -> u64 {
-    let before = ALLOCS.with(|c| c.get());
+    let before = allocations_on_this_thread();
     f();
-    ALLOCS.with(|c| c.get()) - before
+    allocations_on_this_thread() - before
 }
 
 #[test]

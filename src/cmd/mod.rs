@@ -6,3 +6,8 @@ pub mod common_args;
 pub mod config;
 pub mod roles;
 pub mod simulate;
+
+/// A command-line value that is wrong in a way clap cannot see (exit code 2).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct UsageError(pub String);

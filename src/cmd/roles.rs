@@ -1,20 +1,197 @@
-//! The process roles. Filled in by the real-time processes, logger and launch work (issues 4-6).
+//! The process roles: `plant-sim`, `controller` (and, until their issues land, `logger`, `launch`).
 
-use anyhow::{Result, bail};
+use super::UsageError;
+use super::common_args::ScenarioArgs;
+use anyhow::{Context, Result, bail};
 use clap::Args;
-use std::path::PathBuf;
+use flexjoint_common::config::{Config, check_instance_name};
+use flexjoint_common::signals;
+use flexjoint_common::timing::hgrm;
+use flexjoint_controller::process::{self as ctrl, ControllerOptions, NoProbe};
+use flexjoint_plant_sim::process::{self as plant, PlantEnd, PlantOptions};
+use std::io::Write;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-/// Arguments of a process role.
-#[derive(Debug, Args)]
+/// Arguments every process role takes.
+#[derive(Debug, Clone, Args)]
 pub struct RoleArgs {
-    /// TOML config file (defaults: the paper's Table 1).
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// Instance name: namespaces the iceoryx2 resources; all processes of one stack use the same
+    /// [default: from the config, "flexjoint"].
+    #[arg(long, value_name = "NAME")]
+    pub instance: Option<String>,
+    /// Lockstep instead of real time: the plant advances one period per command, the controller
+    /// runs on sensor arrival; deterministic (reproduces `flexjoint simulate` bit for bit).
+    #[arg(long)]
+    pub lockstep: bool,
+    /// Directory for this process's report (JSON) and `.hgrm` histograms.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Seconds to wait for the peer process before giving up.
+    #[arg(long, value_name = "S", default_value_t = 30.0)]
+    pub connect_timeout: f64,
+}
+
+impl RoleArgs {
+    fn load(&self) -> Result<Config> {
+        let mut cfg = self.scenario.load()?;
+        if let Some(name) = &self.instance {
+            check_instance_name(name)?;
+            cfg.instance = name.clone();
+        }
+        if !(self.connect_timeout > 0.0 && self.connect_timeout.is_finite()) {
+            return Err(UsageError(format!(
+                "--connect-timeout must be a number of seconds > 0, not {}",
+                self.connect_timeout
+            ))
+            .into());
+        }
+        Ok(cfg)
+    }
+}
+
+/// Arguments of `flexjoint plant-sim`.
+#[derive(Debug, Args)]
+pub struct PlantArgs {
+    #[command(flatten)]
+    pub role: RoleArgs,
+    /// Sensor subscribers (controller, logger, ...) to wait for before the scenario clock starts.
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub wait_subscribers: usize,
+}
+
+/// Arguments of `flexjoint controller`.
+#[derive(Debug, Args)]
+pub struct ControllerArgs {
+    #[command(flatten)]
+    pub role: RoleArgs,
+    /// Write every cycle's controller state as CSV to FILE at exit (seq, sensor_seq, tau_d, tau_d',
+    /// tau, tau', e, u, d_hat, tau_m, wake latency, exec, flags).
     #[arg(long, value_name = "FILE")]
-    pub config: Option<PathBuf>,
+    pub trace: Option<PathBuf>,
+}
+
+fn write_out(dir: &Path, name: &str, contents: &str) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let path = dir.join(name);
+    std::fs::write(&path, contents).with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// `flexjoint plant-sim`.
+pub fn run_plant(a: PlantArgs) -> Result<ExitCode> {
+    let cfg = a.role.load()?;
+    signals::install_termination_handler();
+    let opts = PlantOptions {
+        lockstep: a.role.lockstep,
+        wait_subscribers: a.wait_subscribers,
+        connect_timeout_s: a.role.connect_timeout,
+    };
+    eprintln!(
+        "plant-sim: instance {:?}, {} mode, waiting for the controller{}",
+        cfg.instance,
+        if opts.lockstep {
+            "lockstep"
+        } else {
+            "real-time"
+        },
+        if opts.wait_subscribers > 1 {
+            format!(" and {} sensor subscribers", opts.wait_subscribers)
+        } else {
+            String::new()
+        }
+    );
+    let run = plant::run(&cfg, &opts)?;
+    print!("{}", run.format());
+    if let Some(dir) = &a.role.out {
+        write_out(
+            dir,
+            "plant_report.json",
+            &serde_json::to_string_pretty(&run.report)?,
+        )?;
+        if !opts.lockstep {
+            write_out(dir, "loop_delay.hgrm", &hgrm(&run.loop_delay))?;
+            write_out(dir, "plant_tick_latency.hgrm", &hgrm(&run.tick_latency))?;
+        }
+    }
+    if let PlantEnd::SafetyStop(reason) = &run.report.end {
+        bail!("plant-sim: safety stop: {reason}");
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `flexjoint controller`.
+pub fn run_controller(a: ControllerArgs) -> Result<ExitCode> {
+    let cfg = a.role.load()?;
+    signals::install_termination_handler();
+    let opts = ControllerOptions {
+        lockstep: a.role.lockstep,
+        connect_timeout_s: a.role.connect_timeout,
+        trace: a.trace.is_some(),
+        max_cycles: None,
+    };
+    eprintln!(
+        "controller: instance {:?}, {} mode, {} , waiting for sensor samples",
+        cfg.instance,
+        if opts.lockstep {
+            "lockstep"
+        } else {
+            "real-time"
+        },
+        cfg.controller.mode
+    );
+    let run = ctrl::run(&cfg, &opts, &mut NoProbe)?;
+    print!("{}", ctrl::format_report(&run));
+    if let Some(path) = &a.trace {
+        let mut w = std::io::BufWriter::new(
+            std::fs::File::create(path)
+                .with_context(|| format!("cannot create {}", path.display()))?,
+        );
+        writeln!(
+            w,
+            "seq,sensor_seq,tau_d_nm,tau_d_rate_nm_s,tau_nm,tau_rate_nm_s,e_nm,u_nm,d_hat_nm,tau_m_nm,wake_latency_ns,exec_ns,flags"
+        )?;
+        for s in &run.trace {
+            writeln!(
+                w,
+                "{},{},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{},{},{}",
+                s.seq,
+                s.sensor_seq,
+                s.tau_d_nm,
+                s.tau_d_rate_nm_s,
+                s.tau_nm,
+                s.tau_rate_nm_s,
+                s.e_nm,
+                s.u_nm,
+                s.d_hat_nm,
+                s.tau_m_nm,
+                s.wake_latency_ns,
+                s.exec_ns,
+                s.flags
+            )?;
+        }
+        w.flush()?;
+    }
+    if let Some(dir) = &a.role.out {
+        write_out(
+            dir,
+            "controller_report.json",
+            &serde_json::to_string_pretty(&run.report)?,
+        )?;
+        if !opts.lockstep {
+            let h = &run.histograms;
+            write_out(dir, "wake_latency.hgrm", &hgrm(&h.wake_latency))?;
+            write_out(dir, "period.hgrm", &hgrm(&h.period))?;
+            write_out(dir, "exec.hgrm", &hgrm(&h.exec))?;
+            write_out(dir, "sensor_age.hgrm", &hgrm(&h.sensor_age))?;
+        }
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 /// A role that is not built yet says so and fails; it never pretends to run.
-pub fn not_yet(role: &str, _args: RoleArgs) -> Result<ExitCode> {
+pub fn not_yet(role: &str) -> Result<ExitCode> {
     bail!(
         "`flexjoint {role}` is not implemented yet; `flexjoint simulate` runs plant and controller in one process"
     )

@@ -1,0 +1,127 @@
+//! Waiting for "the next tick or an event, whichever comes first" without a relative timeout.
+//!
+//! Why not `Listener::timed_wait`: iceoryx2 implements it with `SO_RCVTIMEO` on a socket, which the
+//! kernel rounds up to whole jiffies (1-4 ms), and `WaitSet` rounds epoll timeouts up to whole ms.
+//! A 1 kHz plant needs its tick on time, so it waits with `poll(2)` on two descriptors: an absolute,
+//! periodic `timerfd` on CLOCK_MONOTONIC (the tick) and the iceoryx2 listener's descriptor (a
+//! command arrived). Both are created before the loop; waiting allocates nothing.
+
+use std::io;
+
+/// An absolute, periodic CLOCK_MONOTONIC timer (a `timerfd`).
+#[derive(Debug)]
+pub struct PeriodicTimer {
+    fd: libc::c_int,
+}
+
+/// What woke [`wait_tick_or_event`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Wakeup {
+    /// Timer expirations since the last read (0 = the timer did not fire; > 1 = ticks missed).
+    pub ticks: u64,
+    /// The event descriptor is readable.
+    pub event: bool,
+}
+
+impl PeriodicTimer {
+    /// First expiration at `first_ns` (absolute CLOCK_MONOTONIC), then every `period_ns`.
+    pub fn new(first_ns: u64, period_ns: u64) -> io::Result<Self> {
+        // SAFETY: plain syscalls on values we own; the fd is closed in Drop.
+        unsafe {
+            let fd = libc::timerfd_create(
+                libc::CLOCK_MONOTONIC,
+                libc::TFD_NONBLOCK | libc::TFD_CLOEXEC,
+            );
+            if fd < 0 {
+                return Err(io::Error::last_os_error());
+            }
+            let ts = |ns: u64| libc::timespec {
+                tv_sec: (ns / 1_000_000_000) as _,
+                tv_nsec: (ns % 1_000_000_000) as _,
+            };
+            let spec = libc::itimerspec {
+                it_interval: ts(period_ns),
+                it_value: ts(first_ns),
+            };
+            if libc::timerfd_settime(fd, libc::TFD_TIMER_ABSTIME, &spec, std::ptr::null_mut()) != 0
+            {
+                let e = io::Error::last_os_error();
+                libc::close(fd);
+                return Err(e);
+            }
+            Ok(Self { fd })
+        }
+    }
+
+    /// Read and reset the expiration count (non-blocking; 0 if none).
+    fn take_ticks(&self) -> u64 {
+        let mut n: u64 = 0;
+        // SAFETY: reading 8 bytes into a u64 we own.
+        let r = unsafe { libc::read(self.fd, (&mut n as *mut u64).cast(), 8) };
+        if r == 8 { n } else { 0 }
+    }
+}
+
+impl Drop for PeriodicTimer {
+    fn drop(&mut self) {
+        // SAFETY: we own the fd.
+        unsafe { libc::close(self.fd) };
+    }
+}
+
+/// Block until the timer fires or `event_fd` becomes readable (or a signal interrupts: then both
+/// fields are empty and the caller checks its termination flag). Allocation-free.
+pub fn wait_tick_or_event(timer: &PeriodicTimer, event_fd: libc::c_int) -> Wakeup {
+    let mut fds = [
+        libc::pollfd {
+            fd: timer.fd,
+            events: libc::POLLIN,
+            revents: 0,
+        },
+        libc::pollfd {
+            fd: event_fd,
+            events: libc::POLLIN,
+            revents: 0,
+        },
+    ];
+    // SAFETY: fds is a valid array of two pollfd.
+    let r = unsafe { libc::poll(fds.as_mut_ptr(), 2, -1) };
+    if r <= 0 {
+        return Wakeup::default();
+    }
+    let ticks = if fds[0].revents & libc::POLLIN != 0 {
+        timer.take_ticks()
+    } else {
+        0
+    };
+    Wakeup {
+        ticks,
+        event: fds[1].revents & libc::POLLIN != 0,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::clock::monotonic_ns;
+
+    #[test]
+    fn timer_ticks_on_its_absolute_grid() {
+        let t0 = monotonic_ns() + 2_000_000;
+        let timer = PeriodicTimer::new(t0, 1_000_000).unwrap();
+        // An fd that never becomes readable: the read end of a pipe nobody writes.
+        let mut p = [0; 2];
+        assert_eq!(unsafe { libc::pipe(p.as_mut_ptr()) }, 0);
+        let mut ticks = 0;
+        while ticks < 5 {
+            let w = wait_tick_or_event(&timer, p[0]);
+            assert!(!w.event);
+            ticks += w.ticks;
+        }
+        assert!(monotonic_ns() >= t0 + 4_000_000);
+        unsafe {
+            libc::close(p[0]);
+            libc::close(p[1]);
+        }
+    }
+}

@@ -1,0 +1,83 @@
+//! What the controller's real-time cycle allocates, counted: the cycle's own code nothing, and
+//! iceoryx2 exactly one small allocation per loaned sample (`loan_uninit` creates an `Rc`), i.e.
+//! allocations == loans. A counting global allocator, counting per thread: the plant runs in
+//! another thread of this test and is not counted.
+
+use flexjoint_common::alloc_count::{CountingAllocator, allocations_on_this_thread};
+use flexjoint_common::config::Config;
+use flexjoint_controller::process::{self, ControllerOptions, CycleProbe};
+use flexjoint_plant_sim::process::{self as plant, PlantOptions};
+
+#[global_allocator]
+static GLOBAL: CountingAllocator = CountingAllocator;
+
+#[derive(Default)]
+struct AllocProbe {
+    at_begin: u64,
+    cycles: u64,
+    allocs: u64,
+    loans: u64,
+    cycles_with_extra: u64,
+}
+
+impl CycleProbe for AllocProbe {
+    fn begin(&mut self) {
+        self.at_begin = allocations_on_this_thread();
+    }
+    fn end(&mut self, loans: u64) {
+        let n = allocations_on_this_thread() - self.at_begin;
+        self.cycles += 1;
+        self.allocs += n;
+        self.loans += loans;
+        if n != loans {
+            self.cycles_with_extra += 1;
+        }
+    }
+}
+
+fn run(lockstep: bool, tag: &str) -> (AllocProbe, u64) {
+    let mut cfg = Config {
+        instance: format!("alloc_{tag}_{}", std::process::id()),
+        ..Default::default()
+    };
+    cfg.scenario.duration_s = 1.5;
+    let plant_cfg = cfg.clone();
+    let plant_thread = std::thread::spawn(move || {
+        let opts = PlantOptions {
+            lockstep,
+            ..Default::default()
+        };
+        plant::run(&plant_cfg, &opts).expect("plant run")
+    });
+    let mut probe = AllocProbe::default();
+    let opts = ControllerOptions {
+        lockstep,
+        trace: true,
+        ..Default::default()
+    };
+    let run = process::run(&cfg, &opts, &mut probe).expect("controller run");
+    plant_thread.join().unwrap();
+    let _ = flexjoint_common::services::Instance::new(&cfg.instance)
+        .unwrap()
+        .remove_leftovers();
+    assert!(run.report.commands > 1000, "{:?}", run.report);
+    (probe, run.report.commands)
+}
+
+#[test]
+fn each_cycle_allocates_exactly_its_iceoryx2_loans() {
+    for (lockstep, tag) in [(false, "rt"), (true, "ls")] {
+        let (p, commands) = run(lockstep, tag);
+        // Two loans per command (command, state), plus one timing summary per second.
+        assert!(
+            p.loans >= 2 * commands && p.loans <= 2 * commands + 3,
+            "{} loans for {commands} commands",
+            p.loans
+        );
+        assert_eq!(
+            p.allocs, p.loans,
+            "{tag}: {} allocations vs {} loans in {} cycles ({} cycles allocated more than they loaned)",
+            p.allocs, p.loans, p.cycles, p.cycles_with_extra
+        );
+    }
+}

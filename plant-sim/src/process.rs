@@ -1,0 +1,464 @@
+//! The `flexjoint plant-sim` process: the simulated joint behind the sensor and command topics.
+//!
+//! # Real-time mode (default): behaves like hardware
+//! Physical time is wall time on CLOCK_MONOTONIC, on a grid t_k = t0 + k T. At each tick the plant
+//! integrates to t_k, publishes the sensor sample stamped t_k (and the ground truth), and notifies
+//! the sensor event. Between ticks it sleeps in `poll(2)` on an absolute `timerfd` and the command
+//! event: when a command arrives at t_a it integrates to t_a with the old torque and then switches
+//! (zero-order hold from the real arrival time). The loop delay the joint sees is the real one.
+//!
+//! # Lockstep mode (`--lockstep`): no wall clock
+//! Publish sample k, wait for the command answering k, apply it over exactly one period, repeat.
+//! The sequence of operations is the one of `flexjoint simulate`, so the joint-torque trace is
+//! identical to the last bit.
+//!
+//! # Start and end
+//! The plant waits until the controller (a command publisher) and `wait_subscribers` sensor
+//! subscribers are connected, then starts the scenario clock. It ends after `scenario.duration_s`,
+//! on SIGINT/SIGTERM, or when a command carries the SHUTDOWN flag; it then publishes one last
+//! sample flagged SHUTDOWN so its peers end too.
+
+use crate::plant::PlantSim;
+use flexjoint_common::clock::{NS_PER_S, monotonic_ns};
+use flexjoint_common::config::Config;
+use flexjoint_common::rt::{self, RtReport};
+use flexjoint_common::samples::{
+    JointSensorSample, MotorCommand, PlantTruth, command_flags, sensor_status,
+};
+use flexjoint_common::services::{self, Instance, ServiceError};
+use flexjoint_common::signals::termination_requested;
+use flexjoint_common::timing::{Percentiles, new_histogram, percentile_table};
+use flexjoint_common::wakeup::{PeriodicTimer, wait_tick_or_event};
+use hdrhistogram::Histogram;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use std::time::Duration;
+
+/// How the plant process runs.
+#[derive(Debug, Clone)]
+pub struct PlantOptions {
+    /// Lockstep instead of real time.
+    pub lockstep: bool,
+    /// Sensor subscribers to wait for before the scenario starts (controller, logger).
+    pub wait_subscribers: usize,
+    /// How long to wait for peers before giving up [s] (also: longest silence of the controller
+    /// in lockstep mode).
+    pub connect_timeout_s: f64,
+}
+
+impl Default for PlantOptions {
+    fn default() -> Self {
+        Self {
+            lockstep: false,
+            wait_subscribers: 1,
+            connect_timeout_s: 30.0,
+        }
+    }
+}
+
+/// Why the run ended.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlantEnd {
+    /// The scenario's duration elapsed.
+    ScenarioComplete,
+    /// A termination signal arrived (its number).
+    Signal(i32),
+    /// The controller sent its SHUTDOWN command.
+    ControllerShutdown,
+    /// The plant left a safety limit (the reason).
+    SafetyStop(String),
+}
+
+/// What the plant reports at exit.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct PlantReport {
+    /// "real-time" or "lockstep".
+    pub mode: &'static str,
+    /// Why it ended.
+    pub end: PlantEnd,
+    /// Sensor samples published (not counting the final SHUTDOWN sample).
+    pub samples_published: u64,
+    /// Commands received and applied.
+    pub commands_applied: u64,
+    /// Commands rejected as implausible (NaN, inf, absurd).
+    pub commands_rejected: u64,
+    /// Ticks the plant woke too late for (skipped and counted).
+    pub missed_ticks: u64,
+    /// Gaps in the command sequence numbers (commands the plant never saw).
+    pub command_seq_gaps: u64,
+    /// Loop delay: command arrival - stamp of the sensor sample it answers.
+    pub loop_delay: Percentiles,
+    /// Tick wake-up latency of the plant itself.
+    pub tick_latency: Percentiles,
+    /// Scheduling obtained.
+    pub rt: String,
+    /// Settings refused by the OS (empty = all granted).
+    pub rt_refusals: Vec<String>,
+}
+
+/// A finished run: the report and the histograms (for `.hgrm` files).
+#[derive(Debug)]
+pub struct PlantRun {
+    /// The report.
+    pub report: PlantReport,
+    /// Loop delay [ns].
+    pub loop_delay: Histogram<u64>,
+    /// The plant's own tick wake-up latency [ns].
+    pub tick_latency: Histogram<u64>,
+}
+
+impl PlantRun {
+    /// The report as text.
+    pub fn format(&self) -> String {
+        let r = &self.report;
+        let mut s = String::new();
+        if r.mode == "real-time" {
+            s += &percentile_table(&[
+                ("loop delay", &self.loop_delay),
+                ("plant tick latency", &self.tick_latency),
+            ]);
+        }
+        s += &format!(
+            "plant-sim: {} run ended ({:?}): {} samples, {} commands applied, {} rejected, {} missed ticks, {} command seq gaps\n",
+            r.mode,
+            r.end,
+            r.samples_published,
+            r.commands_applied,
+            r.commands_rejected,
+            r.missed_ticks,
+            r.command_seq_gaps
+        );
+        s += &format!("plant-sim: real-time settings: {}\n", r.rt);
+        s
+    }
+}
+
+/// A failure of the plant process.
+#[derive(Debug, thiserror::Error)]
+pub enum PlantError {
+    /// iceoryx2 set-up failed.
+    #[error(transparent)]
+    Service(#[from] ServiceError),
+    /// A port could not be created or used.
+    #[error("iceoryx2 port error: {0}")]
+    Port(String),
+    /// The peers did not connect in time.
+    #[error(
+        "no controller connected within {0} s (is `flexjoint controller` running with the same instance?)"
+    )]
+    ConnectTimeout(f64),
+    /// The controller stopped answering in lockstep mode.
+    #[error("controller silent for {0} s in lockstep mode")]
+    ControllerSilent(f64),
+    /// The timer could not be created.
+    #[error("timerfd: {0}")]
+    Timer(std::io::Error),
+}
+
+fn port<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> PlantError {
+    move |e| PlantError::Port(format!("{what}: {e:?}"))
+}
+
+/// Run the plant process until the scenario ends. Prints a refusal of any real-time setting on
+/// stderr at once; the report carries them too.
+pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
+    let mut rt_report = RtReport::default();
+    if cfg.realtime.lock_memory && !opts.lockstep {
+        rt::lock_memory(&mut rt_report); // before the ports: their shared memory gets locked too
+    }
+    let instance = Instance::new(&cfg.instance)?;
+    let node = instance.create_node("plant-sim")?;
+    let sensor_svc = services::open_sensor(&node)?;
+    let truth_svc = services::open_plant_truth(&node)?;
+    let command_svc = services::open_command(&node)?;
+    let sensor_ev = services::open_sensor_event(&node)?;
+    let command_ev = services::open_command_event(&node)?;
+    let sensor_pub = sensor_svc
+        .publisher_builder()
+        .max_loaned_samples(1)
+        .create()
+        .map_err(port("sensor publisher"))?;
+    let truth_pub = truth_svc
+        .publisher_builder()
+        .max_loaned_samples(1)
+        .create()
+        .map_err(port("truth publisher"))?;
+    let command_sub = command_svc
+        .subscriber_builder()
+        .buffer_size(16)
+        .create()
+        .map_err(port("command subscriber"))?;
+    let notifier = sensor_ev
+        .notifier_builder()
+        .create()
+        .map_err(port("sensor notifier"))?;
+    let listener = command_ev
+        .listener_builder()
+        .create()
+        .map_err(port("command listener"))?;
+
+    if !opts.lockstep {
+        rt::pin_current_thread(cfg.realtime.plant_cpu, &mut rt_report);
+        if cfg.realtime.plant_priority > 0 {
+            rt::set_fifo_priority(cfg.realtime.plant_priority, &mut rt_report);
+        }
+        for r in &rt_report.refusals {
+            eprintln!(
+                "plant-sim: WARNING: {r}; timing figures of this run are not real-time figures"
+            );
+        }
+    }
+
+    // Wait for the peers: a command publisher (the controller) and the sensor subscribers.
+    let deadline = monotonic_ns() + (opts.connect_timeout_s * 1e9) as u64;
+    loop {
+        let subs = sensor_svc.dynamic_config().number_of_subscribers();
+        let pubs = command_svc.dynamic_config().number_of_publishers();
+        if subs >= opts.wait_subscribers && pubs >= 1 {
+            break;
+        }
+        if termination_requested().is_some() {
+            break;
+        }
+        if monotonic_ns() > deadline {
+            return Err(PlantError::ConnectTimeout(opts.connect_timeout_s));
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    // Let the new peers' connections be established before the first sample (else it is lost).
+    sensor_pub
+        .update_connections()
+        .map_err(port("sensor connections"))?;
+    truth_pub
+        .update_connections()
+        .map_err(port("truth connections"))?;
+
+    let mut loop_delay = new_histogram();
+    let mut tick_latency = new_histogram();
+    let ctx = Ports {
+        sensor_pub: &sensor_pub,
+        truth_pub: &truth_pub,
+        command_sub: &command_sub,
+        notifier: &notifier,
+    };
+    let mut plant = PlantSim::new(cfg);
+    let mut stats = Stats::default();
+    let end = if opts.lockstep {
+        run_lockstep(cfg, opts, &ctx, &listener, &mut plant, &mut stats)?
+    } else {
+        run_realtime(
+            cfg,
+            &ctx,
+            &listener,
+            &mut plant,
+            &mut stats,
+            &mut loop_delay,
+            &mut tick_latency,
+        )?
+    };
+    // The last sample tells the peers the run is over.
+    plant.set_status(sensor_status::SHUTDOWN, true);
+    let stamp = monotonic_ns();
+    let last = plant.sense(stamp);
+    ctx.publish(&last, &plant.truth(stamp));
+
+    let report = PlantReport {
+        mode: if opts.lockstep {
+            "lockstep"
+        } else {
+            "real-time"
+        },
+        end,
+        samples_published: stats.published,
+        commands_applied: stats.applied,
+        commands_rejected: plant.rejected_commands(),
+        missed_ticks: stats.missed_ticks,
+        command_seq_gaps: stats.seq_gaps,
+        loop_delay: Percentiles::of(&loop_delay),
+        tick_latency: Percentiles::of(&tick_latency),
+        rt: if opts.lockstep {
+            "lockstep (no real-time settings)".to_owned()
+        } else {
+            rt_report.to_string()
+        },
+        rt_refusals: rt_report.refusals.clone(),
+    };
+    Ok(PlantRun {
+        report,
+        loop_delay,
+        tick_latency,
+    })
+}
+
+struct Ports<'a> {
+    sensor_pub: &'a iceoryx2::port::publisher::Publisher<ipc::Service, JointSensorSample, ()>,
+    truth_pub: &'a iceoryx2::port::publisher::Publisher<ipc::Service, PlantTruth, ()>,
+    command_sub: &'a iceoryx2::port::subscriber::Subscriber<ipc::Service, MotorCommand, ()>,
+    notifier: &'a iceoryx2::port::notifier::Notifier<ipc::Service>,
+}
+
+impl Ports<'_> {
+    /// Publish a sensor sample and its ground truth in place (loan API), then wake the controller.
+    fn publish(&self, s: &JointSensorSample, truth: &PlantTruth) {
+        if let Ok(sample) = self.sensor_pub.loan_uninit() {
+            let _ = sample.write_payload(*s).send();
+        }
+        if let Ok(sample) = self.truth_pub.loan_uninit() {
+            let _ = sample.write_payload(*truth).send();
+        }
+        let _ = self.notifier.notify();
+    }
+}
+
+#[derive(Debug, Default)]
+struct Stats {
+    published: u64,
+    applied: u64,
+    missed_ticks: u64,
+    seq_gaps: u64,
+    last_cmd_seq: Option<u64>,
+}
+
+impl Stats {
+    fn saw_command(&mut self, seq: u64) {
+        if let Some(prev) = self.last_cmd_seq {
+            self.seq_gaps += seq.saturating_sub(prev + 1);
+        }
+        self.last_cmd_seq = Some(seq);
+    }
+}
+
+/// Samples whose stamps are remembered for the loop delay (a command answering an older one is
+/// applied but not timed).
+const STAMP_RING: usize = 64;
+
+fn run_realtime(
+    cfg: &Config,
+    ports: &Ports<'_>,
+    listener: &iceoryx2::port::listener::Listener<ipc::Service>,
+    plant: &mut PlantSim,
+    stats: &mut Stats,
+    loop_delay: &mut Histogram<u64>,
+    tick_latency: &mut Histogram<u64>,
+) -> Result<PlantEnd, PlantError> {
+    let period_ns = (cfg.timing.period_s * 1e9).round() as u64;
+    let cycles = cfg.cycles();
+    // SAFETY: the listener outlives this function; its descriptor never changes.
+    let event_fd = unsafe { listener.file_descriptor().native_handle() };
+    // t0 on a whole millisecond, 2 ms ahead: the first sample is published at t0.
+    let t0 = (monotonic_ns() / 1_000_000 + 2) * 1_000_000;
+    let timer = PeriodicTimer::new(t0, period_ns).map_err(PlantError::Timer)?;
+    let sim_s = |t_ns: u64| (t_ns - t0) as f64 / NS_PER_S as f64;
+    let mut k: u64 = 0;
+    let mut next_tick = t0;
+    // Stamps of the last samples, by seq, to compute the loop delay of the command answering one.
+    let mut stamps = [0u64; STAMP_RING];
+    loop {
+        let w = wait_tick_or_event(&timer, event_fd);
+        if let Some(sig) = termination_requested() {
+            return Ok(PlantEnd::Signal(sig));
+        }
+        if w.event {
+            let _ = listener.try_wait(|_| {});
+            let arrival = monotonic_ns();
+            // Newest command wins; every one is checked and counted.
+            let mut newest = None;
+            while let Ok(Some(c)) = ports.command_sub.receive() {
+                stats.saw_command(c.seq);
+                newest = Some(*c);
+            }
+            if let Some(cmd) = newest {
+                if cmd.flags & command_flags::SHUTDOWN != 0 {
+                    return Ok(PlantEnd::ControllerShutdown);
+                }
+                if k > 0 {
+                    // Integrate to the arrival instant with the old torque, then switch.
+                    let dt = sim_s(arrival.max(next_tick - period_ns)) - plant.joint().time_s();
+                    if dt > 0.0 {
+                        plant.advance(dt);
+                    }
+                }
+                let answered_stamp = stamps[(cmd.sensor_seq % STAMP_RING as u64) as usize];
+                let delay = arrival.saturating_sub(answered_stamp);
+                plant.apply(&cmd, delay);
+                if stats.published.saturating_sub(cmd.sensor_seq) <= STAMP_RING as u64 {
+                    loop_delay.saturating_record(delay);
+                }
+                stats.applied += 1;
+            }
+        }
+        if w.ticks > 0 {
+            let wake = monotonic_ns();
+            tick_latency.saturating_record(wake.saturating_sub(next_tick));
+            // Skip and count ticks we woke too late for: the state is still integrated through them.
+            stats.missed_ticks += w.ticks - 1;
+            k += w.ticks - 1;
+            next_tick = t0 + k * period_ns;
+            if k >= cycles {
+                return Ok(PlantEnd::ScenarioComplete);
+            }
+            let dt = sim_s(next_tick) - plant.joint().time_s();
+            if dt > 0.0 {
+                plant.advance(dt);
+            }
+            if let Some(stop) = plant.safety_stop() {
+                return Ok(PlantEnd::SafetyStop(stop.to_string()));
+            }
+            let s = plant.sense(next_tick);
+            stamps[(s.seq % STAMP_RING as u64) as usize] = s.stamp_ns;
+            ports.publish(&s, &plant.truth(next_tick));
+            stats.published += 1;
+            k += 1;
+            next_tick += period_ns;
+        }
+    }
+}
+
+fn run_lockstep(
+    cfg: &Config,
+    opts: &PlantOptions,
+    ports: &Ports<'_>,
+    listener: &iceoryx2::port::listener::Listener<ipc::Service>,
+    plant: &mut PlantSim,
+    stats: &mut Stats,
+) -> Result<PlantEnd, PlantError> {
+    let period = cfg.timing.period_s;
+    for k in 0..cfg.cycles() {
+        let stamp = monotonic_ns();
+        let s = plant.sense(stamp);
+        ports.publish(&s, &plant.truth(stamp));
+        stats.published += 1;
+        // Wait for the command that answers sample k.
+        let since = monotonic_ns();
+        let cmd = loop {
+            if let Some(sig) = termination_requested() {
+                return Ok(PlantEnd::Signal(sig));
+            }
+            let mut found = None;
+            while let Ok(Some(c)) = ports.command_sub.receive() {
+                stats.saw_command(c.seq);
+                if c.flags & command_flags::SHUTDOWN != 0 {
+                    return Ok(PlantEnd::ControllerShutdown);
+                }
+                if c.sensor_seq == k {
+                    found = Some(*c);
+                }
+            }
+            if let Some(c) = found {
+                break c;
+            }
+            if (monotonic_ns() - since) as f64 > opts.connect_timeout_s * 1e9 {
+                return Err(PlantError::ControllerSilent(opts.connect_timeout_s));
+            }
+            let _ = listener.timed_wait(|_| {}, Duration::from_millis(50));
+        };
+        plant.apply(&cmd, 0);
+        stats.applied += 1;
+        plant.advance(period);
+        if let Some(stop) = plant.safety_stop() {
+            return Ok(PlantEnd::SafetyStop(stop.to_string()));
+        }
+    }
+    Ok(PlantEnd::ScenarioComplete)
+}

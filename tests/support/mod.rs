@@ -1,0 +1,228 @@
+//! Helpers for end-to-end tests that start the real `flexjoint` processes.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+/// A unique instance name per test (pid + counter), so parallel tests never share iceoryx2
+/// resources; its iceoryx2 directory is removed when the guard drops.
+pub struct TestInstance {
+    pub name: String,
+    pub dir: PathBuf,
+}
+
+impl TestInstance {
+    pub fn new(tag: &str) -> Self {
+        static N: AtomicU32 = AtomicU32::new(0);
+        let name = format!(
+            "t{}_{}_{}",
+            std::process::id(),
+            N.fetch_add(1, Ordering::Relaxed),
+            tag
+        );
+        let name: String = name.chars().take(32).collect();
+        let dir = std::env::temp_dir().join(format!("flexjoint-test-{name}"));
+        std::fs::create_dir_all(&dir).unwrap();
+        Self { name, dir }
+    }
+    pub fn path(&self, file: &str) -> String {
+        self.dir.join(file).display().to_string()
+    }
+}
+
+impl TestInstance {
+    /// Nothing of this instance is left in /dev/shm or under its iceoryx2 root once its processes
+    /// have ended and the leftovers are removed.
+    pub fn assert_clean_after_run(&self) {
+        let inst = flexjoint_common::services::Instance::new(&self.name).unwrap();
+        assert!(
+            inst.remove_leftovers().unwrap(),
+            "a node of {} is still alive",
+            self.name
+        );
+        assert!(
+            inst.shm_files().is_empty(),
+            "left in /dev/shm: {:?}",
+            inst.shm_files()
+        );
+        assert!(!inst.root_path().exists());
+    }
+}
+
+impl Drop for TestInstance {
+    fn drop(&mut self) {
+        if let Ok(inst) = flexjoint_common::services::Instance::new(&self.name) {
+            let _ = inst.remove_leftovers();
+        }
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+/// A child process that is killed if the test fails before it ends.
+pub struct Proc {
+    pub child: Option<Child>,
+    pub name: &'static str,
+}
+
+impl Proc {
+    pub fn spawn(name: &'static str, args: &[&str]) -> Self {
+        let child = Command::new(env!("CARGO_BIN_EXE_flexjoint"))
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn flexjoint");
+        Self {
+            child: Some(child),
+            name,
+        }
+    }
+    pub fn pid(&self) -> i32 {
+        self.child.as_ref().unwrap().id() as i32
+    }
+    pub fn signal(&self, sig: i32) {
+        unsafe { libc::kill(self.pid(), sig) };
+    }
+    /// Wait for the exit, at most `timeout`; then kill and fail.
+    pub fn wait(mut self, timeout: Duration) -> Output {
+        let start = Instant::now();
+        let mut child = self.child.take().unwrap();
+        loop {
+            if child.try_wait().unwrap().is_some() {
+                return child.wait_with_output().unwrap();
+            }
+            if start.elapsed() > timeout {
+                let _ = child.kill();
+                let out = child.wait_with_output().unwrap();
+                panic!(
+                    "{} did not exit within {timeout:?}\nstdout:\n{}\nstderr:\n{}",
+                    self.name,
+                    String::from_utf8_lossy(&out.stdout),
+                    String::from_utf8_lossy(&out.stderr)
+                );
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+pub fn ok(out: &Output, what: &str) {
+    assert!(
+        out.status.success(),
+        "{what} failed ({:?})\nstdout:\n{}\nstderr:\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+pub fn flexjoint(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_flexjoint"))
+        .args(args)
+        .output()
+        .expect("run flexjoint")
+}
+
+/// One column of a CSV file, as the exact text written (f64 `{:?}` round-trips).
+pub fn csv_column(path: &str, column: &str) -> Vec<String> {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let i = header
+        .iter()
+        .position(|h| *h == column)
+        .unwrap_or_else(|| panic!("no column {column} in {path}"));
+    lines
+        .map(|l| l.split(',').nth(i).unwrap().to_owned())
+        .collect()
+}
+
+pub fn read_json(path: &str) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}")))
+        .unwrap()
+}
+
+/// A spawned process whose stderr is collected line by line in the background, so a test can
+/// wait for a line while the process runs.
+pub struct Watched {
+    pub proc: Proc,
+    lines: std::sync::Arc<std::sync::Mutex<Vec<String>>>,
+    reader: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Watched {
+    pub fn spawn(name: &'static str, args: &[&str]) -> Self {
+        let mut proc = Proc::spawn(name, args);
+        let stderr = proc.child.as_mut().unwrap().stderr.take().unwrap();
+        let lines = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let sink = lines.clone();
+        let reader = std::thread::spawn(move || {
+            use std::io::BufRead;
+            for line in std::io::BufReader::new(stderr)
+                .lines()
+                .map_while(Result::ok)
+            {
+                sink.lock().unwrap().push(line);
+            }
+        });
+        Self {
+            proc,
+            lines,
+            reader: Some(reader),
+        }
+    }
+    /// Wait until a stderr line contains `needle`; returns it.
+    pub fn wait_for_line(&self, needle: &str, timeout: Duration) -> String {
+        let start = Instant::now();
+        loop {
+            if let Some(l) = self
+                .lines
+                .lock()
+                .unwrap()
+                .iter()
+                .find(|l| l.contains(needle))
+            {
+                return l.clone();
+            }
+            assert!(
+                start.elapsed() < timeout,
+                "{}: no stderr line with {needle:?}: {:?}",
+                self.proc.name,
+                self.lines.lock().unwrap()
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+    /// Wait for the exit; returns (status, stdout, stderr).
+    pub fn wait(mut self, timeout: Duration) -> (std::process::ExitStatus, String, String) {
+        let proc = std::mem::replace(
+            &mut self.proc,
+            Proc {
+                child: None,
+                name: "",
+            },
+        );
+        let out = proc.wait(timeout);
+        if let Some(r) = self.reader.take() {
+            let _ = r.join();
+        }
+        let err = self.lines.lock().unwrap().join("\n");
+        (
+            out.status,
+            String::from_utf8_lossy(&out.stdout).into_owned(),
+            err,
+        )
+    }
+}
