@@ -37,9 +37,9 @@ enum Command {
     /// Run the 1 kHz torque controller process (pinned, SCHED_FIFO, memory locked).
     Controller(cmd::roles::ControllerArgs),
     /// Run the MCAP logger process (records every topic of the instance).
-    Logger(cmd::roles::RoleArgs),
+    Logger(cmd::roles::LoggerArgs),
     /// Start plant-sim, controller and logger as three processes, supervise them, report.
-    Launch(cmd::roles::RoleArgs),
+    Launch(cmd::launch::LaunchArgs),
 }
 
 fn main() -> ExitCode {
@@ -50,8 +50,8 @@ fn main() -> ExitCode {
         Command::Bode(a) => cmd::bode::run(a),
         Command::PlantSim(a) => cmd::roles::run_plant(a),
         Command::Controller(a) => cmd::roles::run_controller(a),
-        Command::Logger(_) => cmd::roles::not_yet("logger"),
-        Command::Launch(_) => cmd::roles::not_yet("launch"),
+        Command::Logger(a) => cmd::roles::run_logger(a),
+        Command::Launch(a) => cmd::launch::run(a),
     };
     match result {
         Ok(code) => code,

@@ -163,11 +163,3 @@ fn bode_reports_the_minus_3db_point_and_peak() {
     assert!(out.contains("-3 dB at 26.14"), "{out}");
     assert!(out.contains("peak 2.272 dB at 9.189 Hz"), "{out}");
 }
-
-#[test]
-fn unimplemented_roles_fail_loudly() {
-    // Until their issues land, the process roles must never pretend to run.
-    let o = flexjoint(&["logger"]);
-    assert!(!o.status.success());
-    assert!(text(&o).1.contains("not implemented"));
-}

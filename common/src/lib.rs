@@ -7,6 +7,7 @@
 //! - [`metrics`]: the tracking metrics every command reports, defined once.
 //! - [`timing`]: loop-timing histograms, percentile tables, `.hgrm` files.
 //! - [`wakeup`]: wait for the next tick (absolute timerfd) or an iceoryx2 event, whichever is first.
+//! - [`events`]: text events (start, stop, faults) on stderr and on the events topic.
 //! - [`signals`]: SIGINT/SIGTERM as a flag the loops poll.
 //! - [`alloc_count`]: a counting global allocator for the no-allocation tests.
 //! - [`rt`]: memory locking, CPU pinning and SCHED_FIFO, with a report of what was refused.
@@ -26,6 +27,7 @@
 pub mod alloc_count;
 pub mod clock;
 pub mod config;
+pub mod events;
 pub mod metrics;
 pub mod rt;
 pub mod samples;

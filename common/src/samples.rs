@@ -11,6 +11,7 @@
 //! the plant's own time since the start of the scenario.
 
 use iceoryx2::prelude::ZeroCopySend;
+use serde::{Deserialize, Serialize};
 
 /// Bits of [`JointSensorSample::status`].
 pub mod sensor_status {
@@ -37,7 +38,7 @@ pub mod command_flags {
 }
 
 /// Sensor sample from the joint (plant → controller, logger), published once per period.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
 #[repr(C)]
 #[type_name("flexjoint::JointSensorSample_v1")]
 pub struct JointSensorSample {
@@ -62,7 +63,7 @@ pub struct JointSensorSample {
 }
 
 /// Motor torque command (controller → plant, logger).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
 #[repr(C)]
 #[type_name("flexjoint::MotorCommand_v1")]
 pub struct MotorCommand {
@@ -81,7 +82,7 @@ pub struct MotorCommand {
 }
 
 /// The controller's internals for logging (controller → logger), once per cycle.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
 #[repr(C)]
 #[type_name("flexjoint::ControllerState_v1")]
 pub struct ControllerState {
@@ -118,7 +119,7 @@ pub struct ControllerState {
 /// Ground truth of the simulated plant for logging (plant → logger), once per period.
 ///
 /// A real joint driver does not publish this topic; everything else it must publish.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
 #[repr(C)]
 #[type_name("flexjoint::PlantTruth_v1")]
 pub struct PlantTruth {
@@ -155,7 +156,7 @@ pub struct PlantTruth {
 }
 
 /// Once-per-second timing summary of a real-time process (→ logger, launch's live view).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
 #[repr(C)]
 #[type_name("flexjoint::TimingSummary_v1")]
 pub struct TimingSummary {
@@ -179,6 +180,96 @@ pub struct TimingSummary {
     pub exec_max_ns: u64,
     /// RMS of the tracking error over the last second [Nm].
     pub rms_e_nm: f64,
+}
+
+/// Severity of a [`LogEvent`], with the numbers of `foxglove.Log`.
+pub mod log_level {
+    /// Debug.
+    pub const DEBUG: u64 = 1;
+    /// Info.
+    pub const INFO: u64 = 2;
+    /// Warning.
+    pub const WARNING: u64 = 3;
+    /// Error.
+    pub const ERROR: u64 = 4;
+    /// Fatal.
+    pub const FATAL: u64 = 5;
+}
+
+/// Bytes of [`LogEvent::source`].
+pub const LOG_SOURCE_LEN: usize = 16;
+/// Bytes of [`LogEvent::text`].
+pub const LOG_TEXT_LEN: usize = 232;
+
+/// A text event (start, stop, fault, refused real-time setting) for the logger's `/log` channel.
+/// Published outside the real-time cycle only. Fixed size: text is UTF-8, NUL-padded, truncated at
+/// a character boundary.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("flexjoint::LogEvent_v1")]
+pub struct LogEvent {
+    /// +1 per event of one publisher.
+    pub seq: u64,
+    /// CLOCK_MONOTONIC time [ns].
+    pub stamp_ns: u64,
+    /// A [`log_level`] value.
+    pub level: u64,
+    /// Process role, NUL-padded.
+    pub source: [u8; LOG_SOURCE_LEN],
+    /// Message, NUL-padded.
+    pub text: [u8; LOG_TEXT_LEN],
+}
+
+impl Default for LogEvent {
+    fn default() -> Self {
+        Self {
+            seq: 0,
+            stamp_ns: 0,
+            level: 0,
+            source: [0; LOG_SOURCE_LEN],
+            text: [0; LOG_TEXT_LEN],
+        }
+    }
+}
+
+impl LogEvent {
+    /// Build an event; `source` and `text` are truncated to fit.
+    pub fn new(seq: u64, stamp_ns: u64, level: u64, source: &str, text: &str) -> Self {
+        let mut e = Self {
+            seq,
+            stamp_ns,
+            level,
+            ..Default::default()
+        };
+        copy_truncated(&mut e.source, source);
+        copy_truncated(&mut e.text, text);
+        e
+    }
+    /// The source as text.
+    pub fn source_str(&self) -> &str {
+        padded_str(&self.source)
+    }
+    /// The message as text.
+    pub fn text_str(&self) -> &str {
+        padded_str(&self.text)
+    }
+}
+
+fn copy_truncated(dst: &mut [u8], s: &str) {
+    let mut n = s.len().min(dst.len());
+    while !s.is_char_boundary(n) {
+        n -= 1;
+    }
+    dst[..n].copy_from_slice(&s.as_bytes()[..n]);
+}
+
+fn padded_str(b: &[u8]) -> &str {
+    let end = b.iter().position(|&c| c == 0).unwrap_or(b.len());
+    // Invalid UTF-8 (a corrupt or foreign sample) shows as the valid prefix, never a panic.
+    match std::str::from_utf8(&b[..end]) {
+        Ok(s) => s,
+        Err(e) => std::str::from_utf8(&b[..e.valid_up_to()]).unwrap_or(""),
+    }
 }
 
 /// Validation of values that cross a process boundary: a receiver never acts on a sample that
@@ -265,6 +356,7 @@ mod tests {
         assert_eq!(name::<ControllerState>(), "flexjoint::ControllerState_v1");
         assert_eq!(name::<PlantTruth>(), "flexjoint::PlantTruth_v1");
         assert_eq!(name::<TimingSummary>(), "flexjoint::TimingSummary_v1");
+        assert_eq!(name::<LogEvent>(), "flexjoint::LogEvent_v1");
     }
 
     #[test]
@@ -273,6 +365,17 @@ mod tests {
         assert_eq!(std::mem::offset_of!(JointSensorSample, status), 64);
         assert_eq!(std::mem::offset_of!(MotorCommand, tau_m_nm), 24);
         assert_eq!(std::mem::offset_of!(ControllerState, tau_m_nm), 80);
+    }
+
+    #[test]
+    fn log_event_text_is_truncated_at_a_char_boundary() {
+        let e = LogEvent::new(1, 2, log_level::WARNING, "controller", &"é".repeat(200));
+        assert_eq!(e.source_str(), "controller");
+        assert!(e.text_str().len() <= LOG_TEXT_LEN && e.text_str().chars().all(|c| c == 'é'));
+        assert_eq!(e.text_str().len(), 232);
+        let mut bad = e;
+        bad.text[0] = 0xff;
+        assert_eq!(bad.text_str(), "");
     }
 
     #[test]

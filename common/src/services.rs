@@ -14,7 +14,9 @@
 //! parallel tests on one machine never see each other's services.
 
 use crate::config::{ConfigError, check_instance_name};
-use crate::samples::{ControllerState, JointSensorSample, MotorCommand, PlantTruth, TimingSummary};
+use crate::samples::{
+    ControllerState, JointSensorSample, LogEvent, MotorCommand, PlantTruth, TimingSummary,
+};
 use iceoryx2::node::NodeCreationFailure;
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::event::EventOpenOrCreateError;
@@ -46,6 +48,8 @@ pub mod names {
     pub const PLANT_TRUTH: &str = "flexjoint/plant/truth";
     /// [`crate::samples::TimingSummary`], controller → logger, launch.
     pub const CONTROLLER_TIMING: &str = "flexjoint/controller/timing";
+    /// [`crate::samples::LogEvent`], every process → logger, launch.
+    pub const EVENTS: &str = "flexjoint/events";
 }
 
 /// Largest subscriber buffer of a 1 kHz topic: one second of samples.
@@ -235,6 +239,7 @@ struct TopicQos {
     max_publishers: usize,
     max_subscribers: usize,
     buffer: usize,
+    history: usize,
 }
 
 fn open_pubsub<T: Debug + ZeroCopySend>(
@@ -248,7 +253,7 @@ fn open_pubsub<T: Debug + ZeroCopySend>(
         .max_publishers(qos.max_publishers)
         .max_subscribers(qos.max_subscribers)
         .max_nodes(MAX_NODES)
-        .history_size(0)
+        .history_size(qos.history)
         .subscriber_max_buffer_size(qos.buffer)
         .subscriber_max_borrowed_samples(2)
         .enable_safe_overflow(true)
@@ -273,7 +278,18 @@ const LOGGED: TopicQos = TopicQos {
     max_publishers: 2,
     max_subscribers: 4,
     buffer: LOGGED_TOPIC_BUFFER,
+    history: 0,
 };
+
+/// Subscribers currently connected to a topic.
+pub fn subscriber_count<T: Debug + ZeroCopySend>(svc: &PubSub<T>) -> usize {
+    svc.dynamic_config().number_of_subscribers()
+}
+
+/// Publishers currently connected to a topic.
+pub fn publisher_count<T: Debug + ZeroCopySend>(svc: &PubSub<T>) -> usize {
+    svc.dynamic_config().number_of_publishers()
+}
 
 /// The sensor topic.
 pub fn open_sensor(node: &StackNode) -> Result<PubSub<JointSensorSample>, ServiceError> {
@@ -304,6 +320,22 @@ pub fn open_controller_timing(node: &StackNode) -> Result<PubSub<TimingSummary>,
             max_publishers: 2,
             max_subscribers: 4,
             buffer: 16,
+            history: 0,
+        },
+    )
+}
+
+/// The text-event topic. Every process may publish (plant, controller, logger, launcher, tools);
+/// a subscriber that joins late gets the last 16 events (history).
+pub fn open_events(node: &StackNode) -> Result<PubSub<LogEvent>, ServiceError> {
+    open_pubsub(
+        node,
+        names::EVENTS,
+        TopicQos {
+            max_publishers: 6,
+            max_subscribers: 4,
+            buffer: 64,
+            history: 16,
         },
     )
 }
@@ -349,6 +381,7 @@ mod tests {
         open_controller_state(&node).unwrap();
         open_plant_truth(&node).unwrap();
         open_controller_timing(&node).unwrap();
+        open_events(&node).unwrap();
         open_sensor_event(&node).unwrap();
         open_command_event(&node).unwrap();
         // A sample round-trips through the loan API.

@@ -21,6 +21,7 @@
 use crate::cycle::ControlCycle;
 use flexjoint_common::clock::{monotonic_ns, sleep_until_ns};
 use flexjoint_common::config::{Config, Reference};
+use flexjoint_common::events::EventLog;
 use flexjoint_common::metrics::{TrackingAccumulator, TrackingMetrics};
 use flexjoint_common::rt::{self, RtReport};
 use flexjoint_common::samples::{
@@ -224,8 +225,9 @@ struct Ports {
 }
 
 impl Ports {
-    fn open(instance: &Instance) -> Result<Self, ControllerError> {
+    fn open(instance: &Instance) -> Result<(Self, EventLog), ControllerError> {
         let node = instance.create_node("controller")?;
+        let log = EventLog::open(&node, "controller")?;
         let sensor = services::open_sensor(&node)?;
         let command = services::open_command(&node)?;
         let state = services::open_controller_state(&node)?;
@@ -264,7 +266,7 @@ impl Ports {
             _services: (sensor, command, state, timing, sensor_ev, command_ev),
             _node: node,
         };
-        Ok(ports)
+        Ok((ports, log))
     }
 
     /// Connect to the peers' ports now (the plant's subscriber and listener, the logger's
@@ -306,7 +308,7 @@ pub fn run(
         rt::lock_memory(&mut rt_report);
     }
     let instance = Instance::new(&cfg.instance)?;
-    let ports = Ports::open(&instance)?;
+    let (ports, mut log) = Ports::open(&instance)?;
     let mut hist = LoopHistograms::new();
     let mut cycle = ControlCycle::new(cfg);
     let tone = if cfg.disturbance.amplitude != 0.0 {
@@ -331,11 +333,13 @@ pub fn run(
         rt::set_fifo_priority(cfg.realtime.controller_priority, &mut rt_report);
         rt::prefault_stack(256 * 1024);
         for r in &rt_report.refusals {
-            eprintln!(
-                "controller: WARNING: {r}; timing figures of this run are not real-time figures"
-            );
+            log.warn(&format!(
+                "{r}; timing figures of this run are not real-time figures"
+            ));
         }
-        eprintln!("controller: loop thread tid {tid}: {rt_report}");
+        log.info(&format!("loop thread tid {tid}: {rt_report}"));
+    } else {
+        log.info(&format!("lockstep mode, {}", cfg.controller.mode));
     }
     let mut st = LoopState::default();
     let end = if opts.lockstep {
@@ -374,6 +378,14 @@ pub fn run(
         }
         let _ = ports.notifier.notify();
     }
+    log.info(&format!(
+        "run ended ({end:?}): {} cycles, {} commands, {} missed periods, {} overruns, {} rejected samples",
+        st.cycles,
+        cycle.commands_issued(),
+        st.missed,
+        st.overruns,
+        cycle.rejected_samples()
+    ));
     let report = ControllerReport {
         mode: if opts.lockstep {
             "lockstep"

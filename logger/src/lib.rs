@@ -1,4 +1,12 @@
 //! The MCAP logger: records every topic of an instance to one MCAP file that Foxglove opens as is.
 //!
-//! Not built yet (issue 5): `flexjoint logger` says so and exits non-zero.
+//! - [`schema`]: ROS 2 `.msg` schemas derived from the sample structs, CDR encoding through
+//!   `cdr-encoding`, the `foxglove.Log` JSON schema.
+//! - [`recorder`]: the MCAP file: channels, record fields on one Unix epoch, per-topic counts and
+//!   sequence gaps, metadata and attachments, zstd chunks.
+//! - [`process`]: the `flexjoint logger` process.
 #![warn(missing_docs)]
+
+pub mod process;
+pub mod recorder;
+pub mod schema;

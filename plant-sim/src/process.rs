@@ -21,6 +21,7 @@
 use crate::plant::PlantSim;
 use flexjoint_common::clock::{NS_PER_S, monotonic_ns};
 use flexjoint_common::config::Config;
+use flexjoint_common::events::EventLog;
 use flexjoint_common::rt::{self, RtReport};
 use flexjoint_common::samples::{
     JointSensorSample, MotorCommand, PlantTruth, command_flags, sensor_status,
@@ -169,6 +170,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
     }
     let instance = Instance::new(&cfg.instance)?;
     let node = instance.create_node("plant-sim")?;
+    let mut log = EventLog::open(&node, "plant-sim")?;
     let sensor_svc = services::open_sensor(&node)?;
     let truth_svc = services::open_plant_truth(&node)?;
     let command_svc = services::open_command(&node)?;
@@ -204,9 +206,9 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
             rt::set_fifo_priority(cfg.realtime.plant_priority, &mut rt_report);
         }
         for r in &rt_report.refusals {
-            eprintln!(
-                "plant-sim: WARNING: {r}; timing figures of this run are not real-time figures"
-            );
+            log.warn(&format!(
+                "{r}; timing figures of this run are not real-time figures"
+            ));
         }
     }
 
@@ -244,6 +246,20 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
     };
     let mut plant = PlantSim::new(cfg);
     let mut stats = Stats::default();
+    log.info(&format!(
+        "scenario started: {} mode, {} s, {}",
+        if opts.lockstep {
+            "lockstep"
+        } else {
+            "real-time"
+        },
+        cfg.scenario.duration_s,
+        if opts.lockstep {
+            "no real-time settings".to_owned()
+        } else {
+            rt_report.to_string()
+        }
+    ));
     let end = if opts.lockstep {
         run_lockstep(cfg, opts, &ctx, &listener, &mut plant, &mut stats)?
     } else {
@@ -263,6 +279,18 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
     let last = plant.sense(stamp);
     ctx.publish(&last, &plant.truth(stamp));
 
+    match &end {
+        PlantEnd::SafetyStop(reason) => {
+            log.error(&format!("safety stop: {reason}; zero motor torque"))
+        }
+        other => log.info(&format!(
+            "run ended ({other:?}): {} samples, {} commands applied, {} rejected, {} missed ticks",
+            stats.published,
+            stats.applied,
+            plant.rejected_commands(),
+            stats.missed_ticks
+        )),
+    }
     let report = PlantReport {
         mode: if opts.lockstep {
             "lockstep"

@@ -4,6 +4,8 @@
 pub mod bode;
 pub mod common_args;
 pub mod config;
+pub mod launch;
+pub mod launch_report;
 pub mod roles;
 pub mod simulate;
 

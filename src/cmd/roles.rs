@@ -1,4 +1,4 @@
-//! The process roles: `plant-sim`, `controller` (and, until their issues land, `logger`, `launch`).
+//! The process roles: `plant-sim`, `controller`, `logger`.
 
 use super::UsageError;
 use super::common_args::ScenarioArgs;
@@ -190,9 +190,81 @@ pub fn run_controller(a: ControllerArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// A role that is not built yet says so and fails; it never pretends to run.
-pub fn not_yet(role: &str) -> Result<ExitCode> {
-    bail!(
-        "`flexjoint {role}` is not implemented yet; `flexjoint simulate` runs plant and controller in one process"
-    )
+/// Arguments of `flexjoint logger`.
+#[derive(Debug, Args)]
+pub struct LoggerArgs {
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// Instance name to record [default: from the config, "flexjoint"].
+    #[arg(long, value_name = "NAME")]
+    pub instance: Option<String>,
+    /// Run directory: the file is DIR/flexjoint.mcap, next to the processes' reports and `.hgrm`
+    /// files, which are attached to it [default: <logger.output_dir>/<date>-<time>-<instance>].
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Keep recording until SIGINT/SIGTERM instead of ending 200 ms after the plant's last sample.
+    #[arg(long)]
+    pub until_signal: bool,
+}
+
+/// `flexjoint logger`.
+pub fn run_logger(a: LoggerArgs) -> Result<ExitCode> {
+    let mut cfg = a.scenario.load()?;
+    if let Some(name) = &a.instance {
+        check_instance_name(name)?;
+        cfg.instance = name.clone();
+    }
+    signals::install_termination_handler();
+    let dir = a.out.clone().unwrap_or_else(|| default_run_dir(&cfg));
+    let opts = flexjoint_logger::process::LoggerOptions {
+        dir: dir.clone(),
+        exit_on_plant_shutdown: !a.until_signal,
+    };
+    let report = flexjoint_logger::process::run(&cfg, &opts)?;
+    for (topic, s) in &report.topics {
+        println!(
+            "logger: {topic:<20} {:>8} messages, {} gaps",
+            s.messages, s.gaps
+        );
+    }
+    println!(
+        "logger: {} ({} bytes, {:.1} s, {:.0} MB/h, {} per message) ended by {}",
+        report.path,
+        report.file_bytes,
+        report.duration_s,
+        report.mb_per_hour,
+        report
+            .mean_write_ns
+            .map_or("-".to_owned(), |w| format!("{:.2} us", w / 1000.0)),
+        report.end
+    );
+    write_out(
+        &dir,
+        "logger_report.json",
+        &serde_json::to_string_pretty(&report)?,
+    )?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `<logger.output_dir>/<YYYYmmdd-HHMMSS>-<instance>` in UTC.
+pub fn default_run_dir(cfg: &Config) -> PathBuf {
+    let secs = flexjoint_common::clock::realtime_ns() / 1_000_000_000;
+    let (days, rem) = (secs / 86_400, secs % 86_400);
+    // Civil date from days since 1970-01-01 (H. Hinnant's algorithm).
+    let z = days as i64 + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    PathBuf::from(&cfg.logger.output_dir).join(format!(
+        "{y:04}{m:02}{d:02}-{:02}{:02}{:02}-{}",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60,
+        cfg.instance
+    ))
 }

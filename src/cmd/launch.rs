@@ -1,0 +1,412 @@
+//! `flexjoint launch`: the whole stack with one command, supervised.
+//!
+//! Why a supervisor and not three `&`-jobs: a control stack that keeps running half-dead is worse
+//! than one that stops. Launch starts the logger, the controller and the plant simulator (this same
+//! executable, re-run with the role subcommand), each in its own process group with its CPU
+//! placement from the config, and watches them:
+//! - the scenario clock starts only when all three are connected (the plant waits for the
+//!   controller's command publisher and for two sensor subscribers, controller and logger);
+//! - a child that dies, or a run that overstays its deadline (hangs), stops the others in order —
+//!   controller, plant, then the logger after it drained — so the MCAP is always finished; the exit
+//!   code is non-zero and the message names the child and how it ended;
+//! - Ctrl-C / SIGTERM stop everything in the same order;
+//! - orphan guard: every child gets `PR_SET_PDEATHSIG(SIGTERM)` (and checks its parent is still
+//!   the launcher right after setting it, closing the fork/exec race), so killing the launcher —
+//!   even with SIGKILL — never leaves a child running.
+//!
+//! Children's stdout/stderr go to `<run dir>/<role>.log`; warnings and errors the processes publish
+//! on the events topic are echoed live on stderr; a status line shows progress.
+
+use super::common_args::ScenarioArgs;
+use super::roles::default_run_dir;
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use flexjoint_common::config::check_instance_name;
+use flexjoint_common::samples::log_level;
+use flexjoint_common::services::{self, Instance};
+use flexjoint_common::signals;
+use std::io::{IsTerminal, Write};
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitCode, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+/// Arguments of `flexjoint launch`.
+#[derive(Debug, Args)]
+pub struct LaunchArgs {
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// Lockstep instead of real time (deterministic, faster than real time, no RT settings).
+    #[arg(long)]
+    pub lockstep: bool,
+    /// Run directory for the MCAP file, reports, histograms and process logs
+    /// [default: <logger.output_dir>/<date>-<time>-<instance>].
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Instance name (namespaces the iceoryx2 resources) [default: from the config].
+    #[arg(long, value_name = "NAME")]
+    pub instance: Option<String>,
+    /// Print the final report as JSON (stable keys, see docs/LAUNCH.md) instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// A supervised child process.
+struct Child_ {
+    role: &'static str,
+    child: Child,
+    status: Option<ExitStatus>,
+}
+
+impl Child_ {
+    fn poll(&mut self) -> Option<ExitStatus> {
+        if self.status.is_none() {
+            self.status = self.child.try_wait().ok().flatten();
+        }
+        self.status
+    }
+    fn signal(&self, sig: i32) {
+        if self.status.is_none() {
+            // SAFETY: kill on the pid of a child we own (not yet reaped).
+            unsafe { libc::kill(self.child.id() as i32, sig) };
+        }
+    }
+    /// SIGTERM, wait up to `grace`, then SIGKILL.
+    fn stop(&mut self, grace: Duration) {
+        if self.poll().is_some() {
+            return;
+        }
+        self.signal(libc::SIGTERM);
+        let t = Instant::now();
+        while t.elapsed() < grace {
+            if self.poll().is_some() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        self.signal(libc::SIGKILL);
+        self.status = self.child.wait().ok();
+    }
+}
+
+fn describe(status: ExitStatus) -> String {
+    match (status.code(), status.signal()) {
+        (Some(c), _) => format!("exit code {c}"),
+        (None, Some(s)) => format!("killed by signal {s} ({})", signal_name(s)),
+        _ => "unknown status".to_owned(),
+    }
+}
+
+fn signal_name(s: i32) -> &'static str {
+    match s {
+        libc::SIGKILL => "SIGKILL",
+        libc::SIGTERM => "SIGTERM",
+        libc::SIGINT => "SIGINT",
+        libc::SIGSEGV => "SIGSEGV",
+        libc::SIGABRT => "SIGABRT",
+        libc::SIGSTOP => "SIGSTOP",
+        _ => "signal",
+    }
+}
+
+fn spawn(role: &'static str, args: &[String], dir: &Path) -> Result<Child_> {
+    let log = std::fs::File::create(dir.join(format!("{role}.log")))
+        .with_context(|| format!("cannot create {}/{role}.log", dir.display()))?;
+    let exe = std::env::current_exe().context("cannot find the flexjoint executable")?;
+    // SAFETY: getpid is async-signal-safe.
+    let launcher = unsafe { libc::getpid() };
+    let mut cmd = Command::new(exe);
+    cmd.arg(role)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .process_group(0);
+    // SAFETY: only async-signal-safe calls between fork and exec.
+    unsafe {
+        cmd.pre_exec(move || {
+            if libc::prctl(
+                libc::PR_SET_PDEATHSIG,
+                libc::SIGTERM as libc::c_ulong,
+                0,
+                0,
+                0,
+            ) != 0
+            {
+                return Err(std::io::Error::last_os_error());
+            }
+            // The launcher may have died before prctl took effect: then our parent is not it.
+            if libc::getppid() != launcher {
+                libc::_exit(1);
+            }
+            Ok(())
+        });
+    }
+    let child = cmd
+        .spawn()
+        .with_context(|| format!("cannot start {role}"))?;
+    Ok(Child_ {
+        role,
+        child,
+        status: None,
+    })
+}
+
+/// `flexjoint launch`.
+pub fn run(a: LaunchArgs) -> Result<ExitCode> {
+    let mut cfg = a.scenario.load()?;
+    if let Some(name) = &a.instance {
+        check_instance_name(name)?;
+        cfg.instance = name.clone();
+    }
+    signals::install_termination_handler();
+    let dir = a.out.clone().unwrap_or_else(|| default_run_dir(&cfg));
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let config_path = dir.join("config.toml");
+    std::fs::write(&config_path, cfg.to_toml_string())
+        .with_context(|| format!("cannot write {}", config_path.display()))?;
+
+    // A stack of this instance must not be running; a crashed one's leftovers are removed.
+    let instance = Instance::new(&cfg.instance)?;
+    let alive = instance.alive_nodes()?;
+    if alive > 0 {
+        bail!(
+            "instance {:?} is in use: {alive} live process(es) of it are running; stop them or choose another --instance",
+            cfg.instance
+        );
+    }
+    instance.remove_leftovers()?;
+    // The launcher does not pin itself: its children inherit its affinity mask, and the
+    // controller could then not be pinned to its own CPU.
+
+    let node = instance.create_node("launch")?;
+    let sensor_svc = services::open_sensor(&node)?;
+    let timing_svc = services::open_controller_timing(&node)?;
+    let events_svc = services::open_events(&node)?;
+    let timing_sub = timing_svc
+        .subscriber_builder()
+        .buffer_size(16)
+        .create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let events_sub = events_svc
+        .subscriber_builder()
+        .buffer_size(64)
+        .create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+
+    let common: Vec<String> = [
+        "--config".to_owned(),
+        config_path.display().to_string(),
+        "--instance".to_owned(),
+        cfg.instance.clone(),
+    ]
+    .into_iter()
+    .collect();
+    let out_args = vec!["--out".to_owned(), dir.display().to_string()];
+    let lockstep: Vec<String> = if a.lockstep {
+        vec!["--lockstep".to_owned()]
+    } else {
+        vec![]
+    };
+    let started = Instant::now();
+    let mut children: Vec<Child_> = Vec::new();
+    let mut failure: Option<String> = None;
+
+    // 1. The logger, and wait until it subscribed (so it records from the first sample).
+    children.push(spawn(
+        "logger",
+        &[
+            common.clone(),
+            out_args.clone(),
+            vec!["--until-signal".to_owned()],
+        ]
+        .concat(),
+        &dir,
+    )?);
+    let t = Instant::now();
+    while services::subscriber_count(&sensor_svc) < 1 {
+        if let Some(s) = children[0].poll() {
+            failure = Some(format!(
+                "logger ended before it was ready ({}); see {}/logger.log",
+                describe(s),
+                dir.display()
+            ));
+            break;
+        }
+        if t.elapsed() > Duration::from_secs(20) {
+            failure = Some("logger did not subscribe within 20 s".to_owned());
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    // 2. Controller, 3. plant (which starts the scenario clock once all three are connected).
+    if failure.is_none() {
+        children.push(spawn(
+            "controller",
+            &[common.clone(), out_args.clone(), lockstep.clone()].concat(),
+            &dir,
+        )?);
+        children.push(spawn(
+            "plant-sim",
+            &[
+                common.clone(),
+                out_args.clone(),
+                lockstep.clone(),
+                vec!["--wait-subscribers".to_owned(), "2".to_owned()],
+            ]
+            .concat(),
+            &dir,
+        )?);
+    }
+
+    // Supervise.
+    let duration = cfg.scenario.duration_s;
+    // Real time: the scenario plus start-up; lockstep: at least 20x slower than simulate's speed.
+    let deadline = Duration::from_secs_f64(if a.lockstep {
+        60.0 + duration * 2.0
+    } else {
+        40.0 + duration * 1.5
+    });
+    let tty = std::io::stdout().is_terminal() && !a.json;
+    let mut last_status = Instant::now();
+    let mut summary = None;
+    let mut interrupted = None;
+    while failure.is_none() {
+        while let Ok(Some(s)) = timing_sub.receive() {
+            summary = Some(*s);
+        }
+        while let Ok(Some(e)) = events_sub.receive() {
+            if e.level >= log_level::WARNING {
+                eprintln!(
+                    "{}{}: {}",
+                    if tty { "\r\x1b[K" } else { "" },
+                    e.source_str(),
+                    e.text_str()
+                );
+            }
+        }
+        if let Some(sig) = signals::termination_requested() {
+            interrupted = Some(sig);
+            break;
+        }
+        // The plant ends the scenario; the controller follows; the logger waits for our signal.
+        let plant_done = children.get(2).and_then(|c| c.status).is_some();
+        let mut all_roles_done = children.len() == 3;
+        for c in children.iter_mut() {
+            let st = c.poll();
+            if c.role != "logger" && st.is_none() {
+                all_roles_done = false;
+            }
+            match st {
+                Some(s) if !s.success() => {
+                    failure = Some(format!("{} failed: {}", c.role, describe(s)))
+                }
+                Some(_) if c.role == "logger" => {
+                    failure = Some("logger exited before the run ended".to_owned())
+                }
+                Some(_) if c.role == "controller" && !plant_done => {
+                    // A controller that ends cleanly while the plant still runs left the loop open.
+                    std::thread::sleep(Duration::from_millis(300));
+                    if children[2].poll().is_none() {
+                        failure =
+                            Some("controller exited while the plant was still running".to_owned());
+                    }
+                    break;
+                }
+                _ => {}
+            }
+            if failure.is_some() {
+                break;
+            }
+        }
+        if failure.is_some() || all_roles_done {
+            break;
+        }
+        if started.elapsed() > deadline {
+            let hung: Vec<&str> = children
+                .iter_mut()
+                .filter_map(|c| c.poll().is_none().then_some(c.role))
+                .collect();
+            failure = Some(format!(
+                "run exceeded its deadline of {:.0} s: {} still running (hung)",
+                deadline.as_secs_f64(),
+                hung.join(", ")
+            ));
+            break;
+        }
+        if last_status.elapsed() >= Duration::from_millis(if tty { 200 } else { 1000 }) {
+            print_status(
+                tty,
+                started.elapsed().as_secs_f64(),
+                duration,
+                a.lockstep,
+                summary.as_ref(),
+            );
+            last_status = Instant::now();
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    if tty {
+        println!();
+    }
+    // Stop in order: controller, plant, then the logger after it drained.
+    for role in ["controller", "plant-sim", "logger"] {
+        if let Some(c) = children.iter_mut().find(|c| c.role == role) {
+            c.stop(Duration::from_secs(if role == "logger" { 15 } else { 3 }));
+        }
+    }
+    drop((
+        timing_sub, events_sub, sensor_svc, timing_svc, events_svc, node,
+    ));
+    let _ = instance.remove_leftovers();
+
+    let mut outcome = Vec::new();
+    for c in &children {
+        let s = c.status.map_or("not reaped".to_owned(), describe);
+        outcome.push((c.role, s));
+    }
+    if let Some(sig) = interrupted {
+        failure.get_or_insert(format!("interrupted by signal {sig}"));
+    }
+    let report =
+        super::launch_report::collect(&dir, &cfg, a.lockstep, &outcome, failure.as_deref());
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        super::launch_report::print(&report);
+    }
+    if let Some(f) = failure {
+        eprintln!("flexjoint launch: FAILED: {f}");
+        return Ok(ExitCode::from(1));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_status(
+    tty: bool,
+    elapsed: f64,
+    duration: f64,
+    lockstep: bool,
+    s: Option<&flexjoint_common::samples::TimingSummary>,
+) {
+    let body = match (s, lockstep) {
+        (_, true) => format!("lockstep run, {elapsed:.1} s elapsed (scenario {duration:.1} s)"),
+        (None, false) => {
+            format!("{elapsed:5.1} s  waiting for the controller's first timing summary")
+        }
+        (Some(s), false) => format!(
+            "{elapsed:5.1} / {duration:.1} s  cycles {}  wake p99 {:.1} us  max {:.1} us  missed {}  rms e {:.3} Nm",
+            s.cycles,
+            s.wake_p99_ns as f64 / 1e3,
+            s.wake_max_ns as f64 / 1e3,
+            s.missed_periods,
+            s.rms_e_nm
+        ),
+    };
+    if tty {
+        print!("\r\x1b[K{body}");
+        let _ = std::io::stdout().flush();
+    } else {
+        println!("{body}");
+    }
+}

@@ -1,0 +1,77 @@
+#!/usr/bin/env python3
+"""Validate a flexjoint MCAP file with the official Python `mcap` reader (not our code).
+
+Reads the summary, decodes every message of every channel (ROS 2 CDR via mcap-ros2-support, JSON
+for /log), and prints per channel: message count, sequence range, gaps, time-order violations,
+and the decoded field names of the first message. Exit 1 on any inconsistency.
+Usage: mcap_check.py FILE.mcap
+"""
+import json
+import sys
+
+from mcap.decoder import DecoderFactory as McapDecoderFactory
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
+
+
+class JsonDecoderFactory(McapDecoderFactory):
+    def decoder_for(self, message_encoding, schema):
+        if message_encoding == "json":
+            return lambda data: json.loads(data)
+        return None
+
+
+def main(path):
+    problems = []
+    out = {"channels": {}, "metadata": {}, "attachments": []}
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[Ros2DecoderFactory(), JsonDecoderFactory()])
+        summary = reader.get_summary()
+        if summary is None:
+            print(json.dumps({"error": "no summary"}))
+            return 1
+        counts = summary.statistics.channel_message_counts
+        per = {}
+        for schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=False):
+            c = per.setdefault(channel.topic, {
+                "id": channel.id, "messages": 0, "first_seq": None, "last_seq": None, "gaps": 0,
+                "log_time_disorder": 0, "publish_after_log": 0, "schema": schema.name if schema else None,
+                "fields": None, "last_log_time": 0,
+            })
+            if c["fields"] is None:
+                c["fields"] = list(decoded.keys()) if isinstance(decoded, dict) else [
+                    s for s in getattr(decoded, "__slots__", [])]
+            seq = message.sequence
+            if c["last_seq"] is not None and channel.topic != "/log":
+                c["gaps"] += max(0, (seq - c["last_seq"] - 1) % 2**32)
+            if c["first_seq"] is None:
+                c["first_seq"] = seq
+            c["last_seq"] = seq
+            c["messages"] += 1
+            if message.log_time < c["last_log_time"]:
+                c["log_time_disorder"] += 1
+            c["last_log_time"] = message.log_time
+            if message.publish_time > message.log_time and channel.topic != "/log":
+                c["publish_after_log"] += 1
+            if message.log_time < 1_600_000_000 * 10**9:
+                problems.append(f"{channel.topic}: log_time {message.log_time} is not a Unix time of this decade")
+        for topic, c in per.items():
+            if counts.get(c["id"]) != c["messages"]:
+                problems.append(f"{topic}: statistics say {counts.get(c['id'])}, decoded {c['messages']}")
+            if c["log_time_disorder"]:
+                problems.append(f"{topic}: {c['log_time_disorder']} messages out of log_time order")
+            if c["publish_after_log"]:
+                problems.append(f"{topic}: {c['publish_after_log']} messages published after they were logged")
+            del c["last_log_time"]
+        out["channels"] = per
+        for m in reader.iter_metadata():
+            out["metadata"][m.name] = dict(m.metadata)
+        for a in reader.iter_attachments():
+            out["attachments"].append(a.name)
+    out["problems"] = problems
+    print(json.dumps(out, indent=1))
+    return 1 if problems else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1]))
