@@ -4,7 +4,9 @@
 Reads the summary, decodes every message of every channel (ROS 2 CDR via mcap-ros2-support, JSON
 for /log), and prints per channel: message count, sequence range, gaps, time-order violations,
 and the decoded field names of the first message. Exit 1 on any inconsistency.
-Usage: mcap_check.py FILE.mcap
+Usage: mcap_check.py FILE.mcap            (a finished file)
+       mcap_check.py FILE.mcap --recover  (a file cut short by a crash: read records in order until
+                                           the cut, count the messages of the complete chunks)
 """
 import json
 import sys
@@ -32,12 +34,16 @@ def main(path):
             return 1
         counts = summary.statistics.channel_message_counts
         per = {}
-        for schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=False):
-            c = per.setdefault(channel.topic, {
+        # Every declared channel, also those without messages (e.g. the 1 Hz timing in lockstep).
+        for channel in summary.channels.values():
+            schema = summary.schemas.get(channel.schema_id)
+            per[channel.topic] = {
                 "id": channel.id, "messages": 0, "first_seq": None, "last_seq": None, "gaps": 0,
                 "log_time_disorder": 0, "publish_after_log": 0, "schema": schema.name if schema else None,
                 "fields": None, "last_log_time": 0,
-            })
+            }
+        for schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=False):
+            c = per[channel.topic]
             if c["fields"] is None:
                 c["fields"] = list(decoded.keys()) if isinstance(decoded, dict) else [
                     s for s in getattr(decoded, "__slots__", [])]
@@ -56,7 +62,7 @@ def main(path):
             if message.log_time < 1_600_000_000 * 10**9:
                 problems.append(f"{channel.topic}: log_time {message.log_time} is not a Unix time of this decade")
         for topic, c in per.items():
-            if counts.get(c["id"]) != c["messages"]:
+            if counts.get(c["id"], 0) != c["messages"]:
                 problems.append(f"{topic}: statistics say {counts.get(c['id'])}, decoded {c['messages']}")
             if c["log_time_disorder"]:
                 problems.append(f"{topic}: {c['log_time_disorder']} messages out of log_time order")
@@ -73,5 +79,27 @@ def main(path):
     return 1 if problems else 0
 
 
+def recover(path):
+    """Stream the records of a truncated file; count the messages (the reader decompresses each
+    complete chunk) until the first incomplete record, where the crash cut the file."""
+    from mcap.stream_reader import StreamReader
+    from mcap.records import Channel, Message
+    channels, per, error = {}, {}, None
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Channel):
+                    channels[record.id] = record.topic
+                elif isinstance(record, Message):
+                    topic = channels.get(record.channel_id, str(record.channel_id))
+                    per[topic] = per.get(topic, 0) + 1
+        except Exception as e:  # the cut: an incomplete record at the end of the file
+            error = f"{type(e).__name__}: {e}"
+    print(json.dumps({"messages": per, "stopped_at": error, "problems": []}))
+    return 0
+
+
 if __name__ == "__main__":
+    if len(sys.argv) > 2 and sys.argv[2] == "--recover":
+        sys.exit(recover(sys.argv[1]))
     sys.exit(main(sys.argv[1]))

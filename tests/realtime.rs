@@ -92,20 +92,35 @@ fn realtime_run_is_stable_close_to_lockstep_and_reports_what_proc_says() {
         );
     }
 
-    // Stable and close to lockstep. The real loop applies each command ~0.25 ms into its period
-    // (the measured loop delay) instead of at once, and a late plant tick occasionally makes the
-    // controller skip a cycle; both cost a few percent of tracking error (docs: 2 % on rms_e and
-    // tone_amp in a quiet 3 s run). 15 % leaves room for a noisy CI machine while still failing if
-    // the loop is unstable or the timing model is broken.
-    let sim = flexjoint(&["simulate", "--duration", "2", "--json"]);
+    // Stable and close to the in-process model of the same loop: `simulate` with the command
+    // delay the plant measured (its median loop delay; the real loop applies each command ~0.26 ms
+    // into its period). In quiet runs the two agree to 0.02 % (without the delay model: 1-1.5 %).
+    // What remains is timing noise: a late plant tick or a missed period holds the torque one more
+    // period. Tolerance: 10 %, or 25 % when the run itself reports such timing faults — either
+    // still fails if the loop is unstable (its errors grow without bound) or the timing model is
+    // broken.
+    let plant_report = read_json(&format!("{out}/plant_report.json"));
+    let delay_s = plant_report["loop_delay"]["p50_ns"].as_f64().unwrap() / 1e9;
+    let sim = flexjoint(&[
+        "simulate",
+        "--duration",
+        "2",
+        "--json",
+        "--delay",
+        &format!("{delay_s}"),
+    ]);
     ok(&sim, "simulate");
     let sim: serde_json::Value = serde_json::from_slice(&sim.stdout).unwrap();
     let rt = &report["metrics"];
+    let faults = report["missed_periods"].as_u64().unwrap()
+        + report["cycles_without_new_sample"].as_u64().unwrap()
+        + plant_report["missed_ticks"].as_u64().unwrap();
+    let tolerance = if faults == 0 { 0.10 } else { 0.25 };
     for key in ["rms_e", "tone_amp", "ss_err", "rms_tau_m"] {
         let (a, b) = (rt[key].as_f64().unwrap(), sim[key].as_f64().unwrap());
         assert!(
-            (a - b).abs() <= 0.15 * b.abs(),
-            "{key}: real-time {a} vs lockstep {b}"
+            (a - b).abs() <= tolerance * b.abs(),
+            "{key}: real-time {a} vs simulate with {delay_s} s delay {b} (tolerance {tolerance}, {faults} timing faults)\ncontroller: {report:#}\nplant: {plant_report:#}\nsimulate: {sim:#}"
         );
     }
     assert!(report["cycles"].as_u64().unwrap() >= 1900, "{report}");

@@ -29,8 +29,38 @@ pub type PubSub<T> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
 /// An event service of this stack.
 pub type EventService = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
-/// A node of this stack (one per process).
-pub type StackNode = Node<ipc::Service>;
+/// How a topic treats a subscriber that falls behind. Every process of one instance must use the
+/// same (iceoryx2 refuses a mismatch with `IncompatibleOverflowBehavior`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Delivery {
+    /// Real-time mode: a ring buffer; a slow subscriber loses the oldest samples (visible as
+    /// sequence gaps) and a publisher never waits. The 1 kHz loop must not wait for the logger.
+    Lossy,
+    /// Lockstep mode: no wall clock to keep, so a publisher waits until a slow subscriber (the
+    /// logger) has room: nothing is lost.
+    Lossless,
+}
+
+/// A node of this stack (one per process), with the instance's delivery policy.
+#[derive(Debug)]
+pub struct StackNode {
+    node: Node<ipc::Service>,
+    delivery: Delivery,
+}
+
+impl std::ops::Deref for StackNode {
+    type Target = Node<ipc::Service>;
+    fn deref(&self) -> &Self::Target {
+        &self.node
+    }
+}
+
+impl StackNode {
+    /// The delivery policy of this node's topics.
+    pub fn delivery(&self) -> Delivery {
+        self.delivery
+    }
+}
 
 /// Service names (relative to the instance: the instance lives in the iceoryx2 prefix).
 pub mod names {
@@ -105,6 +135,7 @@ pub enum ServiceError {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Instance {
     name: String,
+    delivery: Delivery,
 }
 
 impl Instance {
@@ -113,7 +144,19 @@ impl Instance {
         check_instance_name(name)?;
         Ok(Self {
             name: name.to_owned(),
+            delivery: Delivery::Lossy,
         })
+    }
+
+    /// The instance of a run in lockstep (`true`: lossless delivery) or real-time mode.
+    pub fn for_mode(name: &str, lockstep: bool) -> Result<Self, ServiceError> {
+        let mut i = Self::new(name)?;
+        i.delivery = if lockstep {
+            Delivery::Lossless
+        } else {
+            Delivery::Lossy
+        };
+        Ok(i)
     }
 
     /// The name.
@@ -149,7 +192,7 @@ impl Instance {
     pub fn create_node(&self, role: &str) -> Result<StackNode, ServiceError> {
         let cfg = self.iceoryx_config()?;
         let node_name = NodeName::new(role).map_err(|e| name_err(role, e))?;
-        NodeBuilder::new()
+        let node = NodeBuilder::new()
             .name(&node_name)
             .config(&cfg)
             .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -158,7 +201,11 @@ impl Instance {
                 role: role.to_owned(),
                 instance: self.name.clone(),
                 source,
-            })
+            })?;
+        Ok(StackNode {
+            node,
+            delivery: self.delivery,
+        })
     }
 }
 
@@ -256,7 +303,7 @@ fn open_pubsub<T: Debug + ZeroCopySend>(
         .history_size(qos.history)
         .subscriber_max_buffer_size(qos.buffer)
         .subscriber_max_borrowed_samples(2)
-        .enable_safe_overflow(true)
+        .enable_safe_overflow(node.delivery == Delivery::Lossy)
         .open_or_create()
         .map_err(|source| ServiceError::PubSub { service, source })
 }

@@ -307,7 +307,7 @@ pub fn run(
     if cfg.realtime.lock_memory && !opts.lockstep {
         rt::lock_memory(&mut rt_report);
     }
-    let instance = Instance::new(&cfg.instance)?;
+    let instance = Instance::for_mode(&cfg.instance, opts.lockstep)?;
     let (ports, mut log) = Ports::open(&instance)?;
     let mut hist = LoopHistograms::new();
     let mut cycle = ControlCycle::new(cfg);

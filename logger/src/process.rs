@@ -39,6 +39,8 @@ pub struct LoggerOptions {
     pub dir: PathBuf,
     /// End 200 ms after the plant's SHUTDOWN sample (else only on a signal).
     pub exit_on_plant_shutdown: bool,
+    /// The stack runs in lockstep: lossless delivery (publishers wait for the logger).
+    pub lockstep: bool,
 }
 
 /// What the logger reports at exit.
@@ -109,7 +111,7 @@ macro_rules! drain {
 pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerError> {
     let mut rt_report = RtReport::default();
     rt::pin_current_thread(cfg.realtime.logger_cpu, &mut rt_report);
-    let instance = Instance::new(&cfg.instance)?;
+    let instance = Instance::for_mode(&cfg.instance, opts.lockstep)?;
     let node = instance.create_node("logger")?;
     let mut log = EventLog::open(&node, "logger")?;
     for r in &rt_report.refusals {

@@ -168,7 +168,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
     if cfg.realtime.lock_memory && !opts.lockstep {
         rt::lock_memory(&mut rt_report); // before the ports: their shared memory gets locked too
     }
-    let instance = Instance::new(&cfg.instance)?;
+    let instance = Instance::for_mode(&cfg.instance, opts.lockstep)?;
     let node = instance.create_node("plant-sim")?;
     let mut log = EventLog::open(&node, "plant-sim")?;
     let sensor_svc = services::open_sensor(&node)?;

@@ -167,7 +167,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         .with_context(|| format!("cannot write {}", config_path.display()))?;
 
     // A stack of this instance must not be running; a crashed one's leftovers are removed.
-    let instance = Instance::new(&cfg.instance)?;
+    let instance = Instance::for_mode(&cfg.instance, a.lockstep)?;
     let alive = instance.alive_nodes()?;
     if alive > 0 {
         bail!(
@@ -218,6 +218,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         &[
             common.clone(),
             out_args.clone(),
+            lockstep.clone(),
             vec!["--until-signal".to_owned()],
         ]
         .concat(),
@@ -337,6 +338,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         if last_status.elapsed() >= Duration::from_millis(if tty { 200 } else { 1000 }) {
             print_status(
                 tty,
+                a.json,
                 started.elapsed().as_secs_f64(),
                 duration,
                 a.lockstep,
@@ -382,8 +384,11 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// The live status: one updating line on a terminal, else a plain line per second — on stderr
+/// when `--json` keeps stdout for the report.
 fn print_status(
     tty: bool,
+    json: bool,
     elapsed: f64,
     duration: f64,
     lockstep: bool,
@@ -406,6 +411,8 @@ fn print_status(
     if tty {
         print!("\r\x1b[K{body}");
         let _ = std::io::stdout().flush();
+    } else if json {
+        eprintln!("{body}");
     } else {
         println!("{body}");
     }

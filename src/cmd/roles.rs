@@ -79,6 +79,14 @@ fn write_out(dir: &Path, name: &str, contents: &str) -> Result<()> {
     std::fs::write(&path, contents).with_context(|| format!("cannot write {}", path.display()))
 }
 
+/// The last process of an instance to exit removes its iceoryx2 files (nothing happens while any
+/// other process of the instance is alive).
+fn remove_leftovers_if_last(cfg: &Config) {
+    if let Ok(instance) = flexjoint_common::services::Instance::new(&cfg.instance) {
+        let _ = instance.remove_leftovers();
+    }
+}
+
 /// `flexjoint plant-sim`.
 pub fn run_plant(a: PlantArgs) -> Result<ExitCode> {
     let cfg = a.role.load()?;
@@ -102,7 +110,9 @@ pub fn run_plant(a: PlantArgs) -> Result<ExitCode> {
             String::new()
         }
     );
-    let run = plant::run(&cfg, &opts)?;
+    let run = plant::run(&cfg, &opts);
+    remove_leftovers_if_last(&cfg);
+    let run = run?;
     print!("{}", run.format());
     if let Some(dir) = &a.role.out {
         write_out(
@@ -141,7 +151,9 @@ pub fn run_controller(a: ControllerArgs) -> Result<ExitCode> {
         },
         cfg.controller.mode
     );
-    let run = ctrl::run(&cfg, &opts, &mut NoProbe)?;
+    let run = ctrl::run(&cfg, &opts, &mut NoProbe);
+    remove_leftovers_if_last(&cfg);
+    let run = run?;
     print!("{}", ctrl::format_report(&run));
     if let Some(path) = &a.trace {
         let mut w = std::io::BufWriter::new(
@@ -205,6 +217,10 @@ pub struct LoggerArgs {
     /// Keep recording until SIGINT/SIGTERM instead of ending 200 ms after the plant's last sample.
     #[arg(long)]
     pub until_signal: bool,
+    /// The stack runs in lockstep (pass the same as to plant-sim and controller): delivery is then
+    /// lossless — publishers wait for the logger instead of overwriting its oldest samples.
+    #[arg(long)]
+    pub lockstep: bool,
 }
 
 /// `flexjoint logger`.
@@ -219,8 +235,11 @@ pub fn run_logger(a: LoggerArgs) -> Result<ExitCode> {
     let opts = flexjoint_logger::process::LoggerOptions {
         dir: dir.clone(),
         exit_on_plant_shutdown: !a.until_signal,
+        lockstep: a.lockstep,
     };
-    let report = flexjoint_logger::process::run(&cfg, &opts)?;
+    let report = flexjoint_logger::process::run(&cfg, &opts);
+    remove_leftovers_if_last(&cfg);
+    let report = report?;
     for (topic, s) in &report.topics {
         println!(
             "logger: {topic:<20} {:>8} messages, {} gaps",

@@ -226,3 +226,97 @@ impl Watched {
         )
     }
 }
+
+/// Python interpreter of the venv that holds the official `mcap` reader (target/py-mcap),
+/// created on first use from tests/requirements-mcap.txt (`.ci/run` creates it ahead).
+pub fn mcap_python() -> String {
+    let root = env!("CARGO_MANIFEST_DIR");
+    let venv = format!("{root}/target/py-mcap");
+    let py = format!("{venv}/bin/python");
+    static ONCE: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _guard = ONCE.lock().unwrap_or_else(|e| e.into_inner());
+    let have = Command::new(&py)
+        .args(["-c", "import mcap, mcap_ros2"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !have {
+        let made = Command::new("python3")
+            .args(["-m", "venv", &venv])
+            .status()
+            .is_ok_and(|s| s.success())
+            && Command::new(&py)
+                .args([
+                    "-m",
+                    "pip",
+                    "install",
+                    "-q",
+                    "-r",
+                    &format!("{root}/tests/requirements-mcap.txt"),
+                ])
+                .status()
+                .is_ok_and(|s| s.success());
+        assert!(
+            made,
+            "cannot set up the Python mcap reader in {venv}: run `python3 -m venv {venv} && {py} -m pip install -r tests/requirements-mcap.txt`"
+        );
+    }
+    py
+}
+
+/// Validate an MCAP file with the official Python reader (tests/mcap_check.py); returns its JSON.
+pub fn mcap_check(path: &str, extra: &[&str]) -> serde_json::Value {
+    let script = format!("{}/tests/mcap_check.py", env!("CARGO_MANIFEST_DIR"));
+    let out = Command::new(mcap_python())
+        .arg(script)
+        .arg(path)
+        .args(extra)
+        .output()
+        .expect("run mcap_check.py");
+    let text = String::from_utf8_lossy(&out.stdout);
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap_or_else(|e| {
+        panic!(
+            "mcap_check.py output is not JSON ({e}):\n{text}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        )
+    });
+    assert!(
+        out.status.success(),
+        "mcap_check.py found problems in {path}: {:#}",
+        v["problems"]
+    );
+    v
+}
+
+/// Processes whose command line mentions this instance (none may be left after a test).
+pub fn processes_of(instance: &str) -> Vec<String> {
+    let mut found = Vec::new();
+    let me = std::process::id().to_string();
+    if let Ok(d) = std::fs::read_dir("/proc") {
+        for e in d.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if !name.chars().all(|c| c.is_ascii_digit()) || name == me {
+                continue;
+            }
+            if let Ok(cmd) = std::fs::read(format!("/proc/{name}/cmdline")) {
+                let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+                if cmd.contains("flexjoint") && cmd.split(' ').any(|w| w == instance) {
+                    found.push(format!("{name}: {cmd}"));
+                }
+            }
+        }
+    }
+    found
+}
+
+/// Wait until no process of the instance is left (at most `timeout`).
+pub fn assert_no_processes_left(instance: &str, timeout: Duration) {
+    let t = Instant::now();
+    loop {
+        let left = processes_of(instance);
+        if left.is_empty() {
+            return;
+        }
+        assert!(t.elapsed() < timeout, "processes left behind: {left:?}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
