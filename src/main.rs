@@ -57,9 +57,7 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(e) => {
             eprintln!("flexjoint: error: {e:#}");
-            if e.downcast_ref::<flexjoint_common::config::ConfigError>()
-                .is_some()
-            {
+            if e.downcast_ref::<flexjoint_common::config::ConfigError>().is_some() {
                 ExitCode::from(2)
             } else {
                 ExitCode::from(1)

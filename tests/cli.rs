@@ -4,17 +4,11 @@ use std::path::PathBuf;
 use std::process::{Command, Output};
 
 fn flexjoint(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_flexjoint"))
-        .args(args)
-        .output()
-        .expect("run flexjoint")
+    Command::new(env!("CARGO_BIN_EXE_flexjoint")).args(args).output().expect("run flexjoint")
 }
 
 fn text(o: &Output) -> (String, String) {
-    (
-        String::from_utf8_lossy(&o.stdout).into_owned(),
-        String::from_utf8_lossy(&o.stderr).into_owned(),
-    )
+    (String::from_utf8_lossy(&o.stdout).into_owned(), String::from_utf8_lossy(&o.stderr).into_owned())
 }
 
 fn temp_file(name: &str, contents: &str) -> PathBuf {
@@ -34,15 +28,7 @@ fn help_explains_every_subcommand() {
     let o = flexjoint(&["--help"]);
     assert!(o.status.success());
     let (out, _) = text(&o);
-    for sub in [
-        "launch",
-        "plant-sim",
-        "controller",
-        "logger",
-        "simulate",
-        "bode",
-        "config",
-    ] {
+    for sub in ["launch", "plant-sim", "controller", "logger", "simulate", "bode", "config"] {
         assert!(out.contains(sub), "--help does not list {sub}:\n{out}");
         let o = flexjoint(&[sub, "--help"]);
         assert!(o.status.success(), "{sub} --help failed");
@@ -75,32 +61,17 @@ fn config_show_prints_table_1() {
 #[test]
 fn config_check_rejects_bad_values_with_exit_2_naming_the_key() {
     for (name, body, key) in [
-        (
-            "neg.toml",
-            "[joint]\nstiffness_nm_per_rad = -114000.0\n",
-            "joint.stiffness_nm_per_rad",
-        ),
-        (
-            "nan.toml",
-            "[joint]\nlink_inertia_kgm2 = nan\n",
-            "joint.link_inertia_kgm2",
-        ),
+        ("neg.toml", "[joint]\nstiffness_nm_per_rad = -114000.0\n", "joint.stiffness_nm_per_rad"),
+        ("nan.toml", "[joint]\nlink_inertia_kgm2 = nan\n", "joint.link_inertia_kgm2"),
         ("unknown.toml", "[controller]\nkpp = 1.0\n", "kpp"),
-        (
-            "prio.toml",
-            "[realtime]\ncontroller_priority = 120\n",
-            "realtime.controller_priority",
-        ),
+        ("prio.toml", "[realtime]\ncontroller_priority = 120\n", "realtime.controller_priority"),
         ("syntax.toml", "[joint\n", "joint"),
     ] {
         let f = temp_file(name, body);
         let o = flexjoint(&["config", "check", f.to_str().unwrap()]);
         let (_, err) = text(&o);
         assert_eq!(o.status.code(), Some(2), "{name}: {err}");
-        assert!(
-            err.contains(key),
-            "{name}: message does not name {key}: {err}"
-        );
+        assert!(err.contains(key), "{name}: message does not name {key}: {err}");
     }
     let o = flexjoint(&["config", "check", "/nonexistent/flexjoint.toml"]);
     assert_eq!(o.status.code(), Some(2));
@@ -128,24 +99,11 @@ fn bad_config_stops_simulate_before_anything_runs() {
 #[test]
 fn simulate_writes_csv_and_json_metrics() {
     let csv = std::env::temp_dir().join(format!("flexjoint-cli-{}-sim.csv", std::process::id()));
-    let o = flexjoint(&[
-        "simulate",
-        "--duration",
-        "1",
-        "--json",
-        "--csv",
-        csv.to_str().unwrap(),
-    ]);
+    let o = flexjoint(&["simulate", "--duration", "1", "--json", "--csv", csv.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o).1);
     let (out, _) = text(&o);
-    for key in [
-        "\"rms_e\":",
-        "\"max_abs_e\":",
-        "\"ss_err\":",
-        "\"tone_amp\":",
-        "\"rms_tau_m\":",
-        "\"max_abs_tau_m\":",
-    ] {
+    for key in ["\"rms_e\":", "\"max_abs_e\":", "\"ss_err\":", "\"tone_amp\":", "\"rms_tau_m\":", "\"max_abs_tau_m\":"]
+    {
         assert!(out.contains(key), "{out}");
     }
     let body = std::fs::read_to_string(&csv).unwrap();

@@ -12,11 +12,7 @@ static REALTIME: Mutex<()> = Mutex::new(());
 
 fn launch_json(inst: &TestInstance, extra: &[&str]) -> (std::process::Output, Value) {
     let out = inst.path("run");
-    let args = [
-        &["launch", "--instance", &inst.name, "--out", &out, "--json"][..],
-        extra,
-    ]
-    .concat();
+    let args = [&["launch", "--instance", &inst.name, "--out", &out, "--json"][..], extra].concat();
     let o = flexjoint(&args);
     let report: Value = serde_json::from_slice(&o.stdout).unwrap_or_else(|e| {
         panic!(
@@ -28,63 +24,21 @@ fn launch_json(inst: &TestInstance, extra: &[&str]) -> (std::process::Output, Va
     (o, report)
 }
 
-/// Every sample the processes say they published is in the file, in order, without gaps.
+/// Every sample the processes say they published is in the file, in order, without gaps; the
+/// file describes itself (schemas, metadata, attachments).
 fn assert_nothing_lost(inst: &TestInstance, report: &Value) {
-    let mcap = report["mcap"].as_str().expect("an MCAP path");
-    let check = mcap_check(mcap, &[]);
+    assert_eq!(report["mcap"].as_str(), Some(format!("{}/flexjoint.mcap", inst.path("run")).as_str()));
+    let (check, samples) = assert_mcap_holds_every_published_sample(&inst.path("run"));
     let ch = &check["channels"];
-    let plant = read_json(&inst.path("run/plant_report.json"));
-    let ctrl = read_json(&inst.path("run/controller_report.json"));
-    let samples = plant["samples_published"].as_u64().unwrap() + 1; // + the final SHUTDOWN sample
-    let commands = ctrl["commands"].as_u64().unwrap();
-    for (topic, expected) in [
-        ("/joint/sensor", samples),
-        ("/plant/truth", samples),
-        ("/motor/command", commands),
-        ("/controller/state", commands),
-    ] {
-        assert_eq!(
-            ch[topic]["messages"].as_u64(),
-            Some(expected),
-            "{topic}: {:#}",
-            ch[topic]
-        );
-        assert_eq!(ch[topic]["gaps"].as_u64(), Some(0), "{topic}");
-        assert_eq!(ch[topic]["first_seq"].as_u64(), Some(0), "{topic}");
-        assert_eq!(
-            ch[topic]["last_seq"].as_u64(),
-            Some(expected - 1),
-            "{topic}"
-        );
-    }
     assert_eq!(ch["/log"]["schema"], "foxglove.Log");
-    assert_eq!(
-        ch["/joint/sensor"]["schema"],
-        "flexjoint_msgs/msg/JointSensorSample"
-    );
-    assert!(
-        ch["/controller/state"]["fields"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .any(|f| f == "d_hat_nm")
-    );
+    assert_eq!(ch["/joint/sensor"]["schema"], "flexjoint_msgs/msg/JointSensorSample");
+    assert!(ch["/controller/state"]["fields"].as_array().unwrap().iter().any(|f| f == "d_hat_nm"));
     for m in ["run_config", "host", "rt_settings", "logger_stats"] {
-        assert!(
-            check["metadata"].get(m).is_some(),
-            "metadata {m} missing: {:#}",
-            check["metadata"]
-        );
+        assert!(check["metadata"].get(m).is_some(), "metadata {m} missing: {:#}", check["metadata"]);
     }
-    let attachments: Vec<&str> = check["attachments"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter_map(|a| a.as_str())
-        .collect();
+    let attachments: Vec<&str> = check["attachments"].as_array().unwrap().iter().filter_map(|a| a.as_str()).collect();
     assert!(
-        attachments.contains(&"controller_report.json")
-            && attachments.contains(&"plant_report.json"),
+        attachments.contains(&"controller_report.json") && attachments.contains(&"plant_report.json"),
         "{attachments:?}"
     );
     // The logger's own count agrees with the file.
@@ -118,12 +72,7 @@ fn realtime_launch_runs_logs_and_reports() {
     let t = &report["controller_timing"];
     assert!(t["cycles"].as_u64().unwrap() >= 1900, "{t:#}");
     assert!(t["wake_latency"]["p99_ns"].as_u64().unwrap() > 0);
-    assert!(
-        report["plant_timing"]["loop_delay"]["p50_ns"]
-            .as_u64()
-            .unwrap()
-            > 0
-    );
+    assert!(report["plant_timing"]["loop_delay"]["p50_ns"].as_u64().unwrap() > 0);
     assert!(report["hgrm_files"].as_array().unwrap().len() >= 5);
     // The refused-or-granted RT settings reached the Log panel.
     let check = mcap_check(report["mcap"].as_str().unwrap(), &[]);
@@ -154,46 +103,16 @@ fn the_json_report_has_its_documented_keys() {
         "rt",
         "hgrm_files",
     ] {
-        assert!(
-            report.get(key).is_some(),
-            "key {key} missing from {report:#}"
-        );
+        assert!(report.get(key).is_some(), "key {key} missing from {report:#}");
     }
-    for key in [
-        "rms_e",
-        "max_abs_e",
-        "ss_err",
-        "tone_amp",
-        "rms_tau_m",
-        "max_abs_tau_m",
-        "samples",
-    ] {
+    for key in ["rms_e", "max_abs_e", "ss_err", "tone_amp", "rms_tau_m", "max_abs_tau_m", "samples"] {
         assert!(report["metrics"].get(key).is_some(), "metrics.{key}");
     }
-    for key in [
-        "wake_latency",
-        "period",
-        "exec",
-        "sensor_age",
-        "cycles",
-        "commands",
-        "missed_periods",
-        "overruns",
-    ] {
-        assert!(
-            report["controller_timing"].get(key).is_some(),
-            "controller_timing.{key}"
-        );
+    for key in ["wake_latency", "period", "exec", "sensor_age", "cycles", "commands", "missed_periods", "overruns"] {
+        assert!(report["controller_timing"].get(key).is_some(), "controller_timing.{key}");
     }
-    for key in [
-        "count", "min_ns", "p50_ns", "p90_ns", "p99_ns", "p999_ns", "p9999_ns", "max_ns",
-    ] {
-        assert!(
-            report["controller_timing"]["wake_latency"]
-                .get(key)
-                .is_some(),
-            "percentile key {key}"
-        );
+    for key in ["count", "min_ns", "p50_ns", "p90_ns", "p99_ns", "p999_ns", "p9999_ns", "max_ns"] {
+        assert!(report["controller_timing"]["wake_latency"].get(key).is_some(), "percentile key {key}");
     }
     for role in ["logger", "controller", "plant-sim"] {
         assert_eq!(report["processes"][role], "exit code 0");
@@ -206,39 +125,19 @@ fn killing_the_controller_fails_the_launch_naming_it_and_the_mcap_survives() {
     let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     let inst = TestInstance::new("kill");
     let out = inst.path("run");
-    let launch = Watched::spawn(
-        "launch",
-        &[
-            "launch",
-            "--instance",
-            &inst.name,
-            "--out",
-            &out,
-            "--duration",
-            "30",
-        ],
-    );
+    let launch = Watched::spawn("launch", &["launch", "--instance", &inst.name, "--out", &out, "--duration", "30"]);
     // Wait until the controller runs its loop.
     let ctrl_pid = wait_for_role(&inst.name, "controller");
     std::thread::sleep(Duration::from_millis(800));
     unsafe { libc::kill(ctrl_pid, libc::SIGKILL) };
     let (status, stdout, stderr) = launch.wait(Duration::from_secs(20));
-    assert!(
-        !status.success(),
-        "launch must fail when the controller dies:\n{stdout}\n{stderr}"
-    );
+    assert!(!status.success(), "launch must fail when the controller dies:\n{stdout}\n{stderr}");
     assert!(
         stderr.contains("controller failed: killed by signal 9 (SIGKILL)"),
         "the message must name the child and its status:\n{stderr}"
     );
     let check = mcap_check(&format!("{out}/flexjoint.mcap"), &[]);
-    assert!(
-        check["channels"]["/joint/sensor"]["messages"]
-            .as_u64()
-            .unwrap()
-            > 500,
-        "{check:#}"
-    );
+    assert!(check["channels"]["/joint/sensor"]["messages"].as_u64().unwrap() > 500, "{check:#}");
     assert_clean(&inst);
 }
 
@@ -246,17 +145,10 @@ fn killing_the_controller_fails_the_launch_naming_it_and_the_mcap_survives() {
 fn wait_for_role(instance: &str, role: &str) -> i32 {
     let t = std::time::Instant::now();
     loop {
-        if let Some(line) = processes_of(instance)
-            .into_iter()
-            .find(|l| l.contains(&format!("flexjoint {role} ")))
-        {
+        if let Some(line) = processes_of(instance).into_iter().find(|l| l.contains(&format!("flexjoint {role} "))) {
             return line.split(':').next().unwrap().parse().unwrap();
         }
-        assert!(
-            t.elapsed() < Duration::from_secs(20),
-            "no {role} process appeared: {:?}",
-            processes_of(instance)
-        );
+        assert!(t.elapsed() < Duration::from_secs(20), "no {role} process appeared: {:?}", processes_of(instance));
         std::thread::sleep(Duration::from_millis(20));
     }
 }
@@ -285,18 +177,7 @@ fn killing_the_launcher_leaves_no_child_running() {
     let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     let inst = TestInstance::new("orph");
     let out = inst.path("run");
-    let launch = Proc::spawn(
-        "launch",
-        &[
-            "launch",
-            "--instance",
-            &inst.name,
-            "--out",
-            &out,
-            "--duration",
-            "30",
-        ],
-    );
+    let launch = Proc::spawn("launch", &["launch", "--instance", &inst.name, "--out", &out, "--duration", "30"]);
     wait_for_role(&inst.name, "plant-sim");
     std::thread::sleep(Duration::from_millis(800)); // the scenario is running
     launch.signal(libc::SIGKILL);
@@ -304,12 +185,7 @@ fn killing_the_launcher_leaves_no_child_running() {
     // PR_SET_PDEATHSIG delivers SIGTERM to each child: they end their runs cleanly.
     assert_no_processes_left(&inst.name, Duration::from_secs(10));
     let check = mcap_check(&format!("{out}/flexjoint.mcap"), &[]);
-    assert!(
-        check["channels"]["/joint/sensor"]["messages"]
-            .as_u64()
-            .unwrap()
-            > 0
-    );
+    assert!(check["channels"]["/joint/sensor"]["messages"].as_u64().unwrap() > 0);
     assert_clean(&inst);
 }
 
@@ -318,18 +194,7 @@ fn ctrl_c_stops_the_stack_cleanly_with_a_finished_file() {
     let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     let inst = TestInstance::new("int");
     let out = inst.path("run");
-    let launch = Watched::spawn(
-        "launch",
-        &[
-            "launch",
-            "--instance",
-            &inst.name,
-            "--out",
-            &out,
-            "--duration",
-            "30",
-        ],
-    );
+    let launch = Watched::spawn("launch", &["launch", "--instance", &inst.name, "--out", &out, "--duration", "30"]);
     wait_for_role(&inst.name, "plant-sim");
     std::thread::sleep(Duration::from_millis(800));
     launch.proc.signal(libc::SIGINT);
@@ -337,17 +202,9 @@ fn ctrl_c_stops_the_stack_cleanly_with_a_finished_file() {
     // An interrupted run is not a successful run, but everything is stopped and finished.
     assert_eq!(status.code(), Some(1), "{stdout}\n{stderr}");
     assert!(stderr.contains("interrupted by signal 2"), "{stderr}");
-    assert!(
-        stdout.contains("wake-up latency"),
-        "the report is printed:\n{stdout}"
-    );
+    assert!(stdout.contains("wake-up latency"), "the report is printed:\n{stdout}");
     let check = mcap_check(&format!("{out}/flexjoint.mcap"), &[]);
-    assert!(
-        check["channels"]["/motor/command"]["messages"]
-            .as_u64()
-            .unwrap()
-            > 0
-    );
+    assert!(check["channels"]["/motor/command"]["messages"].as_u64().unwrap() > 0);
     assert_clean(&inst);
 }
 
@@ -358,11 +215,7 @@ fn the_foxglove_layout_plots_fields_that_exist() {
     assert!(o.status.success());
     let check = mcap_check(report["mcap"].as_str().unwrap(), &[]);
     let layout: Value = serde_json::from_str(
-        &std::fs::read_to_string(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/foxglove/flexjoint.json"
-        ))
-        .unwrap(),
+        &std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/foxglove/flexjoint.json")).unwrap(),
     )
     .unwrap();
     let mut checked = 0;
@@ -370,23 +223,13 @@ fn the_foxglove_layout_plots_fields_that_exist() {
         for p in panel["paths"].as_array().into_iter().flatten() {
             let value = p["value"].as_str().unwrap();
             let (topic, field) = value.split_once('.').unwrap();
-            let fields = check["channels"][topic]["fields"]
-                .as_array()
-                .unwrap_or_else(|| panic!("{id}: no channel {topic}"));
-            assert!(
-                fields.iter().any(|f| f == field),
-                "{id}: {topic} has no field {field}"
-            );
+            let fields =
+                check["channels"][topic]["fields"].as_array().unwrap_or_else(|| panic!("{id}: no channel {topic}"));
+            assert!(fields.iter().any(|f| f == field), "{id}: {topic} has no field {field}");
             checked += 1;
         }
-        if let Some(topic) = panel["topicToRender"]
-            .as_str()
-            .or(panel["topicPath"].as_str())
-        {
-            assert!(
-                check["channels"].get(topic).is_some(),
-                "{id}: no channel {topic}"
-            );
+        if let Some(topic) = panel["topicToRender"].as_str().or(panel["topicPath"].as_str()) {
+            assert!(check["channels"].get(topic).is_some(), "{id}: no channel {topic}");
         }
     }
     assert!(checked >= 10, "{checked} plot paths checked");

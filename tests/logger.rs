@@ -14,46 +14,13 @@ fn sixty_seconds_at_1_khz_keep_every_sample() {
     let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     let inst = TestInstance::new("long");
     let out = inst.path("run");
-    let o = flexjoint(&[
-        "launch",
-        "--instance",
-        &inst.name,
-        "--out",
-        &out,
-        "--duration",
-        "60",
-        "--json",
-    ]);
+    let o = flexjoint(&["launch", "--instance", &inst.name, "--out", &out, "--duration", "60", "--json"]);
     let report: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON report");
-    assert!(
-        o.status.success(),
-        "{report:#}\n{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    let check = mcap_check(report["mcap"].as_str().unwrap(), &[]);
-    let plant = read_json(&format!("{out}/plant_report.json"));
-    let ctrl = read_json(&format!("{out}/controller_report.json"));
-    let samples = plant["samples_published"].as_u64().unwrap() + 1;
-    let commands = ctrl["commands"].as_u64().unwrap();
+    assert!(o.status.success(), "{report:#}\n{}", String::from_utf8_lossy(&o.stderr));
+    let (check, samples) = assert_mcap_holds_every_published_sample(&out);
     assert!(samples > 59_000, "a 60 s run at 1 kHz: {samples} samples");
-    for (topic, n) in [
-        ("/joint/sensor", samples),
-        ("/plant/truth", samples),
-        ("/motor/command", commands),
-        ("/controller/state", commands),
-    ] {
-        let c = &check["channels"][topic];
-        assert_eq!(
-            (c["messages"].as_u64(), c["gaps"].as_u64()),
-            (Some(n), Some(0)),
-            "{topic}: {c:#}"
-        );
-    }
     assert!(
-        check["channels"]["/controller/timing"]["messages"]
-            .as_u64()
-            .unwrap()
-            >= 55,
+        check["channels"]["/controller/timing"]["messages"].as_u64().unwrap() >= 55,
         "one timing summary per second"
     );
     inst.assert_clean_after_run();
@@ -67,24 +34,11 @@ fn a_sigkilled_logger_leaves_its_complete_chunks_readable() {
     // Small chunks so the run closes many of them before the kill.
     let cfg = inst.path("small_chunks.toml");
     std::fs::write(&cfg, "[logger]\nchunk_size_bytes = 16384\n").unwrap();
-    let common = [
-        "--config",
-        &cfg,
-        "--instance",
-        &inst.name,
-        "--duration",
-        "30",
-    ];
-    let logger = Watched::spawn(
-        "logger",
-        &[&["logger", "--out", &dir][..], &common].concat(),
-    );
+    let common = ["--config", &cfg, "--instance", &inst.name, "--duration", "30"];
+    let logger = Watched::spawn("logger", &[&["logger", "--out", &dir][..], &common].concat());
     logger.wait_for_line("recording instance", Duration::from_secs(20));
     let controller = Proc::spawn("controller", &[&["controller"][..], &common].concat());
-    let plant = Proc::spawn(
-        "plant-sim",
-        &[&["plant-sim", "--wait-subscribers", "2"][..], &common].concat(),
-    );
+    let plant = Proc::spawn("plant-sim", &[&["plant-sim", "--wait-subscribers", "2"][..], &common].concat());
     std::thread::sleep(Duration::from_millis(2500));
     logger.proc.signal(libc::SIGKILL);
     let _ = logger.wait(Duration::from_secs(5));
@@ -92,31 +46,16 @@ fn a_sigkilled_logger_leaves_its_complete_chunks_readable() {
     std::thread::sleep(Duration::from_millis(300));
     assert!(controller.child.is_some() && plant.child.is_some());
     plant.signal(libc::SIGTERM);
-    ok(
-        &plant.wait(Duration::from_secs(10)),
-        "plant-sim after the logger died",
-    );
-    ok(
-        &controller.wait(Duration::from_secs(10)),
-        "controller after the logger died",
-    );
+    ok(&plant.wait(Duration::from_secs(10)), "plant-sim after the logger died");
+    ok(&controller.wait(Duration::from_secs(10)), "controller after the logger died");
 
     let r = mcap_check(&format!("{dir}/flexjoint.mcap"), &["--recover"]);
     // ~2.5 s were recorded; the complete chunks hold all but the last, open one (16 KiB
     // uncompressed: ~30 ms of the four 1 kHz topics). The reader stops at that incomplete record.
     let sensor = r["messages"]["/joint/sensor"].as_u64().unwrap_or(0);
     assert!(sensor > 2000, "{r:#}");
-    assert_eq!(
-        r["messages"]["/motor/command"]
-            .as_u64()
-            .map(|c| c.abs_diff(sensor) < 40),
-        Some(true),
-        "{r:#}"
-    );
-    assert!(
-        r["stopped_at"].as_str().is_some_and(|s| !s.is_empty()),
-        "the file was cut: {r:#}"
-    );
+    assert_eq!(r["messages"]["/motor/command"].as_u64().map(|c| c.abs_diff(sensor) < 40), Some(true), "{r:#}");
+    assert!(r["stopped_at"].as_str().is_some_and(|s| !s.is_empty()), "the file was cut: {r:#}");
     assert_no_processes_left(&inst.name, Duration::from_secs(5));
     inst.assert_clean_after_run();
 }

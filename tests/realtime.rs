@@ -14,10 +14,7 @@ static SERIAL: Mutex<()> = Mutex::new(());
 fn proc_status_field(path: &str, field: &str) -> String {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
     text.lines()
-        .find_map(|l| {
-            l.strip_prefix(&format!("{field}:"))
-                .map(|v| v.trim().to_owned())
-        })
+        .find_map(|l| l.strip_prefix(&format!("{field}:")).map(|v| v.trim().to_owned()))
         .unwrap_or_else(|| panic!("no {field} in {path}"))
 }
 
@@ -32,64 +29,31 @@ fn realtime_run_is_stable_close_to_lockstep_and_reports_what_proc_says() {
 
     // While it runs: what the kernel says about the loop thread.
     let line = controller.wait_for_line("loop thread tid", Duration::from_secs(20));
-    let tid: i32 = line
-        .split("tid ")
-        .nth(1)
-        .unwrap()
-        .split(':')
-        .next()
-        .unwrap()
-        .trim()
-        .parse()
-        .unwrap();
+    let tid: i32 = line.split("tid ").nth(1).unwrap().split(':').next().unwrap().trim().parse().unwrap();
     let pid = controller.proc.pid();
     std::thread::sleep(Duration::from_millis(300));
     let policy = unsafe { libc::sched_getscheduler(tid) };
     let mut param = libc::sched_param { sched_priority: 0 };
     assert_eq!(unsafe { libc::sched_getparam(tid, &mut param) }, 0);
-    let cpus = proc_status_field(
-        &format!("/proc/{pid}/task/{tid}/status"),
-        "Cpus_allowed_list",
-    );
-    let vm_lck_kb: u64 = proc_status_field(&format!("/proc/{pid}/status"), "VmLck")
-        .trim_end_matches("kB")
-        .trim()
-        .parse()
-        .unwrap();
+    let cpus = proc_status_field(&format!("/proc/{pid}/task/{tid}/status"), "Cpus_allowed_list");
+    let vm_lck_kb: u64 =
+        proc_status_field(&format!("/proc/{pid}/status"), "VmLck").trim_end_matches("kB").trim().parse().unwrap();
 
     let (status, stdout, stderr) = controller.wait(Duration::from_secs(30));
-    assert!(
-        status.success(),
-        "controller: {status:?}\n{stdout}\n{stderr}"
-    );
+    assert!(status.success(), "controller: {status:?}\n{stdout}\n{stderr}");
     ok(&plant.wait(Duration::from_secs(10)), "plant-sim");
     inst.assert_clean_after_run();
 
     let report = read_json(&format!("{out}/controller_report.json"));
     assert_eq!(report["tid"].as_i64().unwrap(), tid as i64);
-    assert_eq!(
-        report["fifo"].as_bool().unwrap(),
-        policy == libc::SCHED_FIFO,
-        "report vs /proc policy {policy}"
-    );
+    assert_eq!(report["fifo"].as_bool().unwrap(), policy == libc::SCHED_FIFO, "report vs /proc policy {policy}");
     if policy == libc::SCHED_FIFO {
         assert_eq!(param.sched_priority, 80, "the configured priority");
     }
-    assert_eq!(
-        report["pinned"].as_bool().unwrap(),
-        cpus == "1",
-        "report vs Cpus_allowed_list {cpus}"
-    );
-    assert_eq!(
-        report["memory_locked"].as_bool().unwrap(),
-        vm_lck_kb > 0,
-        "report vs VmLck {vm_lck_kb} kB"
-    );
+    assert_eq!(report["pinned"].as_bool().unwrap(), cpus == "1", "report vs Cpus_allowed_list {cpus}");
+    assert_eq!(report["memory_locked"].as_bool().unwrap(), vm_lck_kb > 0, "report vs VmLck {vm_lck_kb} kB");
     if !report["rt_refusals"].as_array().unwrap().is_empty() {
-        assert!(
-            stderr.contains("WARNING"),
-            "a refusal must be printed loudly: {stderr}"
-        );
+        assert!(stderr.contains("WARNING"), "a refusal must be printed loudly: {stderr}");
     }
 
     // Stable and close to the in-process model of the same loop: `simulate` with the command
@@ -101,14 +65,7 @@ fn realtime_run_is_stable_close_to_lockstep_and_reports_what_proc_says() {
     // broken.
     let plant_report = read_json(&format!("{out}/plant_report.json"));
     let delay_s = plant_report["loop_delay"]["p50_ns"].as_f64().unwrap() / 1e9;
-    let sim = flexjoint(&[
-        "simulate",
-        "--duration",
-        "2",
-        "--json",
-        "--delay",
-        &format!("{delay_s}"),
-    ]);
+    let sim = flexjoint(&["simulate", "--duration", "2", "--json", "--delay", &format!("{delay_s}")]);
     ok(&sim, "simulate");
     let sim: serde_json::Value = serde_json::from_slice(&sim.stdout).unwrap();
     let rt = &report["metrics"];
@@ -124,20 +81,11 @@ fn realtime_run_is_stable_close_to_lockstep_and_reports_what_proc_says() {
         );
     }
     assert!(report["cycles"].as_u64().unwrap() >= 1900, "{report}");
-    for f in [
-        "wake_latency.hgrm",
-        "period.hgrm",
-        "exec.hgrm",
-        "sensor_age.hgrm",
-        "loop_delay.hgrm",
-    ] {
+    for f in ["wake_latency.hgrm", "period.hgrm", "exec.hgrm", "sensor_age.hgrm", "loop_delay.hgrm"] {
         let text = std::fs::read_to_string(format!("{out}/{f}")).unwrap();
         assert!(text.contains("Total count"), "{f}");
     }
-    assert!(
-        stdout.contains("wake-up latency") && stdout.contains("p99.99"),
-        "{stdout}"
-    );
+    assert!(stdout.contains("wake-up latency") && stdout.contains("p99.99"), "{stdout}");
 }
 
 fn ctrl_c_ends_both(target: &str) {
@@ -154,18 +102,9 @@ fn ctrl_c_ends_both(target: &str) {
     }
     let (cs, cout, cerr) = controller.wait(Duration::from_secs(5));
     let (ps, pout, perr) = plant.wait(Duration::from_secs(5));
-    assert!(
-        cs.success(),
-        "controller after Ctrl-C in {target}: {cs:?}\n{cout}\n{cerr}"
-    );
-    assert!(
-        ps.success(),
-        "plant after Ctrl-C in {target}: {ps:?}\n{pout}\n{perr}"
-    );
-    assert!(
-        cout.contains("wake-up latency"),
-        "controller report missing:\n{cout}"
-    );
+    assert!(cs.success(), "controller after Ctrl-C in {target}: {cs:?}\n{cout}\n{cerr}");
+    assert!(ps.success(), "plant after Ctrl-C in {target}: {ps:?}\n{pout}\n{perr}");
+    assert!(cout.contains("wake-up latency"), "controller report missing:\n{cout}");
     assert!(pout.contains("loop delay"), "plant report missing:\n{pout}");
 }
 

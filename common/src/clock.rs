@@ -20,10 +20,7 @@ pub fn realtime_ns() -> u64 {
 
 #[inline]
 fn read_clock(clock: libc::clockid_t) -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
     // SAFETY: ts is a valid, writable timespec; both clocks exist on every Linux.
     unsafe { libc::clock_gettime(clock, &mut ts) };
     ts.tv_sec as u64 * NS_PER_S + ts.tv_nsec as u64
@@ -38,14 +35,8 @@ pub fn sleep_until_ns(deadline_ns: u64) {
         tv_nsec: (deadline_ns % NS_PER_S) as libc::c_long,
     };
     // SAFETY: ts is valid; a null remainder is allowed with TIMER_ABSTIME.
-    while unsafe {
-        libc::clock_nanosleep(
-            libc::CLOCK_MONOTONIC,
-            libc::TIMER_ABSTIME,
-            &ts,
-            core::ptr::null_mut(),
-        )
-    } == libc::EINTR
+    while unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, core::ptr::null_mut()) }
+        == libc::EINTR
     {}
 }
 
@@ -60,10 +51,7 @@ pub struct EpochMap {
 impl EpochMap {
     /// Take the reference pair now.
     pub fn now() -> Self {
-        Self {
-            mono0_ns: monotonic_ns(),
-            real0_ns: realtime_ns(),
-        }
+        Self { mono0_ns: monotonic_ns(), real0_ns: realtime_ns() }
     }
     /// Unix time [ns] of a CLOCK_MONOTONIC stamp.
     pub fn to_unix_ns(&self, mono_ns: u64) -> u64 {

@@ -352,11 +352,7 @@ pub struct TimingParams {
 
 impl Default for TimingParams {
     fn default() -> Self {
-        Self {
-            period_s: 0.001,
-            controller_phase_offset_s: 0.0002,
-            sensor_wait_s: 0.0003,
-        }
+        Self { period_s: 0.001, controller_phase_offset_s: 0.0002, sensor_wait_s: 0.0003 }
     }
 }
 
@@ -417,11 +413,7 @@ pub struct LoggerParams {
 
 impl Default for LoggerParams {
     fn default() -> Self {
-        Self {
-            output_dir: "runs".to_owned(),
-            chunk_size_bytes: 256 * 1024,
-            compression: Compression::Zstd,
-        }
+        Self { output_dir: "runs".to_owned(), chunk_size_bytes: 256 * 1024, compression: Compression::Zstd }
     }
 }
 
@@ -469,10 +461,8 @@ impl Config {
 
     /// Read, parse and validate a TOML file.
     pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.display().to_string(),
-            source,
-        })?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ConfigError::Read { path: path.display().to_string(), source })?;
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
@@ -514,10 +504,7 @@ impl Config {
         positive("joint.link_length_m", j.link_length_m)?;
         positive("joint.link_inertia_kgm2", j.link_inertia_kgm2)?;
         positive("joint.motor_inertia_kgm2", j.motor_inertia_kgm2)?;
-        non_negative(
-            "joint.motor_damping_nms_per_rad",
-            j.motor_damping_nms_per_rad,
-        )?;
+        non_negative("joint.motor_damping_nms_per_rad", j.motor_damping_nms_per_rad)?;
         non_negative("joint.link_damping_nms_per_rad", j.link_damping_nms_per_rad)?;
         non_negative("joint.gravity_m_per_s2", j.gravity_m_per_s2)?;
 
@@ -542,13 +529,7 @@ impl Config {
         )?;
 
         let p = &self.plant;
-        range(
-            "plant.integration_step_s",
-            p.integration_step_s,
-            1e-7,
-            t.period_s,
-            "1e-7 s ..= timing.period_s",
-        )?;
+        range("plant.integration_step_s", p.integration_step_s, 1e-7, t.period_s, "1e-7 s ..= timing.period_s")?;
         let ratio = t.period_s / p.integration_step_s;
         if (ratio - ratio.round()).abs() > 1e-6 * ratio || ratio.round() > 100_000.0 {
             return Err(ConfigError::Invalid {
@@ -563,10 +544,7 @@ impl Config {
         }
         non_negative("plant.torque_noise_std_nm", p.torque_noise_std_nm)?;
         positive("plant.link_angle_limit_rad", p.link_angle_limit_rad)?;
-        positive(
-            "plant.link_velocity_limit_rad_per_s",
-            p.link_velocity_limit_rad_per_s,
-        )?;
+        positive("plant.link_velocity_limit_rad_per_s", p.link_velocity_limit_rad_per_s)?;
         positive("plant.motor_torque_limit_nm", p.motor_torque_limit_nm)?;
 
         let d = &self.disturbance;
@@ -577,10 +555,7 @@ impl Config {
         let c = &self.controller;
         non_negative("controller.kp", c.kp)?;
         non_negative("controller.kd_s", c.kd_s)?;
-        positive(
-            "controller.nominal_link_inertia_kgm2",
-            c.nominal_link_inertia_kgm2,
-        )?;
+        positive("controller.nominal_link_inertia_kgm2", c.nominal_link_inertia_kgm2)?;
         // fc must be resolvable at the sampling rate: below one period the DOB's poles at -1/fc lie
         // beyond Nyquist and the discrete filter no longer approximates Q31.
         range(
@@ -602,17 +577,8 @@ impl Config {
         let s = &self.scenario;
         finite("scenario.step_nm", s.step_nm)?;
         finite("scenario.tracking_amplitude_nm", s.tracking_amplitude_nm)?;
-        non_negative(
-            "scenario.tracking_frequency_rad_per_s",
-            s.tracking_frequency_rad_per_s,
-        )?;
-        range(
-            "scenario.duration_s",
-            s.duration_s,
-            t.period_s,
-            7.0 * 24.0 * 3600.0,
-            "one period ..= 7 days",
-        )?;
+        non_negative("scenario.tracking_frequency_rad_per_s", s.tracking_frequency_rad_per_s)?;
+        range("scenario.duration_s", s.duration_s, t.period_s, 7.0 * 24.0 * 3600.0, "one period ..= 7 days")?;
         range(
             "scenario.command_delay_s",
             s.command_delay_s,
@@ -627,18 +593,10 @@ impl Config {
         cpu("realtime.plant_cpu", r.plant_cpu, cpus)?;
         cpu("realtime.logger_cpu", r.logger_cpu, cpus)?;
         if !(1..=99).contains(&r.controller_priority) {
-            return Err(invalid(
-                "realtime.controller_priority",
-                r.controller_priority,
-                "1 ..= 99 (SCHED_FIFO)",
-            ));
+            return Err(invalid("realtime.controller_priority", r.controller_priority, "1 ..= 99 (SCHED_FIFO)"));
         }
         if r.plant_priority > 99 {
-            return Err(invalid(
-                "realtime.plant_priority",
-                r.plant_priority,
-                "0 (normal) or 1 ..= 99 (SCHED_FIFO)",
-            ));
+            return Err(invalid("realtime.plant_priority", r.plant_priority, "0 (normal) or 1 ..= 99 (SCHED_FIFO)"));
         }
 
         let l = &self.logger;
@@ -646,11 +604,7 @@ impl Config {
             return Err(invalid("logger.output_dir", "\"\"", "a non-empty path"));
         }
         if !(4096..=64 * 1024 * 1024).contains(&l.chunk_size_bytes) {
-            return Err(invalid(
-                "logger.chunk_size_bytes",
-                l.chunk_size_bytes,
-                "4096 ..= 67108864",
-            ));
+            return Err(invalid("logger.chunk_size_bytes", l.chunk_size_bytes, "4096 ..= 67108864"));
         }
         Ok(())
     }
@@ -658,19 +612,9 @@ impl Config {
 
 /// Instance names become file-name prefixes of shared-memory segments.
 pub fn check_instance_name(name: &str) -> Result<(), ConfigError> {
-    let ok = (1..=32).contains(&name.len())
-        && name
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
-    if ok {
-        Ok(())
-    } else {
-        Err(invalid(
-            "instance",
-            format!("{name:?}"),
-            "1 ..= 32 characters of [A-Za-z0-9_-]",
-        ))
-    }
+    let ok =
+        (1..=32).contains(&name.len()) && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+    if ok { Ok(()) } else { Err(invalid("instance", format!("{name:?}"), "1 ..= 32 characters of [A-Za-z0-9_-]")) }
 }
 
 /// Number of CPUs the kernel has online.
@@ -681,55 +625,27 @@ pub fn online_cpus() -> usize {
 }
 
 fn invalid(key: &'static str, value: impl fmt::Display, allowed: &str) -> ConfigError {
-    ConfigError::Invalid {
-        key,
-        value: value.to_string(),
-        allowed: allowed.to_owned(),
-    }
+    ConfigError::Invalid { key, value: value.to_string(), allowed: allowed.to_owned() }
 }
 
 fn finite(key: &'static str, v: f64) -> Result<(), ConfigError> {
-    if v.is_finite() {
-        Ok(())
-    } else {
-        Err(invalid(key, v, "a finite number"))
-    }
+    if v.is_finite() { Ok(()) } else { Err(invalid(key, v, "a finite number")) }
 }
 
 fn positive(key: &'static str, v: f64) -> Result<(), ConfigError> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err(invalid(key, v, "a finite number > 0"))
-    }
+    if v.is_finite() && v > 0.0 { Ok(()) } else { Err(invalid(key, v, "a finite number > 0")) }
 }
 
 fn non_negative(key: &'static str, v: f64) -> Result<(), ConfigError> {
-    if v.is_finite() && v >= 0.0 {
-        Ok(())
-    } else {
-        Err(invalid(key, v, "a finite number >= 0"))
-    }
+    if v.is_finite() && v >= 0.0 { Ok(()) } else { Err(invalid(key, v, "a finite number >= 0")) }
 }
 
 fn range(key: &'static str, v: f64, lo: f64, hi: f64, allowed: &str) -> Result<(), ConfigError> {
-    if v.is_finite() && v >= lo && v <= hi {
-        Ok(())
-    } else {
-        Err(invalid(key, v, allowed))
-    }
+    if v.is_finite() && v >= lo && v <= hi { Ok(()) } else { Err(invalid(key, v, allowed)) }
 }
 
 fn cpu(key: &'static str, v: usize, cpus: usize) -> Result<(), ConfigError> {
-    if v < cpus {
-        Ok(())
-    } else {
-        Err(invalid(
-            key,
-            v,
-            &format!("0 ..= {} (CPUs online on this machine)", cpus - 1),
-        ))
-    }
+    if v < cpus { Ok(()) } else { Err(invalid(key, v, &format!("0 ..= {} (CPUs online on this machine)", cpus - 1))) }
 }
 
 #[cfg(test)]
@@ -772,57 +688,27 @@ mod tests {
 
     #[test]
     fn empty_file_means_defaults() {
-        assert_eq!(
-            Config::from_toml_str("", "empty").unwrap(),
-            Config::default()
-        );
+        assert_eq!(Config::from_toml_str("", "empty").unwrap(), Config::default());
     }
 
     #[test]
     fn rejects_negative_stiffness_nan_and_priority() {
-        assert_eq!(
-            key_of("[joint]\nstiffness_nm_per_rad = -1.0"),
-            "joint.stiffness_nm_per_rad"
-        );
+        assert_eq!(key_of("[joint]\nstiffness_nm_per_rad = -1.0"), "joint.stiffness_nm_per_rad");
         assert_eq!(key_of("[joint]\nlink_mass_kg = nan"), "joint.link_mass_kg");
-        assert_eq!(
-            key_of("[disturbance]\namplitude = inf"),
-            "disturbance.amplitude"
-        );
-        assert_eq!(
-            key_of("[realtime]\ncontroller_priority = 0"),
-            "realtime.controller_priority"
-        );
-        assert_eq!(
-            key_of("[realtime]\nplant_priority = 100"),
-            "realtime.plant_priority"
-        );
-        assert_eq!(
-            key_of("[controller]\nq_filter_time_constant_s = 0.0"),
-            "controller.q_filter_time_constant_s"
-        );
-        assert_eq!(
-            key_of("[realtime]\ncontroller_cpu = 4096"),
-            "realtime.controller_cpu"
-        );
+        assert_eq!(key_of("[disturbance]\namplitude = inf"), "disturbance.amplitude");
+        assert_eq!(key_of("[realtime]\ncontroller_priority = 0"), "realtime.controller_priority");
+        assert_eq!(key_of("[realtime]\nplant_priority = 100"), "realtime.plant_priority");
+        assert_eq!(key_of("[controller]\nq_filter_time_constant_s = 0.0"), "controller.q_filter_time_constant_s");
+        assert_eq!(key_of("[realtime]\ncontroller_cpu = 4096"), "realtime.controller_cpu");
         assert_eq!(key_of("instance = \"a/b\""), "instance");
-        assert_eq!(
-            key_of("[plant]\nintegration_step_s = 3e-4"),
-            "plant.integration_step_s"
-        );
-        assert_eq!(
-            key_of("[scenario]\ncommand_delay_s = 0.5"),
-            "scenario.command_delay_s"
-        );
+        assert_eq!(key_of("[plant]\nintegration_step_s = 3e-4"), "plant.integration_step_s");
+        assert_eq!(key_of("[scenario]\ncommand_delay_s = 0.5"), "scenario.command_delay_s");
     }
 
     #[test]
     fn priority_above_u8_range_or_above_99_names_the_key() {
         // 120 fits a u8, so it reaches validation; 300 fails in the parser, which names the key too.
-        assert_eq!(
-            key_of("[realtime]\ncontroller_priority = 120"),
-            "realtime.controller_priority"
-        );
+        assert_eq!(key_of("[realtime]\ncontroller_priority = 120"), "realtime.controller_priority");
         let msg = key_of("[realtime]\ncontroller_priority = 300");
         assert!(msg.contains("controller_priority"), "{msg}");
     }
@@ -839,13 +725,8 @@ mod tests {
 
     #[test]
     fn error_message_names_key_value_and_range() {
-        let e = Config::from_toml_str("[joint]\ngear_ratio = -3.0", "t")
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("joint.gear_ratio") && e.contains("-3") && e.contains("> 0"),
-            "{e}"
-        );
+        let e = Config::from_toml_str("[joint]\ngear_ratio = -3.0", "t").unwrap_err().to_string();
+        assert!(e.contains("joint.gear_ratio") && e.contains("-3") && e.contains("> 0"), "{e}");
     }
 
     #[test]

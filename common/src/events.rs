@@ -20,10 +20,7 @@ pub struct EventLog {
 
 impl std::fmt::Debug for EventLog {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("EventLog")
-            .field("source", &self.source)
-            .field("seq", &self.seq)
-            .finish()
+        f.debug_struct("EventLog").field("source", &self.source).field("seq", &self.seq).finish()
     }
 }
 
@@ -32,22 +29,12 @@ impl EventLog {
     pub fn open(node: &StackNode, source: &'static str) -> Result<Self, ServiceError> {
         let service = services::open_events(node)?;
         let publisher = service.publisher_builder().create().ok();
-        Ok(Self {
-            source,
-            seq: 0,
-            publisher,
-            _service: Some(service),
-        })
+        Ok(Self { source, seq: 0, publisher, _service: Some(service) })
     }
 
     /// Print only (no iceoryx2), for code paths without a node.
     pub fn stderr_only(source: &'static str) -> Self {
-        Self {
-            source,
-            seq: 0,
-            publisher: None,
-            _service: None,
-        }
+        Self { source, seq: 0, publisher: None, _service: None }
     }
 
     /// Print and publish one event.

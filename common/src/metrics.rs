@@ -43,10 +43,7 @@ pub fn tracking_metrics(
     is_step: bool,
     period_s: f64,
 ) -> TrackingMetrics {
-    assert!(
-        t_s.len() == e.len() && e.len() == tau_m.len(),
-        "traces of unequal length"
-    );
+    assert!(t_s.len() == e.len() && e.len() == tau_m.len(), "traces of unequal length");
     let mut acc = TrackingAccumulator::new(tone_rad_s, is_step, period_s);
     for i in 0..t_s.len() {
         acc.push(t_s[i], e[i], tau_m[i]);
@@ -123,11 +120,7 @@ impl TrackingAccumulator {
                 self.tone_periods = m;
                 self.tone_whole = Some(self.tone_sums);
             }
-            let basis = [
-                1.0,
-                (self.tone_rad_s * t_s).cos(),
-                (self.tone_rad_s * t_s).sin(),
-            ];
+            let basis = [1.0, (self.tone_rad_s * t_s).cos(), (self.tone_rad_s * t_s).sin()];
             let (mm, r) = &mut self.tone_sums;
             for j in 0..3 {
                 r[j] += basis[j] * e;
@@ -154,9 +147,8 @@ impl TrackingAccumulator {
             return TrackingMetrics::default();
         }
         let n = self.n as f64;
-        let ss_err = (self.is_step && self.ring_len > 0).then(|| {
-            self.last_second.iter().take(self.ring_len).sum::<f64>() / self.ring_len as f64
-        });
+        let ss_err = (self.is_step && self.ring_len > 0)
+            .then(|| self.last_second.iter().take(self.ring_len).sum::<f64>() / self.ring_len as f64);
         TrackingMetrics {
             samples: self.n,
             rms_e: Some((self.sum_e2 / n).sqrt()),
@@ -172,8 +164,7 @@ impl TrackingAccumulator {
 /// Solve the 3x3 normal equations (Cramer's rule); returns sqrt(a^2 + b^2).
 fn tone_amplitude(m: &[[f64; 3]; 3], r: &[f64; 3]) -> Option<f64> {
     let det = |m: &[[f64; 3]; 3]| {
-        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
             + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
     };
     let d = det(m);
@@ -199,10 +190,7 @@ mod tests {
         let dt = 1e-3;
         let t: Vec<f64> = (0..10_000).map(|k| k as f64 * dt).collect();
         let w = 20.0 * std::f64::consts::PI;
-        let e: Vec<f64> = t
-            .iter()
-            .map(|&t| 0.3 + 0.7 * (w * t + 0.4).sin() + 0.1 * (3.0 * t).sin())
-            .collect();
+        let e: Vec<f64> = t.iter().map(|&t| 0.3 + 0.7 * (w * t + 0.4).sin() + 0.1 * (3.0 * t).sin()).collect();
         let m = tracking_metrics(&t, &e, &e, w, true, dt);
         assert!((m.tone_amp.unwrap() - 0.7).abs() < 2e-3, "{:?}", m.tone_amp);
         assert!((m.ss_err.unwrap() - 0.3).abs() < 0.02, "{:?}", m.ss_err);

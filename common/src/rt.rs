@@ -63,9 +63,7 @@ pub fn lock_memory(report: &mut RtReport) {
         report.locked = true;
     } else {
         let err = std::io::Error::last_os_error();
-        report.refusals.push(format!(
-            "mlockall refused: {err} (needs CAP_IPC_LOCK or `ulimit -l unlimited`)"
-        ));
+        report.refusals.push(format!("mlockall refused: {err} (needs CAP_IPC_LOCK or `ulimit -l unlimited`)"));
     }
 }
 
@@ -74,16 +72,11 @@ pub fn pin_current_thread(cpu: usize, report: &mut RtReport) {
     report.cpu_requested = Some(cpu);
     // core_affinity panics on a CPU index beyond the kernel's cpu_set_t: ask only for CPUs the
     // process may run on.
-    let allowed = core_affinity::get_core_ids()
-        .unwrap_or_default()
-        .iter()
-        .any(|c| c.id == cpu);
+    let allowed = core_affinity::get_core_ids().unwrap_or_default().iter().any(|c| c.id == cpu);
     if allowed && core_affinity::set_for_current(core_affinity::CoreId { id: cpu }) {
         report.pinned = true;
     } else {
-        report.refusals.push(format!(
-            "pinning to CPU {cpu} refused (not in this process's affinity mask?)"
-        ));
+        report.refusals.push(format!("pinning to CPU {cpu} refused (not in this process's affinity mask?)"));
     }
 }
 
@@ -91,21 +84,19 @@ pub fn pin_current_thread(cpu: usize, report: &mut RtReport) {
 pub fn set_fifo_priority(priority: u8, report: &mut RtReport) {
     use thread_priority::*;
     report.priority_requested = Some(priority);
-    let result = ThreadPriorityValue::try_from(priority)
+    let result = ThreadPriorityValue::try_from(priority).map_err(|e| format!("{e:?}")).and_then(|value| {
+        set_thread_priority_and_policy(
+            thread_native_id(),
+            ThreadPriority::Crossplatform(value),
+            ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+        )
         .map_err(|e| format!("{e:?}"))
-        .and_then(|value| {
-            set_thread_priority_and_policy(
-                thread_native_id(),
-                ThreadPriority::Crossplatform(value),
-                ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
-            )
-            .map_err(|e| format!("{e:?}"))
-        });
+    });
     match result {
         Ok(()) => report.fifo = true,
-        Err(e) => report.refusals.push(format!(
-            "SCHED_FIFO priority {priority} refused: {e} (needs CAP_SYS_NICE or an rtprio limit)"
-        )),
+        Err(e) => report
+            .refusals
+            .push(format!("SCHED_FIFO priority {priority} refused: {e} (needs CAP_SYS_NICE or an rtprio limit)")),
     }
 }
 

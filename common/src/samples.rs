@@ -222,25 +222,14 @@ pub struct LogEvent {
 
 impl Default for LogEvent {
     fn default() -> Self {
-        Self {
-            seq: 0,
-            stamp_ns: 0,
-            level: 0,
-            source: [0; LOG_SOURCE_LEN],
-            text: [0; LOG_TEXT_LEN],
-        }
+        Self { seq: 0, stamp_ns: 0, level: 0, source: [0; LOG_SOURCE_LEN], text: [0; LOG_TEXT_LEN] }
     }
 }
 
 impl LogEvent {
     /// Build an event; `source` and `text` are truncated to fit.
     pub fn new(seq: u64, stamp_ns: u64, level: u64, source: &str, text: &str) -> Self {
-        let mut e = Self {
-            seq,
-            stamp_ns,
-            level,
-            ..Default::default()
-        };
+        let mut e = Self { seq, stamp_ns, level, ..Default::default() };
         copy_truncated(&mut e.source, source);
         copy_truncated(&mut e.text, text);
         e
@@ -321,37 +310,16 @@ mod tests {
 
     #[test]
     fn layouts_are_pinned() {
-        assert_eq!(
-            (
-                size_of::<JointSensorSample>(),
-                align_of::<JointSensorSample>()
-            ),
-            (72, 8)
-        );
-        assert_eq!(
-            (size_of::<MotorCommand>(), align_of::<MotorCommand>()),
-            (48, 8)
-        );
-        assert_eq!(
-            (size_of::<ControllerState>(), align_of::<ControllerState>()),
-            (112, 8)
-        );
-        assert_eq!(
-            (size_of::<PlantTruth>(), align_of::<PlantTruth>()),
-            (112, 8)
-        );
-        assert_eq!(
-            (size_of::<TimingSummary>(), align_of::<TimingSummary>()),
-            (80, 8)
-        );
+        assert_eq!((size_of::<JointSensorSample>(), align_of::<JointSensorSample>()), (72, 8));
+        assert_eq!((size_of::<MotorCommand>(), align_of::<MotorCommand>()), (48, 8));
+        assert_eq!((size_of::<ControllerState>(), align_of::<ControllerState>()), (112, 8));
+        assert_eq!((size_of::<PlantTruth>(), align_of::<PlantTruth>()), (112, 8));
+        assert_eq!((size_of::<TimingSummary>(), align_of::<TimingSummary>()), (80, 8));
     }
 
     #[test]
     fn type_names_are_stable_and_versioned() {
-        assert_eq!(
-            name::<JointSensorSample>(),
-            "flexjoint::JointSensorSample_v1"
-        );
+        assert_eq!(name::<JointSensorSample>(), "flexjoint::JointSensorSample_v1");
         assert_eq!(name::<MotorCommand>(), "flexjoint::MotorCommand_v1");
         assert_eq!(name::<ControllerState>(), "flexjoint::ControllerState_v1");
         assert_eq!(name::<PlantTruth>(), "flexjoint::PlantTruth_v1");
@@ -383,39 +351,15 @@ mod tests {
         let ok = JointSensorSample::default();
         assert!(ok.is_plausible());
         for bad in [
-            JointSensorSample {
-                tau_nm: f64::NAN,
-                ..ok
-            },
-            JointSensorSample {
-                link_angle_rad: f64::INFINITY,
-                ..ok
-            },
-            JointSensorSample {
-                motor_velocity_rad_s: -1e9,
-                ..ok
-            },
-            JointSensorSample {
-                sim_time_s: f64::NAN,
-                ..ok
-            },
+            JointSensorSample { tau_nm: f64::NAN, ..ok },
+            JointSensorSample { link_angle_rad: f64::INFINITY, ..ok },
+            JointSensorSample { motor_velocity_rad_s: -1e9, ..ok },
+            JointSensorSample { sim_time_s: f64::NAN, ..ok },
         ] {
             assert!(!bad.is_plausible(), "{bad:?}");
         }
         assert!(MotorCommand::default().is_plausible());
-        assert!(
-            !MotorCommand {
-                tau_m_nm: f64::NAN,
-                ..Default::default()
-            }
-            .is_plausible()
-        );
-        assert!(
-            !MotorCommand {
-                tau_m_nm: f64::NEG_INFINITY,
-                ..Default::default()
-            }
-            .is_plausible()
-        );
+        assert!(!MotorCommand { tau_m_nm: f64::NAN, ..Default::default() }.is_plausible());
+        assert!(!MotorCommand { tau_m_nm: f64::NEG_INFINITY, ..Default::default() }.is_plausible());
     }
 }

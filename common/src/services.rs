@@ -14,9 +14,7 @@
 //! parallel tests on one machine never see each other's services.
 
 use crate::config::{ConfigError, check_instance_name};
-use crate::samples::{
-    ControllerState, JointSensorSample, LogEvent, MotorCommand, PlantTruth, TimingSummary,
-};
+use crate::samples::{ControllerState, JointSensorSample, LogEvent, MotorCommand, PlantTruth, TimingSummary};
 use iceoryx2::node::NodeCreationFailure;
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::event::EventOpenOrCreateError;
@@ -25,8 +23,7 @@ use std::fmt::Debug;
 use std::path::PathBuf;
 
 /// A publish-subscribe service of this stack.
-pub type PubSub<T> =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+pub type PubSub<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
 /// An event service of this stack.
 pub type EventService = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
 /// How a topic treats a subscriber that falls behind. Every process of one instance must use the
@@ -142,20 +139,13 @@ impl Instance {
     /// A validated instance name (`[A-Za-z0-9_-]`, 1..=32 characters).
     pub fn new(name: &str) -> Result<Self, ServiceError> {
         check_instance_name(name)?;
-        Ok(Self {
-            name: name.to_owned(),
-            delivery: Delivery::Lossy,
-        })
+        Ok(Self { name: name.to_owned(), delivery: Delivery::Lossy })
     }
 
     /// The instance of a run in lockstep (`true`: lossless delivery) or real-time mode.
     pub fn for_mode(name: &str, lockstep: bool) -> Result<Self, ServiceError> {
         let mut i = Self::new(name)?;
-        i.delivery = if lockstep {
-            Delivery::Lossless
-        } else {
-            Delivery::Lossy
-        };
+        i.delivery = if lockstep { Delivery::Lossless } else { Delivery::Lossy };
         Ok(i)
     }
 
@@ -197,15 +187,8 @@ impl Instance {
             .config(&cfg)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
-            .map_err(|source| ServiceError::Node {
-                role: role.to_owned(),
-                instance: self.name.clone(),
-                source,
-            })?;
-        Ok(StackNode {
-            node,
-            delivery: self.delivery,
-        })
+            .map_err(|source| ServiceError::Node { role: role.to_owned(), instance: self.name.clone(), source })?;
+        Ok(StackNode { node, delivery: self.delivery })
     }
 }
 
@@ -275,10 +258,7 @@ impl Instance {
 }
 
 fn name_err(name: &str, e: impl Debug) -> ServiceError {
-    ServiceError::Name {
-        name: name.to_owned(),
-        detail: format!("{e:?}"),
-    }
+    ServiceError::Name { name: name.to_owned(), detail: format!("{e:?}") }
 }
 
 /// QoS of one publish-subscribe topic.
@@ -321,12 +301,7 @@ fn open_event(node: &StackNode, service: &'static str) -> Result<EventService, S
 
 // Two publishers on the sensor and command topics: the real one plus a test-only injector of bad
 // samples (or a restarted process whose dead predecessor is not yet cleaned).
-const LOGGED: TopicQos = TopicQos {
-    max_publishers: 2,
-    max_subscribers: 4,
-    buffer: LOGGED_TOPIC_BUFFER,
-    history: 0,
-};
+const LOGGED: TopicQos = TopicQos { max_publishers: 2, max_subscribers: 4, buffer: LOGGED_TOPIC_BUFFER, history: 0 };
 
 /// Subscribers currently connected to a topic.
 pub fn subscriber_count<T: Debug + ZeroCopySend>(svc: &PubSub<T>) -> usize {
@@ -363,28 +338,14 @@ pub fn open_controller_timing(node: &StackNode) -> Result<PubSub<TimingSummary>,
     open_pubsub(
         node,
         names::CONTROLLER_TIMING,
-        TopicQos {
-            max_publishers: 2,
-            max_subscribers: 4,
-            buffer: 16,
-            history: 0,
-        },
+        TopicQos { max_publishers: 2, max_subscribers: 4, buffer: 16, history: 0 },
     )
 }
 
 /// The text-event topic. Every process may publish (plant, controller, logger, launcher, tools);
 /// a subscriber that joins late gets the last 16 events (history).
 pub fn open_events(node: &StackNode) -> Result<PubSub<LogEvent>, ServiceError> {
-    open_pubsub(
-        node,
-        names::EVENTS,
-        TopicQos {
-            max_publishers: 6,
-            max_subscribers: 4,
-            buffer: 64,
-            history: 16,
-        },
-    )
+    open_pubsub(node, names::EVENTS, TopicQos { max_publishers: 6, max_subscribers: 4, buffer: 64, history: 16 })
 }
 
 /// The "sensor sample published" event.
@@ -435,21 +396,11 @@ mod tests {
         let publisher = s1.publisher_builder().create().unwrap();
         let subscriber = s1.subscriber_builder().buffer_size(4).create().unwrap();
         let sample = publisher.loan_uninit().unwrap();
-        sample
-            .write_payload(JointSensorSample {
-                seq: 7,
-                tau_nm: 1.5,
-                ..Default::default()
-            })
-            .send()
-            .unwrap();
+        sample.write_payload(JointSensorSample { seq: 7, tau_nm: 1.5, ..Default::default() }).send().unwrap();
         let got = subscriber.receive().unwrap().expect("sample");
         assert_eq!((got.seq, got.tau_nm), (7, 1.5));
         assert!(!inst.shm_files().is_empty());
-        assert!(
-            !inst.remove_leftovers().unwrap(),
-            "must refuse while our node is alive"
-        );
+        assert!(!inst.remove_leftovers().unwrap(), "must refuse while our node is alive");
         drop((got, subscriber, publisher, s1, _s2, node));
         assert_eq!(inst.alive_nodes().unwrap(), 0);
         assert!(inst.remove_leftovers().unwrap());

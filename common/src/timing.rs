@@ -94,46 +94,21 @@ pub fn percentile_table(rows: &[(&str, &Histogram<u64>)]) -> String {
 /// `outputPercentileDistribution`), values in µs, readable by the HdrHistogram plotter.
 pub fn hgrm(h: &Histogram<u64>) -> String {
     let scale = 1000.0;
-    let mut s = format!(
-        "{:>12} {:>14} {:>10} {:>14}\n\n",
-        "Value", "Percentile", "TotalCount", "1/(1-Percentile)"
-    );
+    let mut s = format!("{:>12} {:>14} {:>10} {:>14}\n\n", "Value", "Percentile", "TotalCount", "1/(1-Percentile)");
     let mut total = 0u64;
     for v in h.iter_quantiles(5) {
         total += v.count_since_last_iteration();
         let q = v.quantile_iterated_to();
         let value = v.value_iterated_to() as f64 / scale;
         if q < 1.0 {
-            let _ = writeln!(
-                s,
-                "{:12.3} {:2.12} {:10} {:14.2}",
-                value,
-                q,
-                total,
-                1.0 / (1.0 - q)
-            );
+            let _ = writeln!(s, "{:12.3} {:2.12} {:10} {:14.2}", value, q, total, 1.0 / (1.0 - q));
         } else {
             let _ = writeln!(s, "{:12.3} {:2.12} {:10}", value, q, total);
         }
     }
-    let _ = writeln!(
-        s,
-        "#[Mean    = {:12.3}, StdDeviation   = {:12.3}]",
-        h.mean() / scale,
-        h.stdev() / scale
-    );
-    let _ = writeln!(
-        s,
-        "#[Max     = {:12.3}, Total count    = {:12}]",
-        h.max() as f64 / scale,
-        h.len()
-    );
-    let _ = writeln!(
-        s,
-        "#[Buckets = {:12}, SubBuckets     = {:12}]",
-        h.buckets(),
-        h.distinct_values()
-    );
+    let _ = writeln!(s, "#[Mean    = {:12.3}, StdDeviation   = {:12.3}]", h.mean() / scale, h.stdev() / scale);
+    let _ = writeln!(s, "#[Max     = {:12.3}, Total count    = {:12}]", h.max() as f64 / scale, h.len());
+    let _ = writeln!(s, "#[Buckets = {:12}, SubBuckets     = {:12}]", h.buckets(), h.distinct_values());
     s
 }
 
@@ -169,9 +144,6 @@ mod tests {
         }
         let text = hgrm(&h);
         assert!(text.contains("Total count    =            3"), "{text}");
-        assert!(
-            text.lines().any(|l| l.trim_start().starts_with("3.00")),
-            "{text}"
-        );
+        assert!(text.lines().any(|l| l.trim_start().starts_with("3.00")), "{text}");
     }
 }

@@ -28,23 +28,13 @@ impl PeriodicTimer {
     pub fn new(first_ns: u64, period_ns: u64) -> io::Result<Self> {
         // SAFETY: plain syscalls on values we own; the fd is closed in Drop.
         unsafe {
-            let fd = libc::timerfd_create(
-                libc::CLOCK_MONOTONIC,
-                libc::TFD_NONBLOCK | libc::TFD_CLOEXEC,
-            );
+            let fd = libc::timerfd_create(libc::CLOCK_MONOTONIC, libc::TFD_NONBLOCK | libc::TFD_CLOEXEC);
             if fd < 0 {
                 return Err(io::Error::last_os_error());
             }
-            let ts = |ns: u64| libc::timespec {
-                tv_sec: (ns / 1_000_000_000) as _,
-                tv_nsec: (ns % 1_000_000_000) as _,
-            };
-            let spec = libc::itimerspec {
-                it_interval: ts(period_ns),
-                it_value: ts(first_ns),
-            };
-            if libc::timerfd_settime(fd, libc::TFD_TIMER_ABSTIME, &spec, std::ptr::null_mut()) != 0
-            {
+            let ts = |ns: u64| libc::timespec { tv_sec: (ns / 1_000_000_000) as _, tv_nsec: (ns % 1_000_000_000) as _ };
+            let spec = libc::itimerspec { it_interval: ts(period_ns), it_value: ts(first_ns) };
+            if libc::timerfd_settime(fd, libc::TFD_TIMER_ABSTIME, &spec, std::ptr::null_mut()) != 0 {
                 let e = io::Error::last_os_error();
                 libc::close(fd);
                 return Err(e);
@@ -73,31 +63,16 @@ impl Drop for PeriodicTimer {
 /// fields are empty and the caller checks its termination flag). Allocation-free.
 pub fn wait_tick_or_event(timer: &PeriodicTimer, event_fd: libc::c_int) -> Wakeup {
     let mut fds = [
-        libc::pollfd {
-            fd: timer.fd,
-            events: libc::POLLIN,
-            revents: 0,
-        },
-        libc::pollfd {
-            fd: event_fd,
-            events: libc::POLLIN,
-            revents: 0,
-        },
+        libc::pollfd { fd: timer.fd, events: libc::POLLIN, revents: 0 },
+        libc::pollfd { fd: event_fd, events: libc::POLLIN, revents: 0 },
     ];
     // SAFETY: fds is a valid array of two pollfd.
     let r = unsafe { libc::poll(fds.as_mut_ptr(), 2, -1) };
     if r <= 0 {
         return Wakeup::default();
     }
-    let ticks = if fds[0].revents & libc::POLLIN != 0 {
-        timer.take_ticks()
-    } else {
-        0
-    };
-    Wakeup {
-        ticks,
-        event: fds[1].revents & libc::POLLIN != 0,
-    }
+    let ticks = if fds[0].revents & libc::POLLIN != 0 { timer.take_ticks() } else { 0 };
+    Wakeup { ticks, event: fds[1].revents & libc::POLLIN != 0 }
 }
 
 #[cfg(test)]

@@ -4,9 +4,7 @@
 
 use crate::torque::{ControlInput, TorqueController};
 use flexjoint_common::config::{Config, ControlMode};
-use flexjoint_common::samples::{
-    ControllerState, JointSensorSample, MotorCommand, SampleCheck, command_flags,
-};
+use flexjoint_common::samples::{ControllerState, JointSensorSample, MotorCommand, SampleCheck, command_flags};
 
 /// The torque controller plus the bookkeeping of commands.
 #[derive(Debug, Clone)]
@@ -19,11 +17,7 @@ pub struct ControlCycle {
 impl ControlCycle {
     /// Build from the config.
     pub fn new(cfg: &Config) -> Self {
-        Self {
-            controller: TorqueController::new(cfg),
-            seq: 0,
-            rejected_samples: 0,
-        }
+        Self { controller: TorqueController::new(cfg), seq: 0, rejected_samples: 0 }
     }
 
     /// The controller inside.
@@ -105,22 +99,8 @@ mod tests {
     #[test]
     fn implausible_sample_repeats_the_last_command_flagged() {
         let mut c = ControlCycle::new(&Config::default());
-        let (good, _) = c.run(
-            &JointSensorSample {
-                seq: 0,
-                tau_nm: 0.2,
-                ..Default::default()
-            },
-            1,
-        );
-        let (bad, st) = c.run(
-            &JointSensorSample {
-                seq: 1,
-                tau_nm: f64::INFINITY,
-                ..Default::default()
-            },
-            2,
-        );
+        let (good, _) = c.run(&JointSensorSample { seq: 0, tau_nm: 0.2, ..Default::default() }, 1);
+        let (bad, st) = c.run(&JointSensorSample { seq: 1, tau_nm: f64::INFINITY, ..Default::default() }, 2);
         assert_eq!(bad.tau_m_nm, good.tau_m_nm);
         assert!(bad.flags & command_flags::INPUT_REJECTED != 0 && st.flags == bad.flags);
         assert_eq!((bad.seq, bad.sensor_seq, c.rejected_samples()), (1, 1, 1));

@@ -34,15 +34,8 @@ pub struct NominalPlant {
 impl NominalPlant {
     /// From the joint's parameters, with `jln` in place of Jl.
     pub fn new(joint: &JointParams, jln: f64) -> Self {
-        let (ks, n, jm) = (
-            joint.stiffness_nm_per_rad,
-            joint.gear_ratio,
-            joint.motor_inertia_kgm2,
-        );
-        Self {
-            an: ks * (1.0 / (n * n * jm) + 1.0 / jln),
-            b: ks / (n * jm),
-        }
+        let (ks, n, jm) = (joint.stiffness_nm_per_rad, joint.gear_ratio, joint.motor_inertia_kgm2);
+        Self { an: ks * (1.0 / (n * n * jm) + 1.0 / jln), b: ks / (n * jm) }
     }
     /// Pn(j w).
     pub fn response(&self, omega: f64) -> Complex64 {
@@ -86,19 +79,11 @@ impl DisturbanceObserver {
                 m.fixed_view_mut::<3, 3>(0, 0).copy_from(&(a * t_s));
                 m.fixed_view_mut::<3, 2>(0, 3).copy_from(&(b * t_s));
                 let e = m.exp();
-                (
-                    e.fixed_view::<3, 3>(0, 0).into_owned(),
-                    e.fixed_view::<3, 2>(0, 3).into_owned(),
-                    c,
-                    d_tau,
-                    0.0,
-                )
+                (e.fixed_view::<3, 3>(0, 0).into_owned(), e.fixed_view::<3, 2>(0, 3).into_owned(), c, d_tau, 0.0)
             }
             Discretisation::Tustin => {
                 let i = Matrix3::identity();
-                let inv = (i - a * (t_s / 2.0))
-                    .try_inverse()
-                    .expect("I - A T/2 is invertible (poles at -1/fc)");
+                let inv = (i - a * (t_s / 2.0)).try_inverse().expect("I - A T/2 is invertible (poles at -1/fc)");
                 let ad = inv * (i + a * (t_s / 2.0));
                 let bd = inv * b * t_s.sqrt();
                 let cd = c * inv * t_s.sqrt();
@@ -106,14 +91,7 @@ impl DisturbanceObserver {
                 (ad, bd, cd, d_tau + dd[(0, 0)], dd[(0, 1)])
             }
         };
-        Self {
-            ad,
-            bd,
-            cd,
-            d_tau,
-            d_tau_m,
-            x: Vector3::zeros(),
-        }
+        Self { ad, bd, cd, d_tau, d_tau_m, x: Vector3::zeros() }
     }
 
     /// One cycle: given the PD(+FF) output `u` and the measured joint torque `tau`, compute the
@@ -126,11 +104,7 @@ impl DisturbanceObserver {
         let tau_m = unclamped.clamp(-limit_nm, limit_nm);
         let d_hat = known + self.d_tau_m * tau_m;
         self.x = self.ad * self.x + self.bd.column(0) * tau + self.bd.column(1) * tau_m;
-        DobOutput {
-            tau_m,
-            d_hat,
-            saturated: tau_m != unclamped,
-        }
+        DobOutput { tau_m, d_hat, saturated: tau_m != unclamped }
     }
 
     /// Forget the past: the state the filter would have after constant inputs `tau` and `tau_m`
@@ -138,17 +112,14 @@ impl DisturbanceObserver {
     pub fn reset_to_steady_state(&mut self, tau: f64, tau_m: f64) {
         // The discrete fixed point x = Ad x + Bd u (valid for either discretisation).
         let u = nalgebra::Vector2::new(tau, tau_m);
-        let m = (Matrix3::identity() - self.ad)
-            .try_inverse()
-            .expect("no discrete pole at z = 1");
+        let m = (Matrix3::identity() - self.ad).try_inverse().expect("no discrete pole at z = 1");
         self.x = m * self.bd * u;
     }
 
     /// The discrete filter's frequency response at w: (tau -> d_hat, tau_m -> d_hat).
     pub fn discrete_response(&self, omega: f64, t_s: f64) -> (Complex64, Complex64) {
         let z = Complex64::from_polar(1.0, omega * t_s);
-        let m = self.ad.map(|v| Complex64::new(-v, 0.0))
-            + Matrix3::identity().map(|v| Complex64::new(v, 0.0)) * z;
+        let m = self.ad.map(|v| Complex64::new(-v, 0.0)) + Matrix3::identity().map(|v| Complex64::new(v, 0.0)) * z;
         let inv = m.try_inverse().expect("z is not a pole");
         let c = self.cd.map(|v| Complex64::new(v, 0.0));
         let b = self.bd.map(|v| Complex64::new(v, 0.0));
@@ -164,25 +135,13 @@ impl DisturbanceObserver {
 
 /// Continuous observer-canonical realisation, states scaled by diag(1, fc, fc^2).
 /// Returns (A, B, C, D_tau); D_tau_m = 0.
-fn continuous(
-    p: NominalPlant,
-    fc: f64,
-) -> (
-    Matrix3<f64>,
-    SMatrix<f64, 3, 2>,
-    nalgebra::RowVector3<f64>,
-    f64,
-) {
+fn continuous(p: NominalPlant, fc: f64) -> (Matrix3<f64>, SMatrix<f64, 3, 2>, nalgebra::RowVector3<f64>, f64) {
     // Monic denominator (fc s + 1)^3 / fc^3 = s^3 + al2 s^2 + al1 s + al0.
     let (al2, al1, al0) = (3.0 / fc, 3.0 / (fc * fc), 1.0 / (fc * fc * fc));
     let fc3 = fc * fc * fc;
     // Q/Pn numerator / fc^3: (3 fc s^3 + s^2 + 3 fc an s + an) / (b fc^3).
-    let (t3, t2, t1, t0) = (
-        3.0 * fc / (p.b * fc3),
-        1.0 / (p.b * fc3),
-        3.0 * fc * p.an / (p.b * fc3),
-        p.an / (p.b * fc3),
-    );
+    let (t3, t2, t1, t0) =
+        (3.0 * fc / (p.b * fc3), 1.0 / (p.b * fc3), 3.0 * fc * p.an / (p.b * fc3), p.an / (p.b * fc3));
     // -Q numerator / fc^3: -(3 fc s + 1) / fc^3.
     let (m1, m0) = (-3.0 * fc / fc3, -1.0 / fc3);
     // Observer canonical form: x1' = -al2 x1 + x2 + g2 u, x2' = -al1 x1 + x3 + g1 u, x3' = -al0 x1 + g0 u,
@@ -222,22 +181,13 @@ mod tests {
         let (a, b, c, d) = continuous(p, FC);
         for w in [1.0, 30.0, 62.8, 200.0, 1000.0] {
             let s = Complex64::new(0.0, w);
-            let m = Matrix3::identity().map(|v| Complex64::new(v, 0.0)) * s
-                - a.map(|v| Complex64::new(v, 0.0));
-            let g = c.map(|v| Complex64::new(v, 0.0))
-                * m.try_inverse().unwrap()
-                * b.map(|v| Complex64::new(v, 0.0));
+            let m = Matrix3::identity().map(|v| Complex64::new(v, 0.0)) * s - a.map(|v| Complex64::new(v, 0.0));
+            let g = c.map(|v| Complex64::new(v, 0.0)) * m.try_inverse().unwrap() * b.map(|v| Complex64::new(v, 0.0));
             let q = QFilter::q31(FC).response(w);
             let want_tau = q / p.response(w);
             let want_tm = -q;
-            assert!(
-                (g[(0, 0)] + d - want_tau).norm() < 1e-9 * want_tau.norm(),
-                "w {w}"
-            );
-            assert!(
-                (g[(0, 1)] - want_tm).norm() < 1e-9 * want_tm.norm().max(1e-9),
-                "w {w}"
-            );
+            assert!((g[(0, 0)] + d - want_tau).norm() < 1e-9 * want_tau.norm(), "w {w}");
+            assert!((g[(0, 1)] - want_tm).norm() < 1e-9 * want_tm.norm().max(1e-9), "w {w}");
         }
     }
 
@@ -247,10 +197,7 @@ mod tests {
         assert_eq!(dob.tau_m_feedthrough(), 0.0);
         let (g_tau, g_tm) = dob.discrete_response(0.0, T);
         assert!((g_tm + 1.0).norm() < 1e-9, "{g_tm}");
-        assert!(
-            (g_tau - 1.0 / plant().dc_gain()).norm() < 1e-6 * (1.0 / plant().dc_gain()),
-            "{g_tau}"
-        );
+        assert!((g_tau - 1.0 / plant().dc_gain()).norm() < 1e-6 * (1.0 / plant().dc_gain()), "{g_tau}");
     }
 
     #[test]
@@ -268,18 +215,9 @@ mod tests {
                 let want_tau = (q / plant().response(w)).norm();
                 let rel_tau = (g_tau.norm() - want_tau).abs() / want_tau;
                 let tol_tm = if f <= 26.0 { 0.01 } else { 0.02 }; // Tustin warps 1.4 % at 50 Hz
-                assert!(
-                    rel_tm < tol_tm,
-                    "{method:?} {f} Hz: |Qd| {} vs |Q| {}",
-                    g_tm.norm(),
-                    q.norm()
-                );
+                assert!(rel_tm < tol_tm, "{method:?} {f} Hz: |Qd| {} vs |Q| {}", g_tm.norm(), q.norm());
                 let tol_tau = if f <= 10.0 { 0.01 } else { 0.04 };
-                assert!(
-                    rel_tau < tol_tau,
-                    "{method:?} {f} Hz: |Q/Pn|d {} vs {want_tau}",
-                    g_tau.norm()
-                );
+                assert!(rel_tau < tol_tau, "{method:?} {f} Hz: |Q/Pn|d {} vs {want_tau}", g_tau.norm());
             }
         }
     }
@@ -294,11 +232,7 @@ mod tests {
             // Drive with u such that tau_m stays 0.3: u = tau_m + d_hat.
             let expected = plant().an / plant().b * tau - tau_m;
             let out = dob.step(tau_m + expected, tau, 1e9);
-            assert!(
-                (out.d_hat - expected).abs() < 1e-6 * expected.abs(),
-                "{method:?}: {} vs {expected}",
-                out.d_hat
-            );
+            assert!((out.d_hat - expected).abs() < 1e-6 * expected.abs(), "{method:?}: {} vs {expected}", out.d_hat);
             assert!((out.tau_m - tau_m).abs() < 1e-6);
         }
     }

@@ -68,12 +68,7 @@ pub struct ControllerOptions {
 
 impl Default for ControllerOptions {
     fn default() -> Self {
-        Self {
-            lockstep: false,
-            connect_timeout_s: 30.0,
-            trace: false,
-            max_cycles: None,
-        }
+        Self { lockstep: false, connect_timeout_s: 30.0, trace: false, max_cycles: None }
     }
 }
 
@@ -192,9 +187,7 @@ pub enum ControllerError {
     #[error("iceoryx2 port error: {0}")]
     Port(String),
     /// No sensor sample arrived in time.
-    #[error(
-        "no sensor sample within {0} s (is `flexjoint plant-sim` running with the same instance?)"
-    )]
+    #[error("no sensor sample within {0} s (is `flexjoint plant-sim` running with the same instance?)")]
     NoPlant(f64),
     /// The plant stopped publishing mid-run.
     #[error("plant silent for {0} s: sensor samples stopped without a SHUTDOWN sample")]
@@ -235,34 +228,16 @@ impl Ports {
         let sensor_ev = services::open_sensor_event(&node)?;
         let command_ev = services::open_command_event(&node)?;
         let ports = Self {
-            sensor_sub: sensor
-                .subscriber_builder()
-                .buffer_size(16)
-                .create()
-                .map_err(port("sensor subscriber"))?,
+            sensor_sub: sensor.subscriber_builder().buffer_size(16).create().map_err(port("sensor subscriber"))?,
             command_pub: command
                 .publisher_builder()
                 .max_loaned_samples(1)
                 .create()
                 .map_err(port("command publisher"))?,
-            state_pub: state
-                .publisher_builder()
-                .max_loaned_samples(1)
-                .create()
-                .map_err(port("state publisher"))?,
-            timing_pub: timing
-                .publisher_builder()
-                .max_loaned_samples(1)
-                .create()
-                .map_err(port("timing publisher"))?,
-            notifier: command_ev
-                .notifier_builder()
-                .create()
-                .map_err(port("command notifier"))?,
-            listener: sensor_ev
-                .listener_builder()
-                .create()
-                .map_err(port("sensor listener"))?,
+            state_pub: state.publisher_builder().max_loaned_samples(1).create().map_err(port("state publisher"))?,
+            timing_pub: timing.publisher_builder().max_loaned_samples(1).create().map_err(port("timing publisher"))?,
+            notifier: command_ev.notifier_builder().create().map_err(port("command notifier"))?,
+            listener: sensor_ev.listener_builder().create().map_err(port("sensor listener"))?,
             _services: (sensor, command, state, timing, sensor_ev, command_ev),
             _node: node,
         };
@@ -311,21 +286,9 @@ pub fn run(
     let (ports, mut log) = Ports::open(&instance)?;
     let mut hist = LoopHistograms::new();
     let mut cycle = ControlCycle::new(cfg);
-    let tone = if cfg.disturbance.amplitude != 0.0 {
-        cfg.disturbance.frequency_rad_per_s
-    } else {
-        0.0
-    };
-    let mut metrics = TrackingAccumulator::new(
-        tone,
-        cfg.scenario.reference == Reference::Step,
-        cfg.timing.period_s,
-    );
-    let mut trace = Vec::with_capacity(if opts.trace {
-        cfg.cycles() as usize + 16
-    } else {
-        0
-    });
+    let tone = if cfg.disturbance.amplitude != 0.0 { cfg.disturbance.frequency_rad_per_s } else { 0.0 };
+    let mut metrics = TrackingAccumulator::new(tone, cfg.scenario.reference == Reference::Step, cfg.timing.period_s);
+    let mut trace = Vec::with_capacity(if opts.trace { cfg.cycles() as usize + 16 } else { 0 });
     // SAFETY: gettid has no preconditions.
     let tid = unsafe { libc::gettid() } as i64;
     if !opts.lockstep {
@@ -333,9 +296,7 @@ pub fn run(
         rt::set_fifo_priority(cfg.realtime.controller_priority, &mut rt_report);
         rt::prefault_stack(256 * 1024);
         for r in &rt_report.refusals {
-            log.warn(&format!(
-                "{r}; timing figures of this run are not real-time figures"
-            ));
+            log.warn(&format!("{r}; timing figures of this run are not real-time figures"));
         }
         log.info(&format!("loop thread tid {tid}: {rt_report}"));
     } else {
@@ -343,27 +304,9 @@ pub fn run(
     }
     let mut st = LoopState::default();
     let end = if opts.lockstep {
-        lockstep_loop(
-            opts,
-            &ports,
-            &mut cycle,
-            &mut metrics,
-            &mut trace,
-            &mut st,
-            probe,
-        )?
+        lockstep_loop(opts, &ports, &mut cycle, &mut metrics, &mut trace, &mut st, probe)?
     } else {
-        realtime_loop(
-            cfg,
-            opts,
-            &ports,
-            &mut cycle,
-            &mut metrics,
-            &mut hist,
-            &mut trace,
-            &mut st,
-            probe,
-        )?
+        realtime_loop(cfg, opts, &ports, &mut cycle, &mut metrics, &mut hist, &mut trace, &mut st, probe)?
     };
     if let ControllerEnd::Signal(_) | ControllerEnd::CycleLimit = end {
         // Tell the plant: a command flagged SHUTDOWN with zero torque.
@@ -387,11 +330,7 @@ pub fn run(
         cycle.rejected_samples()
     ));
     let report = ControllerReport {
-        mode: if opts.lockstep {
-            "lockstep"
-        } else {
-            "real-time"
-        },
+        mode: if opts.lockstep { "lockstep" } else { "real-time" },
         end,
         control_mode: cycle.controller().mode().to_string(),
         cycles: st.cycles,
@@ -407,22 +346,14 @@ pub fn run(
         exec: Percentiles::of(&hist.exec),
         sensor_age: Percentiles::of(&hist.sensor_age),
         metrics: metrics.finish(),
-        rt: if opts.lockstep {
-            "lockstep (no real-time settings)".to_owned()
-        } else {
-            rt_report.to_string()
-        },
+        rt: if opts.lockstep { "lockstep (no real-time settings)".to_owned() } else { rt_report.to_string() },
         fifo: rt_report.fifo,
         pinned: rt_report.pinned,
         memory_locked: rt_report.locked,
         rt_refusals: rt_report.refusals.clone(),
         tid,
     };
-    Ok(ControllerRun {
-        report,
-        histograms: hist,
-        trace,
-    })
+    Ok(ControllerRun { report, histograms: hist, trace })
 }
 
 #[derive(Debug, Default)]
@@ -439,10 +370,7 @@ struct LoopState {
 impl LoopState {
     /// Drain the subscriber; return the newest sample. Counts sequence gaps.
     #[inline]
-    fn newest(
-        &mut self,
-        sub: &Subscriber<ipc::Service, JointSensorSample, ()>,
-    ) -> Option<JointSensorSample> {
+    fn newest(&mut self, sub: &Subscriber<ipc::Service, JointSensorSample, ()>) -> Option<JointSensorSample> {
         let mut newest = None;
         while let Ok(Some(s)) = sub.receive() {
             if let Some(prev) = self.last_seq {
@@ -503,8 +431,7 @@ fn realtime_loop(
         let wake = monotonic_ns();
         probe.begin();
         let mut loans = 0;
-        hist.wake_latency
-            .saturating_record(wake.saturating_sub(next));
+        hist.wake_latency.saturating_record(wake.saturating_sub(next));
         if prev_wake != 0 {
             hist.period.saturating_record(wake - prev_wake);
         }
@@ -540,8 +467,7 @@ fn realtime_loop(
                 state.exec_ns = exec;
                 loans += ports.publish(&cmd, &state);
                 hist.exec.saturating_record(exec);
-                hist.sensor_age
-                    .saturating_record(published.saturating_sub(s.stamp_ns));
+                hist.sensor_age.saturating_record(published.saturating_sub(s.stamp_ns));
                 if exec > period_ns {
                     st.overruns += 1;
                 }
@@ -555,9 +481,7 @@ fn realtime_loop(
                 silent_cycles += 1;
                 if silent_cycles > silence_limit {
                     probe.end(loans);
-                    return Err(ControllerError::PlantSilent(
-                        silence_limit as f64 * cfg.timing.period_s,
-                    ));
+                    return Err(ControllerError::PlantSilent(silence_limit as f64 * cfg.timing.period_s));
                 }
             }
         }

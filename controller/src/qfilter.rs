@@ -38,11 +38,7 @@ impl QFilter {
         let (mut lo, mut hi) = (self.peak().0 * 2.0 * PI, 1e3 / self.fc_s);
         for _ in 0..200 {
             let mid = 0.5 * (lo + hi);
-            if self.response(mid).norm() > target {
-                lo = mid
-            } else {
-                hi = mid
-            }
+            if self.response(mid).norm() > target { lo = mid } else { hi = mid }
         }
         0.5 * (lo + hi) / (2.0 * PI)
     }
@@ -54,11 +50,7 @@ impl QFilter {
         for _ in 0..200 {
             let c = b - g * (b - a);
             let d = a + g * (b - a);
-            if self.response(c).norm() > self.response(d).norm() {
-                b = d
-            } else {
-                a = c
-            }
+            if self.response(c).norm() > self.response(d).norm() { b = d } else { a = c }
         }
         let w = 0.5 * (a + b);
         (w / (2.0 * PI), self.response(w).norm())
@@ -114,10 +106,7 @@ mod tests {
             let x: f64 = w * FC;
             let closed = ((1.0 + 9.0 * x * x) / (1.0 + x * x).powi(3)).sqrt();
             let got = q.response(w).norm();
-            assert!(
-                (got - closed).abs() < 1e-12 * closed.max(1e-12),
-                "w {w}: {got} vs {closed}"
-            );
+            assert!((got - closed).abs() < 1e-12 * closed.max(1e-12), "w {w}: {got} vs {closed}");
         }
     }
 

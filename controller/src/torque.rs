@@ -56,11 +56,7 @@ impl TorqueReference {
     #[inline]
     pub fn at(&self, t_s: f64) -> Desired {
         match self.kind {
-            Reference::Step => Desired {
-                tau: self.step_nm,
-                rate: 0.0,
-                accel: 0.0,
-            },
+            Reference::Step => Desired { tau: self.step_nm, rate: 0.0, accel: 0.0 },
             Reference::Tracking => {
                 let (s, c) = (self.omega * t_s).sin_cos();
                 Desired {
@@ -148,12 +144,7 @@ impl TorqueController {
             rate_filter_alpha: (-TAU * c.torque_rate_filter_hz * period_s).exp(),
             nominal,
             reference: TorqueReference::new(&cfg.scenario),
-            dob: DisturbanceObserver::new(
-                nominal,
-                c.q_filter_time_constant_s,
-                period_s,
-                c.discretisation,
-            ),
+            dob: DisturbanceObserver::new(nominal, c.q_filter_time_constant_s, period_s, c.discretisation),
             prev_tau: None,
             rate_filtered: 0.0,
             last: ControlOutput::default(),
@@ -199,14 +190,11 @@ impl TorqueController {
         let desired = self.reference.at(input.t_s);
         let tau = input.tau_nm;
         let tau_rate = match self.rate_source {
-            TorqueRateSource::Encoders => {
-                self.ks * (input.motor_velocity_rad_s / self.n - input.link_velocity_rad_s)
-            }
+            TorqueRateSource::Encoders => self.ks * (input.motor_velocity_rad_s / self.n - input.link_velocity_rad_s),
             TorqueRateSource::FilteredDifference => {
                 let raw = self.prev_tau.map_or(0.0, |p| (tau - p) / self.period_s);
                 self.prev_tau = Some(tau);
-                self.rate_filtered = self.rate_filter_alpha * self.rate_filtered
-                    + (1.0 - self.rate_filter_alpha) * raw;
+                self.rate_filtered = self.rate_filter_alpha * self.rate_filtered + (1.0 - self.rate_filter_alpha) * raw;
                 self.rate_filtered
             }
         };
@@ -231,11 +219,7 @@ impl TorqueController {
             u,
             d_hat,
             tau_m,
-            flags: if saturated {
-                command_flags::SATURATED
-            } else {
-                0
-            },
+            flags: if saturated { command_flags::SATURATED } else { 0 },
         };
         self.last = out;
         out
@@ -249,22 +233,12 @@ mod tests {
     #[test]
     fn step_reference_has_no_derivative_kick() {
         let r = TorqueReference::new(&ScenarioParams::default());
-        assert_eq!(
-            r.at(0.0),
-            Desired {
-                tau: 2.0,
-                rate: 0.0,
-                accel: 0.0
-            }
-        );
+        assert_eq!(r.at(0.0), Desired { tau: 2.0, rate: 0.0, accel: 0.0 });
     }
 
     #[test]
     fn tracking_reference_is_eq_12_with_analytic_derivatives() {
-        let s = ScenarioParams {
-            reference: Reference::Tracking,
-            ..Default::default()
-        };
+        let s = ScenarioParams { reference: Reference::Tracking, ..Default::default() };
         let r = TorqueReference::new(&s);
         let t = 0.3;
         let d = r.at(t);
@@ -276,20 +250,13 @@ mod tests {
     #[test]
     fn pd_law_is_eq_11() {
         let cfg = Config {
-            controller: flexjoint_common::config::ControllerParams {
-                mode: ControlMode::Pd,
-                ..Default::default()
-            },
+            controller: flexjoint_common::config::ControllerParams { mode: ControlMode::Pd, ..Default::default() },
             ..Default::default()
         };
         let mut c = TorqueController::new(&cfg);
         // tau' from encoders: ks (th'/n - q') = 114000 (3/300 - 0.005) = 570.
-        let out = c.step(&ControlInput {
-            t_s: 0.0,
-            tau_nm: 0.5,
-            motor_velocity_rad_s: 3.0,
-            link_velocity_rad_s: 0.005,
-        });
+        let out =
+            c.step(&ControlInput { t_s: 0.0, tau_nm: 0.5, motor_velocity_rad_s: 3.0, link_velocity_rad_s: 0.005 });
         assert!((out.tau_rate - 570.0).abs() < 1e-9);
         assert!((out.u - (1.0 * 1.5 + 0.005 * (0.0 - 570.0))).abs() < 1e-12);
         assert_eq!(out.tau_m, out.u);
@@ -299,23 +266,11 @@ mod tests {
     #[test]
     fn non_finite_input_holds_the_last_safe_output() {
         let mut c = TorqueController::new(&Config::default());
-        let good = c.step(&ControlInput {
-            t_s: 0.0,
-            tau_nm: 0.1,
-            ..Default::default()
-        });
-        let bad = c.step(&ControlInput {
-            t_s: 0.001,
-            tau_nm: f64::NAN,
-            ..Default::default()
-        });
+        let good = c.step(&ControlInput { t_s: 0.0, tau_nm: 0.1, ..Default::default() });
+        let bad = c.step(&ControlInput { t_s: 0.001, tau_nm: f64::NAN, ..Default::default() });
         assert_eq!(bad.tau_m, good.tau_m);
         assert!(bad.flags & command_flags::INPUT_REJECTED != 0);
-        let next = c.step(&ControlInput {
-            t_s: 0.002,
-            tau_nm: 0.1,
-            ..Default::default()
-        });
+        let next = c.step(&ControlInput { t_s: 0.002, tau_nm: 0.1, ..Default::default() });
         assert!(next.flags & command_flags::INPUT_REJECTED == 0 && next.tau_m.is_finite());
     }
 

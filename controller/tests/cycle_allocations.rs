@@ -36,30 +36,18 @@ impl CycleProbe for AllocProbe {
 }
 
 fn run(lockstep: bool, tag: &str) -> (AllocProbe, u64) {
-    let mut cfg = Config {
-        instance: format!("alloc_{tag}_{}", std::process::id()),
-        ..Default::default()
-    };
+    let mut cfg = Config { instance: format!("alloc_{tag}_{}", std::process::id()), ..Default::default() };
     cfg.scenario.duration_s = 1.5;
     let plant_cfg = cfg.clone();
     let plant_thread = std::thread::spawn(move || {
-        let opts = PlantOptions {
-            lockstep,
-            ..Default::default()
-        };
+        let opts = PlantOptions { lockstep, ..Default::default() };
         plant::run(&plant_cfg, &opts).expect("plant run")
     });
     let mut probe = AllocProbe::default();
-    let opts = ControllerOptions {
-        lockstep,
-        trace: true,
-        ..Default::default()
-    };
+    let opts = ControllerOptions { lockstep, trace: true, ..Default::default() };
     let run = process::run(&cfg, &opts, &mut probe).expect("controller run");
     plant_thread.join().unwrap();
-    let _ = flexjoint_common::services::Instance::new(&cfg.instance)
-        .unwrap()
-        .remove_leftovers();
+    let _ = flexjoint_common::services::Instance::new(&cfg.instance).unwrap().remove_leftovers();
     assert!(run.report.commands > 1000, "{:?}", run.report);
     (probe, run.report.commands)
 }
@@ -69,11 +57,7 @@ fn each_cycle_allocates_exactly_its_iceoryx2_loans() {
     for (lockstep, tag) in [(false, "rt"), (true, "ls")] {
         let (p, commands) = run(lockstep, tag);
         // Two loans per command (command, state), plus one timing summary per second.
-        assert!(
-            p.loans >= 2 * commands && p.loans <= 2 * commands + 3,
-            "{} loans for {commands} commands",
-            p.loans
-        );
+        assert!(p.loans >= 2 * commands && p.loans <= 2 * commands + 3, "{} loans for {commands} commands", p.loans);
         assert_eq!(
             p.allocs, p.loans,
             "{tag}: {} allocations vs {} loans in {} cycles ({} cycles allocated more than they loaned)",

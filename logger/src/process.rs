@@ -17,8 +17,7 @@ use flexjoint_common::config::Config;
 use flexjoint_common::events::EventLog;
 use flexjoint_common::rt::{self, RtReport};
 use flexjoint_common::samples::{
-    ControllerState, JointSensorSample, LogEvent, MotorCommand, PlantTruth, TimingSummary,
-    sensor_status,
+    ControllerState, JointSensorSample, LogEvent, MotorCommand, PlantTruth, TimingSummary, sensor_status,
 };
 use flexjoint_common::services::{self, Instance, LOGGED_TOPIC_BUFFER, ServiceError};
 use flexjoint_common::signals::termination_requested;
@@ -127,58 +126,25 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
     );
     // The sensor subscriber last: its existence is what the plant and launch wait for, so when it
     // appears every other topic is subscribed too.
-    let events = events
-        .subscriber_builder()
-        .buffer_size(64)
-        .history_request(16)
-        .create()
-        .map_err(|e| port_err("events", e))?;
-    let timing = timing
-        .subscriber_builder()
-        .buffer_size(16)
-        .create()
-        .map_err(|e| port_err("timing", e))?;
-    let command = command
-        .subscriber_builder()
-        .buffer_size(LOGGED_TOPIC_BUFFER)
-        .create()
-        .map_err(|e| port_err("command", e))?;
-    let state = state
-        .subscriber_builder()
-        .buffer_size(LOGGED_TOPIC_BUFFER)
-        .create()
-        .map_err(|e| port_err("state", e))?;
-    let truth = truth
-        .subscriber_builder()
-        .buffer_size(LOGGED_TOPIC_BUFFER)
-        .create()
-        .map_err(|e| port_err("truth", e))?;
-    let sensor = sensor
-        .subscriber_builder()
-        .buffer_size(LOGGED_TOPIC_BUFFER)
-        .create()
-        .map_err(|e| port_err("sensor", e))?;
-    let subs = Subs {
-        sensor,
-        command,
-        state,
-        truth,
-        timing,
-        events,
-    };
-    std::fs::create_dir_all(&opts.dir).map_err(|source| LoggerError::Dir {
-        path: opts.dir.display().to_string(),
-        source,
-    })?;
+    let events =
+        events.subscriber_builder().buffer_size(64).history_request(16).create().map_err(|e| port_err("events", e))?;
+    let timing = timing.subscriber_builder().buffer_size(16).create().map_err(|e| port_err("timing", e))?;
+    let command =
+        command.subscriber_builder().buffer_size(LOGGED_TOPIC_BUFFER).create().map_err(|e| port_err("command", e))?;
+    let state =
+        state.subscriber_builder().buffer_size(LOGGED_TOPIC_BUFFER).create().map_err(|e| port_err("state", e))?;
+    let truth =
+        truth.subscriber_builder().buffer_size(LOGGED_TOPIC_BUFFER).create().map_err(|e| port_err("truth", e))?;
+    let sensor =
+        sensor.subscriber_builder().buffer_size(LOGGED_TOPIC_BUFFER).create().map_err(|e| port_err("sensor", e))?;
+    let subs = Subs { sensor, command, state, truth, timing, events };
+    std::fs::create_dir_all(&opts.dir)
+        .map_err(|source| LoggerError::Dir { path: opts.dir.display().to_string(), source })?;
     let path = opts.dir.join(MCAP_FILE);
     let epoch = EpochMap::now();
     let mut rec = McapRecorder::create(&path, &cfg.logger, epoch)?;
     let start = monotonic_ns();
-    log.info(&format!(
-        "recording instance {:?} to {}",
-        cfg.instance,
-        path.display()
-    ));
+    log.info(&format!("recording instance {:?} to {}", cfg.instance, path.display()));
 
     let mut shutdown_seen: Option<u64> = None;
     let end = loop {
@@ -226,10 +192,7 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
     let metadata = vec![
         (
             "run_config".to_owned(),
-            BTreeMap::from([
-                ("toml".to_owned(), cfg.to_toml_string()),
-                ("instance".to_owned(), cfg.instance.clone()),
-            ]),
+            BTreeMap::from([("toml".to_owned(), cfg.to_toml_string()), ("instance".to_owned(), cfg.instance.clone())]),
         ),
         ("host".to_owned(), host_info()),
         ("rt_settings".to_owned(), rt_settings(&opts.dir)),
@@ -243,25 +206,14 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
         mean_write_ns,
         file_bytes,
         duration_s,
-        mb_per_hour: if duration_s > 0.0 {
-            file_bytes as f64 / duration_s * 3600.0 / 1e6
-        } else {
-            0.0
-        },
+        mb_per_hour: if duration_s > 0.0 { file_bytes as f64 / duration_s * 3600.0 / 1e6 } else { 0.0 },
         end,
     };
-    log.info(&format!(
-        "finished {} ({} bytes, {:.1} s)",
-        report.path, file_bytes, duration_s
-    ));
+    log.info(&format!("finished {} ({} bytes, {:.1} s)", report.path, file_bytes, duration_s));
     Ok(report)
 }
 
-fn drain_all(
-    subs: &Subs,
-    rec: &mut McapRecorder,
-    shutdown_seen: &mut Option<u64>,
-) -> Result<(), LoggerError> {
+fn drain_all(subs: &Subs, rec: &mut McapRecorder, shutdown_seen: &mut Option<u64>) -> Result<(), LoggerError> {
     while let Ok(Some(s)) = subs.sensor.receive() {
         let recv = monotonic_ns();
         if s.status & sensor_status::SHUTDOWN != 0 && shutdown_seen.is_none() {
@@ -274,59 +226,30 @@ fn drain_all(
     drain!(subs.truth, rec, Topic::PlantTruth);
     drain!(subs.timing, rec, Topic::Timing);
     while let Ok(Some(e)) = subs.events.receive() {
-        rec.log(
-            e.stamp_ns,
-            monotonic_ns(),
-            e.level,
-            e.source_str(),
-            e.text_str(),
-        )?;
+        rec.log(e.stamp_ns, monotonic_ns(), e.level, e.source_str(), e.text_str())?;
     }
     Ok(())
 }
 
 fn host_info() -> BTreeMap<String, String> {
-    let read = |p: &str| {
-        std::fs::read_to_string(p)
-            .map(|s| s.trim().to_owned())
-            .unwrap_or_default()
-    };
+    let read = |p: &str| std::fs::read_to_string(p).map(|s| s.trim().to_owned()).unwrap_or_default();
     let cpu_model = read("/proc/cpuinfo")
         .lines()
-        .find_map(|l| {
-            l.strip_prefix("model name")
-                .map(|v| v.trim_start_matches([' ', '\t', ':']).to_owned())
-        })
+        .find_map(|l| l.strip_prefix("model name").map(|v| v.trim_start_matches([' ', '\t', ':']).to_owned()))
         .unwrap_or_default();
     BTreeMap::from([
         ("hostname".to_owned(), read("/proc/sys/kernel/hostname")),
-        (
-            "kernel".to_owned(),
-            format!(
-                "{} {}",
-                read("/proc/sys/kernel/osrelease"),
-                read("/proc/sys/kernel/version")
-            ),
-        ),
+        ("kernel".to_owned(), format!("{} {}", read("/proc/sys/kernel/osrelease"), read("/proc/sys/kernel/version"))),
         ("cpu_model".to_owned(), cpu_model),
-        (
-            "cpus_online".to_owned(),
-            flexjoint_common::config::online_cpus().to_string(),
-        ),
-        (
-            "flexjoint_version".to_owned(),
-            env!("CARGO_PKG_VERSION").to_owned(),
-        ),
+        ("cpus_online".to_owned(), flexjoint_common::config::online_cpus().to_string()),
+        ("flexjoint_version".to_owned(), env!("CARGO_PKG_VERSION").to_owned()),
     ])
 }
 
 /// The real-time settings the processes reported, from their report files in the run directory.
 fn rt_settings(dir: &Path) -> BTreeMap<String, String> {
     let mut m = BTreeMap::new();
-    for (role, file) in [
-        ("controller", "controller_report.json"),
-        ("plant-sim", "plant_report.json"),
-    ] {
+    for (role, file) in [("controller", "controller_report.json"), ("plant-sim", "plant_report.json")] {
         let v = std::fs::read_to_string(dir.join(file))
             .ok()
             .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
@@ -352,9 +275,7 @@ fn attachments(dir: &Path) -> Vec<(String, String, Vec<u8>)> {
                 Some("json") => "application/json",
                 _ => continue,
             };
-            if let (Some(name), Ok(data)) =
-                (p.file_name().and_then(|n| n.to_str()), std::fs::read(&p))
-            {
+            if let (Some(name), Ok(data)) = (p.file_name().and_then(|n| n.to_str()), std::fs::read(&p)) {
                 out.push((name.to_owned(), media.to_owned(), data));
             }
         }

@@ -13,9 +13,7 @@
 use crate::schema::{FOXGLOVE_LOG_JSON_SCHEMA, encode_cdr, foxglove_log_json, ros2msg_schema};
 use flexjoint_common::clock::EpochMap;
 use flexjoint_common::config::{Compression, LoggerParams};
-use flexjoint_common::samples::{
-    ControllerState, JointSensorSample, MotorCommand, PlantTruth, TimingSummary,
-};
+use flexjoint_common::samples::{ControllerState, JointSensorSample, MotorCommand, PlantTruth, TimingSummary};
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, WriteOptions, Writer};
 use serde::Serialize;
@@ -48,14 +46,8 @@ pub const TOPICS: usize = 6;
 
 impl Topic {
     /// Every topic.
-    pub const ALL: [Topic; TOPICS] = [
-        Topic::Sensor,
-        Topic::Command,
-        Topic::ControllerState,
-        Topic::PlantTruth,
-        Topic::Timing,
-        Topic::Log,
-    ];
+    pub const ALL: [Topic; TOPICS] =
+        [Topic::Sensor, Topic::Command, Topic::ControllerState, Topic::PlantTruth, Topic::Timing, Topic::Log];
 
     /// The MCAP channel (topic) name.
     pub fn channel(self) -> &'static str {
@@ -126,9 +118,7 @@ pub struct McapRecorder {
 
 impl std::fmt::Debug for McapRecorder {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("McapRecorder")
-            .field("stats", &self.stats)
-            .finish()
+        f.debug_struct("McapRecorder").field("stats", &self.stats).finish()
     }
 }
 
@@ -145,10 +135,8 @@ fn schema_and_channel(
 impl McapRecorder {
     /// Create the file and declare every channel with its schema.
     pub fn create(path: &Path, p: &LoggerParams, epoch: EpochMap) -> Result<Self, RecorderError> {
-        let file = File::create(path).map_err(|source| RecorderError::Create {
-            path: path.display().to_string(),
-            source,
-        })?;
+        let file =
+            File::create(path).map_err(|source| RecorderError::Create { path: path.display().to_string(), source })?;
         let compression = match p.compression {
             Compression::Zstd => Some(mcap::Compression::Zstd),
             Compression::Lz4 => Some(mcap::Compression::Lz4),
@@ -159,11 +147,7 @@ impl McapRecorder {
             .chunk_size(Some(p.chunk_size_bytes))
             .compression_threads(0)
             .profile("")
-            .library(concat!(
-                "flexjoint ",
-                env!("CARGO_PKG_VERSION"),
-                " (mcap 0.26)"
-            ))
+            .library(concat!("flexjoint ", env!("CARGO_PKG_VERSION"), " (mcap 0.26)"))
             .create(BufWriter::with_capacity(1 << 20, file))?;
         let mut channels = [0u16; TOPICS];
         channels[Topic::Sensor as usize] = schema_and_channel(
@@ -196,13 +180,8 @@ impl McapRecorder {
             &ros2msg_schema::<TimingSummary>(),
             Topic::Timing,
         )?;
-        let log_schema = w.add_schema(
-            "foxglove.Log",
-            "jsonschema",
-            FOXGLOVE_LOG_JSON_SCHEMA.as_bytes(),
-        )?;
-        channels[Topic::Log as usize] =
-            w.add_channel(log_schema, Topic::Log.channel(), "json", &BTreeMap::new())?;
+        let log_schema = w.add_schema("foxglove.Log", "jsonschema", FOXGLOVE_LOG_JSON_SCHEMA.as_bytes())?;
+        channels[Topic::Log as usize] = w.add_channel(log_schema, Topic::Log.channel(), "json", &BTreeMap::new())?;
         Ok(Self {
             writer: w,
             epoch,
@@ -258,8 +237,7 @@ impl McapRecorder {
             log_time: self.epoch.to_unix_ns(recv_ns),
             publish_time: unix,
         };
-        self.writer
-            .write_to_known_channel(&header, json.as_bytes())?;
+        self.writer.write_to_known_channel(&header, json.as_bytes())?;
         stats.saw(seq, false);
         Ok(())
     }
@@ -289,10 +267,7 @@ impl McapRecorder {
         // Metadata and attachments are not allowed inside chunks: writing them closes the open
         // chunk, so they go at the end, after the last message.
         for (name, map) in metadata {
-            self.writer.write_metadata(&Metadata {
-                name,
-                metadata: map,
-            })?;
+            self.writer.write_metadata(&Metadata { name, metadata: map })?;
         }
         let t = self.epoch.to_unix_ns(end_mono_ns);
         for (name, media_type, data) in attachments {

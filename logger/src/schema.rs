@@ -23,11 +23,7 @@ pub fn ros2msg_schema<T: Serialize + Default>() -> String {
     for field in body.split(',') {
         let (name, value) = field.split_once(':').expect("\"name\":value");
         let name = name.trim_matches('"');
-        let ty = if value.contains('.') {
-            "float64"
-        } else {
-            "uint64"
-        };
+        let ty = if value.contains('.') { "float64" } else { "uint64" };
         out.push_str(ty);
         out.push(' ');
         out.push_str(name);
@@ -62,9 +58,7 @@ pub fn foxglove_log_json(unix_ns: u64, level: u64, name: &str, message: &str) ->
 #[cfg(test)]
 mod tests {
     use super::*;
-    use flexjoint_common::samples::{
-        ControllerState, JointSensorSample, MotorCommand, PlantTruth, TimingSummary,
-    };
+    use flexjoint_common::samples::{ControllerState, JointSensorSample, MotorCommand, PlantTruth, TimingSummary};
 
     #[test]
     fn schema_follows_the_struct() {
@@ -77,19 +71,11 @@ mod tests {
         assert_eq!(lines[8], "uint64 status");
     }
 
-    fn roundtrip<
-        T: Serialize + Default + serde::de::DeserializeOwned + PartialEq + std::fmt::Debug,
-    >(
-        v: T,
-    ) {
+    fn roundtrip<T: Serialize + Default + serde::de::DeserializeOwned + PartialEq + std::fmt::Debug>(v: T) {
         let mut buf = Vec::new();
         encode_cdr(&v, &mut buf).unwrap();
         let fields = ros2msg_schema::<T>().lines().count();
-        assert_eq!(
-            buf.len(),
-            4 + 8 * fields,
-            "no padding: header + 8 bytes per field"
-        );
+        assert_eq!(buf.len(), 4 + 8 * fields, "no padding: header + 8 bytes per field");
         assert_eq!(&buf[..4], &CDR_LE_HEADER);
         let (back, _) = cdr_encoding::from_bytes::<T, byteorder::LittleEndian>(&buf[4..]).unwrap();
         assert_eq!(back, v);
@@ -97,60 +83,25 @@ mod tests {
 
     #[test]
     fn cdr_round_trips_every_topic() {
-        roundtrip(JointSensorSample {
-            seq: 3,
-            stamp_ns: 7,
-            tau_nm: -1.25,
-            status: 2,
-            ..Default::default()
-        });
-        roundtrip(MotorCommand {
-            seq: 1,
-            tau_m_nm: 0.5,
-            ..Default::default()
-        });
-        roundtrip(ControllerState {
-            d_hat_nm: 3.0,
-            exec_ns: 1234,
-            ..Default::default()
-        });
-        roundtrip(PlantTruth {
-            q_rad: 0.1,
-            cmd_seq: u64::MAX,
-            ..Default::default()
-        });
-        roundtrip(TimingSummary {
-            wake_max_ns: 99,
-            rms_e_nm: 0.5,
-            ..Default::default()
-        });
+        roundtrip(JointSensorSample { seq: 3, stamp_ns: 7, tau_nm: -1.25, status: 2, ..Default::default() });
+        roundtrip(MotorCommand { seq: 1, tau_m_nm: 0.5, ..Default::default() });
+        roundtrip(ControllerState { d_hat_nm: 3.0, exec_ns: 1234, ..Default::default() });
+        roundtrip(PlantTruth { q_rad: 0.1, cmd_seq: u64::MAX, ..Default::default() });
+        roundtrip(TimingSummary { wake_max_ns: 99, rms_e_nm: 0.5, ..Default::default() });
     }
 
     #[test]
     fn cdr_field_layout_is_little_endian_in_declaration_order() {
         let mut buf = Vec::new();
-        encode_cdr(
-            &MotorCommand {
-                seq: 0x0102,
-                tau_m_nm: 1.5,
-                ..Default::default()
-            },
-            &mut buf,
-        )
-        .unwrap();
+        encode_cdr(&MotorCommand { seq: 0x0102, tau_m_nm: 1.5, ..Default::default() }, &mut buf).unwrap();
         assert_eq!(&buf[4..12], &0x0102u64.to_le_bytes());
         assert_eq!(&buf[28..36], &1.5f64.to_le_bytes()); // 4th field
     }
 
     #[test]
     fn log_json_has_the_foxglove_fields() {
-        let v: serde_json::Value = serde_json::from_str(&foxglove_log_json(
-            1_765_000_000_123_456_789,
-            3,
-            "controller",
-            "hi",
-        ))
-        .unwrap();
+        let v: serde_json::Value =
+            serde_json::from_str(&foxglove_log_json(1_765_000_000_123_456_789, 3, "controller", "hi")).unwrap();
         assert_eq!(v["timestamp"]["sec"], 1_765_000_000u64);
         assert_eq!(v["timestamp"]["nsec"], 123_456_789u64);
         assert_eq!(v["level"], 3);

@@ -95,12 +95,7 @@ impl JointModel {
             return None;
         }
         let q = s.asin();
-        Some(JointState {
-            q,
-            q_dot: 0.0,
-            theta_m: self.n * (q + tau / self.ks),
-            theta_m_dot: 0.0,
-        })
+        Some(JointState { q, q_dot: 0.0, theta_m: self.n * (q + tau / self.ks), theta_m_dot: 0.0 })
     }
     /// Motor torque that holds [`Self::static_equilibrium`]: tau_m = tau/n (eq. 2' at rest).
     pub fn holding_motor_torque(&self, tau: f64) -> f64 {
@@ -113,12 +108,7 @@ impl JointModel {
         let tau = self.joint_torque(x);
         let q_ddot = (tau - self.mgl() * x.q.sin() - self.bl * x.q_dot) / self.jl;
         let theta_m_ddot = (tau_m - self.bm * x.theta_m_dot - tau / self.n - rho_m) / self.jm;
-        JointState {
-            q: x.q_dot,
-            q_dot: q_ddot,
-            theta_m: x.theta_m_dot,
-            theta_m_dot: theta_m_ddot,
-        }
+        JointState { q: x.q_dot, q_dot: q_ddot, theta_m: x.theta_m_dot, theta_m_dot: theta_m_ddot }
     }
 }
 
@@ -147,10 +137,7 @@ impl JointState {
     }
     /// True if every component is finite.
     pub fn is_finite(&self) -> bool {
-        self.q.is_finite()
-            && self.q_dot.is_finite()
-            && self.theta_m.is_finite()
-            && self.theta_m_dot.is_finite()
+        self.q.is_finite() && self.q_dot.is_finite() && self.theta_m.is_finite() && self.theta_m_dot.is_finite()
     }
 }
 
@@ -169,23 +156,14 @@ pub struct Disturbance {
 
 impl From<&DisturbanceParams> for Disturbance {
     fn from(p: &DisturbanceParams) -> Self {
-        Self {
-            amplitude: p.amplitude,
-            omega: p.frequency_rad_per_s,
-            offset: p.offset,
-            placement: p.placement,
-        }
+        Self { amplitude: p.amplitude, omega: p.frequency_rad_per_s, offset: p.offset, placement: p.placement }
     }
 }
 
 impl Disturbance {
     /// No disturbance.
-    pub const NONE: Disturbance = Disturbance {
-        amplitude: 0.0,
-        omega: 0.0,
-        offset: 0.0,
-        placement: DisturbancePlacement::Motor,
-    };
+    pub const NONE: Disturbance =
+        Disturbance { amplitude: 0.0, omega: 0.0, offset: 0.0, placement: DisturbancePlacement::Motor };
 
     /// The disturbance's value at time t, in its own unit.
     #[inline]
@@ -218,13 +196,7 @@ pub struct FlexibleJoint {
 impl FlexibleJoint {
     /// A joint at rest at q = 0 (hanging, tau = 0), plant time 0, RK4 step `h_s`.
     pub fn new(model: JointModel, disturbance: Disturbance, h_s: f64) -> Self {
-        Self {
-            model,
-            disturbance,
-            state: JointState::default(),
-            t_s: 0.0,
-            h_s,
-        }
+        Self { model, disturbance, state: JointState::default(), t_s: 0.0, h_s }
     }
 
     /// Start from another state.
@@ -266,11 +238,7 @@ impl FlexibleJoint {
         // A remainder below 1e-9 h is rounding of dt/h, not time to integrate.
         let eps = 1e-9 * self.h_s;
         while left > eps {
-            let h = if left >= self.h_s - eps {
-                self.h_s
-            } else {
-                left
-            };
+            let h = if left >= self.h_s - eps { self.h_s } else { left };
             self.rk4(tau_m, h);
             left -= h;
         }
@@ -288,13 +256,9 @@ impl FlexibleJoint {
         self.state = JointState {
             q: x.q + w * (k1.q + 2.0 * k2.q + 2.0 * k3.q + k4.q),
             q_dot: x.q_dot + w * (k1.q_dot + 2.0 * k2.q_dot + 2.0 * k3.q_dot + k4.q_dot),
-            theta_m: x.theta_m
-                + w * (k1.theta_m + 2.0 * k2.theta_m + 2.0 * k3.theta_m + k4.theta_m),
+            theta_m: x.theta_m + w * (k1.theta_m + 2.0 * k2.theta_m + 2.0 * k3.theta_m + k4.theta_m),
             theta_m_dot: x.theta_m_dot
-                + w * (k1.theta_m_dot
-                    + 2.0 * k2.theta_m_dot
-                    + 2.0 * k3.theta_m_dot
-                    + k4.theta_m_dot),
+                + w * (k1.theta_m_dot + 2.0 * k2.theta_m_dot + 2.0 * k3.theta_m_dot + k4.theta_m_dot),
         };
         self.t_s = t + h;
     }
@@ -310,11 +274,7 @@ mod tests {
     }
 
     fn undamped() -> JointModel {
-        JointModel {
-            bm: 0.0,
-            bl: 0.0,
-            ..table1()
-        }
+        JointModel { bm: 0.0, bl: 0.0, ..table1() }
     }
 
     #[test]
@@ -336,12 +296,7 @@ mod tests {
             let mut j = FlexibleJoint::new(m, Disturbance::NONE, 1e-5).with_state(x0);
             j.advance(m.holding_motor_torque(tau), 1.0);
             let x = j.state();
-            assert!(
-                (x.q - x0.q).abs() < 1e-9,
-                "tau {tau}: q drifted {} -> {}",
-                x0.q,
-                x.q
-            );
+            assert!((x.q - x0.q).abs() < 1e-9, "tau {tau}: q drifted {} -> {}", x0.q, x.q);
             assert!(x.q_dot.abs() < 1e-8 && x.theta_m_dot.abs() < 1e-6);
             assert!((j.joint_torque() - tau).abs() < 1e-6);
         }
@@ -353,22 +308,13 @@ mod tests {
         // Only with tau/n in eq. (2') is this energy conserved: with eq. (2) as printed the spring
         // does net work and E changes at first order.
         let m = undamped();
-        let x0 = JointState {
-            q: 0.4,
-            q_dot: -1.0,
-            theta_m: 300.0 * 0.4 + 0.01,
-            theta_m_dot: 50.0,
-        };
+        let x0 = JointState { q: 0.4, q_dot: -1.0, theta_m: 300.0 * 0.4 + 0.01, theta_m_dot: 50.0 };
         let e0 = m.energy(&x0);
         let mut j = FlexibleJoint::new(m, Disturbance::NONE, 1e-5).with_state(x0);
         for _ in 0..20 {
             j.advance(0.0, 0.1);
             let rel = (m.energy(j.state()) - e0).abs() / e0;
-            assert!(
-                rel < 1e-8,
-                "energy drifted by {rel:e} at t = {}",
-                j.time_s()
-            );
+            assert!(rel < 1e-8, "energy drifted by {rel:e} at t = {}", j.time_s());
         }
     }
 
@@ -388,18 +334,13 @@ mod tests {
             p_prev = p;
         }
         let e = m.energy(j.state());
-        assert!(
-            (e - work).abs() < 1e-6 * work.abs().max(1e-3),
-            "E {e} vs work {work}"
-        );
+        assert!((e - work).abs() < 1e-6 * work.abs().max(1e-3), "E {e} vs work {work}");
     }
 
     /// Dominant frequency of a signal by counting zero crossings of its deviation from the mean.
     fn crossing_frequency_hz(x: &[f64], dt: f64) -> f64 {
         let mean = x.iter().sum::<f64>() / x.len() as f64;
-        let crossings: Vec<usize> = (1..x.len())
-            .filter(|&i| (x[i - 1] - mean) * (x[i] - mean) < 0.0)
-            .collect();
+        let crossings: Vec<usize> = (1..x.len()).filter(|&i| (x[i - 1] - mean) * (x[i] - mean) < 0.0).collect();
         let span = (crossings[crossings.len() - 1] - crossings[0]) as f64 * dt;
         (crossings.len() - 1) as f64 / (2.0 * span)
     }
@@ -409,14 +350,8 @@ mod tests {
         // Link clamped by a huge inertia would be another model; instead excite the fast mode only:
         // start from rest with a tiny spring deflection. The fast mode of the linearised 4-state
         // model has omega^2 = a + m g l / Jl * (small correction); with gravity off it is exactly a.
-        let m = JointModel {
-            g: 0.0,
-            ..undamped()
-        };
-        let x0 = JointState {
-            theta_m: 1e-6 * 300.0,
-            ..Default::default()
-        };
+        let m = JointModel { g: 0.0, ..undamped() };
+        let x0 = JointState { theta_m: 1e-6 * 300.0, ..Default::default() };
         let mut j = FlexibleJoint::new(m, Disturbance::NONE, 1e-6).with_state(x0);
         let dt = 1e-5;
         let tau: Vec<f64> = (0..20_000)
@@ -427,10 +362,7 @@ mod tests {
             .collect();
         let f = crossing_frequency_hz(&tau, dt);
         let expected = m.a().sqrt() / (2.0 * PI);
-        assert!(
-            (f - expected).abs() / expected < 2e-3,
-            "resonance {f} Hz vs sqrt(a)/2pi = {expected} Hz"
-        );
+        assert!((f - expected).abs() / expected < 2e-3, "resonance {f} Hz vs sqrt(a)/2pi = {expected} Hz");
     }
 
     #[test]
@@ -440,11 +372,7 @@ mod tests {
         // The pendulum of the torque-controlled link, sqrt(m g l / Jl) = 1.42 Hz, needs the
         // controller and is tested in the controller's closed-loop tests.
         let m = undamped();
-        let x0 = JointState {
-            q: 0.01,
-            theta_m: 300.0 * 0.01,
-            ..Default::default()
-        };
+        let x0 = JointState { q: 0.01, theta_m: 300.0 * 0.01, ..Default::default() };
         let mut j = FlexibleJoint::new(m, Disturbance::NONE, 1e-4).with_state(x0);
         let dt = 0.01;
         let q: Vec<f64> = (0..12_000)
@@ -455,33 +383,20 @@ mod tests {
             .collect();
         let f = crossing_frequency_hz(&q, dt);
         let expected = (m.mgl() / (m.jl + m.n * m.n * m.jm)).sqrt() / (2.0 * PI);
-        assert!(
-            (f - expected).abs() / expected < 1e-2,
-            "slow mode {f} Hz vs {expected} Hz"
-        );
+        assert!((f - expected).abs() / expected < 1e-2, "slow mode {f} Hz vs {expected} Hz");
     }
 
     #[test]
     fn disturbance_placements_are_equivalent_up_to_b() {
         let m = table1();
-        let motor = Disturbance {
-            amplitude: 40.0,
-            omega: 20.0 * PI,
-            offset: 0.0,
-            placement: DisturbancePlacement::Motor,
-        };
-        let lumped = Disturbance {
-            amplitude: 40.0 * m.b(),
-            placement: DisturbancePlacement::Lumped,
-            ..motor
-        };
+        let motor =
+            Disturbance { amplitude: 40.0, omega: 20.0 * PI, offset: 0.0, placement: DisturbancePlacement::Motor };
+        let lumped = Disturbance { amplitude: 40.0 * m.b(), placement: DisturbancePlacement::Lumped, ..motor };
         let mut a = FlexibleJoint::new(m, motor, 1e-5);
         let mut b = FlexibleJoint::new(m, lumped, 1e-5);
         a.advance(0.0, 0.3);
         b.advance(0.0, 0.3);
-        assert!(
-            (a.joint_torque() - b.joint_torque()).abs() < 1e-9 * a.joint_torque().abs().max(1.0)
-        );
+        assert!((a.joint_torque() - b.joint_torque()).abs() < 1e-9 * a.joint_torque().abs().max(1.0));
     }
 
     #[test]

@@ -8,9 +8,7 @@
 use crate::joint::{Disturbance, FlexibleJoint, JointModel};
 use crate::sensors::JointSensors;
 use flexjoint_common::config::Config;
-use flexjoint_common::samples::{
-    JointSensorSample, MotorCommand, PlantTruth, SampleCheck, sensor_status,
-};
+use flexjoint_common::samples::{JointSensorSample, MotorCommand, PlantTruth, SampleCheck, sensor_status};
 
 /// Why the plant stopped itself.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -55,11 +53,7 @@ impl PlantSim {
     pub fn new(cfg: &Config) -> Self {
         let model = JointModel::from(&cfg.joint);
         Self {
-            joint: FlexibleJoint::new(
-                model,
-                Disturbance::from(&cfg.disturbance),
-                cfg.plant.integration_step_s,
-            ),
+            joint: FlexibleJoint::new(model, Disturbance::from(&cfg.disturbance), cfg.plant.integration_step_s),
             sensors: JointSensors::new(&cfg.plant),
             torque_limit_nm: cfg.plant.motor_torque_limit_nm,
             angle_limit_rad: cfg.plant.link_angle_limit_rad,
@@ -91,11 +85,7 @@ impl PlantSim {
 
     /// Set or clear status bits that the caller owns (watchdog, shutdown).
     pub fn set_status(&mut self, bits: u64, on: bool) {
-        if on {
-            self.status |= bits
-        } else {
-            self.status &= !bits
-        }
+        if on { self.status |= bits } else { self.status &= !bits }
     }
 
     /// Read the sensors now and build the next sensor sample (stamped `stamp_ns`).
@@ -149,9 +139,7 @@ impl PlantSim {
             return;
         }
         self.status &= !sensor_status::COMMAND_REJECTED;
-        self.tau_m_applied = cmd
-            .tau_m_nm
-            .clamp(-self.torque_limit_nm, self.torque_limit_nm);
+        self.tau_m_applied = cmd.tau_m_nm.clamp(-self.torque_limit_nm, self.torque_limit_nm);
         self.cmd_seq = cmd.seq;
         self.loop_delay_ns = loop_delay_ns;
     }
@@ -197,22 +185,8 @@ mod tests {
     #[test]
     fn implausible_commands_never_reach_the_actuator() {
         let mut p = PlantSim::new(&Config::default());
-        p.apply(
-            &MotorCommand {
-                tau_m_nm: 0.5,
-                seq: 1,
-                ..Default::default()
-            },
-            0,
-        );
-        p.apply(
-            &MotorCommand {
-                tau_m_nm: f64::NAN,
-                seq: 2,
-                ..Default::default()
-            },
-            0,
-        );
+        p.apply(&MotorCommand { tau_m_nm: 0.5, seq: 1, ..Default::default() }, 0);
+        p.apply(&MotorCommand { tau_m_nm: f64::NAN, seq: 2, ..Default::default() }, 0);
         assert_eq!(p.applied_torque(), 0.5);
         assert_eq!(p.rejected_commands(), 1);
         assert!(p.sense(0).status & sensor_status::COMMAND_REJECTED != 0);
@@ -221,13 +195,7 @@ mod tests {
     #[test]
     fn actuator_clamps_to_its_limit() {
         let mut p = PlantSim::new(&Config::default());
-        p.apply(
-            &MotorCommand {
-                tau_m_nm: 1e4,
-                ..Default::default()
-            },
-            0,
-        );
+        p.apply(&MotorCommand { tau_m_nm: 1e4, ..Default::default() }, 0);
         assert_eq!(p.applied_torque(), 200.0);
     }
 
@@ -237,21 +205,11 @@ mod tests {
         cfg.plant.link_angle_limit_rad = 0.05;
         cfg.disturbance.amplitude = 0.0;
         let mut p = PlantSim::new(&cfg);
-        p.apply(
-            &MotorCommand {
-                tau_m_nm: 1.0,
-                ..Default::default()
-            },
-            0,
-        ); // swings the link up
+        p.apply(&MotorCommand { tau_m_nm: 1.0, ..Default::default() }, 0); // swings the link up
         for _ in 0..2000 {
             p.advance(1e-3);
         }
-        assert!(
-            matches!(p.safety_stop(), Some(SafetyStop::LinkAngle(_))),
-            "{:?}",
-            p.safety_stop()
-        );
+        assert!(matches!(p.safety_stop(), Some(SafetyStop::LinkAngle(_))), "{:?}", p.safety_stop());
         assert_eq!(p.applied_torque(), 0.0);
         assert!(p.sense(0).status & sensor_status::SAFETY_STOP != 0);
     }

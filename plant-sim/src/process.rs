@@ -23,9 +23,7 @@ use flexjoint_common::clock::{NS_PER_S, monotonic_ns};
 use flexjoint_common::config::Config;
 use flexjoint_common::events::EventLog;
 use flexjoint_common::rt::{self, RtReport};
-use flexjoint_common::samples::{
-    JointSensorSample, MotorCommand, PlantTruth, command_flags, sensor_status,
-};
+use flexjoint_common::samples::{JointSensorSample, MotorCommand, PlantTruth, command_flags, sensor_status};
 use flexjoint_common::services::{self, Instance, ServiceError};
 use flexjoint_common::signals::termination_requested;
 use flexjoint_common::timing::{Percentiles, new_histogram, percentile_table};
@@ -49,11 +47,7 @@ pub struct PlantOptions {
 
 impl Default for PlantOptions {
     fn default() -> Self {
-        Self {
-            lockstep: false,
-            wait_subscribers: 1,
-            connect_timeout_s: 30.0,
-        }
+        Self { lockstep: false, wait_subscribers: 1, connect_timeout_s: 30.0 }
     }
 }
 
@@ -115,10 +109,7 @@ impl PlantRun {
         let r = &self.report;
         let mut s = String::new();
         if r.mode == "real-time" {
-            s += &percentile_table(&[
-                ("loop delay", &self.loop_delay),
-                ("plant tick latency", &self.tick_latency),
-            ]);
+            s += &percentile_table(&[("loop delay", &self.loop_delay), ("plant tick latency", &self.tick_latency)]);
         }
         s += &format!(
             "plant-sim: {} run ended ({:?}): {} samples, {} commands applied, {} rejected, {} missed ticks, {} command seq gaps\n",
@@ -145,9 +136,7 @@ pub enum PlantError {
     #[error("iceoryx2 port error: {0}")]
     Port(String),
     /// The peers did not connect in time.
-    #[error(
-        "no controller connected within {0} s (is `flexjoint controller` running with the same instance?)"
-    )]
+    #[error("no controller connected within {0} s (is `flexjoint controller` running with the same instance?)")]
     ConnectTimeout(f64),
     /// The controller stopped answering in lockstep mode.
     #[error("controller silent for {0} s in lockstep mode")]
@@ -176,29 +165,11 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
     let command_svc = services::open_command(&node)?;
     let sensor_ev = services::open_sensor_event(&node)?;
     let command_ev = services::open_command_event(&node)?;
-    let sensor_pub = sensor_svc
-        .publisher_builder()
-        .max_loaned_samples(1)
-        .create()
-        .map_err(port("sensor publisher"))?;
-    let truth_pub = truth_svc
-        .publisher_builder()
-        .max_loaned_samples(1)
-        .create()
-        .map_err(port("truth publisher"))?;
-    let command_sub = command_svc
-        .subscriber_builder()
-        .buffer_size(16)
-        .create()
-        .map_err(port("command subscriber"))?;
-    let notifier = sensor_ev
-        .notifier_builder()
-        .create()
-        .map_err(port("sensor notifier"))?;
-    let listener = command_ev
-        .listener_builder()
-        .create()
-        .map_err(port("command listener"))?;
+    let sensor_pub = sensor_svc.publisher_builder().max_loaned_samples(1).create().map_err(port("sensor publisher"))?;
+    let truth_pub = truth_svc.publisher_builder().max_loaned_samples(1).create().map_err(port("truth publisher"))?;
+    let command_sub = command_svc.subscriber_builder().buffer_size(16).create().map_err(port("command subscriber"))?;
+    let notifier = sensor_ev.notifier_builder().create().map_err(port("sensor notifier"))?;
+    let listener = command_ev.listener_builder().create().map_err(port("command listener"))?;
 
     if !opts.lockstep {
         rt::pin_current_thread(cfg.realtime.plant_cpu, &mut rt_report);
@@ -206,9 +177,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
             rt::set_fifo_priority(cfg.realtime.plant_priority, &mut rt_report);
         }
         for r in &rt_report.refusals {
-            log.warn(&format!(
-                "{r}; timing figures of this run are not real-time figures"
-            ));
+            log.warn(&format!("{r}; timing figures of this run are not real-time figures"));
         }
     }
 
@@ -229,49 +198,24 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
         std::thread::sleep(Duration::from_millis(1));
     }
     // Let the new peers' connections be established before the first sample (else it is lost).
-    sensor_pub
-        .update_connections()
-        .map_err(port("sensor connections"))?;
-    truth_pub
-        .update_connections()
-        .map_err(port("truth connections"))?;
+    sensor_pub.update_connections().map_err(port("sensor connections"))?;
+    truth_pub.update_connections().map_err(port("truth connections"))?;
 
     let mut loop_delay = new_histogram();
     let mut tick_latency = new_histogram();
-    let ctx = Ports {
-        sensor_pub: &sensor_pub,
-        truth_pub: &truth_pub,
-        command_sub: &command_sub,
-        notifier: &notifier,
-    };
+    let ctx = Ports { sensor_pub: &sensor_pub, truth_pub: &truth_pub, command_sub: &command_sub, notifier: &notifier };
     let mut plant = PlantSim::new(cfg);
     let mut stats = Stats::default();
     log.info(&format!(
         "scenario started: {} mode, {} s, {}",
-        if opts.lockstep {
-            "lockstep"
-        } else {
-            "real-time"
-        },
+        if opts.lockstep { "lockstep" } else { "real-time" },
         cfg.scenario.duration_s,
-        if opts.lockstep {
-            "no real-time settings".to_owned()
-        } else {
-            rt_report.to_string()
-        }
+        if opts.lockstep { "no real-time settings".to_owned() } else { rt_report.to_string() }
     ));
     let end = if opts.lockstep {
         run_lockstep(cfg, opts, &ctx, &listener, &mut plant, &mut stats)?
     } else {
-        run_realtime(
-            cfg,
-            &ctx,
-            &listener,
-            &mut plant,
-            &mut stats,
-            &mut loop_delay,
-            &mut tick_latency,
-        )?
+        run_realtime(cfg, &ctx, &listener, &mut plant, &mut stats, &mut loop_delay, &mut tick_latency)?
     };
     // The last sample tells the peers the run is over.
     plant.set_status(sensor_status::SHUTDOWN, true);
@@ -280,9 +224,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
     ctx.publish(&last, &plant.truth(stamp));
 
     match &end {
-        PlantEnd::SafetyStop(reason) => {
-            log.error(&format!("safety stop: {reason}; zero motor torque"))
-        }
+        PlantEnd::SafetyStop(reason) => log.error(&format!("safety stop: {reason}; zero motor torque")),
         other => log.info(&format!(
             "run ended ({other:?}): {} samples, {} commands applied, {} rejected, {} missed ticks",
             stats.published,
@@ -292,11 +234,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
         )),
     }
     let report = PlantReport {
-        mode: if opts.lockstep {
-            "lockstep"
-        } else {
-            "real-time"
-        },
+        mode: if opts.lockstep { "lockstep" } else { "real-time" },
         end,
         samples_published: stats.published,
         commands_applied: stats.applied,
@@ -305,18 +243,10 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
         command_seq_gaps: stats.seq_gaps,
         loop_delay: Percentiles::of(&loop_delay),
         tick_latency: Percentiles::of(&tick_latency),
-        rt: if opts.lockstep {
-            "lockstep (no real-time settings)".to_owned()
-        } else {
-            rt_report.to_string()
-        },
+        rt: if opts.lockstep { "lockstep (no real-time settings)".to_owned() } else { rt_report.to_string() },
         rt_refusals: rt_report.refusals.clone(),
     };
-    Ok(PlantRun {
-        report,
-        loop_delay,
-        tick_latency,
-    })
+    Ok(PlantRun { report, loop_delay, tick_latency })
 }
 
 struct Ports<'a> {

@@ -44,11 +44,7 @@ impl JointSensors {
 
     /// Ideal sensors.
     pub fn ideal() -> Self {
-        Self {
-            noise_std_nm: 0.0,
-            counts_per_rev: 0,
-            rng: SplitMix64(0),
-        }
+        Self { noise_std_nm: 0.0, counts_per_rev: 0, rng: SplitMix64(0) }
     }
 
     /// Read the sensors for a state. Allocation-free.
@@ -106,12 +102,7 @@ mod tests {
     #[test]
     fn ideal_sensor_reads_eq_3() {
         let m = JointModel::from(&JointParams::default());
-        let x = JointState {
-            q: 0.1,
-            q_dot: 0.2,
-            theta_m: 30.003,
-            theta_m_dot: 60.0,
-        };
+        let x = JointState { q: 0.1, q_dot: 0.2, theta_m: 30.003, theta_m_dot: 60.0 };
         let r = JointSensors::ideal().read(&m, &x);
         assert!((r.tau_nm - 114_000.0 * (30.003 / 300.0 - 0.1)).abs() < 1e-9);
         assert_eq!((r.link_angle_rad, r.motor_velocity_rad_s), (0.1, 60.0));
@@ -120,11 +111,7 @@ mod tests {
     #[test]
     fn noise_has_the_configured_std_and_is_deterministic() {
         let m = JointModel::from(&JointParams::default());
-        let p = PlantParams {
-            torque_noise_std_nm: 0.05,
-            noise_seed: 42,
-            ..Default::default()
-        };
+        let p = PlantParams { torque_noise_std_nm: 0.05, noise_seed: 42, ..Default::default() };
         let (mut a, mut b) = (JointSensors::new(&p), JointSensors::new(&p));
         let x = JointState::default();
         let xs: Vec<f64> = (0..50_000).map(|_| a.read(&m, &x).tau_nm).collect();
@@ -132,27 +119,15 @@ mod tests {
         assert_eq!(xs, ys);
         let mean = xs.iter().sum::<f64>() / xs.len() as f64;
         let std = (xs.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / xs.len() as f64).sqrt();
-        assert!(
-            mean.abs() < 0.002 && (std - 0.05).abs() < 0.002,
-            "mean {mean} std {std}"
-        );
+        assert!(mean.abs() < 0.002 && (std - 0.05).abs() < 0.002, "mean {mean} std {std}");
     }
 
     #[test]
     fn encoders_quantise_to_whole_counts() {
         let m = JointModel::from(&JointParams::default());
-        let p = PlantParams {
-            encoder_counts_per_rev: 4096,
-            ..Default::default()
-        };
+        let p = PlantParams { encoder_counts_per_rev: 4096, ..Default::default() };
         let step = TAU / 4096.0;
-        let r = JointSensors::new(&p).read(
-            &m,
-            &JointState {
-                q: 2.5 * step,
-                ..Default::default()
-            },
-        );
+        let r = JointSensors::new(&p).read(&m, &JointState { q: 2.5 * step, ..Default::default() });
         assert!((r.link_angle_rad - 2.0 * step).abs() < 1e-15);
     }
 }

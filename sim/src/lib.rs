@@ -66,10 +66,7 @@ impl SimRow {
             self.theta_m_over_n,
             self.rho_m,
         ];
-        v.iter()
-            .map(|x| format!("{x:?}"))
-            .collect::<Vec<_>>()
-            .join(",")
+        v.iter().map(|x| format!("{x:?}")).collect::<Vec<_>>().join(",")
     }
 }
 
@@ -124,35 +121,21 @@ pub fn simulate(cfg: &Config) -> SimResult {
             plant.apply(&cmd, 0);
             plant.advance(period);
         } else {
-            let previous = if k > delay_periods {
-                history[(k + len - delay_periods - 1) % len]
-            } else {
-                MotorCommand::default()
-            };
-            let current = if k >= delay_periods {
-                current
-            } else {
-                MotorCommand::default()
-            };
+            let previous =
+                if k > delay_periods { history[(k + len - delay_periods - 1) % len] } else { MotorCommand::default() };
+            let current = if k >= delay_periods { current } else { MotorCommand::default() };
             plant.apply(&previous, 0);
             plant.advance(remainder_s);
             plant.apply(&current, 0);
             plant.advance(period - remainder_s);
         }
         if let Some(stop) = plant.safety_stop() {
-            safety_stop = Some(format!(
-                "safety stop at t = {:.3} s: {stop}",
-                plant.joint().time_s()
-            ));
+            safety_stop = Some(format!("safety stop at t = {:.3} s: {stop}", plant.joint().time_s()));
             break;
         }
     }
     let metrics = metrics_of(&rows, cfg);
-    SimResult {
-        rows,
-        metrics,
-        safety_stop,
-    }
+    SimResult { rows, metrics, safety_stop }
 }
 
 /// The standard metrics of a set of rows under a config.
@@ -160,17 +143,6 @@ pub fn metrics_of(rows: &[SimRow], cfg: &Config) -> TrackingMetrics {
     let t: Vec<f64> = rows.iter().map(|r| r.t_s).collect();
     let e: Vec<f64> = rows.iter().map(|r| r.e).collect();
     let tm: Vec<f64> = rows.iter().map(|r| r.tau_m).collect();
-    let tone = if cfg.disturbance.amplitude != 0.0 {
-        cfg.disturbance.frequency_rad_per_s
-    } else {
-        0.0
-    };
-    tracking_metrics(
-        &t,
-        &e,
-        &tm,
-        tone,
-        cfg.scenario.reference == Reference::Step,
-        cfg.timing.period_s,
-    )
+    let tone = if cfg.disturbance.amplitude != 0.0 { cfg.disturbance.frequency_rad_per_s } else { 0.0 };
+    tracking_metrics(&t, &e, &tm, tone, cfg.scenario.reference == Reference::Step, cfg.timing.period_s)
 }

@@ -33,10 +33,7 @@ fn pd_dob_step_offset_is_the_nominal_plant_dc_error() {
     let p = NominalPlant::new(&c.joint, c.controller.nominal_link_inertia_kgm2);
     let expected = p.an / (p.an + c.controller.kp * p.b) * c.scenario.step_nm;
     let got = ss_err(&c);
-    assert!(
-        (got - expected).abs() < 2e-3 * expected,
-        "ss_err {got} vs an/(an + Kp b) tau_d = {expected}"
-    );
+    assert!((got - expected).abs() < 2e-3 * expected, "ss_err {got} vs an/(an + Kp b) tau_d = {expected}");
 }
 
 #[test]
@@ -51,10 +48,7 @@ fn dob_rejects_a_constant_disturbance_and_a_10_percent_inertia_error() {
     exact_inertia.joint.link_inertia_kgm2 = base.controller.nominal_link_inertia_kgm2;
     for (what, c) in [("constant load", &loaded), ("Jl = Jln", &exact_inertia)] {
         let e = ss_err(c);
-        assert!(
-            (e - e0).abs() < 1e-3 * e0.abs(),
-            "{what}: ss_err {e} vs {e0}"
-        );
+        assert!((e - e0).abs() < 1e-3 * e0.abs(), "{what}: ss_err {e} vs {e0}");
     }
     // The same load moves PD's steady state: tau/n + rho = Kp (tau_d - tau) at rest, so
     // e changes by rho / (Kp + 1/n) ~ 5 Nm: the test above can fail.
@@ -63,10 +57,7 @@ fn dob_rejects_a_constant_disturbance_and_a_10_percent_inertia_error() {
     pd_loaded.disturbance.offset = 5.0;
     let shift = ss_err(&pd_loaded) - ss_err(&pd);
     let expected_shift = 5.0 / (pd.controller.kp + 1.0 / pd.joint.gear_ratio);
-    assert!(
-        (shift - expected_shift).abs() < 0.02 * expected_shift,
-        "PD shift {shift} vs {expected_shift}"
-    );
+    assert!((shift - expected_shift).abs() < 0.02 * expected_shift, "PD shift {shift} vs {expected_shift}");
 }
 
 #[test]
@@ -82,14 +73,10 @@ fn dob_attenuates_the_10_hz_disturbance_as_1_over_abs_1_minus_q() {
     let pd = simulate(&cfg(ControlMode::Pd)).metrics.tone_amp.unwrap();
     let dob = simulate(&cfg(ControlMode::PdDob)).metrics.tone_amp.unwrap();
     let c = Config::default();
-    let q = QFilter::q31(c.controller.q_filter_time_constant_s)
-        .response(c.disturbance.frequency_rad_per_s);
+    let q = QFilter::q31(c.controller.q_filter_time_constant_s).response(c.disturbance.frequency_rad_per_s);
     let predicted = 1.0 / (Complex64::new(1.0, 0.0) - q).norm();
     let measured = pd / dob;
-    assert!(
-        (measured - predicted).abs() < 0.05 * predicted,
-        "attenuation {measured} vs {predicted}"
-    );
+    assert!((measured - predicted).abs() < 0.05 * predicted, "attenuation {measured} vs {predicted}");
 }
 
 /// Growth factor of the link swing per 10 s, from the swing's peak in two 20 s windows.
@@ -112,10 +99,7 @@ fn pendulum_mode_grows_under_pd_dob_without_link_damping_and_decays_with_it() {
     c.scenario.duration_s = 70.0;
     let undamped = swing_growth_per_10s(&c);
     // "Roughly doubles every 20 s": a factor of about 1.4 per 10 s.
-    assert!(
-        undamped > 1.3 && undamped < 1.6,
-        "bl = 0: growth per 10 s {undamped}"
-    );
+    assert!(undamped > 1.3 && undamped < 1.6, "bl = 0: growth per 10 s {undamped}");
     c.joint.link_damping_nms_per_rad = 0.02; // just above the measured threshold of ~0.016
     let damped = swing_growth_per_10s(&c);
     assert!(damped < 0.98, "bl = 0.02: growth per 10 s {damped}");
@@ -130,19 +114,13 @@ fn link_swings_at_the_pendulum_frequency_under_torque_control() {
     let r = simulate(&c);
     let q: Vec<f64> = r.rows[2_000..].iter().map(|row| row.q).collect();
     let mean = q.iter().sum::<f64>() / q.len() as f64;
-    let crossings: Vec<usize> = (1..q.len())
-        .filter(|&i| (q[i - 1] - mean) * (q[i] - mean) < 0.0)
-        .collect();
+    let crossings: Vec<usize> = (1..q.len()).filter(|&i| (q[i - 1] - mean) * (q[i] - mean) < 0.0).collect();
     let span_s = (crossings[crossings.len() - 1] - crossings[0]) as f64 * c.timing.period_s;
     let f = (crossings.len() - 1) as f64 / (2.0 * span_s);
     let j = &c.joint;
-    let expected = (j.link_mass_kg * j.gravity_m_per_s2 * j.link_length_m / j.link_inertia_kgm2)
-        .sqrt()
-        / std::f64::consts::TAU;
-    assert!(
-        (f - expected).abs() < 0.03 * expected,
-        "swing {f} Hz vs sqrt(mgl/Jl)/2pi = {expected} Hz"
-    );
+    let expected =
+        (j.link_mass_kg * j.gravity_m_per_s2 * j.link_length_m / j.link_inertia_kgm2).sqrt() / std::f64::consts::TAU;
+    assert!((f - expected).abs() < 0.03 * expected, "swing {f} Hz vs sqrt(mgl/Jl)/2pi = {expected} Hz");
 }
 
 #[test]
@@ -167,11 +145,7 @@ fn one_full_period_of_delay_destabilises_the_default_gains() {
         c.scenario.command_delay_s = c.timing.period_s;
         let r = simulate(&c);
         let blew_up = r.safety_stop.is_some() || r.metrics.max_abs_e.unwrap() > 20.0;
-        assert!(
-            blew_up,
-            "{mode}: one period of delay stayed bounded: {:?}",
-            r.metrics
-        );
+        assert!(blew_up, "{mode}: one period of delay stayed bounded: {:?}", r.metrics);
     }
 }
 

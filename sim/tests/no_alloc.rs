@@ -26,21 +26,9 @@ fn the_counter_sees_an_allocation() {
 #[test]
 fn plant_and_controller_cycles_allocate_nothing() {
     for (mode, disc, rate) in [
-        (
-            ControlMode::Pd,
-            Discretisation::Zoh,
-            TorqueRateSource::Encoders,
-        ),
-        (
-            ControlMode::PdDob,
-            Discretisation::Zoh,
-            TorqueRateSource::Encoders,
-        ),
-        (
-            ControlMode::PdDobFf,
-            Discretisation::Tustin,
-            TorqueRateSource::FilteredDifference,
-        ),
+        (ControlMode::Pd, Discretisation::Zoh, TorqueRateSource::Encoders),
+        (ControlMode::PdDob, Discretisation::Zoh, TorqueRateSource::Encoders),
+        (ControlMode::PdDobFf, Discretisation::Tustin, TorqueRateSource::FilteredDifference),
     ] {
         let mut cfg = Config::default();
         cfg.controller.mode = mode;
@@ -60,9 +48,6 @@ fn plant_and_controller_cycles_allocate_nothing() {
                 std::hint::black_box(plant.truth(k));
             }
         });
-        assert_eq!(
-            n, 0,
-            "{mode:?}/{disc:?}/{rate:?}: {n} allocations in 5000 cycles"
-        );
+        assert_eq!(n, 0, "{mode:?}/{disc:?}/{rate:?}: {n} allocations in 5000 cycles");
     }
 }

@@ -116,23 +116,11 @@ fn spawn(role: &'static str, args: &[String], dir: &Path) -> Result<Child_> {
     // SAFETY: getpid is async-signal-safe.
     let launcher = unsafe { libc::getpid() };
     let mut cmd = Command::new(exe);
-    cmd.arg(role)
-        .args(args)
-        .stdin(Stdio::null())
-        .stdout(log.try_clone()?)
-        .stderr(log)
-        .process_group(0);
+    cmd.arg(role).args(args).stdin(Stdio::null()).stdout(log.try_clone()?).stderr(log).process_group(0);
     // SAFETY: only async-signal-safe calls between fork and exec.
     unsafe {
         cmd.pre_exec(move || {
-            if libc::prctl(
-                libc::PR_SET_PDEATHSIG,
-                libc::SIGTERM as libc::c_ulong,
-                0,
-                0,
-                0,
-            ) != 0
-            {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong, 0, 0, 0) != 0 {
                 return Err(std::io::Error::last_os_error());
             }
             // The launcher may have died before prctl took effect: then our parent is not it.
@@ -142,14 +130,8 @@ fn spawn(role: &'static str, args: &[String], dir: &Path) -> Result<Child_> {
             Ok(())
         });
     }
-    let child = cmd
-        .spawn()
-        .with_context(|| format!("cannot start {role}"))?;
-    Ok(Child_ {
-        role,
-        child,
-        status: None,
-    })
+    let child = cmd.spawn().with_context(|| format!("cannot start {role}"))?;
+    Ok(Child_ { role, child, status: None })
 }
 
 /// `flexjoint launch`.
@@ -183,31 +165,15 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     let sensor_svc = services::open_sensor(&node)?;
     let timing_svc = services::open_controller_timing(&node)?;
     let events_svc = services::open_events(&node)?;
-    let timing_sub = timing_svc
-        .subscriber_builder()
-        .buffer_size(16)
-        .create()
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let events_sub = events_svc
-        .subscriber_builder()
-        .buffer_size(64)
-        .create()
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let timing_sub = timing_svc.subscriber_builder().buffer_size(16).create().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let events_sub = events_svc.subscriber_builder().buffer_size(64).create().map_err(|e| anyhow::anyhow!("{e:?}"))?;
 
-    let common: Vec<String> = [
-        "--config".to_owned(),
-        config_path.display().to_string(),
-        "--instance".to_owned(),
-        cfg.instance.clone(),
-    ]
-    .into_iter()
-    .collect();
+    let common: Vec<String> =
+        ["--config".to_owned(), config_path.display().to_string(), "--instance".to_owned(), cfg.instance.clone()]
+            .into_iter()
+            .collect();
     let out_args = vec!["--out".to_owned(), dir.display().to_string()];
-    let lockstep: Vec<String> = if a.lockstep {
-        vec!["--lockstep".to_owned()]
-    } else {
-        vec![]
-    };
+    let lockstep: Vec<String> = if a.lockstep { vec!["--lockstep".to_owned()] } else { vec![] };
     let started = Instant::now();
     let mut children: Vec<Child_> = Vec::new();
     let mut failure: Option<String> = None;
@@ -215,23 +181,14 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     // 1. The logger, and wait until it subscribed (so it records from the first sample).
     children.push(spawn(
         "logger",
-        &[
-            common.clone(),
-            out_args.clone(),
-            lockstep.clone(),
-            vec!["--until-signal".to_owned()],
-        ]
-        .concat(),
+        &[common.clone(), out_args.clone(), lockstep.clone(), vec!["--until-signal".to_owned()]].concat(),
         &dir,
     )?);
     let t = Instant::now();
     while services::subscriber_count(&sensor_svc) < 1 {
         if let Some(s) = children[0].poll() {
-            failure = Some(format!(
-                "logger ended before it was ready ({}); see {}/logger.log",
-                describe(s),
-                dir.display()
-            ));
+            failure =
+                Some(format!("logger ended before it was ready ({}); see {}/logger.log", describe(s), dir.display()));
             break;
         }
         if t.elapsed() > Duration::from_secs(20) {
@@ -242,11 +199,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     }
     // 2. Controller, 3. plant (which starts the scenario clock once all three are connected).
     if failure.is_none() {
-        children.push(spawn(
-            "controller",
-            &[common.clone(), out_args.clone(), lockstep.clone()].concat(),
-            &dir,
-        )?);
+        children.push(spawn("controller", &[common.clone(), out_args.clone(), lockstep.clone()].concat(), &dir)?);
         children.push(spawn(
             "plant-sim",
             &[
@@ -263,11 +216,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     // Supervise.
     let duration = cfg.scenario.duration_s;
     // Real time: the scenario plus start-up; lockstep: at least 20x slower than simulate's speed.
-    let deadline = Duration::from_secs_f64(if a.lockstep {
-        60.0 + duration * 2.0
-    } else {
-        40.0 + duration * 1.5
-    });
+    let deadline = Duration::from_secs_f64(if a.lockstep { 60.0 + duration * 2.0 } else { 40.0 + duration * 1.5 });
     let tty = std::io::stdout().is_terminal() && !a.json;
     let mut last_status = Instant::now();
     let mut summary = None;
@@ -278,12 +227,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         }
         while let Ok(Some(e)) = events_sub.receive() {
             if e.level >= log_level::WARNING {
-                eprintln!(
-                    "{}{}: {}",
-                    if tty { "\r\x1b[K" } else { "" },
-                    e.source_str(),
-                    e.text_str()
-                );
+                eprintln!("{}{}: {}", if tty { "\r\x1b[K" } else { "" }, e.source_str(), e.text_str());
             }
         }
         if let Some(sig) = signals::termination_requested() {
@@ -299,18 +243,13 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
                 all_roles_done = false;
             }
             match st {
-                Some(s) if !s.success() => {
-                    failure = Some(format!("{} failed: {}", c.role, describe(s)))
-                }
-                Some(_) if c.role == "logger" => {
-                    failure = Some("logger exited before the run ended".to_owned())
-                }
+                Some(s) if !s.success() => failure = Some(format!("{} failed: {}", c.role, describe(s))),
+                Some(_) if c.role == "logger" => failure = Some("logger exited before the run ended".to_owned()),
                 Some(_) if c.role == "controller" && !plant_done => {
                     // A controller that ends cleanly while the plant still runs left the loop open.
                     std::thread::sleep(Duration::from_millis(300));
                     if children[2].poll().is_none() {
-                        failure =
-                            Some("controller exited while the plant was still running".to_owned());
+                        failure = Some("controller exited while the plant was still running".to_owned());
                     }
                     break;
                 }
@@ -324,10 +263,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
             break;
         }
         if started.elapsed() > deadline {
-            let hung: Vec<&str> = children
-                .iter_mut()
-                .filter_map(|c| c.poll().is_none().then_some(c.role))
-                .collect();
+            let hung: Vec<&str> = children.iter_mut().filter_map(|c| c.poll().is_none().then_some(c.role)).collect();
             failure = Some(format!(
                 "run exceeded its deadline of {:.0} s: {} still running (hung)",
                 deadline.as_secs_f64(),
@@ -336,14 +272,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
             break;
         }
         if last_status.elapsed() >= Duration::from_millis(if tty { 200 } else { 1000 }) {
-            print_status(
-                tty,
-                a.json,
-                started.elapsed().as_secs_f64(),
-                duration,
-                a.lockstep,
-                summary.as_ref(),
-            );
+            print_status(tty, a.json, started.elapsed().as_secs_f64(), duration, a.lockstep, summary.as_ref());
             last_status = Instant::now();
         }
         std::thread::sleep(Duration::from_millis(20));
@@ -357,9 +286,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
             c.stop(Duration::from_secs(if role == "logger" { 15 } else { 3 }));
         }
     }
-    drop((
-        timing_sub, events_sub, sensor_svc, timing_svc, events_svc, node,
-    ));
+    drop((timing_sub, events_sub, sensor_svc, timing_svc, events_svc, node));
     let _ = instance.remove_leftovers();
 
     let mut outcome = Vec::new();
@@ -370,8 +297,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     if let Some(sig) = interrupted {
         failure.get_or_insert(format!("interrupted by signal {sig}"));
     }
-    let report =
-        super::launch_report::collect(&dir, &cfg, a.lockstep, &outcome, failure.as_deref());
+    let report = super::launch_report::collect(&dir, &cfg, a.lockstep, &outcome, failure.as_deref());
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {

@@ -48,11 +48,7 @@ fn read(dir: &Path, file: &str) -> Option<Value> {
 }
 
 fn pick(v: &Value, keys: &[&str]) -> Value {
-    Value::Object(
-        keys.iter()
-            .filter_map(|k| v.get(*k).map(|x| (k.to_string(), x.clone())))
-            .collect(),
-    )
+    Value::Object(keys.iter().filter_map(|k| v.get(*k).map(|x| (k.to_string(), x.clone()))).collect())
 }
 
 /// Assemble the report.
@@ -127,17 +123,14 @@ pub fn collect(
             )
         }),
         metrics: ctrl.as_ref().and_then(|c| c.get("metrics").cloned()),
-        logged: logger
-            .as_ref()
-            .map(|l| pick(l, &["topics", "file_bytes", "mean_write_ns", "mb_per_hour"])),
+        logged: logger.as_ref().map(|l| pick(l, &["topics", "file_bytes", "mean_write_ns", "mb_per_hour"])),
         rt,
         hgrm_files,
     }
 }
 
 fn us(v: &Value) -> String {
-    v.as_u64()
-        .map_or("-".to_owned(), |ns| format!("{:.1}", ns as f64 / 1000.0))
+    v.as_u64().map_or("-".to_owned(), |ns| format!("{:.1}", ns as f64 / 1000.0))
 }
 
 fn row(name: &str, p: Option<&Value>) -> String {
@@ -162,10 +155,7 @@ fn row(name: &str, p: Option<&Value>) -> String {
 /// Print the report for people.
 pub fn print(r: &LaunchReport) {
     let mut s = String::new();
-    s += &format!(
-        "== flexjoint launch: {} / {} / {}, instance {:?}\n",
-        r.mode, r.control_mode, r.scenario, r.instance
-    );
+    s += &format!("== flexjoint launch: {} / {} / {}, instance {:?}\n", r.mode, r.control_mode, r.scenario, r.instance);
     if let Some(c) = &r.controller_timing {
         if r.mode == "real-time" {
             s += &format!(
@@ -213,17 +203,11 @@ pub fn print(r: &LaunchReport) {
     }
     if let Some(topics) = r.logged.as_ref().and_then(|l| l["topics"].as_object()) {
         for (t, v) in topics {
-            s += &format!(
-                "logged {t:<20} {:>8} messages, {} lost\n",
-                v["messages"], v["gaps"]
-            );
+            s += &format!("logged {t:<20} {:>8} messages, {} lost\n", v["messages"], v["gaps"]);
         }
     }
     for (role, v) in &r.rt {
-        s += &format!(
-            "real-time settings, {role}: {}\n",
-            v["rt"].as_str().unwrap_or("?")
-        );
+        s += &format!("real-time settings, {role}: {}\n", v["rt"].as_str().unwrap_or("?"));
         if let Some(refusals) = v["rt_refusals"].as_array() {
             for x in refusals {
                 s += &format!("  REFUSED: {}\n", x.as_str().unwrap_or("?"));
@@ -240,10 +224,6 @@ pub fn print(r: &LaunchReport) {
     for h in &r.hgrm_files {
         s += &format!("histogram: {h}\n");
     }
-    s += if r.ok {
-        "result: OK\n"
-    } else {
-        "result: FAILED\n"
-    };
+    s += if r.ok { "result: OK\n" } else { "result: FAILED\n" };
     print!("{s}");
 }

@@ -99,11 +99,7 @@ pub fn run_plant(a: PlantArgs) -> Result<ExitCode> {
     eprintln!(
         "plant-sim: instance {:?}, {} mode, waiting for the controller{}",
         cfg.instance,
-        if opts.lockstep {
-            "lockstep"
-        } else {
-            "real-time"
-        },
+        if opts.lockstep { "lockstep" } else { "real-time" },
         if opts.wait_subscribers > 1 {
             format!(" and {} sensor subscribers", opts.wait_subscribers)
         } else {
@@ -115,11 +111,7 @@ pub fn run_plant(a: PlantArgs) -> Result<ExitCode> {
     let run = run?;
     print!("{}", run.format());
     if let Some(dir) = &a.role.out {
-        write_out(
-            dir,
-            "plant_report.json",
-            &serde_json::to_string_pretty(&run.report)?,
-        )?;
+        write_out(dir, "plant_report.json", &serde_json::to_string_pretty(&run.report)?)?;
         if !opts.lockstep {
             write_out(dir, "loop_delay.hgrm", &hgrm(&run.loop_delay))?;
             write_out(dir, "plant_tick_latency.hgrm", &hgrm(&run.tick_latency))?;
@@ -144,11 +136,7 @@ pub fn run_controller(a: ControllerArgs) -> Result<ExitCode> {
     eprintln!(
         "controller: instance {:?}, {} mode, {} , waiting for sensor samples",
         cfg.instance,
-        if opts.lockstep {
-            "lockstep"
-        } else {
-            "real-time"
-        },
+        if opts.lockstep { "lockstep" } else { "real-time" },
         cfg.controller.mode
     );
     let run = ctrl::run(&cfg, &opts, &mut NoProbe);
@@ -157,8 +145,7 @@ pub fn run_controller(a: ControllerArgs) -> Result<ExitCode> {
     print!("{}", ctrl::format_report(&run));
     if let Some(path) = &a.trace {
         let mut w = std::io::BufWriter::new(
-            std::fs::File::create(path)
-                .with_context(|| format!("cannot create {}", path.display()))?,
+            std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?,
         );
         writeln!(
             w,
@@ -186,11 +173,7 @@ pub fn run_controller(a: ControllerArgs) -> Result<ExitCode> {
         w.flush()?;
     }
     if let Some(dir) = &a.role.out {
-        write_out(
-            dir,
-            "controller_report.json",
-            &serde_json::to_string_pretty(&run.report)?,
-        )?;
+        write_out(dir, "controller_report.json", &serde_json::to_string_pretty(&run.report)?)?;
         if !opts.lockstep {
             let h = &run.histograms;
             write_out(dir, "wake_latency.hgrm", &hgrm(&h.wake_latency))?;
@@ -241,10 +224,7 @@ pub fn run_logger(a: LoggerArgs) -> Result<ExitCode> {
     remove_leftovers_if_last(&cfg);
     let report = report?;
     for (topic, s) in &report.topics {
-        println!(
-            "logger: {topic:<20} {:>8} messages, {} gaps",
-            s.messages, s.gaps
-        );
+        println!("logger: {topic:<20} {:>8} messages, {} gaps", s.messages, s.gaps);
     }
     println!(
         "logger: {} ({} bytes, {:.1} s, {:.0} MB/h, {} per message) ended by {}",
@@ -252,16 +232,10 @@ pub fn run_logger(a: LoggerArgs) -> Result<ExitCode> {
         report.file_bytes,
         report.duration_s,
         report.mb_per_hour,
-        report
-            .mean_write_ns
-            .map_or("-".to_owned(), |w| format!("{:.2} us", w / 1000.0)),
+        report.mean_write_ns.map_or("-".to_owned(), |w| format!("{:.2} us", w / 1000.0)),
         report.end
     );
-    write_out(
-        &dir,
-        "logger_report.json",
-        &serde_json::to_string_pretty(&report)?,
-    )?;
+    write_out(&dir, "logger_report.json", &serde_json::to_string_pretty(&report)?)?;
     Ok(ExitCode::SUCCESS)
 }
 

@@ -38,8 +38,7 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
     let result = simulate(&cfg);
     let wall_s = t0.elapsed().as_secs_f64();
     if let Some(path) = &a.csv {
-        write_csv(path, &result.rows)
-            .with_context(|| format!("cannot write {}", path.display()))?;
+        write_csv(path, &result.rows).with_context(|| format!("cannot write {}", path.display()))?;
     }
     let sim_s = result.rows.len() as f64 * cfg.timing.period_s;
     if a.json {
@@ -57,10 +56,7 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
             opt(m.tone_amp),
             opt(m.rms_tau_m),
             opt(m.max_abs_tau_m),
-            result
-                .safety_stop
-                .as_ref()
-                .map_or("null".to_owned(), |s| format!("{s:?}")),
+            result.safety_stop.as_ref().map_or("null".to_owned(), |s| format!("{s:?}")),
             wall_s
         );
     } else {
@@ -77,11 +73,7 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
             println!("SAFETY STOP: {s}");
         }
     }
-    Ok(if result.safety_stop.is_some() {
-        ExitCode::from(1)
-    } else {
-        ExitCode::SUCCESS
-    })
+    Ok(if result.safety_stop.is_some() { ExitCode::from(1) } else { ExitCode::SUCCESS })
 }
 
 fn print_metrics(m: &TrackingMetrics) {
@@ -89,14 +81,8 @@ fn print_metrics(m: &TrackingMetrics) {
     println!("metrics over 0.5 s <= t < end ({} samples):", m.samples);
     println!("  rms_e          {} Nm", f(m.rms_e));
     println!("  max_abs_e      {} Nm", f(m.max_abs_e));
-    println!(
-        "  ss_err         {} Nm (mean e over the last 1 s, step only)",
-        f(m.ss_err)
-    );
-    println!(
-        "  tone_amp       {} Nm (disturbance frequency in e)",
-        f(m.tone_amp)
-    );
+    println!("  ss_err         {} Nm (mean e over the last 1 s, step only)", f(m.ss_err));
+    println!("  tone_amp       {} Nm (disturbance frequency in e)", f(m.tone_amp));
     println!("  rms_tau_m      {} Nm", f(m.rms_tau_m));
     println!("  max_abs_tau_m  {} Nm", f(m.max_abs_tau_m));
 }

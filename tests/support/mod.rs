@@ -16,12 +16,7 @@ pub struct TestInstance {
 impl TestInstance {
     pub fn new(tag: &str) -> Self {
         static N: AtomicU32 = AtomicU32::new(0);
-        let name = format!(
-            "t{}_{}_{}",
-            std::process::id(),
-            N.fetch_add(1, Ordering::Relaxed),
-            tag
-        );
+        let name = format!("t{}_{}_{}", std::process::id(), N.fetch_add(1, Ordering::Relaxed), tag);
         let name: String = name.chars().take(32).collect();
         let dir = std::env::temp_dir().join(format!("flexjoint-test-{name}"));
         std::fs::create_dir_all(&dir).unwrap();
@@ -37,16 +32,8 @@ impl TestInstance {
     /// have ended and the leftovers are removed.
     pub fn assert_clean_after_run(&self) {
         let inst = flexjoint_common::services::Instance::new(&self.name).unwrap();
-        assert!(
-            inst.remove_leftovers().unwrap(),
-            "a node of {} is still alive",
-            self.name
-        );
-        assert!(
-            inst.shm_files().is_empty(),
-            "left in /dev/shm: {:?}",
-            inst.shm_files()
-        );
+        assert!(inst.remove_leftovers().unwrap(), "a node of {} is still alive", self.name);
+        assert!(inst.shm_files().is_empty(), "left in /dev/shm: {:?}", inst.shm_files());
         assert!(!inst.root_path().exists());
     }
 }
@@ -75,10 +62,7 @@ impl Proc {
             .stderr(Stdio::piped())
             .spawn()
             .expect("spawn flexjoint");
-        Self {
-            child: Some(child),
-            name,
-        }
+        Self { child: Some(child), name }
     }
     pub fn pid(&self) -> i32 {
         self.child.as_ref().unwrap().id() as i32
@@ -129,10 +113,7 @@ pub fn ok(out: &Output, what: &str) {
 }
 
 pub fn flexjoint(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_flexjoint"))
-        .args(args)
-        .output()
-        .expect("run flexjoint")
+    Command::new(env!("CARGO_BIN_EXE_flexjoint")).args(args).output().expect("run flexjoint")
 }
 
 /// One column of a CSV file, as the exact text written (f64 `{:?}` round-trips).
@@ -140,18 +121,12 @@ pub fn csv_column(path: &str, column: &str) -> Vec<String> {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let i = header
-        .iter()
-        .position(|h| *h == column)
-        .unwrap_or_else(|| panic!("no column {column} in {path}"));
-    lines
-        .map(|l| l.split(',').nth(i).unwrap().to_owned())
-        .collect()
+    let i = header.iter().position(|h| *h == column).unwrap_or_else(|| panic!("no column {column} in {path}"));
+    lines.map(|l| l.split(',').nth(i).unwrap().to_owned()).collect()
 }
 
 pub fn read_json(path: &str) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}")))
-        .unwrap()
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"))).unwrap()
 }
 
 /// A spawned process whose stderr is collected line by line in the background, so a test can
@@ -170,30 +145,17 @@ impl Watched {
         let sink = lines.clone();
         let reader = std::thread::spawn(move || {
             use std::io::BufRead;
-            for line in std::io::BufReader::new(stderr)
-                .lines()
-                .map_while(Result::ok)
-            {
+            for line in std::io::BufReader::new(stderr).lines().map_while(Result::ok) {
                 sink.lock().unwrap().push(line);
             }
         });
-        Self {
-            proc,
-            lines,
-            reader: Some(reader),
-        }
+        Self { proc, lines, reader: Some(reader) }
     }
     /// Wait until a stderr line contains `needle`; returns it.
     pub fn wait_for_line(&self, needle: &str, timeout: Duration) -> String {
         let start = Instant::now();
         loop {
-            if let Some(l) = self
-                .lines
-                .lock()
-                .unwrap()
-                .iter()
-                .find(|l| l.contains(needle))
-            {
+            if let Some(l) = self.lines.lock().unwrap().iter().find(|l| l.contains(needle)) {
                 return l.clone();
             }
             assert!(
@@ -207,23 +169,13 @@ impl Watched {
     }
     /// Wait for the exit; returns (status, stdout, stderr).
     pub fn wait(mut self, timeout: Duration) -> (std::process::ExitStatus, String, String) {
-        let proc = std::mem::replace(
-            &mut self.proc,
-            Proc {
-                child: None,
-                name: "",
-            },
-        );
+        let proc = std::mem::replace(&mut self.proc, Proc { child: None, name: "" });
         let out = proc.wait(timeout);
         if let Some(r) = self.reader.take() {
             let _ = r.join();
         }
         let err = self.lines.lock().unwrap().join("\n");
-        (
-            out.status,
-            String::from_utf8_lossy(&out.stdout).into_owned(),
-            err,
-        )
+        (out.status, String::from_utf8_lossy(&out.stdout).into_owned(), err)
     }
 }
 
@@ -235,24 +187,11 @@ pub fn mcap_python() -> String {
     let py = format!("{venv}/bin/python");
     static ONCE: std::sync::Mutex<()> = std::sync::Mutex::new(());
     let _guard = ONCE.lock().unwrap_or_else(|e| e.into_inner());
-    let have = Command::new(&py)
-        .args(["-c", "import mcap, mcap_ros2"])
-        .output()
-        .is_ok_and(|o| o.status.success());
+    let have = Command::new(&py).args(["-c", "import mcap, mcap_ros2"]).output().is_ok_and(|o| o.status.success());
     if !have {
-        let made = Command::new("python3")
-            .args(["-m", "venv", &venv])
-            .status()
-            .is_ok_and(|s| s.success())
+        let made = Command::new("python3").args(["-m", "venv", &venv]).status().is_ok_and(|s| s.success())
             && Command::new(&py)
-                .args([
-                    "-m",
-                    "pip",
-                    "install",
-                    "-q",
-                    "-r",
-                    &format!("{root}/tests/requirements-mcap.txt"),
-                ])
+                .args(["-m", "pip", "install", "-q", "-r", &format!("{root}/tests/requirements-mcap.txt")])
                 .status()
                 .is_ok_and(|s| s.success());
         assert!(
@@ -266,24 +205,12 @@ pub fn mcap_python() -> String {
 /// Validate an MCAP file with the official Python reader (tests/mcap_check.py); returns its JSON.
 pub fn mcap_check(path: &str, extra: &[&str]) -> serde_json::Value {
     let script = format!("{}/tests/mcap_check.py", env!("CARGO_MANIFEST_DIR"));
-    let out = Command::new(mcap_python())
-        .arg(script)
-        .arg(path)
-        .args(extra)
-        .output()
-        .expect("run mcap_check.py");
+    let out = Command::new(mcap_python()).arg(script).arg(path).args(extra).output().expect("run mcap_check.py");
     let text = String::from_utf8_lossy(&out.stdout);
     let v: serde_json::Value = serde_json::from_str(&text).unwrap_or_else(|e| {
-        panic!(
-            "mcap_check.py output is not JSON ({e}):\n{text}\n{}",
-            String::from_utf8_lossy(&out.stderr)
-        )
+        panic!("mcap_check.py output is not JSON ({e}):\n{text}\n{}", String::from_utf8_lossy(&out.stderr))
     });
-    assert!(
-        out.status.success(),
-        "mcap_check.py found problems in {path}: {:#}",
-        v["problems"]
-    );
+    assert!(out.status.success(), "mcap_check.py found problems in {path}: {:#}", v["problems"]);
     v
 }
 
@@ -319,4 +246,28 @@ pub fn assert_no_processes_left(instance: &str, timeout: Duration) {
         assert!(t.elapsed() < timeout, "processes left behind: {left:?}");
         std::thread::sleep(Duration::from_millis(20));
     }
+}
+
+/// Every sample the processes of a run say they published is in its MCAP file, in order, without
+/// gaps (read by the official Python reader). Returns the reader's JSON and the sample count.
+pub fn assert_mcap_holds_every_published_sample(run_dir: &str) -> (serde_json::Value, u64) {
+    let check = mcap_check(&format!("{run_dir}/flexjoint.mcap"), &[]);
+    let ch = &check["channels"];
+    let plant = read_json(&format!("{run_dir}/plant_report.json"));
+    let ctrl = read_json(&format!("{run_dir}/controller_report.json"));
+    let samples = plant["samples_published"].as_u64().unwrap() + 1; // + the final SHUTDOWN sample
+    let commands = ctrl["commands"].as_u64().unwrap();
+    for (topic, expected) in [
+        ("/joint/sensor", samples),
+        ("/plant/truth", samples),
+        ("/motor/command", commands),
+        ("/controller/state", commands),
+    ] {
+        let c = &ch[topic];
+        assert_eq!(c["messages"].as_u64(), Some(expected), "{topic}: {c:#}");
+        assert_eq!(c["gaps"].as_u64(), Some(0), "{topic}: {c:#}");
+        assert_eq!(c["first_seq"].as_u64(), Some(0), "{topic}: {c:#}");
+        assert_eq!(c["last_seq"].as_u64(), Some(expected - 1), "{topic}: {c:#}");
+    }
+    (check, samples)
 }
