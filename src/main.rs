@@ -40,6 +40,9 @@ enum Command {
     Logger(cmd::roles::LoggerArgs),
     /// Start plant-sim, controller and logger as three processes, supervise them, report.
     Launch(cmd::launch::LaunchArgs),
+    /// Publish bad samples (NaN, inf, absurd) into a running instance: fault injection for tests.
+    #[command(hide = true)]
+    Inject(cmd::inject::InjectArgs),
 }
 
 fn main() -> ExitCode {
@@ -52,6 +55,7 @@ fn main() -> ExitCode {
         Command::Controller(a) => cmd::roles::run_controller(a),
         Command::Logger(a) => cmd::roles::run_logger(a),
         Command::Launch(a) => cmd::launch::run(a),
+        Command::Inject(a) => cmd::inject::run(a),
     };
     match result {
         Ok(code) => code,

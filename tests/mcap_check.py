@@ -23,8 +23,14 @@ class JsonDecoderFactory(McapDecoderFactory):
         return None
 
 
-def main(path):
+def main(path, series=()):
+    """series: "topic.field" names whose values are returned in order (out["series"])."""
     problems = []
+    wanted = {}
+    for name in series:
+        topic, field = name.split(".", 1)
+        wanted.setdefault(topic, []).append(field)
+    out_series = {name: [] for name in series}
     out = {"channels": {}, "metadata": {}, "attachments": []}
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[Ros2DecoderFactory(), JsonDecoderFactory()])
@@ -47,6 +53,8 @@ def main(path):
             if c["fields"] is None:
                 c["fields"] = list(decoded.keys()) if isinstance(decoded, dict) else [
                     s for s in getattr(decoded, "__slots__", [])]
+            for field in wanted.get(channel.topic, []):
+                out_series[f"{channel.topic}.{field}"].append(getattr(decoded, field))
             seq = message.sequence
             if c["last_seq"] is not None and channel.topic != "/log":
                 c["gaps"] += max(0, (seq - c["last_seq"] - 1) % 2**32)
@@ -74,6 +82,7 @@ def main(path):
             out["metadata"][m.name] = dict(m.metadata)
         for a in reader.iter_attachments():
             out["attachments"].append(a.name)
+    out["series"] = {k: [None if isinstance(v, float) and v != v else v for v in vals] for k, vals in out_series.items()}
     out["problems"] = problems
     print(json.dumps(out, indent=1))
     return 1 if problems else 0
@@ -102,4 +111,5 @@ def recover(path):
 if __name__ == "__main__":
     if len(sys.argv) > 2 and sys.argv[2] == "--recover":
         sys.exit(recover(sys.argv[1]))
-    sys.exit(main(sys.argv[1]))
+    series = sys.argv[sys.argv.index("--series") + 1].split(",") if "--series" in sys.argv else ()
+    sys.exit(main(sys.argv[1], series))

@@ -126,6 +126,9 @@ pub struct PlantParams {
     pub link_velocity_limit_rad_per_s: f64,
     /// The actuator's torque limit [Nm]: commands beyond it are clamped by the plant.
     pub motor_torque_limit_nm: f64,
+    /// Command watchdog [s]: in real-time mode, if no command arrives for this long the plant
+    /// applies zero motor torque and flags every sample, until commands resume.
+    pub command_watchdog_s: f64,
 }
 
 impl Default for PlantParams {
@@ -138,6 +141,7 @@ impl Default for PlantParams {
             link_angle_limit_rad: 3.0,
             link_velocity_limit_rad_per_s: 30.0,
             motor_torque_limit_nm: 200.0,
+            command_watchdog_s: 0.005,
         }
     }
 }
@@ -267,6 +271,9 @@ pub struct ControllerParams {
     pub torque_rate_filter_hz: f64,
     /// Saturation of the commanded motor torque [Nm].
     pub motor_torque_limit_nm: f64,
+    /// Stale-sensor bound [s]: in real-time mode, with no new sensor sample for this long the
+    /// controller commands zero torque (flagged) every cycle; after 1 s it ends with an error.
+    pub sensor_timeout_s: f64,
 }
 
 impl Default for ControllerParams {
@@ -281,6 +288,7 @@ impl Default for ControllerParams {
             torque_rate_source: TorqueRateSource::Encoders,
             torque_rate_filter_hz: 150.0,
             motor_torque_limit_nm: 200.0,
+            sensor_timeout_s: 0.005,
         }
     }
 }
@@ -546,6 +554,13 @@ impl Config {
         positive("plant.link_angle_limit_rad", p.link_angle_limit_rad)?;
         positive("plant.link_velocity_limit_rad_per_s", p.link_velocity_limit_rad_per_s)?;
         positive("plant.motor_torque_limit_nm", p.motor_torque_limit_nm)?;
+        range(
+            "plant.command_watchdog_s",
+            p.command_watchdog_s,
+            2.0 * t.period_s,
+            1.0,
+            &format!("2 periods ({} s) ..= 1 s", 2.0 * t.period_s),
+        )?;
 
         let d = &self.disturbance;
         finite("disturbance.amplitude", d.amplitude)?;
@@ -573,6 +588,13 @@ impl Config {
             &format!("0.1 Hz ..= Nyquist ({} Hz)", 0.5 / t.period_s),
         )?;
         positive("controller.motor_torque_limit_nm", c.motor_torque_limit_nm)?;
+        range(
+            "controller.sensor_timeout_s",
+            c.sensor_timeout_s,
+            2.0 * t.period_s,
+            1.0,
+            &format!("2 periods ({} s) ..= 1 s", 2.0 * t.period_s),
+        )?;
 
         let s = &self.scenario;
         finite("scenario.step_nm", s.step_nm)?;

@@ -261,6 +261,37 @@ fn padded_str(b: &[u8]) -> &str {
     }
 }
 
+/// Counts samples lost between consecutive sequence numbers, per publisher: a topic can have more
+/// than one (a restarted process whose predecessor is not cleaned yet, a test injector), each with
+/// its own numbering. Four fixed slots, no allocation; a sequence number that goes backwards (a
+/// publisher that restarted) starts over without counting a gap.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SeqGaps {
+    slots: [Option<(u128, u64)>; 4],
+    next: usize,
+    gaps: u64,
+}
+
+impl SeqGaps {
+    /// Note a sample `seq` from publisher `publisher` (iceoryx2's unique publisher id).
+    #[inline]
+    pub fn saw(&mut self, publisher: u128, seq: u64) {
+        for slot in self.slots.iter_mut().flatten() {
+            if slot.0 == publisher {
+                self.gaps += seq.saturating_sub(slot.1 + 1);
+                slot.1 = seq;
+                return;
+            }
+        }
+        self.slots[self.next] = Some((publisher, seq));
+        self.next = (self.next + 1) % self.slots.len();
+    }
+    /// Samples lost so far.
+    pub fn gaps(&self) -> u64 {
+        self.gaps
+    }
+}
+
 /// Validation of values that cross a process boundary: a receiver never acts on a sample that
 /// fails it (NaN, infinities, or physically absurd magnitudes).
 pub trait SampleCheck {
@@ -333,6 +364,18 @@ mod tests {
         assert_eq!(std::mem::offset_of!(JointSensorSample, status), 64);
         assert_eq!(std::mem::offset_of!(MotorCommand, tau_m_nm), 24);
         assert_eq!(std::mem::offset_of!(ControllerState, tau_m_nm), 80);
+    }
+
+    #[test]
+    fn gaps_are_counted_per_publisher() {
+        let mut g = SeqGaps::default();
+        for (p, seq) in [(1, 0), (1, 1), (2, 7), (1, 2), (2, 8), (1, 5), (2, 9)] {
+            g.saw(p, seq);
+        }
+        assert_eq!(g.gaps(), 2, "1: 2 -> 5 lost 3 and 4; 2 interleaved without gaps");
+        g.saw(1, 0); // restarted publisher
+        g.saw(1, 1);
+        assert_eq!(g.gaps(), 2);
     }
 
     #[test]

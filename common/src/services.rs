@@ -195,16 +195,24 @@ impl Instance {
 impl Instance {
     /// Nodes of this instance whose process is alive.
     pub fn alive_nodes(&self) -> Result<usize, ServiceError> {
+        Ok(self.node_census()?.0)
+    }
+
+    /// (alive, dead) nodes of this instance: a dead node is one whose process died without
+    /// removing its resources (a crash) and that nobody has cleaned yet.
+    pub fn node_census(&self) -> Result<(usize, usize), ServiceError> {
         let cfg = self.iceoryx_config()?;
-        let mut alive = 0;
+        let (mut alive, mut dead) = (0, 0);
         Node::<ipc::Service>::list(&cfg, |state| {
-            if let NodeState::Alive(_) = state {
-                alive += 1;
+            match state {
+                NodeState::Alive(_) => alive += 1,
+                NodeState::Dead(_) => dead += 1,
+                NodeState::Inaccessible(_) | NodeState::Undefined(_) => {}
             }
             CallbackProgression::Continue
         })
         .map_err(|e| name_err(&self.name, e))?;
-        Ok(alive)
+        Ok((alive, dead))
     }
 
     /// Remove what this instance leaves behind after its last process ended: the resources of

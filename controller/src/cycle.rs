@@ -12,12 +12,13 @@ pub struct ControlCycle {
     controller: TorqueController,
     seq: u64,
     rejected_samples: u64,
+    started: bool,
 }
 
 impl ControlCycle {
     /// Build from the config.
     pub fn new(cfg: &Config) -> Self {
-        Self { controller: TorqueController::new(cfg), seq: 0, rejected_samples: 0 }
+        Self { controller: TorqueController::new(cfg), seq: 0, rejected_samples: 0, started: false }
     }
 
     /// The controller inside.
@@ -35,11 +36,26 @@ impl ControlCycle {
         self.seq
     }
 
+    /// Start over bumplessly at the next sample (after the plant applied zero torque for a while:
+    /// a stale sensor, a controller restart).
+    pub fn restart(&mut self) {
+        self.started = false;
+    }
+
     /// Compute the answer to one sensor sample. The scenario time is the sample's `sim_time_s`.
     /// An implausible sample is not used: the last safe command is repeated, flagged.
-    /// Allocation-free.
+    ///
+    /// The first plausible sample (of a run, or after [`Self::restart`]) resets the DOB to its
+    /// steady state for the measured tau and a zero motor torque — what the plant applied before
+    /// any command, or under its watchdog — so d_hat starts at its steady value (an/b) tau instead
+    /// of a transient from zero: the first command is u - (an/b) tau. At rest with tau = 0 this is
+    /// the cold start, so `simulate` and lockstep are unchanged by it. Allocation-free.
     #[inline]
     pub fn run(&mut self, s: &JointSensorSample, stamp_ns: u64) -> (MotorCommand, ControllerState) {
+        if !self.started && s.is_plausible() {
+            self.controller.reset(s.tau_nm);
+            self.started = true;
+        }
         let out = if s.is_plausible() {
             self.controller.step(&ControlInput {
                 t_s: s.sim_time_s,
@@ -79,6 +95,27 @@ impl ControlCycle {
             exec_ns: 0,
             flags: out.flags,
         };
+        (cmd, state)
+    }
+}
+
+impl ControlCycle {
+    /// The safe command while the sensor is stale: zero motor torque, flagged `STALE_SENSOR`, and
+    /// the matching controller state (so the state stream has one entry per command).
+    #[inline]
+    pub fn stale_command(&mut self, last_sensor_seq: u64, stamp_ns: u64) -> (MotorCommand, ControllerState) {
+        let seq = self.seq;
+        self.seq += 1;
+        let flags = command_flags::STALE_SENSOR;
+        let cmd = MotorCommand {
+            seq,
+            sensor_seq: last_sensor_seq,
+            stamp_ns,
+            tau_m_nm: 0.0,
+            mode: mode_code(self.controller.mode()),
+            flags,
+        };
+        let state = ControllerState { seq, sensor_seq: last_sensor_seq, stamp_ns, flags, ..Default::default() };
         (cmd, state)
     }
 }

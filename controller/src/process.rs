@@ -25,7 +25,7 @@ use flexjoint_common::events::EventLog;
 use flexjoint_common::metrics::{TrackingAccumulator, TrackingMetrics};
 use flexjoint_common::rt::{self, RtReport};
 use flexjoint_common::samples::{
-    ControllerState, JointSensorSample, MotorCommand, TimingSummary, command_flags, sensor_status,
+    ControllerState, JointSensorSample, MotorCommand, SampleCheck, SeqGaps, TimingSummary, command_flags, sensor_status,
 };
 use flexjoint_common::services::{self, Instance, ServiceError};
 use flexjoint_common::signals::termination_requested;
@@ -82,6 +82,16 @@ pub enum ControllerEnd {
     Signal(i32),
     /// `max_cycles` reached.
     CycleLimit,
+    /// The plant stopped publishing mid-run without a SHUTDOWN sample, for this many seconds
+    /// (it died or hangs); the controller commanded zero torque meanwhile. A failed run.
+    PlantSilent(f64),
+}
+
+impl ControllerEnd {
+    /// Whether the run ended as it should.
+    pub fn is_clean(&self) -> bool {
+        !matches!(self, ControllerEnd::PlantSilent(_))
+    }
 }
 
 /// The loop's histograms (ns).
@@ -138,6 +148,8 @@ pub struct ControllerReport {
     pub cycles_without_new_sample: u64,
     /// Samples that arrived after the wake-up, inside the wait window (the plant was late).
     pub late_samples: u64,
+    /// Cycles that commanded zero torque because the sensor was stale (`sensor_timeout_s`).
+    pub stale_cycles: u64,
     /// Gaps in the received sensor sequence numbers.
     pub sensor_seq_gaps: u64,
     /// Sensor samples rejected as implausible.
@@ -189,9 +201,6 @@ pub enum ControllerError {
     /// No sensor sample arrived in time.
     #[error("no sensor sample within {0} s (is `flexjoint plant-sim` running with the same instance?)")]
     NoPlant(f64),
-    /// The plant stopped publishing mid-run.
-    #[error("plant silent for {0} s: sensor samples stopped without a SHUTDOWN sample")]
-    PlantSilent(f64),
 }
 
 fn port<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> ControllerError {
@@ -308,7 +317,10 @@ pub fn run(
     } else {
         realtime_loop(cfg, opts, &ports, &mut cycle, &mut metrics, &mut hist, &mut trace, &mut st, probe)?
     };
-    if let ControllerEnd::Signal(_) | ControllerEnd::CycleLimit = end {
+    if let ControllerEnd::PlantSilent(secs) = end {
+        log.error(&format!("plant silent for {secs} s: sensor samples stopped without a SHUTDOWN sample"));
+    }
+    if let ControllerEnd::Signal(_) | ControllerEnd::CycleLimit | ControllerEnd::PlantSilent(_) = end {
         // Tell the plant: a command flagged SHUTDOWN with zero torque.
         let cmd = MotorCommand {
             seq: cycle.commands_issued(),
@@ -339,8 +351,9 @@ pub fn run(
         overruns: st.overruns,
         cycles_without_new_sample: st.no_new_sample,
         late_samples: st.late_samples,
-        sensor_seq_gaps: st.seq_gaps,
-        rejected_samples: cycle.rejected_samples(),
+        stale_cycles: st.stale_cycles,
+        sensor_seq_gaps: st.gaps.gaps(),
+        rejected_samples: cycle.rejected_samples() + st.rejected,
         wake_latency: Percentiles::of(&hist.wake_latency),
         period: Percentiles::of(&hist.period),
         exec: Percentiles::of(&hist.exec),
@@ -362,22 +375,32 @@ struct LoopState {
     missed: u64,
     overruns: u64,
     no_new_sample: u64,
+    stale_cycles: u64,
     late_samples: u64,
-    seq_gaps: u64,
+    gaps: SeqGaps,
     last_seq: Option<u64>,
+    rejected: u64,
 }
 
 impl LoopState {
+    /// Note one received sensor sample.
+    #[inline]
+    fn saw(&mut self, publisher: u128, seq: u64) {
+        self.gaps.saw(publisher, seq);
+        self.last_seq = Some(seq);
+    }
+
     /// Drain the subscriber; return the newest sample. Counts sequence gaps.
     #[inline]
     fn newest(&mut self, sub: &Subscriber<ipc::Service, JointSensorSample, ()>) -> Option<JointSensorSample> {
         let mut newest = None;
         while let Ok(Some(s)) = sub.receive() {
-            if let Some(prev) = self.last_seq {
-                self.seq_gaps += s.seq.saturating_sub(prev + 1);
+            self.saw(s.header().publisher_id().value(), s.seq);
+            if s.is_plausible() {
+                newest = Some(*s);
+            } else {
+                self.rejected += 1; // never used; the newest plausible sample is
             }
-            self.last_seq = Some(s.seq);
-            newest = Some(*s);
         }
         newest
     }
@@ -422,6 +445,7 @@ fn realtime_loop(
         next += period_ns;
     }
     let silence_limit = (opts.connect_timeout_s.min(1.0) / cfg.timing.period_s).ceil() as u64;
+    let stale_after = (cfg.controller.sensor_timeout_s / cfg.timing.period_s).round() as u64;
     let mut silent_cycles = 0u64;
     let mut prev_wake = 0u64;
     let mut summary_seq = 0u64;
@@ -481,7 +505,18 @@ fn realtime_loop(
                 silent_cycles += 1;
                 if silent_cycles > silence_limit {
                     probe.end(loans);
-                    return Err(ControllerError::PlantSilent(silence_limit as f64 * cfg.timing.period_s));
+                    return Ok(ControllerEnd::PlantSilent(silence_limit as f64 * cfg.timing.period_s));
+                }
+                if silent_cycles >= stale_after {
+                    // Stale sensor: command zero torque, flagged, every cycle; restart bumplessly
+                    // when samples come back.
+                    let (cmd, state) = cycle.stale_command(st.last_seq.unwrap_or(0), monotonic_ns());
+                    loans += ports.publish(&cmd, &state);
+                    if trace.len() < trace.capacity() {
+                        trace.push(state);
+                    }
+                    cycle.restart();
+                    st.stale_cycles += 1;
                 }
             }
         }
@@ -555,11 +590,8 @@ fn lockstep_loop(
         while let Ok(Some(sample)) = ports.sensor_sub.receive() {
             got_any = true;
             let s = *sample;
+            st.saw(sample.header().publisher_id().value(), s.seq);
             drop(sample);
-            if let Some(prev) = st.last_seq {
-                st.seq_gaps += s.seq.saturating_sub(prev + 1);
-            }
-            st.last_seq = Some(s.seq);
             if s.status & sensor_status::SHUTDOWN != 0 {
                 return Ok(ControllerEnd::PlantShutdown);
             }
@@ -584,11 +616,11 @@ fn lockstep_loop(
         if got_any {
             last_sample = now;
         } else if (now - last_sample) as f64 > opts.connect_timeout_s * 1e9 {
-            return Err(if st.cycles == 0 {
-                ControllerError::NoPlant(opts.connect_timeout_s)
+            return if st.cycles == 0 {
+                Err(ControllerError::NoPlant(opts.connect_timeout_s))
             } else {
-                ControllerError::PlantSilent(opts.connect_timeout_s)
-            });
+                Ok(ControllerEnd::PlantSilent(opts.connect_timeout_s))
+            };
         }
         let _ = ports.listener.timed_wait(|_| {}, Duration::from_millis(50));
     }

@@ -169,7 +169,9 @@ impl TorqueController {
     /// Bumpless (re)start: set the DOB as if tau and a zero command had been constant, and forget
     /// the torque-rate history.
     pub fn reset(&mut self, tau_nm: f64) {
-        self.dob.reset_to_steady_state(tau_nm, 0.0);
+        if self.mode.uses_dob() {
+            self.dob.reset_to_steady_state(tau_nm, 0.0);
+        }
         self.prev_tau = None;
         self.rate_filtered = 0.0;
         self.last = ControlOutput::default();

@@ -101,7 +101,7 @@ macro_rules! drain {
     ($sub:expr, $rec:expr, $topic:expr) => {{
         while let Ok(Some(s)) = $sub.receive() {
             let recv = monotonic_ns();
-            $rec.record($topic, s.seq, s.stamp_ns, recv, &*s)?;
+            $rec.record($topic, s.header().publisher_id().value(), s.seq, s.stamp_ns, recv, &*s)?;
         }
     }};
 }
@@ -219,7 +219,7 @@ fn drain_all(subs: &Subs, rec: &mut McapRecorder, shutdown_seen: &mut Option<u64
         if s.status & sensor_status::SHUTDOWN != 0 && shutdown_seen.is_none() {
             *shutdown_seen = Some(recv);
         }
-        rec.record(Topic::Sensor, s.seq, s.stamp_ns, recv, &*s)?;
+        rec.record(Topic::Sensor, s.header().publisher_id().value(), s.seq, s.stamp_ns, recv, &*s)?;
     }
     drain!(subs.command, rec, Topic::Command);
     drain!(subs.state, rec, Topic::ControllerState);

@@ -13,7 +13,7 @@
 use crate::schema::{FOXGLOVE_LOG_JSON_SCHEMA, encode_cdr, foxglove_log_json, ros2msg_schema};
 use flexjoint_common::clock::EpochMap;
 use flexjoint_common::config::{Compression, LoggerParams};
-use flexjoint_common::samples::{ControllerState, JointSensorSample, MotorCommand, PlantTruth, TimingSummary};
+use flexjoint_common::samples::{ControllerState, JointSensorSample, MotorCommand, PlantTruth, SeqGaps, TimingSummary};
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, WriteOptions, Writer};
 use serde::Serialize;
@@ -73,12 +73,15 @@ pub struct TopicStats {
     pub first_seq: Option<u64>,
     /// Last sequence number.
     pub last_seq: Option<u64>,
+    #[serde(skip)]
+    per_publisher: SeqGaps,
 }
 
 impl TopicStats {
-    fn saw(&mut self, seq: u64, count_gaps: bool) {
-        if let (Some(last), true) = (self.last_seq, count_gaps) {
-            self.gaps += seq.saturating_sub(last + 1);
+    fn saw(&mut self, seq: u64, publisher: Option<u128>) {
+        if let Some(p) = publisher {
+            self.per_publisher.saw(p, seq);
+            self.gaps = self.per_publisher.gaps();
         }
         self.first_seq.get_or_insert(seq);
         self.last_seq = Some(seq);
@@ -194,10 +197,13 @@ impl McapRecorder {
     }
 
     /// Write one sample: `seq` and `stamp_ns` (CLOCK_MONOTONIC) from the sample, `recv_ns`
-    /// (CLOCK_MONOTONIC) when the logger got it.
+    /// (CLOCK_MONOTONIC) when the logger got it, `publisher` its iceoryx2 publisher id (gaps are
+    /// counted per publisher).
+    #[allow(clippy::too_many_arguments)]
     pub fn record<T: Serialize>(
         &mut self,
         topic: Topic,
+        publisher: u128,
         seq: u64,
         stamp_ns: u64,
         recv_ns: u64,
@@ -214,7 +220,7 @@ impl McapRecorder {
         self.writer.write_to_known_channel(&header, &self.buf)?;
         self.write_ns += t.elapsed().as_nanos() as u64;
         self.writes += 1;
-        self.stats[topic as usize].saw(seq, true);
+        self.stats[topic as usize].saw(seq, Some(publisher));
         Ok(())
     }
 
@@ -238,7 +244,7 @@ impl McapRecorder {
             publish_time: unix,
         };
         self.writer.write_to_known_channel(&header, json.as_bytes())?;
-        stats.saw(seq, false);
+        stats.saw(seq, None);
         Ok(())
     }
 

@@ -23,7 +23,9 @@ use flexjoint_common::clock::{NS_PER_S, monotonic_ns};
 use flexjoint_common::config::Config;
 use flexjoint_common::events::EventLog;
 use flexjoint_common::rt::{self, RtReport};
-use flexjoint_common::samples::{JointSensorSample, MotorCommand, PlantTruth, command_flags, sensor_status};
+use flexjoint_common::samples::{
+    JointSensorSample, MotorCommand, PlantTruth, SampleCheck, SeqGaps, command_flags, sensor_status,
+};
 use flexjoint_common::services::{self, Instance, ServiceError};
 use flexjoint_common::signals::termination_requested;
 use flexjoint_common::timing::{Percentiles, new_histogram, percentile_table};
@@ -82,6 +84,11 @@ pub struct PlantReport {
     pub missed_ticks: u64,
     /// Gaps in the command sequence numbers (commands the plant never saw).
     pub command_seq_gaps: u64,
+    /// Times the command watchdog switched to zero torque.
+    pub watchdog_trips: u64,
+    /// Largest |motor torque| the actuator applied [Nm] (never beyond `plant.motor_torque_limit_nm`,
+    /// never NaN: implausible commands are rejected before they reach it).
+    pub max_abs_applied_torque_nm: f64,
     /// Loop delay: command arrival - stamp of the sensor sample it answers.
     pub loop_delay: Percentiles,
     /// Tick wake-up latency of the plant itself.
@@ -215,7 +222,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
     let end = if opts.lockstep {
         run_lockstep(cfg, opts, &ctx, &listener, &mut plant, &mut stats)?
     } else {
-        run_realtime(cfg, &ctx, &listener, &mut plant, &mut stats, &mut loop_delay, &mut tick_latency)?
+        run_realtime(cfg, &ctx, &listener, &mut plant, &mut stats, &mut loop_delay, &mut tick_latency, &mut log)?
     };
     // The last sample tells the peers the run is over.
     plant.set_status(sensor_status::SHUTDOWN, true);
@@ -240,7 +247,9 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
         commands_applied: stats.applied,
         commands_rejected: plant.rejected_commands(),
         missed_ticks: stats.missed_ticks,
-        command_seq_gaps: stats.seq_gaps,
+        command_seq_gaps: stats.gaps.gaps(),
+        watchdog_trips: stats.watchdog_trips,
+        max_abs_applied_torque_nm: stats.max_abs_applied_nm,
         loop_delay: Percentiles::of(&loop_delay),
         tick_latency: Percentiles::of(&tick_latency),
         rt: if opts.lockstep { "lockstep (no real-time settings)".to_owned() } else { rt_report.to_string() },
@@ -274,23 +283,16 @@ struct Stats {
     published: u64,
     applied: u64,
     missed_ticks: u64,
-    seq_gaps: u64,
-    last_cmd_seq: Option<u64>,
-}
-
-impl Stats {
-    fn saw_command(&mut self, seq: u64) {
-        if let Some(prev) = self.last_cmd_seq {
-            self.seq_gaps += seq.saturating_sub(prev + 1);
-        }
-        self.last_cmd_seq = Some(seq);
-    }
+    gaps: SeqGaps,
+    watchdog_trips: u64,
+    max_abs_applied_nm: f64,
 }
 
 /// Samples whose stamps are remembered for the loop delay (a command answering an older one is
 /// applied but not timed).
 const STAMP_RING: usize = 64;
 
+#[allow(clippy::too_many_arguments)]
 fn run_realtime(
     cfg: &Config,
     ports: &Ports<'_>,
@@ -299,8 +301,13 @@ fn run_realtime(
     stats: &mut Stats,
     loop_delay: &mut Histogram<u64>,
     tick_latency: &mut Histogram<u64>,
+    log: &mut EventLog,
 ) -> Result<PlantEnd, PlantError> {
     let period_ns = (cfg.timing.period_s * 1e9).round() as u64;
+    let watchdog_ns = (cfg.plant.command_watchdog_s * 1e9).round() as u64;
+    // Armed by the first command: the arrival time of the newest command.
+    let mut last_command: Option<u64> = None;
+    let mut tripped_at: Option<u64> = None;
     let cycles = cfg.cycles();
     // SAFETY: the listener outlives this function; its descriptor never changes.
     let event_fd = unsafe { listener.file_descriptor().native_handle() };
@@ -323,8 +330,12 @@ fn run_realtime(
             // Newest command wins; every one is checked and counted.
             let mut newest = None;
             while let Ok(Some(c)) = ports.command_sub.receive() {
-                stats.saw_command(c.seq);
-                newest = Some(*c);
+                stats.gaps.saw(c.header().publisher_id().value(), c.seq);
+                if c.is_plausible() {
+                    newest = Some(*c);
+                } else {
+                    plant.apply(&c, 0); // rejected and counted; the applied torque is unchanged
+                }
             }
             if let Some(cmd) = newest {
                 if cmd.flags & command_flags::SHUTDOWN != 0 {
@@ -339,6 +350,14 @@ fn run_realtime(
                 }
                 let answered_stamp = stamps[(cmd.sensor_seq % STAMP_RING as u64) as usize];
                 let delay = arrival.saturating_sub(answered_stamp);
+                if let Some(t) = tripped_at.take() {
+                    plant.set_status(sensor_status::WATCHDOG_SAFE_TORQUE, false);
+                    log.info(&format!(
+                        "commands resumed after {:.1} ms of safe torque (watchdog cleared)",
+                        (arrival - t) as f64 / 1e6
+                    ));
+                }
+                last_command = Some(arrival);
                 plant.apply(&cmd, delay);
                 if stats.published.saturating_sub(cmd.sensor_seq) <= STAMP_RING as u64 {
                     loop_delay.saturating_record(delay);
@@ -356,6 +375,25 @@ fn run_realtime(
             if k >= cycles {
                 return Ok(PlantEnd::ScenarioComplete);
             }
+            // Command watchdog: with no command for `command_watchdog_s`, zero torque from exactly
+            // then (a hardware watchdog's timer), flagged in every sample until commands resume.
+            if let (Some(last), None) = (last_command, tripped_at)
+                && next_tick > last + watchdog_ns
+            {
+                let trip = last + watchdog_ns;
+                let dt = sim_s(trip) - plant.joint().time_s();
+                if dt > 0.0 {
+                    plant.advance(dt);
+                }
+                plant.apply_safe_torque();
+                plant.set_status(sensor_status::WATCHDOG_SAFE_TORQUE, true);
+                tripped_at = Some(trip);
+                stats.watchdog_trips += 1;
+                log.warn(&format!(
+                    "command watchdog: no command for {:.1} ms; zero motor torque until commands resume",
+                    watchdog_ns as f64 / 1e6
+                ));
+            }
             let dt = sim_s(next_tick) - plant.joint().time_s();
             if dt > 0.0 {
                 plant.advance(dt);
@@ -363,6 +401,7 @@ fn run_realtime(
             if let Some(stop) = plant.safety_stop() {
                 return Ok(PlantEnd::SafetyStop(stop.to_string()));
             }
+            stats.max_abs_applied_nm = stats.max_abs_applied_nm.max(plant.applied_torque().abs());
             let s = plant.sense(next_tick);
             stamps[(s.seq % STAMP_RING as u64) as usize] = s.stamp_ns;
             ports.publish(&s, &plant.truth(next_tick));
@@ -395,7 +434,7 @@ fn run_lockstep(
             }
             let mut found = None;
             while let Ok(Some(c)) = ports.command_sub.receive() {
-                stats.saw_command(c.seq);
+                stats.gaps.saw(c.header().publisher_id().value(), c.seq);
                 if c.flags & command_flags::SHUTDOWN != 0 {
                     return Ok(PlantEnd::ControllerShutdown);
                 }
@@ -413,6 +452,7 @@ fn run_lockstep(
         };
         plant.apply(&cmd, 0);
         stats.applied += 1;
+        stats.max_abs_applied_nm = stats.max_abs_applied_nm.max(plant.applied_torque().abs());
         plant.advance(period);
         if let Some(stop) = plant.safety_stop() {
             return Ok(PlantEnd::SafetyStop(stop.to_string()));

@@ -289,9 +289,14 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     drop((timing_sub, events_sub, sensor_svc, timing_svc, events_svc, node));
     let _ = instance.remove_leftovers();
 
+    // Whatever the supervision loop saw first, every child must have ended cleanly (the logger
+    // ends on our SIGTERM with exit 0).
     let mut outcome = Vec::new();
     for c in &children {
         let s = c.status.map_or("not reaped".to_owned(), describe);
+        if !c.status.is_some_and(|st| st.success()) {
+            failure.get_or_insert(format!("{} failed: {s}", c.role));
+        }
         outcome.push((c.role, s));
     }
     if let Some(sig) = interrupted {

@@ -4,6 +4,7 @@
 pub mod bode;
 pub mod common_args;
 pub mod config;
+pub mod inject;
 pub mod launch;
 pub mod launch_report;
 pub mod roles;

@@ -182,6 +182,9 @@ pub fn run_controller(a: ControllerArgs) -> Result<ExitCode> {
             write_out(dir, "sensor_age.hgrm", &hgrm(&h.sensor_age))?;
         }
     }
+    if let ctrl::ControllerEnd::PlantSilent(secs) = run.report.end {
+        bail!("plant silent for {secs} s: sensor samples stopped without a SHUTDOWN sample (plant dead or hung)");
+    }
     Ok(ExitCode::SUCCESS)
 }
 

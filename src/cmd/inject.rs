@@ -1,0 +1,107 @@
+//! `flexjoint inject`: a fault-injection publisher for tests and drills (hidden from `--help`).
+//!
+//! It opens the same service as the real publisher (a second publisher is allowed on the sensor
+//! and command topics for exactly this) and sends bad samples: NaN, infinity, or absurdly large
+//! values. The receivers must reject and count them; none may reach the actuator.
+
+use anyhow::{Result, anyhow};
+use clap::{Args, ValueEnum};
+use flexjoint_common::clock::monotonic_ns;
+use flexjoint_common::samples::{JointSensorSample, MotorCommand};
+use flexjoint_common::services::{self, Instance};
+use std::process::ExitCode;
+use std::time::Duration;
+
+/// Which topic to inject into.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum InjectTopic {
+    /// Sensor samples (received by the controller).
+    Sensor,
+    /// Motor commands (received by the plant).
+    Command,
+}
+
+/// What is wrong with the injected samples.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum BadValue {
+    /// NaN in every value field.
+    Nan,
+    /// +infinity.
+    Inf,
+    /// 1e9 (finite, physically absurd).
+    Huge,
+}
+
+/// Arguments of `flexjoint inject`.
+#[derive(Debug, Args)]
+pub struct InjectArgs {
+    /// Instance to inject into.
+    #[arg(long, value_name = "NAME")]
+    instance: String,
+    /// Topic.
+    #[arg(long, value_enum)]
+    topic: InjectTopic,
+    /// Kind of bad value.
+    #[arg(long, value_enum, default_value = "nan")]
+    kind: BadValue,
+    /// Number of samples.
+    #[arg(long, default_value_t = 10)]
+    count: u64,
+    /// Milliseconds between samples.
+    #[arg(long, default_value_t = 10)]
+    interval_ms: u64,
+    /// The instance runs in lockstep (lossless delivery).
+    #[arg(long)]
+    lockstep: bool,
+}
+
+/// Run it.
+pub fn run(a: InjectArgs) -> Result<ExitCode> {
+    let v = match a.kind {
+        BadValue::Nan => f64::NAN,
+        BadValue::Inf => f64::INFINITY,
+        BadValue::Huge => 1e9,
+    };
+    let instance = Instance::for_mode(&a.instance, a.lockstep)?;
+    let node = instance.create_node("injector")?;
+    let mut sent = 0;
+    match a.topic {
+        InjectTopic::Sensor => {
+            let svc = services::open_sensor(&node)?;
+            let p = svc.publisher_builder().create().map_err(|e| anyhow!("sensor publisher: {e:?}"))?;
+            for seq in 0..a.count {
+                let s = JointSensorSample {
+                    seq,
+                    stamp_ns: monotonic_ns(),
+                    sim_time_s: v,
+                    tau_nm: v,
+                    motor_angle_rad: v,
+                    motor_velocity_rad_s: v,
+                    link_angle_rad: v,
+                    link_velocity_rad_s: v,
+                    status: 0,
+                };
+                let l = p.loan_uninit().map_err(|e| anyhow!("loan: {e:?}"))?;
+                l.write_payload(s).send().map_err(|e| anyhow!("send: {e:?}"))?;
+                sent += 1;
+                std::thread::sleep(Duration::from_millis(a.interval_ms));
+            }
+        }
+        InjectTopic::Command => {
+            let svc = services::open_command(&node)?;
+            let p = svc.publisher_builder().create().map_err(|e| anyhow!("command publisher: {e:?}"))?;
+            let ev = services::open_command_event(&node)?;
+            let notifier = ev.notifier_builder().create().map_err(|e| anyhow!("notifier: {e:?}"))?;
+            for seq in 0..a.count {
+                let c = MotorCommand { seq, sensor_seq: 0, stamp_ns: monotonic_ns(), tau_m_nm: v, mode: 0, flags: 0 };
+                let l = p.loan_uninit().map_err(|e| anyhow!("loan: {e:?}"))?;
+                l.write_payload(c).send().map_err(|e| anyhow!("send: {e:?}"))?;
+                let _ = notifier.notify();
+                sent += 1;
+                std::thread::sleep(Duration::from_millis(a.interval_ms));
+            }
+        }
+    }
+    println!("inject: sent {sent} {:?} samples to {:?} of instance {:?}", a.kind, a.topic, a.instance);
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,270 @@
+//! Faults, end to end: real processes, the fault injected, the outcome asserted from the reports
+//! and the recorded MCAP. Real-time tests run one at a time (a lock).
+
+mod support;
+use serde_json::Value;
+use std::sync::Mutex;
+use std::time::Duration;
+use support::*;
+
+static REALTIME: Mutex<()> = Mutex::new(());
+
+const WATCHDOG_BIT: u64 = 1; // sensor_status::WATCHDOG_SAFE_TORQUE
+const SAFETY_STOP_BIT: u64 = 2; // sensor_status::SAFETY_STOP
+const STALE_FLAG: u64 = 4; // command_flags::STALE_SENSOR
+
+fn series(check: &Value, name: &str) -> Vec<f64> {
+    check["series"][name]
+        .as_array()
+        .unwrap_or_else(|| panic!("no series {name}"))
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect()
+}
+
+/// Logger, plant and controller started by hand for `inst` (logger first, the plant waits for both).
+fn start_stack(inst: &TestInstance, duration: &str, extra: &[&str]) -> (Watched, Watched, Watched) {
+    let dir = inst.path("run");
+    let common = [&["--instance", &inst.name, "--duration", duration][..], extra].concat();
+    let logger = Watched::spawn("logger", &[&["logger", "--out", &dir][..], &common].concat());
+    logger.wait_for_line("recording instance", Duration::from_secs(20));
+    let controller = Watched::spawn("controller", &[&["controller", "--out", &dir][..], &common].concat());
+    let plant =
+        Watched::spawn("plant-sim", &[&["plant-sim", "--out", &dir, "--wait-subscribers", "2"][..], &common].concat());
+    plant.wait_for_line("scenario started", Duration::from_secs(20));
+    (logger, controller, plant)
+}
+
+fn finished(w: Watched, what: &str) {
+    let (status, out, err) = w.wait(Duration::from_secs(30));
+    assert!(status.success(), "{what}: {status:?}\n{out}\n{err}");
+}
+
+#[test]
+fn a_stalled_controller_trips_the_plant_watchdog_within_its_bound_and_recovers() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("stall");
+    let (logger, controller, plant) = start_stack(&inst, "4", &[]);
+    std::thread::sleep(Duration::from_millis(1500));
+    controller.proc.signal(libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(300));
+    controller.proc.signal(libc::SIGCONT);
+    finished(plant, "plant-sim");
+    finished(controller, "controller");
+    finished(logger, "logger");
+
+    let plant_report = read_json(&inst.path("run/plant_report.json"));
+    assert_eq!(plant_report["watchdog_trips"], 1, "{plant_report:#}");
+    let check = mcap_check(
+        &inst.path("run/flexjoint.mcap"),
+        &[
+            "--series",
+            "/plant/truth.stamp_ns,/plant/truth.status,/plant/truth.tau_m_applied_nm,/motor/command.stamp_ns",
+        ],
+    );
+    let (stamp, status, applied) = (
+        series(&check, "/plant/truth.stamp_ns"),
+        series(&check, "/plant/truth.status"),
+        series(&check, "/plant/truth.tau_m_applied_nm"),
+    );
+    let flagged: Vec<usize> = (0..status.len()).filter(|&i| status[i] as u64 & WATCHDOG_BIT != 0).collect();
+    assert!(flagged.len() > 250, "~300 ms of flagged samples: {}", flagged.len());
+    assert!(flagged.iter().all(|&i| applied[i] == 0.0), "every flagged sample has zero applied torque");
+    // Detection bound: the first flagged sample comes at most watchdog (5 ms) + one period after
+    // the last command sent before the stall.
+    let first = stamp[flagged[0]];
+    let last_cmd = series(&check, "/motor/command.stamp_ns").into_iter().filter(|&t| t < first).fold(0.0, f64::max);
+    let latency_ms = (first - last_cmd) / 1e6;
+    assert!(latency_ms <= 5.0 + 1.0 + 0.5, "watchdog reacted {latency_ms} ms after the last command");
+    // Recovered: the last second is unflagged, with torque applied again.
+    let tail = &status[status.len() - 1000..status.len() - 1];
+    assert!(tail.iter().all(|&s| s as u64 & WATCHDOG_BIT == 0));
+    assert_no_processes_left(&inst.name, Duration::from_secs(5));
+    inst.assert_clean_after_run();
+}
+
+#[test]
+fn a_killed_controller_restarted_by_hand_resumes_bumplessly_on_the_running_plant() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("restart");
+    let (logger, first, plant) = start_stack(&inst, "5", &[]);
+    std::thread::sleep(Duration::from_millis(1500));
+    first.proc.signal(libc::SIGKILL);
+    let _ = first.wait(Duration::from_secs(5));
+    std::thread::sleep(Duration::from_millis(300));
+    let trace = inst.path("restart_trace.csv");
+    let second =
+        Watched::spawn("controller", &["controller", "--instance", &inst.name, "--duration", "5", "--trace", &trace]);
+    second.wait_for_line("loop thread tid", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(300));
+    // The restart removed the dead controller's iceoryx2 resources.
+    let census = flexjoint_common::services::Instance::new(&inst.name).unwrap().node_census().unwrap();
+    assert_eq!(census.1, 0, "dead nodes left after the restart: {census:?}");
+    finished(plant, "plant-sim");
+    finished(second, "restarted controller");
+    finished(logger, "logger");
+
+    let plant_report = read_json(&inst.path("run/plant_report.json"));
+    assert!(plant_report["watchdog_trips"].as_u64().unwrap() >= 1, "{plant_report:#}");
+    // Bumpless: the DOB starts at its steady estimate for the held zero torque, d_hat = (an/b) tau,
+    // so d_hat has no start transient (a cold start would begin at 0.32 tau and ramp for ~50 ms).
+    let d_hat = csv_column(&trace, "d_hat_nm");
+    let tau = csv_column(&trace, "tau_nm");
+    let (d0, d1, t0) =
+        (d_hat[0].parse::<f64>().unwrap(), d_hat[1].parse::<f64>().unwrap(), tau[0].parse::<f64>().unwrap());
+    let an_over_b = 570_316.666_666_666_7 / 95_000.0;
+    assert!(
+        (d0 - an_over_b * t0).abs() < 1e-6 * (1.0 + d0.abs()),
+        "first d_hat {d0} vs (an/b) tau = {}",
+        an_over_b * t0
+    );
+    assert!((d1 - d0).abs() < 0.05 * d0.abs().max(1.0), "d_hat jumped from {d0} to {d1} in one cycle");
+    assert_no_processes_left(&inst.name, Duration::from_secs(5));
+    inst.assert_clean_after_run();
+}
+
+#[test]
+fn a_stalled_plant_makes_the_controller_command_zero_and_a_dead_one_ends_it() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("pstall");
+    let common = ["--instance", &inst.name, "--duration", "30"];
+    let dir = inst.path("run");
+    let trace = inst.path("trace.csv");
+    let controller =
+        Watched::spawn("controller", &[&["controller", "--out", &dir, "--trace", &trace][..], &common].concat());
+    let plant = Watched::spawn("plant-sim", &[&["plant-sim"][..], &common].concat());
+    plant.wait_for_line("scenario started", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(1000));
+    plant.proc.signal(libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(200));
+    plant.proc.signal(libc::SIGCONT);
+    std::thread::sleep(Duration::from_millis(500));
+    plant.proc.signal(libc::SIGKILL);
+    let _ = plant.wait(Duration::from_secs(5));
+    let (status, out, err) = controller.wait(Duration::from_secs(10));
+    assert!(!status.success(), "a controller whose plant vanished must fail: {out}\n{err}");
+    assert!(err.contains("plant silent"), "{err}");
+    let flags = csv_column(&trace, "flags");
+    let stale = flags.iter().filter(|f| f.parse::<u64>().unwrap() & STALE_FLAG != 0).count();
+    // 200 ms stall - 5 ms timeout: ~195 zero commands; then 1 s more after the kill.
+    assert!(stale > 150, "{stale} stale-sensor cycles");
+    let tau_m = csv_column(&trace, "tau_m_nm");
+    assert!(
+        flags.iter().zip(&tau_m).all(|(f, t)| f.parse::<u64>().unwrap() & STALE_FLAG == 0 || t == "0.0"),
+        "every stale cycle commands exactly zero"
+    );
+    assert_no_processes_left(&inst.name, Duration::from_secs(5));
+}
+
+#[test]
+fn bad_samples_are_rejected_counted_and_never_reach_the_actuator() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("bad");
+    let dir = inst.path("run");
+    let common = ["--instance", &inst.name, "--duration", "3", "--out", &dir];
+    let controller = Watched::spawn("controller", &[&["controller"][..], &common].concat());
+    let plant = Watched::spawn("plant-sim", &[&["plant-sim"][..], &common].concat());
+    plant.wait_for_line("scenario started", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(300));
+    for (topic, kind) in [("command", "nan"), ("command", "inf"), ("sensor", "nan"), ("sensor", "huge")] {
+        ok(
+            &flexjoint(&[
+                "inject",
+                "--instance",
+                &inst.name,
+                "--topic",
+                topic,
+                "--kind",
+                kind,
+                "--count",
+                "20",
+                "--interval-ms",
+                "5",
+            ]),
+            "inject",
+        );
+    }
+    finished(plant, "plant-sim");
+    finished(controller, "controller");
+    let p = read_json(&format!("{dir}/plant_report.json"));
+    let c = read_json(&format!("{dir}/controller_report.json"));
+    assert_eq!(p["commands_rejected"], 40, "{p:#}");
+    assert_eq!(c["rejected_samples"], 40, "{c:#}");
+    let max_applied = p["max_abs_applied_torque_nm"].as_f64().expect("a finite number");
+    assert!(max_applied.is_finite() && max_applied <= 200.0, "{max_applied}");
+    assert!(c["metrics"]["max_abs_tau_m"].as_f64().unwrap() < 200.0);
+    // The injector's own numbering does not show up as lost samples of the real publishers.
+    assert_eq!(c["sensor_seq_gaps"], 0);
+    assert_no_processes_left(&inst.name, Duration::from_secs(5));
+    inst.assert_clean_after_run();
+}
+
+#[test]
+fn divergence_ends_in_a_safe_stop_with_a_reason_not_nan() {
+    // The PD+DOB pendulum mode grows with bl = 0 (docs/PHYSICS.md §7): left alone long enough it
+    // leaves the link limits. In-process first (fast), then the real stack in lockstep.
+    let o = flexjoint(&["simulate", "--duration", "600", "--json"]);
+    assert_eq!(o.status.code(), Some(1), "a safety stop is a failed run");
+    let j: Value = serde_json::from_slice(&o.stdout).unwrap();
+    let stop = j["safety_stop"].as_str().expect("a reason");
+    assert!(stop.contains("beyond its limit"), "{stop}");
+    assert!(j["rms_e"].as_f64().unwrap().is_finite());
+
+    let inst = TestInstance::new("div");
+    let cfg = inst.path("tight.toml");
+    // PD+DOB holds only 0.29 Nm of the 2 Nm step (§6), so the link settles near 0.016 rad: a
+    // 0.01 rad limit is left within the first swing.
+    std::fs::write(&cfg, "[plant]\nlink_angle_limit_rad = 0.01\n").unwrap();
+    let out = inst.path("run");
+    let o = flexjoint(&[
+        "launch",
+        "--lockstep",
+        "--config",
+        &cfg,
+        "--instance",
+        &inst.name,
+        "--out",
+        &out,
+        "--duration",
+        "5",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("plant-sim failed: exit code 1"), "{err}");
+    let log = std::fs::read_to_string(format!("{out}/plant-sim.log")).unwrap();
+    assert!(log.contains("safety stop: link angle"), "{log}");
+    let check = mcap_check(&format!("{out}/flexjoint.mcap"), &["--series", "/plant/truth.status,/plant/truth.q_rad"]);
+    let status = series(&check, "/plant/truth.status");
+    assert!(status.last().is_some_and(|&s| s as u64 & SAFETY_STOP_BIT != 0), "the last sample says why");
+    assert!(series(&check, "/plant/truth.q_rad").iter().all(|q| q.is_finite()));
+    assert_no_processes_left(&inst.name, Duration::from_secs(5));
+    inst.assert_clean_after_run();
+}
+
+#[test]
+fn after_kill_9_of_the_whole_stack_a_new_launch_starts_without_cleanup() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("k9");
+    let out = inst.path("run1");
+    let launch = Proc::spawn("launch", &["launch", "--instance", &inst.name, "--out", &out, "--duration", "30"]);
+    let t = std::time::Instant::now();
+    while processes_of(&inst.name).len() < 4 {
+        assert!(t.elapsed() < Duration::from_secs(20), "{:?}", processes_of(&inst.name));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(800));
+    // Everything at once, the launcher included: no one gets to clean up.
+    for line in processes_of(&inst.name) {
+        let pid: i32 = line.split(':').next().unwrap().parse().unwrap();
+        unsafe { libc::kill(pid, libc::SIGKILL) };
+    }
+    let _ = launch.wait(Duration::from_secs(5));
+    assert_no_processes_left(&inst.name, Duration::from_secs(5));
+    let leftovers = flexjoint_common::services::Instance::new(&inst.name).unwrap().shm_files();
+    assert!(!leftovers.is_empty(), "the crash left shared memory behind (else this test tests nothing)");
+    let o =
+        flexjoint(&["launch", "--lockstep", "--instance", &inst.name, "--out", &inst.path("run2"), "--duration", "1"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_no_processes_left(&inst.name, Duration::from_secs(5));
+    inst.assert_clean_after_run();
+}
