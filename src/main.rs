@@ -30,6 +30,9 @@ enum Command {
     /// Run plant and controller in lockstep in this process (deterministic, faster than real
     /// time) and print the tracking metrics.
     Simulate(cmd::simulate::SimulateArgs),
+    /// Margins of the sampled-data torque loop: poles, gain and phase margins, and the delay
+    /// margin in microseconds (how late the controller may be before the loop goes unstable).
+    Analyze(cmd::analyze::AnalyzeArgs),
     /// Print the Q31 filter's Bode data (the paper's Fig. 3): |Q|, phase, |1 - Q|, -3 dB point, peak.
     Bode(cmd::bode::BodeArgs),
     /// Run the plant simulator process (publishes sensor samples, applies motor commands).
@@ -51,6 +54,7 @@ fn main() -> ExitCode {
         Command::Config(c) => cmd::config::run(c),
         Command::Simulate(a) => cmd::simulate::run(a),
         Command::Bode(a) => cmd::bode::run(a),
+        Command::Analyze(a) => cmd::analyze::run(a),
         Command::PlantSim(a) => cmd::roles::run_plant(a),
         Command::Controller(a) => cmd::roles::run_controller(a),
         Command::Logger(a) => cmd::roles::run_logger(a),

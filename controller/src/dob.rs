@@ -58,6 +58,21 @@ pub struct DisturbanceObserver {
     x: Vector3<f64>,
 }
 
+/// The discrete DOB's matrices (see [`DisturbanceObserver::matrices`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DobMatrices {
+    /// State transition.
+    pub ad: Matrix3<f64>,
+    /// Input matrix, columns tau and tau_m.
+    pub bd: SMatrix<f64, 3, 2>,
+    /// Output row.
+    pub cd: nalgebra::RowVector3<f64>,
+    /// Feedthrough from tau.
+    pub d_tau: f64,
+    /// Feedthrough from tau_m (0 under ZOH).
+    pub d_tau_m: f64,
+}
+
 /// The DOB's output for one cycle.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DobOutput {
@@ -125,6 +140,12 @@ impl DisturbanceObserver {
         let b = self.bd.map(|v| Complex64::new(v, 0.0));
         let g = c * inv * b;
         (g[(0, 0)] + self.d_tau, g[(0, 1)] + self.d_tau_m)
+    }
+
+    /// The discrete realisation, for loop analysis: x+ = Ad x + Bd [tau, tau_m],
+    /// d_hat = Cd x + D_tau tau + D_tau_m tau_m.
+    pub fn matrices(&self) -> DobMatrices {
+        DobMatrices { ad: self.ad, bd: self.bd, cd: self.cd, d_tau: self.d_tau, d_tau_m: self.d_tau_m }
     }
 
     /// Direct feedthrough from tau_m (0 under ZOH: no algebraic loop).

@@ -11,6 +11,8 @@
 //! One row is recorded per control sample, taken before the plant advances.
 #![warn(missing_docs)]
 
+pub mod analysis;
+
 use flexjoint_common::config::{Config, Reference};
 use flexjoint_common::metrics::{TrackingMetrics, tracking_metrics};
 use flexjoint_common::samples::MotorCommand;

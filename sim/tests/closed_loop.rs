@@ -168,3 +168,27 @@ fn runs_are_deterministic() {
     let b = simulate(&c);
     assert_eq!(a.rows, b.rows);
 }
+
+#[test]
+fn analyzed_delay_margin_is_confirmed_by_simulate() {
+    // flexjoint analyze's delay margin (exact for the linearised loop) against the nonlinear
+    // simulation with that much command delay: 20 % below it the loop settles, 20 % above it the
+    // torque loop diverges.
+    for mode in [ControlMode::Pd, ControlMode::PdDob] {
+        let mut c = cfg(mode);
+        c.disturbance.amplitude = 0.0;
+        c.scenario.duration_s = 3.0;
+        let dm = flexjoint_sim::analysis::analyze(&c, mode).unwrap().delay_margin_s.unwrap();
+        c.scenario.command_delay_s = 0.8 * dm;
+        let below = simulate(&c);
+        assert!(
+            below.safety_stop.is_none() && below.metrics.max_abs_e.unwrap() < 2.5,
+            "{mode}: 0.8 x {dm} s: {:?}",
+            below.metrics
+        );
+        c.scenario.command_delay_s = 1.2 * dm;
+        let above = simulate(&c);
+        let diverged = above.safety_stop.is_some() || above.metrics.max_abs_e.unwrap() > 20.0;
+        assert!(diverged, "{mode}: 1.2 x {dm} s stayed bounded: {:?}", above.metrics);
+    }
+}

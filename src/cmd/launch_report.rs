@@ -41,6 +41,9 @@ pub struct LaunchReport {
     pub rt: BTreeMap<&'static str, Value>,
     /// `.hgrm` histogram files written.
     pub hgrm_files: Vec<String>,
+    /// The loop's delay margin [us] from `flexjoint analyze` (null if the loop is unstable without
+    /// delay): compare with `plant_timing.loop_delay.max_ns`.
+    pub delay_margin_us: Option<f64>,
 }
 
 fn read(dir: &Path, file: &str) -> Option<Value> {
@@ -126,6 +129,10 @@ pub fn collect(
         logged: logger.as_ref().map(|l| pick(l, &["topics", "file_bytes", "mean_write_ns", "mb_per_hour"])),
         rt,
         hgrm_files,
+        delay_margin_us: flexjoint_sim::analysis::analyze(cfg, cfg.controller.mode)
+            .ok()
+            .and_then(|a| a.delay_margin_s)
+            .map(|d| d * 1e6),
     }
 }
 

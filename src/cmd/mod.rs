@@ -1,6 +1,7 @@
 //! The subcommands. Each module parses its arguments and calls the libraries; no physics,
 //! control or IPC logic lives here.
 
+pub mod analyze;
 pub mod bode;
 pub mod common_args;
 pub mod config;

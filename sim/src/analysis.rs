@@ -1,0 +1,381 @@
+//! `flexjoint analyze`: the sampled-data torque loop linearised about q = 0 — closed-loop poles,
+//! gain and phase margins, and the delay margin in microseconds.
+//!
+//! Why: the timing figures of the real-time processes mean something for control only next to
+//! this margin. A loop delay (sensor stamp → command applied) above it destabilises the joint.
+//!
+//! Model (exact for the linearised plant, no approximation of the delay):
+//! - plant: x = [q, q', θm, θm'], sin q ≈ q, zero-order-held input τm, discretised with the matrix
+//!   exponential; an input delay d = m T + r (0 ≤ r < T) makes the input over [kT, kT + r) the
+//!   command of k − m − 1 and over [kT + r, (k+1)T) that of k − m (the modified z-transform:
+//!   Γ0 = ∫₀^{T−r} e^{Aσ}dσ B, Γ1 = e^{A(T−r)} ∫₀^{r} e^{Aσ}dσ B), with the m + 1 past commands as
+//!   extra states;
+//! - controller: PD with τ' from the encoders, τ = Cτ x, τ' = Cτ' x, so PD is the state feedback
+//!   u = −(Kp Cτ + Kd Cτ') x; the DOB is its discrete 3-state filter; the feedforward acts on the
+//!   reference only and does not change the loop.
+//!
+//! The closed loop is stable iff every eigenvalue of the augmented transition matrix has |λ| < 1.
+//! The delay margin is found by scanning d in steps of T/100 up to 10 T and bisecting the first
+//! crossing. The link-pendulum pair (|arg λ| < 2π·3 Hz·T, |λ| > 0.99) is reported separately: with
+//! bl = 0 it is slightly unstable under PD+DOB (docs/PHYSICS.md §7), a slow mode the torque loop's
+//! margins are not about.
+
+use flexjoint_common::config::{Config, ControlMode, TorqueRateSource};
+use flexjoint_controller::{DisturbanceObserver, NominalPlant};
+use nalgebra::{DMatrix, Matrix4, RowVector4, SMatrix, Vector4};
+use num_complex::Complex64;
+use std::f64::consts::PI;
+
+/// The result of the analysis of one mode.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoopAnalysis {
+    /// Control mode analysed.
+    pub mode: ControlMode,
+    /// Closed-loop eigenvalues without extra delay (z-plane).
+    pub poles: Vec<Complex64>,
+    /// Largest |λ| of the torque-loop poles (all but the pendulum pair), no extra delay.
+    pub torque_loop_radius: f64,
+    /// Largest |λ| of the pendulum pair, no extra delay (> 1: the slow pendulum growth).
+    pub pendulum_radius: Option<f64>,
+    /// Whether the torque loop is stable without extra delay.
+    pub stable: bool,
+    /// Gain margin [dB]: how much the loop gain at the plant input may rise before the torque loop
+    /// goes unstable (exact, from the eigenvalues; None beyond 1000x).
+    pub gain_margin_db: Option<f64>,
+    /// Phase margin [deg] at the gain crossover.
+    pub phase_margin_deg: Option<f64>,
+    /// Gain-crossover frequency [Hz].
+    pub crossover_hz: Option<f64>,
+    /// Largest extra input delay [s] for which the torque loop stays stable (exact, from the
+    /// eigenvalues), if the loop is stable without delay and loses stability within 10 periods.
+    pub delay_margin_s: Option<f64>,
+}
+
+/// Why a configuration cannot be analysed.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum AnalysisError {
+    /// Only τ' from the encoders is a static feedback the analysis models.
+    #[error("analyze models torque_rate_source = \"encoders\" only (the filtered difference adds a state)")]
+    UnsupportedRateSource,
+}
+
+struct Linear {
+    a: Matrix4<f64>,
+    b: Vector4<f64>,
+    c_tau: RowVector4<f64>,
+    c_rate: RowVector4<f64>,
+}
+
+fn linear_plant(cfg: &Config) -> Linear {
+    let j = &cfg.joint;
+    let (ks, n, jl, jm) = (j.stiffness_nm_per_rad, j.gear_ratio, j.link_inertia_kgm2, j.motor_inertia_kgm2);
+    let mgl = j.link_mass_kg * j.gravity_m_per_s2 * j.link_length_m;
+    #[rustfmt::skip]
+    let a = Matrix4::new(
+        0.0, 1.0, 0.0, 0.0,
+        -(ks + mgl) / jl, -j.link_damping_nms_per_rad / jl, ks / (n * jl), 0.0,
+        0.0, 0.0, 0.0, 1.0,
+        ks / (n * jm), 0.0, -ks / (n * n * jm), -j.motor_damping_nms_per_rad / jm,
+    );
+    Linear {
+        a,
+        b: Vector4::new(0.0, 0.0, 0.0, 1.0 / jm),
+        c_tau: RowVector4::new(-ks, 0.0, ks / n, 0.0),
+        c_rate: RowVector4::new(0.0, -ks, 0.0, ks / n),
+    }
+}
+
+/// (e^{A t}, ∫₀ᵗ e^{Aσ} dσ B) by one 5×5 matrix exponential.
+fn zoh(l: &Linear, t: f64) -> (Matrix4<f64>, Vector4<f64>) {
+    let mut m = SMatrix::<f64, 5, 5>::zeros();
+    m.fixed_view_mut::<4, 4>(0, 0).copy_from(&(l.a * t));
+    m.fixed_view_mut::<4, 1>(0, 4).copy_from(&(l.b * t));
+    let e = m.exp();
+    (e.fixed_view::<4, 4>(0, 0).into_owned(), e.fixed_view::<4, 1>(0, 4).into_owned())
+}
+
+/// The controller as v = Fx x + Fd xd with DOB state update xd+ = Ad xd + Gx x + Gv v.
+struct Law {
+    fx: RowVector4<f64>,
+    fd: nalgebra::RowVector3<f64>,
+    ad: nalgebra::Matrix3<f64>,
+    gx: SMatrix<f64, 3, 4>,
+    gv: nalgebra::Vector3<f64>,
+    dob: bool,
+}
+
+fn control_law(cfg: &Config, mode: ControlMode, l: &Linear) -> Law {
+    let c = &cfg.controller;
+    let k = l.c_tau * c.kp + l.c_rate * c.kd_s; // u = -k x (reference 0)
+    if !mode.uses_dob() {
+        return Law {
+            fx: -k,
+            fd: nalgebra::RowVector3::zeros(),
+            ad: nalgebra::Matrix3::zeros(),
+            gx: SMatrix::zeros(),
+            gv: nalgebra::Vector3::zeros(),
+            dob: false,
+        };
+    }
+    let nominal = NominalPlant::new(&cfg.joint, c.nominal_link_inertia_kgm2);
+    let m =
+        DisturbanceObserver::new(nominal, c.q_filter_time_constant_s, cfg.timing.period_s, c.discretisation).matrices();
+    // tau_m = (u - Cd xd - D_tau tau) / (1 + D_tau_m)
+    let s = 1.0 / (1.0 + m.d_tau_m);
+    let fx = (-k - l.c_tau * m.d_tau) * s;
+    let fd = -m.cd * s;
+    let b_tau = m.bd.column(0).into_owned();
+    let b_tm = m.bd.column(1).into_owned();
+    Law { fx, fd, ad: m.ad, gx: b_tau * l.c_tau, gv: b_tm, dob: true }
+}
+
+/// The closed-loop transition matrix with an extra input delay `delay_s`.
+fn closed_loop(cfg: &Config, mode: ControlMode, delay_s: f64, input_gain: f64) -> DMatrix<f64> {
+    let t = cfg.timing.period_s;
+    let l = linear_plant(cfg);
+    let law = control_law(cfg, mode, &l);
+    let m = (delay_s / t + 1e-12).floor() as usize;
+    let r = (delay_s - m as f64 * t).max(0.0);
+    let (phi, _) = zoh(&l, t);
+    let (e_late, g_late) = zoh(&l, t - r); // e^{A(T-r)}, ∫₀^{T-r}
+    let (_, g_early) = zoh(&l, r);
+    // The plant receives input_gain x the command (1 = nominal; the gain margin scales it).
+    let gamma0 = g_late * input_gain; // input over the last T - r
+    let gamma1 = e_late * g_early * input_gain; // input over the first r, propagated
+    // State: x (4), xd (3 if DOB), history h_0 = v_{k-1}, ..., h_m = v_{k-m-1}.
+    let nd = if law.dob { 3 } else { 0 };
+    let nh = m + 1;
+    let n = 4 + nd + nh;
+    let mut a = DMatrix::<f64>::zeros(n, n);
+    // v_k as a row over the state: Fx x + Fd xd.
+    let mut v = DMatrix::<f64>::zeros(1, n);
+    for j in 0..4 {
+        v[(0, j)] = law.fx[j];
+    }
+    for j in 0..nd {
+        v[(0, 4 + j)] = law.fd[j];
+    }
+    let hist = |i: usize| 4 + nd + i; // column of v_{k-1-i}
+    // x+ = Phi x + Gamma0 v_{k-m} + Gamma1 v_{k-m-1}
+    for i in 0..4 {
+        for j in 0..4 {
+            a[(i, j)] += phi[(i, j)];
+        }
+        if m == 0 {
+            for j in 0..n {
+                a[(i, j)] += gamma0[i] * v[(0, j)];
+            }
+        } else {
+            a[(i, hist(m - 1))] += gamma0[i];
+        }
+        a[(i, hist(m))] += gamma1[i];
+    }
+    // xd+ = Ad xd + Gx x + Gv v_k (the DOB knows the command it sent)
+    for i in 0..nd {
+        for j in 0..nd {
+            a[(4 + i, 4 + j)] += law.ad[(i, j)];
+        }
+        for j in 0..4 {
+            a[(4 + i, j)] += law.gx[(i, j)];
+        }
+        for j in 0..n {
+            a[(4 + i, j)] += law.gv[i] * v[(0, j)];
+        }
+    }
+    // history shift: h_0+ = v_k, h_i+ = h_{i-1}
+    for j in 0..n {
+        a[(hist(0), j)] = v[(0, j)];
+    }
+    for i in 1..nh {
+        a[(hist(i), hist(i - 1))] = 1.0;
+    }
+    a
+}
+
+fn is_pendulum(l: &Complex64, t: f64) -> bool {
+    l.arg().abs() < 2.0 * PI * 3.0 * t && l.norm() > 0.99
+}
+
+fn radii(cfg: &Config, mode: ControlMode, delay_s: f64) -> (f64, Option<f64>, Vec<Complex64>) {
+    radii_with_gain(cfg, mode, delay_s, 1.0)
+}
+
+fn radii_with_gain(cfg: &Config, mode: ControlMode, delay_s: f64, gain: f64) -> (f64, Option<f64>, Vec<Complex64>) {
+    let t = cfg.timing.period_s;
+    let poles: Vec<Complex64> = closed_loop(cfg, mode, delay_s, gain).complex_eigenvalues().iter().copied().collect();
+    let torque = poles.iter().filter(|p| !is_pendulum(p, t)).map(|p| p.norm()).fold(0.0, f64::max);
+    let pendulum = poles.iter().filter(|p| is_pendulum(p, t)).map(|p| p.norm()).reduce(f64::max);
+    (torque, pendulum, poles)
+}
+
+/// Largest |λ| of the torque-loop poles with an extra input delay [s].
+pub fn torque_loop_radius(cfg: &Config, mode: ControlMode, delay_s: f64) -> f64 {
+    radii(cfg, mode, delay_s).0
+}
+
+/// Analyse the loop of `mode` with the config's gains and period.
+pub fn analyze(cfg: &Config, mode: ControlMode) -> Result<LoopAnalysis, AnalysisError> {
+    if cfg.controller.torque_rate_source != TorqueRateSource::Encoders {
+        return Err(AnalysisError::UnsupportedRateSource);
+    }
+    let t = cfg.timing.period_s;
+    let (torque_loop_radius, pendulum_radius, poles) = radii(cfg, mode, 0.0);
+    let stable = torque_loop_radius < 1.0;
+    let delay_margin_s = if stable {
+        let step = t / 100.0;
+        let mut lo = 0.0;
+        let mut found = None;
+        let mut d = step;
+        while d <= 10.0 * t + 1e-15 {
+            if torque_loop_radius_at(cfg, mode, d) >= 1.0 {
+                found = Some((lo, d));
+                break;
+            }
+            lo = d;
+            d += step;
+        }
+        found.map(|(mut a, mut b)| {
+            for _ in 0..40 {
+                let mid = 0.5 * (a + b);
+                if torque_loop_radius_at(cfg, mode, mid) < 1.0 { a = mid } else { b = mid }
+            }
+            a
+        })
+    } else {
+        None
+    };
+    let (phase_margin_deg, crossover_hz) = phase_margin(cfg, mode);
+    // Gain margin, exactly: the factor on the plant input at which the torque loop loses stability
+    // (scan up to 1000x, then bisect).
+    let gain_margin_db = if stable {
+        let unstable = |k: f64| radii_with_gain(cfg, mode, 0.0, k).0 >= 1.0;
+        let mut lo = 1.0;
+        let mut hi = None;
+        let mut k = 1.05;
+        while k <= 1000.0 {
+            if unstable(k) {
+                hi = Some(k);
+                break;
+            }
+            lo = k;
+            k *= 1.05;
+        }
+        hi.map(|mut b| {
+            let mut a = lo;
+            for _ in 0..40 {
+                let mid = 0.5 * (a + b);
+                if unstable(mid) { b = mid } else { a = mid }
+            }
+            20.0 * a.log10()
+        })
+    } else {
+        None
+    };
+    Ok(LoopAnalysis {
+        mode,
+        poles,
+        torque_loop_radius,
+        pendulum_radius,
+        stable,
+        gain_margin_db,
+        phase_margin_deg,
+        crossover_hz,
+        delay_margin_s,
+    })
+}
+
+fn torque_loop_radius_at(cfg: &Config, mode: ControlMode, d: f64) -> f64 {
+    torque_loop_radius(cfg, mode, d)
+}
+
+/// Phase margin and crossover of the loop transfer broken at the plant input,
+/// L(z) = -G(z) (zI - Phi)^{-1} Gamma, where the
+/// controller maps the plant state to its command through G(z) (the DOB's own feedback of its
+/// command closed inside). Scanned on the unit circle up to Nyquist.
+fn phase_margin(cfg: &Config, mode: ControlMode) -> (Option<f64>, Option<f64>) {
+    let t = cfg.timing.period_s;
+    let l = linear_plant(cfg);
+    let law = control_law(cfg, mode, &l);
+    let (phi, gamma) = zoh(&l, t);
+    let c = |x: f64| Complex64::new(x, 0.0);
+    let loop_at = |w: f64| -> Option<Complex64> {
+        let z = Complex64::from_polar(1.0, w * t);
+        let zi_phi = Matrix4::<Complex64>::identity() * z - phi.map(c);
+        let p = zi_phi.try_inverse().map(|m| m * gamma.map(c))?;
+        let g = if law.dob {
+            // xd = (zI - Ad - Gv Fd)^{-1} (Gx + Gv Fx) x ; v = (Fx + Fd xd) x
+            let m = nalgebra::Matrix3::<Complex64>::identity() * z - (law.ad + law.gv * law.fd).map(c);
+            let rhs = (law.gx + law.gv * law.fx).map(c);
+            let xd = m.try_inverse()? * rhs;
+            law.fx.map(c) + law.fd.map(c) * xd
+        } else {
+            law.fx.map(c)
+        };
+        Some(-(g * p)[(0, 0)])
+    };
+    let n = 20_000;
+    let nyq = PI / t;
+    let ws: Vec<f64> = (1..n).map(|i| nyq * (i as f64 / n as f64).powi(2)).collect();
+    let vals: Vec<Complex64> = ws.iter().map(|&w| loop_at(w).unwrap_or(Complex64::new(f64::NAN, f64::NAN))).collect();
+    // Gain crossings below 10 Hz belong to the link-pendulum resonance (|L| passes 1 around the
+    // 1.4 Hz mode); the torque loop's phase margin is the one at the highest gain crossover.
+    let (mut pm, mut wc) = (None, None);
+    let w_min = 2.0 * PI * 10.0;
+    for i in 1..vals.len() {
+        let (a, b) = (vals[i - 1], vals[i]);
+        if !(a.is_finite() && b.is_finite()) || ws[i] < w_min {
+            continue;
+        }
+        if (a.norm() - 1.0).signum() != (b.norm() - 1.0).signum() {
+            let ph = b.arg().to_degrees();
+            pm = Some(180.0 + if ph > 0.0 { ph - 360.0 } else { ph });
+            wc = Some(ws[i] / (2.0 * PI));
+        }
+    }
+    (pm, wc)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cfg(mode: ControlMode) -> Config {
+        let mut c = Config::default();
+        c.controller.mode = mode;
+        c
+    }
+
+    #[test]
+    fn default_gains_are_stable_and_kd_zero_is_not() {
+        for mode in [ControlMode::Pd, ControlMode::PdDob] {
+            let a = analyze(&cfg(mode), mode).unwrap();
+            assert!(a.stable, "{mode}: radius {}", a.torque_loop_radius);
+            let mut c = cfg(mode);
+            c.controller.kd_s = 0.0;
+            assert!(!analyze(&c, mode).unwrap().stable, "{mode}: Kd = 0 must be unstable");
+        }
+    }
+
+    #[test]
+    fn one_full_period_of_delay_is_unstable() {
+        for mode in [ControlMode::Pd, ControlMode::PdDob] {
+            let c = cfg(mode);
+            assert!(torque_loop_radius(&c, mode, c.timing.period_s) > 1.0, "{mode}");
+            let dm = analyze(&c, mode).unwrap().delay_margin_s.unwrap();
+            assert!(dm > 0.0 && dm < c.timing.period_s, "{mode}: delay margin {dm}");
+        }
+    }
+
+    #[test]
+    fn pendulum_pair_is_found_and_grows_under_pd_dob_without_link_damping() {
+        let a = analyze(&cfg(ControlMode::PdDob), ControlMode::PdDob).unwrap();
+        let r = a.pendulum_radius.expect("a pendulum pair");
+        // x1.45 per 10 s (10 000 periods) measured in simulate: |λ| = 1.45^(1/10000) = 1.0000372.
+        let per_10s = r.powi(10_000);
+        assert!(per_10s > 1.2 && per_10s < 1.7, "pendulum growth per 10 s from the poles: {per_10s}");
+        let mut damped = cfg(ControlMode::PdDob);
+        damped.joint.link_damping_nms_per_rad = 0.02;
+        let r2 = analyze(&damped, ControlMode::PdDob).unwrap().pendulum_radius.unwrap();
+        assert!(r2 < 1.0, "bl = 0.02 damps it: {r2}");
+    }
+}
