@@ -203,6 +203,7 @@ fn ctrl_c_stops_the_stack_cleanly_with_a_finished_file() {
     assert_eq!(status.code(), Some(1), "{stdout}\n{stderr}");
     assert!(stderr.contains("interrupted by signal 2"), "{stderr}");
     assert!(stdout.contains("wake-up latency"), "the report is printed:\n{stdout}");
+    assert!(stdout.contains("vs the loop's delay margin 858 us"), "worst loop delay next to the margin:\n{stdout}");
     let check = mcap_check(&format!("{out}/flexjoint.mcap"), &[]);
     assert!(check["channels"]["/motor/command"]["messages"].as_u64().unwrap() > 0);
     assert_clean(&inst);

@@ -196,6 +196,18 @@ pub fn print(r: &LaunchReport) {
             "plant: {} samples, {} commands applied, {} missed ticks\n",
             p["samples_published"], p["commands_applied"], p["missed_ticks"]
         );
+        if r.mode == "real-time" {
+            let worst = p["loop_delay"]["max_ns"].as_f64().map(|v| v / 1e3);
+            s += &format!(
+                "loop delay: worst {} us vs the loop's delay margin {} us (flexjoint analyze){}\n",
+                worst.map_or("-".to_owned(), |v| format!("{v:.0}")),
+                r.delay_margin_us.map_or("-".to_owned(), |v| format!("{v:.0}")),
+                match (worst, r.delay_margin_us) {
+                    (Some(w), Some(m)) if w > m => " -- EXCEEDED in some cycles",
+                    _ => "",
+                }
+            );
+        }
     }
     if let Some(m) = &r.metrics {
         let f = |k: &str| m[k].as_f64().map_or("-".to_owned(), |v| format!("{v:.4}"));
