@@ -30,6 +30,9 @@ enum Command {
     /// Run plant and controller in lockstep in this process (deterministic, faster than real
     /// time) and print the tracking metrics.
     Simulate(cmd::simulate::SimulateArgs),
+    /// Read a recorded run (its MCAP file or run directory): counts and gaps per channel, tracking
+    /// metrics, the timing tables the processes attached.
+    Report(cmd::report::ReportArgs),
     /// Margins of the sampled-data torque loop: poles, gain and phase margins, and the delay
     /// margin in microseconds (how late the controller may be before the loop goes unstable).
     Analyze(cmd::analyze::AnalyzeArgs),
@@ -55,6 +58,7 @@ fn main() -> ExitCode {
         Command::Simulate(a) => cmd::simulate::run(a),
         Command::Bode(a) => cmd::bode::run(a),
         Command::Analyze(a) => cmd::analyze::run(a),
+        Command::Report(a) => cmd::report::run(a),
         Command::PlantSim(a) => cmd::roles::run_plant(a),
         Command::Controller(a) => cmd::roles::run_controller(a),
         Command::Logger(a) => cmd::roles::run_logger(a),

@@ -5,8 +5,10 @@
 //! - [`recorder`]: the MCAP file: channels, record fields on one Unix epoch, per-topic counts and
 //!   sequence gaps, metadata and attachments, zstd chunks.
 //! - [`process`]: the `flexjoint logger` process.
+//! - [`reader`]: reading a recorded run back for `flexjoint report`.
 #![warn(missing_docs)]
 
 pub mod process;
+pub mod reader;
 pub mod recorder;
 pub mod schema;

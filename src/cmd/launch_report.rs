@@ -140,7 +140,8 @@ fn us(v: &Value) -> String {
     v.as_u64().map_or("-".to_owned(), |ns| format!("{:.1}", ns as f64 / 1000.0))
 }
 
-fn row(name: &str, p: Option<&Value>) -> String {
+/// One percentile row (µs) of a percentile object from a process report.
+pub fn row(name: &str, p: Option<&Value>) -> String {
     let p = match p {
         Some(p) => p,
         None => return format!("{name:<18} (no data)\n"),
@@ -156,6 +157,14 @@ fn row(name: &str, p: Option<&Value>) -> String {
         us(&p["p999_ns"]),
         us(&p["p9999_ns"]),
         us(&p["max_ns"])
+    )
+}
+
+/// The header of the percentile table.
+pub fn table_header() -> String {
+    format!(
+        "{:<18} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}\n",
+        "[us]", "count", "min", "p50", "p90", "p99", "p99.9", "p99.99", "max"
     )
 }
 

@@ -8,6 +8,7 @@ pub mod config;
 pub mod inject;
 pub mod launch;
 pub mod launch_report;
+pub mod report;
 pub mod roles;
 pub mod simulate;
 

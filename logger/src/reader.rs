@@ -1,0 +1,242 @@
+//! Reading a recorded run back (`flexjoint report`): counts and sequence gaps per channel, the
+//! tracking metrics with the same definitions as `flexjoint simulate` (one
+//! [`TrackingAccumulator`] for both), and the timing figures the processes attached.
+//!
+//! Robustness: a file that is not MCAP, is cut short (a crashed logger) or has corrupt records
+//! gives a [`ReadError`] that says which, never a panic (`tests/report.rs` feeds it truncated,
+//! garbage and mutated files).
+
+use crate::process::MCAP_FILE;
+use crate::recorder::Topic;
+use flexjoint_common::config::{Config, Reference};
+use flexjoint_common::metrics::{TrackingAccumulator, TrackingMetrics};
+use flexjoint_common::samples::{ControllerState, JointSensorSample, command_flags};
+use serde::Serialize;
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+/// What a recorded run contains.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunSummary {
+    /// The file read.
+    pub path: String,
+    /// Per channel: messages, sequence range, gaps (by sequence number per channel).
+    pub channels: BTreeMap<String, ChannelSummary>,
+    /// Tracking metrics over the recorded controller states, with the run's own config.
+    pub metrics: TrackingMetrics,
+    /// The controller's and the plant's reports, as attached to the file (timing percentiles,
+    /// counters, real-time settings), if present.
+    pub controller_report: Option<serde_json::Value>,
+    /// See `controller_report`.
+    pub plant_report: Option<serde_json::Value>,
+    /// Names of the attachments (e.g. the `.hgrm` histograms).
+    pub attachments: Vec<String>,
+    /// The metadata records by name.
+    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+}
+
+/// One channel of a recorded run.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct ChannelSummary {
+    /// Messages.
+    pub messages: u64,
+    /// First sequence number.
+    pub first_seq: Option<u32>,
+    /// Last sequence number.
+    pub last_seq: Option<u32>,
+    /// Missing sequence numbers between consecutive messages.
+    pub gaps: u64,
+}
+
+/// Why a file cannot be reported on.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    /// The file could not be read.
+    #[error("cannot read {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Not an MCAP file at all.
+    #[error("{0} is not an MCAP file (no MCAP magic at its start)")]
+    NotMcap(String),
+    /// No summary section: the file was cut short (a crashed logger) or never finished.
+    #[error(
+        "{0} has no summary section: it was cut short (crashed logger?). Recover it first: `pymcap-cli recover FILE -o fixed.mcap` (docs/LOGGING.md)"
+    )]
+    NoSummary(String),
+    /// A record is corrupt or the file is truncated inside its data.
+    #[error("{path} is damaged: {detail}")]
+    Corrupt {
+        /// The file.
+        path: String,
+        /// What the MCAP reader said.
+        detail: String,
+    },
+    /// A message of a flexjoint channel does not decode.
+    #[error("{path}: message {index} on {topic} does not decode as its schema: {detail}")]
+    Decode {
+        /// The file.
+        path: String,
+        /// Channel.
+        topic: String,
+        /// Message number on that channel.
+        index: u64,
+        /// The decoder's message.
+        detail: String,
+    },
+    /// The file holds no flexjoint run (no `run_config` metadata).
+    #[error("{0} holds no flexjoint run config (metadata `run_config`); was it written by `flexjoint logger`?")]
+    NotFlexjoint(String),
+}
+
+/// Largest uncompressed chunk accepted [bytes].
+const MAX_CHUNK_BYTES: u64 = 128 * 1024 * 1024;
+
+/// The MCAP file of a run given either the file or its run directory.
+pub fn resolve(path: &Path) -> PathBuf {
+    if path.is_dir() { path.join(MCAP_FILE) } else { path.to_path_buf() }
+}
+
+fn decode<T: serde::de::DeserializeOwned>(data: &[u8]) -> Result<T, String> {
+    if data.len() < 4 || data[..2] != [0x00, 0x01] {
+        return Err("not CDR little endian".to_owned());
+    }
+    cdr_encoding::from_bytes::<T, byteorder::LittleEndian>(&data[4..]).map(|(v, _)| v).map_err(|e| e.to_string())
+}
+
+/// Read a run.
+pub fn read_run(path: &Path) -> Result<RunSummary, ReadError> {
+    let path = resolve(path);
+    let name = path.display().to_string();
+    let buf = std::fs::read(&path).map_err(|source| ReadError::Io { path: name.clone(), source })?;
+    if buf.len() < 8 || &buf[..8] != mcap::MAGIC {
+        return Err(ReadError::NotMcap(name));
+    }
+    if &buf[buf.len() - 8..] != mcap::MAGIC {
+        return Err(ReadError::NoSummary(name)); // a finished file ends with the magic too
+    }
+    let corrupt = |e: mcap::McapError| ReadError::Corrupt { path: name.clone(), detail: e.to_string() };
+    let summary = mcap::Summary::read(&buf).map_err(corrupt)?.ok_or_else(|| ReadError::NoSummary(name.clone()))?;
+
+    let mut metadata = BTreeMap::new();
+    for idx in &summary.metadata_indexes {
+        let m = mcap::read::metadata(&buf, idx).map_err(corrupt)?;
+        metadata.insert(m.name, m.metadata);
+    }
+    let toml =
+        metadata.get("run_config").and_then(|m| m.get("toml")).ok_or_else(|| ReadError::NotFlexjoint(name.clone()))?;
+    let cfg = Config::from_toml_str(toml, "run_config metadata")
+        .map_err(|e| ReadError::Corrupt { path: name.clone(), detail: format!("its run_config is invalid: {e}") })?;
+
+    let mut attachments = Vec::new();
+    let (mut controller_report, mut plant_report) = (None, None);
+    for idx in &summary.attachment_indexes {
+        let a = mcap::read::attachment(&buf, idx).map_err(corrupt)?;
+        let json = || serde_json::from_slice::<serde_json::Value>(&a.data).ok();
+        match a.name.as_str() {
+            "controller_report.json" => controller_report = json(),
+            "plant_report.json" => plant_report = json(),
+            _ => {}
+        }
+        attachments.push(a.name.clone());
+    }
+
+    let tone = if cfg.disturbance.amplitude != 0.0 { cfg.disturbance.frequency_rad_per_s } else { 0.0 };
+    let mut acc = TrackingAccumulator::new(tone, cfg.scenario.reference == Reference::Step, cfg.timing.period_s);
+    let mut sim_time: HashMap<u64, f64> = HashMap::new();
+    // (sensor seq, e, tau_m) of every control sample, in the controller's order. Matched with the
+    // sensor times after the pass: the logger drains topics one after the other, so a controller
+    // state can precede the sensor sample it used in the file.
+    let mut control: Vec<(u64, f64, f64)> = Vec::new();
+    let mut channels: BTreeMap<String, ChannelSummary> = BTreeMap::new();
+    // The bounded reader: record and chunk lengths are capped and every chunk's CRC is checked
+    // before any record in it is parsed. With the default MessageStream, a corrupt length inside a
+    // chunk made the decompressor reserve an absurd buffer and abort the process (found by the
+    // fuzz test in tests/report.rs).
+    let opts = mcap::sans_io::LinearReaderOptions::default()
+        .with_record_length_limit(MAX_CHUNK_BYTES as usize)
+        .with_prevalidate_chunk_crcs(true);
+    let mut reader = mcap::sans_io::LinearReader::new_with_options(opts);
+    let mut rest: &[u8] = &buf;
+    let mut messages = Vec::new();
+    while let Some(event) = reader.next_event() {
+        match event.map_err(corrupt)? {
+            mcap::sans_io::LinearReadEvent::ReadRequest(need) => {
+                let len = need.min(rest.len());
+                reader.insert(len).copy_from_slice(&rest[..len]);
+                reader.notify_read(len);
+                rest = &rest[len..];
+            }
+            mcap::sans_io::LinearReadEvent::Record { data, opcode } => {
+                if opcode == mcap::records::op::MESSAGE
+                    && let mcap::records::Record::Message { header, data } =
+                        mcap::parse_record(opcode, data).map_err(corrupt)?
+                {
+                    messages.push((header, data.into_owned()));
+                }
+            }
+        }
+    }
+    for (header, data) in messages {
+        let topic = match summary.channels.get(&header.channel_id) {
+            Some(c) => c.topic.clone(),
+            None => {
+                return Err(ReadError::Corrupt {
+                    path: name.clone(),
+                    detail: format!(
+                        "a message refers to channel {} which the summary does not declare",
+                        header.channel_id
+                    ),
+                });
+            }
+        };
+        let m = (header.sequence, data);
+        let topic = &topic;
+        let (sequence, data) = (m.0, &m.1);
+        let c = channels.entry(topic.clone()).or_default();
+        if let Some(last) = c.last_seq {
+            // Forward jumps are lost samples (mod 2^32); a jump backwards is a restarted publisher.
+            let missing = sequence.wrapping_sub(last).wrapping_sub(1);
+            if missing < u32::MAX / 2 {
+                c.gaps += u64::from(missing);
+            }
+        }
+        c.first_seq.get_or_insert(sequence);
+        c.last_seq = Some(sequence);
+        c.messages += 1;
+        let index = c.messages - 1;
+        let err = |detail: String| ReadError::Decode { path: name.clone(), topic: topic.clone(), index, detail };
+        if topic == Topic::Sensor.channel() {
+            let s: JointSensorSample = decode(data).map_err(err)?;
+            sim_time.insert(s.seq, s.sim_time_s);
+        } else if topic == Topic::ControllerState.channel() {
+            let s: ControllerState = decode(data).map_err(err)?;
+            // Stale-sensor cycles (zero torque, no measurement) are not control samples.
+            if s.flags & command_flags::STALE_SENSOR == 0 {
+                control.push((s.sensor_seq, s.e_nm, s.tau_m_nm));
+            }
+        }
+    }
+    // The scenario time of a control sample is the sim time of the sensor sample it used.
+    for (seq, e, tau_m) in control {
+        if let Some(&t) = sim_time.get(&seq) {
+            acc.push(t, e, tau_m);
+        }
+    }
+    // The /log channel's sequence numbers are the logger's own count; gaps are meaningless there.
+    if let Some(c) = channels.get_mut(Topic::Log.channel()) {
+        c.gaps = 0;
+    }
+    Ok(RunSummary {
+        path: name,
+        channels,
+        metrics: acc.finish(),
+        controller_report,
+        plant_report,
+        attachments,
+        metadata,
+    })
+}

@@ -1,0 +1,118 @@
+//! `flexjoint report` on real recorded runs, and on files that are cut short, garbage or mutated.
+
+mod support;
+use serde_json::Value;
+use support::*;
+
+fn lockstep_run(inst: &TestInstance, mode: &str, scenario: &str) -> String {
+    let out = inst.path("run");
+    let o = flexjoint(&[
+        "launch",
+        "--lockstep",
+        "--instance",
+        &inst.name,
+        "--out",
+        &out,
+        "--duration",
+        "2",
+        "--mode",
+        mode,
+        "--scenario",
+        scenario,
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    format!("{out}/flexjoint.mcap")
+}
+
+#[test]
+fn report_of_a_lockstep_run_gives_the_metrics_of_simulate() {
+    for (mode, scenario) in [("pd", "step"), ("pd+dob", "tracking")] {
+        let inst = TestInstance::new("rep");
+        let mcap = lockstep_run(&inst, mode, scenario);
+        let o = flexjoint(&["report", &mcap, "--json"]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let r: Value = serde_json::from_slice(&o.stdout).unwrap();
+        let s = flexjoint(&["simulate", "--mode", mode, "--scenario", scenario, "--duration", "2", "--json"]);
+        let s: Value = serde_json::from_slice(&s.stdout).unwrap();
+        for key in ["rms_e", "max_abs_e", "tone_amp", "rms_tau_m", "max_abs_tau_m"] {
+            let (a, b) = (r["metrics"][key].as_f64().unwrap(), s[key].as_f64().unwrap());
+            assert!((a - b).abs() <= 1e-12 * b.abs(), "{mode}/{scenario} {key}: report {a} vs simulate {b}");
+        }
+        assert_eq!(r["metrics"]["samples"], s["samples"]);
+        assert_eq!(r["channels"]["/joint/sensor"]["gaps"], 0);
+        assert_eq!(r["channels"]["/controller/state"]["messages"], 2000);
+        // The text form works on the run directory too.
+        let o = flexjoint(&["report", &inst.path("run")]);
+        assert!(o.status.success() && String::from_utf8_lossy(&o.stdout).contains("tracking over"));
+        inst.assert_clean_after_run();
+    }
+}
+
+#[test]
+fn truncated_garbage_and_missing_files_fail_with_a_clear_message() {
+    let inst = TestInstance::new("bad");
+    let mcap = lockstep_run(&inst, "pd", "step");
+    let bytes = std::fs::read(&mcap).unwrap();
+    let cut = inst.path("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let garbage = inst.path("garbage.mcap");
+    std::fs::write(&garbage, b"this is not an mcap file at all").unwrap();
+    let empty = inst.path("empty.mcap");
+    std::fs::write(&empty, b"").unwrap();
+    for (file, needle) in [
+        (cut.as_str(), "cut short"),
+        (garbage.as_str(), "not an MCAP file"),
+        (empty.as_str(), "not an MCAP file"),
+        ("/nonexistent/run.mcap", "cannot read"),
+    ] {
+        let o = flexjoint(&["report", file]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{file}: {err}");
+        assert!(err.contains(needle), "{file}: {err}");
+        assert!(!err.contains("panicked"), "{file}: {err}");
+    }
+    inst.assert_clean_after_run();
+}
+
+#[test]
+fn mutated_files_never_panic_the_reader() {
+    // Mutation fuzzing of the report reader: bit flips, zeroed spans and cuts anywhere in a real
+    // recorded file. Every case must return Ok or a ReadError (deterministic seed).
+    let inst = TestInstance::new("fuzz");
+    let mcap = lockstep_run(&inst, "pd", "step");
+    let original = std::fs::read(&mcap).unwrap();
+    let path = std::path::PathBuf::from(inst.path("mutant.mcap"));
+    let mut x: u64 = 0x1234_5678;
+    let mut next = || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        x
+    };
+    let (mut ok, mut rejected) = (0, 0);
+    for case in 0..1500 {
+        let mut b = original.clone();
+        match case % 3 {
+            0 => {
+                for _ in 0..1 + next() % 8 {
+                    let i = (next() % b.len() as u64) as usize;
+                    b[i] ^= 1 << (next() % 8);
+                }
+            }
+            1 => {
+                let i = (next() % b.len() as u64) as usize;
+                let n = ((next() % 64) as usize).min(b.len() - i);
+                b[i..i + n].fill(0);
+            }
+            _ => b.truncate((next() % b.len() as u64) as usize),
+        }
+        std::fs::write(&path, &b).unwrap();
+        match std::panic::catch_unwind(|| flexjoint_logger::reader::read_run(&path)) {
+            Ok(Ok(_)) => ok += 1,
+            Ok(Err(_)) => rejected += 1,
+            Err(_) => panic!("case {case} panicked the reader"),
+        }
+    }
+    assert!(rejected > 250, "ok {ok}, rejected {rejected}");
+    inst.assert_clean_after_run();
+}
