@@ -37,17 +37,32 @@ fn a_sigkilled_logger_leaves_its_complete_chunks_readable() {
     let common = ["--config", &cfg, "--instance", &inst.name, "--duration", "30"];
     let logger = Watched::spawn("logger", &[&["logger", "--out", &dir][..], &common].concat());
     logger.wait_for_line("recording instance", Duration::from_secs(20));
-    let controller = Proc::spawn("controller", &[&["controller"][..], &common].concat());
+    let trace = inst.path("controller_trace.csv");
+    let controller = Proc::spawn("controller", &[&["controller", "--trace", &trace][..], &common].concat());
     let plant = Proc::spawn("plant-sim", &[&["plant-sim", "--wait-subscribers", "2"][..], &common].concat());
     std::thread::sleep(Duration::from_millis(2500));
     logger.proc.signal(libc::SIGKILL);
     let _ = logger.wait(Duration::from_secs(5));
     // Controller and plant go on without it (safe overflow: nobody waits for a dead logger).
-    std::thread::sleep(Duration::from_millis(300));
+    std::thread::sleep(Duration::from_millis(1200));
     assert!(controller.child.is_some() && plant.child.is_some());
     plant.signal(libc::SIGTERM);
     ok(&plant.wait(Duration::from_secs(10)), "plant-sim after the logger died");
     ok(&controller.wait(Duration::from_secs(10)), "controller after the logger died");
+    // The controller's timing did not change when the logger died: its wake-up latency in the
+    // second after the kill vs the second before (p99; generous bounds for a noisy VM).
+    let wake: Vec<f64> = csv_column(&trace, "wake_latency_ns").iter().map(|v| v.parse().unwrap()).collect();
+    let n = wake.len();
+    assert!(n > 2400, "{n} cycles");
+    let p99 = |v: &[f64]| {
+        let mut v = v.to_vec();
+        v.sort_by(f64::total_cmp);
+        v[(v.len() as f64 * 0.99) as usize]
+    };
+    // ~2.5 s of cycles ran before the kill and ~1.2 s after it: [1.4 s, 2.4 s) is before, the
+    // 900 cycles ending 0.1 s before the end are after.
+    let (before, after) = (p99(&wake[1400..2400]), p99(&wake[n - 1000..n - 100]));
+    assert!(after <= 3.0 * before + 100_000.0, "wake-up p99 {after} ns after the logger died vs {before} ns before");
 
     let r = mcap_check(&format!("{dir}/flexjoint.mcap"), &["--recover"]);
     // ~2.5 s were recorded; the complete chunks hold all but the last, open one (16 KiB
