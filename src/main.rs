@@ -30,6 +30,9 @@ enum Command {
     /// Run plant and controller in lockstep in this process (deterministic, faster than real
     /// time) and print the tracking metrics.
     Simulate(cmd::simulate::SimulateArgs),
+    /// Latency benchmarks against the machine's own floor (so far: `bench floor`).
+    #[command(subcommand)]
+    Bench(cmd::bench::BenchCommand),
     /// Read a recorded run (its MCAP file or run directory): counts and gaps per channel, tracking
     /// metrics, the timing tables the processes attached.
     Report(cmd::report::ReportArgs),
@@ -59,6 +62,7 @@ fn main() -> ExitCode {
         Command::Bode(a) => cmd::bode::run(a),
         Command::Analyze(a) => cmd::analyze::run(a),
         Command::Report(a) => cmd::report::run(a),
+        Command::Bench(c) => cmd::bench::run(c),
         Command::PlantSim(a) => cmd::roles::run_plant(a),
         Command::Controller(a) => cmd::roles::run_controller(a),
         Command::Logger(a) => cmd::roles::run_logger(a),

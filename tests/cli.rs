@@ -121,3 +121,19 @@ fn bode_reports_the_minus_3db_point_and_peak() {
     assert!(out.contains("-3 dB at 26.14"), "{out}");
     assert!(out.contains("peak 2.272 dB at 9.189 Hz"), "{out}");
 }
+
+#[test]
+fn bench_floor_runs_the_empty_loop_and_reports_its_settings() {
+    let o = flexjoint(&["bench", "floor", "--seconds", "0.5", "--json"]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["cycles"], 500);
+    assert_eq!(v["wake_latency"]["count"], 500);
+    assert!(v["rt"].as_str().unwrap().contains("SCHED_"), "{v}");
+    // A refused setting is said on stderr, not hidden.
+    if !v["rt_refusals"].as_array().unwrap().is_empty() {
+        assert!(text(&o).1.contains("WARNING"));
+    }
+    let o = flexjoint(&["bench", "floor", "--seconds", "-1"]);
+    assert_eq!(o.status.code(), Some(2));
+}

@@ -4,6 +4,7 @@
 //! - [`dob`]: the nominal plant (eq. 8) and the DOB as one discrete 3-state filter.
 //! - [`torque`]: reference, PD law, modes pd / pd+dob / pd+dob+ff, saturation, fault holding.
 //! - [`cycle`]: one cycle in the stack's vocabulary (sensor sample in, command and state out).
+//! - [`floor`]: the same loop with an empty cycle: the machine's own latency floor (`bench floor`).
 //! - [`process`]: the `flexjoint controller` process (the 1 kHz real-time loop, and lockstep).
 //!
 //! All of it is allocation-free after construction; the `flexjoint controller` process runs
@@ -13,6 +14,7 @@
 
 pub mod cycle;
 pub mod dob;
+pub mod floor;
 pub mod process;
 pub mod qfilter;
 pub mod torque;

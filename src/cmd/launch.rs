@@ -52,13 +52,13 @@ pub struct LaunchArgs {
 }
 
 /// A supervised child process.
-struct Child_ {
+struct Supervised {
     role: &'static str,
     child: Child,
     status: Option<ExitStatus>,
 }
 
-impl Child_ {
+impl Supervised {
     fn poll(&mut self) -> Option<ExitStatus> {
         if self.status.is_none() {
             self.status = self.child.try_wait().ok().flatten();
@@ -109,7 +109,7 @@ fn signal_name(s: i32) -> &'static str {
     }
 }
 
-fn spawn(role: &'static str, args: &[String], dir: &Path) -> Result<Child_> {
+fn spawn(role: &'static str, args: &[String], dir: &Path) -> Result<Supervised> {
     let log = std::fs::File::create(dir.join(format!("{role}.log")))
         .with_context(|| format!("cannot create {}/{role}.log", dir.display()))?;
     let exe = std::env::current_exe().context("cannot find the flexjoint executable")?;
@@ -131,7 +131,7 @@ fn spawn(role: &'static str, args: &[String], dir: &Path) -> Result<Child_> {
         });
     }
     let child = cmd.spawn().with_context(|| format!("cannot start {role}"))?;
-    Ok(Child_ { role, child, status: None })
+    Ok(Supervised { role, child, status: None })
 }
 
 /// `flexjoint launch`.
@@ -175,7 +175,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     let out_args = vec!["--out".to_owned(), dir.display().to_string()];
     let lockstep: Vec<String> = if a.lockstep { vec!["--lockstep".to_owned()] } else { vec![] };
     let started = Instant::now();
-    let mut children: Vec<Child_> = Vec::new();
+    let mut children: Vec<Supervised> = Vec::new();
     let mut failure: Option<String> = None;
 
     // 1. The logger, and wait until it subscribed (so it records from the first sample).

@@ -2,6 +2,7 @@
 //! control or IPC logic lives here.
 
 pub mod analyze;
+pub mod bench;
 pub mod bode;
 pub mod common_args;
 pub mod config;

@@ -1,0 +1,85 @@
+//! The OS floor of the controller's loop: the same thread settings (CPU, SCHED_FIFO priority,
+//! mlockall, stack prefault), the same absolute-deadline sleep and the same skip-and-count rule,
+//! with an empty cycle — a cyclictest equivalent measured the way the controller measures itself.
+//! `flexjoint bench floor` runs it; comparing the controller's wake-up latency with this floor,
+//! measured side by side, says how much of the latency is ours and how much the machine's.
+
+use flexjoint_common::clock::{monotonic_ns, sleep_until_ns};
+use flexjoint_common::config::Config;
+use flexjoint_common::rt::{self, RtReport};
+use flexjoint_common::signals::termination_requested;
+use flexjoint_common::timing::{Percentiles, new_histogram};
+use hdrhistogram::Histogram;
+
+/// What the floor measured.
+#[derive(Debug, Clone)]
+pub struct FloorRun {
+    /// Wake-up latency (actual wake − deadline) [ns].
+    pub wake_latency: Histogram<u64>,
+    /// Period (wake − previous wake) [ns].
+    pub period: Histogram<u64>,
+    /// Cycles run.
+    pub cycles: u64,
+    /// Deadlines skipped because a wake-up came later than the next one.
+    pub missed_periods: u64,
+    /// Settings obtained and refused.
+    pub rt: RtReport,
+}
+
+impl FloorRun {
+    /// Wake-up latency percentiles.
+    pub fn wake(&self) -> Percentiles {
+        Percentiles::of(&self.wake_latency)
+    }
+}
+
+/// Run the empty loop for `seconds` with the controller's settings from `cfg` (ends early on
+/// SIGINT/SIGTERM).
+pub fn run_floor(cfg: &Config, seconds: f64) -> FloorRun {
+    let mut rt_report = RtReport::default();
+    if cfg.realtime.lock_memory {
+        rt::lock_memory(&mut rt_report);
+    }
+    let mut wake_latency = new_histogram();
+    let mut period = new_histogram();
+    rt::pin_current_thread(cfg.realtime.controller_cpu, &mut rt_report);
+    rt::set_fifo_priority(cfg.realtime.controller_priority, &mut rt_report);
+    rt::prefault_stack(256 * 1024);
+    let period_ns = (cfg.timing.period_s * 1e9).round() as u64;
+    let cycles_wanted = (seconds / cfg.timing.period_s).round() as u64;
+    let (mut cycles, mut missed, mut prev) = (0u64, 0u64, 0u64);
+    let mut next = (monotonic_ns() / period_ns + 2) * period_ns;
+    while cycles < cycles_wanted && termination_requested().is_none() {
+        sleep_until_ns(next);
+        let wake = monotonic_ns();
+        wake_latency.saturating_record(wake.saturating_sub(next));
+        if prev != 0 {
+            period.saturating_record(wake - prev);
+        }
+        prev = wake;
+        cycles += 1;
+        next += period_ns;
+        let now = monotonic_ns();
+        while next <= now {
+            next += period_ns;
+            missed += 1;
+        }
+    }
+    FloorRun { wake_latency, period, cycles, missed_periods: missed, rt: rt_report }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn floor_runs_its_cycles_on_the_period() {
+        let mut cfg = Config::default();
+        cfg.realtime.lock_memory = false;
+        let f = run_floor(&cfg, 0.2);
+        assert_eq!(f.cycles, 200);
+        let p = Percentiles::of(&f.period);
+        // The median period is the period, whatever the scheduling (absolute deadlines).
+        assert!((p.p50_ns as f64 - 1e6).abs() < 5e4, "{p:?}");
+    }
+}
