@@ -137,3 +137,16 @@ fn bench_floor_runs_the_empty_loop_and_reports_its_settings() {
     let o = flexjoint(&["bench", "floor", "--seconds", "-1"]);
     assert_eq!(o.status.code(), Some(2));
 }
+
+#[test]
+fn bench_compare_alternates_floor_and_loop_and_reports_ratios() {
+    let o = flexjoint(&["bench", "compare", "--seconds", "0.5", "--rounds", "1", "--json"]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let r = &v["rounds"][0];
+    assert_eq!(r["floor"]["cycles"], 500);
+    assert!(r["loop"]["cycles"].as_u64().unwrap() > 400, "{v}");
+    for k in ["p50", "p99", "p999", "max"] {
+        assert!(v["median_ratio"][k].as_f64().is_some_and(|x| x.is_finite() && x > 0.0), "{k}: {v}");
+    }
+}

@@ -168,6 +168,26 @@ pub fn table_header() -> String {
     )
 }
 
+/// Print only the timing part of a `launch --json` report (for `bench loop`).
+pub fn print_timing(report: &Value) {
+    let mut s = table_header();
+    let c = &report["controller_timing"];
+    for (name, key) in [
+        ("wake-up latency", "wake_latency"),
+        ("period", "period"),
+        ("execution time", "exec"),
+        ("sensor age", "sensor_age"),
+    ] {
+        s += &row(name, c.get(key));
+    }
+    s += &row("loop delay (plant)", report["plant_timing"].get("loop_delay"));
+    s += &format!(
+        "missed periods {}, overruns {}; {}\n",
+        c["missed_periods"], c["overruns"], report["rt"]["controller"]["rt"]
+    );
+    print!("{s}");
+}
+
 /// Print the report for people.
 pub fn print(r: &LaunchReport) {
     let mut s = String::new();
