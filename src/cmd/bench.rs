@@ -146,9 +146,7 @@ pub fn run(c: BenchCommand) -> Result<ExitCode> {
     match c {
         BenchCommand::Floor(a) => {
             let cfg = a.scenario.load()?;
-            if !(a.seconds > 0.0 && a.seconds <= 86_400.0) {
-                return Err(super::UsageError(format!("--seconds must be in (0, 86400], not {}", a.seconds)).into());
-            }
+            check_seconds(a.seconds)?;
             signals::install_termination_handler();
             let f = run_floor(&cfg, a.seconds);
             for r in &f.rt.refusals {

@@ -168,19 +168,28 @@ pub fn table_header() -> String {
     )
 }
 
-/// Print only the timing part of a `launch --json` report (for `bench loop`).
-pub fn print_timing(report: &Value) {
+/// The percentile table (µs) of a controller report's histograms, plus the plant's loop delay:
+/// one definition for `launch`, `report` and `bench loop`.
+pub fn timing_table(controller: &Value, plant: Option<&Value>) -> String {
     let mut s = table_header();
-    let c = &report["controller_timing"];
     for (name, key) in [
         ("wake-up latency", "wake_latency"),
         ("period", "period"),
         ("execution time", "exec"),
         ("sensor age", "sensor_age"),
     ] {
-        s += &row(name, c.get(key));
+        s += &row(name, controller.get(key));
     }
-    s += &row("loop delay (plant)", report["plant_timing"].get("loop_delay"));
+    if let Some(p) = plant {
+        s += &row("loop delay (plant)", p.get("loop_delay"));
+    }
+    s
+}
+
+/// Print only the timing part of a `launch --json` report (for `bench loop`).
+pub fn print_timing(report: &Value) {
+    let c = &report["controller_timing"];
+    let mut s = timing_table(c, report.get("plant_timing"));
     s += &format!(
         "missed periods {}, overruns {}; {}\n",
         c["missed_periods"], c["overruns"], report["rt"]["controller"]["rt"]
@@ -194,21 +203,7 @@ pub fn print(r: &LaunchReport) {
     s += &format!("== flexjoint launch: {} / {} / {}, instance {:?}\n", r.mode, r.control_mode, r.scenario, r.instance);
     if let Some(c) = &r.controller_timing {
         if r.mode == "real-time" {
-            s += &format!(
-                "{:<18} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}\n",
-                "[us]", "count", "min", "p50", "p90", "p99", "p99.9", "p99.99", "max"
-            );
-            for (name, key) in [
-                ("wake-up latency", "wake_latency"),
-                ("period", "period"),
-                ("execution time", "exec"),
-                ("sensor age", "sensor_age"),
-            ] {
-                s += &row(name, c.get(key));
-            }
-            if let Some(p) = &r.plant_timing {
-                s += &row("loop delay (plant)", p.get("loop_delay"));
-            }
+            s += &timing_table(c, r.plant_timing.as_ref());
         }
         s += &format!(
             "cycles {}, commands {}, missed periods {}, overruns {}, late samples {}, cycles without a new sample {}\n",

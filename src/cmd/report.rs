@@ -47,18 +47,7 @@ pub fn run(a: ReportArgs) -> Result<ExitCode> {
     );
     if let Some(c) = &r.controller_report {
         if c["mode"] == "real-time" {
-            s += &super::launch_report::table_header();
-            for (name, key) in [
-                ("wake-up latency", "wake_latency"),
-                ("period", "period"),
-                ("execution time", "exec"),
-                ("sensor age", "sensor_age"),
-            ] {
-                s += &super::launch_report::row(name, c.get(key));
-            }
-            if let Some(p) = &r.plant_report {
-                s += &super::launch_report::row("loop delay (plant)", p.get("loop_delay"));
-            }
+            s += &super::launch_report::timing_table(c, r.plant_report.as_ref());
         }
         s += &format!(
             "controller: {} cycles, missed periods {}, overruns {}; real-time settings: {}\n",
