@@ -11,13 +11,6 @@ use support::*;
 
 static SERIAL: Mutex<()> = Mutex::new(());
 
-fn proc_status_field(path: &str, field: &str) -> String {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
-    text.lines()
-        .find_map(|l| l.strip_prefix(&format!("{field}:")).map(|v| v.trim().to_owned()))
-        .unwrap_or_else(|| panic!("no {field} in {path}"))
-}
-
 #[test]
 fn realtime_run_is_stable_close_to_lockstep_and_reports_what_proc_says() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());

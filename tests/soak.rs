@@ -6,11 +6,7 @@ use std::time::{Duration, Instant};
 use support::*;
 
 fn rss_kb(pid: i32) -> u64 {
-    let text = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
-    text.lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-        .unwrap_or(0)
+    proc_status_field(&format!("/proc/{pid}/status"), "VmRSS").trim_end_matches("kB").trim().parse().unwrap_or(0)
 }
 
 fn pid_of(instance: &str, role: &str) -> i32 {

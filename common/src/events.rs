@@ -32,11 +32,6 @@ impl EventLog {
         Ok(Self { source, seq: 0, publisher, _service: Some(service) })
     }
 
-    /// Print only (no iceoryx2), for code paths without a node.
-    pub fn stderr_only(source: &'static str) -> Self {
-        Self { source, seq: 0, publisher: None, _service: None }
-    }
-
     /// Print and publish one event.
     pub fn emit(&mut self, level: u64, text: &str) {
         let tag = match level {

@@ -87,13 +87,6 @@ pub enum ControllerEnd {
     PlantSilent(f64),
 }
 
-impl ControllerEnd {
-    /// Whether the run ended as it should.
-    pub fn is_clean(&self) -> bool {
-        !matches!(self, ControllerEnd::PlantSilent(_))
-    }
-}
-
 /// The loop's histograms (ns).
 #[derive(Debug, Clone)]
 pub struct LoopHistograms {

@@ -191,8 +191,8 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
     // Wait for the peers: a command publisher (the controller) and the sensor subscribers.
     let deadline = monotonic_ns() + (opts.connect_timeout_s * 1e9) as u64;
     loop {
-        let subs = sensor_svc.dynamic_config().number_of_subscribers();
-        let pubs = command_svc.dynamic_config().number_of_publishers();
+        let subs = services::subscriber_count(&sensor_svc);
+        let pubs = services::publisher_count(&command_svc);
         if subs >= opts.wait_subscribers && pubs >= 1 {
             break;
         }

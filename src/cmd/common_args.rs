@@ -45,6 +45,15 @@ pub struct ScenarioArgs {
     pub duration: Option<f64>,
 }
 
+/// Apply an `--instance NAME` override to a loaded config (validated like the config key).
+pub fn with_instance(mut cfg: Config, name: Option<&String>) -> Result<Config, ConfigError> {
+    if let Some(name) = name {
+        flexjoint_common::config::check_instance_name(name)?;
+        cfg.instance = name.clone();
+    }
+    Ok(cfg)
+}
+
 impl ScenarioArgs {
     /// Load the config, apply the overrides, validate again.
     pub fn load(&self) -> Result<Config, ConfigError> {

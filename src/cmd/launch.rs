@@ -17,11 +17,10 @@
 //! Children's stdout/stderr go to `<run dir>/<role>.log`; warnings and errors the processes publish
 //! on the events topic are echoed live on stderr; a status line shows progress.
 
-use super::common_args::ScenarioArgs;
+use super::common_args::{ScenarioArgs, with_instance};
 use super::roles::default_run_dir;
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use flexjoint_common::config::check_instance_name;
 use flexjoint_common::samples::log_level;
 use flexjoint_common::services::{self, Instance};
 use flexjoint_common::signals;
@@ -136,11 +135,7 @@ fn spawn(role: &'static str, args: &[String], dir: &Path) -> Result<Supervised> 
 
 /// `flexjoint launch`.
 pub fn run(a: LaunchArgs) -> Result<ExitCode> {
-    let mut cfg = a.scenario.load()?;
-    if let Some(name) = &a.instance {
-        check_instance_name(name)?;
-        cfg.instance = name.clone();
-    }
+    let cfg = with_instance(a.scenario.load()?, a.instance.as_ref())?;
     signals::install_termination_handler();
     let dir = a.out.clone().unwrap_or_else(|| default_run_dir(&cfg));
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;

@@ -1,10 +1,10 @@
 //! The process roles: `plant-sim`, `controller`, `logger`.
 
 use super::UsageError;
-use super::common_args::ScenarioArgs;
+use super::common_args::{ScenarioArgs, with_instance};
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use flexjoint_common::config::{Config, check_instance_name};
+use flexjoint_common::config::Config;
 use flexjoint_common::signals;
 use flexjoint_common::timing::hgrm;
 use flexjoint_controller::process::{self as ctrl, ControllerOptions, NoProbe};
@@ -36,11 +36,7 @@ pub struct RoleArgs {
 
 impl RoleArgs {
     fn load(&self) -> Result<Config> {
-        let mut cfg = self.scenario.load()?;
-        if let Some(name) = &self.instance {
-            check_instance_name(name)?;
-            cfg.instance = name.clone();
-        }
+        let cfg = with_instance(self.scenario.load()?, self.instance.as_ref())?;
         if !(self.connect_timeout > 0.0 && self.connect_timeout.is_finite()) {
             return Err(UsageError(format!(
                 "--connect-timeout must be a number of seconds > 0, not {}",
@@ -211,11 +207,7 @@ pub struct LoggerArgs {
 
 /// `flexjoint logger`.
 pub fn run_logger(a: LoggerArgs) -> Result<ExitCode> {
-    let mut cfg = a.scenario.load()?;
-    if let Some(name) = &a.instance {
-        check_instance_name(name)?;
-        cfg.instance = name.clone();
-    }
+    let cfg = with_instance(a.scenario.load()?, a.instance.as_ref())?;
     signals::install_termination_handler();
     let dir = a.out.clone().unwrap_or_else(|| default_run_dir(&cfg));
     let opts = flexjoint_logger::process::LoggerOptions {

@@ -271,3 +271,11 @@ pub fn assert_mcap_holds_every_published_sample(run_dir: &str) -> (serde_json::V
     }
     (check, samples)
 }
+
+/// A field of a `/proc/.../status` file (`VmRSS`, `VmLck`, `Cpus_allowed_list`), trimmed.
+pub fn proc_status_field(path: &str, field: &str) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
+    text.lines()
+        .find_map(|l| l.strip_prefix(&format!("{field}:")).map(|v| v.trim().to_owned()))
+        .unwrap_or_else(|| panic!("no {field} in {path}"))
+}
