@@ -34,8 +34,11 @@ enum Command {
     #[command(subcommand)]
     Bench(cmd::bench::BenchCommand),
     /// Read a recorded run (its MCAP file or run directory): counts and gaps per channel, tracking
-    /// metrics, the timing tables the processes attached.
+    /// metrics, the timing tables the processes attached; `--plot DIR` draws it as PNGs.
     Report(cmd::report::ReportArgs),
+    /// Regenerate the paper's simulation section: Figs. 3 and 5-8 as PNGs (plus PD+DOB+FF) and a
+    /// Markdown table of metrics and loop margins, for the Table 1 config and config/sea.toml.
+    Reproduce(cmd::reproduce::ReproduceArgs),
     /// Margins of the sampled-data torque loop: poles, gain and phase margins, and the delay
     /// margin in microseconds (how late the controller may be before the loop goes unstable).
     Analyze(cmd::analyze::AnalyzeArgs),
@@ -61,6 +64,7 @@ fn main() -> ExitCode {
         Command::Simulate(a) => cmd::simulate::run(a),
         Command::Bode(a) => cmd::bode::run(a),
         Command::Analyze(a) => cmd::analyze::run(a),
+        Command::Reproduce(a) => cmd::reproduce::run(a),
         Command::Report(a) => cmd::report::run(a),
         Command::Bench(c) => cmd::bench::run(c),
         Command::PlantSim(a) => cmd::roles::run_plant(a),

@@ -23,6 +23,17 @@ fn sixty_seconds_at_1_khz_keep_every_sample() {
         check["channels"]["/controller/timing"]["messages"].as_u64().unwrap() >= 55,
         "one timing summary per second"
     );
+    // `report --plot` draws this run, the latency histogram over every control sample.
+    let plots = inst.path("plots");
+    let o = flexjoint(&["report", &out, "--plot", &plots]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    let plotted = number_after(&err, "plotted ");
+    assert!(plotted > 59_000, "{err}");
+    assert_eq!(number_after(&err, "histogram of "), plotted, "{err}");
+    for f in ["tau_d_vs_tau.png", "d_hat_vs_disturbance.png", "tau_m.png", "wake_latency.png"] {
+        assert_eq!(png_size(&format!("{plots}/{f}")), (900, 40 + 2 * 320), "{f}");
+    }
     inst.assert_clean_after_run();
 }
 

@@ -49,6 +49,28 @@ fn report_of_a_lockstep_run_gives_the_metrics_of_simulate() {
 }
 
 #[test]
+fn report_plot_draws_a_lockstep_run_and_says_why_there_is_no_latency_histogram() {
+    let inst = TestInstance::new("plot");
+    let mcap = lockstep_run(&inst, "pd+dob", "tracking");
+    let dir = inst.path("plots");
+    let o = flexjoint(&["report", &mcap, "--plot", &dir]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    // Every control sample of the file is plotted (2 s at 1 kHz).
+    assert_eq!(number_after(&err, "plotted "), 2000, "{err}");
+    for f in ["tau_d_vs_tau.png", "d_hat_vs_disturbance.png", "tau_m.png"] {
+        assert_eq!(png_size(&format!("{dir}/{f}")), (900, 40 + 2 * 320), "{f}");
+    }
+    assert!(err.contains("no wake-up latencies in this run (lockstep)"), "{err}");
+    assert!(!std::path::Path::new(&format!("{dir}/wake_latency.png")).exists());
+    // A plot directory that cannot be created is a clear error.
+    let o = flexjoint(&["report", &mcap, "--plot", "/proc/no/such/dir"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("cannot create /proc/no/such/dir"));
+    inst.assert_clean_after_run();
+}
+
+#[test]
 fn truncated_garbage_and_missing_files_fail_with_a_clear_message() {
     let inst = TestInstance::new("bad");
     let mcap = lockstep_run(&inst, "pd", "step");

@@ -10,7 +10,7 @@ use crate::process::MCAP_FILE;
 use crate::recorder::Topic;
 use flexjoint_common::config::{Config, Reference};
 use flexjoint_common::metrics::{TrackingAccumulator, TrackingMetrics};
-use flexjoint_common::samples::{ControllerState, JointSensorSample, command_flags};
+use flexjoint_common::samples::{ControllerState, JointSensorSample, PlantTruth, command_flags};
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -46,6 +46,26 @@ pub struct ChannelSummary {
     pub last_seq: Option<u32>,
     /// Missing sequence numbers between consecutive messages.
     pub gaps: u64,
+}
+
+/// One control sample of a recorded run, for figures (`flexjoint report --plot`).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct TraceRow {
+    /// Scenario time: the sim time of the sensor sample the controller used [s].
+    pub t_s: f64,
+    /// tau_d [Nm].
+    pub tau_d_nm: f64,
+    /// Measured tau [Nm].
+    pub tau_nm: f64,
+    /// DOB estimate d_hat [Nm].
+    pub d_hat_nm: f64,
+    /// The true disturbance as the DOB sees it (Fig. 2's Td, `PlantTruth.disturbance_equiv_nm`)
+    /// at that sensor sample [Nm]; NaN where the run has no plant truth (a real joint driver).
+    pub td_nm: f64,
+    /// Motor torque command [Nm].
+    pub tau_m_nm: f64,
+    /// Wake-up latency of the cycle [ns] (0 in lockstep).
+    pub wake_latency_ns: u64,
 }
 
 /// Why a file cannot be reported on.
@@ -107,8 +127,18 @@ fn decode<T: serde::de::DeserializeOwned>(data: &[u8]) -> Result<T, String> {
     cdr_encoding::from_bytes::<T, byteorder::LittleEndian>(&data[4..]).map(|(v, _)| v).map_err(|e| e.to_string())
 }
 
-/// Read a run.
+/// Read a run's summary.
 pub fn read_run(path: &Path) -> Result<RunSummary, ReadError> {
+    read(path, false).map(|(summary, _)| summary)
+}
+
+/// Read a run's summary and its per-sample trace (one row per control sample, in the
+/// controller's order; stale-sensor cycles and samples whose sensor message is missing left out).
+pub fn read_run_trace(path: &Path) -> Result<(RunSummary, Vec<TraceRow>), ReadError> {
+    read(path, true)
+}
+
+fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), ReadError> {
     let path = resolve(path);
     let name = path.display().to_string();
     let buf = std::fs::read(&path).map_err(|source| ReadError::Io { path: name.clone(), source })?;
@@ -147,10 +177,11 @@ pub fn read_run(path: &Path) -> Result<RunSummary, ReadError> {
     let tone = if cfg.disturbance.amplitude != 0.0 { cfg.disturbance.frequency_rad_per_s } else { 0.0 };
     let mut acc = TrackingAccumulator::new(tone, cfg.scenario.reference == Reference::Step, cfg.timing.period_s);
     let mut sim_time: HashMap<u64, f64> = HashMap::new();
-    // (sensor seq, e, tau_m) of every control sample, in the controller's order. Matched with the
-    // sensor times after the pass: the logger drains topics one after the other, so a controller
-    // state can precede the sensor sample it used in the file.
-    let mut control: Vec<(u64, f64, f64)> = Vec::new();
+    let mut truth_td: HashMap<u64, f64> = HashMap::new();
+    // Every control sample, in the controller's order. Matched with the sensor times after the
+    // pass: the logger drains topics one after the other, so a controller state can precede the
+    // sensor sample it used in the file.
+    let mut control: Vec<ControllerState> = Vec::new();
     let mut channels: BTreeMap<String, ChannelSummary> = BTreeMap::new();
     // The bounded reader: record and chunk lengths are capped and every chunk's CRC is checked
     // before any record in it is parsed. With the default MessageStream, a corrupt length inside a
@@ -216,21 +247,36 @@ pub fn read_run(path: &Path) -> Result<RunSummary, ReadError> {
             let s: ControllerState = decode(data).map_err(err)?;
             // Stale-sensor cycles (zero torque, no measurement) are not control samples.
             if s.flags & command_flags::STALE_SENSOR == 0 {
-                control.push((s.sensor_seq, s.e_nm, s.tau_m_nm));
+                control.push(s);
             }
+        } else if want_trace && topic == Topic::PlantTruth.channel() {
+            let s: PlantTruth = decode(data).map_err(err)?;
+            truth_td.insert(s.seq, s.disturbance_equiv_nm);
         }
     }
     // The scenario time of a control sample is the sim time of the sensor sample it used.
-    for (seq, e, tau_m) in control {
-        if let Some(&t) = sim_time.get(&seq) {
-            acc.push(t, e, tau_m);
+    let mut trace = Vec::with_capacity(if want_trace { control.len() } else { 0 });
+    for s in control {
+        if let Some(&t) = sim_time.get(&s.sensor_seq) {
+            acc.push(t, s.e_nm, s.tau_m_nm);
+            if want_trace {
+                trace.push(TraceRow {
+                    t_s: t,
+                    tau_d_nm: s.tau_d_nm,
+                    tau_nm: s.tau_nm,
+                    d_hat_nm: s.d_hat_nm,
+                    td_nm: truth_td.get(&s.sensor_seq).copied().unwrap_or(f64::NAN),
+                    tau_m_nm: s.tau_m_nm,
+                    wake_latency_ns: s.wake_latency_ns,
+                });
+            }
         }
     }
     // The /log channel's sequence numbers are the logger's own count; gaps are meaningless there.
     if let Some(c) = channels.get_mut(Topic::Log.channel()) {
         c.gaps = 0;
     }
-    Ok(RunSummary {
+    let run = RunSummary {
         path: name,
         channels,
         metrics: acc.finish(),
@@ -238,5 +284,6 @@ pub fn read_run(path: &Path) -> Result<RunSummary, ReadError> {
         plant_report,
         attachments,
         metadata,
-    })
+    };
+    Ok((run, trace))
 }

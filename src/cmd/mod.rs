@@ -10,6 +10,7 @@ pub mod inject;
 pub mod launch;
 pub mod launch_report;
 pub mod report;
+pub mod reproduce;
 pub mod roles;
 pub mod simulate;
 

@@ -1,8 +1,14 @@
 //! `flexjoint report RUN`: what a recorded run contains, from its MCAP file alone.
 
+use anyhow::Context;
 use anyhow::Result;
 use clap::Args;
-use flexjoint_logger::reader::read_run;
+use flexjoint_logger::reader::{TraceRow, read_run, read_run_trace};
+use flexjoint_plots::Figure;
+use flexjoint_plots::figures::{
+    RunTraces, ZOOM_S, disturbance_panel, latency_figure, motor_torque_panel, torque_panel, window,
+};
+use std::path::Path;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -14,11 +20,26 @@ pub struct ReportArgs {
     /// Print JSON instead of text.
     #[arg(long)]
     json: bool,
+    /// Also draw the run into DIR (created): tau_d_vs_tau.png, d_hat_vs_disturbance.png,
+    /// tau_m.png and, for a real-time run, wake_latency.png (histogram and percentile spectrum).
+    #[arg(long, value_name = "DIR")]
+    plot: Option<PathBuf>,
 }
+
+/// Bin width of the wake-up latency histogram [us].
+const LATENCY_BIN_US: f64 = 2.0;
 
 /// Run it.
 pub fn run(a: ReportArgs) -> Result<ExitCode> {
-    let r = read_run(&a.run)?;
+    let r = match &a.plot {
+        None => read_run(&a.run)?,
+        Some(dir) => {
+            let (r, trace) = read_run_trace(&a.run)?;
+            let written = plot(dir, &r.path, &trace)?;
+            eprintln!("report: wrote {}", written.join(", "));
+            r
+        }
+    };
     if a.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
         return Ok(ExitCode::SUCCESS);
@@ -65,4 +86,63 @@ pub fn run(a: ReportArgs) -> Result<ExitCode> {
     s += &format!("attachments: {}\n", r.attachments.join(", "));
     print!("{s}");
     Ok(ExitCode::SUCCESS)
+}
+
+/// Draw a run's figures into `dir`; returns the files written.
+fn plot(dir: &Path, name: &str, trace: &[TraceRow]) -> Result<Vec<String>> {
+    anyhow::ensure!(!trace.is_empty(), "{name} holds no control samples to plot");
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let mut r = RunTraces::default();
+    for row in trace {
+        r.push(row.t_s, row.tau_d_nm, row.tau_nm, row.d_hat_nm, row.td_nm, row.tau_m_nm);
+    }
+    let z = window(&r, r.t_s[0], r.t_s[0] + ZOOM_S);
+    let first = format!("first {ZOOM_S} s");
+    let figures = [
+        (
+            "tau_d_vs_tau.png",
+            Figure::new(
+                &format!("{name}: joint torque"),
+                vec![torque_panel("desired (dashed) and measured (solid)", &r), torque_panel(&first, &z)],
+            ),
+        ),
+        (
+            "d_hat_vs_disturbance.png",
+            Figure::new(
+                &format!("{name}: disturbance"),
+                vec![
+                    disturbance_panel("true Td (dashed, from /plant/truth) and DOB estimate d̂ (solid)", &r),
+                    disturbance_panel(&first, &z),
+                ],
+            ),
+        ),
+        (
+            "tau_m.png",
+            Figure::new(
+                &format!("{name}: motor torque command"),
+                vec![motor_torque_panel("τm", &r), motor_torque_panel(&first, &z)],
+            ),
+        ),
+    ];
+    eprintln!("report: plotted {} control samples", trace.len());
+    let mut written = Vec::new();
+    for (file, fig) in figures {
+        let path = dir.join(file);
+        fig.render_png(&path)?;
+        written.push(path.display().to_string());
+    }
+    // A lockstep run has no wake-ups (every latency is 0): no histogram, said so.
+    let lat: Vec<f64> = trace.iter().map(|t| t.wake_latency_ns as f64 / 1e3).collect();
+    if lat.iter().any(|&v| v > 0.0) {
+        let title = format!("{name}: controller wake-up latency (actual wake - deadline)");
+        if let Some(fig) = latency_figure(&title, &lat, LATENCY_BIN_US) {
+            let path = dir.join("wake_latency.png");
+            fig.render_png(&path)?;
+            written.push(path.display().to_string());
+            eprintln!("report: wake-up latency histogram of {} cycles", lat.len());
+        }
+    } else {
+        eprintln!("report: no wake-up latencies in this run (lockstep): wake_latency.png not drawn");
+    }
+    Ok(written)
 }

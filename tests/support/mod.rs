@@ -279,3 +279,23 @@ pub fn proc_status_field(path: &str, field: &str) -> String {
         .find_map(|l| l.strip_prefix(&format!("{field}:")).map(|v| v.trim().to_owned()))
         .unwrap_or_else(|| panic!("no {field} in {path}"))
 }
+
+/// Width and height of a PNG file (from its IHDR), failing the test if it is not a PNG.
+#[allow(dead_code)]
+pub fn png_size(path: &str) -> (u32, u32) {
+    let b = std::fs::read(path).unwrap_or_else(|e| panic!("{path}: {e}"));
+    assert!(b.len() > 24 && &b[..8] == b"\x89PNG\r\n\x1a\n" && &b[12..16] == b"IHDR", "{path} is not a PNG");
+    (u32::from_be_bytes(b[16..20].try_into().unwrap()), u32::from_be_bytes(b[20..24].try_into().unwrap()))
+}
+
+/// The unsigned integer that follows the first `prefix` in `text`.
+#[allow(dead_code)]
+pub fn number_after(text: &str, prefix: &str) -> u64 {
+    let at = text.find(prefix).unwrap_or_else(|| panic!("no {prefix:?} in:\n{text}")) + prefix.len();
+    text[at..]
+        .chars()
+        .take_while(char::is_ascii_digit)
+        .collect::<String>()
+        .parse()
+        .unwrap_or_else(|_| panic!("no number after {prefix:?} in:\n{text}"))
+}
