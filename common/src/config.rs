@@ -113,6 +113,8 @@ impl Default for JointParams {
 #[serde(deny_unknown_fields, default)]
 pub struct PlantParams {
     /// Fixed RK4 step [s]. Must divide the control period into a whole number of steps.
+    /// Default 100 us: h times the fastest mode of Table 1 (sqrt(a) = 717 rad/s) is 0.07, and
+    /// halving it changes the metrics by < 1e-8 relative (docs/PHYSICS.md §1).
     pub integration_step_s: f64,
     /// Standard deviation of additive Gaussian noise on the torque sensor [Nm]; 0 = ideal.
     pub torque_noise_std_nm: f64,
@@ -134,7 +136,7 @@ pub struct PlantParams {
 impl Default for PlantParams {
     fn default() -> Self {
         Self {
-            integration_step_s: 1e-5,
+            integration_step_s: 1e-4,
             torque_noise_std_nm: 0.0,
             encoder_counts_per_rev: 0,
             noise_seed: 1,

@@ -1,7 +1,9 @@
 //! Tracking metrics of a run, one definition for `simulate`, `launch` and `report`.
 //!
 //! All metrics are taken over the window 0.5 s <= t < end (the first half second is the start
-//! transient), from one row per control sample:
+//! transient; a sample within 1 ns before 0.5 s counts as inside: the plant's time is a sum of
+//! floating-point steps, and which side of 0.5 s the sample k = 500 lands on must not depend on
+//! the integration step), from one row per control sample:
 //! - `rms_e`, `max_abs_e`: of e = tau_d - tau [Nm];
 //! - `ss_err`: mean e over the last 1 s (the last round(1 s / period) samples), step only [Nm];
 //! - `tone_amp`: least-squares amplitude of the disturbance frequency in e, over the largest whole
@@ -12,6 +14,9 @@ use serde::Serialize;
 
 /// Start of the metrics window [s].
 pub const WINDOW_START_S: f64 = 0.5;
+
+/// How far before [`WINDOW_START_S`] a sample's time may be and still count as inside [s].
+pub const WINDOW_TOLERANCE_S: f64 = 1e-9;
 
 /// The metrics of one run. `None` where a metric does not apply (no samples, no tone, not a step).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
@@ -99,7 +104,7 @@ impl TrackingAccumulator {
     /// Add one control sample. Samples before [`WINDOW_START_S`] are ignored. Allocation-free.
     #[inline]
     pub fn push(&mut self, t_s: f64, e: f64, tau_m: f64) {
-        if t_s.is_nan() || t_s < WINDOW_START_S || !e.is_finite() || !tau_m.is_finite() {
+        if t_s.is_nan() || t_s < WINDOW_START_S - WINDOW_TOLERANCE_S || !e.is_finite() || !tau_m.is_finite() {
             return;
         }
         self.n += 1;

@@ -247,11 +247,15 @@ impl FlexibleJoint {
     #[inline]
     fn rk4(&mut self, tau_m: f64, h: f64) {
         let (m, d, x, t) = (&self.model, &self.disturbance, self.state, self.t_s);
-        let f = |t: f64, x: &JointState| m.derivative(x, tau_m, d.motor_equivalent_nm(t, m));
-        let k1 = f(t, &x);
-        let k2 = f(t + 0.5 * h, &x.axpy(0.5 * h, &k1));
-        let k3 = f(t + 0.5 * h, &x.axpy(0.5 * h, &k2));
-        let k4 = f(t + h, &x.axpy(h, &k3));
+        // The disturbance at the step's three distinct stage times (k2 and k3 share t + h/2):
+        // one `sin` fewer per step than evaluating it per stage.
+        let (d0, d_mid, d1) =
+            (d.motor_equivalent_nm(t, m), d.motor_equivalent_nm(t + 0.5 * h, m), d.motor_equivalent_nm(t + h, m));
+        let f = |x: &JointState, rho: f64| m.derivative(x, tau_m, rho);
+        let k1 = f(&x, d0);
+        let k2 = f(&x.axpy(0.5 * h, &k1), d_mid);
+        let k3 = f(&x.axpy(0.5 * h, &k2), d_mid);
+        let k4 = f(&x.axpy(h, &k3), d1);
         let w = h / 6.0;
         self.state = JointState {
             q: x.q + w * (k1.q + 2.0 * k2.q + 2.0 * k3.q + k4.q),
