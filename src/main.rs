@@ -77,7 +77,10 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(e) => {
             eprintln!("flexjoint: error: {e:#}");
-            if e.downcast_ref::<flexjoint_common::config::ConfigError>().is_some() {
+            // Bad usage or bad config: nothing was started (exit 2, as clap's own usage errors).
+            if e.downcast_ref::<flexjoint_common::config::ConfigError>().is_some()
+                || e.downcast_ref::<cmd::UsageError>().is_some()
+            {
                 ExitCode::from(2)
             } else {
                 ExitCode::from(1)

@@ -150,3 +150,45 @@ fn bench_compare_alternates_floor_and_loop_and_reports_ratios() {
         assert!(v["median_ratio"][k].as_f64().is_some_and(|x| x.is_finite() && x > 0.0), "{k}: {v}");
     }
 }
+
+#[test]
+fn bench_ipc_measures_every_round_trip_of_both_variants_and_cleans_up() {
+    let o = flexjoint(&["bench", "ipc", "--seconds", "0.5", "--rounds", "1", "--json"]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let modes = v["modes"].as_array().unwrap();
+    assert_eq!(modes.iter().map(|m| m["wake"].as_str().unwrap()).collect::<Vec<_>>(), ["event", "poll"]);
+    for m in modes {
+        // 500 measured rounds per variant: each is either a recorded round trip or counted lost.
+        let (s, b) = (m["stack"]["count"].as_u64().unwrap(), m["bare"]["count"].as_u64().unwrap());
+        assert_eq!(s + b + m["lost"].as_u64().unwrap(), 1000, "{m}");
+        assert!(s > 400 && b > 400, "{m}");
+        // A round trip between two processes takes at least a few hundred ns, and never a period.
+        for var in ["stack", "bare"] {
+            let p50 = m[var]["p50_ns"].as_u64().unwrap();
+            assert!(p50 > 200 && p50 < 1_000_000, "{var}: {m}");
+        }
+        assert!(m["ratio"]["p50"].as_f64().is_some_and(|x| x.is_finite() && x > 0.0), "{m}");
+    }
+    // Each run had its own instance; none left shared memory behind.
+    let left: Vec<String> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("fj_ipc"))
+        .collect();
+    assert!(left.is_empty(), "left behind: {left:?}");
+    let o = flexjoint(&["bench", "ipc", "--rounds", "0"]);
+    assert_eq!(o.status.code(), Some(2));
+}
+
+#[test]
+fn bench_compare_runs_with_the_vm_knobs_and_says_so() {
+    let o = flexjoint(&["bench", "compare", "--seconds", "0.3", "--rounds", "1", "--keep-awake", "--load", "--json"]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["keep_awake"], true);
+    assert_eq!(v["load"], true);
+    assert_eq!(v["rounds"][0]["floor"]["cycles"], 300);
+    assert!(v["rounds"][0]["floor"]["p9999_ns"].as_u64().is_some(), "{v}");
+}

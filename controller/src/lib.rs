@@ -5,6 +5,8 @@
 //! - [`torque`]: reference, PD law, modes pd / pd+dob / pd+dob+ff, saturation, fault holding.
 //! - [`cycle`]: one cycle in the stack's vocabulary (sensor sample in, command and state out).
 //! - [`floor`]: the same loop with an empty cycle: the machine's own latency floor (`bench floor`).
+//! - [`background`]: `bench compare`'s optional keep-awake spinner and memory load.
+//! - [`ipc_bench`]: the sensor → command round trip over iceoryx2, stack vs bare (`bench ipc`).
 //! - [`process`]: the `flexjoint controller` process (the 1 kHz real-time loop, and lockstep).
 //!
 //! All of it is allocation-free after construction; the `flexjoint controller` process runs
@@ -12,9 +14,11 @@
 //! same code in-process.
 #![warn(missing_docs)]
 
+pub mod background;
 pub mod cycle;
 pub mod dob;
 pub mod floor;
+pub mod ipc_bench;
 pub mod process;
 pub mod qfilter;
 pub mod torque;

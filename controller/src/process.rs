@@ -200,13 +200,14 @@ fn port<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> ControllerError
     move |e| ControllerError::Port(format!("{what}: {e:?}"))
 }
 
-struct Ports {
-    sensor_sub: Subscriber<ipc::Service, JointSensorSample, ()>,
+/// The controller's ports (also the responder of `bench ipc`, so it measures these very ports).
+pub(crate) struct Ports {
+    pub(crate) sensor_sub: Subscriber<ipc::Service, JointSensorSample, ()>,
     command_pub: Publisher<ipc::Service, MotorCommand, ()>,
     state_pub: Publisher<ipc::Service, ControllerState, ()>,
     timing_pub: Publisher<ipc::Service, TimingSummary, ()>,
     notifier: Notifier<ipc::Service>,
-    listener: Listener<ipc::Service>,
+    pub(crate) listener: Listener<ipc::Service>,
     // The services must outlive the ports.
     _services: (
         services::PubSub<JointSensorSample>,
@@ -220,7 +221,7 @@ struct Ports {
 }
 
 impl Ports {
-    fn open(instance: &Instance) -> Result<(Self, EventLog), ControllerError> {
+    pub(crate) fn open(instance: &Instance) -> Result<(Self, EventLog), ControllerError> {
         let node = instance.create_node("controller")?;
         let log = EventLog::open(&node, "controller")?;
         let sensor = services::open_sensor(&node)?;
@@ -257,9 +258,15 @@ impl Ports {
         let _ = self.notifier.update_connections();
     }
 
+    /// The sensor listener's descriptor (readable when the plant notified).
+    pub(crate) fn sensor_event_fd(&self) -> libc::c_int {
+        // SAFETY: the listener lives as long as `self`; its descriptor never changes.
+        unsafe { self.listener.file_descriptor().native_handle() }
+    }
+
     /// Publish command and state in place; returns the number of loans taken.
     #[inline]
-    fn publish(&self, cmd: &MotorCommand, state: &ControllerState) -> u64 {
+    pub(crate) fn publish(&self, cmd: &MotorCommand, state: &ControllerState) -> u64 {
         let mut loans = 0;
         if let Ok(s) = self.command_pub.loan_uninit() {
             loans += 1;

@@ -1,13 +1,17 @@
 //! `flexjoint bench`: latency measurements against the machine's own floor, side by side.
-//! `floor` (empty loop), `loop` (the full stack) and `compare` (alternating rounds, ratios).
-//! `ipc` and the Criterion micro-benchmarks are issue 8's remaining work.
+//! `floor` (empty loop), `loop` (the full stack), `compare` (alternating rounds, ratios) and `ipc`
+//! (the round trip over iceoryx2, stack vs bare). The Criterion micro-benchmarks are `cargo bench`.
 
 use super::common_args::ScenarioArgs;
 use anyhow::Result;
 use clap::{Args, Subcommand};
+use flexjoint_common::services::Instance;
 use flexjoint_common::signals;
-use flexjoint_common::timing::{Percentiles, hgrm, percentile_table};
+use flexjoint_common::timing::{Percentiles, hgrm, new_histogram, percentile_table};
+use flexjoint_controller::background::Background;
 use flexjoint_controller::floor::run_floor;
+use flexjoint_controller::ipc_bench::{IpcRun, Variant, Wake, run_initiator, run_responder};
+use hdrhistogram::Histogram;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -23,6 +27,85 @@ pub enum BenchCommand {
     /// Floor and loop alternately (A B A B ...) so a noisy machine's drift hits both; per-round and
     /// median ratios loop/floor of wake-up latency p50, p99, p99.9 and max, and missed periods.
     Compare(CompareArgs),
+    /// The sensor -> controller -> command round trip between two processes over iceoryx2: the
+    /// stack's ports, QoS, payloads and control cycle vs a bare ping-pong of the same payload
+    /// sizes, each with event wake-ups and with bounded busy polling; stack/bare ratios.
+    Ipc(IpcArgs),
+    /// The responder process of `bench ipc` (started by it).
+    #[command(hide = true)]
+    IpcPeer(IpcPeerArgs),
+}
+
+/// A `bench ipc` variant, as a CLI value.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum VariantArg {
+    /// The stack's configuration.
+    Stack,
+    /// Bare iceoryx2 ping-pong.
+    Bare,
+}
+
+/// A `bench ipc` wake mode, as a CLI value.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum WakeArg {
+    /// Block on the iceoryx2 listener's descriptor.
+    Event,
+    /// Bounded busy poll.
+    Poll,
+}
+
+impl From<VariantArg> for Variant {
+    fn from(v: VariantArg) -> Self {
+        match v {
+            VariantArg::Stack => Variant::Stack,
+            VariantArg::Bare => Variant::Bare,
+        }
+    }
+}
+
+impl From<WakeArg> for Wake {
+    fn from(w: WakeArg) -> Self {
+        match w {
+            WakeArg::Event => Wake::Event,
+            WakeArg::Poll => Wake::Poll,
+        }
+    }
+}
+
+/// Arguments of `flexjoint bench ipc`.
+#[derive(Debug, Args)]
+pub struct IpcArgs {
+    #[command(flatten)]
+    scenario: ScenarioArgs,
+    /// Seconds per run (one round trip per control period).
+    #[arg(long, default_value_t = 5.0)]
+    seconds: f64,
+    /// Rounds per wake mode (each: one stack run, then one bare run).
+    #[arg(long, default_value_t = 2)]
+    rounds: u32,
+    /// Only this wake mode [default: both].
+    #[arg(long, value_enum)]
+    wake: Option<WakeArg>,
+    /// Print JSON instead of tables.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Arguments of the hidden `flexjoint bench ipc-peer`.
+#[derive(Debug, Args)]
+pub struct IpcPeerArgs {
+    /// TOML config file.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Instance (namespace) of this run.
+    #[arg(long)]
+    instance: String,
+    /// Variant.
+    #[arg(long, value_enum)]
+    variant: VariantArg,
+    /// Wake mode.
+    #[arg(long, value_enum)]
+    wake: WakeArg,
 }
 
 /// Arguments of `flexjoint bench loop`.
@@ -49,6 +132,14 @@ pub struct CompareArgs {
     /// Rounds (each: one floor run, then one loop run).
     #[arg(long, default_value_t = 3)]
     rounds: u32,
+    /// Keep the controller's CPU from idling: a SCHED_IDLE spinner on it during every run (on a VM
+    /// this removes the halt exit from each wake-up; it never delays the SCHED_FIFO controller).
+    #[arg(long)]
+    keep_awake: bool,
+    /// Run a memory-streaming load on the plant's CPU during every run (behaviour next to a busy
+    /// neighbour; the plant then shares its CPU with it).
+    #[arg(long)]
+    load: bool,
     /// Print JSON instead of tables.
     #[arg(long)]
     json: bool,
@@ -60,6 +151,7 @@ struct Figures {
     p50_ns: u64,
     p99_ns: u64,
     p999_ns: u64,
+    p9999_ns: u64,
     max_ns: u64,
     missed_periods: u64,
     cycles: u64,
@@ -71,6 +163,7 @@ impl Figures {
             p50_ns: p.p50_ns,
             p99_ns: p.p99_ns,
             p999_ns: p.p999_ns,
+            p9999_ns: p.p9999_ns,
             max_ns: p.max_ns,
             missed_periods: missed,
             cycles: p.count,
@@ -113,6 +206,7 @@ fn loop_figures(report: &serde_json::Value) -> Figures {
         p50_ns: g("p50_ns"),
         p99_ns: g("p99_ns"),
         p999_ns: g("p999_ns"),
+        p9999_ns: g("p9999_ns"),
         max_ns: g("max_ns"),
         missed_periods: report["controller_timing"]["missed_periods"].as_u64().unwrap_or(0),
         cycles: g("count"),
@@ -141,9 +235,139 @@ pub struct FloorArgs {
     out: Option<PathBuf>,
 }
 
+/// One `bench ipc` run: the responder as a child process, the initiator in a thread of this one
+/// (pinned and SCHED_FIFO; the main thread keeps its normal settings for the next child).
+fn ipc_run(
+    a: &IpcArgs,
+    cfg: &flexjoint_common::config::Config,
+    variant: Variant,
+    wake: Wake,
+    n: u32,
+) -> Result<IpcRun> {
+    let name = format!("ipc{}n{n}", std::process::id());
+    let instance = Instance::new(&name)?;
+    let mut cmd = std::process::Command::new(std::env::current_exe()?);
+    cmd.args(["bench", "ipc-peer", "--instance", &name, "--variant", variant.as_str(), "--wake", wake.as_str()]);
+    if let Some(c) = &a.scenario.config {
+        cmd.arg("--config").arg(c);
+    }
+    let mut child = cmd.spawn()?;
+    let rounds = (a.seconds / cfg.timing.period_s).round() as u64;
+    let run = std::thread::scope(|s| {
+        s.spawn(|| run_initiator(cfg, &instance, variant, wake, rounds)).join().expect("initiator thread")
+    });
+    let status = child.wait()?;
+    let _ = instance.remove_leftovers();
+    let run = run?;
+    anyhow::ensure!(status.success(), "bench ipc: the responder process failed ({status})");
+    for r in &run.rt.refusals {
+        eprintln!("bench ipc: WARNING: initiator: {r}; these are not real-time figures");
+    }
+    Ok(run)
+}
+
+fn ipc_json(p: &Percentiles) -> serde_json::Value {
+    serde_json::json!({"count": p.count, "p50_ns": p.p50_ns, "p99_ns": p.p99_ns, "p999_ns": p.p999_ns, "p9999_ns": p.p9999_ns, "max_ns": p.max_ns})
+}
+
+fn run_ipc(a: IpcArgs) -> Result<ExitCode> {
+    let cfg = a.scenario.load()?;
+    check_seconds(a.seconds)?;
+    if a.rounds == 0 {
+        return Err(super::UsageError("--rounds must be >= 1".to_owned()).into());
+    }
+    signals::install_termination_handler();
+    let wakes = match a.wake {
+        Some(w) => vec![Wake::from(w)],
+        None => vec![Wake::Event, Wake::Poll],
+    };
+    let mut n = 0;
+    let mut out = Vec::new();
+    for wake in wakes {
+        let mut merged = [new_histogram(), new_histogram()];
+        let (mut stale, mut lost) = (0u64, 0u64);
+        for r in 0..a.rounds {
+            for (i, variant) in [Variant::Stack, Variant::Bare].into_iter().enumerate() {
+                let run = ipc_run(&a, &cfg, variant, wake, n)?;
+                n += 1;
+                stale += run.stale;
+                lost += run.lost;
+                merged[i].add(&run.round_trip).map_err(|e| anyhow::anyhow!("histogram: {e}"))?;
+                if !a.json {
+                    let p = Percentiles::of(&run.round_trip);
+                    println!(
+                        "{} round {}: {:<5} p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us ({} round trips, {} lost, {} stale)",
+                        wake.as_str(),
+                        r + 1,
+                        variant.as_str(),
+                        p.p50_ns as f64 / 1e3,
+                        p.p99_ns as f64 / 1e3,
+                        p.p999_ns as f64 / 1e3,
+                        p.max_ns as f64 / 1e3,
+                        p.count,
+                        run.lost,
+                        run.stale
+                    );
+                }
+                if signals::termination_requested().is_some() {
+                    break;
+                }
+            }
+        }
+        out.push((wake, merged, stale, lost));
+    }
+    let ratio = |x: u64, y: u64| if y > 0 { x as f64 / y as f64 } else { f64::NAN };
+    if a.json {
+        let v: Vec<serde_json::Value> = out
+            .iter()
+            .map(|(wake, m, stale, lost)| {
+                let (s, b) = (Percentiles::of(&m[0]), Percentiles::of(&m[1]));
+                serde_json::json!({
+                    "wake": wake.as_str(), "stack": ipc_json(&s), "bare": ipc_json(&b),
+                    "ratio": {"p50": ratio(s.p50_ns, b.p50_ns), "p99": ratio(s.p99_ns, b.p99_ns),
+                              "p999": ratio(s.p999_ns, b.p999_ns), "max": ratio(s.max_ns, b.max_ns)},
+                    "lost": lost, "stale": stale,
+                })
+            })
+            .collect();
+        println!(
+            "{}",
+            serde_json::to_string_pretty(
+                &serde_json::json!({"seconds_per_run": a.seconds, "rounds": a.rounds, "modes": v})
+            )?
+        );
+    } else {
+        for (wake, m, stale, lost) in &out {
+            let rows: [(&str, &Histogram<u64>); 2] = [("stack", &m[0]), ("bare", &m[1])];
+            println!("== round trip, {} wake-ups, all rounds merged", wake.as_str());
+            print!("{}", percentile_table(&rows));
+            let (s, b) = (Percentiles::of(&m[0]), Percentiles::of(&m[1]));
+            println!(
+                "ratio stack/bare: p50 {:.2}, p99 {:.2}, p99.9 {:.2}, max {:.2}; {lost} lost, {stale} stale",
+                ratio(s.p50_ns, b.p50_ns),
+                ratio(s.p99_ns, b.p99_ns),
+                ratio(s.p999_ns, b.p999_ns),
+                ratio(s.max_ns, b.max_ns)
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 /// Run it.
 pub fn run(c: BenchCommand) -> Result<ExitCode> {
     match c {
+        BenchCommand::Ipc(a) => run_ipc(a),
+        BenchCommand::IpcPeer(a) => {
+            let cfg = flexjoint_common::config::Config::load(a.config.as_deref())?;
+            signals::install_termination_handler();
+            let instance = Instance::new(&a.instance)?;
+            let (rt, _answered) = run_responder(&cfg, &instance, a.variant.into(), a.wake.into())?;
+            for r in &rt.refusals {
+                eprintln!("bench ipc: WARNING: responder: {r}; these are not real-time figures");
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         BenchCommand::Floor(a) => {
             let cfg = a.scenario.load()?;
             check_seconds(a.seconds)?;
@@ -191,6 +415,18 @@ pub fn run(c: BenchCommand) -> Result<ExitCode> {
                 return Err(super::UsageError("--rounds must be >= 1".to_owned()).into());
             }
             signals::install_termination_handler();
+            let mut background = Vec::new();
+            if a.keep_awake {
+                background.push(("keep-awake spinner", Background::keep_awake(cfg.realtime.controller_cpu)));
+            }
+            if a.load {
+                background.push(("memory load", Background::memory_load(cfg.realtime.plant_cpu)));
+            }
+            for (what, b) in &background {
+                for r in b.rt.refusals.iter().chain(&b.refusals) {
+                    eprintln!("bench compare: WARNING: {what}: {r}");
+                }
+            }
             let mut rounds = Vec::new();
             for r in 0..a.rounds {
                 // The floor runs in a thread of this process with the controller's settings (pinned,
@@ -209,16 +445,18 @@ pub fn run(c: BenchCommand) -> Result<ExitCode> {
                 ];
                 if !a.json {
                     println!(
-                        "round {}: floor p50/p99/p99.9/max {:.1}/{:.1}/{:.1}/{:.1} us, missed {} | loop {:.1}/{:.1}/{:.1}/{:.1} us, missed {} | ratio {:.2}/{:.2}/{:.2}/{:.2}",
+                        "round {}: floor p50/p99/p99.9/p99.99/max {:.1}/{:.1}/{:.1}/{:.1}/{:.1} us, missed {} | loop {:.1}/{:.1}/{:.1}/{:.1}/{:.1} us, missed {} | ratio p50/p99/p99.9/max {:.2}/{:.2}/{:.2}/{:.2}",
                         r + 1,
                         f.p50_ns as f64 / 1e3,
                         f.p99_ns as f64 / 1e3,
                         f.p999_ns as f64 / 1e3,
+                        f.p9999_ns as f64 / 1e3,
                         f.max_ns as f64 / 1e3,
                         f.missed_periods,
                         l.p50_ns as f64 / 1e3,
                         l.p99_ns as f64 / 1e3,
                         l.p999_ns as f64 / 1e3,
+                        l.p9999_ns as f64 / 1e3,
                         l.max_ns as f64 / 1e3,
                         l.missed_periods,
                         ratios[0],
@@ -237,6 +475,8 @@ pub fn run(c: BenchCommand) -> Result<ExitCode> {
             if a.json {
                 let v = serde_json::json!({
                     "seconds_per_run": a.seconds,
+                    "keep_awake": a.keep_awake,
+                    "load": a.load,
                     "rounds": rounds.iter().map(|(f, l, r)| serde_json::json!({
                         "floor": f, "loop": l,
                         "ratio": {"p50": r[0], "p99": r[1], "p999": r[2], "max": r[3]},
