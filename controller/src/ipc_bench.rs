@@ -358,7 +358,7 @@ pub struct IpcRun {
     pub round_trip: Histogram<u64>,
     /// Late replies to an earlier round's request, skipped while waiting for the current one.
     pub stale: u64,
-    /// Rounds without a reply within the window (not recorded).
+    /// Measured rounds without a reply within the window (not recorded).
     pub lost: u64,
     /// Real-time settings of the initiator.
     pub rt: RtReport,
@@ -421,10 +421,11 @@ pub fn run_initiator(
         side.send(k);
         let answer = wait_for(side.as_mut(), wake, t0 + POLL_WINDOW_NS.max(period_ns / 2), Some(k), &mut stale);
         let t1 = monotonic_ns();
+        // Warm-up rounds (connections, caches) are neither recorded nor counted.
         match answer {
             Some(_) if k >= warmup => hist.saturating_record(t1 - t0),
-            Some(_) => {}
-            None => lost += 1,
+            None if k >= warmup => lost += 1,
+            _ => {}
         }
         next += period_ns;
         let now = monotonic_ns();
