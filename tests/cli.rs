@@ -11,12 +11,25 @@ fn text(o: &Output) -> (String, String) {
     (String::from_utf8_lossy(&o.stdout).into_owned(), String::from_utf8_lossy(&o.stderr).into_owned())
 }
 
-fn temp_file(name: &str, contents: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("flexjoint-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let p = dir.join(name);
+/// A file in the system temp directory, removed when dropped (pass or fail).
+struct TempFile(PathBuf);
+
+impl TempFile {
+    fn to_str(&self) -> Option<&str> {
+        self.0.to_str()
+    }
+}
+
+impl Drop for TempFile {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+fn temp_file(name: &str, contents: &str) -> TempFile {
+    let p = std::env::temp_dir().join(format!("flexjoint-cli-{}-{name}", std::process::id()));
     std::fs::write(&p, contents).unwrap();
-    p
+    TempFile(p)
 }
 
 fn repo(path: &str) -> String {
