@@ -41,7 +41,19 @@ fn help_explains_every_subcommand() {
     let o = flexjoint(&["--help"]);
     assert!(o.status.success());
     let (out, _) = text(&o);
-    for sub in ["launch", "plant-sim", "controller", "logger", "simulate", "bode", "config"] {
+    for sub in [
+        "launch",
+        "plant-sim",
+        "controller",
+        "logger",
+        "simulate",
+        "bode",
+        "config",
+        "analyze",
+        "report",
+        "reproduce",
+        "bench",
+    ] {
         assert!(out.contains(sub), "--help does not list {sub}:\n{out}");
         let o = flexjoint(&[sub, "--help"]);
         assert!(o.status.success(), "{sub} --help failed");

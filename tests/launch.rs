@@ -102,6 +102,8 @@ fn the_json_report_has_its_documented_keys() {
         "logged",
         "rt",
         "hgrm_files",
+        "delay_margin_us",
+        "logger_lost",
     ] {
         assert!(report.get(key).is_some(), "key {key} missing from {report:#}");
     }
@@ -235,4 +237,57 @@ fn the_foxglove_layout_plots_fields_that_exist() {
     }
     assert!(checked >= 10, "{checked} plot paths checked");
     assert_clean(&inst);
+}
+
+#[test]
+fn a_dead_logger_stops_the_stack_unless_told_to_keep_running() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    // Default: the logger's death ends the run, naming it.
+    let inst = TestInstance::new("lgdef");
+    let out = inst.path("run");
+    let launch = Watched::spawn("launch", &["launch", "--instance", &inst.name, "--out", &out, "--duration", "30"]);
+    let pid = wait_for_role(&inst.name, "logger");
+    std::thread::sleep(Duration::from_millis(1500));
+    unsafe { libc::kill(pid, libc::SIGKILL) };
+    let (status, _, stderr) = launch.wait(Duration::from_secs(20));
+    assert!(!status.success());
+    assert!(stderr.contains("logger failed: killed by signal 9 (SIGKILL)"), "{stderr}");
+    assert_clean(&inst);
+
+    // --keep-running-without-logger: the run completes, exit 0, the loss said and reported.
+    let inst = TestInstance::new("lgkeep");
+    let out = inst.path("run");
+    let launch = Watched::spawn(
+        "launch",
+        &[
+            "launch",
+            "--instance",
+            &inst.name,
+            "--out",
+            &out,
+            "--duration",
+            "4",
+            "--json",
+            "--keep-running-without-logger",
+        ],
+    );
+    let pid = wait_for_role(&inst.name, "logger");
+    std::thread::sleep(Duration::from_millis(1500));
+    unsafe { libc::kill(pid, libc::SIGKILL) };
+    let (status, stdout, stderr) = launch.wait(Duration::from_secs(30));
+    assert!(status.success(), "{stdout}\n{stderr}");
+    assert!(stderr.contains("WITHOUT A LOG"), "{stderr}");
+    let report: Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(report["ok"], true);
+    assert!(report["logger_lost"].as_str().unwrap().contains("killed by signal 9"), "{report:#}");
+    assert_eq!(report["processes"]["logger"], "killed by signal 9 (SIGKILL)");
+    // The control run went on to its end.
+    assert!(report["controller_timing"]["cycles"].as_u64().unwrap() >= 3900, "{report:#}");
+    assert_eq!(report["processes"]["plant-sim"], "exit code 0");
+    assert_clean(&inst);
+
+    // Not in lockstep (a dead logger would block lossless delivery).
+    let o = flexjoint(&["launch", "--lockstep", "--keep-running-without-logger", "--instance", &inst.name]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("real-time runs"));
 }

@@ -48,6 +48,11 @@ pub struct LaunchArgs {
     /// Print the final report as JSON (stable keys, see docs/LAUNCH.md) instead of text.
     #[arg(long)]
     pub json: bool,
+    /// If the logger dies, keep the control run going (said loudly, and in the report's
+    /// `logger_lost`; the MCAP keeps its complete chunks) instead of stopping the stack.
+    /// Real time only: in lockstep a dead logger would block the publishers.
+    #[arg(long)]
+    pub keep_running_without_logger: bool,
 }
 
 /// A supervised child process.
@@ -136,6 +141,12 @@ fn spawn(role: &'static str, args: &[String], dir: &Path) -> Result<Supervised> 
 /// `flexjoint launch`.
 pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     let cfg = with_instance(a.scenario.load()?, a.instance.as_ref())?;
+    if a.keep_running_without_logger && a.lockstep {
+        return Err(super::UsageError(
+            "--keep-running-without-logger is for real-time runs: in lockstep every sample is delivered losslessly, so a dead logger would block the stack".to_owned(),
+        )
+        .into());
+    }
     signals::install_termination_handler();
     let dir = a.out.clone().unwrap_or_else(|| default_run_dir(&cfg));
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -172,6 +183,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     let started = Instant::now();
     let mut children: Vec<Supervised> = Vec::new();
     let mut failure: Option<String> = None;
+    let mut logger_lost: Option<String> = None;
 
     // 1. The logger, and wait until it subscribed (so it records from the first sample).
     children.push(spawn(
@@ -237,6 +249,16 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
             if c.role != "logger" && st.is_none() {
                 all_roles_done = false;
             }
+            if let (Some(s), "logger", true) = (st, c.role, a.keep_running_without_logger) {
+                if logger_lost.is_none() {
+                    let lost = format!("logger {} at t = {:.1} s", describe(s), started.elapsed().as_secs_f64());
+                    eprintln!(
+                        "flexjoint launch: WARNING: {lost}; the control run goes on WITHOUT A LOG (--keep-running-without-logger); the MCAP keeps its complete chunks"
+                    );
+                    logger_lost = Some(lost);
+                }
+                continue;
+            }
             match st {
                 Some(s) if !s.success() => failure = Some(format!("{} failed: {}", c.role, describe(s))),
                 Some(_) if c.role == "logger" => failure = Some("logger exited before the run ended".to_owned()),
@@ -289,7 +311,8 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     let mut outcome = Vec::new();
     for c in &children {
         let s = c.status.map_or("not reaped".to_owned(), describe);
-        if !c.status.is_some_and(|st| st.success()) {
+        let tolerated = c.role == "logger" && logger_lost.is_some();
+        if !tolerated && !c.status.is_some_and(|st| st.success()) {
             failure.get_or_insert(format!("{} failed: {s}", c.role));
         }
         outcome.push((c.role, s));
@@ -297,7 +320,8 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     if let Some(sig) = interrupted {
         failure.get_or_insert(format!("interrupted by signal {sig}"));
     }
-    let report = super::launch_report::collect(&dir, &cfg, a.lockstep, &outcome, failure.as_deref());
+    let mut report = super::launch_report::collect(&dir, &cfg, a.lockstep, &outcome, failure.as_deref());
+    report.logger_lost = logger_lost;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {

@@ -44,6 +44,8 @@ pub struct LaunchReport {
     /// The loop's delay margin [us] from `flexjoint analyze` (null if the loop is unstable without
     /// delay): compare with `plant_timing.loop_delay.max_ns`.
     pub delay_margin_us: Option<f64>,
+    /// With `--keep-running-without-logger`: how and when the logger died (the run went on).
+    pub logger_lost: Option<String>,
 }
 
 fn read(dir: &Path, file: &str) -> Option<Value> {
@@ -133,6 +135,7 @@ pub fn collect(
             .ok()
             .and_then(|a| a.delay_margin_s)
             .map(|d| d * 1e6),
+        logger_lost: None,
     }
 }
 
@@ -266,6 +269,9 @@ pub fn print(r: &LaunchReport) {
     }
     for h in &r.hgrm_files {
         s += &format!("histogram: {h}\n");
+    }
+    if let Some(l) = &r.logger_lost {
+        s += &format!("WARNING: {l}; the run went on without a log (--keep-running-without-logger)\n");
     }
     s += if r.ok { "result: OK\n" } else { "result: FAILED\n" };
     print!("{s}");
