@@ -30,7 +30,8 @@ enum Command {
     /// Run plant and controller in lockstep in this process (deterministic, faster than real
     /// time) and print the tracking metrics.
     Simulate(cmd::simulate::SimulateArgs),
-    /// Latency benchmarks against the machine's own floor (so far: `bench floor`).
+    /// Latency benchmarks against the machine's own floor: floor, loop, compare, ipc (method and
+    /// results: BENCHMARKS.md; the Criterion micro-benchmarks are `cargo bench`).
     #[command(subcommand)]
     Bench(cmd::bench::BenchCommand),
     /// Read a recorded run (its MCAP file or run directory): counts and gaps per channel, tracking
