@@ -465,7 +465,11 @@ fn realtime_loop(
             return Ok(ControllerEnd::Signal(sig));
         }
         let mut newest = st.newest(&ports.sensor_sub);
+        // Time spent waiting for a late plant sample: not the cycle's own work, so it is kept
+        // out of the execution time (the late sample is counted in `late_samples`).
+        let mut waited = 0u64;
         if newest.is_none() && wait_ns > 0 {
+            let wait_start = monotonic_ns();
             // The plant is late: poll for its sample in a bounded window (short absolute sleeps,
             // so the FIFO thread never spins), then give up on this cycle.
             let give_up = wake + wait_ns;
@@ -476,6 +480,7 @@ fn realtime_loop(
             if newest.is_some() {
                 st.late_samples += 1;
             }
+            waited = monotonic_ns() - wait_start;
         }
         match newest {
             Some(s) if s.status & sensor_status::SHUTDOWN != 0 => {
@@ -486,13 +491,15 @@ fn realtime_loop(
                 silent_cycles = 0;
                 let (cmd, mut state) = cycle.run(&s, monotonic_ns());
                 let published = monotonic_ns();
-                let exec = published - wake;
+                // Execution: wake -> command published, minus any wait for a late sample. An
+                // overrun is judged on the whole, wait included.
+                let exec = (published - wake).saturating_sub(waited);
                 state.wake_latency_ns = wake.saturating_sub(next);
                 state.exec_ns = exec;
                 loans += ports.publish(&cmd, &state);
                 hist.exec.saturating_record(exec);
                 hist.sensor_age.saturating_record(published.saturating_sub(s.stamp_ns));
-                if exec > period_ns {
+                if published - wake > period_ns {
                     st.overruns += 1;
                 }
                 metrics.push(s.sim_time_s, state.e_nm, state.tau_m_nm);
