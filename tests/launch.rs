@@ -247,7 +247,8 @@ fn a_dead_logger_stops_the_stack_unless_told_to_keep_running() {
     let out = inst.path("run");
     let launch = Watched::spawn("launch", &["launch", "--instance", &inst.name, "--out", &out, "--duration", "30"]);
     let pid = wait_for_role(&inst.name, "logger");
-    std::thread::sleep(Duration::from_millis(1500));
+    // The plant is started last: once it runs, the whole stack does.
+    wait_for_role(&inst.name, "plant-sim");
     unsafe { libc::kill(pid, libc::SIGKILL) };
     let (status, _, stderr) = launch.wait(Duration::from_secs(20));
     assert!(!status.success());
@@ -272,7 +273,7 @@ fn a_dead_logger_stops_the_stack_unless_told_to_keep_running() {
         ],
     );
     let pid = wait_for_role(&inst.name, "logger");
-    std::thread::sleep(Duration::from_millis(1500));
+    wait_for_role(&inst.name, "plant-sim");
     unsafe { libc::kill(pid, libc::SIGKILL) };
     let (status, stdout, stderr) = launch.wait(Duration::from_secs(30));
     assert!(status.success(), "{stdout}\n{stderr}");

@@ -23,8 +23,6 @@ pub struct Background {
     handle: Option<JoinHandle<()>>,
     /// What the thread obtained and was refused (pinning, SCHED_IDLE).
     pub rt: RtReport,
-    /// Refusals specific to this thread (e.g. SCHED_IDLE refused).
-    pub refusals: Vec<String>,
 }
 
 impl Background {
@@ -36,19 +34,18 @@ impl Background {
         let handle = std::thread::spawn(move || {
             let mut report = RtReport::default();
             rt::pin_current_thread(cpu, &mut report);
-            let mut refusals = Vec::new();
             if idle {
                 let param = libc::sched_param { sched_priority: 0 };
                 // SAFETY: plain syscall on the calling thread with a valid parameter.
                 if unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) } != 0 {
-                    refusals.push(format!("SCHED_IDLE refused: {}", std::io::Error::last_os_error()));
+                    report.refusals.push(format!("SCHED_IDLE refused: {}", std::io::Error::last_os_error()));
                 }
             }
-            let _ = tx.send((report, refusals));
+            let _ = tx.send(report);
             work(&flag);
         });
-        let (rt, refusals) = rx.recv().unwrap_or_default();
-        Self { stop, handle: Some(handle), rt, refusals }
+        let rt = rx.recv().unwrap_or_default();
+        Self { stop, handle: Some(handle), rt }
     }
 
     /// Spin under SCHED_IDLE on `cpu` (see the module docs).

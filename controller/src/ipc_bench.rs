@@ -80,8 +80,7 @@ impl Wake {
     }
 }
 
-/// Longest busy poll per round [ns]; also how early the polling responder wakes before the grid
-/// point.
+/// Longest busy poll per round [ns].
 pub const POLL_WINDOW_NS: u64 = 500_000;
 /// How early the polling responder wakes before the grid point [ns].
 const POLL_LEAD_NS: u64 = 50_000;
@@ -98,6 +97,9 @@ pub enum IpcBenchError {
     /// iceoryx2 set-up failed.
     #[error(transparent)]
     Service(#[from] ServiceError),
+    /// The controller's own ports could not be opened (stack variant).
+    #[error(transparent)]
+    Controller(#[from] crate::process::ControllerError),
     /// A port or service could not be created.
     #[error("iceoryx2 port error: {0}")]
     Port(String),
@@ -451,7 +453,7 @@ pub fn run_responder(
     }
     let mut side: Box<dyn Side> = match variant {
         Variant::Stack => {
-            let (ports, _log) = Ports::open(instance).map_err(|e| IpcBenchError::Port(e.to_string()))?;
+            let (ports, _log) = Ports::open(instance)?;
             Box::new(StackResponder { ports, cycle: ControlCycle::new(cfg), last: None })
         }
         Variant::Bare => Box::new(BareSide::<BareRequest, BareReply>::open(

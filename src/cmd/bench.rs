@@ -76,19 +76,13 @@ impl From<WakeArg> for Wake {
 #[derive(Debug, Args)]
 pub struct IpcArgs {
     #[command(flatten)]
-    scenario: ScenarioArgs,
-    /// Seconds per run (one round trip per control period).
-    #[arg(long, default_value_t = 5.0)]
-    seconds: f64,
+    run: RunArgs,
     /// Rounds per wake mode (each: one stack run, then one bare run).
     #[arg(long, default_value_t = 2)]
     rounds: u32,
     /// Only this wake mode [default: both].
     #[arg(long, value_enum)]
     wake: Option<WakeArg>,
-    /// Print JSON instead of tables.
-    #[arg(long)]
-    json: bool,
 }
 
 /// Arguments of the hidden `flexjoint bench ipc-peer`.
@@ -108,27 +102,42 @@ pub struct IpcPeerArgs {
     wake: WakeArg,
 }
 
+/// What every timed benchmark takes: the config (and its overrides), how long, and the output form.
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    #[command(flatten)]
+    scenario: ScenarioArgs,
+    /// Seconds per run.
+    #[arg(long, default_value_t = 10.0)]
+    seconds: f64,
+    /// Print JSON instead of tables.
+    #[arg(long)]
+    json: bool,
+}
+
+impl RunArgs {
+    /// The config, with `--seconds` checked (both are usage errors before anything runs).
+    fn load(&self) -> Result<flexjoint_common::config::Config> {
+        let cfg = self.scenario.load()?;
+        if !(self.seconds > 0.0 && self.seconds <= 86_400.0) {
+            return Err(super::UsageError(format!("--seconds must be in (0, 86400], not {}", self.seconds)).into());
+        }
+        Ok(cfg)
+    }
+}
+
 /// Arguments of `flexjoint bench loop`.
 #[derive(Debug, Args)]
 pub struct LoopArgs {
     #[command(flatten)]
-    scenario: ScenarioArgs,
-    /// Seconds to run.
-    #[arg(long, default_value_t = 10.0)]
-    seconds: f64,
-    /// Print JSON instead of a table.
-    #[arg(long)]
-    json: bool,
+    run: RunArgs,
 }
 
 /// Arguments of `flexjoint bench compare`.
 #[derive(Debug, Args)]
 pub struct CompareArgs {
     #[command(flatten)]
-    scenario: ScenarioArgs,
-    /// Seconds per floor run and per loop run.
-    #[arg(long, default_value_t = 10.0)]
-    seconds: f64,
+    run: RunArgs,
     /// Rounds (each: one floor run, then one loop run).
     #[arg(long, default_value_t = 3)]
     rounds: u32,
@@ -140,9 +149,6 @@ pub struct CompareArgs {
     /// neighbour; the plant then shares its CPU with it).
     #[arg(long)]
     load: bool,
-    /// Print JSON instead of tables.
-    #[arg(long)]
-    json: bool,
 }
 
 /// Wake-up latency figures of one run [ns], and its missed periods.
@@ -169,13 +175,6 @@ impl Figures {
             cycles: p.count,
         }
     }
-}
-
-fn check_seconds(s: f64) -> Result<()> {
-    if !(s > 0.0 && s <= 86_400.0) {
-        return Err(super::UsageError(format!("--seconds must be in (0, 86400], not {s}")).into());
-    }
-    Ok(())
 }
 
 /// One real-time run of the whole stack through `flexjoint launch --json` (a child process).
@@ -223,13 +222,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 #[derive(Debug, Args)]
 pub struct FloorArgs {
     #[command(flatten)]
-    scenario: ScenarioArgs,
-    /// Seconds to run.
-    #[arg(long, default_value_t = 10.0)]
-    seconds: f64,
-    /// Print JSON instead of a table.
-    #[arg(long)]
-    json: bool,
+    run: RunArgs,
     /// Also write wake_latency_floor.hgrm and period_floor.hgrm to DIR.
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
@@ -248,11 +241,11 @@ fn ipc_run(
     let instance = Instance::new(&name)?;
     let mut cmd = std::process::Command::new(std::env::current_exe()?);
     cmd.args(["bench", "ipc-peer", "--instance", &name, "--variant", variant.as_str(), "--wake", wake.as_str()]);
-    if let Some(c) = &a.scenario.config {
+    if let Some(c) = &a.run.scenario.config {
         cmd.arg("--config").arg(c);
     }
     let mut child = cmd.spawn()?;
-    let rounds = (a.seconds / cfg.timing.period_s).round() as u64;
+    let rounds = (a.run.seconds / cfg.timing.period_s).round() as u64;
     let run = std::thread::scope(|s| {
         s.spawn(|| run_initiator(cfg, &instance, variant, wake, rounds)).join().expect("initiator thread")
     });
@@ -266,13 +259,8 @@ fn ipc_run(
     Ok(run)
 }
 
-fn ipc_json(p: &Percentiles) -> serde_json::Value {
-    serde_json::json!({"count": p.count, "p50_ns": p.p50_ns, "p99_ns": p.p99_ns, "p999_ns": p.p999_ns, "p9999_ns": p.p9999_ns, "max_ns": p.max_ns})
-}
-
 fn run_ipc(a: IpcArgs) -> Result<ExitCode> {
-    let cfg = a.scenario.load()?;
-    check_seconds(a.seconds)?;
+    let cfg = a.run.load()?;
     if a.rounds == 0 {
         return Err(super::UsageError("--rounds must be >= 1".to_owned()).into());
     }
@@ -293,7 +281,7 @@ fn run_ipc(a: IpcArgs) -> Result<ExitCode> {
                 stale += run.stale;
                 lost += run.lost;
                 merged[i].add(&run.round_trip).map_err(|e| anyhow::anyhow!("histogram: {e}"))?;
-                if !a.json {
+                if !a.run.json {
                     let p = Percentiles::of(&run.round_trip);
                     println!(
                         "{} round {}: {:<5} p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us ({} round trips, {} lost, {} stale)",
@@ -317,13 +305,13 @@ fn run_ipc(a: IpcArgs) -> Result<ExitCode> {
         out.push((wake, merged, stale, lost));
     }
     let ratio = |x: u64, y: u64| if y > 0 { x as f64 / y as f64 } else { f64::NAN };
-    if a.json {
+    if a.run.json {
         let v: Vec<serde_json::Value> = out
             .iter()
             .map(|(wake, m, stale, lost)| {
                 let (s, b) = (Percentiles::of(&m[0]), Percentiles::of(&m[1]));
                 serde_json::json!({
-                    "wake": wake.as_str(), "stack": ipc_json(&s), "bare": ipc_json(&b),
+                    "wake": wake.as_str(), "stack": s, "bare": b,
                     "ratio": {"p50": ratio(s.p50_ns, b.p50_ns), "p99": ratio(s.p99_ns, b.p99_ns),
                               "p999": ratio(s.p999_ns, b.p999_ns), "max": ratio(s.max_ns, b.max_ns)},
                     "lost": lost, "stale": stale,
@@ -333,7 +321,7 @@ fn run_ipc(a: IpcArgs) -> Result<ExitCode> {
         println!(
             "{}",
             serde_json::to_string_pretty(
-                &serde_json::json!({"seconds_per_run": a.seconds, "rounds": a.rounds, "modes": v})
+                &serde_json::json!({"seconds_per_run": a.run.seconds, "rounds": a.rounds, "modes": v})
             )?
         );
     } else {
@@ -369,10 +357,9 @@ pub fn run(c: BenchCommand) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         BenchCommand::Floor(a) => {
-            let cfg = a.scenario.load()?;
-            check_seconds(a.seconds)?;
+            let cfg = a.run.load()?;
             signals::install_termination_handler();
-            let f = run_floor(&cfg, a.seconds);
+            let f = run_floor(&cfg, a.run.seconds);
             for r in &f.rt.refusals {
                 eprintln!("bench floor: WARNING: {r}; this is not the real-time floor");
             }
@@ -381,7 +368,7 @@ pub fn run(c: BenchCommand) -> Result<ExitCode> {
                 std::fs::write(dir.join("wake_latency_floor.hgrm"), hgrm(&f.wake_latency))?;
                 std::fs::write(dir.join("period_floor.hgrm"), hgrm(&f.period))?;
             }
-            if a.json {
+            if a.run.json {
                 let v = serde_json::json!({
                     "cycles": f.cycles,
                     "missed_periods": f.missed_periods,
@@ -398,10 +385,9 @@ pub fn run(c: BenchCommand) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         BenchCommand::Loop(a) => {
-            a.scenario.load()?;
-            check_seconds(a.seconds)?;
-            let report = run_loop(&a.scenario, a.seconds)?;
-            if a.json {
+            a.run.load()?;
+            let report = run_loop(&a.run.scenario, a.run.seconds)?;
+            if a.run.json {
                 println!("{}", serde_json::to_string_pretty(&report)?);
             } else {
                 super::launch_report::print_timing(&report);
@@ -409,8 +395,7 @@ pub fn run(c: BenchCommand) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         BenchCommand::Compare(a) => {
-            let cfg = a.scenario.load()?;
-            check_seconds(a.seconds)?;
+            let cfg = a.run.load()?;
             if a.rounds == 0 {
                 return Err(super::UsageError("--rounds must be >= 1".to_owned()).into());
             }
@@ -423,7 +408,7 @@ pub fn run(c: BenchCommand) -> Result<ExitCode> {
                 background.push(("memory load", Background::memory_load(cfg.realtime.plant_cpu)));
             }
             for (what, b) in &background {
-                for r in b.rt.refusals.iter().chain(&b.refusals) {
+                for r in &b.rt.refusals {
                     eprintln!("bench compare: WARNING: {what}: {r}");
                 }
             }
@@ -433,9 +418,9 @@ pub fn run(c: BenchCommand) -> Result<ExitCode> {
                 // SCHED_FIFO); the stack is then started from the main thread, which keeps its
                 // normal scheduling and full affinity mask (children inherit both).
                 let floor =
-                    std::thread::scope(|s| s.spawn(|| run_floor(&cfg, a.seconds)).join().expect("floor thread"));
+                    std::thread::scope(|s| s.spawn(|| run_floor(&cfg, a.run.seconds)).join().expect("floor thread"));
                 let f = Figures::from_percentiles(&floor.wake(), floor.missed_periods);
-                let l = loop_figures(&run_loop(&a.scenario, a.seconds)?);
+                let l = loop_figures(&run_loop(&a.run.scenario, a.run.seconds)?);
                 let ratio = |x: u64, y: u64| if y > 0 { x as f64 / y as f64 } else { f64::NAN };
                 let ratios = [
                     ratio(l.p50_ns, f.p50_ns),
@@ -443,7 +428,7 @@ pub fn run(c: BenchCommand) -> Result<ExitCode> {
                     ratio(l.p999_ns, f.p999_ns),
                     ratio(l.max_ns, f.max_ns),
                 ];
-                if !a.json {
+                if !a.run.json {
                     println!(
                         "round {}: floor p50/p99/p99.9/p99.99/max {:.1}/{:.1}/{:.1}/{:.1}/{:.1} us, missed {} | loop {:.1}/{:.1}/{:.1}/{:.1}/{:.1} us, missed {} | ratio p50/p99/p99.9/max {:.2}/{:.2}/{:.2}/{:.2}",
                         r + 1,
@@ -472,9 +457,9 @@ pub fn run(c: BenchCommand) -> Result<ExitCode> {
             }
             let med = |i: usize| median(rounds.iter().map(|r| r.2[i]).collect());
             let medians = [med(0), med(1), med(2), med(3)];
-            if a.json {
+            if a.run.json {
                 let v = serde_json::json!({
-                    "seconds_per_run": a.seconds,
+                    "seconds_per_run": a.run.seconds,
                     "keep_awake": a.keep_awake,
                     "load": a.load,
                     "rounds": rounds.iter().map(|(f, l, r)| serde_json::json!({

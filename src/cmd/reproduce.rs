@@ -9,7 +9,6 @@
 use anyhow::{Context, Result};
 use clap::Args;
 use flexjoint_common::config::{Config, ControlMode, DisturbancePlacement, Reference};
-use flexjoint_common::metrics::TrackingMetrics;
 use flexjoint_controller::QFilter;
 use flexjoint_plots::figures::{BodeRow, RunTraces, bode_figure, run_figure};
 use flexjoint_sim::analysis::analyze;
@@ -161,7 +160,7 @@ pub fn run(a: ReproduceArgs) -> Result<ExitCode> {
             let png = dir.join(format!("{}.png", case.file));
             let title = format!("{name}: {}", case.caption);
             run_figure(&title, &traces_of(&result)).render_png(&png)?;
-            let m: &TrackingMetrics = &result.metrics;
+            let m = &result.metrics;
             let fig = if let Some(stop) = &result.safety_stop {
                 stopped.push(format!("{name} {}: {stop}", case.file));
                 format!("{}.png (SAFETY STOP: {stop})", case.file)
