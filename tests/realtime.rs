@@ -31,6 +31,9 @@ fn realtime_run_is_stable_close_to_lockstep_and_reports_what_proc_says() {
     let cpus = proc_status_field(&format!("/proc/{pid}/task/{tid}/status"), "Cpus_allowed_list");
     let vm_lck_kb: u64 =
         proc_status_field(&format!("/proc/{pid}/status"), "VmLck").trim_end_matches("kB").trim().parse().unwrap();
+    // The kernel's effective CPU latency limit while the stack holds its request (None: not
+    // readable by this user).
+    let qos_during = read_cpu_dma_latency();
 
     let (status, stdout, stderr) = controller.wait(Duration::from_secs(30));
     assert!(status.success(), "controller: {status:?}\n{stdout}\n{stderr}");
@@ -45,6 +48,18 @@ fn realtime_run_is_stable_close_to_lockstep_and_reports_what_proc_says() {
     }
     assert_eq!(report["pinned"].as_bool().unwrap(), cpus == "1", "report vs Cpus_allowed_list {cpus}");
     assert_eq!(report["memory_locked"].as_bool().unwrap(), vm_lck_kb > 0, "report vs VmLck {vm_lck_kb} kB");
+    // PM QoS: the default asks for 0 us; held => the kernel's limit was 0 while the run lasted.
+    let qos = &report["cpu_latency"];
+    assert_eq!(qos["requested_us"].as_u64(), Some(0), "{qos}");
+    if qos["held"].as_bool().unwrap() {
+        assert_eq!(qos["effective_us"].as_i64(), Some(0), "{qos}");
+        if let Some(v) = qos_during {
+            assert_eq!(v, 0, "/dev/cpu_dma_latency while the stack runs");
+        }
+        assert!(report["rt"].as_str().unwrap().contains("CPU latency QoS 0 us held"), "{report}");
+    } else {
+        assert!(stderr.contains("CPU latency QoS request"), "a refused request must be printed: {stderr}");
+    }
     if !report["rt_refusals"].as_array().unwrap().is_empty() {
         assert!(stderr.contains("WARNING"), "a refusal must be printed loudly: {stderr}");
     }
@@ -109,4 +124,56 @@ fn ctrl_c_in_the_plant_ends_both_with_reports() {
 #[test]
 fn ctrl_c_in_the_controller_ends_both_with_reports() {
     ctrl_c_ends_both("controller");
+}
+
+/// The kernel's effective system-wide CPU latency limit [us] (None if not readable).
+fn read_cpu_dma_latency() -> Option<i32> {
+    use std::io::Read;
+    let mut b = [0u8; 4];
+    std::fs::File::open("/dev/cpu_dma_latency").ok()?.read_exact(&mut b).ok()?;
+    Some(i32::from_ne_bytes(b))
+}
+
+/// A CPU latency request the OS refuses (here: /dev/cpu_dma_latency behind a read-only bind mount,
+/// in a private mount namespace) is printed loudly, the run goes on, and the launch report, the
+/// process reports and the MCAP metadata all say it was not held. Needs root (for the mount).
+#[test]
+fn refused_cpu_latency_request_is_reported_everywhere_and_the_run_goes_on() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    if unsafe { libc::geteuid() } != 0 || !std::path::Path::new("/dev/cpu_dma_latency").exists() {
+        eprintln!("not root or no /dev/cpu_dma_latency: refusal test skipped");
+        return;
+    }
+    let inst = TestInstance::new("qos");
+    let out = inst.path("out");
+    let ro = inst.path("ro-qos");
+    std::fs::write(&ro, []).unwrap();
+    let exe = env!("CARGO_BIN_EXE_flexjoint");
+    let script = format!(
+        "mount --bind {ro} /dev/cpu_dma_latency && mount -o remount,ro,bind /dev/cpu_dma_latency && \
+         exec {exe} launch --json --duration 0.5 --instance {} --out {out}",
+        inst.name
+    );
+    let o = std::process::Command::new("unshare").args(["--mount", "sh", "-c", &script]).output().expect("unshare");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "launch with a refused PM QoS request must still run: {:?}\n{stderr}", o.status);
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(report["ok"], true, "{report:#}");
+    for role in ["controller", "plant-sim"] {
+        let r = &report["rt"][role];
+        assert_eq!(r["cpu_latency"]["held"], false, "{role}: {r:#}");
+        assert!(r["rt"].as_str().unwrap().contains("CPU latency QoS NOT held (0 us refused)"), "{role}: {r:#}");
+        let refusals = r["rt_refusals"].as_array().unwrap();
+        assert!(refusals.iter().any(|x| x.as_str().unwrap().contains("Read-only file system")), "{role}: {r:#}");
+        assert!(
+            stderr.lines().any(|l| l.starts_with(&format!("{role}: WARNING: CPU latency QoS request"))),
+            "{role}'s refusal not printed loudly:\n{stderr}"
+        );
+    }
+    let check = mcap_check(&format!("{out}/flexjoint.mcap"), &[]);
+    let meta = &check["metadata"]["rt_settings"];
+    for role in ["controller", "plant-sim"] {
+        assert!(meta[role].as_str().unwrap().contains("CPU latency QoS NOT held"), "{meta:#}");
+    }
+    inst.assert_clean_after_run();
 }

@@ -382,6 +382,17 @@ pub struct RealtimeParams {
     pub logger_cpu: usize,
     /// Lock all memory of the real-time processes (mlockall) before their loops start.
     pub lock_memory: bool,
+    /// CPU latency (PM QoS) limit the real-time processes hold on `/dev/cpu_dma_latency` for the
+    /// whole run [us]: idle CPUs then never enter a state slower to leave (0 = poll, never halt;
+    /// what cyclictest holds). -1 = leave the machine's idle policy alone.
+    pub cpu_dma_latency_us: i64,
+}
+
+impl RealtimeParams {
+    /// The CPU latency request to hold [us], or None to leave the idle policy alone.
+    pub fn cpu_latency_request_us(&self) -> Option<u32> {
+        u32::try_from(self.cpu_dma_latency_us).ok()
+    }
 }
 
 impl Default for RealtimeParams {
@@ -393,6 +404,7 @@ impl Default for RealtimeParams {
             plant_priority: 70,
             logger_cpu: 0,
             lock_memory: true,
+            cpu_dma_latency_us: 0,
         }
     }
 }
@@ -622,6 +634,14 @@ impl Config {
         if r.plant_priority > 99 {
             return Err(invalid("realtime.plant_priority", r.plant_priority, "0 (normal) or 1 ..= 99 (SCHED_FIFO)"));
         }
+        // The kernel's limit is an s32 of microseconds (2000 s is already "no limit" in practice).
+        if !(r.cpu_dma_latency_us == -1 || (0..=2_000_000_000).contains(&r.cpu_dma_latency_us)) {
+            return Err(invalid(
+                "realtime.cpu_dma_latency_us",
+                r.cpu_dma_latency_us,
+                "0 ..= 2000000000 us, or -1 (leave the idle policy alone)",
+            ));
+        }
 
         let l = &self.logger;
         if l.output_dir.is_empty() {
@@ -727,6 +747,18 @@ mod tests {
         assert_eq!(key_of("instance = \"a/b\""), "instance");
         assert_eq!(key_of("[plant]\nintegration_step_s = 3e-4"), "plant.integration_step_s");
         assert_eq!(key_of("[scenario]\ncommand_delay_s = 0.5"), "scenario.command_delay_s");
+    }
+
+    #[test]
+    fn cpu_dma_latency_key_validated_and_mapped() {
+        assert_eq!(Config::default().realtime.cpu_latency_request_us(), Some(0));
+        let off = Config::from_toml_str("[realtime]\ncpu_dma_latency_us = -1", "t").unwrap();
+        assert_eq!(off.realtime.cpu_latency_request_us(), None);
+        let ten = Config::from_toml_str("[realtime]\ncpu_dma_latency_us = 10", "t").unwrap();
+        assert_eq!(ten.realtime.cpu_latency_request_us(), Some(10));
+        assert_eq!(key_of("[realtime]\ncpu_dma_latency_us = -2"), "realtime.cpu_dma_latency_us");
+        assert_eq!(key_of("[realtime]\ncpu_dma_latency_us = 3000000000"), "realtime.cpu_dma_latency_us");
+        assert!(key_of("[realtime]\ncpu_dma_latency_us = 1.5").contains("cpu_dma_latency_us"));
     }
 
     #[test]
@@ -892,8 +924,9 @@ mod every_field {
     use super::*;
 
     /// Every field of the config, set to a bad value, is refused with a message naming it: floats
-    /// get NaN (and, where only positive values make sense, -1), integers a negative or
-    /// out-of-range number, strings and enums a wrong type.
+    /// get NaN (and, where only positive values make sense, -1), integers -2 (negative, and out of
+    /// range of `cpu_dma_latency_us`, whose -1 means "leave alone"), strings and enums a wrong
+    /// type.
     #[test]
     fn every_bad_field_is_refused_naming_its_key() {
         let defaults: toml::Table = toml::from_str(&Config::default().to_toml_string()).unwrap();
@@ -906,7 +939,7 @@ mod every_field {
             for (dotted, v) in keys {
                 let bad: Vec<toml::Value> = match v {
                     toml::Value::Float(_) => vec![toml::Value::Float(f64::NAN), toml::Value::Float(f64::INFINITY)],
-                    toml::Value::Integer(_) => vec![toml::Value::Integer(-1)],
+                    toml::Value::Integer(_) => vec![toml::Value::Integer(-2)],
                     toml::Value::String(_) => vec![toml::Value::Integer(7)],
                     toml::Value::Boolean(_) => vec![toml::Value::String("yes".into())],
                     other => panic!("{dotted}: unexpected {other:?}"),
@@ -923,7 +956,7 @@ mod every_field {
                     }
                     let text = toml::to_string(&t).unwrap();
                     let leaf = dotted.rsplit('.').next().unwrap();
-                    // Seeds and counts accept any non-negative integer; -1 is a type error there.
+                    // Seeds and counts accept any non-negative integer; -2 is a type error there.
                     match Config::from_toml_str(&text, "every_field") {
                         Ok(_) => panic!("{dotted} = {b:?} was accepted"),
                         Err(e) => {

@@ -10,6 +10,16 @@ use crate::services::{self, ServiceError, StackNode};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
 
+/// What a printed event line carries after its source: "WARNING: ", "ERROR: " or nothing (info).
+/// Every printer of events uses it, so a warning reads the same wherever it is shown.
+pub fn level_tag(level: u64) -> &'static str {
+    match level {
+        log_level::WARNING => "WARNING: ",
+        log_level::ERROR | log_level::FATAL => "ERROR: ",
+        _ => "",
+    }
+}
+
 /// Publishes [`LogEvent`]s of one process.
 pub struct EventLog {
     source: &'static str,
@@ -34,12 +44,7 @@ impl EventLog {
 
     /// Print and publish one event.
     pub fn emit(&mut self, level: u64, text: &str) {
-        let tag = match level {
-            log_level::WARNING => "WARNING: ",
-            log_level::ERROR | log_level::FATAL => "ERROR: ",
-            _ => "",
-        };
-        eprintln!("{}: {tag}{text}", self.source);
+        eprintln!("{}: {}{text}", self.source, level_tag(level));
         if let Some(p) = &self.publisher {
             let e = LogEvent::new(self.seq, monotonic_ns(), level, self.source, text);
             if let Ok(s) = p.loan_uninit() {

@@ -55,6 +55,9 @@ pub struct DisturbanceObserver {
     cd: nalgebra::RowVector3<f64>,
     d_tau: f64,
     d_tau_m: f64,
+    /// (I - Ad)^-1 Bd: the state after constant inputs forever, per unit input (computed once at
+    /// construction, so a restart inside the real-time loop inverts nothing).
+    steady_gain: SMatrix<f64, 3, 2>,
     x: Vector3<f64>,
 }
 
@@ -106,7 +109,9 @@ impl DisturbanceObserver {
                 (ad, bd, cd, d_tau + dd[(0, 0)], dd[(0, 1)])
             }
         };
-        Self { ad, bd, cd, d_tau, d_tau_m, x: Vector3::zeros() }
+        // Ad's eigenvalues are exp(-T/fc) (ZOH) or the Tustin image of -1/fc: never 1.
+        let steady_gain = (Matrix3::identity() - ad).try_inverse().expect("no discrete pole at z = 1") * bd;
+        Self { ad, bd, cd, d_tau, d_tau_m, steady_gain, x: Vector3::zeros() }
     }
 
     /// One cycle: given the PD(+FF) output `u` and the measured joint torque `tau`, compute the
@@ -124,11 +129,11 @@ impl DisturbanceObserver {
 
     /// Forget the past: the state the filter would have after constant inputs `tau` and `tau_m`
     /// forever (so a (re)start is bumpless: d_hat starts at its steady value, not at a jump).
+    /// Allocation-free and branch-free: called inside the real-time loop after a stale sensor.
+    #[inline]
     pub fn reset_to_steady_state(&mut self, tau: f64, tau_m: f64) {
         // The discrete fixed point x = Ad x + Bd u (valid for either discretisation).
-        let u = nalgebra::Vector2::new(tau, tau_m);
-        let m = (Matrix3::identity() - self.ad).try_inverse().expect("no discrete pole at z = 1");
-        self.x = m * self.bd * u;
+        self.x = self.steady_gain * nalgebra::Vector2::new(tau, tau_m);
     }
 
     /// The discrete filter's frequency response at w: (tau -> d_hat, tau_m -> d_hat).

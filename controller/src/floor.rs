@@ -1,12 +1,12 @@
 //! The OS floor of the controller's loop: the same thread settings (CPU, SCHED_FIFO priority,
-//! mlockall, stack prefault), the same absolute-deadline sleep and the same skip-and-count rule,
+//! mlockall, CPU latency request, stack prefault), the same absolute-deadline sleep and the same skip-and-count rule,
 //! with an empty cycle — a cyclictest equivalent measured the way the controller measures itself.
 //! `flexjoint bench floor` runs it; comparing the controller's wake-up latency with this floor,
 //! measured side by side, says how much of the latency is ours and how much the machine's.
 
 use flexjoint_common::clock::{monotonic_ns, sleep_until_ns};
 use flexjoint_common::config::Config;
-use flexjoint_common::rt::{self, RtReport};
+use flexjoint_common::rt::{RtReport, RtSession};
 use flexjoint_common::signals::termination_requested;
 use flexjoint_common::timing::{Percentiles, new_histogram};
 use hdrhistogram::Histogram;
@@ -36,15 +36,10 @@ impl FloorRun {
 /// Run the empty loop for `seconds` with the controller's settings from `cfg` (ends early on
 /// SIGINT/SIGTERM).
 pub fn run_floor(cfg: &Config, seconds: f64) -> FloorRun {
-    let mut rt_report = RtReport::default();
-    if cfg.realtime.lock_memory {
-        rt::lock_memory(&mut rt_report);
-    }
+    let mut rt = RtSession::start(cfg.realtime.lock_memory, cfg.realtime.cpu_latency_request_us());
     let mut wake_latency = new_histogram();
     let mut period = new_histogram();
-    rt::pin_current_thread(cfg.realtime.controller_cpu, &mut rt_report);
-    rt::set_fifo_priority(cfg.realtime.controller_priority, &mut rt_report);
-    rt::prefault_stack(256 * 1024);
+    rt.enter_loop(cfg.realtime.controller_cpu, Some(cfg.realtime.controller_priority));
     let period_ns = (cfg.timing.period_s * 1e9).round() as u64;
     let cycles_wanted = (seconds / cfg.timing.period_s).round() as u64;
     let (mut cycles, mut missed, mut prev) = (0u64, 0u64, 0u64);
@@ -65,7 +60,7 @@ pub fn run_floor(cfg: &Config, seconds: f64) -> FloorRun {
             missed += 1;
         }
     }
-    FloorRun { wake_latency, period, cycles, missed_periods: missed, rt: rt_report }
+    FloorRun { wake_latency, period, cycles, missed_periods: missed, rt: rt.report().clone() }
 }
 
 #[cfg(test)]

@@ -30,7 +30,7 @@ use crate::cycle::ControlCycle;
 use crate::process::Ports;
 use flexjoint_common::clock::{monotonic_ns, sleep_until_ns};
 use flexjoint_common::config::Config;
-use flexjoint_common::rt::{self, RtReport};
+use flexjoint_common::rt::{RtReport, RtSession};
 use flexjoint_common::samples::{JointSensorSample, MotorCommand};
 use flexjoint_common::services::{self, Instance, ServiceError};
 use flexjoint_common::signals::termination_requested;
@@ -366,15 +366,10 @@ pub struct IpcRun {
     pub rt: RtReport,
 }
 
-fn rt_settings(cpu: usize, priority: u8, lock: bool) -> RtReport {
-    let mut r = RtReport::default();
-    if lock {
-        rt::lock_memory(&mut r);
-    }
-    rt::pin_current_thread(cpu, &mut r);
-    rt::set_fifo_priority(priority, &mut r);
-    rt::prefault_stack(256 * 1024);
-    r
+fn rt_settings(cfg: &Config, cpu: usize, priority: u8) -> RtSession {
+    let mut s = RtSession::start(cfg.realtime.lock_memory, cfg.realtime.cpu_latency_request_us());
+    s.enter_loop(cpu, Some(priority));
+    s
 }
 
 /// Run the initiator: `rounds` measured round trips (after 100 unrecorded warm-up rounds) on the
@@ -387,7 +382,7 @@ pub fn run_initiator(
     wake: Wake,
     rounds: u64,
 ) -> Result<IpcRun, IpcBenchError> {
-    let rt = rt_settings(cfg.realtime.plant_cpu, cfg.realtime.plant_priority, cfg.realtime.lock_memory);
+    let rt = rt_settings(cfg, cfg.realtime.plant_cpu, cfg.realtime.plant_priority);
     let mut side: Box<dyn Side> = match variant {
         Variant::Stack => Box::new(StackInitiator::open(instance)?),
         Variant::Bare => Box::new(BareSide::<BareReply, BareRequest>::open(
@@ -436,7 +431,7 @@ pub fn run_initiator(
         }
     }
     side.send(STOP);
-    Ok(IpcRun { round_trip: hist, stale, lost, rt })
+    Ok(IpcRun { round_trip: hist, stale, lost, rt: rt.report().clone() })
 }
 
 /// Run the responder until the initiator says stop (or falls silent for 5 s). Returns its
@@ -447,10 +442,7 @@ pub fn run_responder(
     variant: Variant,
     wake: Wake,
 ) -> Result<(RtReport, u64), IpcBenchError> {
-    let mut rt = RtReport::default();
-    if cfg.realtime.lock_memory {
-        rt::lock_memory(&mut rt);
-    }
+    let mut rt = RtSession::start(cfg.realtime.lock_memory, cfg.realtime.cpu_latency_request_us());
     let mut side: Box<dyn Side> = match variant {
         Variant::Stack => {
             let (ports, _log) = Ports::open(instance)?;
@@ -463,9 +455,7 @@ pub fn run_responder(
             [BARE_REQUEST, BARE_REQUEST_EVENT],
         )?),
     };
-    rt::pin_current_thread(cfg.realtime.controller_cpu, &mut rt);
-    rt::set_fifo_priority(cfg.realtime.controller_priority, &mut rt);
-    rt::prefault_stack(256 * 1024);
+    rt.enter_loop(cfg.realtime.controller_cpu, Some(cfg.realtime.controller_priority));
     let period_ns = (cfg.timing.period_s * 1e9).round() as u64;
     let mut answered = 0u64;
     let mut last_heard = monotonic_ns();
@@ -483,7 +473,7 @@ pub fn run_responder(
             }
         };
         match seq {
-            Some(STOP) => return Ok((rt, answered)),
+            Some(STOP) => return Ok((rt.report().clone(), answered)),
             Some(s) => {
                 side.send(s);
                 answered += 1;
@@ -491,7 +481,7 @@ pub fn run_responder(
             }
             None => {
                 if termination_requested().is_some() {
-                    return Ok((rt, answered));
+                    return Ok((rt.report().clone(), answered));
                 }
                 if monotonic_ns() - last_heard > PEER_TIMEOUT_NS {
                     return Err(IpcBenchError::PeerSilent(PEER_TIMEOUT_NS as f64 / 1e9));

@@ -8,6 +8,9 @@
 //! - [`background`]: `bench compare`'s optional keep-awake spinner and memory load.
 //! - [`ipc_bench`]: the sensor → command round trip over iceoryx2, stack vs bare (`bench ipc`).
 //! - [`process`]: the `flexjoint controller` process (the 1 kHz real-time loop, and lockstep).
+//! - [`timing_summary`]: the live once-per-second timing summary, computed off the loop thread.
+//! - [`cyclictest`]: runs real cyclictest (Debian `rt-tests`) as `bench compare`'s reference and
+//!   reads its JSON histogram.
 //!
 //! All of it is allocation-free after construction; the `flexjoint controller` process runs
 //! [`torque::TorqueController::step`] inside its 1 kHz loop, and `flexjoint simulate` runs the
@@ -16,11 +19,13 @@
 
 pub mod background;
 pub mod cycle;
+pub mod cyclictest;
 pub mod dob;
 pub mod floor;
 pub mod ipc_bench;
 pub mod process;
 pub mod qfilter;
+pub mod timing_summary;
 pub mod torque;
 
 pub use cycle::ControlCycle;

@@ -1,29 +1,33 @@
 //! The `flexjoint controller` process: the 1 kHz torque loop.
 //!
 //! # Real-time mode (default)
-//! Set-up, in this order: `mlockall` → iceoryx2 node and every port (their shared memory is then
-//! locked) → histograms, trace buffer and metric accumulators (all allocation happens here) → pin
-//! the thread to its CPU → SCHED_FIFO → prefault the stack. A refused setting is printed on stderr
+//! Set-up, in this order: `mlockall` and the CPU latency (PM QoS) request, held for the whole run
+//! → iceoryx2 node and every port (their shared memory is then locked) → histograms, trace buffer
+//! and metric accumulators (all allocation happens here) → the timing-summary helper thread (on
+//! the logger's CPU, normal priority; see [`crate::timing_summary`]) → pin the loop thread to its
+//! CPU → SCHED_FIFO → prefault the stack ([`RtSession`]). A refused setting is printed on stderr
 //! at once and kept in the report. Then the loop, on the plant's grid: the first sensor sample
 //! fixes t0; the controller wakes at t_k + phase offset with `clock_nanosleep(TIMER_ABSTIME)`,
 //! takes the newest sensor sample, runs [`ControlCycle::run`], publishes the command in place
 //! (loan API) and notifies the plant, publishes its state, records timing, and sleeps to the next
 //! absolute deadline. A cycle that overruns skips the missed periods and counts them (no catch-up
-//! burst). Nothing in the cycle locks, logs, prints or does file I/O.
+//! burst). Nothing in the cycle locks, logs, prints, does file I/O or computes percentiles; a
+//! failed loan, send or notify is counted (`publish_failures`) and reported at the end.
 //!
 //! Allocation: the cycle's own code allocates nothing; iceoryx2 0.10's `loan_uninit` allocates
 //! one small `Rc` per loaned sample (two per cycle: command and state, plus one per second for the
-//! timing summary). `tests/cycle_allocations.rs` counts both and checks that they are equal.
+//! timing summary the helper thread computed). `tests/cycle_allocations.rs` counts both and checks that they are equal.
 //!
 //! # Lockstep mode (`--lockstep`)
 //! Wait for the sensor event, answer every sample in order, never look at the clock.
 
 use crate::cycle::ControlCycle;
+use crate::timing_summary::{self, CycleRecord, SummaryFeed};
 use flexjoint_common::clock::{monotonic_ns, sleep_until_ns};
 use flexjoint_common::config::{Config, Reference};
 use flexjoint_common::events::EventLog;
 use flexjoint_common::metrics::{TrackingAccumulator, TrackingMetrics};
-use flexjoint_common::rt::{self, RtReport};
+use flexjoint_common::rt::{CpuLatencyState, RtSession};
 use flexjoint_common::samples::{
     ControllerState, JointSensorSample, MotorCommand, SampleCheck, SeqGaps, TimingSummary, command_flags, sensor_status,
 };
@@ -37,6 +41,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
+use std::cell::Cell;
 use std::time::Duration;
 
 /// Hooks around each cycle's body (wake → everything published). Production uses [`NoProbe`]
@@ -147,6 +152,11 @@ pub struct ControllerReport {
     pub sensor_seq_gaps: u64,
     /// Sensor samples rejected as implausible.
     pub rejected_samples: u64,
+    /// Loans, sends or notifications that iceoryx2 refused inside the loop (0 in a healthy run).
+    pub publish_failures: u64,
+    /// Per-cycle records the timing-summary helper fell too far behind to take (live view only;
+    /// the histograms of this report are complete).
+    pub summary_records_dropped: u64,
     /// Wake-up latency [ns].
     pub wake_latency: Percentiles,
     /// Period [ns].
@@ -165,6 +175,8 @@ pub struct ControllerReport {
     pub pinned: bool,
     /// Whether memory is locked.
     pub memory_locked: bool,
+    /// The CPU latency (PM QoS) request held for the run.
+    pub cpu_latency: CpuLatencyState,
     /// Settings refused by the OS (empty = all granted).
     pub rt_refusals: Vec<String>,
     /// Linux thread id of the loop.
@@ -208,6 +220,8 @@ pub(crate) struct Ports {
     timing_pub: Publisher<ipc::Service, TimingSummary, ()>,
     notifier: Notifier<ipc::Service>,
     pub(crate) listener: Listener<ipc::Service>,
+    /// Loans, sends and notifications refused so far (a `Cell`: single-threaded, no lock).
+    failures: Cell<u64>,
     // The services must outlive the ports.
     _services: (
         services::PubSub<JointSensorSample>,
@@ -241,6 +255,7 @@ impl Ports {
             timing_pub: timing.publisher_builder().max_loaned_samples(1).create().map_err(port("timing publisher"))?,
             notifier: command_ev.notifier_builder().create().map_err(port("command notifier"))?,
             listener: sensor_ev.listener_builder().create().map_err(port("sensor listener"))?,
+            failures: Cell::new(0),
             _services: (sensor, command, state, timing, sensor_ev, command_ev),
             _node: node,
         };
@@ -264,20 +279,43 @@ impl Ports {
         unsafe { self.listener.file_descriptor().native_handle() }
     }
 
-    /// Publish command and state in place; returns the number of loans taken.
+    /// Publish command and state in place; returns the number of loans taken. Every refused
+    /// loan, send or notification is counted ([`Ports::failures`]).
     #[inline]
     pub(crate) fn publish(&self, cmd: &MotorCommand, state: &ControllerState) -> u64 {
-        let mut loans = 0;
-        if let Ok(s) = self.command_pub.loan_uninit() {
-            loans += 1;
-            let _ = s.write_payload(*cmd).send();
+        let mut loans = self.send(&self.command_pub, *cmd);
+        if self.notifier.notify().is_err() {
+            self.fail();
         }
-        let _ = self.notifier.notify();
-        if let Ok(s) = self.state_pub.loan_uninit() {
-            loans += 1;
-            let _ = s.write_payload(*state).send();
-        }
+        loans += self.send(&self.state_pub, *state);
         loans
+    }
+
+    /// Loan, write, send one sample; returns the loans taken (0 or 1).
+    #[inline]
+    fn send<T: Copy + std::fmt::Debug + ZeroCopySend>(&self, port: &Publisher<ipc::Service, T, ()>, value: T) -> u64 {
+        match port.loan_uninit() {
+            Ok(s) => {
+                if s.write_payload(value).send().is_err() {
+                    self.fail();
+                }
+                1
+            }
+            Err(_) => {
+                self.fail();
+                0
+            }
+        }
+    }
+
+    #[inline]
+    fn fail(&self) {
+        self.failures.set(self.failures.get() + 1);
+    }
+
+    /// Loans, sends and notifications refused so far.
+    pub(crate) fn failures(&self) -> u64 {
+        self.failures.get()
     }
 }
 
@@ -287,10 +325,11 @@ pub fn run(
     opts: &ControllerOptions,
     probe: &mut impl CycleProbe,
 ) -> Result<ControllerRun, ControllerError> {
-    let mut rt_report = RtReport::default();
-    if cfg.realtime.lock_memory && !opts.lockstep {
-        rt::lock_memory(&mut rt_report);
-    }
+    let mut rt = if opts.lockstep {
+        RtSession::none()
+    } else {
+        RtSession::start(cfg.realtime.lock_memory, cfg.realtime.cpu_latency_request_us())
+    };
     let instance = Instance::for_mode(&cfg.instance, opts.lockstep)?;
     let (ports, mut log) = Ports::open(&instance)?;
     let mut hist = LoopHistograms::new();
@@ -300,14 +339,23 @@ pub fn run(
     let mut trace = Vec::with_capacity(if opts.trace { cfg.cycles() as usize + 16 } else { 0 });
     // SAFETY: gettid has no preconditions.
     let tid = unsafe { libc::gettid() } as i64;
+    let mut summary = None;
     if !opts.lockstep {
-        rt::pin_current_thread(cfg.realtime.controller_cpu, &mut rt_report);
-        rt::set_fifo_priority(cfg.realtime.controller_priority, &mut rt_report);
-        rt::prefault_stack(256 * 1024);
-        for r in &rt_report.refusals {
+        // Spawned before the loop thread is pinned and raised: the helper keeps normal priority.
+        match timing_summary::spawn(cfg.realtime.logger_cpu, 1_000_000_000) {
+            Ok((feed, worker)) => {
+                for r in &worker.rt.refusals {
+                    log.warn(&format!("timing-summary helper: {r}"));
+                }
+                summary = Some((feed, worker));
+            }
+            Err(e) => log.warn(&format!("no timing-summary helper thread ({e}): no live /controller/timing")),
+        }
+        rt.enter_loop(cfg.realtime.controller_cpu, Some(cfg.realtime.controller_priority));
+        for r in &rt.report().refusals {
             log.warn(&format!("{r}; timing figures of this run are not real-time figures"));
         }
-        log.info(&format!("loop thread tid {tid}: {rt_report}"));
+        log.info(&format!("loop thread tid {tid}: {}", rt.report()));
     } else {
         log.info(&format!("lockstep mode, {}", cfg.controller.mode));
     }
@@ -315,8 +363,15 @@ pub fn run(
     let end = if opts.lockstep {
         lockstep_loop(opts, &ports, &mut cycle, &mut metrics, &mut trace, &mut st, probe)?
     } else {
-        realtime_loop(cfg, opts, &ports, &mut cycle, &mut metrics, &mut hist, &mut trace, &mut st, probe)?
+        let mut lp =
+            RealtimeLoop { cfg, opts, ports: &ports, hist: &mut hist, summary: summary.as_mut().map(|s| &mut s.0) };
+        lp.run(&mut cycle, &mut metrics, &mut trace, &mut st, probe)?
     };
+    let summary_records_dropped = summary.as_ref().map_or(0, |s| s.0.dropped());
+    if let Some((feed, worker)) = summary {
+        drop(feed);
+        worker.join();
+    }
     if let ControllerEnd::PlantSilent(secs) = end {
         log.error(&format!("plant silent for {secs} s: sensor samples stopped without a SHUTDOWN sample"));
     }
@@ -328,10 +383,16 @@ pub fn run(
             flags: command_flags::SHUTDOWN,
             ..Default::default()
         };
-        if let Ok(s) = ports.command_pub.loan_uninit() {
-            let _ = s.write_payload(cmd).send();
+        ports.send(&ports.command_pub, cmd);
+        if ports.notifier.notify().is_err() {
+            ports.fail();
         }
-        let _ = ports.notifier.notify();
+    }
+    if ports.failures() > 0 {
+        log.warn(&format!("{} loans/sends/notifications were refused by iceoryx2 during the run", ports.failures()));
+    }
+    if summary_records_dropped > 0 {
+        log.warn(&format!("timing-summary helper fell behind: {summary_records_dropped} cycle records dropped"));
     }
     log.info(&format!(
         "run ended ({end:?}): {} cycles, {} commands, {} missed periods, {} overruns, {} rejected samples",
@@ -354,16 +415,19 @@ pub fn run(
         stale_cycles: st.stale_cycles,
         sensor_seq_gaps: st.gaps.gaps(),
         rejected_samples: cycle.rejected_samples() + st.rejected,
+        publish_failures: ports.failures(),
+        summary_records_dropped,
         wake_latency: Percentiles::of(&hist.wake_latency),
         period: Percentiles::of(&hist.period),
         exec: Percentiles::of(&hist.exec),
         sensor_age: Percentiles::of(&hist.sensor_age),
         metrics: metrics.finish(),
-        rt: if opts.lockstep { "lockstep (no real-time settings)".to_owned() } else { rt_report.to_string() },
-        fifo: rt_report.fifo,
-        pinned: rt_report.pinned,
-        memory_locked: rt_report.locked,
-        rt_refusals: rt_report.refusals.clone(),
+        rt: if opts.lockstep { "lockstep (no real-time settings)".to_owned() } else { rt.report().to_string() },
+        fifo: rt.report().fifo,
+        pinned: rt.report().pinned,
+        memory_locked: rt.report().locked,
+        cpu_latency: rt.report().cpu_latency,
+        rt_refusals: rt.report().refusals.clone(),
         tid,
     };
     Ok(ControllerRun { report, histograms: hist, trace })
@@ -409,172 +473,156 @@ impl LoopState {
 /// Poll step while waiting for a late sensor sample [ns].
 const SENSOR_POLL_NS: u64 = 20_000;
 
-#[allow(clippy::too_many_arguments)]
-fn realtime_loop(
-    cfg: &Config,
-    opts: &ControllerOptions,
-    ports: &Ports,
-    cycle: &mut ControlCycle,
-    metrics: &mut TrackingAccumulator,
-    hist: &mut LoopHistograms,
-    trace: &mut Vec<ControllerState>,
-    st: &mut LoopState,
-    probe: &mut impl CycleProbe,
-) -> Result<ControllerEnd, ControllerError> {
-    let period_ns = (cfg.timing.period_s * 1e9).round() as u64;
-    let phase_ns = (cfg.timing.controller_phase_offset_s * 1e9).round() as u64;
-    let wait_ns = (cfg.timing.sensor_wait_s * 1e9).round() as u64;
-    // The first sample fixes the grid.
-    let deadline = monotonic_ns() + (opts.connect_timeout_s * 1e9) as u64;
-    let first = loop {
-        if let Some(sig) = termination_requested() {
-            return Ok(ControllerEnd::Signal(sig));
-        }
-        if let Some(s) = st.newest(&ports.sensor_sub) {
-            break s;
-        }
-        if monotonic_ns() > deadline {
-            return Err(ControllerError::NoPlant(opts.connect_timeout_s));
-        }
-        std::thread::sleep(Duration::from_micros(200));
-    };
-    ports.connect_peers();
-    let mut next = first.stamp_ns + phase_ns;
-    let now = monotonic_ns();
-    while next <= now {
-        next += period_ns;
-    }
-    let silence_limit = (opts.connect_timeout_s.min(1.0) / cfg.timing.period_s).ceil() as u64;
-    let stale_after = (cfg.controller.sensor_timeout_s / cfg.timing.period_s).round() as u64;
-    let mut silent_cycles = 0u64;
-    let mut prev_wake = 0u64;
-    let mut summary_seq = 0u64;
-    let mut next_summary = next + 1_000_000_000;
-    loop {
-        sleep_until_ns(next);
-        let wake = monotonic_ns();
-        probe.begin();
-        let mut loans = 0;
-        hist.wake_latency.saturating_record(wake.saturating_sub(next));
-        if prev_wake != 0 {
-            hist.period.saturating_record(wake - prev_wake);
-        }
-        prev_wake = wake;
-        if let Some(sig) = termination_requested() {
-            probe.end(loans);
-            return Ok(ControllerEnd::Signal(sig));
-        }
-        let mut newest = st.newest(&ports.sensor_sub);
-        // Time spent waiting for a late plant sample: not the cycle's own work, so it is kept
-        // out of the execution time (the late sample is counted in `late_samples`).
-        let mut waited = 0u64;
-        if newest.is_none() && wait_ns > 0 {
-            let wait_start = monotonic_ns();
-            // The plant is late: poll for its sample in a bounded window (short absolute sleeps,
-            // so the FIFO thread never spins), then give up on this cycle.
-            let give_up = wake + wait_ns;
-            while newest.is_none() && monotonic_ns() < give_up {
-                sleep_until_ns(monotonic_ns() + SENSOR_POLL_NS);
-                newest = st.newest(&ports.sensor_sub);
+/// The real-time loop and what it writes into (the per-cycle state lives in [`LoopState`]).
+struct RealtimeLoop<'a> {
+    cfg: &'a Config,
+    opts: &'a ControllerOptions,
+    ports: &'a Ports,
+    hist: &'a mut LoopHistograms,
+    /// Where the per-cycle records for the live timing summary go (None: no helper thread).
+    summary: Option<&'a mut SummaryFeed>,
+}
+
+impl RealtimeLoop<'_> {
+    fn run(
+        &mut self,
+        cycle: &mut ControlCycle,
+        metrics: &mut TrackingAccumulator,
+        trace: &mut Vec<ControllerState>,
+        st: &mut LoopState,
+        probe: &mut impl CycleProbe,
+    ) -> Result<ControllerEnd, ControllerError> {
+        let (cfg, opts, ports) = (self.cfg, self.opts, self.ports);
+        let period_ns = (cfg.timing.period_s * 1e9).round() as u64;
+        let phase_ns = (cfg.timing.controller_phase_offset_s * 1e9).round() as u64;
+        let wait_ns = (cfg.timing.sensor_wait_s * 1e9).round() as u64;
+        // The first sample fixes the grid.
+        let deadline = monotonic_ns() + (opts.connect_timeout_s * 1e9) as u64;
+        let first = loop {
+            if let Some(sig) = termination_requested() {
+                return Ok(ControllerEnd::Signal(sig));
             }
-            if newest.is_some() {
-                st.late_samples += 1;
+            if let Some(s) = st.newest(&ports.sensor_sub) {
+                break s;
             }
-            waited = monotonic_ns() - wait_start;
+            if monotonic_ns() > deadline {
+                return Err(ControllerError::NoPlant(opts.connect_timeout_s));
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        };
+        ports.connect_peers();
+        let mut next = first.stamp_ns + phase_ns;
+        let now = monotonic_ns();
+        while next <= now {
+            next += period_ns;
         }
-        match newest {
-            Some(s) if s.status & sensor_status::SHUTDOWN != 0 => {
+        let silence_limit = (opts.connect_timeout_s.min(1.0) / cfg.timing.period_s).ceil() as u64;
+        let stale_after = (cfg.controller.sensor_timeout_s / cfg.timing.period_s).round() as u64;
+        let mut silent_cycles = 0u64;
+        let mut prev_wake = 0u64;
+        loop {
+            sleep_until_ns(next);
+            let wake = monotonic_ns();
+            probe.begin();
+            let mut loans = 0;
+            let wake_latency = wake.saturating_sub(next);
+            self.hist.wake_latency.saturating_record(wake_latency);
+            if prev_wake != 0 {
+                self.hist.period.saturating_record(wake - prev_wake);
+            }
+            prev_wake = wake;
+            if let Some(sig) = termination_requested() {
                 probe.end(loans);
-                return Ok(ControllerEnd::PlantShutdown);
+                return Ok(ControllerEnd::Signal(sig));
             }
-            Some(s) => {
-                silent_cycles = 0;
-                let (cmd, mut state) = cycle.run(&s, monotonic_ns());
-                let published = monotonic_ns();
-                // Execution: wake -> command published, minus any wait for a late sample. An
-                // overrun is judged on the whole, wait included.
-                let exec = (published - wake).saturating_sub(waited);
-                state.wake_latency_ns = wake.saturating_sub(next);
-                state.exec_ns = exec;
-                loans += ports.publish(&cmd, &state);
-                hist.exec.saturating_record(exec);
-                hist.sensor_age.saturating_record(published.saturating_sub(s.stamp_ns));
-                if published - wake > period_ns {
-                    st.overruns += 1;
+            let mut newest = st.newest(&ports.sensor_sub);
+            // Time spent waiting for a late plant sample: not the cycle's own work, so it is kept
+            // out of the execution time (the late sample is counted in `late_samples`).
+            let mut waited = 0u64;
+            if newest.is_none() && wait_ns > 0 {
+                let wait_start = monotonic_ns();
+                // The plant is late: poll for its sample in a bounded window (short absolute
+                // sleeps, so the FIFO thread never spins), then give up on this cycle.
+                let give_up = wake + wait_ns;
+                while newest.is_none() && monotonic_ns() < give_up {
+                    sleep_until_ns(monotonic_ns() + SENSOR_POLL_NS);
+                    newest = st.newest(&ports.sensor_sub);
                 }
-                metrics.push(s.sim_time_s, state.e_nm, state.tau_m_nm);
-                if trace.len() < trace.capacity() {
-                    trace.push(state);
+                if newest.is_some() {
+                    st.late_samples += 1;
                 }
+                waited = monotonic_ns() - wait_start;
             }
-            None => {
-                st.no_new_sample += 1;
-                silent_cycles += 1;
-                if silent_cycles > silence_limit {
+            let mut record =
+                CycleRecord { wake_latency_ns: wake_latency, exec_ns: None, e_nm: None, cycles: 0, missed_periods: 0 };
+            match newest {
+                Some(s) if s.status & sensor_status::SHUTDOWN != 0 => {
                     probe.end(loans);
-                    return Ok(ControllerEnd::PlantSilent(silence_limit as f64 * cfg.timing.period_s));
+                    return Ok(ControllerEnd::PlantShutdown);
                 }
-                if silent_cycles >= stale_after {
-                    // Stale sensor: command zero torque, flagged, every cycle; restart bumplessly
-                    // when samples come back.
-                    let (cmd, state) = cycle.stale_command(st.last_seq.unwrap_or(0), monotonic_ns());
+                Some(s) => {
+                    silent_cycles = 0;
+                    let (cmd, mut state) = cycle.run(&s, monotonic_ns());
+                    let published = monotonic_ns();
+                    // Execution: wake -> command published, minus any wait for a late sample. An
+                    // overrun is judged on the whole, wait included.
+                    let exec = (published - wake).saturating_sub(waited);
+                    state.wake_latency_ns = wake_latency;
+                    state.exec_ns = exec;
                     loans += ports.publish(&cmd, &state);
+                    self.hist.exec.saturating_record(exec);
+                    self.hist.sensor_age.saturating_record(published.saturating_sub(s.stamp_ns));
+                    if published - wake > period_ns {
+                        st.overruns += 1;
+                    }
+                    metrics.push(s.sim_time_s, state.e_nm, state.tau_m_nm);
+                    (record.exec_ns, record.e_nm) = (Some(exec), Some(state.e_nm));
                     if trace.len() < trace.capacity() {
                         trace.push(state);
                     }
-                    cycle.restart();
-                    st.stale_cycles += 1;
+                }
+                None => {
+                    st.no_new_sample += 1;
+                    silent_cycles += 1;
+                    if silent_cycles > silence_limit {
+                        probe.end(loans);
+                        return Ok(ControllerEnd::PlantSilent(silence_limit as f64 * cfg.timing.period_s));
+                    }
+                    if silent_cycles >= stale_after {
+                        // Stale sensor: command zero torque, flagged, every cycle; restart
+                        // bumplessly when samples come back.
+                        let (cmd, state) = cycle.stale_command(st.last_seq.unwrap_or(0), monotonic_ns());
+                        loans += ports.publish(&cmd, &state);
+                        if trace.len() < trace.capacity() {
+                            trace.push(state);
+                        }
+                        cycle.restart();
+                        st.stale_cycles += 1;
+                    }
                 }
             }
-        }
-        st.cycles += 1;
-        if wake >= next_summary {
-            loans += publish_summary(ports, hist, metrics, st, &mut summary_seq, wake);
-            next_summary += 1_000_000_000;
-        }
-        probe.end(loans);
-        if opts.max_cycles.is_some_and(|m| st.cycles >= m) {
-            return Ok(ControllerEnd::CycleLimit);
-        }
-        // Next absolute deadline; skip (and count) the periods already missed.
-        next += period_ns;
-        let end = monotonic_ns();
-        while next <= end {
+            st.cycles += 1;
+            if let Some(feed) = self.summary.as_deref_mut() {
+                (record.cycles, record.missed_periods) = (st.cycles, st.missed);
+                feed.push(record);
+                // A summary the helper finished: publish it (its stamp = publication time).
+                if let Some(mut summary) = feed.ready() {
+                    summary.stamp_ns = monotonic_ns();
+                    loans += ports.send(&ports.timing_pub, summary);
+                }
+            }
+            probe.end(loans);
+            if opts.max_cycles.is_some_and(|m| st.cycles >= m) {
+                return Ok(ControllerEnd::CycleLimit);
+            }
+            // Next absolute deadline; skip (and count) the periods already missed.
             next += period_ns;
-            st.missed += 1;
+            let end = monotonic_ns();
+            while next <= end {
+                next += period_ns;
+                st.missed += 1;
+            }
         }
-    }
-}
-
-fn publish_summary(
-    ports: &Ports,
-    hist: &LoopHistograms,
-    metrics: &TrackingAccumulator,
-    st: &LoopState,
-    seq: &mut u64,
-    now: u64,
-) -> u64 {
-    let w = Percentiles::of(&hist.wake_latency);
-    let x = Percentiles::of(&hist.exec);
-    let summary = TimingSummary {
-        seq: *seq,
-        stamp_ns: now,
-        cycles: st.cycles,
-        missed_periods: st.missed,
-        wake_p50_ns: w.p50_ns,
-        wake_p99_ns: w.p99_ns,
-        wake_max_ns: w.max_ns,
-        exec_p99_ns: x.p99_ns,
-        exec_max_ns: x.max_ns,
-        rms_e_nm: metrics.rms_e().unwrap_or(0.0),
-    };
-    *seq += 1;
-    match ports.timing_pub.loan_uninit() {
-        Ok(s) => {
-            let _ = s.write_payload(summary).send();
-            1
-        }
-        Err(_) => 0,
     }
 }
 
@@ -641,7 +689,7 @@ pub fn format_report(run: &ControllerRun) -> String {
         s += &run.histograms.table();
     }
     s += &format!(
-        "controller: {} / {}, {} cycles, {} commands, missed periods {}, overruns {}, late samples {}, cycles without a new sample {}, sensor seq gaps {}, rejected samples {}\n",
+        "controller: {} / {}, {} cycles, {} commands, missed periods {}, overruns {}, late samples {}, cycles without a new sample {}, sensor seq gaps {}, rejected samples {}, publish failures {}\n",
         r.mode,
         r.control_mode,
         r.cycles,
@@ -651,7 +699,8 @@ pub fn format_report(run: &ControllerRun) -> String {
         r.late_samples,
         r.cycles_without_new_sample,
         r.sensor_seq_gaps,
-        r.rejected_samples
+        r.rejected_samples,
+        r.publish_failures
     );
     s += &format!("controller: real-time settings: {}\n", r.rt);
     s

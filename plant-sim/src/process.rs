@@ -22,7 +22,7 @@ use crate::plant::PlantSim;
 use flexjoint_common::clock::{NS_PER_S, monotonic_ns};
 use flexjoint_common::config::Config;
 use flexjoint_common::events::EventLog;
-use flexjoint_common::rt::{self, RtReport};
+use flexjoint_common::rt::{CpuLatencyState, RtSession};
 use flexjoint_common::samples::{
     JointSensorSample, MotorCommand, PlantTruth, SampleCheck, SeqGaps, command_flags, sensor_status,
 };
@@ -95,6 +95,8 @@ pub struct PlantReport {
     pub tick_latency: Percentiles,
     /// Scheduling obtained.
     pub rt: String,
+    /// The CPU latency (PM QoS) request held for the run.
+    pub cpu_latency: CpuLatencyState,
     /// Settings refused by the OS (empty = all granted).
     pub rt_refusals: Vec<String>,
 }
@@ -160,10 +162,12 @@ fn port<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> PlantError {
 /// Run the plant process until the scenario ends. Prints a refusal of any real-time setting on
 /// stderr at once; the report carries them too.
 pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
-    let mut rt_report = RtReport::default();
-    if cfg.realtime.lock_memory && !opts.lockstep {
-        rt::lock_memory(&mut rt_report); // before the ports: their shared memory gets locked too
-    }
+    // Before the ports: their shared memory gets locked too.
+    let mut rt = if opts.lockstep {
+        RtSession::none()
+    } else {
+        RtSession::start(cfg.realtime.lock_memory, cfg.realtime.cpu_latency_request_us())
+    };
     let instance = Instance::for_mode(&cfg.instance, opts.lockstep)?;
     let node = instance.create_node("plant-sim")?;
     let mut log = EventLog::open(&node, "plant-sim")?;
@@ -179,11 +183,8 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
     let listener = command_ev.listener_builder().create().map_err(port("command listener"))?;
 
     if !opts.lockstep {
-        rt::pin_current_thread(cfg.realtime.plant_cpu, &mut rt_report);
-        if cfg.realtime.plant_priority > 0 {
-            rt::set_fifo_priority(cfg.realtime.plant_priority, &mut rt_report);
-        }
-        for r in &rt_report.refusals {
+        rt.enter_loop(cfg.realtime.plant_cpu, (cfg.realtime.plant_priority > 0).then_some(cfg.realtime.plant_priority));
+        for r in &rt.report().refusals {
             log.warn(&format!("{r}; timing figures of this run are not real-time figures"));
         }
     }
@@ -217,7 +218,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
         "scenario started: {} mode, {} s, {}",
         if opts.lockstep { "lockstep" } else { "real-time" },
         cfg.scenario.duration_s,
-        if opts.lockstep { "no real-time settings".to_owned() } else { rt_report.to_string() }
+        if opts.lockstep { "no real-time settings".to_owned() } else { rt.report().to_string() }
     ));
     let end = if opts.lockstep {
         run_lockstep(cfg, opts, &ctx, &listener, &mut plant, &mut stats)?
@@ -252,8 +253,9 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
         max_abs_applied_torque_nm: stats.max_abs_applied_nm,
         loop_delay: Percentiles::of(&loop_delay),
         tick_latency: Percentiles::of(&tick_latency),
-        rt: if opts.lockstep { "lockstep (no real-time settings)".to_owned() } else { rt_report.to_string() },
-        rt_refusals: rt_report.refusals.clone(),
+        rt: if opts.lockstep { "lockstep (no real-time settings)".to_owned() } else { rt.report().to_string() },
+        cpu_latency: rt.report().cpu_latency,
+        rt_refusals: rt.report().refusals.clone(),
     };
     Ok(PlantRun { report, loop_delay, tick_latency })
 }

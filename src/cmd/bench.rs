@@ -9,6 +9,7 @@ use flexjoint_common::services::Instance;
 use flexjoint_common::signals;
 use flexjoint_common::timing::{Percentiles, hgrm, new_histogram, percentile_table};
 use flexjoint_controller::background::Background;
+use flexjoint_controller::cyclictest::{self, CyclictestSettings};
 use flexjoint_controller::floor::run_floor;
 use flexjoint_controller::ipc_bench::{IpcRun, Variant, Wake, run_initiator, run_responder};
 use hdrhistogram::Histogram;
@@ -24,8 +25,10 @@ pub enum BenchCommand {
     /// The full stack in real time (`launch`): the controller's wake-up latency, execution time
     /// and the plant's loop delay.
     Loop(LoopArgs),
-    /// Floor and loop alternately (A B A B ...) so a noisy machine's drift hits both; per-round and
-    /// median ratios loop/floor of wake-up latency p50, p99, p99.9 and max, and missed periods.
+    /// A reference (real cyclictest by default, or the home-made floor) and a subject (the full
+    /// stack by default, or the floor) alternately, A B A B ..., so a noisy machine's drift hits
+    /// both; per-round and median ratios subject/reference of wake-up latency p50, p99, p99.9 and
+    /// max, and missed periods.
     Compare(CompareArgs),
     /// The sensor -> controller -> command round trip between two processes over iceoryx2: the
     /// stack's ports, QoS, payloads and control cycle vs a bare ping-pong of the same payload
@@ -149,9 +152,18 @@ pub struct CompareArgs {
     /// neighbour; the plant then shares its CPU with it).
     #[arg(long)]
     load: bool,
+    /// The yardstick: real cyclictest (package `rt-tests`) with the controller's CPU, priority,
+    /// interval, memory locking and CPU latency request, or the home-made `bench floor`.
+    #[arg(long, value_enum, default_value = "cyclictest")]
+    reference: Measured,
+    /// What is measured against it: the full stack (`loop`), or the home-made floor itself (to
+    /// check that it agrees with cyclictest).
+    #[arg(long, value_enum, default_value = "loop")]
+    subject: Measured,
 }
 
-/// Wake-up latency figures of one run [ns], and its missed periods.
+/// Wake-up latency figures of one run [ns], and its missed periods (None: cyclictest, which does
+/// not count them).
 #[derive(Debug, Clone, Copy, serde::Serialize)]
 struct Figures {
     p50_ns: u64,
@@ -159,12 +171,26 @@ struct Figures {
     p999_ns: u64,
     p9999_ns: u64,
     max_ns: u64,
-    missed_periods: u64,
+    missed_periods: Option<u64>,
     cycles: u64,
 }
 
 impl Figures {
-    fn from_percentiles(p: &Percentiles, missed: u64) -> Self {
+    /// "p50/p99/p99.9/p99.99/max us, missed N".
+    fn line(&self) -> String {
+        let us = |ns: u64| ns as f64 / 1e3;
+        let missed = self.missed_periods.map_or(String::new(), |m| format!(", missed {m}"));
+        format!(
+            "{:.1}/{:.1}/{:.1}/{:.1}/{:.1} us{missed}",
+            us(self.p50_ns),
+            us(self.p99_ns),
+            us(self.p999_ns),
+            us(self.p9999_ns),
+            us(self.max_ns)
+        )
+    }
+
+    fn from_percentiles(p: &Percentiles, missed: Option<u64>) -> Self {
         Self {
             p50_ns: p.p50_ns,
             p99_ns: p.p99_ns,
@@ -207,7 +233,7 @@ fn loop_figures(report: &serde_json::Value) -> Figures {
         p999_ns: g("p999_ns"),
         p9999_ns: g("p9999_ns"),
         max_ns: g("max_ns"),
-        missed_periods: report["controller_timing"]["missed_periods"].as_u64().unwrap_or(0),
+        missed_periods: report["controller_timing"]["missed_periods"].as_u64(),
         cycles: g("count"),
     }
 }
@@ -394,92 +420,135 @@ pub fn run(c: BenchCommand) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        BenchCommand::Compare(a) => {
-            let cfg = a.run.load()?;
-            if a.rounds == 0 {
-                return Err(super::UsageError("--rounds must be >= 1".to_owned()).into());
-            }
-            signals::install_termination_handler();
-            let mut background = Vec::new();
-            if a.keep_awake {
-                background.push(("keep-awake spinner", Background::keep_awake(cfg.realtime.controller_cpu)));
-            }
-            if a.load {
-                background.push(("memory load", Background::memory_load(cfg.realtime.plant_cpu)));
-            }
-            for (what, b) in &background {
-                for r in &b.rt.refusals {
-                    eprintln!("bench compare: WARNING: {what}: {r}");
-                }
-            }
-            let mut rounds = Vec::new();
-            for r in 0..a.rounds {
-                // The floor runs in a thread of this process with the controller's settings (pinned,
-                // SCHED_FIFO); the stack is then started from the main thread, which keeps its
-                // normal scheduling and full affinity mask (children inherit both).
-                let floor =
-                    std::thread::scope(|s| s.spawn(|| run_floor(&cfg, a.run.seconds)).join().expect("floor thread"));
-                let f = Figures::from_percentiles(&floor.wake(), floor.missed_periods);
-                let l = loop_figures(&run_loop(&a.run.scenario, a.run.seconds)?);
-                let ratio = |x: u64, y: u64| if y > 0 { x as f64 / y as f64 } else { f64::NAN };
-                let ratios = [
-                    ratio(l.p50_ns, f.p50_ns),
-                    ratio(l.p99_ns, f.p99_ns),
-                    ratio(l.p999_ns, f.p999_ns),
-                    ratio(l.max_ns, f.max_ns),
-                ];
-                if !a.run.json {
-                    println!(
-                        "round {}: floor p50/p99/p99.9/p99.99/max {:.1}/{:.1}/{:.1}/{:.1}/{:.1} us, missed {} | loop {:.1}/{:.1}/{:.1}/{:.1}/{:.1} us, missed {} | ratio p50/p99/p99.9/max {:.2}/{:.2}/{:.2}/{:.2}",
-                        r + 1,
-                        f.p50_ns as f64 / 1e3,
-                        f.p99_ns as f64 / 1e3,
-                        f.p999_ns as f64 / 1e3,
-                        f.p9999_ns as f64 / 1e3,
-                        f.max_ns as f64 / 1e3,
-                        f.missed_periods,
-                        l.p50_ns as f64 / 1e3,
-                        l.p99_ns as f64 / 1e3,
-                        l.p999_ns as f64 / 1e3,
-                        l.p9999_ns as f64 / 1e3,
-                        l.max_ns as f64 / 1e3,
-                        l.missed_periods,
-                        ratios[0],
-                        ratios[1],
-                        ratios[2],
-                        ratios[3]
-                    );
-                }
-                rounds.push((f, l, ratios));
-                if signals::termination_requested().is_some() {
-                    break;
-                }
-            }
-            let med = |i: usize| median(rounds.iter().map(|r| r.2[i]).collect());
-            let medians = [med(0), med(1), med(2), med(3)];
-            if a.run.json {
-                let v = serde_json::json!({
-                    "seconds_per_run": a.run.seconds,
-                    "keep_awake": a.keep_awake,
-                    "load": a.load,
-                    "rounds": rounds.iter().map(|(f, l, r)| serde_json::json!({
-                        "floor": f, "loop": l,
-                        "ratio": {"p50": r[0], "p99": r[1], "p999": r[2], "max": r[3]},
-                    })).collect::<Vec<_>>(),
-                    "median_ratio": {"p50": medians[0], "p99": medians[1], "p999": medians[2], "max": medians[3]},
-                });
-                println!("{}", serde_json::to_string_pretty(&v)?);
-            } else {
-                println!(
-                    "median ratio loop/floor over {} rounds: p50 {:.2}, p99 {:.2}, p99.9 {:.2}, max {:.2}",
-                    rounds.len(),
-                    medians[0],
-                    medians[1],
-                    medians[2],
-                    medians[3]
-                );
-            }
-            Ok(ExitCode::SUCCESS)
+        BenchCommand::Compare(a) => run_compare(a),
+    }
+}
+
+/// What `bench compare` measures, one run of it: the yardstick (cyclictest or the home-made
+/// floor) or the subject (the stack, or the floor itself).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Measured {
+    /// Real cyclictest (Debian `rt-tests`) with the controller's settings.
+    Cyclictest,
+    /// `bench floor`: the controller's loop with an empty cycle.
+    Floor,
+    /// The full stack (`launch`), the controller's wake-up latency.
+    Loop,
+}
+
+impl Measured {
+    fn name(self) -> &'static str {
+        match self {
+            Self::Cyclictest => "cyclictest",
+            Self::Floor => "floor",
+            Self::Loop => "loop",
         }
     }
+
+    /// One run of `seconds`.
+    fn run(self, cfg: &flexjoint_common::config::Config, a: &CompareArgs) -> Result<Figures> {
+        Ok(match self {
+            Self::Cyclictest => {
+                let settings = CyclictestSettings::of_controller(cfg, a.run.seconds);
+                let r = cyclictest::run(&settings, &std::env::temp_dir())?;
+                Figures::from_percentiles(&Percentiles::of(&r.wake_latency), None)
+            }
+            Self::Floor => {
+                // In a thread of this process with the controller's settings (pinned, SCHED_FIFO,
+                // PM QoS); the main thread keeps its normal scheduling and full affinity mask for
+                // the children it starts (they inherit both).
+                let floor =
+                    std::thread::scope(|s| s.spawn(|| run_floor(cfg, a.run.seconds)).join().expect("floor thread"));
+                for r in &floor.rt.refusals {
+                    eprintln!("bench compare: WARNING: floor: {r}; this is not the real-time floor");
+                }
+                Figures::from_percentiles(&floor.wake(), Some(floor.missed_periods))
+            }
+            Self::Loop => loop_figures(&run_loop(&a.run.scenario, a.run.seconds)?),
+        })
+    }
+}
+
+fn run_compare(a: CompareArgs) -> Result<ExitCode> {
+    let cfg = a.run.load()?;
+    if a.rounds == 0 {
+        return Err(super::UsageError("--rounds must be >= 1".to_owned()).into());
+    }
+    if a.reference == a.subject || a.reference == Measured::Loop {
+        return Err(super::UsageError(format!(
+            "--reference {} --subject {}: the reference is cyclictest or floor, the subject another of cyclictest, floor, loop",
+            a.reference.name(),
+            a.subject.name()
+        ))
+        .into());
+    }
+    signals::install_termination_handler();
+    let mut background = Vec::new();
+    if a.keep_awake {
+        background.push(("keep-awake spinner", Background::keep_awake(cfg.realtime.controller_cpu)));
+    }
+    if a.load {
+        background.push(("memory load", Background::memory_load(cfg.realtime.plant_cpu)));
+    }
+    for (what, b) in &background {
+        for r in &b.rt.refusals {
+            eprintln!("bench compare: WARNING: {what}: {r}");
+        }
+    }
+    let (rn, sn) = (a.reference.name(), a.subject.name());
+    let mut rounds = Vec::new();
+    for r in 0..a.rounds {
+        let f = a.reference.run(&cfg, &a)?;
+        let l = a.subject.run(&cfg, &a)?;
+        let ratio = |x: u64, y: u64| if y > 0 { x as f64 / y as f64 } else { f64::NAN };
+        let ratios = [
+            ratio(l.p50_ns, f.p50_ns),
+            ratio(l.p99_ns, f.p99_ns),
+            ratio(l.p999_ns, f.p999_ns),
+            ratio(l.max_ns, f.max_ns),
+        ];
+        if !a.run.json {
+            println!(
+                "round {}: {rn} p50/p99/p99.9/p99.99/max {} | {sn} {} | ratio p50/p99/p99.9/max {:.2}/{:.2}/{:.2}/{:.2}",
+                r + 1,
+                f.line(),
+                l.line(),
+                ratios[0],
+                ratios[1],
+                ratios[2],
+                ratios[3]
+            );
+        }
+        rounds.push((f, l, ratios));
+        if signals::termination_requested().is_some() {
+            break;
+        }
+    }
+    let med = |i: usize| median(rounds.iter().map(|r| r.2[i]).collect());
+    let medians = [med(0), med(1), med(2), med(3)];
+    if a.run.json {
+        let v = serde_json::json!({
+            "reference": rn,
+            "subject": sn,
+            "seconds_per_run": a.run.seconds,
+            "keep_awake": a.keep_awake,
+            "load": a.load,
+            "rounds": rounds.iter().map(|(f, l, r)| serde_json::json!({
+                "reference": f, "subject": l,
+                "ratio": {"p50": r[0], "p99": r[1], "p999": r[2], "max": r[3]},
+            })).collect::<Vec<_>>(),
+            "median_ratio": {"p50": medians[0], "p99": medians[1], "p999": medians[2], "max": medians[3]},
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        println!(
+            "median ratio {sn}/{rn} over {} rounds: p50 {:.2}, p99 {:.2}, p99.9 {:.2}, max {:.2}",
+            rounds.len(),
+            medians[0],
+            medians[1],
+            medians[2],
+            medians[3]
+        );
+    }
+    Ok(ExitCode::SUCCESS)
 }

@@ -234,7 +234,8 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         }
         while let Ok(Some(e)) = events_sub.receive() {
             if e.level >= log_level::WARNING {
-                eprintln!("{}{}: {}", if tty { "\r\x1b[K" } else { "" }, e.source_str(), e.text_str());
+                let tag = flexjoint_common::events::level_tag(e.level);
+                eprintln!("{}{}: {tag}{}", if tty { "\r\x1b[K" } else { "" }, e.source_str(), e.text_str());
             }
         }
         if let Some(sig) = signals::termination_requested() {

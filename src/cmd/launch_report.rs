@@ -70,7 +70,7 @@ pub fn collect(
     let mut rt = BTreeMap::new();
     for (role, r) in [("controller", &ctrl), ("plant-sim", &plant)] {
         if let Some(r) = r {
-            rt.insert(role, pick(r, &["rt", "rt_refusals"]));
+            rt.insert(role, pick(r, &["rt", "cpu_latency", "rt_refusals"]));
         }
     }
     let mut hgrm_files: Vec<String> = std::fs::read_dir(dir)
@@ -106,6 +106,7 @@ pub fn collect(
                     "cycles_without_new_sample",
                     "sensor_seq_gaps",
                     "rejected_samples",
+                    "publish_failures",
                     "wake_latency",
                     "period",
                     "exec",
