@@ -164,16 +164,51 @@ fn bench_floor_runs_the_empty_loop_and_reports_its_settings() {
 }
 
 #[test]
-fn bench_compare_alternates_floor_and_loop_and_reports_ratios() {
-    let o = flexjoint(&["bench", "compare", "--seconds", "0.5", "--rounds", "1", "--json"]);
+fn bench_compare_alternates_reference_and_subject_and_reports_ratios() {
+    let o = flexjoint(&["bench", "compare", "--reference", "floor", "--seconds", "0.5", "--rounds", "1", "--json"]);
     assert!(o.status.success(), "{}", text(&o).1);
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!((v["reference"].as_str(), v["subject"].as_str()), (Some("floor"), Some("loop")), "{v}");
     let r = &v["rounds"][0];
-    assert_eq!(r["floor"]["cycles"], 500);
-    assert!(r["loop"]["cycles"].as_u64().unwrap() > 400, "{v}");
+    assert_eq!(r["reference"]["cycles"], 500);
+    assert!(r["subject"]["cycles"].as_u64().unwrap() > 400, "{v}");
+    // The stack's round also carries its execution time and loop delay.
+    assert!(r["subject"]["exec_p999_ns"].as_u64().is_some_and(|x| x > 0), "{v}");
+    assert!(r["subject"]["loop_delay_p999_ns"].as_u64().is_some_and(|x| x > 0), "{v}");
     for k in ["p50", "p99", "p999", "max"] {
         assert!(v["median_ratio"][k].as_f64().is_some_and(|x| x.is_finite() && x > 0.0), "{k}: {v}");
     }
+    // The reference is cyclictest or floor, and differs from the subject.
+    for bad in [&["--reference", "loop"][..], &["--reference", "floor", "--subject", "floor"][..]] {
+        let o = flexjoint(&[&["bench", "compare", "--seconds", "0.1"][..], bad].concat());
+        assert_eq!(o.status.code(), Some(2), "{bad:?}: {}", text(&o).1);
+    }
+}
+
+/// The default yardstick is real cyclictest: the floor against it, one short round (when the
+/// machine has it; CI installs rt-tests). Without it on the PATH, a clear error names the package.
+#[test]
+fn bench_compare_against_real_cyclictest_or_a_clear_error_naming_rt_tests() {
+    let installed = std::process::Command::new("cyclictest").arg("--help").output().is_ok();
+    if installed {
+        let o = flexjoint(&["bench", "compare", "--subject", "floor", "--seconds", "0.3", "--rounds", "1", "--json"]);
+        assert!(o.status.success(), "{}", text(&o).1);
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(v["reference"], "cyclictest");
+        let r = &v["rounds"][0];
+        assert_eq!((r["reference"]["cycles"].as_u64(), r["subject"]["cycles"].as_u64()), (Some(300), Some(300)), "{v}");
+        assert!(r["reference"]["missed_periods"].is_null(), "cyclictest does not count them: {v}");
+    } else {
+        eprintln!("cyclictest not installed: the real run is skipped, the missing-package error is tested");
+    }
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_flexjoint"))
+        .args(["bench", "compare", "--seconds", "0.1", "--rounds", "1"])
+        .env("PATH", "/nonexistent")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = text(&o).1;
+    assert!(err.contains("cyclictest is not installed") && err.contains("rt-tests"), "{err}");
 }
 
 #[test]
@@ -209,11 +244,23 @@ fn bench_ipc_measures_every_round_trip_of_both_variants_and_cleans_up() {
 
 #[test]
 fn bench_compare_runs_with_the_vm_knobs_and_says_so() {
-    let o = flexjoint(&["bench", "compare", "--seconds", "0.3", "--rounds", "1", "--keep-awake", "--load", "--json"]);
+    let o = flexjoint(&[
+        "bench",
+        "compare",
+        "--reference",
+        "floor",
+        "--seconds",
+        "0.3",
+        "--rounds",
+        "1",
+        "--keep-awake",
+        "--load",
+        "--json",
+    ]);
     assert!(o.status.success(), "{}", text(&o).1);
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["keep_awake"], true);
     assert_eq!(v["load"], true);
-    assert_eq!(v["rounds"][0]["floor"]["cycles"], 300);
-    assert!(v["rounds"][0]["floor"]["p9999_ns"].as_u64().is_some(), "{v}");
+    assert_eq!(v["rounds"][0]["reference"]["cycles"], 300);
+    assert!(v["rounds"][0]["reference"]["p9999_ns"].as_u64().is_some(), "{v}");
 }

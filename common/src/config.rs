@@ -362,7 +362,7 @@ pub struct TimingParams {
 
 impl Default for TimingParams {
     fn default() -> Self {
-        Self { period_s: 0.001, controller_phase_offset_s: 0.0002, sensor_wait_s: 0.0003 }
+        Self { period_s: 0.001, controller_phase_offset_s: 0.000125, sensor_wait_s: 0.0003 }
     }
 }
 

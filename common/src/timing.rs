@@ -25,7 +25,7 @@ pub fn new_histogram() -> Histogram<u64> {
 }
 
 /// One line of a percentile table [ns].
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Percentiles {
     /// Recorded values.
     pub count: u64,

@@ -1,5 +1,6 @@
 //! The OS floor of the controller's loop: the same thread settings (CPU, SCHED_FIFO priority,
-//! mlockall, CPU latency request, stack prefault), the same absolute-deadline sleep and the same skip-and-count rule,
+//! mlockall, CPU latency request, stack prefault), the same deadline grid (whole periods + the
+//! phase offset), the same absolute-deadline sleep and the same skip-and-count rule,
 //! with an empty cycle — a cyclictest equivalent measured the way the controller measures itself.
 //! `flexjoint bench floor` runs it; comparing the controller's wake-up latency with this floor,
 //! measured side by side, says how much of the latency is ours and how much the machine's.
@@ -43,7 +44,12 @@ pub fn run_floor(cfg: &Config, seconds: f64) -> FloorRun {
     let period_ns = (cfg.timing.period_s * 1e9).round() as u64;
     let cycles_wanted = (seconds / cfg.timing.period_s).round() as u64;
     let (mut cycles, mut missed, mut prev) = (0u64, 0u64, 0u64);
-    let mut next = (monotonic_ns() / period_ns + 2) * period_ns;
+    // The controller's own grid: whole periods plus its phase offset (the plant publishes on whole
+    // milliseconds). Not on the whole millisecond itself: with HZ = 250 every fourth such deadline
+    // coincides with the scheduler tick, which cost the floor +0.7 us at p50 against cyclictest
+    // (whose deadlines are not aligned); the controller never wakes there either.
+    let phase_ns = (cfg.timing.controller_phase_offset_s * 1e9).round() as u64;
+    let mut next = (monotonic_ns() / period_ns + 2) * period_ns + phase_ns;
     while cycles < cycles_wanted && termination_requested().is_none() {
         sleep_until_ns(next);
         let wake = monotonic_ns();

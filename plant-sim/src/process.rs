@@ -31,6 +31,7 @@ use flexjoint_common::signals::termination_requested;
 use flexjoint_common::timing::{Percentiles, new_histogram, percentile_table};
 use flexjoint_common::wakeup::{PeriodicTimer, wait_tick_or_event};
 use hdrhistogram::Histogram;
+use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use std::time::Duration;
@@ -80,6 +81,8 @@ pub struct PlantReport {
     pub commands_applied: u64,
     /// Commands rejected as implausible (NaN, inf, absurd).
     pub commands_rejected: u64,
+    /// Loans, sends or notifications iceoryx2 refused (0 in a healthy run).
+    pub publish_failures: u64,
     /// Ticks the plant woke too late for (skipped and counted).
     pub missed_ticks: u64,
     /// Gaps in the command sequence numbers (commands the plant never saw).
@@ -211,7 +214,13 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
 
     let mut loop_delay = new_histogram();
     let mut tick_latency = new_histogram();
-    let ctx = Ports { sensor_pub: &sensor_pub, truth_pub: &truth_pub, command_sub: &command_sub, notifier: &notifier };
+    let ctx = Ports {
+        sensor_pub: &sensor_pub,
+        truth_pub: &truth_pub,
+        command_sub: &command_sub,
+        notifier: &notifier,
+        failures: Default::default(),
+    };
     let mut plant = PlantSim::new(cfg);
     let mut stats = Stats::default();
     log.info(&format!(
@@ -231,6 +240,9 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
     let last = plant.sense(stamp);
     ctx.publish(&last, &plant.truth(stamp));
 
+    if ctx.failures.get() > 0 {
+        log.warn(&format!("{} loans/sends/notifications were refused by iceoryx2 during the run", ctx.failures.get()));
+    }
     match &end {
         PlantEnd::SafetyStop(reason) => log.error(&format!("safety stop: {reason}; zero motor torque")),
         other => log.info(&format!(
@@ -247,6 +259,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
         samples_published: stats.published,
         commands_applied: stats.applied,
         commands_rejected: plant.rejected_commands(),
+        publish_failures: ctx.failures.get(),
         missed_ticks: stats.missed_ticks,
         command_seq_gaps: stats.gaps.gaps(),
         watchdog_trips: stats.watchdog_trips,
@@ -265,19 +278,25 @@ struct Ports<'a> {
     truth_pub: &'a iceoryx2::port::publisher::Publisher<ipc::Service, PlantTruth, ()>,
     command_sub: &'a iceoryx2::port::subscriber::Subscriber<ipc::Service, MotorCommand, ()>,
     notifier: &'a iceoryx2::port::notifier::Notifier<ipc::Service>,
+    /// Loans, sends and notifications refused so far (a `Cell`: single-threaded, no lock).
+    failures: std::cell::Cell<u64>,
 }
 
 impl Ports<'_> {
     /// Publish a sensor sample and its ground truth in place (loan API), then wake the controller.
+    /// Every refused loan, send or notification is counted (reported as `publish_failures`).
     fn publish(&self, s: &JointSensorSample, truth: &PlantTruth) {
-        if let Ok(sample) = self.sensor_pub.loan_uninit() {
-            let _ = sample.write_payload(*s).send();
-        }
-        if let Ok(sample) = self.truth_pub.loan_uninit() {
-            let _ = sample.write_payload(*truth).send();
-        }
-        let _ = self.notifier.notify();
+        let failed = u64::from(!send(self.sensor_pub, *s))
+            + u64::from(!send(self.truth_pub, *truth))
+            + u64::from(self.notifier.notify().is_err());
+        self.failures.set(self.failures.get() + failed);
     }
+}
+
+/// Loan, write and send one sample; false if iceoryx2 refused the loan or the send.
+#[inline]
+fn send<T: Copy + std::fmt::Debug + ZeroCopySend>(port: &Publisher<ipc::Service, T, ()>, value: T) -> bool {
+    port.loan_uninit().is_ok_and(|x| x.write_payload(value).send().is_ok())
 }
 
 #[derive(Debug, Default)]

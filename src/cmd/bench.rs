@@ -173,15 +173,22 @@ struct Figures {
     max_ns: u64,
     missed_periods: Option<u64>,
     cycles: u64,
+    /// The stack only: execution time p99.9 [ns].
+    exec_p999_ns: Option<u64>,
+    /// The stack only: loop delay (sensor stamp -> command applied) p99.9 [ns].
+    loop_delay_p999_ns: Option<u64>,
 }
 
 impl Figures {
     /// "p50/p99/p99.9/p99.99/max us, missed N".
     fn line(&self) -> String {
         let us = |ns: u64| ns as f64 / 1e3;
-        let missed = self.missed_periods.map_or(String::new(), |m| format!(", missed {m}"));
+        let mut extra = self.missed_periods.map_or(String::new(), |m| format!(", missed {m}"));
+        if let (Some(x), Some(d)) = (self.exec_p999_ns, self.loop_delay_p999_ns) {
+            extra += &format!(", exec p99.9 {:.1} us, loop delay p99.9 {:.1} us", us(x), us(d));
+        }
         format!(
-            "{:.1}/{:.1}/{:.1}/{:.1}/{:.1} us{missed}",
+            "{:.1}/{:.1}/{:.1}/{:.1}/{:.1} us{extra}",
             us(self.p50_ns),
             us(self.p99_ns),
             us(self.p999_ns),
@@ -199,6 +206,8 @@ impl Figures {
             max_ns: p.max_ns,
             missed_periods: missed,
             cycles: p.count,
+            exec_p999_ns: None,
+            loop_delay_p999_ns: None,
         }
     }
 }
@@ -224,18 +233,17 @@ fn run_loop(scenario: &ScenarioArgs, seconds: f64) -> Result<serde_json::Value> 
     Ok(report)
 }
 
-fn loop_figures(report: &serde_json::Value) -> Figures {
-    let w = &report["controller_timing"]["wake_latency"];
-    let g = |k: &str| w[k].as_u64().unwrap_or(0);
-    Figures {
-        p50_ns: g("p50_ns"),
-        p99_ns: g("p99_ns"),
-        p999_ns: g("p999_ns"),
-        p9999_ns: g("p9999_ns"),
-        max_ns: g("max_ns"),
-        missed_periods: report["controller_timing"]["missed_periods"].as_u64(),
-        cycles: g("count"),
-    }
+/// The wake-up figures of a `launch --json` report, plus the execution time and loop delay.
+fn loop_figures(report: &serde_json::Value) -> Result<Figures> {
+    let percentiles = |v: &serde_json::Value, what: &str| -> Result<Percentiles> {
+        serde_json::from_value(v.clone()).map_err(|e| anyhow::anyhow!("bench loop: launch's report has no {what}: {e}"))
+    };
+    let c = &report["controller_timing"];
+    let w = percentiles(&c["wake_latency"], "controller_timing.wake_latency")?;
+    let mut f = Figures::from_percentiles(&w, c["missed_periods"].as_u64());
+    f.exec_p999_ns = Some(percentiles(&c["exec"], "controller_timing.exec")?.p999_ns);
+    f.loop_delay_p999_ns = Some(percentiles(&report["plant_timing"]["loop_delay"], "plant_timing.loop_delay")?.p999_ns);
+    Ok(f)
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -464,7 +472,7 @@ impl Measured {
                 }
                 Figures::from_percentiles(&floor.wake(), Some(floor.missed_periods))
             }
-            Self::Loop => loop_figures(&run_loop(&a.run.scenario, a.run.seconds)?),
+            Self::Loop => loop_figures(&run_loop(&a.run.scenario, a.run.seconds)?)?,
         })
     }
 }

@@ -164,8 +164,8 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         );
     }
     instance.remove_leftovers()?;
-    // The launcher does not pin itself: its children inherit its affinity mask, and the
-    // controller could then not be pinned to its own CPU.
+    // The launcher does not pin itself before its children are started: they inherit its affinity
+    // mask, and the controller could then not be pinned to its own CPU.
 
     let node = instance.create_node("launch")?;
     let sensor_svc = services::open_sensor(&node)?;
@@ -218,6 +218,18 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
             .concat(),
             &dir,
         )?);
+    }
+
+    // Every child is started (with the full affinity mask): now the launcher moves to the logger's
+    // CPU, so nothing but the control loop runs on the controller's. Under a non-preemptible kernel
+    // (this VM's `preempt=none`) a normal task inside a system call on that CPU would hold off the
+    // SCHED_FIFO wake-up until it yields.
+    if !a.lockstep {
+        let mut pinned = flexjoint_common::rt::RtReport::default();
+        flexjoint_common::rt::pin_current_thread(cfg.realtime.logger_cpu, &mut pinned);
+        for r in &pinned.refusals {
+            eprintln!("flexjoint launch: WARNING: the launcher stays unpinned: {r}");
+        }
     }
 
     // Supervise.

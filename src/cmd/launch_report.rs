@@ -121,6 +121,7 @@ pub fn collect(
                     "samples_published",
                     "commands_applied",
                     "commands_rejected",
+                    "publish_failures",
                     "missed_ticks",
                     "command_seq_gaps",
                     "loop_delay",
