@@ -229,6 +229,9 @@ fn the_foxglove_layout_plots_fields_that_exist() {
             let fields =
                 check["channels"][topic]["fields"].as_array().unwrap_or_else(|| panic!("{id}: no channel {topic}"));
             assert!(fields.iter().any(|f| f == field), "{id}: {topic} has no field {field}");
+            // Plotted on the samples' own time (the receive time is when the logger drained them).
+            assert_eq!(p["timestampMethod"], "headerStamp", "{id}: {value}");
+            assert!(fields.iter().any(|f| f == "header"), "{id}: {topic} carries no header stamp");
             checked += 1;
         }
         if let Some(topic) = panel["topicToRender"].as_str().or(panel["topicPath"].as_str()) {

@@ -85,3 +85,53 @@ fn a_sigkilled_logger_leaves_its_complete_chunks_readable() {
     assert_no_processes_left(&inst.name, Duration::from_secs(5));
     inst.assert_clean_after_run();
 }
+
+/// The time axis Foxglove plots (header stamps) and the record times: a 5 s lockstep run spans 5 s
+/// of log time and its header stamps step by exactly one period; in real time the plant's samples
+/// step by one period exactly (their stamps are the plant's tick grid) and the controller's by one
+/// period at the median. Read with the official Python reader, the schema text alone decoding
+/// every message (mcap_check.py also checks header stamp == publish_time for each).
+#[test]
+fn header_stamps_and_record_times_follow_the_samples_own_time() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("stamps");
+    let lock = inst.path("lockstep");
+    let o = flexjoint(&["launch", "--lockstep", "--instance", &inst.name, "--out", &lock, "--duration", "5"]);
+    ok(&o, "lockstep launch");
+    let c = mcap_check(&format!("{lock}/flexjoint.mcap"), &[]);
+    let ch = &c["channels"];
+    for (topic, span_ns) in [
+        // 5001 samples: ticks 0 ..= 5000 (the last one is the SHUTDOWN sample).
+        ("/joint/sensor", 5_000_000_000u64),
+        ("/plant/truth", 5_000_000_000),
+        // 5000 commands answer ticks 0 ..= 4999.
+        ("/motor/command", 4_999_000_000),
+        ("/controller/state", 4_999_000_000),
+    ] {
+        assert_eq!(ch[topic]["log_span_ns"].as_u64(), Some(span_ns), "{topic}: {:#}", ch[topic]);
+        let steps = &ch[topic]["header_step_ns"];
+        for k in ["min", "p50", "max"] {
+            assert_eq!(steps[k].as_u64(), Some(1_000_000), "{topic} header step {k}: {steps}");
+        }
+    }
+    let tb = &c["metadata"]["time_base"];
+    assert_eq!(tb["mode"], "lockstep", "{tb:#}");
+    assert_eq!(tb["period_ns"], "1000000", "{tb:#}");
+
+    let rt = inst.path("realtime");
+    let o = flexjoint(&["launch", "--instance", &inst.name, "--out", &rt, "--duration", "2"]);
+    ok(&o, "real-time launch");
+    let c = mcap_check(&format!("{rt}/flexjoint.mcap"), &[]);
+    let ch = &c["channels"];
+    for topic in ["/joint/sensor", "/plant/truth"] {
+        let steps = &ch[topic]["header_step_ns"];
+        assert_eq!(steps["p50"].as_u64(), Some(1_000_000), "{topic}: {steps}");
+        assert_eq!(steps["min"].as_u64(), Some(1_000_000), "{topic}: the plant's grid, never closer: {steps}");
+    }
+    for topic in ["/motor/command", "/controller/state"] {
+        let p50 = ch[topic]["header_step_ns"]["p50"].as_u64().unwrap();
+        assert!(p50.abs_diff(1_000_000) < 20_000, "{topic}: header step p50 {p50} ns");
+    }
+    assert_eq!(c["metadata"]["time_base"]["mode"], "real-time");
+    inst.assert_clean_after_run();
+}

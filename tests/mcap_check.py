@@ -1,9 +1,11 @@
 #!/usr/bin/env python3
 """Validate a flexjoint MCAP file with the official Python `mcap` reader (not our code).
 
-Reads the summary, decodes every message of every channel (ROS 2 CDR via mcap-ros2-support, JSON
-for /log), and prints per channel: message count, sequence range, gaps, time-order violations,
-and the decoded field names of the first message. Exit 1 on any inconsistency.
+Reads the summary, decodes every message of every channel (ROS 2 CDR via mcap-ros2-support, with
+the schema text alone; JSON for /log), and prints per channel: message count, sequence range,
+gaps, time-order violations, the decoded field names of the first message, the log-time span and
+the steps between consecutive header stamps (min/p50/max). A CDR message whose decoded
+`header.stamp` differs from its record's publish_time is a problem. Exit 1 on any inconsistency.
 Usage: mcap_check.py FILE.mcap            (a finished file)
        mcap_check.py FILE.mcap --recover  (a file cut short by a crash: read records in order until
                                            the cut, count the messages of the complete chunks)
@@ -46,7 +48,7 @@ def main(path, series=()):
             per[channel.topic] = {
                 "id": channel.id, "messages": 0, "first_seq": None, "last_seq": None, "gaps": 0,
                 "log_time_disorder": 0, "publish_after_log": 0, "schema": schema.name if schema else None,
-                "fields": None, "last_log_time": 0,
+                "fields": None, "last_log_time": 0, "first_log_time": None, "header_stamps": [],
             }
         for schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=False):
             c = per[channel.topic]
@@ -55,6 +57,16 @@ def main(path, series=()):
                     s for s in getattr(decoded, "__slots__", [])]
             for field in wanted.get(channel.topic, []):
                 out_series[f"{channel.topic}.{field}"].append(getattr(decoded, field))
+            if c["first_log_time"] is None:
+                c["first_log_time"] = message.log_time
+            header = getattr(decoded, "header", None)
+            if header is not None:
+                stamp = header.stamp.sec * 10**9 + header.stamp.nanosec
+                c["header_stamps"].append(stamp)
+                if stamp != message.publish_time:
+                    problems.append(f"{channel.topic}: header stamp {stamp} != publish_time {message.publish_time}")
+            elif channel.message_encoding == "cdr":
+                problems.append(f"{channel.topic}: a CDR message without a std_msgs/Header")
             seq = message.sequence
             if c["last_seq"] is not None and channel.topic != "/log":
                 c["gaps"] += max(0, (seq - c["last_seq"] - 1) % 2**32)
@@ -76,7 +88,11 @@ def main(path, series=()):
                 problems.append(f"{topic}: {c['log_time_disorder']} messages out of log_time order")
             if c["publish_after_log"]:
                 problems.append(f"{topic}: {c['publish_after_log']} messages published after they were logged")
-            del c["last_log_time"]
+            c["log_span_ns"] = c["last_log_time"] - c["first_log_time"] if c["messages"] else None
+            stamps = c.pop("header_stamps")
+            steps = sorted(b - a for a, b in zip(stamps, stamps[1:]))
+            c["header_step_ns"] = {"min": steps[0], "p50": steps[len(steps) // 2], "max": steps[-1]} if steps else None
+            del c["last_log_time"], c["first_log_time"]
         out["channels"] = per
         for m in reader.iter_metadata():
             out["metadata"][m.name] = dict(m.metadata)

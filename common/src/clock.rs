@@ -53,6 +53,14 @@ impl EpochMap {
     pub fn now() -> Self {
         Self { mono0_ns: monotonic_ns(), real0_ns: realtime_ns() }
     }
+    /// The CLOCK_MONOTONIC half of the reference pair [ns].
+    pub fn monotonic_ref_ns(&self) -> u64 {
+        self.mono0_ns
+    }
+    /// The Unix (CLOCK_REALTIME) half of the reference pair [ns].
+    pub fn unix_ref_ns(&self) -> u64 {
+        self.real0_ns
+    }
     /// Unix time [ns] of a CLOCK_MONOTONIC stamp.
     pub fn to_unix_ns(&self, mono_ns: u64) -> u64 {
         (self.real0_ns as i128 + mono_ns as i128 - self.mono0_ns as i128).max(0) as u64

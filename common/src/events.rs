@@ -42,11 +42,13 @@ impl EventLog {
         Ok(Self { source, seq: 0, publisher, _service: Some(service) })
     }
 
-    /// Print and publish one event.
+    /// Print and publish one event; the caller's file and line go with it (`foxglove.Log`).
+    #[track_caller]
     pub fn emit(&mut self, level: u64, text: &str) {
+        let at = std::panic::Location::caller();
         eprintln!("{}: {}{text}", self.source, level_tag(level));
         if let Some(p) = &self.publisher {
-            let e = LogEvent::new(self.seq, monotonic_ns(), level, self.source, text);
+            let e = LogEvent::new(self.seq, monotonic_ns(), level, self.source, text).at(at.file(), at.line());
             if let Ok(s) = p.loan_uninit() {
                 let _ = s.write_payload(e).send();
             }
@@ -55,14 +57,17 @@ impl EventLog {
     }
 
     /// An informational event.
+    #[track_caller]
     pub fn info(&mut self, text: &str) {
         self.emit(log_level::INFO, text);
     }
     /// A warning.
+    #[track_caller]
     pub fn warn(&mut self, text: &str) {
         self.emit(log_level::WARNING, text);
     }
     /// An error.
+    #[track_caller]
     pub fn error(&mut self, text: &str) {
         self.emit(log_level::ERROR, text);
     }

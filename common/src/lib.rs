@@ -29,6 +29,7 @@ pub mod clock;
 pub mod config;
 pub mod events;
 pub mod metrics;
+pub mod msg;
 pub mod rt;
 pub mod samples;
 pub mod services;

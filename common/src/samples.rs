@@ -11,175 +11,198 @@
 //! the plant's own time since the start of the scenario.
 
 use iceoryx2::prelude::ZeroCopySend;
-use serde::{Deserialize, Serialize};
 
-/// Bits of [`JointSensorSample::status`].
-pub mod sensor_status {
-    /// The plant's command watchdog fired: it applies zero motor torque.
-    pub const WATCHDOG_SAFE_TORQUE: u64 = 1 << 0;
-    /// The plant left a safety limit and stopped (zero torque, state frozen).
-    pub const SAFETY_STOP: u64 = 1 << 1;
-    /// The plant rejected the last command (non-finite or out of range) and kept the previous one.
-    pub const COMMAND_REJECTED: u64 = 1 << 2;
-    /// This is the last sample: the plant is shutting down.
-    pub const SHUTDOWN: u64 = 1 << 3;
+// The logged samples are declared with `wire_message!` (crate::msg): struct, iceoryx2 type name and
+// `.msg` schema from one declaration; the flag modules with `flag_bits!`, so the schema lists them.
+
+crate::flag_bits! {
+    /// Bits of [`JointSensorSample::status`].
+    pub mod sensor_status {
+        /// The plant's command watchdog fired: it applies zero motor torque.
+        WATCHDOG_SAFE_TORQUE = 1 << 0;
+        /// The plant left a safety limit and stopped (zero torque, state frozen).
+        SAFETY_STOP = 1 << 1;
+        /// The plant rejected the last command (non-finite or out of range) and kept the previous one.
+        COMMAND_REJECTED = 1 << 2;
+        /// This is the last sample: the plant is shutting down.
+        SHUTDOWN = 1 << 3;
+    }
 }
 
-/// Bits of [`MotorCommand::flags`] and [`ControllerState::flags`].
-pub mod command_flags {
-    /// The controller's input was non-finite or out of range: it holds its last safe output.
-    pub const INPUT_REJECTED: u64 = 1 << 0;
-    /// The command was clamped by the controller's torque limit.
-    pub const SATURATED: u64 = 1 << 1;
-    /// The sensor sample was older than the stale bound: zero torque commanded.
-    pub const STALE_SENSOR: u64 = 1 << 2;
-    /// This is the last command: the controller is shutting down.
-    pub const SHUTDOWN: u64 = 1 << 3;
+crate::flag_bits! {
+    /// Bits of [`MotorCommand::flags`] and [`ControllerState::flags`].
+    pub mod command_flags {
+        /// The controller's input was non-finite or out of range: it holds its last safe output.
+        INPUT_REJECTED = 1 << 0;
+        /// The command was clamped by the controller's torque limit.
+        SATURATED = 1 << 1;
+        /// The sensor sample was older than the stale bound: zero torque commanded.
+        STALE_SENSOR = 1 << 2;
+        /// This is the last command: the controller is shutting down.
+        SHUTDOWN = 1 << 3;
+    }
 }
 
-/// Sensor sample from the joint (plant → controller, logger), published once per period.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[repr(C)]
-#[type_name("flexjoint::JointSensorSample_v1")]
-pub struct JointSensorSample {
-    /// Sequence number, 0 for the first sample of a run, +1 per sample.
-    pub seq: u64,
-    /// CLOCK_MONOTONIC time the state was sampled [ns].
-    pub stamp_ns: u64,
-    /// Plant time of the sample since the scenario start [s].
-    pub sim_time_s: f64,
-    /// Joint torque from the torque sensor, tau = ks (theta_m/n - q) (eq. 3) [Nm].
-    pub tau_nm: f64,
-    /// Motor encoder angle theta_m (motor side, before the gear) [rad].
-    pub motor_angle_rad: f64,
-    /// Motor encoder velocity theta_m' [rad/s].
-    pub motor_velocity_rad_s: f64,
-    /// Link encoder angle q (0 = hanging down) [rad].
-    pub link_angle_rad: f64,
-    /// Link encoder velocity q' [rad/s].
-    pub link_velocity_rad_s: f64,
-    /// [`sensor_status`] bits.
-    pub status: u64,
+crate::flag_bits! {
+    /// Values of [`MotorCommand::mode`].
+    pub mod control_mode {
+        /// PD alone (eq. 11).
+        MODE_PD = 0;
+        /// PD with the disturbance observer.
+        MODE_PD_DOB = 1;
+        /// PD with the disturbance observer and the static feedforward.
+        MODE_PD_DOB_FF = 2;
+    }
 }
 
-/// Motor torque command (controller → plant, logger).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[repr(C)]
-#[type_name("flexjoint::MotorCommand_v1")]
-pub struct MotorCommand {
-    /// Sequence number of the command, +1 per command.
-    pub seq: u64,
-    /// `seq` of the sensor sample this command answers.
-    pub sensor_seq: u64,
-    /// CLOCK_MONOTONIC time of publication [ns].
-    pub stamp_ns: u64,
-    /// Commanded motor torque tau_m [Nm].
-    pub tau_m_nm: f64,
-    /// The control mode: 0 = pd, 1 = pd+dob, 2 = pd+dob+ff.
-    pub mode: u64,
-    /// [`command_flags`] bits.
-    pub flags: u64,
+crate::wire_message! {
+    /// Sensor sample from the joint (plant → controller, logger), published once per period.
+    #[type_name("flexjoint::JointSensorSample_v1")]
+    #[ros(name = "flexjoint_msgs/msg/JointSensorSample", stamp = stamp_ns, tick = seq, constants = [sensor_status])]
+    pub struct JointSensorSample {
+        /// Sequence number, 0 for the first sample of a run, +1 per sample.
+        pub seq: u64,
+        /// CLOCK_MONOTONIC time the state was sampled [ns].
+        pub stamp_ns: u64,
+        /// Plant time of the sample since the scenario start [s].
+        pub sim_time_s: f64,
+        /// Joint torque from the torque sensor, tau = ks (theta_m/n - q) (eq. 3) [Nm].
+        pub tau_nm: f64,
+        /// Motor encoder angle theta_m (motor side, before the gear) [rad].
+        pub motor_angle_rad: f64,
+        /// Motor encoder velocity theta_m' [rad/s].
+        pub motor_velocity_rad_s: f64,
+        /// Link encoder angle q (0 = hanging down) [rad].
+        pub link_angle_rad: f64,
+        /// Link encoder velocity q' [rad/s].
+        pub link_velocity_rad_s: f64,
+        /// [`sensor_status`] bits.
+        pub status: u64,
+    }
 }
 
-/// The controller's internals for logging (controller → logger), once per cycle.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[repr(C)]
-#[type_name("flexjoint::ControllerState_v1")]
-pub struct ControllerState {
-    /// Equal to the [`MotorCommand::seq`] published in the same cycle.
-    pub seq: u64,
-    /// `seq` of the sensor sample used.
-    pub sensor_seq: u64,
-    /// CLOCK_MONOTONIC time of publication [ns].
-    pub stamp_ns: u64,
-    /// Desired joint torque tau_d [Nm].
-    pub tau_d_nm: f64,
-    /// Desired joint torque rate tau_d' [Nm/s].
-    pub tau_d_rate_nm_s: f64,
-    /// Measured joint torque tau [Nm].
-    pub tau_nm: f64,
-    /// Joint torque rate tau' used by the D term [Nm/s].
-    pub tau_rate_nm_s: f64,
-    /// Tracking error e = tau_d - tau [Nm].
-    pub e_nm: f64,
-    /// PD (+ feedforward) output u [Nm].
-    pub u_nm: f64,
-    /// Disturbance estimate d_hat (0 without DOB) [Nm].
-    pub d_hat_nm: f64,
-    /// Commanded motor torque tau_m = u - d_hat, after saturation [Nm].
-    pub tau_m_nm: f64,
-    /// Wake-up latency of this cycle (actual wake - deadline) [ns]; 0 in lockstep.
-    pub wake_latency_ns: u64,
-    /// Execution time of this cycle (wake - command published) [ns]; 0 in lockstep.
-    pub exec_ns: u64,
-    /// [`command_flags`] bits.
-    pub flags: u64,
+crate::wire_message! {
+    /// Motor torque command (controller → plant, logger).
+    #[type_name("flexjoint::MotorCommand_v1")]
+    #[ros(name = "flexjoint_msgs/msg/MotorCommand", stamp = stamp_ns, tick = sensor_seq, constants = [command_flags, control_mode])]
+    pub struct MotorCommand {
+        /// Sequence number of the command, +1 per command.
+        pub seq: u64,
+        /// `seq` of the sensor sample this command answers.
+        pub sensor_seq: u64,
+        /// CLOCK_MONOTONIC time of publication [ns].
+        pub stamp_ns: u64,
+        /// Commanded motor torque tau_m [Nm].
+        pub tau_m_nm: f64,
+        /// The control mode: 0 = pd, 1 = pd+dob, 2 = pd+dob+ff.
+        pub mode: u64,
+        /// [`command_flags`] bits.
+        pub flags: u64,
+    }
 }
 
-/// Ground truth of the simulated plant for logging (plant → logger), once per period.
-///
-/// A real joint driver does not publish this topic; everything else it must publish.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[repr(C)]
-#[type_name("flexjoint::PlantTruth_v1")]
-pub struct PlantTruth {
-    /// Equal to the [`JointSensorSample::seq`] published at the same tick.
-    pub seq: u64,
-    /// CLOCK_MONOTONIC time of the state [ns].
-    pub stamp_ns: u64,
-    /// Plant time since the scenario start [s].
-    pub sim_time_s: f64,
-    /// Link angle q [rad].
-    pub q_rad: f64,
-    /// Link velocity q' [rad/s].
-    pub q_rate_rad_s: f64,
-    /// Motor angle theta_m [rad].
-    pub theta_m_rad: f64,
-    /// Motor velocity theta_m' [rad/s].
-    pub theta_m_rate_rad_s: f64,
-    /// True joint torque (before sensor noise) [Nm].
-    pub tau_true_nm: f64,
-    /// Disturbance applied at this instant, rho_m(t) (unit per placement).
-    pub disturbance: f64,
-    /// The disturbance as the DOB sees it: Fig. 2's input disturbance Td [Nm], i.e. -rho_m for
-    /// `motor` placement and -d/b for `lumped` (the plant sees tau_m + Td). Plot it against d_hat:
-    /// the DOB estimates Td plus the model error (gravity, the Jl error, bm).
-    pub disturbance_equiv_nm: f64,
-    /// Motor torque being applied (after the plant's clamp) [Nm].
-    pub tau_m_applied_nm: f64,
-    /// `seq` of the command being applied (u64::MAX before the first one).
-    pub cmd_seq: u64,
-    /// Loop delay of that command: its arrival - the stamp of the sensor sample it answers [ns].
-    pub loop_delay_ns: u64,
-    /// [`sensor_status`] bits.
-    pub status: u64,
+crate::wire_message! {
+    /// The controller's internals for logging (controller → logger), once per cycle.
+    #[type_name("flexjoint::ControllerState_v1")]
+    #[ros(name = "flexjoint_msgs/msg/ControllerState", stamp = stamp_ns, tick = sensor_seq, constants = [command_flags])]
+    pub struct ControllerState {
+        /// Equal to the [`MotorCommand::seq`] published in the same cycle.
+        pub seq: u64,
+        /// `seq` of the sensor sample used.
+        pub sensor_seq: u64,
+        /// CLOCK_MONOTONIC time of publication [ns].
+        pub stamp_ns: u64,
+        /// Desired joint torque tau_d [Nm].
+        pub tau_d_nm: f64,
+        /// Desired joint torque rate tau_d' [Nm/s].
+        pub tau_d_rate_nm_s: f64,
+        /// Measured joint torque tau [Nm].
+        pub tau_nm: f64,
+        /// Joint torque rate tau' used by the D term [Nm/s].
+        pub tau_rate_nm_s: f64,
+        /// Tracking error e = tau_d - tau [Nm].
+        pub e_nm: f64,
+        /// PD (+ feedforward) output u [Nm].
+        pub u_nm: f64,
+        /// Disturbance estimate d_hat (0 without DOB) [Nm].
+        pub d_hat_nm: f64,
+        /// Commanded motor torque tau_m = u - d_hat, after saturation [Nm].
+        pub tau_m_nm: f64,
+        /// Wake-up latency of this cycle (actual wake - deadline) [ns]; 0 in lockstep.
+        pub wake_latency_ns: u64,
+        /// Execution time of this cycle (wake - command published) [ns]; 0 in lockstep.
+        pub exec_ns: u64,
+        /// [`command_flags`] bits.
+        pub flags: u64,
+    }
 }
 
-/// Once-per-second timing summary of a real-time process (→ logger, launch's live view).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[repr(C)]
-#[type_name("flexjoint::TimingSummary_v1")]
-pub struct TimingSummary {
-    /// +1 per summary.
-    pub seq: u64,
-    /// CLOCK_MONOTONIC time of publication [ns].
-    pub stamp_ns: u64,
-    /// Cycles run so far.
-    pub cycles: u64,
-    /// Periods skipped because a cycle overran, so far.
-    pub missed_periods: u64,
-    /// Wake-up latency p50 since start [ns].
-    pub wake_p50_ns: u64,
-    /// Wake-up latency p99 since start [ns].
-    pub wake_p99_ns: u64,
-    /// Wake-up latency max since start [ns].
-    pub wake_max_ns: u64,
-    /// Execution time p99 since start [ns].
-    pub exec_p99_ns: u64,
-    /// Execution time max since start [ns].
-    pub exec_max_ns: u64,
-    /// RMS of the tracking error over the last second [Nm].
-    pub rms_e_nm: f64,
+crate::wire_message! {
+    /// Ground truth of the simulated plant for logging (plant → logger), once per period.
+    ///
+    /// A real joint driver does not publish this topic; everything else it must publish.
+    #[type_name("flexjoint::PlantTruth_v1")]
+    #[ros(name = "flexjoint_msgs/msg/PlantTruth", stamp = stamp_ns, tick = seq, constants = [sensor_status])]
+    pub struct PlantTruth {
+        /// Equal to the [`JointSensorSample::seq`] published at the same tick.
+        pub seq: u64,
+        /// CLOCK_MONOTONIC time of the state [ns].
+        pub stamp_ns: u64,
+        /// Plant time since the scenario start [s].
+        pub sim_time_s: f64,
+        /// Link angle q [rad].
+        pub q_rad: f64,
+        /// Link velocity q' [rad/s].
+        pub q_rate_rad_s: f64,
+        /// Motor angle theta_m [rad].
+        pub theta_m_rad: f64,
+        /// Motor velocity theta_m' [rad/s].
+        pub theta_m_rate_rad_s: f64,
+        /// True joint torque (before sensor noise) [Nm].
+        pub tau_true_nm: f64,
+        /// Disturbance applied at this instant, rho_m(t) (unit per placement).
+        pub disturbance: f64,
+        /// The disturbance as the DOB sees it: Fig. 2's input disturbance Td [Nm], i.e. -rho_m for
+        /// `motor` placement and -d/b for `lumped` (the plant sees tau_m + Td). Plot it against d_hat:
+        /// the DOB estimates Td plus the model error (gravity, the Jl error, bm).
+        pub disturbance_equiv_nm: f64,
+        /// Motor torque being applied (after the plant's clamp) [Nm].
+        pub tau_m_applied_nm: f64,
+        /// `seq` of the command being applied (u64::MAX before the first one).
+        pub cmd_seq: u64,
+        /// Loop delay of that command: its arrival - the stamp of the sensor sample it answers [ns].
+        pub loop_delay_ns: u64,
+        /// [`sensor_status`] bits.
+        pub status: u64,
+    }
+}
+
+crate::wire_message! {
+    /// Once-per-second timing summary of a real-time process (→ logger, launch's live view).
+    #[type_name("flexjoint::TimingSummary_v1")]
+    #[ros(name = "flexjoint_msgs/msg/TimingSummary", stamp = stamp_ns, tick = none, constants = [])]
+    pub struct TimingSummary {
+        /// +1 per summary.
+        pub seq: u64,
+        /// CLOCK_MONOTONIC time of publication [ns].
+        pub stamp_ns: u64,
+        /// Cycles run so far.
+        pub cycles: u64,
+        /// Periods skipped because a cycle overran, so far.
+        pub missed_periods: u64,
+        /// Wake-up latency p50 since start [ns].
+        pub wake_p50_ns: u64,
+        /// Wake-up latency p99 since start [ns].
+        pub wake_p99_ns: u64,
+        /// Wake-up latency max since start [ns].
+        pub wake_max_ns: u64,
+        /// Execution time p99 since start [ns].
+        pub exec_p99_ns: u64,
+        /// Execution time max since start [ns].
+        pub exec_max_ns: u64,
+        /// RMS of the tracking error over the last second [Nm].
+        pub rms_e_nm: f64,
+    }
 }
 
 /// Severity of a [`LogEvent`], with the numbers of `foxglove.Log`.
@@ -200,13 +223,15 @@ pub mod log_level {
 pub const LOG_SOURCE_LEN: usize = 16;
 /// Bytes of [`LogEvent::text`].
 pub const LOG_TEXT_LEN: usize = 232;
+/// Bytes of [`LogEvent::file`].
+pub const LOG_FILE_LEN: usize = 64;
 
 /// A text event (start, stop, fault, refused real-time setting) for the logger's `/log` channel.
 /// Published outside the real-time cycle only. Fixed size: text is UTF-8, NUL-padded, truncated at
 /// a character boundary.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("flexjoint::LogEvent_v1")]
+#[type_name("flexjoint::LogEvent_v2")]
 pub struct LogEvent {
     /// +1 per event of one publisher.
     pub seq: u64,
@@ -218,11 +243,23 @@ pub struct LogEvent {
     pub source: [u8; LOG_SOURCE_LEN],
     /// Message, NUL-padded.
     pub text: [u8; LOG_TEXT_LEN],
+    /// Source file that emitted it (`foxglove.Log.file`), NUL-padded, the end kept if too long.
+    pub file: [u8; LOG_FILE_LEN],
+    /// Line in that file (`foxglove.Log.line`).
+    pub line: u64,
 }
 
 impl Default for LogEvent {
     fn default() -> Self {
-        Self { seq: 0, stamp_ns: 0, level: 0, source: [0; LOG_SOURCE_LEN], text: [0; LOG_TEXT_LEN] }
+        Self {
+            seq: 0,
+            stamp_ns: 0,
+            level: 0,
+            source: [0; LOG_SOURCE_LEN],
+            text: [0; LOG_TEXT_LEN],
+            file: [0; LOG_FILE_LEN],
+            line: 0,
+        }
     }
 }
 
@@ -233,6 +270,20 @@ impl LogEvent {
         copy_truncated(&mut e.source, source);
         copy_truncated(&mut e.text, text);
         e
+    }
+    /// Where in the source it was emitted; a path too long keeps its end (the file name).
+    pub fn at(mut self, file: &str, line: u32) -> Self {
+        let mut start = file.len().saturating_sub(LOG_FILE_LEN);
+        while !file.is_char_boundary(start) {
+            start += 1;
+        }
+        copy_truncated(&mut self.file, &file[start..]);
+        self.line = u64::from(line);
+        self
+    }
+    /// The source file as text.
+    pub fn file_str(&self) -> &str {
+        padded_str(&self.file)
     }
     /// The source as text.
     pub fn source_str(&self) -> &str {
@@ -355,7 +406,7 @@ mod tests {
         assert_eq!(name::<ControllerState>(), "flexjoint::ControllerState_v1");
         assert_eq!(name::<PlantTruth>(), "flexjoint::PlantTruth_v1");
         assert_eq!(name::<TimingSummary>(), "flexjoint::TimingSummary_v1");
-        assert_eq!(name::<LogEvent>(), "flexjoint::LogEvent_v1");
+        assert_eq!(name::<LogEvent>(), "flexjoint::LogEvent_v2");
     }
 
     #[test]
@@ -380,7 +431,10 @@ mod tests {
 
     #[test]
     fn log_event_text_is_truncated_at_a_char_boundary() {
-        let e = LogEvent::new(1, 2, log_level::WARNING, "controller", &"é".repeat(200));
+        let e = LogEvent::new(1, 2, log_level::WARNING, "controller", &"é".repeat(200))
+            .at(&format!("{}/controller/src/process.rs", "x".repeat(100)), 42);
+        assert_eq!((e.file_str().len(), e.line), (LOG_FILE_LEN, 42));
+        assert!(e.file_str().ends_with("/controller/src/process.rs"));
         assert_eq!(e.source_str(), "controller");
         assert!(e.text_str().len() <= LOG_TEXT_LEN && e.text_str().chars().all(|c| c == 'é'));
         assert_eq!(e.text_str().len(), 232);

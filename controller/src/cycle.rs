@@ -122,10 +122,11 @@ impl ControlCycle {
 
 /// The numeric code of a mode in [`MotorCommand::mode`].
 pub fn mode_code(m: ControlMode) -> u64 {
+    use flexjoint_common::samples::control_mode::*;
     match m {
-        ControlMode::Pd => 0,
-        ControlMode::PdDob => 1,
-        ControlMode::PdDobFf => 2,
+        ControlMode::Pd => MODE_PD,
+        ControlMode::PdDob => MODE_PD_DOB,
+        ControlMode::PdDobFf => MODE_PD_DOB_FF,
     }
 }
 

@@ -7,13 +7,14 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use flexjoint_common::clock::EpochMap;
 use flexjoint_common::config::Config;
 use flexjoint_common::samples::{ControllerState, JointSensorSample};
-use flexjoint_logger::recorder::{McapRecorder, Topic};
+use flexjoint_logger::recorder::{McapRecorder, TimeBase, Topic};
 use std::hint::black_box;
 
 fn encode_write(c: &mut Criterion) {
     let cfg = Config::default();
     let path = std::env::temp_dir().join(format!("flexjoint_bench_{}.mcap", std::process::id()));
-    let mut rec = McapRecorder::create(&path, &cfg.logger, EpochMap::now()).expect("temp MCAP file");
+    let mut rec =
+        McapRecorder::create(&path, &cfg.logger, TimeBase::RealTime(EpochMap::now())).expect("temp MCAP file");
     let mut g = c.benchmark_group("logger_record");
     let mut seq = 0u64;
     g.bench_function("controller_state", |b| {
@@ -33,7 +34,7 @@ fn encode_write(c: &mut Criterion) {
                 exec_ns: 2_000 + seq % 613,
                 ..ControllerState::default()
             };
-            rec.record(Topic::ControllerState, 1, seq, s.stamp_ns, s.stamp_ns + 50_000, black_box(&s)).unwrap();
+            rec.record(Topic::ControllerState, 1, s.stamp_ns + 50_000, black_box(&s)).unwrap();
         })
     });
     g.bench_function("joint_sensor_sample", |b| {
@@ -46,7 +47,7 @@ fn encode_write(c: &mut Criterion) {
                 tau_nm: (seq as f64 * 0.0628).sin() * 4.0,
                 ..JointSensorSample::default()
             };
-            rec.record(Topic::Sensor, 2, seq, s.stamp_ns, s.stamp_ns + 30_000, black_box(&s)).unwrap();
+            rec.record(Topic::Sensor, 2, s.stamp_ns + 30_000, black_box(&s)).unwrap();
         })
     });
     g.finish();

@@ -1,7 +1,7 @@
 //! The MCAP logger: records every topic of an instance to one MCAP file that Foxglove opens as is.
 //!
-//! - [`schema`]: ROS 2 `.msg` schemas derived from the sample structs, CDR encoding through
-//!   `cdr-encoding`, the `foxglove.Log` JSON schema.
+//! - [`schema`]: ROS 2 `.msg` schemas from each sample's one declaration (`common::msg`), CDR
+//!   encoding behind a `std_msgs/Header` through `cdr-encoding`, the `foxglove.Log` JSON schema.
 //! - [`recorder`]: the MCAP file: channels, record fields on one Unix epoch, per-topic counts and
 //!   sequence gaps, metadata and attachments, zstd chunks.
 //! - [`process`]: the `flexjoint logger` process.

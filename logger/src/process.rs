@@ -11,7 +11,7 @@
 //! attaches the run's `.hgrm` histograms and reports found in its directory, and finishes the file
 //! (summary, indexes, CRCs).
 
-use crate::recorder::{McapRecorder, RecorderError, Topic, TopicStats};
+use crate::recorder::{McapRecorder, RecorderError, TimeBase, Topic, TopicStats};
 use flexjoint_common::clock::{EpochMap, monotonic_ns};
 use flexjoint_common::config::Config;
 use flexjoint_common::events::EventLog;
@@ -101,7 +101,7 @@ macro_rules! drain {
     ($sub:expr, $rec:expr, $topic:expr) => {{
         while let Ok(Some(s)) = $sub.receive() {
             let recv = monotonic_ns();
-            $rec.record($topic, s.header().publisher_id().value(), s.seq, s.stamp_ns, recv, &*s)?;
+            $rec.record($topic, s.header().publisher_id().value(), recv, &*s)?;
         }
     }};
 }
@@ -142,7 +142,16 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
         .map_err(|source| LoggerError::Dir { path: opts.dir.display().to_string(), source })?;
     let path = opts.dir.join(MCAP_FILE);
     let epoch = EpochMap::now();
-    let mut rec = McapRecorder::create(&path, &cfg.logger, epoch)?;
+    let time = if opts.lockstep {
+        TimeBase::Lockstep {
+            epoch,
+            start_unix_ns: epoch.unix_ref_ns(),
+            period_ns: (cfg.timing.period_s * 1e9).round() as u64,
+        }
+    } else {
+        TimeBase::RealTime(epoch)
+    };
+    let mut rec = McapRecorder::create(&path, &cfg.logger, time)?;
     let start = monotonic_ns();
     log.info(&format!("recording instance {:?} to {}", cfg.instance, path.display()));
 
@@ -197,6 +206,7 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
         ("host".to_owned(), host_info()),
         ("rt_settings".to_owned(), rt_settings(&opts.dir)),
         ("logger_stats".to_owned(), stats_meta),
+        ("time_base".to_owned(), time.describe()),
     ];
     rec.finish(metadata, attachments(&opts.dir), stop)?;
     let file_bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
@@ -219,14 +229,14 @@ fn drain_all(subs: &Subs, rec: &mut McapRecorder, shutdown_seen: &mut Option<u64
         if s.status & sensor_status::SHUTDOWN != 0 && shutdown_seen.is_none() {
             *shutdown_seen = Some(recv);
         }
-        rec.record(Topic::Sensor, s.header().publisher_id().value(), s.seq, s.stamp_ns, recv, &*s)?;
+        rec.record(Topic::Sensor, s.header().publisher_id().value(), recv, &*s)?;
     }
     drain!(subs.command, rec, Topic::Command);
     drain!(subs.state, rec, Topic::ControllerState);
     drain!(subs.truth, rec, Topic::PlantTruth);
     drain!(subs.timing, rec, Topic::Timing);
     while let Ok(Some(e)) = subs.events.receive() {
-        rec.log(e.stamp_ns, monotonic_ns(), e.level, e.source_str(), e.text_str())?;
+        rec.log(&e, monotonic_ns())?;
     }
     Ok(())
 }

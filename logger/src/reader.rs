@@ -121,10 +121,7 @@ pub fn resolve(path: &Path) -> PathBuf {
 }
 
 fn decode<T: serde::de::DeserializeOwned>(data: &[u8]) -> Result<T, String> {
-    if data.len() < 4 || data[..2] != [0x00, 0x01] {
-        return Err("not CDR little endian".to_owned());
-    }
-    cdr_encoding::from_bytes::<T, byteorder::LittleEndian>(&data[4..]).map(|(v, _)| v).map_err(|e| e.to_string())
+    crate::schema::decode_cdr(data).map(|(_stamp, v)| v)
 }
 
 /// Read a run's summary.

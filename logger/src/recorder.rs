@@ -1,19 +1,29 @@
 //! The MCAP file of one run: one channel per topic, self-describing schemas, record fields that
 //! mean what the spec says, counts and sequence gaps per topic.
 //!
-//! Record fields: `sequence` = the sample's own `seq` (mod 2^32), `publish_time` = the sample's
-//! stamp, `log_time` = when the logger received it. All times are Unix nanoseconds from one
-//! [`EpochMap`] (CLOCK_REALTIME read once at start + CLOCK_MONOTONIC offsets), so Foxglove shows real
-//! dates and never mixes 1970 with today.
+//! Times ([`TimeBase`]), all Unix nanoseconds, so Foxglove shows real dates and never mixes 1970
+//! with today:
+//! - real time: one [`EpochMap`] (CLOCK_REALTIME read once at start + CLOCK_MONOTONIC offsets, in the
+//!   metadata `time_base`); every message's header stamp and `publish_time` = its own stamp
+//!   (`stamp_ns`, the instant the plant sampled or the controller published), `log_time` = when the
+//!   logger received it (the logger drains every 2 ms, so plot by header stamp, not receive time);
+//! - lockstep: there is no wall-clock meaning to a sample's time, only the simulated one: header
+//!   stamp, `publish_time` and `log_time` = the run's start + tick × period (a sample's tick: its
+//!   sensor sequence number), so a 5 s lockstep run spans exactly 5 s; a `/log` line gets the time
+//!   of the newest sample recorded before it.
+//!
+//! `sequence` = the sample's own `seq` (mod 2^32).
 //!
 //! Chunks: zstd (or lz4/none), `compression_threads(0)` (no zstd worker threads competing with the
 //! controller's CPU), closed at `logger.chunk_size_bytes` of uncompressed data. A crashed logger
 //! loses at most the open chunk; the complete chunks before it stay readable.
 
-use crate::schema::{FOXGLOVE_LOG_JSON_SCHEMA, encode_cdr, foxglove_log_json, ros2msg_schema};
+use crate::schema::{FOXGLOVE_LOG_JSON_SCHEMA, Header, Message, encode_cdr, foxglove_log_json, ros2msg_schema};
 use flexjoint_common::clock::EpochMap;
 use flexjoint_common::config::{Compression, LoggerParams};
-use flexjoint_common::samples::{ControllerState, JointSensorSample, MotorCommand, PlantTruth, SeqGaps, TimingSummary};
+use flexjoint_common::samples::{
+    ControllerState, JointSensorSample, LogEvent, MotorCommand, PlantTruth, SeqGaps, TimingSummary,
+};
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, WriteOptions, Writer};
 use serde::Serialize;
@@ -108,10 +118,65 @@ pub enum RecorderError {
     Cdr(#[from] cdr_encoding::Error),
 }
 
+/// How the file's times are derived from the samples (see the module docs).
+#[derive(Debug, Clone, Copy)]
+pub enum TimeBase {
+    /// Real time: the samples' CLOCK_MONOTONIC stamps on this epoch.
+    RealTime(EpochMap),
+    /// Lockstep: start + tick × period.
+    Lockstep {
+        /// Maps the logger's receive times (for the metadata and attachments).
+        epoch: EpochMap,
+        /// Unix time of tick 0 [ns].
+        start_unix_ns: u64,
+        /// Control period [ns].
+        period_ns: u64,
+    },
+}
+
+impl TimeBase {
+    fn epoch(&self) -> &EpochMap {
+        match self {
+            TimeBase::RealTime(e) | TimeBase::Lockstep { epoch: e, .. } => e,
+        }
+    }
+
+    /// What the metadata record `time_base` says about it.
+    pub fn describe(&self) -> BTreeMap<String, String> {
+        let e = self.epoch();
+        let mut m = BTreeMap::from([
+            ("monotonic_ref_ns".to_owned(), e.monotonic_ref_ns().to_string()),
+            ("unix_ref_ns".to_owned(), e.unix_ref_ns().to_string()),
+        ]);
+        match self {
+            TimeBase::RealTime(_) => {
+                m.insert("mode".into(), "real-time".into());
+                m.insert(
+                    "rule".into(),
+                    "header stamp = publish_time = unix_ref_ns + (stamp_ns - monotonic_ref_ns); log_time = receive time on the same map".into(),
+                );
+            }
+            TimeBase::Lockstep { start_unix_ns, period_ns, .. } => {
+                m.insert("mode".into(), "lockstep".into());
+                m.insert("start_unix_ns".into(), start_unix_ns.to_string());
+                m.insert("period_ns".into(), period_ns.to_string());
+                m.insert(
+                    "rule".into(),
+                    "header stamp = publish_time = log_time = start_unix_ns + tick * period_ns (tick = sensor seq)"
+                        .into(),
+                );
+            }
+        }
+        m
+    }
+}
+
 /// The open MCAP file of a run.
 pub struct McapRecorder {
     writer: Writer<BufWriter<File>>,
-    epoch: EpochMap,
+    time: TimeBase,
+    /// Lockstep: the time of the newest sample written (a `/log` line's time).
+    newest_unix_ns: u64,
     channels: [u16; TOPICS],
     stats: [TopicStats; TOPICS],
     buf: Vec<u8>,
@@ -137,7 +202,7 @@ fn schema_and_channel(
 
 impl McapRecorder {
     /// Create the file and declare every channel with its schema.
-    pub fn create(path: &Path, p: &LoggerParams, epoch: EpochMap) -> Result<Self, RecorderError> {
+    pub fn create(path: &Path, p: &LoggerParams, time: TimeBase) -> Result<Self, RecorderError> {
         let file =
             File::create(path).map_err(|source| RecorderError::Create { path: path.display().to_string(), source })?;
         let compression = match p.compression {
@@ -155,39 +220,32 @@ impl McapRecorder {
         let mut channels = [0u16; TOPICS];
         channels[Topic::Sensor as usize] = schema_and_channel(
             &mut w,
-            "flexjoint_msgs/msg/JointSensorSample",
+            JointSensorSample::ROS_NAME,
             &ros2msg_schema::<JointSensorSample>(),
             Topic::Sensor,
         )?;
-        channels[Topic::Command as usize] = schema_and_channel(
-            &mut w,
-            "flexjoint_msgs/msg/MotorCommand",
-            &ros2msg_schema::<MotorCommand>(),
-            Topic::Command,
-        )?;
+        channels[Topic::Command as usize] =
+            schema_and_channel(&mut w, MotorCommand::ROS_NAME, &ros2msg_schema::<MotorCommand>(), Topic::Command)?;
         channels[Topic::ControllerState as usize] = schema_and_channel(
             &mut w,
-            "flexjoint_msgs/msg/ControllerState",
+            ControllerState::ROS_NAME,
             &ros2msg_schema::<ControllerState>(),
             Topic::ControllerState,
         )?;
-        channels[Topic::PlantTruth as usize] = schema_and_channel(
-            &mut w,
-            "flexjoint_msgs/msg/PlantTruth",
-            &ros2msg_schema::<PlantTruth>(),
-            Topic::PlantTruth,
-        )?;
-        channels[Topic::Timing as usize] = schema_and_channel(
-            &mut w,
-            "flexjoint_msgs/msg/TimingSummary",
-            &ros2msg_schema::<TimingSummary>(),
-            Topic::Timing,
-        )?;
+        channels[Topic::PlantTruth as usize] =
+            schema_and_channel(&mut w, PlantTruth::ROS_NAME, &ros2msg_schema::<PlantTruth>(), Topic::PlantTruth)?;
+        channels[Topic::Timing as usize] =
+            schema_and_channel(&mut w, TimingSummary::ROS_NAME, &ros2msg_schema::<TimingSummary>(), Topic::Timing)?;
         let log_schema = w.add_schema("foxglove.Log", "jsonschema", FOXGLOVE_LOG_JSON_SCHEMA.as_bytes())?;
         channels[Topic::Log as usize] = w.add_channel(log_schema, Topic::Log.channel(), "json", &BTreeMap::new())?;
+        let newest_unix_ns = match time {
+            TimeBase::RealTime(e) => e.unix_ref_ns(),
+            TimeBase::Lockstep { start_unix_ns, .. } => start_unix_ns,
+        };
         Ok(Self {
             writer: w,
-            epoch,
+            time,
+            newest_unix_ns,
             channels,
             stats: [TopicStats::default(); TOPICS],
             buf: Vec::with_capacity(256),
@@ -196,26 +254,32 @@ impl McapRecorder {
         })
     }
 
-    /// Write one sample: `seq` and `stamp_ns` (CLOCK_MONOTONIC) from the sample, `recv_ns`
-    /// (CLOCK_MONOTONIC) when the logger got it, `publisher` its iceoryx2 publisher id (gaps are
-    /// counted per publisher).
-    #[allow(clippy::too_many_arguments)]
-    pub fn record<T: Serialize>(
+    /// Write one sample: `recv_ns` (CLOCK_MONOTONIC) is when the logger got it, `publisher` its
+    /// iceoryx2 publisher id (gaps are counted per publisher); sequence number, stamp and tick come
+    /// from the sample.
+    pub fn record<T: Message>(
         &mut self,
         topic: Topic,
         publisher: u128,
-        seq: u64,
-        stamp_ns: u64,
         recv_ns: u64,
         sample: &T,
     ) -> Result<(), RecorderError> {
         let t = Instant::now();
-        encode_cdr(sample, &mut self.buf)?;
+        let (stamp, log_time) = match self.time {
+            TimeBase::RealTime(e) => (e.to_unix_ns(sample.stamp_ns()), e.to_unix_ns(recv_ns)),
+            TimeBase::Lockstep { start_unix_ns, period_ns, .. } => {
+                let at = sample.tick().map_or(self.newest_unix_ns, |k| start_unix_ns + k * period_ns);
+                (at, at)
+            }
+        };
+        self.newest_unix_ns = self.newest_unix_ns.max(stamp);
+        encode_cdr(&Header::at(stamp), sample, &mut self.buf)?;
+        let seq = sample.seq();
         let header = MessageHeader {
             channel_id: self.channels[topic as usize],
             sequence: seq as u32,
-            log_time: self.epoch.to_unix_ns(recv_ns),
-            publish_time: self.epoch.to_unix_ns(stamp_ns),
+            log_time,
+            publish_time: stamp,
         };
         self.writer.write_to_known_channel(&header, &self.buf)?;
         self.write_ns += t.elapsed().as_nanos() as u64;
@@ -225,22 +289,18 @@ impl McapRecorder {
     }
 
     /// Write one text event to `/log` (`foxglove.Log`).
-    pub fn log(
-        &mut self,
-        stamp_ns: u64,
-        recv_ns: u64,
-        level: u64,
-        source: &str,
-        text: &str,
-    ) -> Result<(), RecorderError> {
-        let unix = self.epoch.to_unix_ns(stamp_ns);
-        let json = foxglove_log_json(unix, level, source, text);
+    pub fn log(&mut self, e: &LogEvent, recv_ns: u64) -> Result<(), RecorderError> {
+        let (unix, log_time) = match self.time {
+            TimeBase::RealTime(ep) => (ep.to_unix_ns(e.stamp_ns), ep.to_unix_ns(recv_ns)),
+            TimeBase::Lockstep { .. } => (self.newest_unix_ns, self.newest_unix_ns),
+        };
+        let json = foxglove_log_json(unix, e.level, e.source_str(), e.text_str(), e.file_str(), e.line);
         let stats = &mut self.stats[Topic::Log as usize];
         let seq = stats.messages;
         let header = MessageHeader {
             channel_id: self.channels[Topic::Log as usize],
             sequence: seq as u32,
-            log_time: self.epoch.to_unix_ns(recv_ns),
+            log_time,
             publish_time: unix,
         };
         self.writer.write_to_known_channel(&header, json.as_bytes())?;
@@ -260,7 +320,7 @@ impl McapRecorder {
 
     /// Unix time [ns] of a CLOCK_MONOTONIC stamp, on this file's epoch.
     pub fn unix_ns(&self, mono_ns: u64) -> u64 {
-        self.epoch.to_unix_ns(mono_ns)
+        self.time.epoch().to_unix_ns(mono_ns)
     }
 
     /// Write metadata and attachments, then the summary and indexes, and close the file.
@@ -275,7 +335,10 @@ impl McapRecorder {
         for (name, map) in metadata {
             self.writer.write_metadata(&Metadata { name, metadata: map })?;
         }
-        let t = self.epoch.to_unix_ns(end_mono_ns);
+        let t = match self.time {
+            TimeBase::RealTime(e) => e.to_unix_ns(end_mono_ns),
+            TimeBase::Lockstep { .. } => self.newest_unix_ns,
+        };
         for (name, media_type, data) in attachments {
             self.writer.attach(&Attachment {
                 log_time: t,

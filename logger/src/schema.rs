@@ -1,56 +1,61 @@
 //! How each topic is written: a ROS 2 `.msg` schema and CDR (little endian) messages, which
 //! Foxglove, PlotJuggler and the `mcap` Python/TypeScript readers decode without code of ours.
 //!
-//! Why generated: the sample structs in `common::samples` are the one definition of every layout.
-//! The `.msg` text is derived from the struct itself (its serde field order and field types), and
-//! the CDR body is produced by `cdr-encoding` (the serde CDR implementation of RustDDS) from the
-//! same struct, so schema and bytes cannot drift apart. Every field is 8 bytes wide (u64/f64), so
-//! the CDR body has no padding: 4 bytes of encapsulation header + 8 bytes per field.
+//! Why nothing is written by hand here: each sample struct is declared once with
+//! `flexjoint_common::wire_message!`, which also describes it ([`Message`]): the `.msg` text comes
+//! from that description ([`ros2msg_schema`]: a `std_msgs/Header`, then the fields with their ROS
+//! types taken from the Rust types, docs and units as comments, the flag constants, the embedded
+//! definitions), and the CDR body is produced by `cdr-encoding` (the serde CDR implementation of
+//! RustDDS) from the same struct, behind the same header, so schema and bytes cannot drift apart.
 
+pub use flexjoint_common::msg::{Header, Message, ros2msg_schema};
 use serde::Serialize;
 
 /// CDR encapsulation header: representation CDR_LE (0x0001), options 0. Part of the CDR standard
 /// (OMG DDS-XTypes 7.6.3.1.2), written before every message body.
 const CDR_LE_HEADER: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
 
-/// A `.msg` schema for a flat struct of u64/f64 fields, from its serde serialisation of the
-/// default value (serde_json writes fields in declaration order, `0` for integers and `0.0` for
-/// floats).
-pub fn ros2msg_schema<T: Serialize + Default>() -> String {
-    let json = serde_json::to_string(&T::default()).expect("flat sample structs serialise to JSON");
-    let body = json.trim_start_matches('{').trim_end_matches('}');
-    let mut out = String::new();
-    for field in body.split(',') {
-        let (name, value) = field.split_once(':').expect("\"name\":value");
-        let name = name.trim_matches('"');
-        let ty = if value.contains('.') { "float64" } else { "uint64" };
-        out.push_str(ty);
-        out.push(' ');
-        out.push_str(name);
-        out.push('\n');
-    }
-    out
-}
-
-/// Encode one sample as CDR into `buf` (cleared first; reuse it to avoid allocating per message).
-pub fn encode_cdr<T: Serialize>(value: &T, buf: &mut Vec<u8>) -> Result<(), cdr_encoding::Error> {
+/// Encode one sample behind its `std_msgs/Header` as CDR into `buf` (cleared first; reuse it to
+/// avoid allocating per message).
+pub fn encode_cdr<T: Serialize>(header: &Header, value: &T, buf: &mut Vec<u8>) -> Result<(), cdr_encoding::Error> {
     buf.clear();
     buf.extend_from_slice(&CDR_LE_HEADER);
-    cdr_encoding::to_writer::<T, byteorder::LittleEndian, _>(&mut *buf, value)
+    cdr_encoding::to_writer::<_, byteorder::LittleEndian, _>(&mut *buf, &(header, value))
+}
+
+/// The header as decoded (the frame id owned).
+#[derive(serde::Deserialize)]
+struct DecodedHeader {
+    sec: i32,
+    nanosec: u32,
+    #[allow(dead_code)]
+    frame_id: String,
+}
+
+/// Decode what [`encode_cdr`] wrote: the header's stamp [Unix ns] and the sample.
+pub fn decode_cdr<T: serde::de::DeserializeOwned>(data: &[u8]) -> Result<(u64, T), String> {
+    if data.len() < 4 || data[..4] != CDR_LE_HEADER {
+        return Err("not CDR little endian".to_owned());
+    }
+    let ((h, v), _) = cdr_encoding::from_bytes::<(DecodedHeader, T), byteorder::LittleEndian>(&data[4..])
+        .map_err(|e| e.to_string())?;
+    let stamp = u64::try_from(h.sec).map_err(|_| format!("header stamp {} s before 1970", h.sec))? * 1_000_000_000
+        + u64::from(h.nanosec);
+    Ok((stamp, v))
 }
 
 /// The JSON Schema of `foxglove.Log` (Foxglove's Log panel), for the `/log` channel.
 pub const FOXGLOVE_LOG_JSON_SCHEMA: &str = r#"{"title":"foxglove.Log","description":"A log message","type":"object","properties":{"timestamp":{"type":"object","title":"time","properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0,"maximum":999999999}}},"level":{"title":"foxglove.LogLevel","type":"integer","oneOf":[{"title":"UNKNOWN","const":0},{"title":"DEBUG","const":1},{"title":"INFO","const":2},{"title":"WARNING","const":3},{"title":"ERROR","const":4},{"title":"FATAL","const":5}]},"message":{"type":"string"},"name":{"type":"string"},"file":{"type":"string"},"line":{"type":"integer","minimum":0}}}"#;
 
-/// One `foxglove.Log` message as JSON.
-pub fn foxglove_log_json(unix_ns: u64, level: u64, name: &str, message: &str) -> String {
+/// One `foxglove.Log` message as JSON; `file` and `line` say where in the source it was emitted.
+pub fn foxglove_log_json(unix_ns: u64, level: u64, name: &str, message: &str, file: &str, line: u64) -> String {
     serde_json::json!({
         "timestamp": { "sec": unix_ns / 1_000_000_000, "nsec": unix_ns % 1_000_000_000 },
         "level": level,
         "message": message,
         "name": name,
-        "file": "",
-        "line": 0,
+        "file": file,
+        "line": line,
     })
     .to_string()
 }
@@ -61,24 +66,36 @@ mod tests {
     use flexjoint_common::samples::{ControllerState, JointSensorSample, MotorCommand, PlantTruth, TimingSummary};
 
     #[test]
-    fn schema_follows_the_struct() {
+    fn schema_follows_the_struct_behind_a_header() {
         let s = ros2msg_schema::<JointSensorSample>();
-        let lines: Vec<&str> = s.lines().collect();
-        assert_eq!(lines.len(), 9);
-        assert_eq!(lines[0], "uint64 seq");
-        assert_eq!(lines[1], "uint64 stamp_ns");
-        assert_eq!(lines[3], "float64 tau_nm");
-        assert_eq!(lines[8], "uint64 status");
+        let lines: Vec<&str> = s.lines().filter(|l| !l.starts_with('#')).collect();
+        assert!(lines[0].starts_with("std_msgs/Header header"));
+        assert!(lines[1].starts_with("uint64 seq  # "));
+        assert!(lines[2].starts_with("uint64 stamp_ns  # CLOCK_MONOTONIC"));
+        assert!(lines[4].starts_with("float64 tau_nm  # "), "{}", lines[4]);
+        assert!(lines[9].starts_with("uint64 status  # "));
+        assert!(lines[10].starts_with("uint64 WATCHDOG_SAFE_TORQUE=1  # "), "{}", lines[10]);
+        assert!(s.contains("uint64 SHUTDOWN=8"));
+        let cmd = ros2msg_schema::<MotorCommand>();
+        assert!(cmd.contains("uint64 SATURATED=2") && cmd.contains("uint64 MODE_PD_DOB=1"), "{cmd}");
     }
 
-    fn roundtrip<T: Serialize + Default + serde::de::DeserializeOwned + PartialEq + std::fmt::Debug>(v: T) {
+    /// The body after the encapsulation: header (sec, nanosec, frame_id "" = length 1 + NUL),
+    /// padding to 8, then the struct's fields, 8 bytes each.
+    fn roundtrip<T: Message + Default + serde::de::DeserializeOwned + PartialEq + std::fmt::Debug>(v: T) {
         let mut buf = Vec::new();
-        encode_cdr(&v, &mut buf).unwrap();
-        let fields = ros2msg_schema::<T>().lines().count();
-        assert_eq!(buf.len(), 4 + 8 * fields, "no padding: header + 8 bytes per field");
+        let h = Header::at(1_765_000_000_000_000_123);
+        encode_cdr(&h, &v, &mut buf).unwrap();
         assert_eq!(&buf[..4], &CDR_LE_HEADER);
-        let (back, _) = cdr_encoding::from_bytes::<T, byteorder::LittleEndian>(&buf[4..]).unwrap();
+        assert_eq!(&buf[4..8], &1_765_000_000i32.to_le_bytes());
+        assert_eq!(&buf[8..12], &123u32.to_le_bytes());
+        assert_eq!(&buf[12..16], &1u32.to_le_bytes(), "frame_id length, NUL included");
+        assert_eq!(buf[16], 0);
+        assert_eq!(buf.len(), 4 + 16 + 8 * T::FIELDS.len(), "header 13 bytes + 3 of padding + fields");
+        let (back, _) = cdr_encoding::from_bytes::<T, byteorder::LittleEndian>(&buf[4 + 16..]).unwrap();
         assert_eq!(back, v);
+        let (stamp, again) = decode_cdr::<T>(&buf).unwrap();
+        assert_eq!((stamp, again), (1_765_000_000_000_000_123, v));
     }
 
     #[test]
@@ -91,20 +108,14 @@ mod tests {
     }
 
     #[test]
-    fn cdr_field_layout_is_little_endian_in_declaration_order() {
-        let mut buf = Vec::new();
-        encode_cdr(&MotorCommand { seq: 0x0102, tau_m_nm: 1.5, ..Default::default() }, &mut buf).unwrap();
-        assert_eq!(&buf[4..12], &0x0102u64.to_le_bytes());
-        assert_eq!(&buf[28..36], &1.5f64.to_le_bytes()); // 4th field
-    }
-
-    #[test]
     fn log_json_has_the_foxglove_fields() {
         let v: serde_json::Value =
-            serde_json::from_str(&foxglove_log_json(1_765_000_000_123_456_789, 3, "controller", "hi")).unwrap();
+            serde_json::from_str(&foxglove_log_json(1_765_000_000_123_456_789, 3, "controller", "hi", "a.rs", 7))
+                .unwrap();
         assert_eq!(v["timestamp"]["sec"], 1_765_000_000u64);
         assert_eq!(v["timestamp"]["nsec"], 123_456_789u64);
         assert_eq!(v["level"], 3);
         assert_eq!(v["name"], "controller");
+        assert_eq!((v["file"].as_str(), v["line"].as_u64()), (Some("a.rs"), Some(7)));
     }
 }
