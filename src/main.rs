@@ -53,6 +53,11 @@ enum Command {
     Logger(cmd::roles::LoggerArgs),
     /// Start plant-sim, controller and logger as three processes, supervise them, report.
     Launch(cmd::launch::LaunchArgs),
+    /// Read or change the running controller's tunable parameters (`controller.kp`,
+    /// `controller.kd_s`, `controller.mode`, `controller.q_filter_time_constant_s`,
+    /// `scenario.step_nm`), checked as in a config file, applied at a cycle boundary.
+    #[command(subcommand)]
+    Param(cmd::param::ParamCommand),
     /// Publish bad samples (NaN, inf, absurd) into a running instance: fault injection for tests.
     #[command(hide = true)]
     Inject(cmd::inject::InjectArgs),
@@ -72,6 +77,7 @@ fn main() -> ExitCode {
         Command::Controller(a) => cmd::roles::run_controller(a),
         Command::Logger(a) => cmd::roles::run_logger(a),
         Command::Launch(a) => cmd::launch::run(a),
+        Command::Param(c) => cmd::param::run(c),
         Command::Inject(a) => cmd::inject::run(a),
     };
     match result {

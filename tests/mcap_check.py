@@ -56,7 +56,8 @@ def main(path, series=()):
                 c["fields"] = list(decoded.keys()) if isinstance(decoded, dict) else [
                     s for s in getattr(decoded, "__slots__", [])]
             for field in wanted.get(channel.topic, []):
-                out_series[f"{channel.topic}.{field}"].append(getattr(decoded, field))
+                value = decoded.get(field) if isinstance(decoded, dict) else getattr(decoded, field)
+                out_series[f"{channel.topic}.{field}"].append(value)
             if c["first_log_time"] is None:
                 c["first_log_time"] = message.log_time
             header = getattr(decoded, "header", None)

@@ -56,6 +56,22 @@ impl EventLog {
         self.seq += 1;
     }
 
+    /// Publish an event prepared elsewhere (and printed there), without printing or formatting:
+    /// for the real-time loop, which hands over lines its companion thread wrote. Returns the
+    /// loans taken (0 or 1). Allocation-free but for iceoryx2's one `Rc` per loan.
+    pub fn publish_prepared(&mut self, mut e: LogEvent) -> u64 {
+        let Some(p) = &self.publisher else { return 0 };
+        e.seq = self.seq;
+        self.seq += 1;
+        match p.loan_uninit() {
+            Ok(s) => {
+                let _ = s.write_payload(e).send();
+                1
+            }
+            Err(_) => 0,
+        }
+    }
+
     /// An informational event.
     #[track_caller]
     pub fn info(&mut self, text: &str) {

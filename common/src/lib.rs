@@ -30,6 +30,7 @@ pub mod config;
 pub mod events;
 pub mod metrics;
 pub mod msg;
+pub mod params;
 pub mod rt;
 pub mod samples;
 pub mod services;

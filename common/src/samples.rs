@@ -205,6 +205,149 @@ crate::wire_message! {
     }
 }
 
+crate::flag_bits! {
+    /// Values of [`ParameterState::key`]: which tunable a change was about (`crate::params`).
+    pub mod param_key {
+        /// None (the state published at start).
+        KEY_NONE = 0;
+        /// `controller.kp`.
+        KEY_KP = 1;
+        /// `controller.kd_s`.
+        KEY_KD_S = 2;
+        /// `controller.mode`.
+        KEY_MODE = 3;
+        /// `controller.q_filter_time_constant_s`.
+        KEY_Q_FILTER_TIME_CONSTANT_S = 4;
+        /// `scenario.step_nm`.
+        KEY_STEP_NM = 5;
+    }
+}
+
+crate::flag_bits! {
+    /// Values of [`ParameterState::status`] and [`ParameterReply::status`].
+    pub mod param_status {
+        /// The values in force (published at the start of the run and once per second; the
+        /// request, key and cycle fields then tell the last change applied, if any).
+        STATUS_IN_FORCE = 0;
+        /// The change was applied (from `applied_cycle` on).
+        STATUS_APPLIED = 1;
+        /// The change was refused (the reply's message says why); nothing changed.
+        STATUS_REJECTED = 2;
+    }
+}
+
+crate::wire_message! {
+    /// The controller's tunable parameters in force (controller → logger, tools), published at the
+    /// start of a real-time run, after every applied change, and once per second (so a tool that
+    /// joins late reads them within a second) (`/controller/parameters`).
+    #[type_name("flexjoint::ParameterState_v1")]
+    #[ros(name = "flexjoint_msgs/msg/ParameterState", stamp = stamp_ns, tick = none, constants = [param_key, param_status])]
+    pub struct ParameterState {
+        /// +1 per state published.
+        pub seq: u64,
+        /// CLOCK_MONOTONIC time of publication [ns].
+        pub stamp_ns: u64,
+        /// The request this state answers (0 for the initial state).
+        pub request_id: u64,
+        /// [`param_status`] of that request.
+        pub status: u64,
+        /// [`param_key`] of the parameter it changed.
+        pub key: u64,
+        /// The first control cycle that ran with these values: the `seq` of the first
+        /// [`MotorCommand`] (and [`ControllerState`]) computed with them.
+        pub applied_cycle: u64,
+        /// `controller.kp`.
+        pub kp: f64,
+        /// `controller.kd_s` [s].
+        pub kd_s: f64,
+        /// `controller.mode` ([`control_mode`] value).
+        pub mode: u64,
+        /// `controller.q_filter_time_constant_s` [s].
+        pub q_filter_time_constant_s: f64,
+        /// `scenario.step_nm` [Nm].
+        pub step_nm: f64,
+    }
+}
+
+/// Bytes of [`ParameterRequest::key`].
+pub const PARAM_KEY_LEN: usize = 48;
+/// Bytes of [`ParameterRequest::text`].
+pub const PARAM_TEXT_LEN: usize = 16;
+/// Bytes of [`ParameterReply::message`].
+pub const PARAM_MESSAGE_LEN: usize = 232;
+
+/// A request to change one tunable parameter (a tool → the controller). Its outcome is logged (the
+/// state and a `/log` line); the request itself is not.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("flexjoint::ParameterRequest_v1")]
+pub struct ParameterRequest {
+    /// Chosen by the requester; the reply carries it back.
+    pub request_id: u64,
+    /// 1: the value is `number`; 0: it is `text`.
+    pub is_number: u64,
+    /// The value, if a number.
+    pub number: f64,
+    /// The config key, NUL-padded.
+    pub key: [u8; PARAM_KEY_LEN],
+    /// The value, if text (`controller.mode`), NUL-padded.
+    pub text: [u8; PARAM_TEXT_LEN],
+}
+
+impl ParameterRequest {
+    /// A request; a key or text too long for its field is refused later as unknown or invalid
+    /// (it is truncated here at a character boundary).
+    pub fn new(request_id: u64, key: &str, value: &crate::params::ParamValue) -> Self {
+        let mut r = Self { request_id, is_number: 0, number: 0.0, key: [0; PARAM_KEY_LEN], text: [0; PARAM_TEXT_LEN] };
+        copy_truncated(&mut r.key, key);
+        match value {
+            crate::params::ParamValue::Number(v) => (r.is_number, r.number) = (1, *v),
+            crate::params::ParamValue::Text(t) => copy_truncated(&mut r.text, t),
+        }
+        r
+    }
+    /// The key as text.
+    pub fn key_str(&self) -> &str {
+        padded_str(&self.key)
+    }
+    /// The value.
+    pub fn value(&self) -> crate::params::ParamValue {
+        if self.is_number == 1 {
+            crate::params::ParamValue::Number(self.number)
+        } else {
+            crate::params::ParamValue::Text(padded_str(&self.text).to_owned())
+        }
+    }
+}
+
+/// The controller's answer to one [`ParameterRequest`] (controller → the requester).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("flexjoint::ParameterReply_v1")]
+pub struct ParameterReply {
+    /// The request's id.
+    pub request_id: u64,
+    /// [`param_status`]: applied or rejected.
+    pub status: u64,
+    /// Applied: the first cycle that ran with the new value (the `seq` of its command).
+    pub applied_cycle: u64,
+    /// What happened, in words (names the key), NUL-padded.
+    pub message: [u8; PARAM_MESSAGE_LEN],
+}
+
+impl ParameterReply {
+    /// A reply.
+    pub fn new(request_id: u64, status: u64, applied_cycle: u64, message: &str) -> Self {
+        let mut r = Self { request_id, status, applied_cycle, message: [0; PARAM_MESSAGE_LEN] };
+        copy_truncated(&mut r.message, message);
+        r
+    }
+    /// The message as text.
+    pub fn message_str(&self) -> &str {
+        padded_str(&self.message)
+    }
+}
+
 /// Severity of a [`LogEvent`], with the numbers of `foxglove.Log`.
 pub mod log_level {
     /// Debug.

@@ -14,7 +14,10 @@
 //! parallel tests on one machine never see each other's services.
 
 use crate::config::{ConfigError, check_instance_name};
-use crate::samples::{ControllerState, JointSensorSample, LogEvent, MotorCommand, PlantTruth, TimingSummary};
+use crate::samples::{
+    ControllerState, JointSensorSample, LogEvent, MotorCommand, ParameterReply, ParameterRequest, ParameterState,
+    PlantTruth, TimingSummary,
+};
 use iceoryx2::node::NodeCreationFailure;
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::event::EventOpenOrCreateError;
@@ -77,6 +80,12 @@ pub mod names {
     pub const CONTROLLER_TIMING: &str = "flexjoint/controller/timing";
     /// [`crate::samples::LogEvent`], every process → logger, launch.
     pub const EVENTS: &str = "flexjoint/events";
+    /// [`crate::samples::ParameterRequest`], tools (`flexjoint param`, the live view) → controller.
+    pub const PARAMETER_REQUEST: &str = "flexjoint/controller/parameters/request";
+    /// [`crate::samples::ParameterReply`], controller → the requesting tool.
+    pub const PARAMETER_REPLY: &str = "flexjoint/controller/parameters/reply";
+    /// [`crate::samples::ParameterState`], controller → logger, tools (the values in force).
+    pub const PARAMETER_STATE: &str = "flexjoint/controller/parameters";
 }
 
 /// Largest subscriber buffer of a 1 kHz topic: one second of samples.
@@ -354,6 +363,33 @@ pub fn open_controller_timing(node: &StackNode) -> Result<PubSub<TimingSummary>,
 /// a subscriber that joins late gets the last 16 events (history).
 pub fn open_events(node: &StackNode) -> Result<PubSub<LogEvent>, ServiceError> {
     open_pubsub(node, names::EVENTS, TopicQos { max_publishers: 6, max_subscribers: 4, buffer: 64, history: 16 })
+}
+
+/// Parameter change requests: several tools may publish; the controller drains them every cycle.
+pub fn open_parameter_requests(node: &StackNode) -> Result<PubSub<ParameterRequest>, ServiceError> {
+    open_pubsub(
+        node,
+        names::PARAMETER_REQUEST,
+        TopicQos { max_publishers: 4, max_subscribers: 2, buffer: 16, history: 0 },
+    )
+}
+
+/// Replies to parameter requests (each tool picks its own request id).
+pub fn open_parameter_replies(node: &StackNode) -> Result<PubSub<ParameterReply>, ServiceError> {
+    open_pubsub(
+        node,
+        names::PARAMETER_REPLY,
+        TopicQos { max_publishers: 2, max_subscribers: 4, buffer: 16, history: 0 },
+    )
+}
+
+/// The parameters in force; a subscriber that joins late gets the newest state (history 1).
+pub fn open_parameter_state(node: &StackNode) -> Result<PubSub<ParameterState>, ServiceError> {
+    open_pubsub(
+        node,
+        names::PARAMETER_STATE,
+        TopicQos { max_publishers: 2, max_subscribers: 4, buffer: 16, history: 1 },
+    )
 }
 
 /// The "sensor sample published" event.

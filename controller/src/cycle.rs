@@ -36,6 +36,11 @@ impl ControlCycle {
         self.seq
     }
 
+    /// Swap in a controller built from changed parameters, bumplessly ([`TorqueController::retune`]).
+    pub fn retune(&mut self, controller: TorqueController) {
+        self.controller.retune(controller);
+    }
+
     /// Start over bumplessly at the next sample (after the plant applied zero torque for a while:
     /// a stale sensor, a controller restart).
     pub fn restart(&mut self) {

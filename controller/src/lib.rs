@@ -8,7 +8,8 @@
 //! - [`background`]: `bench compare`'s optional keep-awake spinner and memory load.
 //! - [`ipc_bench`]: the sensor → command round trip over iceoryx2, stack vs bare (`bench ipc`).
 //! - [`process`]: the `flexjoint controller` process (the 1 kHz real-time loop, and lockstep).
-//! - [`timing_summary`]: the live once-per-second timing summary, computed off the loop thread.
+//! - [`companion`]: the loop's normal-priority companion thread: the live timing summary and the
+//!   validation of live parameter changes, handed over through wait-free rings.
 //! - [`cyclictest`]: runs real cyclictest (Debian `rt-tests`) as `bench compare`'s reference and
 //!   reads its JSON histogram.
 //!
@@ -18,6 +19,7 @@
 #![warn(missing_docs)]
 
 pub mod background;
+pub mod companion;
 pub mod cycle;
 pub mod cyclictest;
 pub mod dob;
@@ -25,7 +27,6 @@ pub mod floor;
 pub mod ipc_bench;
 pub mod process;
 pub mod qfilter;
-pub mod timing_summary;
 pub mod torque;
 
 pub use cycle::ControlCycle;

@@ -21,15 +21,16 @@
 //! # Lockstep mode (`--lockstep`)
 //! Wait for the sensor event, answer every sample in order, never look at the clock.
 
+use crate::companion::{self, CompanionLink, CycleRecord, ToCompanion, ToLoop};
 use crate::cycle::ControlCycle;
-use crate::timing_summary::{self, CycleRecord, SummaryFeed};
 use flexjoint_common::clock::{monotonic_ns, sleep_until_ns};
 use flexjoint_common::config::Config;
 use flexjoint_common::events::EventLog;
 use flexjoint_common::metrics::{MetricsSpec, TrackingAccumulator, TrackingMetrics};
 use flexjoint_common::rt::{CpuLatencyState, RtSession};
 use flexjoint_common::samples::{
-    ControllerState, JointSensorSample, MotorCommand, SampleCheck, SeqGaps, TimingSummary, command_flags, sensor_status,
+    ControllerState, JointSensorSample, MotorCommand, ParameterReply, ParameterRequest, ParameterState, SampleCheck,
+    SeqGaps, TimingSummary, command_flags, param_status, sensor_status,
 };
 use flexjoint_common::services::{self, Instance, ServiceError};
 use flexjoint_common::signals::termination_requested;
@@ -212,6 +213,14 @@ fn port<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> ControllerError
     move |e| ControllerError::Port(format!("{what}: {e:?}"))
 }
 
+/// The services behind [`Ports`], kept alive with them.
+struct Services {
+    _data: (services::PubSub<JointSensorSample>, services::PubSub<MotorCommand>, services::PubSub<ControllerState>),
+    _timing: services::PubSub<TimingSummary>,
+    _events: (services::EventService, services::EventService),
+    _params: (services::PubSub<ParameterRequest>, services::PubSub<ParameterReply>, services::PubSub<ParameterState>),
+}
+
 /// The controller's ports (also the responder of `bench ipc`, so it measures these very ports).
 pub(crate) struct Ports {
     pub(crate) sensor_sub: Subscriber<ipc::Service, JointSensorSample, ()>,
@@ -220,17 +229,13 @@ pub(crate) struct Ports {
     timing_pub: Publisher<ipc::Service, TimingSummary, ()>,
     notifier: Notifier<ipc::Service>,
     pub(crate) listener: Listener<ipc::Service>,
+    param_requests: Subscriber<ipc::Service, ParameterRequest, ()>,
+    param_replies: Publisher<ipc::Service, ParameterReply, ()>,
+    param_state: Publisher<ipc::Service, ParameterState, ()>,
     /// Loans, sends and notifications refused so far (a `Cell`: single-threaded, no lock).
     failures: Cell<u64>,
     // The services must outlive the ports.
-    _services: (
-        services::PubSub<JointSensorSample>,
-        services::PubSub<MotorCommand>,
-        services::PubSub<ControllerState>,
-        services::PubSub<TimingSummary>,
-        services::EventService,
-        services::EventService,
-    ),
+    _services: Services,
     _node: services::StackNode,
 }
 
@@ -244,6 +249,9 @@ impl Ports {
         let timing = services::open_controller_timing(&node)?;
         let sensor_ev = services::open_sensor_event(&node)?;
         let command_ev = services::open_command_event(&node)?;
+        let requests = services::open_parameter_requests(&node)?;
+        let replies = services::open_parameter_replies(&node)?;
+        let params = services::open_parameter_state(&node)?;
         let ports = Self {
             sensor_sub: sensor.subscriber_builder().buffer_size(16).create().map_err(port("sensor subscriber"))?,
             command_pub: command
@@ -255,8 +263,24 @@ impl Ports {
             timing_pub: timing.publisher_builder().max_loaned_samples(1).create().map_err(port("timing publisher"))?,
             notifier: command_ev.notifier_builder().create().map_err(port("command notifier"))?,
             listener: sensor_ev.listener_builder().create().map_err(port("sensor listener"))?,
+            param_requests: requests.subscriber_builder().create().map_err(port("parameter request subscriber"))?,
+            param_replies: replies
+                .publisher_builder()
+                .max_loaned_samples(1)
+                .create()
+                .map_err(port("parameter reply publisher"))?,
+            param_state: params
+                .publisher_builder()
+                .max_loaned_samples(1)
+                .create()
+                .map_err(port("parameter state publisher"))?,
             failures: Cell::new(0),
-            _services: (sensor, command, state, timing, sensor_ev, command_ev),
+            _services: Services {
+                _data: (sensor, command, state),
+                _timing: timing,
+                _events: (sensor_ev, command_ev),
+                _params: (requests, replies, params),
+            },
             _node: node,
         };
         Ok((ports, log))
@@ -270,6 +294,7 @@ impl Ports {
         let _ = self.command_pub.update_connections();
         let _ = self.state_pub.update_connections();
         let _ = self.timing_pub.update_connections();
+        let _ = self.param_state.update_connections();
         let _ = self.notifier.update_connections();
     }
 
@@ -338,17 +363,18 @@ pub fn run(
     let mut trace = Vec::with_capacity(if opts.trace { cfg.cycles() as usize + 16 } else { 0 });
     // SAFETY: gettid has no preconditions.
     let tid = unsafe { libc::gettid() } as i64;
-    let mut summary = None;
+    let mut companion = None;
     if !opts.lockstep {
-        // Spawned before the loop thread is pinned and raised: the helper keeps normal priority.
-        match timing_summary::spawn(cfg.realtime.logger_cpu, 1_000_000_000) {
-            Ok((feed, worker)) => {
-                for r in &worker.rt.refusals {
-                    log.warn(&format!("timing-summary helper: {r}"));
+        // Spawned before the loop thread is pinned and raised: the companion keeps normal priority.
+        match companion::spawn(cfg, cfg.realtime.logger_cpu, 1_000_000_000) {
+            Ok((link, thread)) => {
+                for r in &thread.rt.refusals {
+                    log.warn(&format!("companion thread: {r}"));
                 }
-                summary = Some((feed, worker));
+                companion = Some((link, thread));
             }
-            Err(e) => log.warn(&format!("no timing-summary helper thread ({e}): no live /controller/timing")),
+            Err(e) => log
+                .warn(&format!("no companion thread ({e}): no live /controller/timing and no live parameter changes")),
         }
         rt.enter_loop(cfg.realtime.controller_cpu, Some(cfg.realtime.controller_priority));
         for r in &rt.report().refusals {
@@ -362,14 +388,20 @@ pub fn run(
     let end = if opts.lockstep {
         lockstep_loop(opts, &ports, &mut cycle, &mut metrics, &mut trace, &mut st, probe)?
     } else {
-        let mut lp =
-            RealtimeLoop { cfg, opts, ports: &ports, hist: &mut hist, summary: summary.as_mut().map(|s| &mut s.0) };
+        let mut lp = RealtimeLoop {
+            cfg,
+            opts,
+            ports: &ports,
+            hist: &mut hist,
+            log: &mut log,
+            companion: companion.as_mut().map(|c| &mut c.0),
+        };
         lp.run(&mut cycle, &mut metrics, &mut trace, &mut st, probe)?
     };
-    let summary_records_dropped = summary.as_ref().map_or(0, |s| s.0.dropped());
-    if let Some((feed, worker)) = summary {
-        drop(feed);
-        worker.join();
+    let summary_records_dropped = companion.as_ref().map_or(0, |c| c.0.dropped());
+    if let Some((link, thread)) = companion {
+        drop(link);
+        thread.join();
     }
     if let ControllerEnd::PlantSilent(secs) = end {
         log.error(&format!("plant silent for {secs} s: sensor samples stopped without a SHUTDOWN sample"));
@@ -469,6 +501,10 @@ impl LoopState {
     }
 }
 
+/// The reply to a parameter change in a lockstep run.
+const LOCKSTEP_NO_TUNING: &str =
+    "parameter change refused: live tuning needs a real-time run (a lockstep run is a reproducible simulation)";
+
 /// Poll step while waiting for a late sensor sample [ns].
 const SENSOR_POLL_NS: u64 = 20_000;
 
@@ -478,8 +514,10 @@ struct RealtimeLoop<'a> {
     opts: &'a ControllerOptions,
     ports: &'a Ports,
     hist: &'a mut LoopHistograms,
-    /// Where the per-cycle records for the live timing summary go (None: no helper thread).
-    summary: Option<&'a mut SummaryFeed>,
+    /// Publishes the `/log` lines the companion prepared.
+    log: &'a mut EventLog,
+    /// The companion thread's rings (None: it could not be started).
+    companion: Option<&'a mut CompanionLink>,
 }
 
 impl RealtimeLoop<'_> {
@@ -601,13 +639,34 @@ impl RealtimeLoop<'_> {
                 }
             }
             st.cycles += 1;
-            if let Some(feed) = self.summary.as_deref_mut() {
+            if let Some(link) = self.companion.as_deref_mut() {
                 (record.cycles, record.missed_periods) = (st.cycles, st.missed);
-                feed.push(record);
-                // A summary the helper finished: publish it (its stamp = publication time).
-                if let Some(mut summary) = feed.ready() {
-                    summary.stamp_ns = monotonic_ns();
-                    loans += ports.send(&ports.timing_pub, summary);
+                link.push(ToCompanion::Cycle(record));
+                // Parameter requests go to the companion to be checked (that allocates).
+                while let Ok(Some(r)) = ports.param_requests.receive() {
+                    link.push(ToCompanion::Request(*r));
+                }
+                // What the companion finished: publish it, or swap the retuned controller in
+                // before the next cycle (the boundary where a change takes effect).
+                while let Some(m) = link.ready() {
+                    loans += match m {
+                        ToLoop::Summary(mut summary) => {
+                            summary.stamp_ns = monotonic_ns();
+                            ports.send(&ports.timing_pub, summary)
+                        }
+                        ToLoop::Retune { request_id, controller } => {
+                            cycle.retune(controller);
+                            // Named by the command it first shapes: the seq of the next command.
+                            link.push(ToCompanion::Applied { request_id, cycle: cycle.commands_issued() });
+                            0
+                        }
+                        ToLoop::Reply(r) => ports.send(&ports.param_replies, r),
+                        ToLoop::State(mut s) => {
+                            s.stamp_ns = monotonic_ns();
+                            ports.send(&ports.param_state, s)
+                        }
+                        ToLoop::Log(e) => self.log.publish_prepared(e),
+                    };
                 }
             }
             probe.end(loans);
@@ -665,6 +724,11 @@ fn lockstep_loop(
             if opts.max_cycles.is_some_and(|m| st.cycles >= m) {
                 return Ok(ControllerEnd::CycleLimit);
             }
+        }
+        // Live tuning needs the companion of a real-time run; a lockstep run refuses, saying so.
+        while let Ok(Some(r)) = ports.param_requests.receive() {
+            let reply = ParameterReply::new(r.request_id, param_status::STATUS_REJECTED, 0, LOCKSTEP_NO_TUNING);
+            ports.send(&ports.param_replies, reply);
         }
         let now = monotonic_ns();
         if got_any {

@@ -177,6 +177,23 @@ impl TorqueController {
         self.last = ControlOutput::default();
     }
 
+    /// Take `new`'s parameters (gains, mode, reference, DOB filter) at a cycle boundary,
+    /// bumplessly: the torque-rate history and the last output carry over; an unchanged DOB that
+    /// was running keeps its state; a DOB whose filter changed, or that was idle (pd mode), starts
+    /// at its steady state for the last measured tau and command, as at a restart. Allocation-free
+    /// (`new` is built elsewhere, off the real-time thread).
+    pub fn retune(&mut self, mut new: TorqueController) {
+        if self.mode.uses_dob() && self.dob.matrices() == new.dob.matrices() {
+            new.dob = self.dob.clone();
+        } else {
+            new.dob.reset_to_steady_state(self.last.tau, self.last.tau_m);
+        }
+        new.prev_tau = self.prev_tau;
+        new.rate_filtered = self.rate_filtered;
+        new.last = self.last;
+        *self = new;
+    }
+
     /// One control cycle. Allocation-free.
     #[inline]
     pub fn step(&mut self, input: &ControlInput) -> ControlOutput {
@@ -231,6 +248,32 @@ impl TorqueController {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use flexjoint_common::config::ControllerParams;
+
+    /// A gain change takes effect in the next step and nothing else jumps: with the DOB filter
+    /// unchanged its state (and so d_hat) carries on exactly as without the change.
+    #[test]
+    fn retune_changes_the_gain_and_keeps_the_dob_state() {
+        let cfg = Config { controller: ControllerParams { kp: 1.0, ..Default::default() }, ..Default::default() };
+        let mut a = TorqueController::new(&cfg);
+        let mut b = TorqueController::new(&cfg);
+        let input = |k: u64| ControlInput {
+            t_s: k as f64 * 1e-3,
+            tau_nm: 0.5 * (k as f64 * 0.01).sin(),
+            motor_velocity_rad_s: 0.0,
+            link_velocity_rad_s: 0.0,
+        };
+        for k in 0..200 {
+            a.step(&input(k));
+            b.step(&input(k));
+        }
+        let mut faster = cfg.clone();
+        faster.controller.kp = 3.0;
+        b.retune(TorqueController::new(&faster));
+        let (oa, ob) = (a.step(&input(200)), b.step(&input(200)));
+        assert_eq!(oa.d_hat, ob.d_hat, "the DOB state carried over");
+        assert!((ob.u - oa.u - 2.0 * oa.e).abs() < 1e-12, "u = kp e + ...: the new kp acts at once");
+    }
 
     #[test]
     fn step_reference_has_no_derivative_kick() {

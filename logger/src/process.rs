@@ -17,7 +17,8 @@ use flexjoint_common::config::Config;
 use flexjoint_common::events::EventLog;
 use flexjoint_common::rt::{self, RtReport};
 use flexjoint_common::samples::{
-    ControllerState, JointSensorSample, LogEvent, MotorCommand, PlantTruth, TimingSummary, sensor_status,
+    ControllerState, JointSensorSample, LogEvent, MotorCommand, ParameterState, PlantTruth, TimingSummary,
+    sensor_status,
 };
 use flexjoint_common::services::{self, Instance, LOGGED_TOPIC_BUFFER, ServiceError};
 use flexjoint_common::signals::termination_requested;
@@ -89,6 +90,7 @@ struct Subs {
     state: Subscriber<ipc::Service, ControllerState, ()>,
     truth: Subscriber<ipc::Service, PlantTruth, ()>,
     timing: Subscriber<ipc::Service, TimingSummary, ()>,
+    params: Subscriber<ipc::Service, ParameterState, ()>,
     events: Subscriber<ipc::Service, LogEvent, ()>,
 }
 
@@ -129,6 +131,13 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
     let events =
         events.subscriber_builder().buffer_size(64).history_request(16).create().map_err(|e| port_err("events", e))?;
     let timing = timing.subscriber_builder().buffer_size(16).create().map_err(|e| port_err("timing", e))?;
+    let params_svc = services::open_parameter_state(&node)?;
+    let params = params_svc
+        .subscriber_builder()
+        .buffer_size(16)
+        .history_request(1)
+        .create()
+        .map_err(|e| port_err("parameters", e))?;
     let command =
         command.subscriber_builder().buffer_size(LOGGED_TOPIC_BUFFER).create().map_err(|e| port_err("command", e))?;
     let state =
@@ -137,7 +146,7 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
         truth.subscriber_builder().buffer_size(LOGGED_TOPIC_BUFFER).create().map_err(|e| port_err("truth", e))?;
     let sensor =
         sensor.subscriber_builder().buffer_size(LOGGED_TOPIC_BUFFER).create().map_err(|e| port_err("sensor", e))?;
-    let subs = Subs { sensor, command, state, truth, timing, events };
+    let subs = Subs { sensor, command, state, truth, timing, params, events };
     std::fs::create_dir_all(&opts.dir)
         .map_err(|source| LoggerError::Dir { path: opts.dir.display().to_string(), source })?;
     let path = opts.dir.join(MCAP_FILE);
@@ -235,6 +244,7 @@ fn drain_all(subs: &Subs, rec: &mut McapRecorder, shutdown_seen: &mut Option<u64
     drain!(subs.state, rec, Topic::ControllerState);
     drain!(subs.truth, rec, Topic::PlantTruth);
     drain!(subs.timing, rec, Topic::Timing);
+    drain!(subs.params, rec, Topic::Parameters);
     while let Ok(Some(e)) = subs.events.receive() {
         rec.log(&e, monotonic_ns())?;
     }

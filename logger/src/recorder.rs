@@ -22,7 +22,7 @@ use crate::schema::{FOXGLOVE_LOG_JSON_SCHEMA, Header, Message, encode_cdr, foxgl
 use flexjoint_common::clock::EpochMap;
 use flexjoint_common::config::{Compression, LoggerParams};
 use flexjoint_common::samples::{
-    ControllerState, JointSensorSample, LogEvent, MotorCommand, PlantTruth, SeqGaps, TimingSummary,
+    ControllerState, JointSensorSample, LogEvent, MotorCommand, ParameterState, PlantTruth, SeqGaps, TimingSummary,
 };
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, WriteOptions, Writer};
@@ -49,15 +49,24 @@ pub enum Topic {
     Timing = 4,
     /// `/log`.
     Log = 5,
+    /// `/controller/parameters`.
+    Parameters = 6,
 }
 
 /// Number of channels.
-pub const TOPICS: usize = 6;
+pub const TOPICS: usize = 7;
 
 impl Topic {
     /// Every topic.
-    pub const ALL: [Topic; TOPICS] =
-        [Topic::Sensor, Topic::Command, Topic::ControllerState, Topic::PlantTruth, Topic::Timing, Topic::Log];
+    pub const ALL: [Topic; TOPICS] = [
+        Topic::Sensor,
+        Topic::Command,
+        Topic::ControllerState,
+        Topic::PlantTruth,
+        Topic::Timing,
+        Topic::Log,
+        Topic::Parameters,
+    ];
 
     /// The MCAP channel (topic) name.
     pub fn channel(self) -> &'static str {
@@ -67,6 +76,7 @@ impl Topic {
             Topic::ControllerState => "/controller/state",
             Topic::PlantTruth => "/plant/truth",
             Topic::Timing => "/controller/timing",
+            Topic::Parameters => "/controller/parameters",
             Topic::Log => "/log",
         }
     }
@@ -236,6 +246,12 @@ impl McapRecorder {
             schema_and_channel(&mut w, PlantTruth::ROS_NAME, &ros2msg_schema::<PlantTruth>(), Topic::PlantTruth)?;
         channels[Topic::Timing as usize] =
             schema_and_channel(&mut w, TimingSummary::ROS_NAME, &ros2msg_schema::<TimingSummary>(), Topic::Timing)?;
+        channels[Topic::Parameters as usize] = schema_and_channel(
+            &mut w,
+            ParameterState::ROS_NAME,
+            &ros2msg_schema::<ParameterState>(),
+            Topic::Parameters,
+        )?;
         let log_schema = w.add_schema("foxglove.Log", "jsonschema", FOXGLOVE_LOG_JSON_SCHEMA.as_bytes())?;
         channels[Topic::Log as usize] = w.add_channel(log_schema, Topic::Log.channel(), "json", &BTreeMap::new())?;
         let newest_unix_ns = match time {

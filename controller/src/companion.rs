@@ -1,0 +1,414 @@
+//! The controller's companion: a normal-priority thread next to the real-time loop that does the
+//! work the loop must not do — the once-per-second [`TimingSummary`] and the validation of live
+//! parameter changes.
+//!
+//! Why a thread: a percentile of an HdrHistogram walks its count array (tens of microseconds for
+//! the loop's 1 ns .. 10 s, 3-digit histograms); done in the 1 kHz SCHED_FIFO thread once per
+//! second, that one cycle in a thousand *is* the execution time's p99.9. Validating a parameter
+//! change clones and checks the whole config (it allocates) and rebuilding the DOB evaluates a
+//! matrix exponential. So the loop only pushes small records ([`ToCompanion`]) into a wait-free
+//! single-producer single-consumer ring (`rtrb`: no lock, no allocation, no system call), and the
+//! companion, pinned to the logger's CPU, hands back finished results ([`ToLoop`]) through a
+//! second ring: a summary to publish, a fully built [`TorqueController`] to swap in at the next
+//! cycle boundary, a reply, a parameter state and a `/log` line to publish. The loop publishes
+//! them (one loan each); iceoryx2's ports stay in the loop's thread. A full ring drops the record
+//! and counts it ([`CompanionLink::dropped`]): the loop never waits for the companion.
+//!
+//! The run's own histograms (the end-of-run report, the `.hgrm` files) stay in the loop thread
+//! and are not touched by this: the summary is a live view, the report is the record.
+//!
+//! Parameter changes ([`flexjoint_common::params`]): a request is checked against the newest
+//! accepted config with the one value replaced, exactly as a config file is; a refusal is replied
+//! with the reason (naming the key) and logged as a warning; an accepted change is applied by the
+//! loop at a cycle boundary, then replied, published as the new [`ParameterState`] and logged as
+//! an INFO line naming the key, the old and new value and the cycle it took effect.
+
+use crate::torque::TorqueController;
+use flexjoint_common::clock::{monotonic_ns, sleep_until_ns};
+use flexjoint_common::config::Config;
+use flexjoint_common::params::{self, ParamValue};
+use flexjoint_common::rt::{RtReport, pin_current_thread};
+use flexjoint_common::samples::{
+    LogEvent, ParameterReply, ParameterRequest, ParameterState, TimingSummary, log_level, param_key, param_status,
+};
+use flexjoint_common::timing::{Percentiles, new_histogram};
+use rtrb::{Consumer, Producer, RingBuffer};
+use std::thread::JoinHandle;
+
+/// What one cycle tells the summary.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleRecord {
+    /// Wake-up latency of the cycle [ns].
+    pub wake_latency_ns: u64,
+    /// Execution time [ns]; None when no command was computed from a new sample.
+    pub exec_ns: Option<u64>,
+    /// Tracking error of the cycle [Nm]; None when there was none.
+    pub e_nm: Option<f64>,
+    /// Cycles run so far (this one included).
+    pub cycles: u64,
+    /// Periods skipped so far.
+    pub missed_periods: u64,
+}
+
+/// The loop → the companion.
+#[derive(Debug, Clone, Copy)]
+pub enum ToCompanion {
+    /// One cycle's timing.
+    Cycle(CycleRecord),
+    /// A parameter change request, as received.
+    Request(ParameterRequest),
+    /// The change of `request_id` runs from `cycle` on.
+    Applied {
+        /// The request.
+        request_id: u64,
+        /// The first cycle with the new parameters: the seq of its command.
+        cycle: u64,
+    },
+}
+
+/// The companion → the loop: things to publish or to swap in.
+#[derive(Debug, Clone)]
+pub enum ToLoop {
+    /// Publish on `/controller/timing`.
+    Summary(TimingSummary),
+    /// Swap this controller in at the next cycle boundary (bumplessly), then say `Applied`.
+    /// Held inline, not boxed: the loop must not free memory either.
+    Retune {
+        /// The request.
+        request_id: u64,
+        /// Built from the accepted config.
+        controller: TorqueController,
+    },
+    /// Publish to the requester.
+    Reply(ParameterReply),
+    /// Publish as the parameters in force.
+    State(ParameterState),
+    /// Publish on the events topic (already printed by the companion).
+    Log(LogEvent),
+}
+
+/// Records the companion may lag behind by (4 s at 1 kHz) before the loop drops one.
+const RECORD_RING: usize = 4096;
+
+/// The loop thread's end of the two rings.
+#[derive(Debug)]
+pub struct CompanionLink {
+    to_companion: Producer<ToCompanion>,
+    from_companion: Consumer<ToLoop>,
+    dropped: u64,
+}
+
+impl CompanionLink {
+    /// Hand one record to the companion (never blocks; a full ring drops and counts it).
+    #[inline]
+    pub fn push(&mut self, r: ToCompanion) {
+        if self.to_companion.push(r).is_err() {
+            self.dropped += 1;
+        }
+    }
+
+    /// The next result of the companion, if one is ready.
+    #[inline]
+    pub fn ready(&mut self) -> Option<ToLoop> {
+        self.from_companion.pop().ok()
+    }
+
+    /// Records dropped because the companion fell 4 s behind.
+    pub fn dropped(&self) -> u64 {
+        self.dropped
+    }
+}
+
+/// The companion thread; stops when the [`CompanionLink`] is dropped (then [`Companion::join`]).
+#[derive(Debug)]
+pub struct Companion {
+    handle: Option<JoinHandle<()>>,
+    /// Whether pinning it to its CPU was granted (a refusal is harmless: it runs at normal
+    /// priority either way, but it is reported).
+    pub rt: RtReport,
+}
+
+impl Companion {
+    /// Wait for the companion to finish (after the link was dropped).
+    pub fn join(mut self) {
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+/// Start the companion on `cpu`, summarising every `interval_ns`, with the run's config (the base
+/// of parameter changes). The results are handed to the loop, the first being the initial
+/// [`ParameterState`].
+pub fn spawn(cfg: &Config, cpu: usize, interval_ns: u64) -> std::io::Result<(CompanionLink, Companion)> {
+    let (to_tx, to_rx) = RingBuffer::new(RECORD_RING);
+    let (from_tx, from_rx) = RingBuffer::new(64);
+    let (rt_tx, rt_rx) = std::sync::mpsc::channel();
+    let cfg = cfg.clone();
+    let handle = std::thread::Builder::new().name("fj-companion".into()).spawn(move || {
+        let mut rt = RtReport::default();
+        pin_current_thread(cpu, &mut rt);
+        let _ = rt_tx.send(rt);
+        Worker::new(cfg, to_rx, from_tx, interval_ns).run();
+    })?;
+    let rt = rt_rx.recv().unwrap_or_default();
+    Ok((
+        CompanionLink { to_companion: to_tx, from_companion: from_rx, dropped: 0 },
+        Companion { handle: Some(handle), rt },
+    ))
+}
+
+/// A change accepted and handed to the loop, waiting for it to be applied.
+struct Pending {
+    request_id: u64,
+    candidate: Config,
+    tunable: &'static params::Tunable,
+    old: ParamValue,
+}
+
+struct Worker {
+    cfg: Config,
+    pending: Vec<Pending>,
+    rx: Consumer<ToCompanion>,
+    tx: Producer<ToLoop>,
+    interval_ns: u64,
+    state_seq: u64,
+    /// The last change applied: (request id, key code, cycle).
+    last_change: (u64, u64, u64),
+}
+
+impl Worker {
+    fn new(cfg: Config, rx: Consumer<ToCompanion>, tx: Producer<ToLoop>, interval_ns: u64) -> Self {
+        Self { cfg, pending: Vec::new(), rx, tx, interval_ns, state_seq: 0, last_change: (0, param_key::KEY_NONE, 0) }
+    }
+
+    /// Hand a result to the loop. Its ring holds 64; if the loop has not taken them (it takes
+    /// every one each cycle), wait a little — this thread may wait, the loop never does.
+    fn send(&mut self, mut m: ToLoop) {
+        for _ in 0..100 {
+            match self.tx.push(m) {
+                Ok(()) => return,
+                Err(rtrb::PushError::Full(back)) => m = back,
+            }
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+    }
+
+    fn state(&mut self, request_id: u64, status: u64, key: u64, applied_cycle: u64) -> ParameterState {
+        let c = &self.cfg;
+        self.state_seq += 1;
+        ParameterState {
+            seq: self.state_seq - 1,
+            stamp_ns: monotonic_ns(),
+            request_id,
+            status,
+            key,
+            applied_cycle,
+            kp: c.controller.kp,
+            kd_s: c.controller.kd_s,
+            mode: crate::cycle::mode_code(c.controller.mode),
+            q_filter_time_constant_s: c.controller.q_filter_time_constant_s,
+            step_nm: c.scenario.step_nm,
+        }
+    }
+
+    fn log(&mut self, level: u64, text: &str) {
+        // Printed here, off the loop; the loop only publishes the finished event.
+        eprintln!("controller: {}{text}", flexjoint_common::events::level_tag(level));
+        self.send(ToLoop::Log(LogEvent::new(0, monotonic_ns(), level, "controller", text).at(file!(), line!())));
+    }
+
+    fn request(&mut self, r: &ParameterRequest) {
+        let base = self.pending.last().map_or(&self.cfg, |p| &p.candidate);
+        let key = r.key_str().to_owned();
+        let value = r.value();
+        match params::with_change(base, &key, &value) {
+            Ok((candidate, tunable)) => {
+                let old = tunable.get(base);
+                let controller = TorqueController::new(&candidate);
+                self.pending.push(Pending { request_id: r.request_id, candidate, tunable, old });
+                self.send(ToLoop::Retune { request_id: r.request_id, controller });
+            }
+            Err(e) => {
+                let text = format!("parameter change refused: {e}");
+                self.send(ToLoop::Reply(ParameterReply::new(r.request_id, param_status::STATUS_REJECTED, 0, &text)));
+                self.log(log_level::WARNING, &text);
+            }
+        }
+    }
+
+    fn applied(&mut self, request_id: u64, cycle: u64) {
+        let Some(i) = self.pending.iter().position(|p| p.request_id == request_id) else { return };
+        let p = self.pending.remove(i);
+        let new = p.tunable.get(&p.candidate);
+        self.cfg = p.candidate;
+        self.last_change = (request_id, p.tunable.code, cycle);
+        let text = format!("parameter {}: {} -> {} from cycle {cycle}", p.tunable.key, p.old, new);
+        self.send(ToLoop::Reply(ParameterReply::new(request_id, param_status::STATUS_APPLIED, cycle, &text)));
+        let state = self.state(request_id, param_status::STATUS_APPLIED, p.tunable.code, cycle);
+        self.send(ToLoop::State(state));
+        self.log(log_level::INFO, &text);
+    }
+
+    /// The values in force, with the last change applied.
+    fn in_force(&mut self) -> ToLoop {
+        let (request_id, key, cycle) = self.last_change;
+        ToLoop::State(self.state(request_id, param_status::STATUS_IN_FORCE, key, cycle))
+    }
+
+    fn run(mut self) {
+        let initial = self.in_force();
+        self.send(initial);
+        let mut wake = new_histogram();
+        let mut exec = new_histogram();
+        let mut summary = TimingSummary::default();
+        let (mut sum_e2, mut n_e) = (0.0f64, 0u64);
+        // Drain 50 times per second: a parameter change waits at most 20 ms for the companion,
+        // and the ring never holds more than 20 ms of records.
+        let step = 20_000_000u64.min(self.interval_ns);
+        let mut next_summary = monotonic_ns() + self.interval_ns;
+        let mut next_drain = monotonic_ns() + step;
+        loop {
+            sleep_until_ns(next_drain);
+            next_drain += step;
+            let abandoned = self.rx.is_abandoned();
+            while let Ok(m) = self.rx.pop() {
+                match m {
+                    ToCompanion::Cycle(r) => {
+                        wake.saturating_record(r.wake_latency_ns);
+                        if let Some(x) = r.exec_ns {
+                            exec.saturating_record(x);
+                        }
+                        if let Some(e) = r.e_nm {
+                            sum_e2 += e * e;
+                            n_e += 1;
+                        }
+                        summary.cycles = r.cycles;
+                        summary.missed_periods = r.missed_periods;
+                    }
+                    ToCompanion::Request(r) => self.request(&r),
+                    ToCompanion::Applied { request_id, cycle } => self.applied(request_id, cycle),
+                }
+            }
+            if abandoned {
+                return;
+            }
+            let now = monotonic_ns();
+            if now < next_summary {
+                continue;
+            }
+            while next_summary <= now {
+                next_summary += self.interval_ns;
+            }
+            let (w, x) = (Percentiles::of(&wake), Percentiles::of(&exec));
+            summary.stamp_ns = now;
+            summary.wake_p50_ns = w.p50_ns;
+            summary.wake_p99_ns = w.p99_ns;
+            summary.wake_max_ns = w.max_ns;
+            summary.exec_p99_ns = x.p99_ns;
+            summary.exec_max_ns = x.max_ns;
+            summary.rms_e_nm = if n_e > 0 { (sum_e2 / n_e as f64).sqrt() } else { 0.0 };
+            (sum_e2, n_e) = (0.0, 0);
+            self.send(ToLoop::Summary(summary));
+            summary.seq += 1;
+            let state = self.in_force();
+            self.send(state);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn next(link: &mut CompanionLink, what: &str, pick: impl Fn(&ToLoop) -> bool) -> ToLoop {
+        let deadline = monotonic_ns() + 5_000_000_000;
+        loop {
+            if let Some(m) = link.ready()
+                && pick(&m)
+            {
+                return m;
+            }
+            assert!(monotonic_ns() < deadline, "no {what} within 5 s");
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+    }
+
+    #[test]
+    fn summary_of_known_records() {
+        let (mut link, companion) = spawn(&Config::default(), 0, 50_000_000).unwrap();
+        // 100 cycles: wake latency 1..=100 us, exec 2 us on even cycles, e = +-3 Nm.
+        for i in 1..=100u64 {
+            link.push(ToCompanion::Cycle(CycleRecord {
+                wake_latency_ns: i * 1000,
+                exec_ns: (i % 2 == 0).then_some(2000),
+                e_nm: Some(if i % 2 == 0 { 3.0 } else { -3.0 }),
+                cycles: i,
+                missed_periods: i / 10,
+            }));
+        }
+        let ToLoop::Summary(s) = next(&mut link, "summary", |m| matches!(m, ToLoop::Summary(_))) else {
+            unreachable!()
+        };
+        assert_eq!((s.seq, s.cycles, s.missed_periods), (0, 100, 10));
+        // HdrHistogram at 3 significant digits: within 0.1 %.
+        assert!((s.wake_p50_ns as f64 - 50_000.0).abs() <= 50.0, "{s:?}");
+        assert!((s.wake_max_ns as f64 - 100_000.0).abs() <= 100.0, "{s:?}");
+        assert!((s.exec_max_ns as f64 - 2000.0).abs() <= 2.0, "{s:?}");
+        assert!((s.rms_e_nm - 3.0).abs() < 1e-12, "{s:?}");
+        assert_eq!(link.dropped(), 0);
+        drop(link);
+        companion.join();
+    }
+
+    #[test]
+    fn a_full_ring_drops_and_counts_never_blocks() {
+        // No companion draining it: the ring fills, and the loop's side drops and counts.
+        let (to_companion, _rx) = RingBuffer::new(RECORD_RING);
+        let (_tx, from_companion) = RingBuffer::new(4);
+        let mut link = CompanionLink { to_companion, from_companion, dropped: 0 };
+        let r = CycleRecord { wake_latency_ns: 1, exec_ns: None, e_nm: None, cycles: 1, missed_periods: 0 };
+        for _ in 0..RECORD_RING + 10 {
+            link.push(ToCompanion::Cycle(r));
+        }
+        assert_eq!(link.dropped(), 10);
+    }
+
+    #[test]
+    fn a_change_is_validated_built_applied_then_replied_published_and_logged() {
+        let cfg = Config::default();
+        let (mut link, companion) = spawn(&cfg, 0, 3_600_000_000_000).unwrap();
+        let ToLoop::State(initial) = next(&mut link, "initial state", |m| matches!(m, ToLoop::State(_))) else {
+            unreachable!()
+        };
+        assert_eq!((initial.status, initial.kp), (param_status::STATUS_IN_FORCE, cfg.controller.kp));
+
+        link.push(ToCompanion::Request(ParameterRequest::new(7, "controller.kp", &ParamValue::Number(3.0))));
+        let ToLoop::Retune { request_id, controller } =
+            next(&mut link, "retune", |m| matches!(m, ToLoop::Retune { .. }))
+        else {
+            unreachable!()
+        };
+        assert_eq!(request_id, 7);
+        assert_eq!(controller.mode(), cfg.controller.mode);
+        link.push(ToCompanion::Applied { request_id: 7, cycle: 1234 });
+        let ToLoop::Reply(r) = next(&mut link, "reply", |m| matches!(m, ToLoop::Reply(_))) else { unreachable!() };
+        assert_eq!((r.request_id, r.status, r.applied_cycle), (7, param_status::STATUS_APPLIED, 1234));
+        assert_eq!(r.message_str(), "parameter controller.kp: 1 -> 3 from cycle 1234");
+        let ToLoop::State(s) = next(&mut link, "state", |m| matches!(m, ToLoop::State(_))) else { unreachable!() };
+        assert_eq!((s.kp, s.key, s.applied_cycle, s.request_id), (3.0, param_key::KEY_KP, 1234, 7));
+        let ToLoop::Log(e) = next(&mut link, "log line", |m| matches!(m, ToLoop::Log(_))) else { unreachable!() };
+        assert_eq!((e.level, e.text_str()), (log_level::INFO, r.message_str()));
+
+        // Refused: NaN, named; nothing to swap in.
+        link.push(ToCompanion::Request(ParameterRequest::new(8, "controller.kp", &ParamValue::Number(f64::NAN))));
+        let ToLoop::Reply(r) = next(&mut link, "refusal", |m| matches!(m, ToLoop::Reply(_))) else { unreachable!() };
+        assert_eq!((r.request_id, r.status), (8, param_status::STATUS_REJECTED));
+        assert!(r.message_str().contains("controller.kp"), "{}", r.message_str());
+        let ToLoop::Log(e) = next(&mut link, "warning", |m| matches!(m, ToLoop::Log(_))) else { unreachable!() };
+        assert_eq!(e.level, log_level::WARNING);
+        assert!(link.ready().is_none(), "a refused change builds nothing");
+        drop(link);
+        companion.join();
+    }
+}
