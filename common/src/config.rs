@@ -634,11 +634,21 @@ impl Config {
     }
 }
 
-/// Instance names become file-name prefixes of shared-memory segments.
+/// Instance names become file-name prefixes of shared-memory segments and command-line arguments
+/// of the processes launch starts: so no leading '-' (it would be read as an option).
 pub fn check_instance_name(name: &str) -> Result<(), ConfigError> {
-    let ok =
-        (1..=32).contains(&name.len()) && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
-    if ok { Ok(()) } else { Err(invalid("instance", format!("{name:?}"), "1 ..= 32 characters of [A-Za-z0-9_-]")) }
+    let ok = (1..=32).contains(&name.len())
+        && name.as_bytes()[0].is_ascii_alphanumeric()
+        && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+    if ok {
+        Ok(())
+    } else {
+        Err(invalid(
+            "instance",
+            format!("{name:?}"),
+            "1 ..= 32 characters of [A-Za-z0-9_-], starting with a letter or digit",
+        ))
+    }
 }
 
 /// Number of CPUs the kernel has online.

@@ -10,6 +10,7 @@
 //! - [`events`]: text events (start, stop, faults) on stderr and on the events topic.
 //! - [`signals`]: SIGINT/SIGTERM as a flag the loops poll.
 //! - [`alloc_count`]: a counting global allocator for the no-allocation tests.
+//! - [`runtime_dir`]: the owner-only runtime directory of the iceoryx2 registries and instance locks.
 //! - [`rt`]: memory locking, CPU pinning and SCHED_FIFO, with a report of what was refused.
 //!
 //! A process of the stack does, in this order:
@@ -30,6 +31,7 @@ pub mod config;
 pub mod events;
 pub mod metrics;
 pub mod rt;
+pub mod runtime_dir;
 pub mod samples;
 pub mod services;
 pub mod signals;

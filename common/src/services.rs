@@ -10,10 +10,13 @@
 //! samples' `seq` numbers and counts. Buffers of the logged topics hold one second at 1 kHz.
 //!
 //! Isolation: every run has an *instance* name. It becomes the iceoryx2 file prefix
-//! (`fj_<instance>_`) and root directory (`/tmp/flexjoint/<instance>/`), so two stacks or two
-//! parallel tests on one machine never see each other's services.
+//! (`fj_<instance>.`) and root directory (`<runtime dir>/<instance>`, see [`crate::runtime_dir`]),
+//! so two stacks or two parallel tests on one machine never see each other's services. The prefix
+//! ends with '.', which instance names cannot contain: no instance's prefix is a prefix of
+//! another's (`fj_x_` was one of `fj_x_y_`).
 
 use crate::config::{ConfigError, check_instance_name};
+use crate::runtime_dir::{self, RuntimeDirError};
 use crate::samples::{ControllerState, JointSensorSample, LogEvent, MotorCommand, PlantTruth, TimingSummary};
 use iceoryx2::node::NodeCreationFailure;
 use iceoryx2::prelude::*;
@@ -92,6 +95,23 @@ pub enum ServiceError {
     /// The instance name is not usable as a file-name prefix.
     #[error(transparent)]
     InstanceName(#[from] ConfigError),
+    /// The runtime directory is missing, unsafe or unusable.
+    #[error(transparent)]
+    RuntimeDir(#[from] RuntimeDirError),
+    /// A shared-memory file of this instance belongs to another user (planted before we started).
+    #[error(
+        "{path} belongs to uid {owner}, not to uid {me}: another user created a shared-memory file of instance {instance:?}; refusing to use it (choose another --instance, or have it removed)"
+    )]
+    ForeignFile {
+        /// The file.
+        path: String,
+        /// Its owner.
+        owner: u32,
+        /// Our effective uid.
+        me: u32,
+        /// The instance.
+        instance: String,
+    },
     /// iceoryx2 rejected a path or a name built from the instance name.
     #[error("iceoryx2 rejected the name {name:?}: {detail}")]
     Name {
@@ -132,6 +152,7 @@ pub enum ServiceError {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Instance {
     name: String,
+    root: PathBuf,
     delivery: Delivery,
 }
 
@@ -139,7 +160,8 @@ impl Instance {
     /// A validated instance name (`[A-Za-z0-9_-]`, 1..=32 characters).
     pub fn new(name: &str) -> Result<Self, ServiceError> {
         check_instance_name(name)?;
-        Ok(Self { name: name.to_owned(), delivery: Delivery::Lossy })
+        let root = runtime_dir::base_path()?.join(name);
+        Ok(Self { name: name.to_owned(), root, delivery: Delivery::Lossy })
     }
 
     /// The instance of a run in lockstep (`true`: lossless delivery) or real-time mode.
@@ -154,14 +176,16 @@ impl Instance {
         &self.name
     }
 
-    /// Directory of this instance's iceoryx2 registry (nodes, static service configs, sockets).
+    /// Directory of this instance's iceoryx2 registry (nodes, static service configs, sockets):
+    /// `<runtime dir>/<instance>`, no trailing slash (a link there is never followed).
     pub fn root_path(&self) -> PathBuf {
-        PathBuf::from(format!("/tmp/flexjoint/{}/", self.name))
+        self.root.clone()
     }
 
-    /// Prefix of this instance's files in `/dev/shm` and under [`Self::root_path`].
+    /// Prefix of this instance's files in `/dev/shm` and under [`Self::root_path`]; it ends with
+    /// '.', which no instance name contains, so it is never the prefix of another instance's.
     pub fn prefix(&self) -> String {
-        format!("fj_{}_", self.name)
+        format!("fj_{}.", self.name)
     }
 
     /// The iceoryx2 config of this instance, built in code (never from a file in the CWD).
@@ -179,7 +203,13 @@ impl Instance {
     /// Create this process's node. Signal handling is ours, not iceoryx2's (see ARCHITECTURE.md).
     /// Creating a node also removes the resources of dead nodes of this instance (iceoryx2's
     /// `cleanup_dead_nodes_on_creation`), which is how a restart after `kill -9` starts clean.
+    ///
+    /// First the runtime directory is created or checked ([`runtime_dir::secure`]) and every
+    /// `/dev/shm` file of the instance must be ours; afterwards the instance's management
+    /// segment, which iceoryx2 makes world-writable, is made owner-only (docs/FAULTS.md).
     pub fn create_node(&self, role: &str) -> Result<StackNode, ServiceError> {
+        runtime_dir::secure()?;
+        self.check_shm_owners()?;
         let cfg = self.iceoryx_config()?;
         let node_name = NodeName::new(role).map_err(|e| name_err(role, e))?;
         let node = NodeBuilder::new()
@@ -188,7 +218,40 @@ impl Instance {
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|source| ServiceError::Node { role: role.to_owned(), instance: self.name.clone(), source })?;
+        self.restrict_global_mgmt();
         Ok(StackNode { node, delivery: self.delivery })
+    }
+
+    /// Every `/dev/shm` file of this instance must belong to us (`lstat`: a link is judged itself).
+    fn check_shm_owners(&self) -> Result<(), ServiceError> {
+        use std::os::unix::fs::MetadataExt;
+        // SAFETY: geteuid has no preconditions.
+        let me = unsafe { libc::geteuid() };
+        for name in self.shm_files() {
+            let path = format!("/dev/shm/{name}");
+            if let Ok(m) = std::fs::symlink_metadata(&path)
+                && m.uid() != me
+            {
+                return Err(ServiceError::ForeignFile { path, owner: m.uid(), me, instance: self.name.clone() });
+            }
+        }
+        Ok(())
+    }
+
+    /// iceoryx2 0.10 creates `*.global_mgmt` `rw-rw-rw-` (its node counter: 16 bytes of 0xff
+    /// written by anyone make every new node fail). All processes of a stack run as one user, so
+    /// ours is made `rw-------` (opened without following a link, changed with `fchmod`).
+    fn restrict_global_mgmt(&self) {
+        use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
+        for name in self.shm_files().iter().filter(|n| n.ends_with(".global_mgmt")) {
+            if let Ok(f) = std::fs::OpenOptions::new()
+                .read(true)
+                .custom_flags(libc::O_NOFOLLOW | libc::O_CLOEXEC)
+                .open(format!("/dev/shm/{name}"))
+            {
+                let _ = f.set_permissions(std::fs::Permissions::from_mode(0o600));
+            }
+        }
     }
 }
 
@@ -220,6 +283,7 @@ impl Instance {
     /// segment iceoryx2 keeps in `/dev/shm` after a clean exit. Does nothing and returns `false`
     /// while any node of the instance is alive (never pull shared memory from under a process).
     pub fn remove_leftovers(&self) -> Result<bool, ServiceError> {
+        use std::os::unix::fs::MetadataExt;
         let cfg = self.iceoryx_config()?;
         let mut alive = 0;
         Node::<ipc::Service>::list(&cfg, |state| {
@@ -236,14 +300,21 @@ impl Instance {
         if alive > 0 {
             return Ok(false);
         }
+        // Only inside a checked runtime directory; `remove_dir_all` never follows a link (the
+        // root itself, if one, is unlinked; the old trailing '/' made the kernel follow it).
+        runtime_dir::secure()?;
         let _ = std::fs::remove_dir_all(self.root_path());
         let prefix = self.prefix();
+        // SAFETY: geteuid has no preconditions.
+        let me = unsafe { libc::geteuid() };
         if let Ok(entries) = std::fs::read_dir("/dev/shm") {
             for e in entries.flatten() {
                 let name = e.file_name();
                 let name = name.to_string_lossy();
-                // Only this instance's files: the prefix ends with '_', so "fj_a_" never matches "fj_ab_".
-                if name.starts_with(&prefix) {
+                // Only this instance's files: the prefix ends with '.', so "fj_x." never matches
+                // "fj_x_y." (nor "fj_xy.").
+                // And only ours: a file another user planted is left for `create_node` to refuse.
+                if name.starts_with(&prefix) && e.metadata().is_ok_and(|m| m.uid() == me) {
                     let _ = std::fs::remove_file(e.path());
                 }
             }
@@ -376,6 +447,52 @@ mod tests {
         assert!(Instance::new("").is_err());
         assert!(Instance::new("../etc").is_err());
         assert!(Instance::new(&"x".repeat(33)).is_err());
+        // A leading '-' would be read as an option by the processes launch starts.
+        assert!(Instance::new("-x").is_err());
+        assert!(Instance::new("--help").is_err());
+        assert!(Instance::new("_x").is_err());
+        assert!(Instance::new("x-").is_ok());
+    }
+
+    #[test]
+    fn no_instance_prefix_is_a_prefix_of_another_instance_prefix() {
+        let names = ["x", "x_y", "x-y", "xy", "x_", "x__y"];
+        for a in names {
+            for b in names.iter().filter(|b| **b != a) {
+                let (pa, pb) = (Instance::new(a).unwrap().prefix(), Instance::new(b).unwrap().prefix());
+                assert!(!pb.starts_with(&pa), "{pa:?} is a prefix of {pb:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn removing_one_instance_leaves_an_instance_whose_name_extends_it() {
+        let short = Instance::new(&format!("u{}_p", std::process::id())).unwrap();
+        let long = Instance::new(&format!("u{}_p_q", std::process::id())).unwrap();
+        let node = long.create_node("unit").unwrap();
+        let _svc = open_sensor(&node).unwrap();
+        let before = long.shm_files();
+        assert!(!before.is_empty());
+        assert!(short.remove_leftovers().unwrap());
+        assert_eq!(long.shm_files(), before, "removing {:?} touched {:?}", short.name(), long.name());
+        assert!(long.root_path().exists());
+        drop((_svc, node));
+        assert!(long.remove_leftovers().unwrap());
+    }
+
+    #[test]
+    fn the_management_segment_is_owner_only() {
+        use std::os::unix::fs::PermissionsExt;
+        let inst = Instance::new(&format!("unit_mgmt_{}", std::process::id())).unwrap();
+        let node = inst.create_node("unit").unwrap();
+        let mgmt: Vec<String> = inst.shm_files().into_iter().filter(|n| n.ends_with(".global_mgmt")).collect();
+        assert_eq!(mgmt.len(), 1, "{:?}", inst.shm_files());
+        let mode = std::fs::metadata(format!("/dev/shm/{}", mgmt[0])).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o600, "{}", mgmt[0]);
+        // A second node of the instance still opens it.
+        let second = inst.create_node("unit2").unwrap();
+        drop((second, node));
+        assert!(inst.remove_leftovers().unwrap());
     }
 
     #[test]

@@ -21,6 +21,7 @@ use super::common_args::{ScenarioArgs, with_instance};
 use super::roles::default_run_dir;
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use flexjoint_common::runtime_dir::InstanceLock;
 use flexjoint_common::samples::log_level;
 use flexjoint_common::services::{self, Instance};
 use flexjoint_common::signals;
@@ -148,6 +149,9 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         .into());
     }
     signals::install_termination_handler();
+    // Claim the instance before anything else (atomic: two launches started in the same instant
+    // cannot both pass); the flock is held until launch exits, whatever ends it.
+    let _claim = InstanceLock::claim(&cfg.instance)?;
     let dir = a.out.clone().unwrap_or_else(|| default_run_dir(&cfg));
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let config_path = dir.join("config.toml");
