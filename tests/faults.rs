@@ -156,6 +156,45 @@ fn a_stalled_plant_makes_the_controller_command_zero_and_a_dead_one_ends_it() {
     assert_no_processes_left(&inst.name, Duration::from_secs(5));
 }
 
+/// Issue #17 item 1: the plant process stalled (SIGSTOP) for 500 ms used to hold the last torque
+/// through the stall (-43 Nm for 503 ms: motor at -5196 rad/s, safety stop). The simulated drive's
+/// watchdog acts in simulated time: zero torque from the last command + 5 ms.
+#[test]
+fn a_stalled_plant_applies_zero_torque_from_its_last_command_plus_the_watchdog_bound() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("pwd");
+    let (logger, controller, plant) = start_stack(&inst, "4", &[]);
+    std::thread::sleep(Duration::from_millis(1500));
+    plant.proc.signal(libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(500));
+    plant.proc.signal(libc::SIGCONT);
+    let (status, _, plant_err) = plant.wait(Duration::from_secs(30));
+    assert!(status.success(), "plant-sim (a safety stop would fail it): {status:?}\n{plant_err}");
+    finished(controller, "controller");
+    finished(logger, "logger");
+    let p = read_json(&inst.path("run/plant_report.json"));
+    // (Short trips in an undisturbed run are possible on a loaded VM: issue #17 item 14.)
+    assert!(p["watchdog_trips"].as_u64().unwrap() >= 1, "{p:#}");
+    let stamp = series(
+        &mcap_check(&inst.path("run/flexjoint.mcap"), &["--series", "/plant/truth.stamp_ns"]),
+        "/plant/truth.stamp_ns",
+    );
+    let gap_ms = (1..stamp.len()).map(|i| (stamp[i] - stamp[i - 1]) / 1e6).fold(0.0, f64::max);
+    assert!(gap_ms > 300.0, "no stall in the record: longest gap {gap_ms} ms");
+    // Zero torque for all of the stall but the first 5 ms (+ the last command's 0.2 ms after its
+    // sample, + up to one period until the first sample after it).
+    let safe_ms = plant_err
+        .split("commands resumed after ")
+        .skip(1)
+        .filter_map(|t| t.split(' ').next()?.parse::<f64>().ok())
+        .fold(f64::NAN, f64::max);
+    assert!(safe_ms.is_finite(), "no 'commands resumed after' line:\n{plant_err}");
+    let held_ms = gap_ms - safe_ms;
+    assert!((4.0..=7.5).contains(&held_ms), "old torque held {held_ms} ms of a {gap_ms} ms stall (bound 5 ms)");
+    assert_no_processes_left(&inst.name, Duration::from_secs(5));
+    inst.assert_clean_after_run();
+}
+
 #[test]
 fn bad_samples_are_rejected_counted_and_never_reach_the_actuator() {
     let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());

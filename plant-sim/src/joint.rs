@@ -230,6 +230,11 @@ impl FlexibleJoint {
         self.disturbance.motor_equivalent_nm(self.t_s, &self.model)
     }
 
+    /// The RK4 step h [s].
+    pub fn step_s(&self) -> f64 {
+        self.h_s
+    }
+
     /// Advance by `dt_s` with the motor torque `tau_m` held: whole RK4 steps of h, then one
     /// shorter step for the remainder (real-time mode switches commands at arbitrary instants).
     /// Allocation-free.

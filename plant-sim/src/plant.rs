@@ -154,13 +154,23 @@ impl PlantSim {
         self.tau_m_applied
     }
 
-    /// Integrate `dt_s` with the applied torque held, then check the safety limits.
-    /// After a safety stop the torque is zero and the state is no longer integrated.
+    /// Integrate `dt_s` with the applied torque held, checking the safety limits after every RK4
+    /// step (a long interval — a plant stalled by its OS — never overshoots a limit by more than
+    /// one step). After a safety stop the torque is zero and the state is no longer integrated.
+    /// The steps are the ones `FlexibleJoint::advance` takes for `dt_s` (bit for bit).
     pub fn advance(&mut self, dt_s: f64) {
-        if self.stop.is_some() {
-            return;
+        let h_s = self.joint.step_s();
+        let eps = 1e-9 * h_s;
+        let mut left = dt_s;
+        while left > eps && self.stop.is_none() {
+            let h = if left >= h_s - eps { h_s } else { left };
+            self.joint.advance(self.tau_m_applied, h);
+            left -= h;
+            self.check_limits();
         }
-        self.joint.advance(self.tau_m_applied, dt_s);
+    }
+
+    fn check_limits(&mut self) {
         let x = *self.joint.state();
         self.stop = if !x.is_finite() {
             Some(SafetyStop::NonFinite)
@@ -175,6 +185,60 @@ impl PlantSim {
             self.tau_m_applied = 0.0;
             self.status |= sensor_status::SAFETY_STOP;
         }
+    }
+}
+
+/// The drive's command watchdog, in simulated time: with no command for `timeout_s` of simulated
+/// time, zero torque from exactly the last command + `timeout_s`, whatever happened to the
+/// process's scheduling (a plant stalled for 500 ms integrates 5 ms with the old torque, then
+/// zero). Armed by the first command.
+#[derive(Debug, Clone)]
+pub struct CommandWatchdog {
+    timeout_s: f64,
+    last_command_s: Option<f64>,
+    tripped_at_s: Option<f64>,
+}
+
+impl CommandWatchdog {
+    /// A watchdog of `timeout_s`, not armed yet.
+    pub fn new(timeout_s: f64) -> Self {
+        Self { timeout_s, last_command_s: None, tripped_at_s: None }
+    }
+
+    /// Integrate `plant` to simulated time `t_s` (nothing if it is there already). If the watchdog
+    /// expires on the way, the plant integrates to the expiry with the held torque, then applies
+    /// zero torque flagged `WATCHDOG_SAFE_TORQUE` for the rest. Returns `true` if it tripped now.
+    pub fn advance_to(&mut self, plant: &mut PlantSim, t_s: f64) -> bool {
+        let mut tripped = false;
+        if let (Some(last), None) = (self.last_command_s, self.tripped_at_s) {
+            let trip = last + self.timeout_s;
+            if t_s > trip {
+                let dt = trip - plant.joint().time_s();
+                if dt > 0.0 {
+                    plant.advance(dt);
+                }
+                plant.apply_safe_torque();
+                plant.set_status(sensor_status::WATCHDOG_SAFE_TORQUE, true);
+                self.tripped_at_s = Some(trip);
+                tripped = true;
+            }
+        }
+        let dt = t_s - plant.joint().time_s();
+        if dt > 0.0 {
+            plant.advance(dt);
+        }
+        tripped
+    }
+
+    /// A command arrives at simulated time `t_s` (the plant is integrated to it): re-arms the
+    /// watchdog and clears a trip; returns the trip's time if there was one.
+    pub fn command(&mut self, plant: &mut PlantSim, t_s: f64) -> Option<f64> {
+        self.last_command_s = Some(t_s);
+        let trip = self.tripped_at_s.take();
+        if trip.is_some() {
+            plant.set_status(sensor_status::WATCHDOG_SAFE_TORQUE, false);
+        }
+        trip
     }
 }
 
@@ -212,5 +276,58 @@ mod tests {
         assert!(matches!(p.safety_stop(), Some(SafetyStop::LinkAngle(_))), "{:?}", p.safety_stop());
         assert_eq!(p.applied_torque(), 0.0);
         assert!(p.sense(0).status & sensor_status::SAFETY_STOP != 0);
+    }
+
+    #[test]
+    fn limits_are_checked_every_rk4_step_of_a_long_interval() {
+        let mut cfg = Config::default();
+        cfg.plant.link_angle_limit_rad = 0.05;
+        cfg.disturbance.amplitude = 0.0;
+        let mut p = PlantSim::new(&cfg);
+        p.apply(&MotorCommand { tau_m_nm: 50.0, ..Default::default() }, 0);
+        p.advance(2.0); // one call, as after a 2 s stall of the process
+        let Some(SafetyStop::LinkAngle(q)) = p.safety_stop() else { panic!("{:?}", p.safety_stop()) };
+        // Stopped within one step of the limit, not 2 s of 50 Nm later.
+        assert!(q.abs() < 0.051, "stopped at q = {q}");
+        assert!(p.joint().time_s() < 1.0, "integrated to {} s past the limit", p.joint().time_s());
+    }
+
+    #[test]
+    fn stepwise_limit_checks_keep_the_trajectory_bit_for_bit() {
+        let cfg = Config::default();
+        let mut a = PlantSim::new(&cfg);
+        let mut joint = a.joint().clone();
+        a.apply(&MotorCommand { tau_m_nm: 3.0, ..Default::default() }, 0);
+        for dt in [1e-3, 0.37e-3, 2.5e-3, 1e-3] {
+            a.advance(dt);
+            joint.advance(3.0, dt);
+        }
+        assert_eq!(a.joint().state(), joint.state());
+        assert_eq!(a.joint().time_s(), joint.time_s());
+    }
+
+    #[test]
+    fn a_stalled_plant_holds_the_old_torque_only_until_the_watchdog_bound() {
+        let mut cfg = Config::default();
+        cfg.disturbance.amplitude = 0.0;
+        let mut wd = CommandWatchdog::new(0.005);
+        let mut p = PlantSim::new(&cfg);
+        p.apply(&MotorCommand { tau_m_nm: -43.0, ..Default::default() }, 0);
+        assert_eq!(wd.command(&mut p, 0.0), None);
+        // 500 ms without a command in one go (the process was stopped).
+        assert!(wd.advance_to(&mut p, 0.5));
+        assert_eq!(p.applied_torque(), 0.0);
+        assert!(p.sense(0).status & sensor_status::WATCHDOG_SAFE_TORQUE != 0);
+        // The same as 5 ms of -43 Nm and 495 ms of zero.
+        let mut r = PlantSim::new(&cfg);
+        r.apply(&MotorCommand { tau_m_nm: -43.0, ..Default::default() }, 0);
+        r.advance(0.005);
+        r.apply_safe_torque();
+        r.advance(0.5 - r.joint().time_s());
+        assert_eq!(p.joint().state(), r.joint().state());
+        assert!(!wd.advance_to(&mut p, 0.6), "trips once");
+        // A command clears it.
+        assert_eq!(wd.command(&mut p, 0.6), Some(0.005));
+        assert!(p.sense(0).status & sensor_status::WATCHDOG_SAFE_TORQUE == 0);
     }
 }

@@ -18,7 +18,7 @@
 //! on SIGINT/SIGTERM, or when a command carries the SHUTDOWN flag; it then publishes one last
 //! sample flagged SHUTDOWN so its peers end too.
 
-use crate::plant::PlantSim;
+use crate::plant::{CommandWatchdog, PlantSim};
 use flexjoint_common::clock::{NS_PER_S, monotonic_ns};
 use flexjoint_common::config::Config;
 use flexjoint_common::events::EventLog;
@@ -305,9 +305,8 @@ fn run_realtime(
 ) -> Result<PlantEnd, PlantError> {
     let period_ns = (cfg.timing.period_s * 1e9).round() as u64;
     let watchdog_ns = (cfg.plant.command_watchdog_s * 1e9).round() as u64;
-    // Armed by the first command: the arrival time of the newest command.
-    let mut last_command: Option<u64> = None;
-    let mut tripped_at: Option<u64> = None;
+    // Armed by the first command; acts in simulated time whenever the plant integrates.
+    let mut watchdog = CommandWatchdog::new(cfg.plant.command_watchdog_s);
     let cycles = cfg.cycles();
     // SAFETY: the listener outlives this function; its descriptor never changes.
     let event_fd = unsafe { listener.file_descriptor().native_handle() };
@@ -342,22 +341,21 @@ fn run_realtime(
                     return Ok(PlantEnd::ControllerShutdown);
                 }
                 if k > 0 {
-                    // Integrate to the arrival instant with the old torque, then switch.
-                    let dt = sim_s(arrival.max(next_tick - period_ns)) - plant.joint().time_s();
-                    if dt > 0.0 {
-                        plant.advance(dt);
+                    // Integrate to the arrival instant with the old torque, then switch. After a
+                    // stall of this process the watchdog has expired on the way: zero torque
+                    // from the last command + its bound, not the old torque through the stall.
+                    if watchdog.advance_to(plant, sim_s(arrival.max(next_tick - period_ns))) {
+                        watchdog_tripped(stats, log, watchdog_ns);
                     }
                 }
                 let answered_stamp = stamps[(cmd.sensor_seq % STAMP_RING as u64) as usize];
                 let delay = arrival.saturating_sub(answered_stamp);
-                if let Some(t) = tripped_at.take() {
-                    plant.set_status(sensor_status::WATCHDOG_SAFE_TORQUE, false);
+                if let Some(t) = watchdog.command(plant, plant.joint().time_s()) {
                     log.info(&format!(
                         "commands resumed after {:.1} ms of safe torque (watchdog cleared)",
-                        (arrival - t) as f64 / 1e6
+                        (plant.joint().time_s() - t) * 1e3
                     ));
                 }
-                last_command = Some(arrival);
                 plant.apply(&cmd, delay);
                 if stats.published.saturating_sub(cmd.sensor_seq) <= STAMP_RING as u64 {
                     loop_delay.saturating_record(delay);
@@ -377,26 +375,8 @@ fn run_realtime(
             }
             // Command watchdog: with no command for `command_watchdog_s`, zero torque from exactly
             // then (a hardware watchdog's timer), flagged in every sample until commands resume.
-            if let (Some(last), None) = (last_command, tripped_at)
-                && next_tick > last + watchdog_ns
-            {
-                let trip = last + watchdog_ns;
-                let dt = sim_s(trip) - plant.joint().time_s();
-                if dt > 0.0 {
-                    plant.advance(dt);
-                }
-                plant.apply_safe_torque();
-                plant.set_status(sensor_status::WATCHDOG_SAFE_TORQUE, true);
-                tripped_at = Some(trip);
-                stats.watchdog_trips += 1;
-                log.warn(&format!(
-                    "command watchdog: no command for {:.1} ms; zero motor torque until commands resume",
-                    watchdog_ns as f64 / 1e6
-                ));
-            }
-            let dt = sim_s(next_tick) - plant.joint().time_s();
-            if dt > 0.0 {
-                plant.advance(dt);
+            if watchdog.advance_to(plant, sim_s(next_tick)) {
+                watchdog_tripped(stats, log, watchdog_ns);
             }
             if let Some(stop) = plant.safety_stop() {
                 return Ok(PlantEnd::SafetyStop(stop.to_string()));
@@ -410,6 +390,15 @@ fn run_realtime(
             next_tick += period_ns;
         }
     }
+}
+
+/// Count and say a watchdog trip.
+fn watchdog_tripped(stats: &mut Stats, log: &mut EventLog, watchdog_ns: u64) {
+    stats.watchdog_trips += 1;
+    log.warn(&format!(
+        "command watchdog: no command for {:.1} ms; zero motor torque until commands resume",
+        watchdog_ns as f64 / 1e6
+    ));
 }
 
 fn run_lockstep(
