@@ -35,6 +35,16 @@ fn start_stack(inst: &TestInstance, duration: &str, extra: &[&str]) -> (Watched,
     (logger, controller, plant)
 }
 
+/// Controller and plant started by hand for `inst` (no logger), reports in the returned directory.
+fn start_pair(inst: &TestInstance, duration: &str) -> (String, Watched, Watched) {
+    let dir = inst.path("run");
+    let common = ["--instance", &inst.name, "--duration", duration, "--out", &dir];
+    let controller = Watched::spawn("controller", &[&["controller"][..], &common].concat());
+    let plant = Watched::spawn("plant-sim", &[&["plant-sim"][..], &common].concat());
+    plant.wait_for_line("scenario started", Duration::from_secs(20));
+    (dir, controller, plant)
+}
+
 fn finished(w: Watched, what: &str) {
     let (status, out, err) = w.wait(Duration::from_secs(30));
     assert!(status.success(), "{what}: {status:?}\n{out}\n{err}");
@@ -195,33 +205,101 @@ fn a_stalled_plant_applies_zero_torque_from_its_last_command_plus_the_watchdog_b
     inst.assert_clean_after_run();
 }
 
+fn inject(inst: &TestInstance, args: &[&str]) {
+    ok(&flexjoint(&[&["inject", "--instance", &inst.name][..], args].concat()), "inject");
+}
+
+/// Issue #17 item 2: a second `flexjoint controller` on a running instance used to command the
+/// actuator alongside the first. It is refused at its start, naming the one that runs.
+#[test]
+fn a_second_controller_is_refused_at_its_start_naming_the_running_one() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("twoctl");
+    let (logger, controller, plant) = start_stack(&inst, "3", &[]);
+    let o = flexjoint(&["controller", "--instance", &inst.name, "--duration", "3", "--connect-timeout", "5"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    let first = format!("controller (pid {})", controller.proc.pid());
+    assert!(err.contains("already has a commander") && err.contains(&first), "{err}");
+    finished(plant, "plant-sim");
+    finished(controller, "controller");
+    finished(logger, "logger");
+    let p = read_json(&inst.path("run/plant_report.json"));
+    assert_eq!(p["commands_from_second_publisher"], 0, "{p:#}");
+    assert_no_processes_left(&inst.name, Duration::from_secs(5));
+    inst.assert_clean_after_run();
+}
+
+/// Issue #17 item 2: the plant applies only the commands of the publisher it accepted; plausible
+/// commands (150 Nm) of a second one are rejected and counted while the first is connected.
+#[test]
+fn the_plant_rejects_plausible_commands_of_a_second_publisher() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("rogue");
+    let (logger, controller, plant) = start_stack(&inst, "3", &[]);
+    std::thread::sleep(Duration::from_millis(300));
+    inject(&inst, &["--topic", "command", "--kind", "rogue", "--count", "20", "--interval-ms", "5"]);
+    finished(plant, "plant-sim");
+    finished(controller, "controller");
+    finished(logger, "logger");
+    let p = read_json(&inst.path("run/plant_report.json"));
+    assert_eq!(p["commands_from_second_publisher"], 20, "{p:#}");
+    assert_eq!(p["commands_rejected"], 20, "{p:#}");
+    let max_applied = p["max_abs_applied_torque_nm"].as_f64().unwrap();
+    assert!(max_applied < 150.0, "a rogue command reached the actuator: {max_applied} Nm");
+    assert_no_processes_left(&inst.name, Duration::from_secs(5));
+    inst.assert_clean_after_run();
+}
+
+/// Issue #17 item 3: the last sample of a non-finite safety stop carries SHUTDOWN but NaN values;
+/// the real-time controller used to drop it as implausible before looking at the flag (and ran on
+/// until "plant silent"). It ends at once, cleanly.
+#[test]
+fn a_shutdown_sample_with_non_finite_values_ends_the_realtime_controller_at_once() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("nanshut");
+    let (dir, controller, plant) = start_pair(&inst, "5");
+    std::thread::sleep(Duration::from_millis(500));
+    inject(&inst, &["--topic", "sensor", "--kind", "nan", "--shutdown", "--count", "1"]);
+    finished(controller, "controller");
+    let c = read_json(&format!("{dir}/controller_report.json"));
+    assert_eq!(c["end"], "plant_shutdown", "{c:#}");
+    assert!(c["cycles"].as_u64().unwrap() < 3000, "ran on after the SHUTDOWN sample: {c:#}");
+    finished(plant, "plant-sim");
+    assert_no_processes_left(&inst.name, Duration::from_secs(5));
+    inst.assert_clean_after_run();
+}
+
+/// Issue #17 item 3: a plant whose controller connected but never sent a command ran its whole
+/// scenario and exited 0. A run that controlled nothing fails.
+#[test]
+fn a_plant_that_never_got_a_command_does_not_exit_0() {
+    let inst = TestInstance::new("nocmd");
+    // A "controller" that connects (command publisher, sensor subscriber) and never commands.
+    let instance = flexjoint_common::services::Instance::new(&inst.name).unwrap();
+    let node = instance.create_node("mute").unwrap();
+    let command = flexjoint_common::services::open_command(&node).unwrap();
+    let publisher = command.publisher_builder().create().unwrap();
+    let sensor = flexjoint_common::services::open_sensor(&node).unwrap();
+    let subscriber = sensor.subscriber_builder().create().unwrap();
+    let o = flexjoint(&["plant-sim", "--instance", &inst.name, "--duration", "0.3", "--out", &inst.path("run")]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("without a single command applied"), "{err}");
+    let p = read_json(&inst.path("run/plant_report.json"));
+    assert_eq!(p["commands_applied"], 0, "{p:#}");
+    drop((subscriber, sensor, publisher, command, node));
+    inst.assert_clean_after_run();
+}
+
 #[test]
 fn bad_samples_are_rejected_counted_and_never_reach_the_actuator() {
     let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     let inst = TestInstance::new("bad");
-    let dir = inst.path("run");
-    let common = ["--instance", &inst.name, "--duration", "3", "--out", &dir];
-    let controller = Watched::spawn("controller", &[&["controller"][..], &common].concat());
-    let plant = Watched::spawn("plant-sim", &[&["plant-sim"][..], &common].concat());
-    plant.wait_for_line("scenario started", Duration::from_secs(20));
+    let (dir, controller, plant) = start_pair(&inst, "3");
     std::thread::sleep(Duration::from_millis(300));
     for (topic, kind) in [("command", "nan"), ("command", "inf"), ("sensor", "nan"), ("sensor", "huge")] {
-        ok(
-            &flexjoint(&[
-                "inject",
-                "--instance",
-                &inst.name,
-                "--topic",
-                topic,
-                "--kind",
-                kind,
-                "--count",
-                "20",
-                "--interval-ms",
-                "5",
-            ]),
-            "inject",
-        );
+        inject(&inst, &["--topic", topic, "--kind", kind, "--count", "20", "--interval-ms", "5"]);
     }
     finished(plant, "plant-sim");
     finished(controller, "controller");

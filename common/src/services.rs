@@ -392,6 +392,44 @@ pub fn publisher_count<T: Debug + ZeroCopySend>(svc: &PubSub<T>) -> usize {
     svc.dynamic_config().number_of_publishers()
 }
 
+/// The processes that own a topic's publishers, for messages: `controller (pid 1234)` per
+/// publisher (the node's name, `?` if unknown).
+pub fn publisher_owners<T: Debug + ZeroCopySend>(node: &StackNode, svc: &PubSub<T>) -> Vec<String> {
+    use iceoryx2::node::NodeView;
+    let mut ids = Vec::new();
+    svc.dynamic_config().list_publishers(|p| {
+        ids.push(p.node_id);
+        CallbackProgression::Continue
+    });
+    let mut names = std::collections::HashMap::new();
+    let _ = Node::<ipc::Service>::list(node.config(), |state| {
+        if let NodeState::Alive(view) = state {
+            let name = view.details().as_ref().map_or("?".to_owned(), |d| d.name().to_string());
+            names.insert(*view.id(), name);
+        }
+        CallbackProgression::Continue
+    });
+    ids.iter()
+        .map(|id| {
+            let name = names.get(id).cloned().unwrap_or_else(|| "?".to_owned());
+            match id.pid::<ipc::Service>() {
+                Ok(pid) => format!("{name} (pid {})", pid.value()),
+                Err(_) => name,
+            }
+        })
+        .collect()
+}
+
+/// True if the publisher `publisher_id` (as in a sample's header) is still connected to `svc`.
+pub fn has_publisher<T: Debug + ZeroCopySend>(svc: &PubSub<T>, publisher_id: u128) -> bool {
+    let mut found = false;
+    svc.dynamic_config().list_publishers(|p| {
+        found = p.publisher_id.value() == publisher_id;
+        if found { CallbackProgression::Stop } else { CallbackProgression::Continue }
+    });
+    found
+}
+
 /// The sensor topic.
 pub fn open_sensor(node: &StackNode) -> Result<PubSub<JointSensorSample>, ServiceError> {
     open_pubsub(node, names::SENSOR, LOGGED)

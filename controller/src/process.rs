@@ -194,6 +194,16 @@ pub enum ControllerError {
     /// No sensor sample arrived in time.
     #[error("no sensor sample within {0} s (is `flexjoint plant-sim` running with the same instance?)")]
     NoPlant(f64),
+    /// Another process already commands this instance's actuator.
+    #[error(
+        "instance {instance:?} already has a commander: {owners}; one actuator, one commander — stop it first or choose another --instance"
+    )]
+    SecondCommander {
+        /// The instance.
+        instance: String,
+        /// Who publishes commands now (`controller (pid N)`).
+        owners: String,
+    },
 }
 
 fn port<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> ControllerError {
@@ -226,6 +236,12 @@ impl Ports {
         let log = EventLog::open(&node, "controller")?;
         let sensor = services::open_sensor(&node)?;
         let command = services::open_command(&node)?;
+        // One actuator, one commander: refuse to start next to a live command publisher (a dead
+        // one's port was removed when our node was created).
+        if services::publisher_count(&command) > 0 {
+            let owners = services::publisher_owners(&node, &command).join(", ");
+            return Err(ControllerError::SecondCommander { instance: instance.name().to_owned(), owners });
+        }
         let state = services::open_controller_state(&node)?;
         let timing = services::open_controller_timing(&node)?;
         let sensor_ev = services::open_sensor_event(&node)?;
@@ -396,7 +412,9 @@ impl LoopState {
         let mut newest = None;
         while let Ok(Some(s)) = sub.receive() {
             self.saw(s.header().publisher_id().value(), s.seq);
-            if s.is_plausible() {
+            // A SHUTDOWN sample ends the run whatever its values (the last sample of a non-finite
+            // safety stop is sensed from the NaN state); the caller never runs a cycle on it.
+            if s.is_plausible() || s.status & sensor_status::SHUTDOWN != 0 {
                 newest = Some(*s);
             } else {
                 self.rejected += 1; // never used; the newest plausible sample is
@@ -438,6 +456,9 @@ fn realtime_loop(
         }
         std::thread::sleep(Duration::from_micros(200));
     };
+    if first.status & sensor_status::SHUTDOWN != 0 {
+        return Ok(ControllerEnd::PlantShutdown);
+    }
     ports.connect_peers();
     let mut next = first.stamp_ns + phase_ns;
     let now = monotonic_ns();

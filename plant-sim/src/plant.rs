@@ -144,6 +144,13 @@ impl PlantSim {
         self.loop_delay_ns = loop_delay_ns;
     }
 
+    /// Reject a command that is not from the accepted commander (counted as rejected, flagged
+    /// `COMMAND_REJECTED`; the applied torque is unchanged).
+    pub fn reject_foreign(&mut self) {
+        self.rejected_commands += 1;
+        self.status |= sensor_status::COMMAND_REJECTED;
+    }
+
     /// Apply zero torque (watchdog, shutdown) without a command.
     pub fn apply_safe_torque(&mut self) {
         self.tau_m_applied = 0.0;

@@ -78,8 +78,11 @@ pub struct PlantReport {
     pub samples_published: u64,
     /// Commands received and applied.
     pub commands_applied: u64,
-    /// Commands rejected as implausible (NaN, inf, absurd).
+    /// Commands rejected: implausible (NaN, inf, absurd) or from a second publisher.
     pub commands_rejected: u64,
+    /// Of those, commands from a publisher other than the accepted controller (one actuator, one
+    /// commander), while the accepted one was connected.
+    pub commands_from_second_publisher: u64,
     /// Ticks the plant woke too late for (skipped and counted).
     pub missed_ticks: u64,
     /// Gaps in the command sequence numbers (commands the plant never saw).
@@ -210,7 +213,13 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
 
     let mut loop_delay = new_histogram();
     let mut tick_latency = new_histogram();
-    let ctx = Ports { sensor_pub: &sensor_pub, truth_pub: &truth_pub, command_sub: &command_sub, notifier: &notifier };
+    let ctx = Ports {
+        sensor_pub: &sensor_pub,
+        truth_pub: &truth_pub,
+        command_sub: &command_sub,
+        command_svc: &command_svc,
+        notifier: &notifier,
+    };
     let mut plant = PlantSim::new(cfg);
     let mut stats = Stats::default();
     log.info(&format!(
@@ -230,6 +239,12 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
     let last = plant.sense(stamp);
     ctx.publish(&last, &plant.truth(stamp));
 
+    if stats.commander.foreign > 0 {
+        log.warn(&format!(
+            "rejected {} commands from a second command publisher while the accepted controller was connected (one actuator, one commander)",
+            stats.commander.foreign
+        ));
+    }
     match &end {
         PlantEnd::SafetyStop(reason) => log.error(&format!("safety stop: {reason}; zero motor torque")),
         other => log.info(&format!(
@@ -246,6 +261,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
         samples_published: stats.published,
         commands_applied: stats.applied,
         commands_rejected: plant.rejected_commands(),
+        commands_from_second_publisher: stats.commander.foreign,
         missed_ticks: stats.missed_ticks,
         command_seq_gaps: stats.gaps.gaps(),
         watchdog_trips: stats.watchdog_trips,
@@ -262,6 +278,7 @@ struct Ports<'a> {
     sensor_pub: &'a iceoryx2::port::publisher::Publisher<ipc::Service, JointSensorSample, ()>,
     truth_pub: &'a iceoryx2::port::publisher::Publisher<ipc::Service, PlantTruth, ()>,
     command_sub: &'a iceoryx2::port::subscriber::Subscriber<ipc::Service, MotorCommand, ()>,
+    command_svc: &'a services::PubSub<MotorCommand>,
     notifier: &'a iceoryx2::port::notifier::Notifier<ipc::Service>,
 }
 
@@ -278,8 +295,35 @@ impl Ports<'_> {
     }
 }
 
+/// One actuator, one commander: the plant takes commands from the first publisher it hears and
+/// rejects those of any other while that one is connected. When the accepted publisher is gone (a
+/// controller restarted after a crash: its dead port is removed when the new node is created),
+/// the next publisher is accepted.
+#[derive(Debug, Default)]
+struct Commander {
+    accepted: Option<u128>,
+    foreign: u64,
+}
+
+impl Commander {
+    fn admits(&mut self, publisher: u128, svc: &services::PubSub<MotorCommand>) -> bool {
+        match self.accepted {
+            Some(a) if a == publisher => true,
+            Some(a) if services::has_publisher(svc, a) => {
+                self.foreign += 1;
+                false
+            }
+            _ => {
+                self.accepted = Some(publisher);
+                true
+            }
+        }
+    }
+}
+
 #[derive(Debug, Default)]
 struct Stats {
+    commander: Commander,
     published: u64,
     applied: u64,
     missed_ticks: u64,
@@ -329,8 +373,11 @@ fn run_realtime(
             // Newest command wins; every one is checked and counted.
             let mut newest = None;
             while let Ok(Some(c)) = ports.command_sub.receive() {
-                stats.gaps.saw(c.header().publisher_id().value(), c.seq);
-                if c.is_plausible() {
+                let publisher = c.header().publisher_id().value();
+                stats.gaps.saw(publisher, c.seq);
+                if !stats.commander.admits(publisher, ports.command_svc) {
+                    plant.reject_foreign();
+                } else if c.is_plausible() {
                     newest = Some(*c);
                 } else {
                     plant.apply(&c, 0); // rejected and counted; the applied torque is unchanged
@@ -423,7 +470,12 @@ fn run_lockstep(
             }
             let mut found = None;
             while let Ok(Some(c)) = ports.command_sub.receive() {
-                stats.gaps.saw(c.header().publisher_id().value(), c.seq);
+                let publisher = c.header().publisher_id().value();
+                stats.gaps.saw(publisher, c.seq);
+                if !stats.commander.admits(publisher, ports.command_svc) {
+                    plant.reject_foreign();
+                    continue;
+                }
                 if c.flags & command_flags::SHUTDOWN != 0 {
                     return Ok(PlantEnd::ControllerShutdown);
                 }

@@ -2,12 +2,14 @@
 //!
 //! It opens the same service as the real publisher (a second publisher is allowed on the sensor
 //! and command topics for exactly this) and sends bad samples: NaN, infinity, or absurdly large
-//! values. The receivers must reject and count them; none may reach the actuator.
+//! values. The receivers must reject and count them; none may reach the actuator. Also, for the
+//! one-commander and shutdown tests: plausible commands from this second publisher (`rogue`), and
+//! samples flagged SHUTDOWN (`--shutdown`).
 
 use anyhow::{Result, anyhow};
 use clap::{Args, ValueEnum};
 use flexjoint_common::clock::monotonic_ns;
-use flexjoint_common::samples::{JointSensorSample, MotorCommand};
+use flexjoint_common::samples::{JointSensorSample, MotorCommand, command_flags, sensor_status};
 use flexjoint_common::services::{self, Instance};
 use std::process::ExitCode;
 use std::time::Duration;
@@ -30,6 +32,8 @@ pub enum BadValue {
     Inf,
     /// 1e9 (finite, physically absurd).
     Huge,
+    /// 150 (plausible: within every limit, but from a publisher that is not the stack's own).
+    Rogue,
 }
 
 /// Arguments of `flexjoint inject`.
@@ -53,6 +57,9 @@ pub struct InjectArgs {
     /// The instance runs in lockstep (lossless delivery).
     #[arg(long)]
     lockstep: bool,
+    /// Flag every sample SHUTDOWN (sensor status / command flag), as a plant's or controller's last.
+    #[arg(long)]
+    shutdown: bool,
 }
 
 /// Run it.
@@ -61,6 +68,7 @@ pub fn run(a: InjectArgs) -> Result<ExitCode> {
         BadValue::Nan => f64::NAN,
         BadValue::Inf => f64::INFINITY,
         BadValue::Huge => 1e9,
+        BadValue::Rogue => 150.0,
     };
     let instance = Instance::for_mode(&a.instance, a.lockstep)?;
     let node = instance.create_node("injector")?;
@@ -79,7 +87,7 @@ pub fn run(a: InjectArgs) -> Result<ExitCode> {
                     motor_velocity_rad_s: v,
                     link_angle_rad: v,
                     link_velocity_rad_s: v,
-                    status: 0,
+                    status: if a.shutdown { sensor_status::SHUTDOWN } else { 0 },
                 };
                 let l = p.loan_uninit().map_err(|e| anyhow!("loan: {e:?}"))?;
                 l.write_payload(s).send().map_err(|e| anyhow!("send: {e:?}"))?;
@@ -93,7 +101,8 @@ pub fn run(a: InjectArgs) -> Result<ExitCode> {
             let ev = services::open_command_event(&node)?;
             let notifier = ev.notifier_builder().create().map_err(|e| anyhow!("notifier: {e:?}"))?;
             for seq in 0..a.count {
-                let c = MotorCommand { seq, sensor_seq: 0, stamp_ns: monotonic_ns(), tau_m_nm: v, mode: 0, flags: 0 };
+                let flags = if a.shutdown { command_flags::SHUTDOWN } else { 0 };
+                let c = MotorCommand { seq, sensor_seq: 0, stamp_ns: monotonic_ns(), tau_m_nm: v, mode: 0, flags };
                 let l = p.loan_uninit().map_err(|e| anyhow!("loan: {e:?}"))?;
                 l.write_payload(c).send().map_err(|e| anyhow!("send: {e:?}"))?;
                 let _ = notifier.notify();

@@ -116,6 +116,13 @@ pub fn run_plant(a: PlantArgs) -> Result<ExitCode> {
     if let PlantEnd::SafetyStop(reason) = &run.report.end {
         bail!("plant-sim: safety stop: {reason}");
     }
+    // A stack that never controlled anything must not report success.
+    if run.report.commands_applied == 0 && run.report.end == PlantEnd::ScenarioComplete {
+        bail!(
+            "plant-sim: the scenario ran to its end without a single command applied ({} rejected): nothing was controlled",
+            run.report.commands_rejected
+        );
+    }
     Ok(ExitCode::SUCCESS)
 }
 
