@@ -292,3 +292,78 @@ fn a_dead_logger_stops_the_stack_unless_told_to_keep_running() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("real-time runs"));
 }
+
+/// Issue #17 item 7: a second launch into a used run directory overwrote the MCAP and attached the
+/// old run's `.hgrm` files. It is refused (exit 2, nothing started) and the first run is kept.
+#[test]
+fn a_second_launch_into_a_used_run_directory_is_refused_and_the_first_run_is_kept() {
+    let inst = TestInstance::new("reuse");
+    let (o, report) = launch_json(&inst, &["--lockstep", "--duration", "0.5"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let mcap = report["mcap"].as_str().unwrap().to_owned();
+    let before = std::fs::read(&mcap).unwrap();
+    let o =
+        flexjoint(&["launch", "--lockstep", "--duration", "0.5", "--instance", &inst.name, "--out", &inst.path("run")]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("is not empty"), "{err}");
+    // A logger started by hand into it never opens the file for writing either.
+    let o = flexjoint(&["logger", "--instance", &inst.name, "--out", &inst.path("run")]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("flexjoint.mcap") && err.contains("exists"), "{err}");
+    assert_eq!(std::fs::read(&mcap).unwrap(), before, "the first run's MCAP was touched");
+    assert_clean(&inst);
+}
+
+/// Issue #17 item 7: two launches (different instances) into one `--out` both said OK and the
+/// MCAP was corrupt. One runs, the other is refused; the file is whole.
+#[test]
+fn two_launches_into_one_run_directory_never_share_a_file() {
+    let (a, b) = (TestInstance::new("shareA"), TestInstance::new("shareB"));
+    let out = a.path("run");
+    let spawn = |inst: &TestInstance| {
+        Proc::spawn("launch", &["launch", "--lockstep", "--duration", "2", "--instance", &inst.name, "--out", &out])
+    };
+    let (pa, pb) = (spawn(&a), spawn(&b));
+    let (oa, ob) = (pa.wait(Duration::from_secs(120)), pb.wait(Duration::from_secs(120)));
+    let codes = [oa.status.code(), ob.status.code()];
+    let errs = [String::from_utf8_lossy(&oa.stderr), String::from_utf8_lossy(&ob.stderr)];
+    assert!(codes.contains(&Some(0)) && codes.contains(&Some(2)), "{codes:?}\n{}\n---\n{}", errs[0], errs[1]);
+    let refused = &errs[codes.iter().position(|c| *c == Some(2)).unwrap()];
+    assert!(refused.contains("run directory"), "{refused}");
+    assert_mcap_holds_every_published_sample(&out);
+    assert_clean(&a);
+    assert_clean(&b);
+}
+
+/// Issue #17 item 10: a logger stopped for 2 s loses ~1000 samples per channel; launch said OK,
+/// exit 0, and the "samples lost" warnings never reached `/log`. Now the run fails naming the
+/// loss, and the file's `/log` says it too.
+#[test]
+fn a_logger_that_falls_behind_fails_the_launch_and_says_so_in_its_log() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("lglag");
+    let out = inst.path("run");
+    let launch =
+        Watched::spawn("launch", &["launch", "--instance", &inst.name, "--out", &out, "--duration", "5", "--json"]);
+    let pid = wait_for_role(&inst.name, "logger");
+    wait_for_role(&inst.name, "plant-sim");
+    std::thread::sleep(Duration::from_millis(1000));
+    unsafe { libc::kill(pid, libc::SIGSTOP) };
+    std::thread::sleep(Duration::from_millis(2000));
+    unsafe { libc::kill(pid, libc::SIGCONT) };
+    let (status, stdout, stderr) = launch.wait(Duration::from_secs(60));
+    assert_eq!(status.code(), Some(1), "{stdout}\n{stderr}");
+    let report: Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(report["ok"], false);
+    let failure = report["failure"].as_str().unwrap();
+    assert!(failure.contains("the logger lost samples") && failure.contains("/joint/sensor"), "{failure}");
+    let lost = report["logged"]["topics"]["/joint/sensor"]["lost"].as_u64().unwrap();
+    assert!(lost >= 500, "{report:#}");
+    let check = mcap_check(&format!("{out}/flexjoint.mcap"), &["--series", "/log.message"]);
+    let log: Vec<&str> =
+        check["series"]["/log.message"].as_array().unwrap().iter().filter_map(|m| m.as_str()).collect();
+    assert!(log.iter().any(|m| m.contains("/joint/sensor") && m.contains("samples lost")), "{log:?}");
+    assert_clean(&inst);
+}

@@ -85,3 +85,28 @@ fn a_sigkilled_logger_leaves_its_complete_chunks_readable() {
     assert_no_processes_left(&inst.name, Duration::from_secs(5));
     inst.assert_clean_after_run();
 }
+
+/// Issue #17 item 10: a logger started (or restarted) after the run began recorded from seq 2299
+/// and reported 0 lost. The samples before its first one are counted as lost.
+#[test]
+fn a_logger_started_late_counts_the_samples_it_missed() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("late");
+    let dir = inst.path("run");
+    let common = ["--instance", &inst.name, "--duration", "3", "--out", &dir];
+    let controller = Watched::spawn("controller", &[&["controller"][..], &common].concat());
+    let plant = Watched::spawn("plant-sim", &[&["plant-sim"][..], &common].concat());
+    plant.wait_for_line("scenario started", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(1000));
+    let logger = Watched::spawn("logger", &[&["logger"][..], &common].concat());
+    let (status, out, err) = logger.wait(Duration::from_secs(30));
+    assert!(status.success(), "{out}\n{err}");
+    let _ = (controller.wait(Duration::from_secs(30)), plant.wait(Duration::from_secs(30)));
+    let r = read_json(&format!("{dir}/logger_report.json"));
+    let s = &r["topics"]["/joint/sensor"];
+    let first = s["first_seq"].as_u64().unwrap();
+    assert!(first > 500, "{s:#}");
+    assert_eq!(s["lost"].as_u64().unwrap(), first + s["gaps"].as_u64().unwrap(), "{s:#}");
+    assert!(err.contains("samples lost"), "{err}");
+    inst.assert_clean_after_run();
+}

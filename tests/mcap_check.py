@@ -54,7 +54,8 @@ def main(path, series=()):
                 c["fields"] = list(decoded.keys()) if isinstance(decoded, dict) else [
                     s for s in getattr(decoded, "__slots__", [])]
             for field in wanted.get(channel.topic, []):
-                out_series[f"{channel.topic}.{field}"].append(getattr(decoded, field))
+                out_series[f"{channel.topic}.{field}"].append(
+                    decoded[field] if isinstance(decoded, dict) else getattr(decoded, field))
             seq = message.sequence
             if c["last_seq"] is not None and channel.topic != "/log":
                 c["gaps"] += max(0, (seq - c["last_seq"] - 1) % 2**32)

@@ -17,7 +17,7 @@ use flexjoint_common::config::Config;
 use flexjoint_common::events::EventLog;
 use flexjoint_common::rt::{self, RtReport};
 use flexjoint_common::samples::{
-    ControllerState, JointSensorSample, LogEvent, MotorCommand, PlantTruth, TimingSummary, sensor_status,
+    ControllerState, JointSensorSample, LogEvent, MotorCommand, PlantTruth, TimingSummary, log_level, sensor_status,
 };
 use flexjoint_common::services::{self, Instance, LOGGED_TOPIC_BUFFER, ServiceError};
 use flexjoint_common::signals::termination_requested;
@@ -185,8 +185,17 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
         .chain(mean_write_ns.map(|w| ("mean_write_ns".to_owned(), format!("{w:.0}"))))
         .collect();
     for (topic, s) in &topics {
-        if s.gaps > 0 {
-            log.warn(&format!("{topic}: {} samples lost (sequence gaps)", s.gaps));
+        if s.lost > 0 {
+            let text = format!(
+                "{topic}: {} samples lost ({} in sequence gaps, {} before the first recorded one)",
+                s.lost,
+                s.gaps,
+                s.lost - s.gaps
+            );
+            log.warn(&text);
+            // Into this file too: the events topic is no longer drained.
+            let now = monotonic_ns();
+            rec.log(now, now, log_level::WARNING, "logger", &text)?;
         }
     }
     let metadata = vec![

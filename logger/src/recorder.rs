@@ -73,6 +73,10 @@ pub struct TopicStats {
     pub first_seq: Option<u64>,
     /// Last sequence number.
     pub last_seq: Option<u64>,
+    /// Samples of this channel that are not in the file: the sequence gaps, plus the samples its
+    /// first publisher sent before the first one recorded (`first_seq`: a logger started or
+    /// restarted after the run began). The run's loss, as launch reports it.
+    pub lost: u64,
     #[serde(skip)]
     per_publisher: SeqGaps,
 }
@@ -86,6 +90,9 @@ impl TopicStats {
         self.first_seq.get_or_insert(seq);
         self.last_seq = Some(seq);
         self.messages += 1;
+        if publisher.is_some() {
+            self.lost = self.gaps + self.first_seq.unwrap_or(0);
+        }
     }
 }
 
@@ -138,8 +145,12 @@ fn schema_and_channel(
 impl McapRecorder {
     /// Create the file and declare every channel with its schema.
     pub fn create(path: &Path, p: &LoggerParams, epoch: EpochMap) -> Result<Self, RecorderError> {
-        let file =
-            File::create(path).map_err(|source| RecorderError::Create { path: path.display().to_string(), source })?;
+        // Never two writers on one file, never a previous run's file overwritten: create_new.
+        let file = File::options()
+            .write(true)
+            .create_new(true)
+            .open(path)
+            .map_err(|source| RecorderError::Create { path: path.display().to_string(), source })?;
         let compression = match p.compression {
             Compression::Zstd => Some(mcap::Compression::Zstd),
             Compression::Lz4 => Some(mcap::Compression::Lz4),

@@ -153,10 +153,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     // cannot both pass); the flock is held until launch exits, whatever ends it.
     let _claim = InstanceLock::claim(&cfg.instance)?;
     let dir = a.out.clone().unwrap_or_else(|| default_run_dir(&cfg));
-    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let config_path = dir.join("config.toml");
-    std::fs::write(&config_path, cfg.to_toml_string())
-        .with_context(|| format!("cannot write {}", config_path.display()))?;
+    let config_path = claim_run_dir(&dir, &cfg.to_toml_string())?;
 
     // A stack of this instance must not be running; a crashed one's leftovers are removed.
     let instance = Instance::for_mode(&cfg.instance, a.lockstep)?;
@@ -324,6 +321,15 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     if let Some(sig) = interrupted {
         failure.get_or_insert(format!("interrupted by signal {sig}"));
     }
+    // A record with lost samples is not a complete run (unless the logger's loss was accepted
+    // with --keep-running-without-logger, and is reported as such).
+    if failure.is_none() && logger_lost.is_none() {
+        let lost = super::launch_report::samples_lost(&dir);
+        if !lost.is_empty() {
+            let list: Vec<String> = lost.iter().map(|(t, n)| format!("{t} {n}")).collect();
+            failure = Some(format!("the logger lost samples ({}): the record is incomplete", list.join(", ")));
+        }
+    }
     let mut report = super::launch_report::collect(&dir, &cfg, a.lockstep, &outcome, failure.as_deref());
     report.logger_lost = logger_lost;
     if a.json {
@@ -336,6 +342,34 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         return Ok(ExitCode::from(1));
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// A run directory holds one run: one that is not empty is refused (a previous run's MCAP would be
+/// overwritten and its `.hgrm` files attached to this run), and the directory is claimed
+/// atomically by creating its `config.toml` with `O_EXCL`, so two launches never share one.
+/// Returns the config's path.
+fn claim_run_dir(dir: &Path, config_toml: &str) -> Result<PathBuf> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let refuse = |why: &str| {
+        anyhow::Error::from(super::UsageError(format!(
+            "run directory {} {why}: choose a new --out (or leave it out: a fresh <date>-<time>-<instance> directory)",
+            dir.display()
+        )))
+    };
+    let used = std::fs::read_dir(dir).with_context(|| format!("cannot read {}", dir.display()))?.next().is_some();
+    if used {
+        return Err(refuse("is not empty (a previous run's files would be overwritten or mixed into this one)"));
+    }
+    let path = dir.join("config.toml");
+    let mut f = match std::fs::File::options().write(true).create_new(true).open(&path) {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+            return Err(refuse("was just taken by another launch"));
+        }
+        Err(e) => return Err(e).with_context(|| format!("cannot create {}", path.display())),
+    };
+    f.write_all(config_toml.as_bytes()).with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(path)
 }
 
 /// The live status: one updating line on a terminal, else a plain line per second — on stderr

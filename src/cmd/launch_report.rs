@@ -56,6 +56,16 @@ fn pick(v: &Value, keys: &[&str]) -> Value {
     Value::Object(keys.iter().filter_map(|k| v.get(*k).map(|x| (k.to_string(), x.clone()))).collect())
 }
 
+/// The channels of the run's record with lost samples (the logger's `lost`), from its report;
+/// empty if nothing was lost or there is no report.
+pub fn samples_lost(dir: &Path) -> Vec<(String, u64)> {
+    let Some(l) = read(dir, "logger_report.json") else { return Vec::new() };
+    l["topics"]
+        .as_object()
+        .map(|t| t.iter().filter_map(|(k, v)| v["lost"].as_u64().filter(|&n| n > 0).map(|n| (k.clone(), n))).collect())
+        .unwrap_or_default()
+}
+
 /// Assemble the report.
 pub fn collect(
     dir: &Path,
@@ -249,7 +259,7 @@ pub fn print(r: &LaunchReport) {
     }
     if let Some(topics) = r.logged.as_ref().and_then(|l| l["topics"].as_object()) {
         for (t, v) in topics {
-            s += &format!("logged {t:<20} {:>8} messages, {} lost\n", v["messages"], v["gaps"]);
+            s += &format!("logged {t:<20} {:>8} messages, {} lost\n", v["messages"], v["lost"]);
         }
     }
     for (role, v) in &r.rt {
