@@ -4,6 +4,33 @@
 //!
 //! Exit codes: 0 success, 1 runtime failure, 2 bad usage or bad config (nothing was started).
 
+/// `print!` that never panics. A closed pipe (`| head`), a full disk or a vanished terminal must not
+/// kill a process (`println!` panics on a write error, and the release build aborts on a panic):
+/// output that cannot be written is dropped. Where the output *is* the result (`report`), use
+/// [`cmd::write_stdout`], which returns the error.
+macro_rules! out {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = write!(std::io::stdout(), $($t)*);
+    }};
+}
+
+/// `println!` that never panics (see [`out!`]).
+macro_rules! outln {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($t)*);
+    }};
+}
+
+/// `eprintln!` that never panics (see [`out!`]).
+macro_rules! errln {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), $($t)*);
+    }};
+}
+
 mod cmd;
 
 use clap::{Parser, Subcommand};
@@ -77,7 +104,7 @@ fn main() -> ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("flexjoint: error: {e:#}");
+            errln!("flexjoint: error: {e:#}");
             // Bad usage or bad config: nothing was started (exit 2, as clap's own usage errors).
             if e.downcast_ref::<flexjoint_common::config::ConfigError>().is_some()
                 || e.downcast_ref::<cmd::UsageError>().is_some()

@@ -9,6 +9,7 @@ use crate::samples::{LogEvent, log_level};
 use crate::services::{self, ServiceError, StackNode};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
+use std::io::Write;
 
 /// Publishes [`LogEvent`]s of one process.
 pub struct EventLog {
@@ -39,7 +40,9 @@ impl EventLog {
             log_level::ERROR | log_level::FATAL => "ERROR: ",
             _ => "",
         };
-        eprintln!("{}: {tag}{text}", self.source);
+        // Never a panic on a write error (a full disk under the run directory's log, a closed
+        // pipe): the event still goes to the topic.
+        let _ = writeln!(std::io::stderr(), "{}: {tag}{text}", self.source);
         if let Some(p) = &self.publisher {
             let e = LogEvent::new(self.seq, monotonic_ns(), level, self.source, text);
             if let Ok(s) = p.loan_uninit() {

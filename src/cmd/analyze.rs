@@ -49,34 +49,37 @@ pub fn run(a: AnalyzeArgs) -> Result<ExitCode> {
         out.push(analyze(&cfg, m)?);
     }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&out.iter().map(|x| json(x, t)).collect::<Vec<_>>())?);
+        outln!("{}", serde_json::to_string_pretty(&out.iter().map(|x| json(x, t)).collect::<Vec<_>>())?);
         return Ok(ExitCode::SUCCESS);
     }
-    println!(
+    outln!(
         "sampled-data loop linearised at q = 0: Kp = {}, Kd = {} s, T = {} s, Jln = {} kg m^2 (pd+dob+ff has the loop of pd+dob)",
-        cfg.controller.kp, cfg.controller.kd_s, t, cfg.controller.nominal_link_inertia_kgm2
+        cfg.controller.kp,
+        cfg.controller.kd_s,
+        t,
+        cfg.controller.nominal_link_inertia_kgm2
     );
     for x in &out {
-        println!("== {}", x.mode);
-        println!(
+        outln!("== {}", x.mode);
+        outln!(
             "  torque loop: {} (largest |pole| {:.6})",
             if x.stable { "stable" } else { "UNSTABLE" },
             x.torque_loop_radius
         );
         if let Some(r) = x.pendulum_radius {
             let g = r.powf(10.0 / t);
-            println!(
+            outln!(
                 "  link-pendulum pair: |pole| {r:.8} -> swing x{g:.3} per 10 s ({})",
                 if r < 1.0 { "decays" } else { "grows: add link damping, see docs/PHYSICS.md §7" }
             );
         }
-        println!(
+        outln!(
             "  gain margin {} dB, phase margin {} deg at {} Hz",
             opt(x.gain_margin_db, 1),
             opt(x.phase_margin_deg, 1),
             opt(x.crossover_hz, 1)
         );
-        println!(
+        outln!(
             "  delay margin: {} us of loop delay (sensor stamp -> command applied) before the torque loop goes unstable",
             opt(x.delay_margin_s.map(|d| d * 1e6), 0)
         );

@@ -41,18 +41,18 @@ pub fn run(a: BodeArgs) -> Result<ExitCode> {
     let (peak_hz, peak) = q.peak();
     let f_dist = cfg.disturbance.frequency_rad_per_s / std::f64::consts::TAU;
     let at_dist = q.response(cfg.disturbance.frequency_rad_per_s);
-    println!("Q31(s) = (3 fc s + 1) / (fc s + 1)^3, fc = {fc} s");
-    println!("-3 dB at {:.3} Hz; peak {:.3} dB at {:.3} Hz", q.minus_3db_hz(), 20.0 * peak.log10(), peak_hz);
-    println!(
+    outln!("Q31(s) = (3 fc s + 1) / (fc s + 1)^3, fc = {fc} s");
+    outln!("-3 dB at {:.3} Hz; peak {:.3} dB at {:.3} Hz", q.minus_3db_hz(), 20.0 * peak.log10(), peak_hz);
+    outln!(
         "at the disturbance frequency {:.3} Hz: |Q| = {:.4}, |1 - Q| = {:.4} (the DOB attenuates it {:.2}x)",
         f_dist,
         at_dist.norm(),
         (1.0 - at_dist).norm(),
         1.0 / (1.0 - at_dist).norm()
     );
-    println!("{:>12} {:>10} {:>11} {:>12}", "freq_hz", "|Q|_db", "phase_deg", "|1-Q|_db");
+    outln!("{:>12} {:>10} {:>11} {:>12}", "freq_hz", "|Q|_db", "phase_deg", "|1-Q|_db");
     for p in &data {
-        println!("{:>12.4} {:>10.3} {:>11.2} {:>12.3}", p.freq_hz, p.q_mag_db, p.q_phase_deg, p.one_minus_q_mag_db);
+        outln!("{:>12.4} {:>10.3} {:>11.2} {:>12.3}", p.freq_hz, p.q_mag_db, p.q_phase_deg, p.one_minus_q_mag_db);
     }
     if let Some(path) = a.csv {
         let mut f = std::fs::File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;

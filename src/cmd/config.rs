@@ -27,11 +27,11 @@ pub fn run(c: ConfigCommand) -> Result<ExitCode> {
     match c {
         ConfigCommand::Show { config } => {
             let cfg = Config::load(config.as_deref())?;
-            print!("{}", cfg.to_toml_string());
+            out!("{}", cfg.to_toml_string());
         }
         ConfigCommand::Check { file } => {
             Config::from_file(&file)?;
-            println!("{}: valid", file.display());
+            outln!("{}: valid", file.display());
         }
     }
     Ok(ExitCode::SUCCESS)

@@ -111,6 +111,6 @@ pub fn run(a: InjectArgs) -> Result<ExitCode> {
             }
         }
     }
-    println!("inject: sent {sent} {:?} samples to {:?} of instance {:?}", a.kind, a.topic, a.instance);
+    outln!("inject: sent {sent} {:?} samples to {:?} of instance {:?}", a.kind, a.topic, a.instance);
     Ok(ExitCode::SUCCESS)
 }

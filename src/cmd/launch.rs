@@ -235,7 +235,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         }
         while let Ok(Some(e)) = events_sub.receive() {
             if e.level >= log_level::WARNING {
-                eprintln!("{}{}: {}", if tty { "\r\x1b[K" } else { "" }, e.source_str(), e.text_str());
+                errln!("{}{}: {}", if tty { "\r\x1b[K" } else { "" }, e.source_str(), e.text_str());
             }
         }
         if let Some(sig) = signals::termination_requested() {
@@ -253,7 +253,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
             if let (Some(s), "logger", true) = (st, c.role, a.keep_running_without_logger) {
                 if logger_lost.is_none() {
                     let lost = format!("logger {} at t = {:.1} s", describe(s), started.elapsed().as_secs_f64());
-                    eprintln!(
+                    errln!(
                         "flexjoint launch: WARNING: {lost}; the control run goes on WITHOUT A LOG (--keep-running-without-logger); the MCAP keeps its complete chunks"
                     );
                     logger_lost = Some(lost);
@@ -296,7 +296,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         std::thread::sleep(Duration::from_millis(20));
     }
     if tty {
-        println!();
+        outln!();
     }
     // Stop in order: controller, plant, then the logger after it drained.
     for role in ["controller", "plant-sim", "logger"] {
@@ -333,12 +333,14 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     let mut report = super::launch_report::collect(&dir, &cfg, a.lockstep, &outcome, failure.as_deref());
     report.logger_lost = logger_lost;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        if let Err(e) = super::write_stdout(&format!("{}\n", serde_json::to_string_pretty(&report)?)) {
+            errln!("flexjoint launch: {e:#}: the report is lost (the run's files are in {})", dir.display());
+        }
     } else {
         super::launch_report::print(&report);
     }
     if let Some(f) = failure {
-        eprintln!("flexjoint launch: FAILED: {f}");
+        errln!("flexjoint launch: FAILED: {f}");
         return Ok(ExitCode::from(1));
     }
     Ok(ExitCode::SUCCESS)
@@ -397,11 +399,11 @@ fn print_status(
         ),
     };
     if tty {
-        print!("\r\x1b[K{body}");
+        out!("\r\x1b[K{body}");
         let _ = std::io::stdout().flush();
     } else if json {
-        eprintln!("{body}");
+        errln!("{body}");
     } else {
-        println!("{body}");
+        outln!("{body}");
     }
 }

@@ -207,7 +207,7 @@ pub fn print_timing(report: &Value) {
         "missed periods {}, overruns {}; {}\n",
         c["missed_periods"], c["overruns"], report["rt"]["controller"]["rt"]
     );
-    print!("{s}");
+    out!("{s}");
 }
 
 /// Print the report for people.
@@ -284,5 +284,5 @@ pub fn print(r: &LaunchReport) {
         s += &format!("WARNING: {l}; the run went on without a log (--keep-running-without-logger)\n");
     }
     s += if r.ok { "result: OK\n" } else { "result: FAILED\n" };
-    print!("{s}");
+    out!("{s}");
 }

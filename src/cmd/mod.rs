@@ -18,3 +18,57 @@ pub mod simulate;
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]
 pub struct UsageError(pub String);
+
+/// Write a command's result to stdout (flushed): unlike [`outln!`], a failure (`> /dev/full`, a
+/// closed pipe) is returned, so the command exits 1 saying so instead of aborting.
+pub fn write_stdout(text: &str) -> anyhow::Result<()> {
+    use anyhow::Context;
+    use std::io::Write;
+    let mut o = std::io::stdout().lock();
+    o.write_all(text.as_bytes()).and_then(|()| o.flush()).context("cannot write the result to stdout")
+}
+
+/// Write `contents` to `path` atomically: a temporary file in the same directory, then `rename`.
+/// Readers see the old file or the whole new one, never a cut one (a full disk leaves no 0-byte
+/// report behind: the temporary file is removed).
+pub fn write_atomic(path: &std::path::Path, contents: &[u8]) -> std::io::Result<()> {
+    use std::io::Write;
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{name}.tmp{}", std::process::id()));
+    let written = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(contents)?;
+        f.sync_all()
+    })();
+    match written.and_then(|()| std::fs::rename(&tmp, path)) {
+        Ok(()) => Ok(()),
+        Err(e) => {
+            let _ = std::fs::remove_file(&tmp);
+            Err(e)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_atomic_write_replaces_the_file_whole_and_a_failed_one_leaves_the_old_file() {
+        let d = std::env::temp_dir().join(format!("fj-atomic-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        let p = d.join("report.json");
+        write_atomic(&p, b"old").unwrap();
+        write_atomic(&p, b"new report").unwrap();
+        assert_eq!(std::fs::read(&p).unwrap(), b"new report");
+        // A write that cannot complete (here: the target is a directory, so the rename fails)
+        // leaves what was there and no temporary file.
+        let dir_target = d.join("taken");
+        std::fs::create_dir_all(dir_target.join("x")).unwrap();
+        assert!(write_atomic(&dir_target, b"lost").is_err());
+        assert!(dir_target.join("x").exists());
+        let left: Vec<_> = std::fs::read_dir(&d).unwrap().flatten().map(|e| e.file_name()).collect();
+        assert_eq!(left.len(), 2, "{left:?}");
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+}

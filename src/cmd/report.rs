@@ -36,12 +36,12 @@ pub fn run(a: ReportArgs) -> Result<ExitCode> {
         Some(dir) => {
             let (r, trace) = read_run_trace(&a.run)?;
             let written = plot(dir, &r.path, &trace)?;
-            eprintln!("report: wrote {}", written.join(", "));
+            errln!("report: wrote {}", written.join(", "));
             r
         }
     };
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
+        super::write_stdout(&format!("{}\n", serde_json::to_string_pretty(&r)?))?;
         return Ok(ExitCode::SUCCESS);
     }
     let mut s = format!("== {}\n", r.path);
@@ -84,7 +84,7 @@ pub fn run(a: ReportArgs) -> Result<ExitCode> {
         );
     }
     s += &format!("attachments: {}\n", r.attachments.join(", "));
-    print!("{s}");
+    super::write_stdout(&s)?;
     Ok(ExitCode::SUCCESS)
 }
 
@@ -124,7 +124,7 @@ fn plot(dir: &Path, name: &str, trace: &[TraceRow]) -> Result<Vec<String>> {
             ),
         ),
     ];
-    eprintln!("report: plotted {} control samples", trace.len());
+    errln!("report: plotted {} control samples", trace.len());
     let mut written = Vec::new();
     for (file, fig) in figures {
         let path = dir.join(file);
@@ -139,10 +139,10 @@ fn plot(dir: &Path, name: &str, trace: &[TraceRow]) -> Result<Vec<String>> {
             let path = dir.join("wake_latency.png");
             fig.render_png(&path)?;
             written.push(path.display().to_string());
-            eprintln!("report: wake-up latency histogram of {} cycles", lat.len());
+            errln!("report: wake-up latency histogram of {} cycles", lat.len());
         }
     } else {
-        eprintln!("report: no wake-up latencies in this run (lockstep): wake_latency.png not drawn");
+        errln!("report: no wake-up latencies in this run (lockstep): wake_latency.png not drawn");
     }
     Ok(written)
 }

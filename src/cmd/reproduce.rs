@@ -144,7 +144,7 @@ pub fn run(a: ReproduceArgs) -> Result<ExitCode> {
     for (name, base) in &configs {
         let dir = a.out.join(name);
         std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-        println!("== {name}: {}", describe(base));
+        outln!("== {name}: {}", describe(base));
         let _ = writeln!(table, "## {name}\n\n{}\n", describe(base));
         let _ = writeln!(
             table,
@@ -179,7 +179,7 @@ pub fn run(a: ReproduceArgs) -> Result<ExitCode> {
                 opt(m.rms_tau_m),
                 opt(m.max_abs_tau_m)
             );
-            println!(
+            outln!(
                 "  {:<22} {:<9} rms_e {} Nm, tone_amp {} Nm, ss_err {} Nm -> {}",
                 case.file,
                 case.mode.as_str(),
@@ -212,12 +212,12 @@ pub fn run(a: ReproduceArgs) -> Result<ExitCode> {
     }
     let table_path = a.out.join("metrics.md");
     std::fs::write(&table_path, &table).with_context(|| format!("cannot write {}", table_path.display()))?;
-    println!("table: {}", table_path.display());
+    outln!("table: {}", table_path.display());
     if stopped.is_empty() {
         Ok(ExitCode::SUCCESS)
     } else {
         for s in &stopped {
-            eprintln!("reproduce: a case ended in a safety stop: {s}");
+            errln!("reproduce: a case ended in a safety stop: {s}");
         }
         Ok(ExitCode::from(1))
     }

@@ -9,7 +9,6 @@ use flexjoint_common::signals;
 use flexjoint_common::timing::hgrm;
 use flexjoint_controller::process::{self as ctrl, ControllerOptions, NoProbe};
 use flexjoint_plant_sim::process::{self as plant, PlantEnd, PlantOptions};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -69,10 +68,39 @@ pub struct ControllerArgs {
     pub trace: Option<PathBuf>,
 }
 
+/// A report file of the run directory, written atomically (never left cut or empty).
 fn write_out(dir: &Path, name: &str, contents: &str) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let path = dir.join(name);
-    std::fs::write(&path, contents).with_context(|| format!("cannot write {}", path.display()))
+    super::write_atomic(&path, contents.as_bytes()).with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// The controller's per-cycle trace as CSV.
+fn trace_csv(trace: &[flexjoint_common::samples::ControllerState]) -> String {
+    use std::fmt::Write as _;
+    let mut w = String::from(
+        "seq,sensor_seq,tau_d_nm,tau_d_rate_nm_s,tau_nm,tau_rate_nm_s,e_nm,u_nm,d_hat_nm,tau_m_nm,wake_latency_ns,exec_ns,flags\n",
+    );
+    for s in trace {
+        let _ = writeln!(
+            w,
+            "{},{},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{},{},{}",
+            s.seq,
+            s.sensor_seq,
+            s.tau_d_nm,
+            s.tau_d_rate_nm_s,
+            s.tau_nm,
+            s.tau_rate_nm_s,
+            s.e_nm,
+            s.u_nm,
+            s.d_hat_nm,
+            s.tau_m_nm,
+            s.wake_latency_ns,
+            s.exec_ns,
+            s.flags
+        );
+    }
+    w
 }
 
 /// The last process of an instance to exit removes its iceoryx2 files (nothing happens while any
@@ -92,7 +120,7 @@ pub fn run_plant(a: PlantArgs) -> Result<ExitCode> {
         wait_subscribers: a.wait_subscribers,
         connect_timeout_s: a.role.connect_timeout,
     };
-    eprintln!(
+    errln!(
         "plant-sim: instance {:?}, {} mode, waiting for the controller{}",
         cfg.instance,
         if opts.lockstep { "lockstep" } else { "real-time" },
@@ -105,7 +133,7 @@ pub fn run_plant(a: PlantArgs) -> Result<ExitCode> {
     let run = plant::run(&cfg, &opts);
     remove_leftovers_if_last(&cfg);
     let run = run?;
-    print!("{}", run.format());
+    out!("{}", run.format());
     if let Some(dir) = &a.role.out {
         write_out(dir, "plant_report.json", &serde_json::to_string_pretty(&run.report)?)?;
         if !opts.lockstep {
@@ -136,7 +164,7 @@ pub fn run_controller(a: ControllerArgs) -> Result<ExitCode> {
         trace: a.trace.is_some(),
         max_cycles: None,
     };
-    eprintln!(
+    errln!(
         "controller: instance {:?}, {} mode, {} , waiting for sensor samples",
         cfg.instance,
         if opts.lockstep { "lockstep" } else { "real-time" },
@@ -145,36 +173,7 @@ pub fn run_controller(a: ControllerArgs) -> Result<ExitCode> {
     let run = ctrl::run(&cfg, &opts, &mut NoProbe);
     remove_leftovers_if_last(&cfg);
     let run = run?;
-    print!("{}", ctrl::format_report(&run));
-    if let Some(path) = &a.trace {
-        let mut w = std::io::BufWriter::new(
-            std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?,
-        );
-        writeln!(
-            w,
-            "seq,sensor_seq,tau_d_nm,tau_d_rate_nm_s,tau_nm,tau_rate_nm_s,e_nm,u_nm,d_hat_nm,tau_m_nm,wake_latency_ns,exec_ns,flags"
-        )?;
-        for s in &run.trace {
-            writeln!(
-                w,
-                "{},{},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{},{},{}",
-                s.seq,
-                s.sensor_seq,
-                s.tau_d_nm,
-                s.tau_d_rate_nm_s,
-                s.tau_nm,
-                s.tau_rate_nm_s,
-                s.e_nm,
-                s.u_nm,
-                s.d_hat_nm,
-                s.tau_m_nm,
-                s.wake_latency_ns,
-                s.exec_ns,
-                s.flags
-            )?;
-        }
-        w.flush()?;
-    }
+    out!("{}", ctrl::format_report(&run));
     if let Some(dir) = &a.role.out {
         write_out(dir, "controller_report.json", &serde_json::to_string_pretty(&run.report)?)?;
         if !opts.lockstep {
@@ -184,6 +183,10 @@ pub fn run_controller(a: ControllerArgs) -> Result<ExitCode> {
             write_out(dir, "exec.hgrm", &hgrm(&h.exec))?;
             write_out(dir, "sensor_age.hgrm", &hgrm(&h.sensor_age))?;
         }
+    }
+    if let Some(path) = &a.trace {
+        super::write_atomic(path, trace_csv(&run.trace).as_bytes())
+            .with_context(|| format!("cannot write {}", path.display()))?;
     }
     if let ctrl::ControllerEnd::PlantSilent(secs) = run.report.end {
         bail!("plant silent for {secs} s: sensor samples stopped without a SHUTDOWN sample (plant dead or hung)");
@@ -226,9 +229,9 @@ pub fn run_logger(a: LoggerArgs) -> Result<ExitCode> {
     remove_leftovers_if_last(&cfg);
     let report = report?;
     for (topic, s) in &report.topics {
-        println!("logger: {topic:<20} {:>8} messages, {} gaps", s.messages, s.gaps);
+        outln!("logger: {topic:<20} {:>8} messages, {} gaps", s.messages, s.gaps);
     }
-    println!(
+    outln!(
         "logger: {} ({} bytes, {:.1} s, {:.0} MB/h, {} per message) ended by {}",
         report.path,
         report.file_bytes,

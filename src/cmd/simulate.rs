@@ -44,7 +44,7 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
     if a.json {
         let m = &result.metrics;
         let opt = |v: Option<f64>| v.map_or("null".to_owned(), |x| format!("{x:?}"));
-        println!(
+        outln!(
             "{{\"scenario\":\"{}\",\"mode\":\"{}\",\"duration_s\":{:?},\"samples\":{},\"rms_e\":{},\"max_abs_e\":{},\"ss_err\":{},\"tone_amp\":{},\"rms_tau_m\":{},\"max_abs_tau_m\":{},\"safety_stop\":{},\"wall_s\":{:?}}}",
             cfg.scenario.reference.as_str(),
             cfg.controller.mode,
@@ -60,7 +60,7 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
             wall_s
         );
     } else {
-        println!(
+        outln!(
             "simulate: {} / {}, {:.3} s simulated in {:.3} s ({:.0}x real time)",
             cfg.scenario.reference.as_str(),
             cfg.controller.mode,
@@ -70,7 +70,7 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
         );
         print_metrics(&result.metrics);
         if let Some(s) = &result.safety_stop {
-            println!("SAFETY STOP: {s}");
+            outln!("SAFETY STOP: {s}");
         }
     }
     Ok(if result.safety_stop.is_some() { ExitCode::from(1) } else { ExitCode::SUCCESS })
@@ -78,13 +78,13 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
 
 fn print_metrics(m: &TrackingMetrics) {
     let f = |v: Option<f64>| v.map_or("-".to_owned(), |x| format!("{x:.6}"));
-    println!("metrics over 0.5 s <= t < end ({} samples):", m.samples);
-    println!("  rms_e          {} Nm", f(m.rms_e));
-    println!("  max_abs_e      {} Nm", f(m.max_abs_e));
-    println!("  ss_err         {} Nm (mean e over the last 1 s, step only)", f(m.ss_err));
-    println!("  tone_amp       {} Nm (disturbance frequency in e)", f(m.tone_amp));
-    println!("  rms_tau_m      {} Nm", f(m.rms_tau_m));
-    println!("  max_abs_tau_m  {} Nm", f(m.max_abs_tau_m));
+    outln!("metrics over 0.5 s <= t < end ({} samples):", m.samples);
+    outln!("  rms_e          {} Nm", f(m.rms_e));
+    outln!("  max_abs_e      {} Nm", f(m.max_abs_e));
+    outln!("  ss_err         {} Nm (mean e over the last 1 s, step only)", f(m.ss_err));
+    outln!("  tone_amp       {} Nm (disturbance frequency in e)", f(m.tone_amp));
+    outln!("  rms_tau_m      {} Nm", f(m.rms_tau_m));
+    outln!("  max_abs_tau_m  {} Nm", f(m.max_abs_tau_m));
 }
 
 fn write_csv(path: &PathBuf, rows: &[SimRow]) -> std::io::Result<()> {
