@@ -96,6 +96,33 @@ fn truncated_garbage_and_missing_files_fail_with_a_clear_message() {
     inst.assert_clean_after_run();
 }
 
+/// Issue #17 item 12: `report /dev/zero` read forever; a run still being written was called
+/// "cut short (crashed logger?)".
+#[test]
+fn a_device_or_a_file_being_written_is_refused_saying_which() {
+    let p = Proc::spawn("report", &["report", "/dev/zero"]);
+    let o = p.wait(std::time::Duration::from_secs(20));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("not a regular file"), "{err}");
+
+    let inst = TestInstance::new("writing");
+    let dir = inst.path("run");
+    let logger = Watched::spawn("logger", &["logger", "--instance", &inst.name, "--out", &dir, "--until-signal"]);
+    logger.wait_for_line("recording instance", std::time::Duration::from_secs(20));
+    let o = flexjoint(&["report", &dir]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("still being written"), "{err}");
+    logger.proc.signal(libc::SIGTERM);
+    let (status, _, err) = logger.wait(std::time::Duration::from_secs(20));
+    assert!(status.success(), "{err}");
+    // Finished: no longer "being written".
+    let o = flexjoint(&["report", &dir]);
+    assert!(!String::from_utf8_lossy(&o.stderr).contains("still being written"));
+    inst.assert_clean_after_run();
+}
+
 #[test]
 fn mutated_files_never_panic_the_reader() {
     // Mutation fuzzing of the report reader: bit flips, zeroed spans and cuts anywhere in a real

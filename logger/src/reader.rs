@@ -79,6 +79,12 @@ pub enum ReadError {
         /// Why.
         source: std::io::Error,
     },
+    /// A device, pipe or directory, not a file (`/dev/zero` would be read forever).
+    #[error("{0} is not a regular file: give a run's .mcap file or its run directory")]
+    NotAFile(String),
+    /// The logger is still writing it (it holds the file's lock).
+    #[error("{0} is still being written (its logger is running): report on it once the run has ended")]
+    BeingWritten(String),
     /// Not an MCAP file at all.
     #[error("{0} is not an MCAP file (no MCAP magic at its start)")]
     NotMcap(String),
@@ -138,10 +144,29 @@ pub fn read_run_trace(path: &Path) -> Result<(RunSummary, Vec<TraceRow>), ReadEr
     read(path, true)
 }
 
+/// The whole file, if it is a regular file that no logger is writing.
+fn read_file(path: &Path, name: &str) -> Result<Vec<u8>, ReadError> {
+    use std::io::Read;
+    use std::os::unix::io::AsRawFd;
+    let io = |source| ReadError::Io { path: name.to_owned(), source };
+    let mut f = std::fs::File::open(path).map_err(io)?;
+    let m = f.metadata().map_err(io)?;
+    if !m.is_file() {
+        return Err(ReadError::NotAFile(name.to_owned()));
+    }
+    // SAFETY: flock on the descriptor of a file we opened; released when it is closed.
+    if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_SH | libc::LOCK_NB) } != 0 {
+        return Err(ReadError::BeingWritten(name.to_owned()));
+    }
+    let mut buf = Vec::with_capacity(m.len() as usize);
+    f.read_to_end(&mut buf).map_err(io)?;
+    Ok(buf)
+}
+
 fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), ReadError> {
     let path = resolve(path);
     let name = path.display().to_string();
-    let buf = std::fs::read(&path).map_err(|source| ReadError::Io { path: name.clone(), source })?;
+    let buf = read_file(&path, &name)?;
     if buf.len() < 8 || &buf[..8] != mcap::MAGIC {
         return Err(ReadError::NotMcap(name));
     }

@@ -151,6 +151,10 @@ impl McapRecorder {
             .create_new(true)
             .open(path)
             .map_err(|source| RecorderError::Create { path: path.display().to_string(), source })?;
+        // Held while the file is written (released by the kernel when the logger exits, however):
+        // `flexjoint report` tells a file being written from one cut short by a crash.
+        // SAFETY: flock on the descriptor of a file we own.
+        unsafe { libc::flock(std::os::unix::io::AsRawFd::as_raw_fd(&file), libc::LOCK_EX | libc::LOCK_NB) };
         let compression = match p.compression {
             Compression::Zstd => Some(mcap::Compression::Zstd),
             Compression::Lz4 => Some(mcap::Compression::Lz4),
