@@ -217,3 +217,22 @@ fn bench_compare_runs_with_the_vm_knobs_and_says_so() {
     assert_eq!(v["rounds"][0]["floor"]["cycles"], 300);
     assert!(v["rounds"][0]["floor"]["p9999_ns"].as_u64().is_some(), "{v}");
 }
+
+/// Issue #17 item 15: a config naming a CPU this machine lacks (recorded elsewhere) still loads
+/// for `simulate` and `config check`; the stack refuses it when it starts, naming the key.
+#[test]
+fn cpu_indices_are_checked_against_this_host_only_when_the_stack_starts() {
+    let missing = flexjoint_common::config::online_cpus();
+    let f = temp_file("elsewhere.toml", &format!("[realtime]\ncontroller_cpu = {missing}\n"));
+    let path = f.to_str().unwrap();
+    let o = flexjoint(&["simulate", "--config", path, "--duration", "0.2"]);
+    assert!(o.status.success(), "simulate: {}", text(&o).1);
+    let o = flexjoint(&["config", "check", path]);
+    assert!(o.status.success(), "config check: {}", text(&o).1);
+    for role in ["launch", "controller", "plant-sim", "logger"] {
+        let o = flexjoint(&[role, "--config", path, "--instance", &format!("cpuhost{}", std::process::id())]);
+        let (_, err) = text(&o);
+        assert_eq!(o.status.code(), Some(2), "{role}: {err}");
+        assert!(err.contains("realtime.controller_cpu") && err.contains("online on this machine"), "{role}: {err}");
+    }
+}

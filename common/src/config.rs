@@ -612,10 +612,11 @@ impl Config {
         )?;
 
         let r = &self.realtime;
-        let cpus = online_cpus();
-        cpu("realtime.controller_cpu", r.controller_cpu, cpus)?;
-        cpu("realtime.plant_cpu", r.plant_cpu, cpus)?;
-        cpu("realtime.logger_cpu", r.logger_cpu, cpus)?;
+        // Portable: a config recorded on another machine must still load (simulate, report);
+        // whether these CPUs exist here is `check_host`'s question, when the stack starts.
+        cpu("realtime.controller_cpu", r.controller_cpu, CPU_SETSIZE)?;
+        cpu("realtime.plant_cpu", r.plant_cpu, CPU_SETSIZE)?;
+        cpu("realtime.logger_cpu", r.logger_cpu, CPU_SETSIZE)?;
         if !(1..=99).contains(&r.controller_priority) {
             return Err(invalid("realtime.controller_priority", r.controller_priority, "1 ..= 99 (SCHED_FIFO)"));
         }
@@ -678,8 +679,23 @@ fn range(key: &'static str, v: f64, lo: f64, hi: f64, allowed: &str) -> Result<(
     if v.is_finite() && v >= lo && v <= hi { Ok(()) } else { Err(invalid(key, v, allowed)) }
 }
 
+/// CPU indices a Linux affinity mask can hold.
+const CPU_SETSIZE: usize = 1024;
+
 fn cpu(key: &'static str, v: usize, cpus: usize) -> Result<(), ConfigError> {
-    if v < cpus { Ok(()) } else { Err(invalid(key, v, &format!("0 ..= {} (CPUs online on this machine)", cpus - 1))) }
+    let on = if cpus == CPU_SETSIZE { "CPU_SETSIZE" } else { "CPUs online on this machine" };
+    if v < cpus { Ok(()) } else { Err(invalid(key, v, &format!("0 ..= {} ({on})", cpus - 1))) }
+}
+
+impl Config {
+    /// What only this machine can answer, checked when the stack starts (`launch` and the roles),
+    /// not at load: the CPUs of `[realtime]` must be online here.
+    pub fn check_host(&self) -> Result<(), ConfigError> {
+        let (r, cpus) = (&self.realtime, online_cpus());
+        cpu("realtime.controller_cpu", r.controller_cpu, cpus)?;
+        cpu("realtime.plant_cpu", r.plant_cpu, cpus)?;
+        cpu("realtime.logger_cpu", r.logger_cpu, cpus)
+    }
 }
 
 #[cfg(test)]

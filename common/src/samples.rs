@@ -278,7 +278,8 @@ impl SeqGaps {
     pub fn saw(&mut self, publisher: u128, seq: u64) {
         for slot in self.slots.iter_mut().flatten() {
             if slot.0 == publisher {
-                self.gaps += seq.saturating_sub(slot.1 + 1);
+                // (saturating: a publisher at seq u64::MAX must not overflow the count)
+                self.gaps = self.gaps.saturating_add(seq.saturating_sub(slot.1.saturating_add(1)));
                 slot.1 = seq;
                 return;
             }
@@ -375,6 +376,12 @@ mod tests {
         assert_eq!(g.gaps(), 2, "1: 2 -> 5 lost 3 and 4; 2 interleaved without gaps");
         g.saw(1, 0); // restarted publisher
         g.saw(1, 1);
+        assert_eq!(g.gaps(), 2);
+        // The end of the sequence space: no overflow panic, no bogus gap count.
+        g.saw(3, u64::MAX - 1);
+        g.saw(3, u64::MAX);
+        g.saw(3, u64::MAX);
+        g.saw(3, 0);
         assert_eq!(g.gaps(), 2);
     }
 

@@ -132,16 +132,18 @@ impl PlantSim {
     /// Take a new command: from now on its torque (clamped to the actuator limit) is applied.
     /// An implausible command (NaN, inf, absurd) is rejected: the previous torque stays, the
     /// sample status says so. `loop_delay_ns` is arrival - stamp of the sensor sample answered.
-    pub fn apply(&mut self, cmd: &MotorCommand, loop_delay_ns: u64) {
+    /// Returns whether it was applied.
+    pub fn apply(&mut self, cmd: &MotorCommand, loop_delay_ns: u64) -> bool {
         if !cmd.is_plausible() {
             self.rejected_commands += 1;
             self.status |= sensor_status::COMMAND_REJECTED;
-            return;
+            return false;
         }
         self.status &= !sensor_status::COMMAND_REJECTED;
         self.tau_m_applied = cmd.tau_m_nm.clamp(-self.torque_limit_nm, self.torque_limit_nm);
         self.cmd_seq = cmd.seq;
         self.loop_delay_ns = loop_delay_ns;
+        true
     }
 
     /// Reject a command that is not from the accepted commander (counted as rejected, flagged
@@ -256,8 +258,11 @@ mod tests {
     #[test]
     fn implausible_commands_never_reach_the_actuator() {
         let mut p = PlantSim::new(&Config::default());
-        p.apply(&MotorCommand { tau_m_nm: 0.5, seq: 1, ..Default::default() }, 0);
-        p.apply(&MotorCommand { tau_m_nm: f64::NAN, seq: 2, ..Default::default() }, 0);
+        assert!(p.apply(&MotorCommand { tau_m_nm: 0.5, seq: 1, ..Default::default() }, 0));
+        assert!(
+            !p.apply(&MotorCommand { tau_m_nm: f64::NAN, seq: 2, ..Default::default() }, 0),
+            "counted as not applied"
+        );
         assert_eq!(p.applied_torque(), 0.5);
         assert_eq!(p.rejected_commands(), 1);
         assert!(p.sense(0).status & sensor_status::COMMAND_REJECTED != 0);

@@ -404,7 +404,7 @@ fn run_realtime(
                     ));
                 }
                 plant.apply(&cmd, delay);
-                if stats.published.saturating_sub(cmd.sensor_seq) <= STAMP_RING as u64 {
+                if is_timed(&cmd, stats.published) {
                     loop_delay.saturating_record(delay);
                 }
                 stats.applied += 1;
@@ -437,6 +437,15 @@ fn run_realtime(
             next_tick += period_ns;
         }
     }
+}
+
+/// Whether a command's loop delay is measured: it must answer one of the last `STAMP_RING`
+/// samples published (a `sensor_seq` at or beyond the samples published is bogus), and have been
+/// computed from that sample (a stale-sensor zero command repeats the last seq it saw).
+fn is_timed(cmd: &MotorCommand, published: u64) -> bool {
+    cmd.sensor_seq < published
+        && published - cmd.sensor_seq <= STAMP_RING as u64
+        && cmd.flags & command_flags::STALE_SENSOR == 0
 }
 
 /// Count and say a watchdog trip.
@@ -491,8 +500,9 @@ fn run_lockstep(
             }
             let _ = listener.timed_wait(|_| {}, Duration::from_millis(50));
         };
-        plant.apply(&cmd, 0);
-        stats.applied += 1;
+        if plant.apply(&cmd, 0) {
+            stats.applied += 1;
+        }
         stats.max_abs_applied_nm = stats.max_abs_applied_nm.max(plant.applied_torque().abs());
         plant.advance(period);
         if let Some(stop) = plant.safety_stop() {
@@ -500,4 +510,20 @@ fn run_lockstep(
         }
     }
     Ok(PlantEnd::ScenarioComplete)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_commands_answering_a_recent_published_sample_are_timed() {
+        let cmd = |sensor_seq, flags| MotorCommand { sensor_seq, flags, ..Default::default() };
+        assert!(is_timed(&cmd(99, 0), 100));
+        assert!(is_timed(&cmd(100 - STAMP_RING as u64, 0), 100));
+        assert!(!is_timed(&cmd(99 - STAMP_RING as u64, 0), 100), "too old: its stamp was overwritten");
+        assert!(!is_timed(&cmd(100, 0), 100), "answers a sample not published yet");
+        assert!(!is_timed(&cmd(u64::MAX, 0), 100));
+        assert!(!is_timed(&cmd(99, command_flags::STALE_SENSOR), 100), "a stale-sensor command");
+    }
 }

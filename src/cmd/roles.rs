@@ -36,6 +36,7 @@ pub struct RoleArgs {
 impl RoleArgs {
     fn load(&self) -> Result<Config> {
         let cfg = with_instance(self.scenario.load()?, self.instance.as_ref())?;
+        cfg.check_host()?;
         if !(self.connect_timeout > 0.0 && self.connect_timeout.is_finite()) {
             return Err(UsageError(format!(
                 "--connect-timeout must be a number of seconds > 0, not {}",
@@ -218,6 +219,7 @@ pub struct LoggerArgs {
 /// `flexjoint logger`.
 pub fn run_logger(a: LoggerArgs) -> Result<ExitCode> {
     let cfg = with_instance(a.scenario.load()?, a.instance.as_ref())?;
+    cfg.check_host()?;
     signals::install_termination_handler();
     let dir = a.out.clone().unwrap_or_else(|| default_run_dir(&cfg));
     let opts = flexjoint_logger::process::LoggerOptions {
