@@ -20,7 +20,7 @@
 
 use crate::cycle::ControlCycle;
 use flexjoint_common::clock::{monotonic_ns, sleep_until_ns};
-use flexjoint_common::config::{Config, Reference};
+use flexjoint_common::config::Config;
 use flexjoint_common::events::EventLog;
 use flexjoint_common::metrics::{TrackingAccumulator, TrackingMetrics};
 use flexjoint_common::rt::{self, RtReport};
@@ -311,8 +311,7 @@ pub fn run(
     let (ports, mut log) = Ports::open(&instance)?;
     let mut hist = LoopHistograms::new();
     let mut cycle = ControlCycle::new(cfg);
-    let tone = if cfg.disturbance.amplitude != 0.0 { cfg.disturbance.frequency_rad_per_s } else { 0.0 };
-    let mut metrics = TrackingAccumulator::new(tone, cfg.scenario.reference == Reference::Step, cfg.timing.period_s);
+    let mut metrics = TrackingAccumulator::for_run(cfg);
     let mut trace = Vec::with_capacity(if opts.trace { cfg.cycles() as usize + 16 } else { 0 });
     // SAFETY: gettid has no preconditions.
     let tid = unsafe { libc::gettid() } as i64;

@@ -8,7 +8,7 @@
 
 use crate::process::MCAP_FILE;
 use crate::recorder::Topic;
-use flexjoint_common::config::{Config, Reference};
+use flexjoint_common::config::Config;
 use flexjoint_common::metrics::{TrackingAccumulator, TrackingMetrics};
 use flexjoint_common::samples::{ControllerState, JointSensorSample, PlantTruth, command_flags};
 use serde::Serialize;
@@ -199,8 +199,7 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), Re
         attachments.push(a.name.clone());
     }
 
-    let tone = if cfg.disturbance.amplitude != 0.0 { cfg.disturbance.frequency_rad_per_s } else { 0.0 };
-    let mut acc = TrackingAccumulator::new(tone, cfg.scenario.reference == Reference::Step, cfg.timing.period_s);
+    let mut acc = TrackingAccumulator::for_run(&cfg);
     let mut sim_time: HashMap<u64, f64> = HashMap::new();
     let mut truth_td: HashMap<u64, f64> = HashMap::new();
     // Every control sample, in the controller's order. Matched with the sensor times after the

@@ -13,8 +13,8 @@
 
 pub mod analysis;
 
-use flexjoint_common::config::{Config, Reference};
-use flexjoint_common::metrics::{TrackingMetrics, tracking_metrics};
+use flexjoint_common::config::Config;
+use flexjoint_common::metrics::{TrackingAccumulator, TrackingMetrics};
 use flexjoint_common::samples::MotorCommand;
 use flexjoint_controller::ControlCycle;
 use flexjoint_plant_sim::PlantSim;
@@ -142,9 +142,9 @@ pub fn simulate(cfg: &Config) -> SimResult {
 
 /// The standard metrics of a set of rows under a config.
 pub fn metrics_of(rows: &[SimRow], cfg: &Config) -> TrackingMetrics {
-    let t: Vec<f64> = rows.iter().map(|r| r.t_s).collect();
-    let e: Vec<f64> = rows.iter().map(|r| r.e).collect();
-    let tm: Vec<f64> = rows.iter().map(|r| r.tau_m).collect();
-    let tone = if cfg.disturbance.amplitude != 0.0 { cfg.disturbance.frequency_rad_per_s } else { 0.0 };
-    tracking_metrics(&t, &e, &tm, tone, cfg.scenario.reference == Reference::Step, cfg.timing.period_s)
+    let mut acc = TrackingAccumulator::for_run(cfg);
+    for r in rows {
+        acc.push(r.t_s, r.e, r.tau_m);
+    }
+    acc.finish()
 }
