@@ -367,3 +367,23 @@ fn a_logger_that_falls_behind_fails_the_launch_and_says_so_in_its_log() {
     assert!(log.iter().any(|m| m.contains("/joint/sensor") && m.contains("samples lost")), "{log:?}");
     assert_clean(&inst);
 }
+
+/// Issue #17 item 13: a 100 kHz period validates, but a real-time run of it said "result: OK" with
+/// 74 % of its periods missed. It is warned about at load and the run fails saying why.
+#[test]
+fn a_run_that_misses_most_of_its_periods_is_not_ok_and_was_warned_about() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("fast");
+    let cfg = inst.path("fast.toml");
+    std::fs::write(&cfg, "[timing]\nperiod_s = 1e-5\ncontroller_phase_offset_s = 2e-6\nsensor_wait_s = 3e-6\n[plant]\nintegration_step_s = 1e-6\n").unwrap();
+    let o = flexjoint(&["config", "check", &cfg]);
+    assert!(o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("WARNING: timing.period_s = 0.00001 s (100 kHz)"));
+    let (o, report) = launch_json(&inst, &["--config", &cfg, "--duration", "1"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("WARNING: timing.period_s"), "{err}");
+    let failure = report["failure"].as_str().unwrap_or_default();
+    assert!(failure.contains("missed") && failure.contains("not a real-time run"), "{report:#}");
+    assert_clean(&inst);
+}

@@ -687,7 +687,46 @@ fn cpu(key: &'static str, v: usize, cpus: usize) -> Result<(), ConfigError> {
     if v < cpus { Ok(()) } else { Err(invalid(key, v, &format!("0 ..= {} ({on})", cpus - 1))) }
 }
 
+/// Fastest control period a real-time run is expected to keep on ordinary hardware [s] (wake-up
+/// latencies of tens of microseconds, docs/REALTIME.md).
+const FASTEST_PRACTICAL_PERIOD_S: f64 = 1e-4;
+
 impl Config {
+    /// Settings that validate but cannot work as meant (physically implausible or unreachable), in
+    /// words: printed as warnings when a config is loaded (`flexjoint` does not refuse them: a
+    /// study may want one).
+    pub fn warnings(&self) -> Vec<String> {
+        let mut w = Vec::new();
+        let (j, h, t) = (&self.joint, self.plant.integration_step_s, self.timing.period_s);
+        // The joint's torque resonance, eq. (7): omega^2 = a = ks (1/(n^2 Jm) + 1/Jl).
+        let a = j.stiffness_nm_per_rad
+            * (1.0 / (j.gear_ratio * j.gear_ratio * j.motor_inertia_kgm2) + 1.0 / j.link_inertia_kgm2);
+        let omega = a.sqrt();
+        let hz = |rad_s: f64| rad_s / std::f64::consts::TAU;
+        if h * omega > 2.0 {
+            w.push(format!(
+                "plant.integration_step_s = {h} s is too long for the joint's torque resonance at {:.3e} Hz (joint.stiffness_nm_per_rad = {}): RK4 is stable only for a step below {:.3e} s — expect a safety stop (or a non-finite state) at once",
+                hz(omega),
+                j.stiffness_nm_per_rad,
+                2.0 / omega
+            ));
+        }
+        if t * omega > std::f64::consts::PI {
+            w.push(format!(
+                "the joint's torque resonance at {:.3e} Hz is above the Nyquist frequency of the control rate ({:.0} Hz, timing.period_s = {t} s): the sampled torque loop cannot control it",
+                hz(omega),
+                0.5 / t
+            ));
+        }
+        if t < FASTEST_PRACTICAL_PERIOD_S {
+            w.push(format!(
+                "timing.period_s = {t} s ({:.0} kHz) is faster than a real-time loop can keep on ordinary hardware (wake-up latencies of tens of microseconds): expect most periods missed — a real-time launch that misses more than 10 % of its periods fails",
+                1e-3 / t
+            ));
+        }
+        w
+    }
+
     /// What only this machine can answer, checked when the stack starts (`launch` and the roles),
     /// not at load: the CPUs of `[realtime]` must be online here.
     pub fn check_host(&self) -> Result<(), ConfigError> {
@@ -708,6 +747,20 @@ mod tests {
             Err(e) => e.to_string(),
             Ok(_) => panic!("config {text:?} was accepted"),
         }
+    }
+
+    #[test]
+    fn implausible_settings_are_warned_about_and_the_defaults_are_not() {
+        assert!(Config::default().warnings().is_empty(), "{:?}", Config::default().warnings());
+        let mut c = Config::default();
+        c.joint.stiffness_nm_per_rad = 1e12;
+        let w = c.warnings().join("\n");
+        assert!(w.contains("plant.integration_step_s") && w.contains("RK4"), "{w}");
+        assert!(w.contains("Nyquist"), "{w}");
+        let mut c = Config::default();
+        c.timing.period_s = 1e-5;
+        c.plant.integration_step_s = 1e-6;
+        assert!(c.warnings().join("\n").contains("timing.period_s = 0.00001 s (100 kHz)"), "{:?}", c.warnings());
     }
 
     #[test]

@@ -75,6 +75,14 @@ impl ScenarioArgs {
             cfg.scenario.duration_s = d;
         }
         cfg.validate()?;
+        warn_about(&cfg);
         Ok(cfg)
+    }
+}
+
+/// Print the config's warnings (settings that validate but cannot work as meant) on stderr.
+pub fn warn_about(cfg: &Config) {
+    for w in cfg.warnings() {
+        errln!("flexjoint: WARNING: {w}");
     }
 }

@@ -30,7 +30,8 @@ pub fn run(c: ConfigCommand) -> Result<ExitCode> {
             out!("{}", cfg.to_toml_string());
         }
         ConfigCommand::Check { file } => {
-            Config::from_file(&file)?;
+            let cfg = Config::from_file(&file)?;
+            super::common_args::warn_about(&cfg);
             outln!("{}: valid", file.display());
         }
     }

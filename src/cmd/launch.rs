@@ -324,6 +324,16 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     }
     // A record with lost samples is not a complete run (unless the logger's loss was accepted
     // with --keep-running-without-logger, and is reported as such).
+    // A real-time run that missed more than a tenth of its periods did not run in real time.
+    if let (None, false, Some((missed, periods))) = (&failure, a.lockstep, super::launch_report::missed_periods(&dir))
+        && missed * 10 > periods
+    {
+        failure = Some(format!(
+            "the controller missed {missed} of {periods} periods ({:.0} %): not a real-time run (timing.period_s = {} s too short for this machine?)",
+            100.0 * missed as f64 / periods as f64,
+            cfg.timing.period_s
+        ));
+    }
     if failure.is_none() && logger_lost.is_none() {
         let lost = super::launch_report::samples_lost(&dir);
         if !lost.is_empty() {

@@ -66,6 +66,14 @@ pub fn samples_lost(dir: &Path) -> Vec<(String, u64)> {
         .unwrap_or_default()
 }
 
+/// (missed periods, periods) of the controller's run, from its report: periods = cycles run +
+/// periods missed.
+pub fn missed_periods(dir: &Path) -> Option<(u64, u64)> {
+    let c = read(dir, "controller_report.json")?;
+    let missed = c["missed_periods"].as_u64()?;
+    Some((missed, c["cycles"].as_u64()? + missed))
+}
+
 /// Assemble the report.
 pub fn collect(
     dir: &Path,
