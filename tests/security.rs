@@ -35,15 +35,21 @@ fn a_link_planted_in_the_old_tmp_root_is_never_followed() {
     let victim = inst.dir.join("victim");
     std::fs::create_dir_all(&victim).unwrap();
     std::fs::write(victim.join("precious"), "keep me").unwrap();
-    let _ = std::fs::create_dir("/tmp/flexjoint");
-    let _ = std::fs::set_permissions("/tmp/flexjoint", std::fs::Permissions::from_mode(0o777));
+    // The attacker's world-writable directory (made here only if nobody has one; an existing one
+    // is left as it is: another stack of an older version may use it).
+    let made = std::fs::create_dir("/tmp/flexjoint").is_ok();
+    if made {
+        std::fs::set_permissions("/tmp/flexjoint", std::fs::Permissions::from_mode(0o777)).unwrap();
+    }
     let link = format!("/tmp/flexjoint/{}", inst.name);
     let _ = std::fs::remove_file(&link);
     std::os::unix::fs::symlink(&victim, &link).unwrap();
     let out = inst.path("run");
     let o = flexjoint(&["launch", "--lockstep", "--duration", "0.2", "--instance", &inst.name, "--out", &out]);
     let _ = std::fs::remove_file(&link);
-    let _ = std::fs::remove_dir("/tmp/flexjoint");
+    if made {
+        let _ = std::fs::remove_dir("/tmp/flexjoint");
+    }
     ok(&o, "launch");
     assert_eq!(std::fs::read_to_string(victim.join("precious")).unwrap(), "keep me");
     assert_eq!(std::fs::read_dir(&victim).unwrap().count(), 1, "the stack wrote into the link's target");

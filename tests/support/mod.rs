@@ -43,6 +43,10 @@ impl Drop for TestInstance {
         if let Ok(inst) = flexjoint_common::services::Instance::new(&self.name) {
             let _ = inst.remove_leftovers();
         }
+        // A launch killed with SIGKILL leaves its (unlocked, harmless) lock file behind.
+        if let Ok(base) = flexjoint_common::runtime_dir::base_path() {
+            let _ = std::fs::remove_file(base.join(format!("{}.lock", self.name)));
+        }
         let _ = std::fs::remove_dir_all(&self.dir);
     }
 }
