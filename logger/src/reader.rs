@@ -12,7 +12,9 @@ use flexjoint_common::config::Config;
 use flexjoint_common::metrics::{TrackingAccumulator, TrackingMetrics};
 use flexjoint_common::samples::{ControllerState, JointSensorSample, PlantTruth, command_flags};
 use serde::Serialize;
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, VecDeque};
+use std::fs::File;
+use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
 /// What a recorded run contains.
@@ -144,12 +146,11 @@ pub fn read_run_trace(path: &Path) -> Result<(RunSummary, Vec<TraceRow>), ReadEr
     read(path, true)
 }
 
-/// The whole file, if it is a regular file that no logger is writing.
-fn read_file(path: &Path, name: &str) -> Result<Vec<u8>, ReadError> {
-    use std::io::Read;
+/// The file open for reading, and its size, if it is a regular file that no logger is writing.
+fn open_file(path: &Path, name: &str) -> Result<(File, u64), ReadError> {
     use std::os::unix::io::AsRawFd;
     let io = |source| ReadError::Io { path: name.to_owned(), source };
-    let mut f = std::fs::File::open(path).map_err(io)?;
+    let f = File::open(path).map_err(io)?;
     let m = f.metadata().map_err(io)?;
     if !m.is_file() {
         return Err(ReadError::NotAFile(name.to_owned()));
@@ -158,27 +159,133 @@ fn read_file(path: &Path, name: &str) -> Result<Vec<u8>, ReadError> {
     if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_SH | libc::LOCK_NB) } != 0 {
         return Err(ReadError::BeingWritten(name.to_owned()));
     }
-    let mut buf = Vec::with_capacity(m.len() as usize);
-    f.read_to_end(&mut buf).map_err(io)?;
+    Ok((f, m.len()))
+}
+
+/// `length` bytes of the file from `offset`, which must lie inside it (an index of a corrupt file
+/// may point anywhere) and be at most one chunk long.
+fn read_at(f: &mut File, size: u64, offset: u64, length: u64, name: &str) -> Result<Vec<u8>, ReadError> {
+    let inside = offset.checked_add(length).is_some_and(|end| end <= size) && length <= MAX_CHUNK_BYTES;
+    if !inside {
+        return Err(ReadError::Corrupt {
+            path: name.to_owned(),
+            detail: format!("an index points to {length} bytes at {offset}, outside the {size}-byte file"),
+        });
+    }
+    let io = |source| ReadError::Io { path: name.to_owned(), source };
+    f.seek(SeekFrom::Start(offset)).map_err(io)?;
+    let mut buf = vec![0; length as usize];
+    f.read_exact(&mut buf).map_err(io)?;
     Ok(buf)
 }
 
+/// How far (in sensor sequence numbers) a controller state may be from its sensor sample and
+/// plant truth in the file: the logger's buffers hold 1 s; 10 s of margin at 1 kHz.
+const JOIN_WINDOW: u64 = 10_000;
+
+/// The join of controller states with the sim time (sensor) and the true disturbance (truth) of
+/// the sensor sample each used, in bounded memory: entries more than [`JOIN_WINDOW`] behind are
+/// dropped, states are emitted in the controller's order as soon as their partners are known.
+#[derive(Default)]
+struct Join {
+    want_truth: bool,
+    sensors: BTreeMap<u64, f64>,
+    truth: BTreeMap<u64, f64>,
+    newest_sensor: u64,
+    newest_truth: u64,
+    pending: VecDeque<ControllerState>,
+}
+
+impl Join {
+    fn sensor(&mut self, seq: u64, sim_time_s: f64) {
+        self.sensors.insert(seq, sim_time_s);
+        self.newest_sensor = self.newest_sensor.max(seq);
+    }
+
+    fn truth(&mut self, seq: u64, td: f64) {
+        if self.want_truth {
+            self.truth.insert(seq, td);
+            self.newest_truth = self.newest_truth.max(seq);
+        }
+    }
+
+    /// Emit every state whose partners are known (or will not come: `done`, or the window passed).
+    fn emit(&mut self, done: bool, acc: &mut TrackingAccumulator, trace: &mut Vec<TraceRow>) {
+        while let Some(s) = self.pending.front() {
+            let k = s.sensor_seq;
+            let gone = |newest: u64| done || newest > k.saturating_add(JOIN_WINDOW);
+            let Some(&t) = self.sensors.get(&k) else {
+                if gone(self.newest_sensor) {
+                    self.pending.pop_front(); // its sensor sample is not in the file
+                    continue;
+                }
+                break;
+            };
+            let td = match self.truth.get(&k) {
+                Some(&td) => td,
+                None if !self.want_truth || gone(self.newest_truth) => f64::NAN,
+                None => break,
+            };
+            acc.push(t, s.e_nm, s.tau_m_nm);
+            if self.want_truth {
+                trace.push(TraceRow {
+                    t_s: t,
+                    tau_d_nm: s.tau_d_nm,
+                    tau_nm: s.tau_nm,
+                    d_hat_nm: s.d_hat_nm,
+                    td_nm: td,
+                    tau_m_nm: s.tau_m_nm,
+                    wake_latency_ns: s.wake_latency_ns,
+                });
+            }
+            self.pending.pop_front();
+        }
+        if self.sensors.len() + self.truth.len() > 4 * JOIN_WINDOW as usize {
+            let low = self.pending.front().map_or(self.newest_sensor, |s| s.sensor_seq).saturating_sub(JOIN_WINDOW);
+            self.sensors = self.sensors.split_off(&low);
+            self.truth = self.truth.split_off(&low);
+        }
+    }
+}
+
+/// Read a run: the summary (from the end of the file), metadata and attachments (by their
+/// indexes), then every message once, from the file in pieces — never the whole file in memory.
 fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), ReadError> {
     let path = resolve(path);
     let name = path.display().to_string();
-    let buf = read_file(&path, &name)?;
-    if buf.len() < 8 || &buf[..8] != mcap::MAGIC {
+    let (mut f, size) = open_file(&path, &name)?;
+    if size < 8 || read_at(&mut f, size, 0, 8, &name)? != mcap::MAGIC {
         return Err(ReadError::NotMcap(name));
     }
-    if &buf[buf.len() - 8..] != mcap::MAGIC {
+    if size < 16 || read_at(&mut f, size, size - 8, 8, &name)? != mcap::MAGIC {
         return Err(ReadError::NoSummary(name)); // a finished file ends with the magic too
     }
     let corrupt = |e: mcap::McapError| ReadError::Corrupt { path: name.clone(), detail: e.to_string() };
-    let summary = mcap::Summary::read(&buf).map_err(corrupt)?.ok_or_else(|| ReadError::NoSummary(name.clone()))?;
+    let io = |source| ReadError::Io { path: name.clone(), source };
+    let mut sr = mcap::sans_io::SummaryReader::new_with_options(
+        mcap::sans_io::SummaryReaderOptions::default()
+            .with_file_size(size)
+            .with_record_length_limit(MAX_CHUNK_BYTES as usize),
+    );
+    while let Some(event) = sr.next_event() {
+        match event.map_err(corrupt)? {
+            mcap::sans_io::SummaryReadEvent::ReadRequest(need) => {
+                let n = f.read(sr.insert(need)).map_err(io)?;
+                sr.notify_read(n);
+            }
+            mcap::sans_io::SummaryReadEvent::SeekRequest(to) => {
+                let pos = f.seek(to).map_err(io)?;
+                sr.notify_seeked(pos);
+            }
+        }
+    }
+    let summary = sr.finish().ok_or_else(|| ReadError::NoSummary(name.clone()))?;
 
     let mut metadata = BTreeMap::new();
     for idx in &summary.metadata_indexes {
-        let m = mcap::read::metadata(&buf, idx).map_err(corrupt)?;
+        let region = read_at(&mut f, size, idx.offset, idx.length, &name)?;
+        let m = mcap::read::metadata(&region, &mcap::records::MetadataIndex { offset: 0, ..idx.clone() })
+            .map_err(corrupt)?;
         metadata.insert(m.name, m.metadata);
     }
     let toml =
@@ -189,7 +296,9 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), Re
     let mut attachments = Vec::new();
     let (mut controller_report, mut plant_report) = (None, None);
     for idx in &summary.attachment_indexes {
-        let a = mcap::read::attachment(&buf, idx).map_err(corrupt)?;
+        let region = read_at(&mut f, size, idx.offset, idx.length, &name)?;
+        let a = mcap::read::attachment(&region, &mcap::records::AttachmentIndex { offset: 0, ..idx.clone() })
+            .map_err(corrupt)?;
         let json = || serde_json::from_slice::<serde_json::Value>(&a.data).ok();
         match a.name.as_str() {
             "controller_report.json" => controller_report = json(),
@@ -200,12 +309,11 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), Re
     }
 
     let mut acc = TrackingAccumulator::for_run(&cfg);
-    let mut sim_time: HashMap<u64, f64> = HashMap::new();
-    let mut truth_td: HashMap<u64, f64> = HashMap::new();
-    // Every control sample, in the controller's order. Matched with the sensor times after the
-    // pass: the logger drains topics one after the other, so a controller state can precede the
-    // sensor sample it used in the file.
-    let mut control: Vec<ControllerState> = Vec::new();
+    // Every control sample, in the controller's order, joined with the sensor time (and truth) of
+    // the sample it used: the logger drains topics one after the other, so a controller state can
+    // precede its sensor sample in the file.
+    let mut join = Join { want_truth: want_trace, ..Join::default() };
+    let mut trace = Vec::new();
     let mut channels: BTreeMap<String, ChannelSummary> = BTreeMap::new();
     // The bounded reader: record and chunk lengths are capped and every chunk's CRC is checked
     // before any record in it is parsed. With the default MessageStream, a corrupt length inside a
@@ -215,27 +323,22 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), Re
         .with_record_length_limit(MAX_CHUNK_BYTES as usize)
         .with_prevalidate_chunk_crcs(true);
     let mut reader = mcap::sans_io::LinearReader::new_with_options(opts);
-    let mut rest: &[u8] = &buf;
-    let mut messages = Vec::new();
+    f.seek(SeekFrom::Start(0)).map_err(io)?;
     while let Some(event) = reader.next_event() {
-        match event.map_err(corrupt)? {
+        let (opcode, data) = match event.map_err(corrupt)? {
             mcap::sans_io::LinearReadEvent::ReadRequest(need) => {
-                let len = need.min(rest.len());
-                reader.insert(len).copy_from_slice(&rest[..len]);
-                reader.notify_read(len);
-                rest = &rest[len..];
+                let n = f.read(reader.insert(need)).map_err(io)?;
+                reader.notify_read(n);
+                continue;
             }
-            mcap::sans_io::LinearReadEvent::Record { data, opcode } => {
-                if opcode == mcap::records::op::MESSAGE
-                    && let mcap::records::Record::Message { header, data } =
-                        mcap::parse_record(opcode, data).map_err(corrupt)?
-                {
-                    messages.push((header, data.into_owned()));
-                }
-            }
+            mcap::sans_io::LinearReadEvent::Record { data, opcode } => (opcode, data),
+        };
+        if opcode != mcap::records::op::MESSAGE {
+            continue;
         }
-    }
-    for (header, data) in messages {
+        let mcap::records::Record::Message { header, data } = mcap::parse_record(opcode, data).map_err(corrupt)? else {
+            continue;
+        };
         let topic = match summary.channels.get(&header.channel_id) {
             Some(c) => c.topic.clone(),
             None => {
@@ -248,9 +351,8 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), Re
                 });
             }
         };
-        let m = (header.sequence, data);
+        let (sequence, data) = (header.sequence, &data[..]);
         let topic = &topic;
-        let (sequence, data) = (m.0, &m.1);
         let c = channels.entry(topic.clone()).or_default();
         if let Some(last) = c.last_seq {
             // Forward jumps are lost samples (mod 2^32); a jump backwards is a restarted publisher.
@@ -266,36 +368,20 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), Re
         let err = |detail: String| ReadError::Decode { path: name.clone(), topic: topic.clone(), index, detail };
         if topic == Topic::Sensor.channel() {
             let s: JointSensorSample = decode(data).map_err(err)?;
-            sim_time.insert(s.seq, s.sim_time_s);
+            join.sensor(s.seq, s.sim_time_s);
         } else if topic == Topic::ControllerState.channel() {
             let s: ControllerState = decode(data).map_err(err)?;
             // Stale-sensor cycles (zero torque, no measurement) are not control samples.
             if s.flags & command_flags::STALE_SENSOR == 0 {
-                control.push(s);
+                join.pending.push_back(s);
             }
         } else if want_trace && topic == Topic::PlantTruth.channel() {
             let s: PlantTruth = decode(data).map_err(err)?;
-            truth_td.insert(s.seq, s.disturbance_equiv_nm);
+            join.truth(s.seq, s.disturbance_equiv_nm);
         }
+        join.emit(false, &mut acc, &mut trace);
     }
-    // The scenario time of a control sample is the sim time of the sensor sample it used.
-    let mut trace = Vec::with_capacity(if want_trace { control.len() } else { 0 });
-    for s in control {
-        if let Some(&t) = sim_time.get(&s.sensor_seq) {
-            acc.push(t, s.e_nm, s.tau_m_nm);
-            if want_trace {
-                trace.push(TraceRow {
-                    t_s: t,
-                    tau_d_nm: s.tau_d_nm,
-                    tau_nm: s.tau_nm,
-                    d_hat_nm: s.d_hat_nm,
-                    td_nm: truth_td.get(&s.sensor_seq).copied().unwrap_or(f64::NAN),
-                    tau_m_nm: s.tau_m_nm,
-                    wake_latency_ns: s.wake_latency_ns,
-                });
-            }
-        }
-    }
+    join.emit(true, &mut acc, &mut trace);
     // The /log channel's sequence numbers are the logger's own count; gaps are meaningless there.
     if let Some(c) = channels.get_mut(Topic::Log.channel()) {
         c.gaps = 0;
@@ -310,4 +396,32 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), Re
         metadata,
     };
     Ok((run, trace))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_join_pairs_states_with_later_sensor_samples_in_order_in_bounded_memory() {
+        let mut join = Join { want_truth: true, ..Join::default() };
+        let mut acc = TrackingAccumulator::new(0.0, false, 1e-3);
+        let mut trace = Vec::new();
+        let n = 200_000u64;
+        for k in 0..n {
+            // The state of sample k reaches the file before its sensor sample and truth.
+            join.pending.push_back(ControllerState { sensor_seq: k, e_nm: 1.0, ..Default::default() });
+            join.emit(false, &mut acc, &mut trace);
+            join.sensor(k, k as f64 * 1e-3);
+            join.truth(k, -(k as f64));
+            join.emit(false, &mut acc, &mut trace);
+            assert!(join.sensors.len() + join.truth.len() <= 4 * JOIN_WINDOW as usize + 2);
+        }
+        // A state whose sensor sample never comes is dropped once the window has passed.
+        join.pending.push_back(ControllerState { sensor_seq: n + 5, ..Default::default() });
+        join.emit(true, &mut acc, &mut trace);
+        assert_eq!(trace.len() as u64, n);
+        assert!(trace.iter().enumerate().all(|(k, r)| r.t_s == k as f64 * 1e-3 && r.td_nm == -(k as f64)));
+        assert!(join.pending.is_empty());
+    }
 }
