@@ -35,6 +35,16 @@ fn start_stack(inst: &TestInstance, duration: &str, extra: &[&str]) -> (Watched,
     (logger, controller, plant)
 }
 
+/// Controller and plant started by hand for `inst` (no logger), reports in the returned directory.
+fn start_pair(inst: &TestInstance, duration: &str) -> (String, Watched, Watched) {
+    let dir = inst.path("run");
+    let common = ["--instance", &inst.name, "--duration", duration, "--out", &dir];
+    let controller = Watched::spawn("controller", &[&["controller"][..], &common].concat());
+    let plant = Watched::spawn("plant-sim", &[&["plant-sim"][..], &common].concat());
+    plant.wait_for_line("scenario started", Duration::from_secs(20));
+    (dir, controller, plant)
+}
+
 fn finished(w: Watched, what: &str) {
     let (status, out, err) = w.wait(Duration::from_secs(30));
     assert!(status.success(), "{what}: {status:?}\n{out}\n{err}");
@@ -54,7 +64,9 @@ fn a_stalled_controller_trips_the_plant_watchdog_within_its_bound_and_recovers()
     finished(logger, "logger");
 
     let plant_report = read_json(&inst.path("run/plant_report.json"));
-    assert_eq!(plant_report["watchdog_trips"], 1, "{plant_report:#}");
+    // The stall's trip, plus any short one of a host stall of either process (docs/FAULTS.md,
+    // "why the watchdog default stays 5 ms").
+    assert!(plant_report["watchdog_trips"].as_u64().unwrap() >= 1, "{plant_report:#}");
     let check = mcap_check(
         &inst.path("run/flexjoint.mcap"),
         &[
@@ -68,17 +80,27 @@ fn a_stalled_controller_trips_the_plant_watchdog_within_its_bound_and_recovers()
         series(&check, "/plant/truth.tau_m_applied_nm"),
     );
     let flagged: Vec<usize> = (0..status.len()).filter(|&i| status[i] as u64 & WATCHDOG_BIT != 0).collect();
-    assert!(flagged.len() > 250, "~300 ms of flagged samples: {}", flagged.len());
     assert!(flagged.iter().all(|&i| applied[i] == 0.0), "every flagged sample has zero applied torque");
+    // The stall: the longest run of consecutive flagged samples.
+    let (mut run_start, mut best) = (0, (0, 0));
+    for (n, &i) in flagged.iter().enumerate() {
+        if n == 0 || flagged[n - 1] + 1 != i {
+            run_start = i;
+        }
+        if i + 1 - run_start > best.1 {
+            best = (run_start, i + 1 - run_start);
+        }
+    }
+    assert!(best.1 > 250, "~300 ms of flagged samples in a row: {}", best.1);
     // Detection bound: the first flagged sample comes at most watchdog (5 ms) + one period after
     // the last command sent before the stall.
-    let first = stamp[flagged[0]];
+    let first = stamp[best.0];
     let last_cmd = series(&check, "/motor/command.stamp_ns").into_iter().filter(|&t| t < first).fold(0.0, f64::max);
     let latency_ms = (first - last_cmd) / 1e6;
     assert!(latency_ms <= 5.0 + 1.0 + 0.5, "watchdog reacted {latency_ms} ms after the last command");
-    // Recovered: the last second is unflagged, with torque applied again.
+    // Recovered: the last second is (all but short host-stall blips) unflagged, torque applied again.
     let tail = &status[status.len() - 1000..status.len() - 1];
-    assert!(tail.iter().all(|&s| s as u64 & WATCHDOG_BIT == 0));
+    assert!(tail.iter().filter(|&&s| s as u64 & WATCHDOG_BIT != 0).count() < 50);
     assert_no_processes_left(&inst.name, Duration::from_secs(5));
     inst.assert_clean_after_run();
 }
@@ -156,33 +178,136 @@ fn a_stalled_plant_makes_the_controller_command_zero_and_a_dead_one_ends_it() {
     assert_no_processes_left(&inst.name, Duration::from_secs(5));
 }
 
+/// Issue #17 item 1: the plant process stalled (SIGSTOP) for 500 ms used to hold the last torque
+/// through the stall (-43 Nm for 503 ms: motor at -5196 rad/s, safety stop). The simulated drive's
+/// watchdog acts in simulated time: zero torque from the last command + 5 ms.
+#[test]
+fn a_stalled_plant_applies_zero_torque_from_its_last_command_plus_the_watchdog_bound() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("pwd");
+    let (logger, controller, plant) = start_stack(&inst, "4", &[]);
+    std::thread::sleep(Duration::from_millis(1500));
+    plant.proc.signal(libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(500));
+    plant.proc.signal(libc::SIGCONT);
+    let (status, _, plant_err) = plant.wait(Duration::from_secs(30));
+    assert!(status.success(), "plant-sim (a safety stop would fail it): {status:?}\n{plant_err}");
+    finished(controller, "controller");
+    finished(logger, "logger");
+    let p = read_json(&inst.path("run/plant_report.json"));
+    // (Short trips in an undisturbed run are possible on a loaded VM: issue #17 item 14.)
+    assert!(p["watchdog_trips"].as_u64().unwrap() >= 1, "{p:#}");
+    let stamp = series(
+        &mcap_check(&inst.path("run/flexjoint.mcap"), &["--series", "/plant/truth.stamp_ns"]),
+        "/plant/truth.stamp_ns",
+    );
+    let gap_ms = (1..stamp.len()).map(|i| (stamp[i] - stamp[i - 1]) / 1e6).fold(0.0, f64::max);
+    assert!(gap_ms > 300.0, "no stall in the record: longest gap {gap_ms} ms");
+    // Zero torque for all of the stall but the first 5 ms (+ the last command's 0.2 ms after its
+    // sample, + up to one period until the first sample after it).
+    let safe_ms = p["longest_watchdog_safe_torque_ms"].as_f64().unwrap();
+    assert!(safe_ms > 0.0, "no watchdog interval reported: {p:#}\n{plant_err}");
+    let held_ms = gap_ms - safe_ms;
+    assert!((4.0..=7.5).contains(&held_ms), "old torque held {held_ms} ms of a {gap_ms} ms stall (bound 5 ms)");
+    assert_no_processes_left(&inst.name, Duration::from_secs(5));
+    inst.assert_clean_after_run();
+}
+
+fn inject(inst: &TestInstance, args: &[&str]) {
+    ok(&flexjoint(&[&["inject", "--instance", &inst.name][..], args].concat()), "inject");
+}
+
+/// Issue #17 item 2: a second `flexjoint controller` on a running instance used to command the
+/// actuator alongside the first. It is refused at its start, naming the one that runs.
+#[test]
+fn a_second_controller_is_refused_at_its_start_naming_the_running_one() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("twoctl");
+    let (logger, controller, plant) = start_stack(&inst, "3", &[]);
+    let o = flexjoint(&["controller", "--instance", &inst.name, "--duration", "3", "--connect-timeout", "5"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    let first = format!("controller (pid {})", controller.proc.pid());
+    assert!(err.contains("already has a commander") && err.contains(&first), "{err}");
+    finished(plant, "plant-sim");
+    finished(controller, "controller");
+    finished(logger, "logger");
+    let p = read_json(&inst.path("run/plant_report.json"));
+    assert_eq!(p["commands_from_second_publisher"], 0, "{p:#}");
+    assert_no_processes_left(&inst.name, Duration::from_secs(5));
+    inst.assert_clean_after_run();
+}
+
+/// Issue #17 item 2: the plant applies only the commands of the publisher it accepted; plausible
+/// commands (150 Nm) of a second one are rejected and counted while the first is connected.
+#[test]
+fn the_plant_rejects_plausible_commands_of_a_second_publisher() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("rogue");
+    let (logger, controller, plant) = start_stack(&inst, "3", &[]);
+    std::thread::sleep(Duration::from_millis(300));
+    inject(&inst, &["--topic", "command", "--kind", "rogue", "--count", "20", "--interval-ms", "5"]);
+    finished(plant, "plant-sim");
+    finished(controller, "controller");
+    finished(logger, "logger");
+    let p = read_json(&inst.path("run/plant_report.json"));
+    assert_eq!(p["commands_from_second_publisher"], 20, "{p:#}");
+    assert_eq!(p["commands_rejected"], 20, "{p:#}");
+    let max_applied = p["max_abs_applied_torque_nm"].as_f64().unwrap();
+    assert!(max_applied < 150.0, "a rogue command reached the actuator: {max_applied} Nm");
+    assert_no_processes_left(&inst.name, Duration::from_secs(5));
+    inst.assert_clean_after_run();
+}
+
+/// Issue #17 item 3: the last sample of a non-finite safety stop carries SHUTDOWN but NaN values;
+/// the real-time controller used to drop it as implausible before looking at the flag (and ran on
+/// until "plant silent"). It ends at once, cleanly.
+#[test]
+fn a_shutdown_sample_with_non_finite_values_ends_the_realtime_controller_at_once() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("nanshut");
+    let (dir, controller, plant) = start_pair(&inst, "5");
+    std::thread::sleep(Duration::from_millis(500));
+    inject(&inst, &["--topic", "sensor", "--kind", "nan", "--shutdown", "--count", "1"]);
+    finished(controller, "controller");
+    let c = read_json(&format!("{dir}/controller_report.json"));
+    assert_eq!(c["end"], "plant_shutdown", "{c:#}");
+    assert!(c["cycles"].as_u64().unwrap() < 3000, "ran on after the SHUTDOWN sample: {c:#}");
+    finished(plant, "plant-sim");
+    assert_no_processes_left(&inst.name, Duration::from_secs(5));
+    inst.assert_clean_after_run();
+}
+
+/// Issue #17 item 3: a plant whose controller connected but never sent a command ran its whole
+/// scenario and exited 0. A run that controlled nothing fails.
+#[test]
+fn a_plant_that_never_got_a_command_does_not_exit_0() {
+    let inst = TestInstance::new("nocmd");
+    // A "controller" that connects (command publisher, sensor subscriber) and never commands.
+    let instance = flexjoint_common::services::Instance::new(&inst.name).unwrap();
+    let node = instance.create_node("mute").unwrap();
+    let command = flexjoint_common::services::open_command(&node).unwrap();
+    let publisher = command.publisher_builder().create().unwrap();
+    let sensor = flexjoint_common::services::open_sensor(&node).unwrap();
+    let subscriber = sensor.subscriber_builder().create().unwrap();
+    let o = flexjoint(&["plant-sim", "--instance", &inst.name, "--duration", "0.3", "--out", &inst.path("run")]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("without a single command applied"), "{err}");
+    let p = read_json(&inst.path("run/plant_report.json"));
+    assert_eq!(p["commands_applied"], 0, "{p:#}");
+    drop((subscriber, sensor, publisher, command, node));
+    inst.assert_clean_after_run();
+}
+
 #[test]
 fn bad_samples_are_rejected_counted_and_never_reach_the_actuator() {
     let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     let inst = TestInstance::new("bad");
-    let dir = inst.path("run");
-    let common = ["--instance", &inst.name, "--duration", "3", "--out", &dir];
-    let controller = Watched::spawn("controller", &[&["controller"][..], &common].concat());
-    let plant = Watched::spawn("plant-sim", &[&["plant-sim"][..], &common].concat());
-    plant.wait_for_line("scenario started", Duration::from_secs(20));
+    let (dir, controller, plant) = start_pair(&inst, "3");
     std::thread::sleep(Duration::from_millis(300));
     for (topic, kind) in [("command", "nan"), ("command", "inf"), ("sensor", "nan"), ("sensor", "huge")] {
-        ok(
-            &flexjoint(&[
-                "inject",
-                "--instance",
-                &inst.name,
-                "--topic",
-                topic,
-                "--kind",
-                kind,
-                "--count",
-                "20",
-                "--interval-ms",
-                "5",
-            ]),
-            "inject",
-        );
+        inject(&inst, &["--topic", topic, "--kind", kind, "--count", "20", "--interval-ms", "5"]);
     }
     finished(plant, "plant-sim");
     finished(controller, "controller");

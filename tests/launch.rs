@@ -144,6 +144,17 @@ fn killing_the_controller_fails_the_launch_naming_it_and_the_mcap_survives() {
 }
 
 /// Pid of the running process of `role` for this instance.
+/// Wait until the plant of the run in `run_dir` started its scenario (every peer is connected then:
+/// killing the logger earlier would race the plant's own wait for its subscribers).
+fn wait_for_scenario(run_dir: &str) {
+    let t = std::time::Instant::now();
+    let log = format!("{run_dir}/plant-sim.log");
+    while !std::fs::read_to_string(&log).is_ok_and(|l| l.contains("scenario started")) {
+        assert!(t.elapsed() < Duration::from_secs(20), "the plant did not start its scenario: {log}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 fn wait_for_role(instance: &str, role: &str) -> i32 {
     let t = std::time::Instant::now();
     loop {
@@ -250,8 +261,8 @@ fn a_dead_logger_stops_the_stack_unless_told_to_keep_running() {
     let out = inst.path("run");
     let launch = Watched::spawn("launch", &["launch", "--instance", &inst.name, "--out", &out, "--duration", "30"]);
     let pid = wait_for_role(&inst.name, "logger");
-    // The plant is started last: once it runs, the whole stack does.
-    wait_for_role(&inst.name, "plant-sim");
+    // The plant is started last: once its scenario runs, the whole stack does.
+    wait_for_scenario(&out);
     unsafe { libc::kill(pid, libc::SIGKILL) };
     let (status, _, stderr) = launch.wait(Duration::from_secs(20));
     assert!(!status.success());
@@ -276,7 +287,7 @@ fn a_dead_logger_stops_the_stack_unless_told_to_keep_running() {
         ],
     );
     let pid = wait_for_role(&inst.name, "logger");
-    wait_for_role(&inst.name, "plant-sim");
+    wait_for_scenario(&out);
     unsafe { libc::kill(pid, libc::SIGKILL) };
     let (status, stdout, stderr) = launch.wait(Duration::from_secs(30));
     assert!(status.success(), "{stdout}\n{stderr}");
@@ -294,4 +305,99 @@ fn a_dead_logger_stops_the_stack_unless_told_to_keep_running() {
     let o = flexjoint(&["launch", "--lockstep", "--keep-running-without-logger", "--instance", &inst.name]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("real-time runs"));
+}
+
+/// Issue #17 item 7: a second launch into a used run directory overwrote the MCAP and attached the
+/// old run's `.hgrm` files. It is refused (exit 2, nothing started) and the first run is kept.
+#[test]
+fn a_second_launch_into_a_used_run_directory_is_refused_and_the_first_run_is_kept() {
+    let inst = TestInstance::new("reuse");
+    let (o, report) = launch_json(&inst, &["--lockstep", "--duration", "0.5"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let mcap = report["mcap"].as_str().unwrap().to_owned();
+    let before = std::fs::read(&mcap).unwrap();
+    let o =
+        flexjoint(&["launch", "--lockstep", "--duration", "0.5", "--instance", &inst.name, "--out", &inst.path("run")]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("is not empty"), "{err}");
+    // A logger started by hand into it never opens the file for writing either.
+    let o = flexjoint(&["logger", "--instance", &inst.name, "--out", &inst.path("run")]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("flexjoint.mcap") && err.contains("exists"), "{err}");
+    assert_eq!(std::fs::read(&mcap).unwrap(), before, "the first run's MCAP was touched");
+    assert_clean(&inst);
+}
+
+/// Issue #17 item 7: two launches (different instances) into one `--out` both said OK and the
+/// MCAP was corrupt. One runs, the other is refused; the file is whole.
+#[test]
+fn two_launches_into_one_run_directory_never_share_a_file() {
+    let (a, b) = (TestInstance::new("shareA"), TestInstance::new("shareB"));
+    let out = a.path("run");
+    let spawn = |inst: &TestInstance| {
+        Proc::spawn("launch", &["launch", "--lockstep", "--duration", "2", "--instance", &inst.name, "--out", &out])
+    };
+    let (pa, pb) = (spawn(&a), spawn(&b));
+    let (oa, ob) = (pa.wait(Duration::from_secs(120)), pb.wait(Duration::from_secs(120)));
+    let codes = [oa.status.code(), ob.status.code()];
+    let errs = [String::from_utf8_lossy(&oa.stderr), String::from_utf8_lossy(&ob.stderr)];
+    assert!(codes.contains(&Some(0)) && codes.contains(&Some(2)), "{codes:?}\n{}\n---\n{}", errs[0], errs[1]);
+    let refused = &errs[codes.iter().position(|c| *c == Some(2)).unwrap()];
+    assert!(refused.contains("run directory"), "{refused}");
+    assert_mcap_holds_every_published_sample(&out);
+    assert_clean(&a);
+    assert_clean(&b);
+}
+
+/// Issue #17 item 10: a logger stopped for 2 s loses ~1000 samples per channel; launch said OK,
+/// exit 0, and the "samples lost" warnings never reached `/log`. Now the run fails naming the
+/// loss, and the file's `/log` says it too.
+#[test]
+fn a_logger_that_falls_behind_fails_the_launch_and_says_so_in_its_log() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("lglag");
+    let out = inst.path("run");
+    let launch =
+        Watched::spawn("launch", &["launch", "--instance", &inst.name, "--out", &out, "--duration", "5", "--json"]);
+    let pid = wait_for_role(&inst.name, "logger");
+    wait_for_role(&inst.name, "plant-sim");
+    std::thread::sleep(Duration::from_millis(1000));
+    unsafe { libc::kill(pid, libc::SIGSTOP) };
+    std::thread::sleep(Duration::from_millis(2000));
+    unsafe { libc::kill(pid, libc::SIGCONT) };
+    let (status, stdout, stderr) = launch.wait(Duration::from_secs(60));
+    assert_eq!(status.code(), Some(1), "{stdout}\n{stderr}");
+    let report: Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(report["ok"], false);
+    let failure = report["failure"].as_str().unwrap();
+    assert!(failure.contains("the logger lost samples") && failure.contains("/joint/sensor"), "{failure}");
+    let lost = report["logged"]["topics"]["/joint/sensor"]["lost"].as_u64().unwrap();
+    assert!(lost >= 500, "{report:#}");
+    let check = mcap_check(&format!("{out}/flexjoint.mcap"), &["--series", "/log.message"]);
+    let log: Vec<&str> =
+        check["series"]["/log.message"].as_array().unwrap().iter().filter_map(|m| m.as_str()).collect();
+    assert!(log.iter().any(|m| m.contains("/joint/sensor") && m.contains("samples lost")), "{log:?}");
+    assert_clean(&inst);
+}
+
+/// Issue #17 item 13: a 100 kHz period validates, but a real-time run of it said "result: OK" with
+/// 74 % of its periods missed. It is warned about at load and the run fails saying why.
+#[test]
+fn a_run_that_misses_most_of_its_periods_is_not_ok_and_was_warned_about() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("fast");
+    let cfg = inst.path("fast.toml");
+    std::fs::write(&cfg, "[timing]\nperiod_s = 1e-5\ncontroller_phase_offset_s = 2e-6\nsensor_wait_s = 3e-6\n[plant]\nintegration_step_s = 1e-6\n").unwrap();
+    let o = flexjoint(&["config", "check", &cfg]);
+    assert!(o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("WARNING: timing.period_s = 0.00001 s (100 kHz)"));
+    let (o, report) = launch_json(&inst, &["--config", &cfg, "--duration", "1"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("WARNING: timing.period_s"), "{err}");
+    let failure = report["failure"].as_str().unwrap_or_default();
+    assert!(failure.contains("missed") && failure.contains("not a real-time run"), "{report:#}");
+    assert_clean(&inst);
 }

@@ -624,10 +624,11 @@ impl Config {
         )?;
 
         let r = &self.realtime;
-        let cpus = online_cpus();
-        cpu("realtime.controller_cpu", r.controller_cpu, cpus)?;
-        cpu("realtime.plant_cpu", r.plant_cpu, cpus)?;
-        cpu("realtime.logger_cpu", r.logger_cpu, cpus)?;
+        // Portable: a config recorded on another machine must still load (simulate, report);
+        // whether these CPUs exist here is `check_host`'s question, when the stack starts.
+        cpu("realtime.controller_cpu", r.controller_cpu, CPU_SETSIZE)?;
+        cpu("realtime.plant_cpu", r.plant_cpu, CPU_SETSIZE)?;
+        cpu("realtime.logger_cpu", r.logger_cpu, CPU_SETSIZE)?;
         if !(1..=99).contains(&r.controller_priority) {
             return Err(invalid("realtime.controller_priority", r.controller_priority, "1 ..= 99 (SCHED_FIFO)"));
         }
@@ -654,11 +655,21 @@ impl Config {
     }
 }
 
-/// Instance names become file-name prefixes of shared-memory segments.
+/// Instance names become file-name prefixes of shared-memory segments and command-line arguments
+/// of the processes launch starts: so no leading '-' (it would be read as an option).
 pub fn check_instance_name(name: &str) -> Result<(), ConfigError> {
-    let ok =
-        (1..=32).contains(&name.len()) && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
-    if ok { Ok(()) } else { Err(invalid("instance", format!("{name:?}"), "1 ..= 32 characters of [A-Za-z0-9_-]")) }
+    let ok = (1..=32).contains(&name.len())
+        && name.as_bytes()[0].is_ascii_alphanumeric()
+        && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+    if ok {
+        Ok(())
+    } else {
+        Err(invalid(
+            "instance",
+            format!("{name:?}"),
+            "1 ..= 32 characters of [A-Za-z0-9_-], starting with a letter or digit",
+        ))
+    }
 }
 
 /// Number of CPUs the kernel has online.
@@ -688,8 +699,62 @@ fn range(key: &'static str, v: f64, lo: f64, hi: f64, allowed: &str) -> Result<(
     if v.is_finite() && v >= lo && v <= hi { Ok(()) } else { Err(invalid(key, v, allowed)) }
 }
 
+/// CPU indices a Linux affinity mask can hold.
+const CPU_SETSIZE: usize = 1024;
+
 fn cpu(key: &'static str, v: usize, cpus: usize) -> Result<(), ConfigError> {
-    if v < cpus { Ok(()) } else { Err(invalid(key, v, &format!("0 ..= {} (CPUs online on this machine)", cpus - 1))) }
+    let on = if cpus == CPU_SETSIZE { "CPU_SETSIZE" } else { "CPUs online on this machine" };
+    if v < cpus { Ok(()) } else { Err(invalid(key, v, &format!("0 ..= {} ({on})", cpus - 1))) }
+}
+
+/// Fastest control period a real-time run is expected to keep on ordinary hardware [s] (wake-up
+/// latencies of tens of microseconds, docs/REALTIME.md).
+const FASTEST_PRACTICAL_PERIOD_S: f64 = 1e-4;
+
+impl Config {
+    /// Settings that validate but cannot work as meant (physically implausible or unreachable), in
+    /// words: printed as warnings when a config is loaded (`flexjoint` does not refuse them: a
+    /// study may want one).
+    pub fn warnings(&self) -> Vec<String> {
+        let mut w = Vec::new();
+        let (j, h, t) = (&self.joint, self.plant.integration_step_s, self.timing.period_s);
+        // The joint's torque resonance, eq. (7): omega^2 = a = ks (1/(n^2 Jm) + 1/Jl).
+        let a = j.stiffness_nm_per_rad
+            * (1.0 / (j.gear_ratio * j.gear_ratio * j.motor_inertia_kgm2) + 1.0 / j.link_inertia_kgm2);
+        let omega = a.sqrt();
+        let hz = |rad_s: f64| rad_s / std::f64::consts::TAU;
+        if h * omega > 2.0 {
+            w.push(format!(
+                "plant.integration_step_s = {h} s is too long for the joint's torque resonance at {:.3e} Hz (joint.stiffness_nm_per_rad = {}): RK4 is stable only for a step below {:.3e} s — expect a safety stop (or a non-finite state) at once",
+                hz(omega),
+                j.stiffness_nm_per_rad,
+                2.0 / omega
+            ));
+        }
+        if t * omega > std::f64::consts::PI {
+            w.push(format!(
+                "the joint's torque resonance at {:.3e} Hz is above the Nyquist frequency of the control rate ({:.0} Hz, timing.period_s = {t} s): the sampled torque loop cannot control it",
+                hz(omega),
+                0.5 / t
+            ));
+        }
+        if t < FASTEST_PRACTICAL_PERIOD_S {
+            w.push(format!(
+                "timing.period_s = {t} s ({:.0} kHz) is faster than a real-time loop can keep on ordinary hardware (wake-up latencies of tens of microseconds): expect most periods missed — a real-time launch that misses more than 10 % of its periods fails",
+                1e-3 / t
+            ));
+        }
+        w
+    }
+
+    /// What only this machine can answer, checked when the stack starts (`launch` and the roles),
+    /// not at load: the CPUs of `[realtime]` must be online here.
+    pub fn check_host(&self) -> Result<(), ConfigError> {
+        let (r, cpus) = (&self.realtime, online_cpus());
+        cpu("realtime.controller_cpu", r.controller_cpu, cpus)?;
+        cpu("realtime.plant_cpu", r.plant_cpu, cpus)?;
+        cpu("realtime.logger_cpu", r.logger_cpu, cpus)
+    }
 }
 
 #[cfg(test)]
@@ -702,6 +767,20 @@ mod tests {
             Err(e) => e.to_string(),
             Ok(_) => panic!("config {text:?} was accepted"),
         }
+    }
+
+    #[test]
+    fn implausible_settings_are_warned_about_and_the_defaults_are_not() {
+        assert!(Config::default().warnings().is_empty(), "{:?}", Config::default().warnings());
+        let mut c = Config::default();
+        c.joint.stiffness_nm_per_rad = 1e12;
+        let w = c.warnings().join("\n");
+        assert!(w.contains("plant.integration_step_s") && w.contains("RK4"), "{w}");
+        assert!(w.contains("Nyquist"), "{w}");
+        let mut c = Config::default();
+        c.timing.period_s = 1e-5;
+        c.plant.integration_step_s = 1e-6;
+        assert!(c.warnings().join("\n").contains("timing.period_s = 0.00001 s (100 kHz)"), "{:?}", c.warnings());
     }
 
     #[test]

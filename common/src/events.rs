@@ -9,6 +9,7 @@ use crate::samples::{LogEvent, log_level};
 use crate::services::{self, ServiceError, StackNode};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
+use std::io::Write;
 
 /// What a printed event line carries after its source: "WARNING: ", "ERROR: " or nothing (info).
 /// Every printer of events uses it, so a warning reads the same wherever it is shown.
@@ -46,7 +47,9 @@ impl EventLog {
     #[track_caller]
     pub fn emit(&mut self, level: u64, text: &str) {
         let at = std::panic::Location::caller();
-        eprintln!("{}: {}{text}", self.source, level_tag(level));
+        // Never a panic on a write error (a full disk under the run directory's log, a closed
+        // pipe): the event still goes to the topic.
+        let _ = writeln!(std::io::stderr(), "{}: {}{text}", self.source, level_tag(level));
         if let Some(p) = &self.publisher {
             let e = LogEvent::new(self.seq, monotonic_ns(), level, self.source, text).at(at.file(), at.line());
             if let Ok(s) = p.loan_uninit() {
@@ -70,6 +73,15 @@ impl EventLog {
             }
             Err(_) => 0,
         }
+    }
+
+    /// Publish an event without printing it: allocation-free (the text is copied into the fixed
+    /// event; iceoryx2 adds its one `Rc` per loan) and without I/O, for a real-time loop. Print
+    /// a summary outside the loop instead. Returns the loans taken (0 or 1).
+    #[track_caller]
+    pub fn publish_quiet(&mut self, level: u64, text: &str) -> u64 {
+        let at = std::panic::Location::caller();
+        self.publish_prepared(LogEvent::new(0, monotonic_ns(), level, self.source, text).at(at.file(), at.line()))
     }
 
     /// An informational event.

@@ -112,6 +112,11 @@ const MAX_REGRESSORS: usize = 5;
 type NormalEquations = ([[f64; MAX_REGRESSORS]; MAX_REGRESSORS], [f64; MAX_REGRESSORS]);
 
 impl TrackingAccumulator {
+    /// The accumulator of a run under `cfg` ([`MetricsSpec::of`]).
+    pub fn for_run(cfg: &Config) -> Self {
+        Self::new(MetricsSpec::of(cfg))
+    }
+
     /// An empty accumulator (allocates the last-second ring here, once).
     pub fn new(spec: MetricsSpec) -> Self {
         let ring = ((1.0 / spec.period_s).round() as usize).max(1);

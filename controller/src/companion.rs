@@ -33,6 +33,7 @@ use flexjoint_common::samples::{
 };
 use flexjoint_common::timing::{Percentiles, new_histogram};
 use rtrb::{Consumer, Producer, RingBuffer};
+use std::io::Write as _;
 use std::thread::JoinHandle;
 
 /// What one cycle tells the summary.
@@ -214,7 +215,8 @@ impl Worker {
 
     fn log(&mut self, level: u64, text: &str) {
         // Printed here, off the loop; the loop only publishes the finished event.
-        eprintln!("controller: {}{text}", flexjoint_common::events::level_tag(level));
+        // Never a panic on a write error (a closed pipe, a full disk under the run's log).
+        let _ = writeln!(std::io::stderr(), "controller: {}{text}", flexjoint_common::events::level_tag(level));
         self.send(ToLoop::Log(LogEvent::new(0, monotonic_ns(), level, "controller", text).at(file!(), line!())));
     }
 

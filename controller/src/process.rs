@@ -26,7 +26,7 @@ use crate::cycle::ControlCycle;
 use flexjoint_common::clock::{monotonic_ns, sleep_until_ns};
 use flexjoint_common::config::Config;
 use flexjoint_common::events::EventLog;
-use flexjoint_common::metrics::{MetricsSpec, TrackingAccumulator, TrackingMetrics};
+use flexjoint_common::metrics::{TrackingAccumulator, TrackingMetrics};
 use flexjoint_common::rt::{CpuLatencyState, RtSession};
 use flexjoint_common::samples::{
     ControllerState, JointSensorSample, MotorCommand, ParameterReply, ParameterRequest, ParameterState, SampleCheck,
@@ -207,6 +207,16 @@ pub enum ControllerError {
     /// No sensor sample arrived in time.
     #[error("no sensor sample within {0} s (is `flexjoint plant-sim` running with the same instance?)")]
     NoPlant(f64),
+    /// Another process already commands this instance's actuator.
+    #[error(
+        "instance {instance:?} already has a commander: {owners}; one actuator, one commander — stop it first or choose another --instance"
+    )]
+    SecondCommander {
+        /// The instance.
+        instance: String,
+        /// Who publishes commands now (`controller (pid N)`).
+        owners: String,
+    },
 }
 
 fn port<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> ControllerError {
@@ -245,6 +255,12 @@ impl Ports {
         let log = EventLog::open(&node, "controller")?;
         let sensor = services::open_sensor(&node)?;
         let command = services::open_command(&node)?;
+        // One actuator, one commander: refuse to start next to a live command publisher (a dead
+        // one's port was removed when our node was created).
+        if services::publisher_count(&command) > 0 {
+            let owners = services::publisher_owners(&node, &command).join(", ");
+            return Err(ControllerError::SecondCommander { instance: instance.name().to_owned(), owners });
+        }
         let state = services::open_controller_state(&node)?;
         let timing = services::open_controller_timing(&node)?;
         let sensor_ev = services::open_sensor_event(&node)?;
@@ -359,7 +375,7 @@ pub fn run(
     let (ports, mut log) = Ports::open(&instance)?;
     let mut hist = LoopHistograms::new();
     let mut cycle = ControlCycle::new(cfg);
-    let mut metrics = TrackingAccumulator::new(MetricsSpec::of(cfg));
+    let mut metrics = TrackingAccumulator::for_run(cfg);
     let mut trace = Vec::with_capacity(if opts.trace { cfg.cycles() as usize + 16 } else { 0 });
     // SAFETY: gettid has no preconditions.
     let tid = unsafe { libc::gettid() } as i64;
@@ -491,7 +507,9 @@ impl LoopState {
         let mut newest = None;
         while let Ok(Some(s)) = sub.receive() {
             self.saw(s.header().publisher_id().value(), s.seq);
-            if s.is_plausible() {
+            // A SHUTDOWN sample ends the run whatever its values (the last sample of a non-finite
+            // safety stop is sensed from the NaN state); the caller never runs a cycle on it.
+            if s.is_plausible() || s.status & sensor_status::SHUTDOWN != 0 {
                 newest = Some(*s);
             } else {
                 self.rejected += 1; // never used; the newest plausible sample is
@@ -547,6 +565,9 @@ impl RealtimeLoop<'_> {
             }
             std::thread::sleep(Duration::from_micros(200));
         };
+        if first.status & sensor_status::SHUTDOWN != 0 {
+            return Ok(ControllerEnd::PlantShutdown);
+        }
         ports.connect_peers();
         let mut next = first.stamp_ns + phase_ns;
         let now = monotonic_ns();

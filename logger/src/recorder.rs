@@ -93,6 +93,10 @@ pub struct TopicStats {
     pub first_seq: Option<u64>,
     /// Last sequence number.
     pub last_seq: Option<u64>,
+    /// Samples of this channel that are not in the file: the sequence gaps, plus the samples its
+    /// first publisher sent before the first one recorded (`first_seq`: a logger started or
+    /// restarted after the run began). The run's loss, as launch reports it.
+    pub lost: u64,
     #[serde(skip)]
     per_publisher: SeqGaps,
 }
@@ -106,6 +110,9 @@ impl TopicStats {
         self.first_seq.get_or_insert(seq);
         self.last_seq = Some(seq);
         self.messages += 1;
+        if publisher.is_some() {
+            self.lost = self.gaps + self.first_seq.unwrap_or(0);
+        }
     }
 }
 
@@ -213,8 +220,16 @@ fn schema_and_channel(
 impl McapRecorder {
     /// Create the file and declare every channel with its schema.
     pub fn create(path: &Path, p: &LoggerParams, time: TimeBase) -> Result<Self, RecorderError> {
-        let file =
-            File::create(path).map_err(|source| RecorderError::Create { path: path.display().to_string(), source })?;
+        // Never two writers on one file, never a previous run's file overwritten: create_new.
+        let file = File::options()
+            .write(true)
+            .create_new(true)
+            .open(path)
+            .map_err(|source| RecorderError::Create { path: path.display().to_string(), source })?;
+        // Held while the file is written (released by the kernel when the logger exits, however):
+        // `flexjoint report` tells a file being written from one cut short by a crash.
+        // SAFETY: flock on the descriptor of a file we own.
+        unsafe { libc::flock(std::os::unix::io::AsRawFd::as_raw_fd(&file), libc::LOCK_EX | libc::LOCK_NB) };
         let compression = match p.compression {
             Compression::Zstd => Some(mcap::Compression::Zstd),
             Compression::Lz4 => Some(mcap::Compression::Lz4),

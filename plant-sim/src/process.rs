@@ -18,13 +18,13 @@
 //! on SIGINT/SIGTERM, or when a command carries the SHUTDOWN flag; it then publishes one last
 //! sample flagged SHUTDOWN so its peers end too.
 
-use crate::plant::PlantSim;
+use crate::plant::{CommandWatchdog, PlantSim};
 use flexjoint_common::clock::{NS_PER_S, monotonic_ns};
 use flexjoint_common::config::Config;
 use flexjoint_common::events::EventLog;
 use flexjoint_common::rt::{CpuLatencyState, RtSession};
 use flexjoint_common::samples::{
-    JointSensorSample, MotorCommand, PlantTruth, SampleCheck, SeqGaps, command_flags, sensor_status,
+    JointSensorSample, MotorCommand, PlantTruth, SampleCheck, SeqGaps, command_flags, log_level, sensor_status,
 };
 use flexjoint_common::services::{self, Instance, ServiceError};
 use flexjoint_common::signals::termination_requested;
@@ -79,16 +79,21 @@ pub struct PlantReport {
     pub samples_published: u64,
     /// Commands received and applied.
     pub commands_applied: u64,
-    /// Commands rejected as implausible (NaN, inf, absurd).
+    /// Commands rejected: implausible (NaN, inf, absurd) or from a second publisher.
     pub commands_rejected: u64,
     /// Loans, sends or notifications iceoryx2 refused (0 in a healthy run).
     pub publish_failures: u64,
+    /// Of those, commands from a publisher other than the accepted controller (one actuator, one
+    /// commander), while the accepted one was connected.
+    pub commands_from_second_publisher: u64,
     /// Ticks the plant woke too late for (skipped and counted).
     pub missed_ticks: u64,
     /// Gaps in the command sequence numbers (commands the plant never saw).
     pub command_seq_gaps: u64,
     /// Times the command watchdog switched to zero torque.
     pub watchdog_trips: u64,
+    /// The longest watchdog interval, trip to the next command, in simulated time [ms].
+    pub longest_watchdog_safe_torque_ms: f64,
     /// Largest |motor torque| the actuator applied [Nm] (never beyond `plant.motor_torque_limit_nm`,
     /// never NaN: implausible commands are rejected before they reach it).
     pub max_abs_applied_torque_nm: f64,
@@ -218,6 +223,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
         sensor_pub: &sensor_pub,
         truth_pub: &truth_pub,
         command_sub: &command_sub,
+        command_svc: &command_svc,
         notifier: &notifier,
         failures: Default::default(),
     };
@@ -240,8 +246,21 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
     let last = plant.sense(stamp);
     ctx.publish(&last, &plant.truth(stamp));
 
+    if stats.watchdog_trips > 0 {
+        log.warn(&format!(
+            "command watchdog tripped {} times: zero motor torque while no command came for {:.1} ms (see WATCHDOG_SAFE_TORQUE in the samples)",
+            stats.watchdog_trips,
+            cfg.plant.command_watchdog_s * 1e3
+        ));
+    }
     if ctx.failures.get() > 0 {
         log.warn(&format!("{} loans/sends/notifications were refused by iceoryx2 during the run", ctx.failures.get()));
+    }
+    if stats.commander.foreign > 0 {
+        log.warn(&format!(
+            "rejected {} commands from a second command publisher while the accepted controller was connected (one actuator, one commander)",
+            stats.commander.foreign
+        ));
     }
     match &end {
         PlantEnd::SafetyStop(reason) => log.error(&format!("safety stop: {reason}; zero motor torque")),
@@ -260,9 +279,11 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
         commands_applied: stats.applied,
         commands_rejected: plant.rejected_commands(),
         publish_failures: ctx.failures.get(),
+        commands_from_second_publisher: stats.commander.foreign,
         missed_ticks: stats.missed_ticks,
         command_seq_gaps: stats.gaps.gaps(),
         watchdog_trips: stats.watchdog_trips,
+        longest_watchdog_safe_torque_ms: stats.longest_safe_torque_s * 1e3,
         max_abs_applied_torque_nm: stats.max_abs_applied_nm,
         loop_delay: Percentiles::of(&loop_delay),
         tick_latency: Percentiles::of(&tick_latency),
@@ -277,6 +298,7 @@ struct Ports<'a> {
     sensor_pub: &'a iceoryx2::port::publisher::Publisher<ipc::Service, JointSensorSample, ()>,
     truth_pub: &'a iceoryx2::port::publisher::Publisher<ipc::Service, PlantTruth, ()>,
     command_sub: &'a iceoryx2::port::subscriber::Subscriber<ipc::Service, MotorCommand, ()>,
+    command_svc: &'a services::PubSub<MotorCommand>,
     notifier: &'a iceoryx2::port::notifier::Notifier<ipc::Service>,
     /// Loans, sends and notifications refused so far (a `Cell`: single-threaded, no lock).
     failures: std::cell::Cell<u64>,
@@ -299,13 +321,41 @@ fn send<T: Copy + std::fmt::Debug + ZeroCopySend>(port: &Publisher<ipc::Service,
     port.loan_uninit().is_ok_and(|x| x.write_payload(value).send().is_ok())
 }
 
+/// One actuator, one commander: the plant takes commands from the first publisher it hears and
+/// rejects those of any other while that one is connected. When the accepted publisher is gone (a
+/// controller restarted after a crash: its dead port is removed when the new node is created),
+/// the next publisher is accepted.
+#[derive(Debug, Default)]
+struct Commander {
+    accepted: Option<u128>,
+    foreign: u64,
+}
+
+impl Commander {
+    fn admits(&mut self, publisher: u128, svc: &services::PubSub<MotorCommand>) -> bool {
+        match self.accepted {
+            Some(a) if a == publisher => true,
+            Some(a) if services::has_publisher(svc, a) => {
+                self.foreign += 1;
+                false
+            }
+            _ => {
+                self.accepted = Some(publisher);
+                true
+            }
+        }
+    }
+}
+
 #[derive(Debug, Default)]
 struct Stats {
+    commander: Commander,
     published: u64,
     applied: u64,
     missed_ticks: u64,
     gaps: SeqGaps,
     watchdog_trips: u64,
+    longest_safe_torque_s: f64,
     max_abs_applied_nm: f64,
 }
 
@@ -325,10 +375,12 @@ fn run_realtime(
     log: &mut EventLog,
 ) -> Result<PlantEnd, PlantError> {
     let period_ns = (cfg.timing.period_s * 1e9).round() as u64;
-    let watchdog_ns = (cfg.plant.command_watchdog_s * 1e9).round() as u64;
-    // Armed by the first command: the arrival time of the newest command.
-    let mut last_command: Option<u64> = None;
-    let mut tripped_at: Option<u64> = None;
+    let tripped_text = format!(
+        "command watchdog: no command for {:.1} ms; zero motor torque until commands resume",
+        cfg.plant.command_watchdog_s * 1e3
+    );
+    // Armed by the first command; acts in simulated time whenever the plant integrates.
+    let mut watchdog = CommandWatchdog::new(cfg.plant.command_watchdog_s);
     let cycles = cfg.cycles();
     // SAFETY: the listener outlives this function; its descriptor never changes.
     let event_fd = unsafe { listener.file_descriptor().native_handle() };
@@ -351,8 +403,11 @@ fn run_realtime(
             // Newest command wins; every one is checked and counted.
             let mut newest = None;
             while let Ok(Some(c)) = ports.command_sub.receive() {
-                stats.gaps.saw(c.header().publisher_id().value(), c.seq);
-                if c.is_plausible() {
+                let publisher = c.header().publisher_id().value();
+                stats.gaps.saw(publisher, c.seq);
+                if !stats.commander.admits(publisher, ports.command_svc) {
+                    plant.reject_foreign();
+                } else if c.is_plausible() {
                     newest = Some(*c);
                 } else {
                     plant.apply(&c, 0); // rejected and counted; the applied torque is unchanged
@@ -363,24 +418,21 @@ fn run_realtime(
                     return Ok(PlantEnd::ControllerShutdown);
                 }
                 if k > 0 {
-                    // Integrate to the arrival instant with the old torque, then switch.
-                    let dt = sim_s(arrival.max(next_tick - period_ns)) - plant.joint().time_s();
-                    if dt > 0.0 {
-                        plant.advance(dt);
+                    // Integrate to the arrival instant with the old torque, then switch. After a
+                    // stall of this process the watchdog has expired on the way: zero torque
+                    // from the last command + its bound, not the old torque through the stall.
+                    if watchdog.advance_to(plant, sim_s(arrival.max(next_tick - period_ns))) {
+                        watchdog_tripped(stats, log, &tripped_text);
                     }
                 }
                 let answered_stamp = stamps[(cmd.sensor_seq % STAMP_RING as u64) as usize];
                 let delay = arrival.saturating_sub(answered_stamp);
-                if let Some(t) = tripped_at.take() {
-                    plant.set_status(sensor_status::WATCHDOG_SAFE_TORQUE, false);
-                    log.info(&format!(
-                        "commands resumed after {:.1} ms of safe torque (watchdog cleared)",
-                        (arrival - t) as f64 / 1e6
-                    ));
+                if let Some(t) = watchdog.command(plant, plant.joint().time_s()) {
+                    stats.longest_safe_torque_s = stats.longest_safe_torque_s.max(plant.joint().time_s() - t);
+                    log.publish_quiet(log_level::INFO, "commands resumed (watchdog cleared)");
                 }
-                last_command = Some(arrival);
                 plant.apply(&cmd, delay);
-                if stats.published.saturating_sub(cmd.sensor_seq) <= STAMP_RING as u64 {
+                if is_timed(&cmd, stats.published) {
                     loop_delay.saturating_record(delay);
                 }
                 stats.applied += 1;
@@ -398,26 +450,8 @@ fn run_realtime(
             }
             // Command watchdog: with no command for `command_watchdog_s`, zero torque from exactly
             // then (a hardware watchdog's timer), flagged in every sample until commands resume.
-            if let (Some(last), None) = (last_command, tripped_at)
-                && next_tick > last + watchdog_ns
-            {
-                let trip = last + watchdog_ns;
-                let dt = sim_s(trip) - plant.joint().time_s();
-                if dt > 0.0 {
-                    plant.advance(dt);
-                }
-                plant.apply_safe_torque();
-                plant.set_status(sensor_status::WATCHDOG_SAFE_TORQUE, true);
-                tripped_at = Some(trip);
-                stats.watchdog_trips += 1;
-                log.warn(&format!(
-                    "command watchdog: no command for {:.1} ms; zero motor torque until commands resume",
-                    watchdog_ns as f64 / 1e6
-                ));
-            }
-            let dt = sim_s(next_tick) - plant.joint().time_s();
-            if dt > 0.0 {
-                plant.advance(dt);
+            if watchdog.advance_to(plant, sim_s(next_tick)) {
+                watchdog_tripped(stats, log, &tripped_text);
             }
             if let Some(stop) = plant.safety_stop() {
                 return Ok(PlantEnd::SafetyStop(stop.to_string()));
@@ -431,6 +465,22 @@ fn run_realtime(
             next_tick += period_ns;
         }
     }
+}
+
+/// Whether a command's loop delay is measured: it must answer one of the last `STAMP_RING`
+/// samples published (a `sensor_seq` at or beyond the samples published is bogus), and have been
+/// computed from that sample (a stale-sensor zero command repeats the last seq it saw).
+fn is_timed(cmd: &MotorCommand, published: u64) -> bool {
+    cmd.sensor_seq < published
+        && published - cmd.sensor_seq <= STAMP_RING as u64
+        && cmd.flags & command_flags::STALE_SENSOR == 0
+}
+
+/// Count a watchdog trip and publish its `/log` line, formatted before the loop (no formatting,
+/// allocation or stderr write on the SCHED_FIFO thread; the count is printed at the end).
+fn watchdog_tripped(stats: &mut Stats, log: &mut EventLog, text: &str) {
+    stats.watchdog_trips += 1;
+    log.publish_quiet(log_level::WARNING, text);
 }
 
 fn run_lockstep(
@@ -455,7 +505,12 @@ fn run_lockstep(
             }
             let mut found = None;
             while let Ok(Some(c)) = ports.command_sub.receive() {
-                stats.gaps.saw(c.header().publisher_id().value(), c.seq);
+                let publisher = c.header().publisher_id().value();
+                stats.gaps.saw(publisher, c.seq);
+                if !stats.commander.admits(publisher, ports.command_svc) {
+                    plant.reject_foreign();
+                    continue;
+                }
                 if c.flags & command_flags::SHUTDOWN != 0 {
                     return Ok(PlantEnd::ControllerShutdown);
                 }
@@ -471,8 +526,9 @@ fn run_lockstep(
             }
             let _ = listener.timed_wait(|_| {}, Duration::from_millis(50));
         };
-        plant.apply(&cmd, 0);
-        stats.applied += 1;
+        if plant.apply(&cmd, 0) {
+            stats.applied += 1;
+        }
         stats.max_abs_applied_nm = stats.max_abs_applied_nm.max(plant.applied_torque().abs());
         plant.advance(period);
         if let Some(stop) = plant.safety_stop() {
@@ -480,4 +536,20 @@ fn run_lockstep(
         }
     }
     Ok(PlantEnd::ScenarioComplete)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_commands_answering_a_recent_published_sample_are_timed() {
+        let cmd = |sensor_seq, flags| MotorCommand { sensor_seq, flags, ..Default::default() };
+        assert!(is_timed(&cmd(99, 0), 100));
+        assert!(is_timed(&cmd(100 - STAMP_RING as u64, 0), 100));
+        assert!(!is_timed(&cmd(99 - STAMP_RING as u64, 0), 100), "too old: its stamp was overwritten");
+        assert!(!is_timed(&cmd(100, 0), 100), "answers a sample not published yet");
+        assert!(!is_timed(&cmd(u64::MAX, 0), 100));
+        assert!(!is_timed(&cmd(99, command_flags::STALE_SENSOR), 100), "a stale-sensor command");
+    }
 }

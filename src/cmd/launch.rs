@@ -21,6 +21,7 @@ use super::common_args::{ScenarioArgs, with_instance};
 use super::roles::default_run_dir;
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use flexjoint_common::runtime_dir::InstanceLock;
 use flexjoint_common::samples::log_level;
 use flexjoint_common::services::{self, Instance};
 use flexjoint_common::signals;
@@ -141,6 +142,7 @@ fn spawn(role: &'static str, args: &[String], dir: &Path) -> Result<Supervised> 
 /// `flexjoint launch`.
 pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     let cfg = with_instance(a.scenario.load()?, a.instance.as_ref())?;
+    cfg.check_host()?;
     if a.keep_running_without_logger && a.lockstep {
         return Err(super::UsageError(
             "--keep-running-without-logger is for real-time runs: in lockstep every sample is delivered losslessly, so a dead logger would block the stack".to_owned(),
@@ -148,11 +150,11 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         .into());
     }
     signals::install_termination_handler();
+    // Claim the instance before anything else (atomic: two launches started in the same instant
+    // cannot both pass); the flock is held until launch exits, whatever ends it.
+    let _claim = InstanceLock::claim(&cfg.instance)?;
     let dir = a.out.clone().unwrap_or_else(|| default_run_dir(&cfg));
-    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let config_path = dir.join("config.toml");
-    std::fs::write(&config_path, cfg.to_toml_string())
-        .with_context(|| format!("cannot write {}", config_path.display()))?;
+    let config_path = claim_run_dir(&dir, &cfg.to_toml_string())?;
 
     // A stack of this instance must not be running; a crashed one's leftovers are removed.
     let instance = Instance::for_mode(&cfg.instance, a.lockstep)?;
@@ -247,7 +249,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         while let Ok(Some(e)) = events_sub.receive() {
             if e.level >= log_level::WARNING {
                 let tag = flexjoint_common::events::level_tag(e.level);
-                eprintln!("{}{}: {tag}{}", if tty { "\r\x1b[K" } else { "" }, e.source_str(), e.text_str());
+                errln!("{}{}: {tag}{}", if tty { "\r\x1b[K" } else { "" }, e.source_str(), e.text_str());
             }
         }
         if let Some(sig) = signals::termination_requested() {
@@ -265,7 +267,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
             if let (Some(s), "logger", true) = (st, c.role, a.keep_running_without_logger) {
                 if logger_lost.is_none() {
                     let lost = format!("logger {} at t = {:.1} s", describe(s), started.elapsed().as_secs_f64());
-                    eprintln!(
+                    errln!(
                         "flexjoint launch: WARNING: {lost}; the control run goes on WITHOUT A LOG (--keep-running-without-logger); the MCAP keeps its complete chunks"
                     );
                     logger_lost = Some(lost);
@@ -308,7 +310,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         std::thread::sleep(Duration::from_millis(20));
     }
     if tty {
-        println!();
+        outln!();
     }
     // Stop in order: controller, plant, then the logger after it drained.
     for role in ["controller", "plant-sim", "logger"] {
@@ -333,18 +335,67 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     if let Some(sig) = interrupted {
         failure.get_or_insert(format!("interrupted by signal {sig}"));
     }
+    // A record with lost samples is not a complete run (unless the logger's loss was accepted
+    // with --keep-running-without-logger, and is reported as such).
+    // A real-time run that missed more than a tenth of its periods did not run in real time.
+    if let (None, false, Some((missed, periods))) = (&failure, a.lockstep, super::launch_report::missed_periods(&dir))
+        && missed * 10 > periods
+    {
+        failure = Some(format!(
+            "the controller missed {missed} of {periods} periods ({:.0} %): not a real-time run (timing.period_s = {} s too short for this machine?)",
+            100.0 * missed as f64 / periods as f64,
+            cfg.timing.period_s
+        ));
+    }
+    if failure.is_none() && logger_lost.is_none() {
+        let lost = super::launch_report::samples_lost(&dir);
+        if !lost.is_empty() {
+            let list: Vec<String> = lost.iter().map(|(t, n)| format!("{t} {n}")).collect();
+            failure = Some(format!("the logger lost samples ({}): the record is incomplete", list.join(", ")));
+        }
+    }
     let mut report = super::launch_report::collect(&dir, &cfg, a.lockstep, &outcome, failure.as_deref());
     report.logger_lost = logger_lost;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        if let Err(e) = super::write_stdout(&format!("{}\n", serde_json::to_string_pretty(&report)?)) {
+            errln!("flexjoint launch: {e:#}: the report is lost (the run's files are in {})", dir.display());
+        }
     } else {
         super::launch_report::print(&report);
     }
     if let Some(f) = failure {
-        eprintln!("flexjoint launch: FAILED: {f}");
+        errln!("flexjoint launch: FAILED: {f}");
         return Ok(ExitCode::from(1));
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// A run directory holds one run: one that is not empty is refused (a previous run's MCAP would be
+/// overwritten and its `.hgrm` files attached to this run), and the directory is claimed
+/// atomically by creating its `config.toml` with `O_EXCL`, so two launches never share one.
+/// Returns the config's path.
+fn claim_run_dir(dir: &Path, config_toml: &str) -> Result<PathBuf> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let refuse = |why: &str| {
+        anyhow::Error::from(super::UsageError(format!(
+            "run directory {} {why}: choose a new --out (or leave it out: a fresh <date>-<time>-<instance> directory)",
+            dir.display()
+        )))
+    };
+    let used = std::fs::read_dir(dir).with_context(|| format!("cannot read {}", dir.display()))?.next().is_some();
+    if used {
+        return Err(refuse("is not empty (a previous run's files would be overwritten or mixed into this one)"));
+    }
+    let path = dir.join("config.toml");
+    let mut f = match std::fs::File::options().write(true).create_new(true).open(&path) {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+            return Err(refuse("was just taken by another launch"));
+        }
+        Err(e) => return Err(e).with_context(|| format!("cannot create {}", path.display())),
+    };
+    f.write_all(config_toml.as_bytes()).with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(path)
 }
 
 /// The live status: one updating line on a terminal, else a plain line per second — on stderr
@@ -372,11 +423,11 @@ fn print_status(
         ),
     };
     if tty {
-        print!("\r\x1b[K{body}");
+        out!("\r\x1b[K{body}");
         let _ = std::io::stdout().flush();
     } else if json {
-        eprintln!("{body}");
+        errln!("{body}");
     } else {
-        println!("{body}");
+        outln!("{body}");
     }
 }

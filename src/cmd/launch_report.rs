@@ -56,6 +56,24 @@ fn pick(v: &Value, keys: &[&str]) -> Value {
     Value::Object(keys.iter().filter_map(|k| v.get(*k).map(|x| (k.to_string(), x.clone()))).collect())
 }
 
+/// The channels of the run's record with lost samples (the logger's `lost`), from its report;
+/// empty if nothing was lost or there is no report.
+pub fn samples_lost(dir: &Path) -> Vec<(String, u64)> {
+    let Some(l) = read(dir, "logger_report.json") else { return Vec::new() };
+    l["topics"]
+        .as_object()
+        .map(|t| t.iter().filter_map(|(k, v)| v["lost"].as_u64().filter(|&n| n > 0).map(|n| (k.clone(), n))).collect())
+        .unwrap_or_default()
+}
+
+/// (missed periods, periods) of the controller's run, from its report: periods = cycles run +
+/// periods missed.
+pub fn missed_periods(dir: &Path) -> Option<(u64, u64)> {
+    let c = read(dir, "controller_report.json")?;
+    let missed = c["missed_periods"].as_u64()?;
+    Some((missed, c["cycles"].as_u64()? + missed))
+}
+
 /// Assemble the report.
 pub fn collect(
     dir: &Path,
@@ -199,7 +217,7 @@ pub fn print_timing(report: &Value) {
         "missed periods {}, overruns {}; {}\n",
         c["missed_periods"], c["overruns"], report["rt"]["controller"]["rt"]
     );
-    print!("{s}");
+    out!("{s}");
 }
 
 /// Print the report for people.
@@ -251,7 +269,7 @@ pub fn print(r: &LaunchReport) {
     }
     if let Some(topics) = r.logged.as_ref().and_then(|l| l["topics"].as_object()) {
         for (t, v) in topics {
-            s += &format!("logged {t:<20} {:>8} messages, {} lost\n", v["messages"], v["gaps"]);
+            s += &format!("logged {t:<20} {:>8} messages, {} lost\n", v["messages"], v["lost"]);
         }
     }
     for (role, v) in &r.rt {
@@ -276,5 +294,5 @@ pub fn print(r: &LaunchReport) {
         s += &format!("WARNING: {l}; the run went on without a log (--keep-running-without-logger)\n");
     }
     s += if r.ok { "result: OK\n" } else { "result: FAILED\n" };
-    print!("{s}");
+    out!("{s}");
 }
