@@ -151,7 +151,7 @@ fn refused_cpu_latency_request_is_reported_everywhere_and_the_run_goes_on() {
     let exe = env!("CARGO_BIN_EXE_flexjoint");
     let script = format!(
         "mount --bind {ro} /dev/cpu_dma_latency && mount -o remount,ro,bind /dev/cpu_dma_latency && \
-         exec {exe} launch --json --duration 0.5 --instance {} --out {out}",
+         exec {exe} launch --json --duration 1 --instance {} --out {out}",
         inst.name
     );
     let o = std::process::Command::new("unshare").args(["--mount", "sh", "-c", &script]).output().expect("unshare");

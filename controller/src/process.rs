@@ -137,7 +137,8 @@ pub struct ControllerReport {
     pub control_mode: String,
     /// Cycles run.
     pub cycles: u64,
-    /// Commands published.
+    /// Commands published (taken by iceoryx2; a computed command whose loan or send failed is in
+    /// `publish_failures` instead).
     pub commands: u64,
     /// Periods skipped because a cycle (or a wake-up) was late.
     pub missed_periods: u64,
@@ -244,6 +245,8 @@ pub(crate) struct Ports {
     param_state: Publisher<ipc::Service, ParameterState, ()>,
     /// Loans, sends and notifications refused so far (a `Cell`: single-threaded, no lock).
     failures: Cell<u64>,
+    /// Motor commands iceoryx2 took (computed ones whose loan or send failed are not counted).
+    commands_published: Cell<u64>,
     // The services must outlive the ports.
     _services: Services,
     _node: services::StackNode,
@@ -291,6 +294,7 @@ impl Ports {
                 .create()
                 .map_err(port("parameter state publisher"))?,
             failures: Cell::new(0),
+            commands_published: Cell::new(0),
             _services: Services {
                 _data: (sensor, command, state),
                 _timing: timing,
@@ -324,7 +328,11 @@ impl Ports {
     /// loan, send or notification is counted ([`Ports::failures`]).
     #[inline]
     pub(crate) fn publish(&self, cmd: &MotorCommand, state: &ControllerState) -> u64 {
+        let failed_before = self.failures.get();
         let mut loans = self.send(&self.command_pub, *cmd);
+        if self.failures.get() == failed_before {
+            self.commands_published.set(self.commands_published.get() + 1);
+        }
         if self.notifier.notify().is_err() {
             self.fail();
         }
@@ -439,12 +447,12 @@ pub fn run(
         log.warn(&format!("{} loans/sends/notifications were refused by iceoryx2 during the run", ports.failures()));
     }
     if summary_records_dropped > 0 {
-        log.warn(&format!("timing-summary helper fell behind: {summary_records_dropped} cycle records dropped"));
+        log.warn(&format!("companion thread fell behind: {summary_records_dropped} cycle records dropped"));
     }
     log.info(&format!(
         "run ended ({end:?}): {} cycles, {} commands, {} missed periods, {} overruns, {} rejected samples",
         st.cycles,
-        cycle.commands_issued(),
+        ports.commands_published.get(),
         st.missed,
         st.overruns,
         cycle.rejected_samples()
@@ -454,7 +462,7 @@ pub fn run(
         end,
         control_mode: cycle.controller().mode().to_string(),
         cycles: st.cycles,
-        commands: cycle.commands_issued(),
+        commands: ports.commands_published.get(),
         missed_periods: st.missed,
         overruns: st.overruns,
         cycles_without_new_sample: st.no_new_sample,

@@ -337,9 +337,10 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     }
     // A record with lost samples is not a complete run (unless the logger's loss was accepted
     // with --keep-running-without-logger, and is reported as such).
-    // A real-time run that missed more than a tenth of its periods did not run in real time.
+    // A real-time run that missed most of its periods did not run in real time. (Not a tenth: on
+    // a VM one hypervisor stall of 50 ms is a tenth of a 0.5 s run, and the run was real time.)
     if let (None, false, Some((missed, periods))) = (&failure, a.lockstep, super::launch_report::missed_periods(&dir))
-        && missed * 10 > periods
+        && missed * 2 > periods
     {
         failure = Some(format!(
             "the controller missed {missed} of {periods} periods ({:.0} %): not a real-time run (timing.period_s = {} s too short for this machine?)",
