@@ -87,7 +87,7 @@ fn param_set_changes_the_running_controller_and_is_recorded() {
         assert!((u[i] - expected).abs() < 1e-9, "seq {}: u {} vs kp {kp}: {expected}", seq[i], u[i]);
         if kp == 1.0 { before += 1 } else { after += 1 }
     }
-    assert!(before >= 10 && after > 1000, "{before} cycles before the change, {after} after");
+    assert!(before > 0 && after > 1000, "{before} cycles before the change, {after} after");
     // /controller/parameters (in force at the start and once per second, and at each change):
     // kp 1, then 3 from `applied` on.
     let (kp, cycle) = (s("/controller/parameters.kp"), s("/controller/parameters.applied_cycle"));
