@@ -207,8 +207,12 @@ fn a_stalled_plant_applies_zero_torque_from_its_last_command_plus_the_watchdog_b
     // sample, + up to one period until the first sample after it).
     let safe_ms = p["longest_watchdog_safe_torque_ms"].as_f64().unwrap();
     assert!(safe_ms > 0.0, "no watchdog interval reported: {p:#}\n{plant_err}");
+    // held = watchdog + (last command − last sample) + (first sample − resuming command): the
+    // last sample before the stall may be one the controller never answered (−1 period + φ) and
+    // the first after it comes φ + a wake-up before the command that clears the watchdog, so the
+    // lower bound is 5 ms − one period − 0.5 ms of wake-ups (3.93 ms seen with φ = 125 µs).
     let held_ms = gap_ms - safe_ms;
-    assert!((4.0..=7.5).contains(&held_ms), "old torque held {held_ms} ms of a {gap_ms} ms stall (bound 5 ms)");
+    assert!((3.5..=7.5).contains(&held_ms), "old torque held {held_ms} ms of a {gap_ms} ms stall (bound 5 ms)");
     assert_no_processes_left(&inst.name, Duration::from_secs(5));
     inst.assert_clean_after_run();
 }
