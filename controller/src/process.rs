@@ -3,8 +3,9 @@
 //! # Real-time mode (default)
 //! Set-up, in this order: `mlockall` and the CPU latency (PM QoS) request, held for the whole run
 //! → iceoryx2 node and every port (their shared memory is then locked) → histograms, trace buffer
-//! and metric accumulators (all allocation happens here) → the timing-summary helper thread (on
-//! the logger's CPU, normal priority; see [`crate::timing_summary`]) → pin the loop thread to its
+//! and metric accumulators (all allocation happens here) → the companion thread (on the logger's
+//! CPU, normal priority: the live timing summary and parameter changes; see [`crate::companion`])
+//! → pin the loop thread to its
 //! CPU → SCHED_FIFO → prefault the stack ([`RtSession`]). A refused setting is printed on stderr
 //! at once and kept in the report. Then the loop, on the plant's grid: the first sensor sample
 //! fixes t0; the controller wakes at t_k + phase offset with `clock_nanosleep(TIMER_ABSTIME)`,
@@ -16,7 +17,7 @@
 //!
 //! Allocation: the cycle's own code allocates nothing; iceoryx2 0.10's `loan_uninit` allocates
 //! one small `Rc` per loaned sample (two per cycle: command and state, plus one per second for the
-//! timing summary the helper thread computed). `tests/cycle_allocations.rs` counts both and checks that they are equal.
+//! timing summary the companion computed, and one per live parameter change it hands over). `tests/cycle_allocations.rs` counts both and checks that they are equal.
 //!
 //! # Lockstep mode (`--lockstep`)
 //! Wait for the sensor event, answer every sample in order, never look at the clock.
@@ -156,7 +157,7 @@ pub struct ControllerReport {
     pub rejected_samples: u64,
     /// Loans, sends or notifications that iceoryx2 refused inside the loop (0 in a healthy run).
     pub publish_failures: u64,
-    /// Per-cycle records the timing-summary helper fell too far behind to take (live view only;
+    /// Per-cycle records the companion thread fell too far behind to take (live view only;
     /// the histograms of this report are complete).
     pub summary_records_dropped: u64,
     /// Wake-up latency [ns].

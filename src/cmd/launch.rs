@@ -230,7 +230,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         let mut pinned = flexjoint_common::rt::RtReport::default();
         flexjoint_common::rt::pin_current_thread(cfg.realtime.logger_cpu, &mut pinned);
         for r in &pinned.refusals {
-            eprintln!("flexjoint launch: WARNING: the launcher stays unpinned: {r}");
+            errln!("flexjoint launch: WARNING: the launcher stays unpinned: {r}");
         }
     }
 

@@ -109,7 +109,7 @@ pub fn run(c: ParamCommand) -> Result<ExitCode> {
     match c {
         ParamCommand::List => {
             for t in TUNABLE {
-                println!("{:<40} [{}]", t.key, t.unit);
+                outln!("{:<40} [{}]", t.key, t.unit);
             }
         }
         ParamCommand::Get(a) => {
@@ -119,7 +119,7 @@ pub fn run(c: ParamCommand) -> Result<ExitCode> {
             };
             let s = current(&a.target)?;
             for t in keys {
-                println!("{} = {}", t.key, t.in_state(&s));
+                outln!("{} = {}", t.key, t.in_state(&s));
             }
         }
         ParamCommand::Set(a) => {
@@ -150,7 +150,7 @@ pub fn run(c: ParamCommand) -> Result<ExitCode> {
             })
             .with_context(|| format!("no answer from the controller within {} s", a.target.timeout))?;
             if reply.status == param_status::STATUS_APPLIED {
-                println!("{}", reply.message_str());
+                outln!("{}", reply.message_str());
             } else {
                 return Err(UsageError(reply.message_str().to_owned()).into());
             }
