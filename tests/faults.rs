@@ -120,7 +120,7 @@ fn a_killed_controller_restarted_by_hand_resumes_bumplessly_on_the_running_plant
     second.wait_for_line("loop thread tid", Duration::from_secs(20));
     std::thread::sleep(Duration::from_millis(300));
     // The restart removed the dead controller's iceoryx2 resources.
-    let census = flexjoint_common::services::Instance::new(&inst.name).unwrap().node_census().unwrap();
+    let census = flexjoint_ipc::services::Instance::new(&inst.name).unwrap().node_census().unwrap();
     assert_eq!(census.1, 0, "dead nodes left after the restart: {census:?}");
     finished(plant, "plant-sim");
     finished(second, "restarted controller");
@@ -288,11 +288,11 @@ fn a_shutdown_sample_with_non_finite_values_ends_the_realtime_controller_at_once
 fn a_plant_that_never_got_a_command_does_not_exit_0() {
     let inst = TestInstance::new("nocmd");
     // A "controller" that connects (command publisher, sensor subscriber) and never commands.
-    let instance = flexjoint_common::services::Instance::new(&inst.name).unwrap();
+    let instance = flexjoint_ipc::services::Instance::new(&inst.name).unwrap();
     let node = instance.create_node("mute").unwrap();
-    let command = flexjoint_common::services::open_command(&node).unwrap();
+    let command = flexjoint_ipc::services::open_command(&node).unwrap();
     let publisher = command.publisher_builder().create().unwrap();
-    let sensor = flexjoint_common::services::open_sensor(&node).unwrap();
+    let sensor = flexjoint_ipc::services::open_sensor(&node).unwrap();
     let subscriber = sensor.subscriber_builder().create().unwrap();
     let o = flexjoint(&["plant-sim", "--instance", &inst.name, "--duration", "0.3", "--out", &inst.path("run")]);
     let err = String::from_utf8_lossy(&o.stderr);
@@ -389,7 +389,7 @@ fn after_kill_9_of_the_whole_stack_a_new_launch_starts_without_cleanup() {
     }
     let _ = launch.wait(Duration::from_secs(5));
     assert_no_processes_left(&inst.name, Duration::from_secs(5));
-    let leftovers = flexjoint_common::services::Instance::new(&inst.name).unwrap().shm_files();
+    let leftovers = flexjoint_ipc::services::Instance::new(&inst.name).unwrap().shm_files();
     assert!(!leftovers.is_empty(), "the crash left shared memory behind (else this test tests nothing)");
     let o =
         flexjoint(&["launch", "--lockstep", "--instance", &inst.name, "--out", &inst.path("run2"), "--duration", "1"]);

@@ -2,8 +2,8 @@
 //! one (issue #17, items 4, 5, 8, 9, 11): the real binary, real iceoryx2.
 
 mod support;
-use flexjoint_common::runtime_dir;
-use flexjoint_common::services::{self, Instance};
+use flexjoint_ipc::runtime_dir;
+use flexjoint_ipc::services::{self, Instance};
 use std::os::unix::fs::PermissionsExt;
 use std::process::{Command, Output};
 use std::time::Duration;

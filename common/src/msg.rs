@@ -91,7 +91,8 @@ macro_rules! flag_bits {
 ///
 /// `tick = field` names the field holding the plant tick (`seq` of the sensor sample); `tick = none`
 /// for messages not tied to one. `constants = [module, ...]` names [`flag_bits!`] modules in scope.
-/// iceoryx2's `ZeroCopySend` must be in scope (its derive refers to the trait unqualified).
+/// With the `iceoryx2` feature, iceoryx2's `ZeroCopySend` is derived (with `type_name`) and must
+/// be in scope (its derive refers to the trait unqualified).
 #[macro_export]
 macro_rules! wire_message {
     (
@@ -103,9 +104,9 @@ macro_rules! wire_message {
         }
     ) => {
         $(#[doc = $doc])*
-        #[derive(Debug, Clone, Copy, Default, PartialEq, iceoryx2::prelude::ZeroCopySend, serde::Serialize, serde::Deserialize)]
+        #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+        #[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend), type_name($type_name))]
         #[repr(C)]
-        #[type_name($type_name)]
         pub struct $name {
             $( $(#[doc = $fdoc])* pub $field: $ty ),*
         }
@@ -194,6 +195,7 @@ impl Header {
 #[cfg(test)]
 mod tests {
     use super::*;
+    #[cfg(feature = "iceoryx2")]
     use iceoryx2::prelude::ZeroCopySend; // the derive names it unqualified
 
     crate::flag_bits! {

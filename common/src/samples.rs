@@ -10,6 +10,7 @@
 //! Times: `*_stamp_ns` are CLOCK_MONOTONIC nanoseconds (see [`crate::clock`]); `sim_time_s` is
 //! the plant's own time since the start of the scenario.
 
+#[cfg(feature = "iceoryx2")]
 use iceoryx2::prelude::ZeroCopySend;
 
 // The logged samples are declared with `wire_message!` (crate::msg): struct, iceoryx2 type name and
@@ -278,9 +279,9 @@ pub const PARAM_MESSAGE_LEN: usize = 232;
 
 /// A request to change one tunable parameter (a tool → the controller). Its outcome is logged (the
 /// state and a `/log` line); the request itself is not.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend), type_name("flexjoint::ParameterRequest_v1"))]
 #[repr(C)]
-#[type_name("flexjoint::ParameterRequest_v1")]
 pub struct ParameterRequest {
     /// Chosen by the requester; the reply carries it back.
     pub request_id: u64,
@@ -321,9 +322,9 @@ impl ParameterRequest {
 }
 
 /// The controller's answer to one [`ParameterRequest`] (controller → the requester).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend), type_name("flexjoint::ParameterReply_v1"))]
 #[repr(C)]
-#[type_name("flexjoint::ParameterReply_v1")]
 pub struct ParameterReply {
     /// The request's id.
     pub request_id: u64,
@@ -372,9 +373,9 @@ pub const LOG_FILE_LEN: usize = 64;
 /// A text event (start, stop, fault, refused real-time setting) for the logger's `/log` channel.
 /// Published outside the real-time cycle only. Fixed size: text is UTF-8, NUL-padded, truncated at
 /// a character boundary.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend), type_name("flexjoint::LogEvent_v2"))]
 #[repr(C)]
-#[type_name("flexjoint::LogEvent_v2")]
 pub struct LogEvent {
     /// +1 per event of one publisher.
     pub seq: u64,
@@ -526,13 +527,7 @@ impl SampleCheck for MotorCommand {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use iceoryx2::prelude::ZeroCopySend;
     use std::mem::{align_of, size_of};
-
-    fn name<T: ZeroCopySend>() -> &'static str {
-        // SAFETY: type_name only returns the string given to the derive.
-        unsafe { <T as ZeroCopySend>::type_name() }
-    }
 
     #[test]
     fn layouts_are_pinned() {
@@ -541,16 +536,6 @@ mod tests {
         assert_eq!((size_of::<ControllerState>(), align_of::<ControllerState>()), (112, 8));
         assert_eq!((size_of::<PlantTruth>(), align_of::<PlantTruth>()), (112, 8));
         assert_eq!((size_of::<TimingSummary>(), align_of::<TimingSummary>()), (80, 8));
-    }
-
-    #[test]
-    fn type_names_are_stable_and_versioned() {
-        assert_eq!(name::<JointSensorSample>(), "flexjoint::JointSensorSample_v1");
-        assert_eq!(name::<MotorCommand>(), "flexjoint::MotorCommand_v1");
-        assert_eq!(name::<ControllerState>(), "flexjoint::ControllerState_v1");
-        assert_eq!(name::<PlantTruth>(), "flexjoint::PlantTruth_v1");
-        assert_eq!(name::<TimingSummary>(), "flexjoint::TimingSummary_v1");
-        assert_eq!(name::<LogEvent>(), "flexjoint::LogEvent_v2");
     }
 
     #[test]

@@ -4,28 +4,15 @@
 //! - [`dob`]: the nominal plant (eq. 8) and the DOB as one discrete 3-state filter.
 //! - [`torque`]: reference, PD law, modes pd / pd+dob / pd+dob+ff, saturation, fault holding.
 //! - [`cycle`]: one cycle in the stack's vocabulary (sensor sample in, command and state out).
-//! - [`floor`]: the same loop with an empty cycle: the machine's own latency floor (`bench floor`).
-//! - [`background`]: `bench compare`'s optional keep-awake spinner and memory load.
-//! - [`ipc_bench`]: the sensor → command round trip over iceoryx2, stack vs bare (`bench ipc`).
-//! - [`process`]: the `flexjoint controller` process (the 1 kHz real-time loop, and lockstep).
-//! - [`companion`]: the loop's normal-priority companion thread: the live timing summary and the
-//!   validation of live parameter changes, handed over through wait-free rings.
-//! - [`cyclictest`]: runs real cyclictest (Debian `rt-tests`) as `bench compare`'s reference and
-//!   reads its JSON histogram.
 //!
-//! All of it is allocation-free after construction; the `flexjoint controller` process runs
-//! [`torque::TorqueController::step`] inside its 1 kHz loop, and `flexjoint simulate` runs the
-//! same code in-process.
+//! Pure math in the stack's sample vocabulary: no iceoryx2, no MCAP, no CLI, no clock (the cycle is
+//! handed the time). All of it is allocation-free after construction; the controller node
+//! (`flexjoint-nodes`) runs [`cycle::ControlCycle::run`] inside its 1 kHz loop, and `flexjoint
+//! simulate` runs the same code in-process.
 #![warn(missing_docs)]
 
-pub mod background;
-pub mod companion;
 pub mod cycle;
-pub mod cyclictest;
 pub mod dob;
-pub mod floor;
-pub mod ipc_bench;
-pub mod process;
 pub mod qfilter;
 pub mod torque;
 

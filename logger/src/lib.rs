@@ -4,11 +4,12 @@
 //!   encoding behind a `std_msgs/Header` through `cdr-encoding`, the `foxglove.Log` JSON schema.
 //! - [`recorder`]: the MCAP file: channels, record fields on one Unix epoch, per-topic counts and
 //!   sequence gaps, metadata and attachments, zstd chunks.
-//! - [`process`]: the `flexjoint logger` process.
 //! - [`reader`]: reading a recorded run back for `flexjoint report`.
+//!
+//! No iceoryx2 here: the logger node (`flexjoint-nodes`) subscribes and feeds the recorder, so
+//! a recorder fed from elsewhere (a network bridge) writes the same file.
 #![warn(missing_docs)]
 
-pub mod process;
 pub mod reader;
 pub mod recorder;
 pub mod schema;

@@ -6,7 +6,7 @@
 //! gives a [`ReadError`] that says which, never a panic (`tests/report.rs` feeds it truncated,
 //! garbage and mutated files).
 
-use crate::process::MCAP_FILE;
+use crate::recorder::MCAP_FILE;
 use crate::recorder::Topic;
 use flexjoint_common::config::Config;
 use flexjoint_common::metrics::{TrackingAccumulator, TrackingMetrics};

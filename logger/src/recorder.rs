@@ -34,6 +34,9 @@ use std::io::BufWriter;
 use std::path::Path;
 use std::time::Instant;
 
+/// Name of the MCAP file inside the run directory.
+pub const MCAP_FILE: &str = "flexjoint.mcap";
+
 /// The recorded topics, in channel order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Topic {

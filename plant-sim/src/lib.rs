@@ -5,14 +5,13 @@
 //! - [`sensors`]: torque sensor and encoders, ideal or with seeded noise and quantisation.
 //! - [`plant`]: the joint as the stack sees it — sensor samples out, motor commands in, with an
 //!   actuator clamp and safety limits.
-//! - [`process`]: the `flexjoint plant-sim` process (real-time and lockstep loops over iceoryx2).
 //!
-//! The `flexjoint plant-sim` process runs this library unchanged; so does `flexjoint simulate`.
+//! Pure physics: no iceoryx2, no MCAP, no CLI, no clock (time is the simulated time). The plant
+//! node (`flexjoint-nodes`) runs this library unchanged; so does `flexjoint simulate`.
 #![warn(missing_docs)]
 
 pub mod joint;
 pub mod plant;
-pub mod process;
 pub mod sensors;
 
 pub use joint::{Disturbance, FlexibleJoint, JointModel, JointState};

@@ -5,13 +5,13 @@
 use super::common_args::ScenarioArgs;
 use anyhow::Result;
 use clap::{Args, Subcommand};
-use flexjoint_common::services::Instance;
+use flexjoint_bench::background::Background;
+use flexjoint_bench::cyclictest::{self, CyclictestSettings};
+use flexjoint_bench::floor::run_floor;
+use flexjoint_bench::ipc::{IpcRun, Variant, Wake, run_initiator, run_responder};
 use flexjoint_common::signals;
 use flexjoint_common::timing::{Percentiles, hgrm, new_histogram, percentile_table};
-use flexjoint_controller::background::Background;
-use flexjoint_controller::cyclictest::{self, CyclictestSettings};
-use flexjoint_controller::floor::run_floor;
-use flexjoint_controller::ipc_bench::{IpcRun, Variant, Wake, run_initiator, run_responder};
+use flexjoint_ipc::services::Instance;
 use hdrhistogram::Histogram;
 use std::path::PathBuf;
 use std::process::ExitCode;

@@ -10,7 +10,7 @@ use anyhow::{Result, anyhow};
 use clap::{Args, ValueEnum};
 use flexjoint_common::clock::monotonic_ns;
 use flexjoint_common::samples::{JointSensorSample, MotorCommand, command_flags, sensor_status};
-use flexjoint_common::services::{self, Instance};
+use flexjoint_ipc::services::{self, Instance};
 use std::process::ExitCode;
 use std::time::Duration;
 

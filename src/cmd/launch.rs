@@ -21,10 +21,10 @@ use super::common_args::{ScenarioArgs, with_instance};
 use super::roles::default_run_dir;
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use flexjoint_common::runtime_dir::InstanceLock;
 use flexjoint_common::samples::log_level;
-use flexjoint_common::services::{self, Instance};
 use flexjoint_common::signals;
+use flexjoint_ipc::runtime_dir::InstanceLock;
+use flexjoint_ipc::services::{self, Instance};
 use std::io::{IsTerminal, Write};
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::{Path, PathBuf};
@@ -227,8 +227,8 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     // (this VM's `preempt=none`) a normal task inside a system call on that CPU would hold off the
     // SCHED_FIFO wake-up until it yields.
     if !a.lockstep {
-        let mut pinned = flexjoint_common::rt::RtReport::default();
-        flexjoint_common::rt::pin_current_thread(cfg.realtime.logger_cpu, &mut pinned);
+        let mut pinned = flexjoint_rt::session::RtReport::default();
+        flexjoint_rt::session::pin_current_thread(cfg.realtime.logger_cpu, &mut pinned);
         for r in &pinned.refusals {
             errln!("flexjoint launch: WARNING: the launcher stays unpinned: {r}");
         }
@@ -248,7 +248,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         }
         while let Ok(Some(e)) = events_sub.receive() {
             if e.level >= log_level::WARNING {
-                let tag = flexjoint_common::events::level_tag(e.level);
+                let tag = flexjoint_ipc::events::level_tag(e.level);
                 errln!("{}{}: {tag}{}", if tty { "\r\x1b[K" } else { "" }, e.source_str(), e.text_str());
             }
         }

@@ -101,7 +101,7 @@ pub fn collect(
         })
         .unwrap_or_default();
     hgrm_files.sort();
-    let mcap = dir.join(flexjoint_logger::process::MCAP_FILE);
+    let mcap = dir.join(flexjoint_nodes::logger::MCAP_FILE);
     LaunchReport {
         ok: failure.is_none(),
         failure: failure.map(str::to_owned),

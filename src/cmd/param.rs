@@ -9,7 +9,7 @@ use clap::{Args, Subcommand};
 use flexjoint_common::config::DEFAULT_INSTANCE;
 use flexjoint_common::params::{self, ParamValue, TUNABLE};
 use flexjoint_common::samples::{ParameterReply, ParameterRequest, ParameterState, param_status};
-use flexjoint_common::services::{self, Instance, ServiceError, StackNode};
+use flexjoint_ipc::services::{self, Instance, ServiceError, StackNode};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 

@@ -7,8 +7,8 @@ use clap::Args;
 use flexjoint_common::config::Config;
 use flexjoint_common::signals;
 use flexjoint_common::timing::hgrm;
-use flexjoint_controller::process::{self as ctrl, ControllerOptions, NoProbe};
-use flexjoint_plant_sim::process::{self as plant, PlantEnd, PlantOptions};
+use flexjoint_nodes::controller::{self as ctrl, ControllerOptions, NoProbe};
+use flexjoint_nodes::plant::{self as plant, PlantEnd, PlantOptions};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -107,7 +107,7 @@ fn trace_csv(trace: &[flexjoint_common::samples::ControllerState]) -> String {
 /// The last process of an instance to exit removes its iceoryx2 files (nothing happens while any
 /// other process of the instance is alive).
 fn remove_leftovers_if_last(cfg: &Config) {
-    if let Ok(instance) = flexjoint_common::services::Instance::new(&cfg.instance) {
+    if let Ok(instance) = flexjoint_ipc::services::Instance::new(&cfg.instance) {
         let _ = instance.remove_leftovers();
     }
 }
@@ -222,12 +222,12 @@ pub fn run_logger(a: LoggerArgs) -> Result<ExitCode> {
     cfg.check_host()?;
     signals::install_termination_handler();
     let dir = a.out.clone().unwrap_or_else(|| default_run_dir(&cfg));
-    let opts = flexjoint_logger::process::LoggerOptions {
+    let opts = flexjoint_nodes::logger::LoggerOptions {
         dir: dir.clone(),
         exit_on_plant_shutdown: !a.until_signal,
         lockstep: a.lockstep,
     };
-    let report = flexjoint_logger::process::run(&cfg, &opts);
+    let report = flexjoint_nodes::logger::run(&cfg, &opts);
     remove_leftovers_if_last(&cfg);
     let report = report?;
     for (topic, s) in &report.topics {

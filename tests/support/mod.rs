@@ -31,7 +31,7 @@ impl TestInstance {
     /// Nothing of this instance is left in /dev/shm or under its iceoryx2 root once its processes
     /// have ended and the leftovers are removed.
     pub fn assert_clean_after_run(&self) {
-        let inst = flexjoint_common::services::Instance::new(&self.name).unwrap();
+        let inst = flexjoint_ipc::services::Instance::new(&self.name).unwrap();
         assert!(inst.remove_leftovers().unwrap(), "a node of {} is still alive", self.name);
         assert!(inst.shm_files().is_empty(), "left in /dev/shm: {:?}", inst.shm_files());
         assert!(!inst.root_path().exists());
@@ -40,11 +40,11 @@ impl TestInstance {
 
 impl Drop for TestInstance {
     fn drop(&mut self) {
-        if let Ok(inst) = flexjoint_common::services::Instance::new(&self.name) {
+        if let Ok(inst) = flexjoint_ipc::services::Instance::new(&self.name) {
             let _ = inst.remove_leftovers();
         }
         // A launch killed with SIGKILL leaves its (unlocked, harmless) lock file behind.
-        if let Ok(base) = flexjoint_common::runtime_dir::base_path() {
+        if let Ok(base) = flexjoint_ipc::runtime_dir::base_path() {
             let _ = std::fs::remove_file(base.join(format!("{}.lock", self.name)));
         }
         let _ = std::fs::remove_dir_all(&self.dir);

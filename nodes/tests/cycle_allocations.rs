@@ -5,8 +5,8 @@
 
 use flexjoint_common::alloc_count::{CountingAllocator, allocations_on_this_thread};
 use flexjoint_common::config::Config;
-use flexjoint_controller::process::{self, ControllerOptions, CycleProbe};
-use flexjoint_plant_sim::process::{self as plant, PlantOptions};
+use flexjoint_nodes::controller::{self, ControllerOptions, CycleProbe};
+use flexjoint_nodes::plant::{self as plant, PlantOptions};
 
 #[global_allocator]
 static GLOBAL: CountingAllocator = CountingAllocator;
@@ -45,9 +45,9 @@ fn run(lockstep: bool, tag: &str) -> (AllocProbe, u64) {
     });
     let mut probe = AllocProbe::default();
     let opts = ControllerOptions { lockstep, trace: true, ..Default::default() };
-    let run = process::run(&cfg, &opts, &mut probe).expect("controller run");
+    let run = controller::run(&cfg, &opts, &mut probe).expect("controller run");
     plant_thread.join().unwrap();
-    let _ = flexjoint_common::services::Instance::new(&cfg.instance).unwrap().remove_leftovers();
+    let _ = flexjoint_ipc::services::Instance::new(&cfg.instance).unwrap().remove_leftovers();
     assert!(run.report.commands > 1000, "{:?}", run.report);
     (probe, run.report.commands)
 }

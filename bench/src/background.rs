@@ -11,7 +11,7 @@
 //!
 //! Both stop when the [`Background`] is dropped.
 
-use flexjoint_common::rt::{self, RtReport};
+use flexjoint_rt::session::{self as rt, RtReport};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;

@@ -18,18 +18,18 @@
 //! on SIGINT/SIGTERM, or when a command carries the SHUTDOWN flag; it then publishes one last
 //! sample flagged SHUTDOWN so its peers end too.
 
-use crate::plant::{CommandWatchdog, PlantSim};
 use flexjoint_common::clock::{NS_PER_S, monotonic_ns};
 use flexjoint_common::config::Config;
-use flexjoint_common::events::EventLog;
-use flexjoint_common::rt::{CpuLatencyState, RtSession};
 use flexjoint_common::samples::{
     JointSensorSample, MotorCommand, PlantTruth, SampleCheck, SeqGaps, command_flags, log_level, sensor_status,
 };
-use flexjoint_common::services::{self, Instance, ServiceError};
 use flexjoint_common::signals::termination_requested;
 use flexjoint_common::timing::{Percentiles, new_histogram, percentile_table};
-use flexjoint_common::wakeup::{PeriodicTimer, wait_tick_or_event};
+use flexjoint_ipc::events::EventLog;
+use flexjoint_ipc::services::{self, Instance, ServiceError};
+use flexjoint_plant_sim::plant::{CommandWatchdog, PlantSim};
+use flexjoint_rt::session::{CpuLatencyState, RtSession};
+use flexjoint_rt::wakeup::{PeriodicTimer, wait_tick_or_event};
 use hdrhistogram::Histogram;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::update_connections::UpdateConnections;

@@ -7,9 +7,9 @@
 
 use flexjoint_common::clock::{monotonic_ns, sleep_until_ns};
 use flexjoint_common::config::Config;
-use flexjoint_common::rt::{RtReport, RtSession};
 use flexjoint_common::signals::termination_requested;
 use flexjoint_common::timing::{Percentiles, new_histogram};
+use flexjoint_rt::session::{RtReport, RtSession};
 use hdrhistogram::Histogram;
 
 /// What the floor measured.

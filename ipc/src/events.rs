@@ -4,9 +4,9 @@
 //! Never called inside a real-time cycle: formatting allocates and publishing is not needed there
 //! (counters are reported at the end instead).
 
-use crate::clock::monotonic_ns;
-use crate::samples::{LogEvent, log_level};
 use crate::services::{self, ServiceError, StackNode};
+use flexjoint_common::clock::monotonic_ns;
+use flexjoint_common::samples::{LogEvent, log_level};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
 use std::io::Write;

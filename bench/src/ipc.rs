@@ -26,15 +26,15 @@
 //! Both processes take the stack's real-time settings: the initiator the plant's CPU and priority,
 //! the responder the controller's; mlockall on both. Refusals are reported, not hidden.
 
-use crate::cycle::ControlCycle;
-use crate::process::Ports;
 use flexjoint_common::clock::{monotonic_ns, sleep_until_ns};
 use flexjoint_common::config::Config;
-use flexjoint_common::rt::{RtReport, RtSession};
 use flexjoint_common::samples::{JointSensorSample, MotorCommand};
-use flexjoint_common::services::{self, Instance, ServiceError};
 use flexjoint_common::signals::termination_requested;
 use flexjoint_common::timing::new_histogram;
+use flexjoint_controller::cycle::ControlCycle;
+use flexjoint_ipc::services::{self, Instance, ServiceError};
+use flexjoint_nodes::controller::Ports;
+use flexjoint_rt::session::{RtReport, RtSession};
 use hdrhistogram::Histogram;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -99,7 +99,7 @@ pub enum IpcBenchError {
     Service(#[from] ServiceError),
     /// The controller's own ports could not be opened (stack variant).
     #[error(transparent)]
-    Controller(#[from] crate::process::ControllerError),
+    Controller(#[from] flexjoint_nodes::controller::ControllerError),
     /// A port or service could not be created.
     #[error("iceoryx2 port error: {0}")]
     Port(String),

@@ -23,15 +23,15 @@
 //! loop at a cycle boundary, then replied, published as the new [`ParameterState`] and logged as
 //! an INFO line naming the key, the old and new value and the cycle it took effect.
 
-use crate::torque::TorqueController;
 use flexjoint_common::clock::{monotonic_ns, sleep_until_ns};
 use flexjoint_common::config::Config;
 use flexjoint_common::params::{self, ParamValue};
-use flexjoint_common::rt::{RtReport, pin_current_thread};
 use flexjoint_common::samples::{
     LogEvent, ParameterReply, ParameterRequest, ParameterState, TimingSummary, log_level, param_key, param_status,
 };
 use flexjoint_common::timing::{Percentiles, new_histogram};
+use flexjoint_controller::torque::TorqueController;
+use flexjoint_rt::session::{RtReport, pin_current_thread};
 use rtrb::{Consumer, Producer, RingBuffer};
 use std::io::Write as _;
 use std::thread::JoinHandle;
@@ -207,7 +207,7 @@ impl Worker {
             applied_cycle,
             kp: c.controller.kp,
             kd_s: c.controller.kd_s,
-            mode: crate::cycle::mode_code(c.controller.mode),
+            mode: flexjoint_controller::cycle::mode_code(c.controller.mode),
             q_filter_time_constant_s: c.controller.q_filter_time_constant_s,
             step_nm: c.scenario.step_nm,
         }
@@ -216,7 +216,7 @@ impl Worker {
     fn log(&mut self, level: u64, text: &str) {
         // Printed here, off the loop; the loop only publishes the finished event.
         // Never a panic on a write error (a closed pipe, a full disk under the run's log).
-        let _ = writeln!(std::io::stderr(), "controller: {}{text}", flexjoint_common::events::level_tag(level));
+        let _ = writeln!(std::io::stderr(), "controller: {}{text}", flexjoint_ipc::events::level_tag(level));
         self.send(ToLoop::Log(LogEvent::new(0, monotonic_ns(), level, "controller", text).at(file!(), line!())));
     }
 

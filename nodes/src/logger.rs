@@ -11,17 +11,17 @@
 //! attaches the run's `.hgrm` histograms and reports found in its directory, and finishes the file
 //! (summary, indexes, CRCs).
 
-use crate::recorder::{McapRecorder, RecorderError, TimeBase, Topic, TopicStats};
 use flexjoint_common::clock::{EpochMap, monotonic_ns};
 use flexjoint_common::config::Config;
-use flexjoint_common::events::EventLog;
-use flexjoint_common::rt::{self, RtReport};
 use flexjoint_common::samples::{
     ControllerState, JointSensorSample, LogEvent, MotorCommand, ParameterState, PlantTruth, TimingSummary, log_level,
     sensor_status,
 };
-use flexjoint_common::services::{self, Instance, LOGGED_TOPIC_BUFFER, ServiceError};
 use flexjoint_common::signals::termination_requested;
+use flexjoint_ipc::events::EventLog;
+use flexjoint_ipc::services::{self, Instance, LOGGED_TOPIC_BUFFER, ServiceError};
+use flexjoint_logger::recorder::{McapRecorder, RecorderError, TimeBase, Topic, TopicStats};
+use flexjoint_rt::session::{self as rt, RtReport};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use serde::Serialize;
@@ -29,8 +29,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-/// Name of the MCAP file inside the run directory.
-pub const MCAP_FILE: &str = "flexjoint.mcap";
+pub use flexjoint_logger::recorder::MCAP_FILE;
 
 /// How the logger runs.
 #[derive(Debug, Clone)]

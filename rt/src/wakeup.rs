@@ -78,7 +78,7 @@ pub fn wait_tick_or_event(timer: &PeriodicTimer, event_fd: libc::c_int) -> Wakeu
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::clock::monotonic_ns;
+    use flexjoint_common::clock::monotonic_ns;
 
     #[test]
     fn timer_ticks_on_its_absolute_grid() {

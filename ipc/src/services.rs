@@ -15,9 +15,9 @@
 //! ends with '.', which instance names cannot contain: no instance's prefix is a prefix of
 //! another's (`fj_x_` was one of `fj_x_y_`).
 
-use crate::config::{ConfigError, check_instance_name};
 use crate::runtime_dir::{self, RuntimeDirError};
-use crate::samples::{
+use flexjoint_common::config::{ConfigError, check_instance_name};
+use flexjoint_common::samples::{
     ControllerState, JointSensorSample, LogEvent, MotorCommand, ParameterReply, ParameterRequest, ParameterState,
     PlantTruth, TimingSummary,
 };
@@ -67,27 +67,27 @@ impl StackNode {
 
 /// Service names (relative to the instance: the instance lives in the iceoryx2 prefix).
 pub mod names {
-    /// [`crate::samples::JointSensorSample`], plant → controller, logger.
+    /// [`flexjoint_common::samples::JointSensorSample`], plant → controller, logger.
     pub const SENSOR: &str = "flexjoint/joint/sensor";
     /// Event: "a new sensor sample was published" (wakes the controller in lockstep mode).
     pub const SENSOR_EVENT: &str = "flexjoint/joint/sensor/event";
-    /// [`crate::samples::MotorCommand`], controller → plant, logger.
+    /// [`flexjoint_common::samples::MotorCommand`], controller → plant, logger.
     pub const COMMAND: &str = "flexjoint/motor/command";
     /// Event: "a new command was published" (wakes the plant to apply it at its arrival time).
     pub const COMMAND_EVENT: &str = "flexjoint/motor/command/event";
-    /// [`crate::samples::ControllerState`], controller → logger.
+    /// [`flexjoint_common::samples::ControllerState`], controller → logger.
     pub const CONTROLLER_STATE: &str = "flexjoint/controller/state";
-    /// [`crate::samples::PlantTruth`], plant → logger.
+    /// [`flexjoint_common::samples::PlantTruth`], plant → logger.
     pub const PLANT_TRUTH: &str = "flexjoint/plant/truth";
-    /// [`crate::samples::TimingSummary`], controller → logger, launch.
+    /// [`flexjoint_common::samples::TimingSummary`], controller → logger, launch.
     pub const CONTROLLER_TIMING: &str = "flexjoint/controller/timing";
-    /// [`crate::samples::LogEvent`], every process → logger, launch.
+    /// [`flexjoint_common::samples::LogEvent`], every process → logger, launch.
     pub const EVENTS: &str = "flexjoint/events";
-    /// [`crate::samples::ParameterRequest`], tools (`flexjoint param`, the live view) → controller.
+    /// [`flexjoint_common::samples::ParameterRequest`], tools (`flexjoint param`, the live view) → controller.
     pub const PARAMETER_REQUEST: &str = "flexjoint/controller/parameters/request";
-    /// [`crate::samples::ParameterReply`], controller → the requesting tool.
+    /// [`flexjoint_common::samples::ParameterReply`], controller → the requesting tool.
     pub const PARAMETER_REPLY: &str = "flexjoint/controller/parameters/reply";
-    /// [`crate::samples::ParameterState`], controller → logger, tools (the values in force).
+    /// [`flexjoint_common::samples::ParameterState`], controller → logger, tools (the values in force).
     pub const PARAMETER_STATE: &str = "flexjoint/controller/parameters";
 }
 

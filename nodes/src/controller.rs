@@ -4,7 +4,7 @@
 //! Set-up, in this order: `mlockall` and the CPU latency (PM QoS) request, held for the whole run
 //! → iceoryx2 node and every port (their shared memory is then locked) → histograms, trace buffer
 //! and metric accumulators (all allocation happens here) → the companion thread (on the logger's
-//! CPU, normal priority: the live timing summary and parameter changes; see [`crate::companion`])
+//! CPU, normal priority: the live timing summary and parameter changes; see [`crate::controller::companion`])
 //! → pin the loop thread to its
 //! CPU → SCHED_FIFO → prefault the stack ([`RtSession`]). A refused setting is printed on stderr
 //! at once and kept in the report. Then the loop, on the plant's grid: the first sensor sample
@@ -22,20 +22,22 @@
 //! # Lockstep mode (`--lockstep`)
 //! Wait for the sensor event, answer every sample in order, never look at the clock.
 
-use crate::companion::{self, CompanionLink, CycleRecord, ToCompanion, ToLoop};
-use crate::cycle::ControlCycle;
+pub mod companion;
+
+use companion::{CompanionLink, CycleRecord, ToCompanion, ToLoop};
 use flexjoint_common::clock::{monotonic_ns, sleep_until_ns};
 use flexjoint_common::config::Config;
-use flexjoint_common::events::EventLog;
 use flexjoint_common::metrics::{TrackingAccumulator, TrackingMetrics};
-use flexjoint_common::rt::{CpuLatencyState, RtSession};
 use flexjoint_common::samples::{
     ControllerState, JointSensorSample, MotorCommand, ParameterReply, ParameterRequest, ParameterState, SampleCheck,
     SeqGaps, TimingSummary, command_flags, param_status, sensor_status,
 };
-use flexjoint_common::services::{self, Instance, ServiceError};
 use flexjoint_common::signals::termination_requested;
 use flexjoint_common::timing::{Percentiles, new_histogram, percentile_table};
+use flexjoint_controller::cycle::ControlCycle;
+use flexjoint_ipc::events::EventLog;
+use flexjoint_ipc::services::{self, Instance, ServiceError};
+use flexjoint_rt::session::{CpuLatencyState, RtSession};
 use hdrhistogram::Histogram;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -234,13 +236,15 @@ struct Services {
 }
 
 /// The controller's ports (also the responder of `bench ipc`, so it measures these very ports).
-pub(crate) struct Ports {
-    pub(crate) sensor_sub: Subscriber<ipc::Service, JointSensorSample, ()>,
+pub struct Ports {
+    /// The sensor subscriber.
+    pub sensor_sub: Subscriber<ipc::Service, JointSensorSample, ()>,
     command_pub: Publisher<ipc::Service, MotorCommand, ()>,
     state_pub: Publisher<ipc::Service, ControllerState, ()>,
     timing_pub: Publisher<ipc::Service, TimingSummary, ()>,
     notifier: Notifier<ipc::Service>,
-    pub(crate) listener: Listener<ipc::Service>,
+    /// The sensor event listener.
+    pub listener: Listener<ipc::Service>,
     param_requests: Subscriber<ipc::Service, ParameterRequest, ()>,
     param_replies: Publisher<ipc::Service, ParameterReply, ()>,
     param_state: Publisher<ipc::Service, ParameterState, ()>,
@@ -254,7 +258,8 @@ pub(crate) struct Ports {
 }
 
 impl Ports {
-    pub(crate) fn open(instance: &Instance) -> Result<(Self, EventLog), ControllerError> {
+    /// Open the controller's node and every port it uses, refusing a second commander.
+    pub fn open(instance: &Instance) -> Result<(Self, EventLog), ControllerError> {
         let node = instance.create_node("controller")?;
         let log = EventLog::open(&node, "controller")?;
         let sensor = services::open_sensor(&node)?;
@@ -320,7 +325,7 @@ impl Ports {
     }
 
     /// The sensor listener's descriptor (readable when the plant notified).
-    pub(crate) fn sensor_event_fd(&self) -> libc::c_int {
+    pub fn sensor_event_fd(&self) -> libc::c_int {
         // SAFETY: the listener lives as long as `self`; its descriptor never changes.
         unsafe { self.listener.file_descriptor().native_handle() }
     }
@@ -328,7 +333,7 @@ impl Ports {
     /// Publish command and state in place; returns the number of loans taken. Every refused
     /// loan, send or notification is counted ([`Ports::failures`]).
     #[inline]
-    pub(crate) fn publish(&self, cmd: &MotorCommand, state: &ControllerState) -> u64 {
+    pub fn publish(&self, cmd: &MotorCommand, state: &ControllerState) -> u64 {
         let failed_before = self.failures.get();
         let mut loans = self.send(&self.command_pub, *cmd);
         if self.failures.get() == failed_before {
@@ -364,7 +369,7 @@ impl Ports {
     }
 
     /// Loans, sends and notifications refused so far.
-    pub(crate) fn failures(&self) -> u64 {
+    pub fn failures(&self) -> u64 {
         self.failures.get()
     }
 }
