@@ -5,10 +5,10 @@
 //! `flexjoint bench floor` runs it; comparing the controller's wake-up latency with this floor,
 //! measured side by side, says how much of the latency is ours and how much the machine's.
 
-use flexjoint_common::clock::{monotonic_ns, sleep_until_ns};
 use flexjoint_common::config::Config;
 use flexjoint_common::signals::termination_requested;
 use flexjoint_common::timing::{Percentiles, new_histogram};
+use flexjoint_rt::runner::{Clock, Grid, MonotonicClock};
 use flexjoint_rt::session::{RtReport, RtSession};
 use hdrhistogram::Histogram;
 
@@ -43,29 +43,26 @@ pub fn run_floor(cfg: &Config, seconds: f64) -> FloorRun {
     rt.enter_loop(cfg.realtime.controller_cpu, Some(cfg.realtime.controller_priority));
     let period_ns = (cfg.timing.period_s * 1e9).round() as u64;
     let cycles_wanted = (seconds / cfg.timing.period_s).round() as u64;
-    let (mut cycles, mut missed, mut prev) = (0u64, 0u64, 0u64);
+    let (mut cycles, mut prev) = (0u64, 0u64);
     // The controller's own grid: whole periods plus its phase offset (the plant publishes on whole
     // milliseconds). Not on the whole millisecond itself: with HZ = 250 every fourth such deadline
     // coincides with the scheduler tick, which cost the floor +0.7 us at p50 against cyclictest
     // (whose deadlines are not aligned); the controller never wakes there either.
     let phase_ns = (cfg.timing.controller_phase_offset_s * 1e9).round() as u64;
-    let mut next = (monotonic_ns() / period_ns + 2) * period_ns + phase_ns;
+    let clock = MonotonicClock;
+    let now = clock.now_ns();
+    let mut grid = Grid::after((now / period_ns + 1) * period_ns, phase_ns, period_ns, now + period_ns);
     while cycles < cycles_wanted && termination_requested().is_none() {
-        sleep_until_ns(next);
-        let wake = monotonic_ns();
-        wake_latency.saturating_record(wake.saturating_sub(next));
+        let wake = grid.wait(&clock);
+        wake_latency.saturating_record(wake.latency_ns());
         if prev != 0 {
-            period.saturating_record(wake - prev);
+            period.saturating_record(wake.at_ns - prev);
         }
-        prev = wake;
+        prev = wake.at_ns;
         cycles += 1;
-        next += period_ns;
-        let now = monotonic_ns();
-        while next <= now {
-            next += period_ns;
-            missed += 1;
-        }
+        grid.advance(clock.now_ns());
     }
+    let missed = grid.missed();
     FloorRun { wake_latency, period, cycles, missed_periods: missed, rt: rt.report().clone() }
 }
 

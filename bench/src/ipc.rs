@@ -34,6 +34,7 @@ use flexjoint_common::timing::new_histogram;
 use flexjoint_controller::cycle::ControlCycle;
 use flexjoint_ipc::services::{self, Instance, ServiceError};
 use flexjoint_nodes::controller::Ports;
+use flexjoint_rt::runner::{Clock, Grid, MonotonicClock};
 use flexjoint_rt::session::{RtReport, RtSession};
 use hdrhistogram::Histogram;
 use iceoryx2::port::listener::Listener;
@@ -408,13 +409,14 @@ pub fn run_initiator(
     let mut hist = new_histogram();
     let (mut stale, mut lost) = (0u64, 0u64);
     let warmup = 100u64;
-    let mut next = (monotonic_ns() / period_ns + 2) * period_ns;
+    let clock = MonotonicClock;
+    let now = clock.now_ns();
+    let mut grid = Grid::after((now / period_ns + 2) * period_ns, 0, period_ns, now);
     for k in 0..warmup + rounds {
         if termination_requested().is_some() {
             break;
         }
-        sleep_until_ns(next);
-        let t0 = monotonic_ns();
+        let t0 = grid.wait(&clock).at_ns;
         side.send(k);
         let answer = wait_for(side.as_mut(), wake, t0 + POLL_WINDOW_NS.max(period_ns / 2), Some(k), &mut stale);
         let t1 = monotonic_ns();
@@ -424,11 +426,7 @@ pub fn run_initiator(
             None if k >= warmup => lost += 1,
             _ => {}
         }
-        next += period_ns;
-        let now = monotonic_ns();
-        while next <= now {
-            next += period_ns;
-        }
+        grid.advance(clock.now_ns());
     }
     side.send(STOP);
     Ok(IpcRun { round_trip: hist, stale, lost, rt: rt.report().clone() })

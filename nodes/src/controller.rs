@@ -25,7 +25,7 @@
 pub mod companion;
 
 use companion::{CompanionLink, CycleRecord, ToCompanion, ToLoop};
-use flexjoint_common::clock::{monotonic_ns, sleep_until_ns};
+use flexjoint_common::clock::monotonic_ns;
 use flexjoint_common::config::Config;
 use flexjoint_common::metrics::{TrackingAccumulator, TrackingMetrics};
 use flexjoint_common::samples::{
@@ -37,6 +37,7 @@ use flexjoint_common::timing::{Percentiles, new_histogram, percentile_table};
 use flexjoint_controller::cycle::ControlCycle;
 use flexjoint_ipc::events::EventLog;
 use flexjoint_ipc::services::{self, Instance, ServiceError};
+use flexjoint_rt::runner::{Clock, Grid, MonotonicClock};
 use flexjoint_rt::session::{CpuLatencyState, RtSession};
 use hdrhistogram::Histogram;
 use iceoryx2::port::listener::Listener;
@@ -419,12 +420,11 @@ pub fn run(
         lockstep_loop(opts, &ports, &mut cycle, &mut metrics, &mut trace, &mut st, probe)?
     } else {
         let mut lp = RealtimeLoop {
-            cfg,
-            opts,
-            ports: &ports,
+            rules: LoopRules::new(cfg, opts),
+            clock: &MonotonicClock,
+            io: &ports,
             hist: &mut hist,
-            log: &mut log,
-            companion: companion.as_mut().map(|c| &mut c.0),
+            companion: companion.as_mut().map(|c| (&mut c.0, &mut log)),
         };
         lp.run(&mut cycle, &mut metrics, &mut trace, &mut st, probe)?
     };
@@ -494,8 +494,9 @@ pub fn run(
     Ok(ControllerRun { report, histograms: hist, trace })
 }
 
+/// The loop's counters, and what it remembers of the sensor stream.
 #[derive(Debug, Default)]
-struct LoopState {
+pub struct LoopState {
     cycles: u64,
     missed: u64,
     overruns: u64,
@@ -515,21 +516,17 @@ impl LoopState {
         self.last_seq = Some(seq);
     }
 
-    /// Drain the subscriber; return the newest sample. Counts sequence gaps.
+    /// One received sample of `publisher`: counted, checked, and kept in `newest` if usable.
     #[inline]
-    fn newest(&mut self, sub: &Subscriber<ipc::Service, JointSensorSample, ()>) -> Option<JointSensorSample> {
-        let mut newest = None;
-        while let Ok(Some(s)) = sub.receive() {
-            self.saw(s.header().publisher_id().value(), s.seq);
-            // A SHUTDOWN sample ends the run whatever its values (the last sample of a non-finite
-            // safety stop is sensed from the NaN state); the caller never runs a cycle on it.
-            if s.is_plausible() || s.status & sensor_status::SHUTDOWN != 0 {
-                newest = Some(*s);
-            } else {
-                self.rejected += 1; // never used; the newest plausible sample is
-            }
+    pub fn offer(&mut self, publisher: u128, s: &JointSensorSample, newest: &mut Option<JointSensorSample>) {
+        self.saw(publisher, s.seq);
+        // A SHUTDOWN sample ends the run whatever its values (the last sample of a non-finite
+        // safety stop is sensed from the NaN state); the caller never runs a cycle on it.
+        if s.is_plausible() || s.status & sensor_status::SHUTDOWN != 0 {
+            *newest = Some(*s);
+        } else {
+            self.rejected += 1; // never used; the newest plausible sample is
         }
-        newest
     }
 }
 
@@ -540,19 +537,128 @@ const LOCKSTEP_NO_TUNING: &str =
 /// Poll step while waiting for a late sensor sample [ns].
 const SENSOR_POLL_NS: u64 = 20_000;
 
-/// The real-time loop and what it writes into (the per-cycle state lives in [`LoopState`]).
-struct RealtimeLoop<'a> {
-    cfg: &'a Config,
-    opts: &'a ControllerOptions,
-    ports: &'a Ports,
-    hist: &'a mut LoopHistograms,
-    /// Publishes the `/log` lines the companion prepared.
-    log: &'a mut EventLog,
-    /// The companion thread's rings (None: it could not be started).
-    companion: Option<&'a mut CompanionLink>,
+/// What the real-time loop needs from the world besides the clock: the sensor samples in, the
+/// command and state out, and (with a companion thread) the parameter and timing traffic.
+/// [`Ports`] in production; a scripted fake in the unit tests of the timing rules.
+pub trait ControllerIo {
+    /// Take every sensor sample received since the last call into `st` (sequence gaps,
+    /// plausibility); the newest usable one.
+    fn newest_sensor(&self, st: &mut LoopState) -> Option<JointSensorSample>;
+    /// Publish command and state (and notify the plant); the loans taken.
+    fn publish(&self, cmd: &MotorCommand, state: &ControllerState) -> u64;
+    /// Connect to the peers' ports before the first cycle (see [`Ports::connect_peers`]).
+    fn connect_peers(&self) {}
+    /// Hand the companion thread this cycle's parameter requests and publish or apply what it
+    /// finished; the loans taken.
+    fn exchange_with_companion(
+        &self,
+        _link: &mut CompanionLink,
+        _cycle: &mut ControlCycle,
+        _log: &mut EventLog,
+        _now_ns: u64,
+    ) -> u64 {
+        0
+    }
 }
 
-impl RealtimeLoop<'_> {
+impl ControllerIo for Ports {
+    #[inline]
+    fn newest_sensor(&self, st: &mut LoopState) -> Option<JointSensorSample> {
+        let mut newest = None;
+        while let Ok(Some(s)) = self.sensor_sub.receive() {
+            st.offer(s.header().publisher_id().value(), &s, &mut newest);
+        }
+        newest
+    }
+    #[inline]
+    fn publish(&self, cmd: &MotorCommand, state: &ControllerState) -> u64 {
+        Ports::publish(self, cmd, state)
+    }
+    fn connect_peers(&self) {
+        Ports::connect_peers(self);
+    }
+    #[inline]
+    fn exchange_with_companion(
+        &self,
+        link: &mut CompanionLink,
+        cycle: &mut ControlCycle,
+        log: &mut EventLog,
+        now_ns: u64,
+    ) -> u64 {
+        let mut loans = 0;
+        // Parameter requests go to the companion to be checked (that allocates).
+        while let Ok(Some(r)) = self.param_requests.receive() {
+            link.push(ToCompanion::Request(*r));
+        }
+        // What the companion finished: publish it, or swap the retuned controller in before the
+        // next cycle (the boundary where a change takes effect).
+        while let Some(m) = link.ready() {
+            loans += match m {
+                ToLoop::Summary(mut summary) => {
+                    summary.stamp_ns = now_ns;
+                    self.send(&self.timing_pub, summary)
+                }
+                ToLoop::Retune { request_id, controller } => {
+                    cycle.retune(controller);
+                    // Named by the command it first shapes: the seq of the next command.
+                    link.push(ToCompanion::Applied { request_id, cycle: cycle.commands_issued() });
+                    0
+                }
+                ToLoop::Reply(r) => self.send(&self.param_replies, r),
+                ToLoop::State(mut s) => {
+                    s.stamp_ns = now_ns;
+                    self.send(&self.param_state, s)
+                }
+                ToLoop::Log(e) => log.publish_prepared(e),
+            };
+        }
+        loans
+    }
+}
+
+/// The real-time loop's rules in the period's units, from the config and options.
+#[derive(Debug, Clone, Copy)]
+struct LoopRules {
+    period_ns: u64,
+    phase_ns: u64,
+    /// How long a wake-up waits for a late plant sample.
+    wait_ns: u64,
+    /// How long to wait for the plant's first sample.
+    connect_timeout_ns: u64,
+    /// Cycles without a new sample after which the plant is taken as gone.
+    silence_limit: u64,
+    /// Cycles without a new sample after which the sensor is stale (zero torque).
+    stale_after: u64,
+    max_cycles: Option<u64>,
+}
+
+impl LoopRules {
+    fn new(cfg: &Config, opts: &ControllerOptions) -> Self {
+        let ns = |s: f64| (s * 1e9).round() as u64;
+        Self {
+            period_ns: ns(cfg.timing.period_s),
+            phase_ns: ns(cfg.timing.controller_phase_offset_s),
+            wait_ns: ns(cfg.timing.sensor_wait_s),
+            connect_timeout_ns: ns(opts.connect_timeout_s),
+            silence_limit: (opts.connect_timeout_s.min(1.0) / cfg.timing.period_s).ceil() as u64,
+            stale_after: (cfg.controller.sensor_timeout_s / cfg.timing.period_s).round() as u64,
+            max_cycles: opts.max_cycles,
+        }
+    }
+}
+
+/// The real-time loop: the control cycle on the shared runner's [`Grid`], time from a [`Clock`],
+/// samples through a [`ControllerIo`]. What it writes into (the counters) is [`LoopState`].
+struct RealtimeLoop<'a, C: Clock, P: ControllerIo> {
+    rules: LoopRules,
+    clock: &'a C,
+    io: &'a P,
+    hist: &'a mut LoopHistograms,
+    /// The companion thread's rings and the log its `/log` lines go to (None: no companion).
+    companion: Option<(&'a mut CompanionLink, &'a mut EventLog)>,
+}
+
+impl<C: Clock, P: ControllerIo> RealtimeLoop<'_, C, P> {
     fn run(
         &mut self,
         cycle: &mut ControlCycle,
@@ -561,90 +667,80 @@ impl RealtimeLoop<'_> {
         st: &mut LoopState,
         probe: &mut impl CycleProbe,
     ) -> Result<ControllerEnd, ControllerError> {
-        let (cfg, opts, ports) = (self.cfg, self.opts, self.ports);
-        let period_ns = (cfg.timing.period_s * 1e9).round() as u64;
-        let phase_ns = (cfg.timing.controller_phase_offset_s * 1e9).round() as u64;
-        let wait_ns = (cfg.timing.sensor_wait_s * 1e9).round() as u64;
+        let (rules, clock, io) = (self.rules, self.clock, self.io);
         // The first sample fixes the grid.
-        let deadline = monotonic_ns() + (opts.connect_timeout_s * 1e9) as u64;
+        let give_up = clock.now_ns() + rules.connect_timeout_ns;
         let first = loop {
             if let Some(sig) = termination_requested() {
                 return Ok(ControllerEnd::Signal(sig));
             }
-            if let Some(s) = st.newest(&ports.sensor_sub) {
+            if let Some(s) = io.newest_sensor(st) {
                 break s;
             }
-            if monotonic_ns() > deadline {
-                return Err(ControllerError::NoPlant(opts.connect_timeout_s));
+            if clock.now_ns() > give_up {
+                return Err(ControllerError::NoPlant(rules.connect_timeout_ns as f64 / 1e9));
             }
-            std::thread::sleep(Duration::from_micros(200));
+            clock.sleep_until_ns(clock.now_ns() + 200_000);
         };
         if first.status & sensor_status::SHUTDOWN != 0 {
             return Ok(ControllerEnd::PlantShutdown);
         }
-        ports.connect_peers();
-        let mut next = first.stamp_ns + phase_ns;
-        let now = monotonic_ns();
-        while next <= now {
-            next += period_ns;
-        }
-        let silence_limit = (opts.connect_timeout_s.min(1.0) / cfg.timing.period_s).ceil() as u64;
-        let stale_after = (cfg.controller.sensor_timeout_s / cfg.timing.period_s).round() as u64;
+        io.connect_peers();
+        let mut grid = Grid::after(first.stamp_ns, rules.phase_ns, rules.period_ns, clock.now_ns());
         let mut silent_cycles = 0u64;
         let mut prev_wake = 0u64;
-        loop {
-            sleep_until_ns(next);
-            let wake = monotonic_ns();
+        let end = loop {
+            let wake = grid.wait(clock);
             probe.begin();
             let mut loans = 0;
-            let wake_latency = wake.saturating_sub(next);
+            let (wake_ns, wake_latency) = (wake.at_ns, wake.latency_ns());
             self.hist.wake_latency.saturating_record(wake_latency);
             if prev_wake != 0 {
-                self.hist.period.saturating_record(wake - prev_wake);
+                self.hist.period.saturating_record(wake_ns - prev_wake);
             }
-            prev_wake = wake;
+            prev_wake = wake_ns;
             if let Some(sig) = termination_requested() {
                 probe.end(loans);
-                return Ok(ControllerEnd::Signal(sig));
+                break ControllerEnd::Signal(sig);
             }
-            let mut newest = st.newest(&ports.sensor_sub);
+            let mut newest = io.newest_sensor(st);
             // Time spent waiting for a late plant sample: not the cycle's own work, so it is kept
             // out of the execution time (the late sample is counted in `late_samples`).
             let mut waited = 0u64;
-            if newest.is_none() && wait_ns > 0 {
-                let wait_start = monotonic_ns();
+            if newest.is_none() && rules.wait_ns > 0 {
+                let wait_start = clock.now_ns();
                 // The plant is late: poll for its sample in a bounded window (short absolute
                 // sleeps, so the FIFO thread never spins), then give up on this cycle.
-                let give_up = wake + wait_ns;
-                while newest.is_none() && monotonic_ns() < give_up {
-                    sleep_until_ns(monotonic_ns() + SENSOR_POLL_NS);
-                    newest = st.newest(&ports.sensor_sub);
+                let give_up = wake_ns + rules.wait_ns;
+                while newest.is_none() && clock.now_ns() < give_up {
+                    clock.sleep_until_ns(clock.now_ns() + SENSOR_POLL_NS);
+                    newest = io.newest_sensor(st);
                 }
                 if newest.is_some() {
                     st.late_samples += 1;
                 }
-                waited = monotonic_ns() - wait_start;
+                waited = clock.now_ns() - wait_start;
             }
             let mut record =
                 CycleRecord { wake_latency_ns: wake_latency, exec_ns: None, e_nm: None, cycles: 0, missed_periods: 0 };
             match newest {
                 Some(s) if s.status & sensor_status::SHUTDOWN != 0 => {
                     probe.end(loans);
-                    return Ok(ControllerEnd::PlantShutdown);
+                    break ControllerEnd::PlantShutdown;
                 }
                 Some(s) => {
                     silent_cycles = 0;
-                    let (cmd, mut state) = cycle.run(&s, monotonic_ns());
-                    let published = monotonic_ns();
+                    let (cmd, mut state) = cycle.run(&s, clock.now_ns());
+                    let published = clock.now_ns();
                     // Execution: wake -> command published, minus any wait for a late sample. An
                     // overrun is judged on the whole, wait included.
-                    let exec = (published - wake).saturating_sub(waited);
+                    let exec = (published - wake_ns).saturating_sub(waited);
                     state.wake_latency_ns = wake_latency;
                     state.exec_ns = exec;
-                    loans += ports.publish(&cmd, &state);
+                    loans += io.publish(&cmd, &state);
                     self.hist.exec.saturating_record(exec);
                     self.hist.sensor_age.saturating_record(published.saturating_sub(s.stamp_ns));
-                    if published - wake > period_ns {
+                    if published - wake_ns > rules.period_ns {
                         st.overruns += 1;
                     }
                     metrics.push(s.sim_time_s, state.e_nm, state.tau_m_nm);
@@ -656,15 +752,15 @@ impl RealtimeLoop<'_> {
                 None => {
                     st.no_new_sample += 1;
                     silent_cycles += 1;
-                    if silent_cycles > silence_limit {
+                    if silent_cycles > rules.silence_limit {
                         probe.end(loans);
-                        return Ok(ControllerEnd::PlantSilent(silence_limit as f64 * cfg.timing.period_s));
+                        break ControllerEnd::PlantSilent(rules.silence_limit as f64 * rules.period_ns as f64 / 1e9);
                     }
-                    if silent_cycles >= stale_after {
+                    if silent_cycles >= rules.stale_after {
                         // Stale sensor: command zero torque, flagged, every cycle; restart
                         // bumplessly when samples come back.
-                        let (cmd, state) = cycle.stale_command(st.last_seq.unwrap_or(0), monotonic_ns());
-                        loans += ports.publish(&cmd, &state);
+                        let (cmd, state) = cycle.stale_command(st.last_seq.unwrap_or(0), clock.now_ns());
+                        loans += io.publish(&cmd, &state);
                         if trace.len() < trace.capacity() {
                             trace.push(state);
                         }
@@ -674,48 +770,20 @@ impl RealtimeLoop<'_> {
                 }
             }
             st.cycles += 1;
-            if let Some(link) = self.companion.as_deref_mut() {
-                (record.cycles, record.missed_periods) = (st.cycles, st.missed);
+            if let Some((link, log)) = self.companion.as_mut() {
+                (record.cycles, record.missed_periods) = (st.cycles, grid.missed());
                 link.push(ToCompanion::Cycle(record));
-                // Parameter requests go to the companion to be checked (that allocates).
-                while let Ok(Some(r)) = ports.param_requests.receive() {
-                    link.push(ToCompanion::Request(*r));
-                }
-                // What the companion finished: publish it, or swap the retuned controller in
-                // before the next cycle (the boundary where a change takes effect).
-                while let Some(m) = link.ready() {
-                    loans += match m {
-                        ToLoop::Summary(mut summary) => {
-                            summary.stamp_ns = monotonic_ns();
-                            ports.send(&ports.timing_pub, summary)
-                        }
-                        ToLoop::Retune { request_id, controller } => {
-                            cycle.retune(controller);
-                            // Named by the command it first shapes: the seq of the next command.
-                            link.push(ToCompanion::Applied { request_id, cycle: cycle.commands_issued() });
-                            0
-                        }
-                        ToLoop::Reply(r) => ports.send(&ports.param_replies, r),
-                        ToLoop::State(mut s) => {
-                            s.stamp_ns = monotonic_ns();
-                            ports.send(&ports.param_state, s)
-                        }
-                        ToLoop::Log(e) => self.log.publish_prepared(e),
-                    };
-                }
+                loans += io.exchange_with_companion(link, cycle, log, clock.now_ns());
             }
             probe.end(loans);
-            if opts.max_cycles.is_some_and(|m| st.cycles >= m) {
-                return Ok(ControllerEnd::CycleLimit);
+            if rules.max_cycles.is_some_and(|m| st.cycles >= m) {
+                break ControllerEnd::CycleLimit;
             }
             // Next absolute deadline; skip (and count) the periods already missed.
-            next += period_ns;
-            let end = monotonic_ns();
-            while next <= end {
-                next += period_ns;
-                st.missed += 1;
-            }
-        }
+            grid.advance(clock.now_ns());
+        };
+        st.missed = grid.missed();
+        Ok(end)
     }
 }
 
@@ -802,4 +870,243 @@ pub fn format_report(run: &ControllerRun) -> String {
     );
     s += &format!("controller: real-time settings: {}\n", r.rt);
     s
+}
+
+/// The timing rules of docs/FAULTS.md that the controller's real-time loop applies, on a mock
+/// clock with a scripted plant: no processes, no wall time, every instant exact.
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use flexjoint_rt::runner::MockClock;
+    use std::cell::RefCell;
+    use std::collections::VecDeque;
+
+    const T: u64 = 1_000_000;
+    /// The plant's first tick.
+    const T0: u64 = 1_000_000_000;
+    /// When a sample reaches the controller after its stamp (before the 125 us wake-up).
+    const TRANSIT: u64 = 50_000;
+    /// The cycle's own work, charged to the clock at each wake-up.
+    const WORK: u64 = 10_000;
+
+    /// A scripted plant: samples become visible at their arrival instants on the mock clock.
+    struct FakePlant<'a> {
+        clock: &'a MockClock,
+        pending: RefCell<VecDeque<(u64, JointSensorSample)>>,
+        published: RefCell<Vec<(MotorCommand, ControllerState)>>,
+    }
+
+    impl<'a> FakePlant<'a> {
+        fn new(clock: &'a MockClock) -> Self {
+            Self { clock, pending: Default::default(), published: Default::default() }
+        }
+        /// Sample k stamped T0 + kT, arriving `TRANSIT + extra` later.
+        fn tick(&self, k: u64, extra_delay_ns: u64) {
+            self.push(k, sample(k), extra_delay_ns);
+        }
+        fn push(&self, k: u64, s: JointSensorSample, extra_delay_ns: u64) {
+            self.pending.borrow_mut().push_back((T0 + k * T + TRANSIT + extra_delay_ns, s));
+        }
+        fn ticks(&self, ks: impl IntoIterator<Item = u64>) {
+            for k in ks {
+                self.tick(k, 0);
+            }
+        }
+        fn shutdown_at(&self, k: u64) {
+            let mut s = sample(k);
+            (s.status, s.tau_nm, s.link_angle_rad) = (sensor_status::SHUTDOWN, f64::NAN, f64::NAN);
+            self.push(k, s, 0);
+        }
+    }
+
+    fn sample(k: u64) -> JointSensorSample {
+        JointSensorSample {
+            seq: k,
+            stamp_ns: T0 + k * T,
+            sim_time_s: k as f64 * 1e-3,
+            tau_nm: 0.5,
+            ..Default::default()
+        }
+    }
+
+    impl ControllerIo for FakePlant<'_> {
+        fn newest_sensor(&self, st: &mut LoopState) -> Option<JointSensorSample> {
+            let mut newest = None;
+            let mut q = self.pending.borrow_mut();
+            while q.front().is_some_and(|(at, _)| *at <= self.clock.now_ns()) {
+                let (_, s) = q.pop_front().unwrap();
+                st.offer(1, &s, &mut newest);
+            }
+            newest
+        }
+        fn publish(&self, cmd: &MotorCommand, state: &ControllerState) -> u64 {
+            self.published.borrow_mut().push((*cmd, *state));
+            0
+        }
+    }
+
+    struct Outcome {
+        end: Result<ControllerEnd, ControllerError>,
+        st: LoopState,
+        hist: LoopHistograms,
+        published: Vec<(MotorCommand, ControllerState)>,
+    }
+
+    /// Charges each cycle's work to the mock clock at its start: `WORK`, plus `extra_ns` in cycle
+    /// number `at` (1-based; 0 = never).
+    struct Work<'a> {
+        clock: &'a MockClock,
+        at: u64,
+        extra_ns: u64,
+        cycles: u64,
+    }
+
+    impl CycleProbe for Work<'_> {
+        fn begin(&mut self) {
+            self.cycles += 1;
+            self.clock.advance(WORK + if self.cycles == self.at { self.extra_ns } else { 0 });
+        }
+    }
+
+    /// Run the real-time loop on `plant` until it ends, with `extra_ns` of work in cycle `at`.
+    fn run_with(clock: &MockClock, plant: &FakePlant, opts: &ControllerOptions, at: u64, extra_ns: u64) -> Outcome {
+        let cfg = Config::default();
+        let mut hist = LoopHistograms::new();
+        let mut cycle = ControlCycle::new(&cfg);
+        let mut metrics = TrackingAccumulator::for_run(&cfg);
+        let mut st = LoopState::default();
+        let mut lp =
+            RealtimeLoop { rules: LoopRules::new(&cfg, opts), clock, io: plant, hist: &mut hist, companion: None };
+        let mut work = Work { clock, at, extra_ns, cycles: 0 };
+        let end = lp.run(&mut cycle, &mut metrics, &mut Vec::new(), &mut st, &mut work);
+        Outcome { end, st, hist, published: plant.published.take() }
+    }
+
+    fn run_on(clock: &MockClock, plant: &FakePlant, opts: &ControllerOptions) -> Outcome {
+        run_with(clock, plant, opts, 0, 0)
+    }
+
+    fn opts() -> ControllerOptions {
+        ControllerOptions { connect_timeout_s: 30.0, ..Default::default() }
+    }
+
+    #[test]
+    fn deadlines_sit_on_the_plants_grid_plus_the_phase_and_latency_is_measured_against_them() {
+        let clock = MockClock::new(T0);
+        clock.wake_late_always(40_000);
+        let plant = FakePlant::new(&clock);
+        plant.ticks(0..50);
+        plant.shutdown_at(50);
+        let out = run_on(&clock, &plant, &opts());
+        assert_eq!(out.end.unwrap(), ControllerEnd::PlantShutdown);
+        // Every cycle woke 40 us after t_k + 125 us and used sample k (the first one fixed the grid).
+        // (the histogram keeps 3 significant digits: 40 us is recorded to within 0.1 %)
+        let (lo, hi) = (out.hist.wake_latency.min(), out.hist.wake_latency.max());
+        assert!(lo.abs_diff(40_000) <= 40 && hi.abs_diff(40_000) <= 40, "wake latency {lo}..{hi} ns");
+        assert!(out.published.windows(2).all(|w| w[1].0.sensor_seq == w[0].0.sensor_seq + 1));
+        assert_eq!((out.st.missed, out.st.overruns, out.st.late_samples, out.st.stale_cycles), (0, 0, 0, 0));
+        assert!(out.published.iter().all(|(_, s)| s.exec_ns == WORK));
+    }
+
+    #[test]
+    fn a_stale_sensor_commands_zero_torque_flagged_every_cycle_and_recovers_bumplessly() {
+        let clock = MockClock::new(T0);
+        let plant = FakePlant::new(&clock);
+        // The plant stalls for 20 periods (ticks 21..=40 never come), then resumes.
+        plant.ticks((0..=20).chain(41..60));
+        plant.shutdown_at(60);
+        let out = run_on(&clock, &plant, &opts());
+        assert_eq!(out.end.unwrap(), ControllerEnd::PlantShutdown);
+        // sensor_timeout_s = 5 ms: from the 5th silent cycle on, 16 of the 20.
+        assert_eq!(out.st.no_new_sample, 20);
+        assert_eq!(out.st.stale_cycles, 16);
+        let stale: Vec<_> = out.published.iter().filter(|(c, _)| c.flags & command_flags::STALE_SENSOR != 0).collect();
+        assert_eq!(stale.len(), 16);
+        assert!(stale.iter().all(|(c, s)| c.tau_m_nm == 0.0 && s.flags & command_flags::STALE_SENSOR != 0));
+        // Commands resume, unflagged, on the first sample back.
+        let after: Vec<_> = out.published.iter().filter(|(c, _)| c.sensor_seq >= 41).collect();
+        assert_eq!(after.first().map(|(c, _)| c.sensor_seq), Some(41));
+        assert!(after.iter().all(|(c, _)| c.flags & command_flags::STALE_SENSOR == 0));
+    }
+
+    #[test]
+    fn a_plant_gone_for_good_ends_the_run_after_one_second_of_silence() {
+        let clock = MockClock::new(T0);
+        let plant = FakePlant::new(&clock);
+        plant.ticks(0..10);
+        let out = run_on(&clock, &plant, &opts());
+        assert_eq!(out.end.unwrap(), ControllerEnd::PlantSilent(1.0));
+        // 1000 silent cycles are tolerated; the 1001st ends the run.
+        assert_eq!(out.st.no_new_sample, 1001);
+        assert_eq!(out.st.stale_cycles, 1000 - 5 + 1);
+        // A shorter --connect-timeout shortens the limit.
+        let clock = MockClock::new(T0);
+        let plant = FakePlant::new(&clock);
+        plant.ticks(0..10);
+        let out = run_on(&clock, &plant, &ControllerOptions { connect_timeout_s: 0.25, ..opts() });
+        assert_eq!(out.end.unwrap(), ControllerEnd::PlantSilent(0.25));
+    }
+
+    #[test]
+    fn a_late_sample_is_waited_for_within_the_window_and_kept_out_of_the_execution_time() {
+        let clock = MockClock::new(T0);
+        let plant = FakePlant::new(&clock);
+        plant.ticks(0..10);
+        // Sample 10 arrives 200 us after the wake-up (inside the 300 us window).
+        plant.tick(10, 125_000 - TRANSIT + 200_000);
+        plant.ticks(11..20);
+        // Sample 20 arrives 400 us after the wake-up: the window gives up, the next cycle takes
+        // sample 21 (the newest) and 20 is never used.
+        plant.tick(20, 125_000 - TRANSIT + 400_000);
+        plant.ticks(21..30);
+        plant.shutdown_at(30);
+        let out = run_on(&clock, &plant, &opts());
+        assert_eq!(out.end.unwrap(), ControllerEnd::PlantShutdown);
+        assert_eq!(out.st.late_samples, 1);
+        assert_eq!(out.st.no_new_sample, 1);
+        let late = out.published.iter().find(|(c, _)| c.sensor_seq == 10).expect("sample 10 was used");
+        assert_eq!(late.1.exec_ns, WORK, "the wait is not execution time");
+        assert!(!out.published.iter().any(|(c, _)| c.sensor_seq == 20));
+        assert!(out.published.iter().any(|(c, _)| c.sensor_seq == 21));
+    }
+
+    #[test]
+    fn an_overrun_is_counted_and_the_periods_it_lost_are_skipped_not_caught_up() {
+        let clock = MockClock::new(T0);
+        let plant = FakePlant::new(&clock);
+        plant.ticks(0..40);
+        plant.shutdown_at(40);
+        // Cycle 10 runs 2.5 periods: the two deadlines after it pass during it.
+        let out = run_with(&clock, &plant, &opts(), 10, 5 * T / 2);
+        assert_eq!(out.end.unwrap(), ControllerEnd::PlantShutdown);
+        assert_eq!(out.st.overruns, 1);
+        assert_eq!(out.st.missed, 2);
+        // No burst: consecutive wake-ups are never closer than a period.
+        assert!(out.hist.period.min() >= T - 1_000, "period min {}", out.hist.period.min());
+        // After the overrun the loop uses the newest sample: two samples were skipped.
+        let seqs: Vec<u64> = out.published.iter().map(|(c, _)| c.sensor_seq).collect();
+        let jumps = seqs.windows(2).filter(|w| w[1] != w[0] + 1).count();
+        assert_eq!(jumps, 1, "{seqs:?}");
+    }
+
+    #[test]
+    fn a_shutdown_sample_with_non_finite_values_ends_the_run_without_a_cycle_on_it() {
+        let clock = MockClock::new(T0);
+        let plant = FakePlant::new(&clock);
+        plant.ticks(0..5);
+        plant.shutdown_at(5);
+        let out = run_on(&clock, &plant, &opts());
+        assert_eq!(out.end.unwrap(), ControllerEnd::PlantShutdown);
+        assert_eq!(out.st.rejected, 0);
+        assert!(out.published.iter().all(|(c, s)| c.sensor_seq < 5 && s.tau_nm.is_finite()));
+    }
+
+    #[test]
+    fn no_first_sample_within_the_connect_timeout_is_an_error_naming_the_plant() {
+        let clock = MockClock::new(T0);
+        let plant = FakePlant::new(&clock);
+        let out = run_on(&clock, &plant, &ControllerOptions { connect_timeout_s: 0.5, ..opts() });
+        assert!(matches!(out.end, Err(ControllerError::NoPlant(s)) if s == 0.5));
+        assert!(clock.now_ns() >= T0 + 500_000_000, "it waited the whole timeout");
+    }
 }

@@ -28,6 +28,7 @@ use flexjoint_common::timing::{Percentiles, new_histogram, percentile_table};
 use flexjoint_ipc::events::EventLog;
 use flexjoint_ipc::services::{self, Instance, ServiceError};
 use flexjoint_plant_sim::plant::{CommandWatchdog, PlantSim};
+use flexjoint_rt::runner::Grid;
 use flexjoint_rt::session::{CpuLatencyState, RtSession};
 use flexjoint_rt::wakeup::{PeriodicTimer, wait_tick_or_event};
 use hdrhistogram::Histogram;
@@ -217,8 +218,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
     sensor_pub.update_connections().map_err(port("sensor connections"))?;
     truth_pub.update_connections().map_err(port("truth connections"))?;
 
-    let mut loop_delay = new_histogram();
-    let mut tick_latency = new_histogram();
+    let mut hist = PlantHistograms { loop_delay: new_histogram(), tick_latency: new_histogram() };
     let ctx = Ports {
         sensor_pub: &sensor_pub,
         truth_pub: &truth_pub,
@@ -238,7 +238,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
     let end = if opts.lockstep {
         run_lockstep(cfg, opts, &ctx, &listener, &mut plant, &mut stats)?
     } else {
-        run_realtime(cfg, &ctx, &listener, &mut plant, &mut stats, &mut loop_delay, &mut tick_latency, &mut log)?
+        RealtimePlant { cfg, ports: &ctx, listener: &listener, log: &mut log }.run(&mut plant, &mut stats, &mut hist)?
     };
     // The last sample tells the peers the run is over.
     plant.set_status(sensor_status::SHUTDOWN, true);
@@ -285,13 +285,13 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
         watchdog_trips: stats.watchdog_trips,
         longest_watchdog_safe_torque_ms: stats.longest_safe_torque_s * 1e3,
         max_abs_applied_torque_nm: stats.max_abs_applied_nm,
-        loop_delay: Percentiles::of(&loop_delay),
-        tick_latency: Percentiles::of(&tick_latency),
+        loop_delay: Percentiles::of(&hist.loop_delay),
+        tick_latency: Percentiles::of(&hist.tick_latency),
         rt: if opts.lockstep { "lockstep (no real-time settings)".to_owned() } else { rt.report().to_string() },
         cpu_latency: rt.report().cpu_latency,
         rt_refusals: rt.report().refusals.clone(),
     };
-    Ok(PlantRun { report, loop_delay, tick_latency })
+    Ok(PlantRun { report, loop_delay: hist.loop_delay, tick_latency: hist.tick_latency })
 }
 
 struct Ports<'a> {
@@ -363,106 +363,133 @@ struct Stats {
 /// applied but not timed).
 const STAMP_RING: usize = 64;
 
-#[allow(clippy::too_many_arguments)]
-fn run_realtime(
-    cfg: &Config,
-    ports: &Ports<'_>,
-    listener: &iceoryx2::port::listener::Listener<ipc::Service>,
-    plant: &mut PlantSim,
-    stats: &mut Stats,
-    loop_delay: &mut Histogram<u64>,
-    tick_latency: &mut Histogram<u64>,
-    log: &mut EventLog,
-) -> Result<PlantEnd, PlantError> {
-    let period_ns = (cfg.timing.period_s * 1e9).round() as u64;
-    let tripped_text = format!(
-        "command watchdog: no command for {:.1} ms; zero motor torque until commands resume",
-        cfg.plant.command_watchdog_s * 1e3
-    );
-    // Armed by the first command; acts in simulated time whenever the plant integrates.
-    let mut watchdog = CommandWatchdog::new(cfg.plant.command_watchdog_s);
-    let cycles = cfg.cycles();
-    // SAFETY: the listener outlives this function; its descriptor never changes.
-    let event_fd = unsafe { listener.file_descriptor().native_handle() };
-    // t0 on a whole millisecond, 2 ms ahead: the first sample is published at t0.
-    let t0 = (monotonic_ns() / 1_000_000 + 2) * 1_000_000;
-    let timer = PeriodicTimer::new(t0, period_ns).map_err(PlantError::Timer)?;
-    let sim_s = |t_ns: u64| (t_ns - t0) as f64 / NS_PER_S as f64;
-    let mut k: u64 = 0;
-    let mut next_tick = t0;
-    // Stamps of the last samples, by seq, to compute the loop delay of the command answering one.
-    let mut stamps = [0u64; STAMP_RING];
-    loop {
-        let w = wait_tick_or_event(&timer, event_fd);
-        if let Some(sig) = termination_requested() {
-            return Ok(PlantEnd::Signal(sig));
-        }
-        if w.event {
-            let _ = listener.try_wait(|_| {});
-            let arrival = monotonic_ns();
-            // Newest command wins; every one is checked and counted.
-            let mut newest = None;
-            while let Ok(Some(c)) = ports.command_sub.receive() {
-                let publisher = c.header().publisher_id().value();
-                stats.gaps.saw(publisher, c.seq);
-                if !stats.commander.admits(publisher, ports.command_svc) {
-                    plant.reject_foreign();
-                } else if c.is_plausible() {
-                    newest = Some(*c);
-                } else {
-                    plant.apply(&c, 0); // rejected and counted; the applied torque is unchanged
-                }
+/// The plant's histograms (ns).
+#[derive(Debug)]
+struct PlantHistograms {
+    /// Command arrival − stamp of the sample it answers.
+    loop_delay: Histogram<u64>,
+    /// Tick wake-up − tick deadline.
+    tick_latency: Histogram<u64>,
+}
+
+/// The real-time loop's surroundings: config, ports, the command listener, the log.
+struct RealtimePlant<'a> {
+    cfg: &'a Config,
+    ports: &'a Ports<'a>,
+    listener: &'a iceoryx2::port::listener::Listener<ipc::Service>,
+    log: &'a mut EventLog,
+}
+
+impl RealtimePlant<'_> {
+    fn run(
+        &mut self,
+        plant: &mut PlantSim,
+        stats: &mut Stats,
+        hist: &mut PlantHistograms,
+    ) -> Result<PlantEnd, PlantError> {
+        let mut grid = None;
+        let end = self.run_on_grid(plant, stats, hist, &mut grid);
+        stats.missed_ticks = grid.map_or(0, |g: Grid| g.missed());
+        end
+    }
+
+    fn run_on_grid(
+        &mut self,
+        plant: &mut PlantSim,
+        stats: &mut Stats,
+        hist: &mut PlantHistograms,
+        grid_out: &mut Option<Grid>,
+    ) -> Result<PlantEnd, PlantError> {
+        let (cfg, ports, listener) = (self.cfg, self.ports, self.listener);
+        let log = &mut *self.log;
+        let (loop_delay, tick_latency) = (&mut hist.loop_delay, &mut hist.tick_latency);
+        let period_ns = (cfg.timing.period_s * 1e9).round() as u64;
+        let tripped_text = format!(
+            "command watchdog: no command for {:.1} ms; zero motor torque until commands resume",
+            cfg.plant.command_watchdog_s * 1e3
+        );
+        // Armed by the first command; acts in simulated time whenever the plant integrates.
+        let mut watchdog = CommandWatchdog::new(cfg.plant.command_watchdog_s);
+        let cycles = cfg.cycles();
+        // SAFETY: the listener outlives this function; its descriptor never changes.
+        let event_fd = unsafe { listener.file_descriptor().native_handle() };
+        // t0 on a whole millisecond, 2 ms ahead: the first sample is published at t0.
+        let t0 = (monotonic_ns() / 1_000_000 + 2) * 1_000_000;
+        let timer = PeriodicTimer::new(t0, period_ns).map_err(PlantError::Timer)?;
+        let sim_s = |t_ns: u64| (t_ns - t0) as f64 / NS_PER_S as f64;
+        // The timer's grid: t_k = t0 + kT; the kernel counts its expirations, the grid serves the
+        // newest due tick and counts the ones skipped.
+        let grid = grid_out.insert(Grid::after(t0, 0, period_ns, t0 - 1));
+        // Stamps of the last samples, by seq, to compute the loop delay of the command answering one.
+        let mut stamps = [0u64; STAMP_RING];
+        loop {
+            let w = wait_tick_or_event(&timer, event_fd);
+            if let Some(sig) = termination_requested() {
+                return Ok(PlantEnd::Signal(sig));
             }
-            if let Some(cmd) = newest {
-                if cmd.flags & command_flags::SHUTDOWN != 0 {
-                    return Ok(PlantEnd::ControllerShutdown);
-                }
-                if k > 0 {
-                    // Integrate to the arrival instant with the old torque, then switch. After a
-                    // stall of this process the watchdog has expired on the way: zero torque
-                    // from the last command + its bound, not the old torque through the stall.
-                    if watchdog.advance_to(plant, sim_s(arrival.max(next_tick - period_ns))) {
-                        watchdog_tripped(stats, log, &tripped_text);
+            if w.event {
+                let _ = listener.try_wait(|_| {});
+                let arrival = monotonic_ns();
+                // Newest command wins; every one is checked and counted.
+                let mut newest = None;
+                while let Ok(Some(c)) = ports.command_sub.receive() {
+                    let publisher = c.header().publisher_id().value();
+                    stats.gaps.saw(publisher, c.seq);
+                    if !stats.commander.admits(publisher, ports.command_svc) {
+                        plant.reject_foreign();
+                    } else if c.is_plausible() {
+                        newest = Some(*c);
+                    } else {
+                        plant.apply(&c, 0); // rejected and counted; the applied torque is unchanged
                     }
                 }
-                let answered_stamp = stamps[(cmd.sensor_seq % STAMP_RING as u64) as usize];
-                let delay = arrival.saturating_sub(answered_stamp);
-                if let Some(t) = watchdog.command(plant, plant.joint().time_s()) {
-                    stats.longest_safe_torque_s = stats.longest_safe_torque_s.max(plant.joint().time_s() - t);
-                    log.publish_quiet(log_level::INFO, "commands resumed (watchdog cleared)");
+                if let Some(cmd) = newest {
+                    if cmd.flags & command_flags::SHUTDOWN != 0 {
+                        return Ok(PlantEnd::ControllerShutdown);
+                    }
+                    if grid.next_ns() > t0 {
+                        // Integrate to the arrival instant with the old torque, then switch. After a
+                        // stall of this process the watchdog has expired on the way: zero torque
+                        // from the last command + its bound, not the old torque through the stall.
+                        if watchdog.advance_to(plant, sim_s(arrival.max(grid.next_ns() - period_ns))) {
+                            watchdog_tripped(stats, log, &tripped_text);
+                        }
+                    }
+                    let answered_stamp = stamps[(cmd.sensor_seq % STAMP_RING as u64) as usize];
+                    let delay = arrival.saturating_sub(answered_stamp);
+                    if let Some(t) = watchdog.command(plant, plant.joint().time_s()) {
+                        stats.longest_safe_torque_s = stats.longest_safe_torque_s.max(plant.joint().time_s() - t);
+                        log.publish_quiet(log_level::INFO, "commands resumed (watchdog cleared)");
+                    }
+                    plant.apply(&cmd, delay);
+                    if is_timed(&cmd, stats.published) {
+                        loop_delay.saturating_record(delay);
+                    }
+                    stats.applied += 1;
                 }
-                plant.apply(&cmd, delay);
-                if is_timed(&cmd, stats.published) {
-                    loop_delay.saturating_record(delay);
+            }
+            if w.ticks > 0 {
+                let wake = monotonic_ns();
+                tick_latency.saturating_record(wake.saturating_sub(grid.next_ns()));
+                if grid.index_from(t0) + w.ticks > cycles {
+                    return Ok(PlantEnd::ScenarioComplete);
                 }
-                stats.applied += 1;
+                // Skip and count ticks we woke too late for: the state is still integrated through them.
+                let next_tick = grid.take(w.ticks);
+                // Command watchdog: with no command for `command_watchdog_s`, zero torque from exactly
+                // then (a hardware watchdog's timer), flagged in every sample until commands resume.
+                if watchdog.advance_to(plant, sim_s(next_tick)) {
+                    watchdog_tripped(stats, log, &tripped_text);
+                }
+                if let Some(stop) = plant.safety_stop() {
+                    return Ok(PlantEnd::SafetyStop(stop.to_string()));
+                }
+                stats.max_abs_applied_nm = stats.max_abs_applied_nm.max(plant.applied_torque().abs());
+                let s = plant.sense(next_tick);
+                stamps[(s.seq % STAMP_RING as u64) as usize] = s.stamp_ns;
+                ports.publish(&s, &plant.truth(next_tick));
+                stats.published += 1;
             }
-        }
-        if w.ticks > 0 {
-            let wake = monotonic_ns();
-            tick_latency.saturating_record(wake.saturating_sub(next_tick));
-            // Skip and count ticks we woke too late for: the state is still integrated through them.
-            stats.missed_ticks += w.ticks - 1;
-            k += w.ticks - 1;
-            next_tick = t0 + k * period_ns;
-            if k >= cycles {
-                return Ok(PlantEnd::ScenarioComplete);
-            }
-            // Command watchdog: with no command for `command_watchdog_s`, zero torque from exactly
-            // then (a hardware watchdog's timer), flagged in every sample until commands resume.
-            if watchdog.advance_to(plant, sim_s(next_tick)) {
-                watchdog_tripped(stats, log, &tripped_text);
-            }
-            if let Some(stop) = plant.safety_stop() {
-                return Ok(PlantEnd::SafetyStop(stop.to_string()));
-            }
-            stats.max_abs_applied_nm = stats.max_abs_applied_nm.max(plant.applied_torque().abs());
-            let s = plant.sense(next_tick);
-            stamps[(s.seq % STAMP_RING as u64) as usize] = s.stamp_ns;
-            ports.publish(&s, &plant.truth(next_tick));
-            stats.published += 1;
-            k += 1;
-            next_tick += period_ns;
         }
     }
 }

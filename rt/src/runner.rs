@@ -146,14 +146,15 @@ impl Grid {
         skipped
     }
 
-    /// `due` deadlines have passed at once (a kernel timer's expiration count): the newest is
-    /// served, the others skipped and counted. Returns the number skipped (`due − 1`).
+    /// `due` ≥ 1 deadlines have passed at once (a kernel timer's expiration count): the newest
+    /// is served, the others skipped and counted. Returns the deadline served.
     #[inline]
     pub fn take(&mut self, due: u64) -> u64 {
         let skipped = due.saturating_sub(1);
-        self.next_ns += due * self.period_ns;
+        let served = self.next_ns + skipped * self.period_ns;
+        self.next_ns = served + self.period_ns;
         self.missed += skipped;
-        skipped
+        served
     }
 
     /// The index k of the next deadline, counted from `first_ns` (its k = 0).
@@ -229,9 +230,10 @@ mod tests {
     #[test]
     fn a_timer_count_serves_the_newest_deadline_and_counts_the_rest() {
         let mut grid = Grid::after(0, 0, T, 0);
-        assert_eq!(grid.take(1), 0);
-        assert_eq!(grid.next_ns(), 2 * T);
-        assert_eq!(grid.take(4), 3);
+        assert_eq!(grid.take(1), T);
+        assert_eq!((grid.next_ns(), grid.missed()), (2 * T, 0));
+        // Four expirations at once: 2T, 3T and 4T are skipped, 5T is served.
+        assert_eq!(grid.take(4), 5 * T);
         assert_eq!((grid.next_ns(), grid.missed()), (6 * T, 3));
         assert_eq!(grid.index_from(T), 5);
     }
