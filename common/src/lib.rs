@@ -6,6 +6,7 @@
 //! - [`metrics`]: the tracking metrics every command reports, defined once.
 //! - [`timing`]: loop-timing histograms, percentile tables, `.hgrm` files.
 //! - [`signals`]: SIGINT/SIGTERM as a flag the loops poll.
+//! - [`report`]: every process report, typed once (written by the nodes, read by launch/report).
 //! - [`alloc_count`]: a counting global allocator for the no-allocation tests.
 //!
 //! No iceoryx2 unless the `iceoryx2` feature is on (it adds the samples' `ZeroCopySend` impls):
@@ -19,6 +20,7 @@ pub mod config;
 pub mod metrics;
 pub mod msg;
 pub mod params;
+pub mod report;
 pub mod samples;
 pub mod signals;
 pub mod timing;

@@ -24,7 +24,7 @@ pub const WINDOW_START_S: f64 = 0.5;
 pub const WINDOW_TOLERANCE_S: f64 = 1e-9;
 
 /// The metrics of one run. `None` where a metric does not apply (no samples, no tone, not a step).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct TrackingMetrics {
     /// Samples in the window.
     pub samples: usize,

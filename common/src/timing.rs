@@ -66,13 +66,24 @@ impl Percentiles {
 
 /// A percentile table in µs, one row per named histogram.
 pub fn percentile_table(rows: &[(&str, &Histogram<u64>)]) -> String {
+    let read: Vec<(&str, Option<Percentiles>)> = rows.iter().map(|(n, h)| (*n, Some(Percentiles::of(h)))).collect();
+    let rows: Vec<(&str, Option<&Percentiles>)> = read.iter().map(|(n, p)| (*n, p.as_ref())).collect();
+    percentile_rows(&rows)
+}
+
+/// The one percentile-table renderer (µs): a header, then one row per name (`(no data)` where a
+/// report lacks the histogram). Used for live histograms and for reports read back alike.
+pub fn percentile_rows(rows: &[(&str, Option<&Percentiles>)]) -> String {
     let mut s = format!(
         "{:<18} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}\n",
         "[us]", "count", "min", "p50", "p90", "p99", "p99.9", "p99.99", "max"
     );
-    for (name, h) in rows {
-        let p = Percentiles::of(h);
-        let us = |v: u64| format!("{:.1}", v as f64 / 1000.0);
+    let us = |v: u64| format!("{:.1}", v as f64 / 1000.0);
+    for (name, p) in rows {
+        let Some(p) = p else {
+            let _ = writeln!(s, "{name:<18} (no data)");
+            continue;
+        };
         let _ = writeln!(
             s,
             "{:<18} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",

@@ -10,6 +10,7 @@ use crate::recorder::MCAP_FILE;
 use crate::recorder::Topic;
 use flexjoint_common::config::Config;
 use flexjoint_common::metrics::{TrackingAccumulator, TrackingMetrics};
+use flexjoint_common::report::{self, ControllerReport, PlantReport};
 use flexjoint_common::samples::{ControllerState, JointSensorSample, PlantTruth, command_flags};
 use serde::Serialize;
 use std::collections::{BTreeMap, VecDeque};
@@ -28,9 +29,9 @@ pub struct RunSummary {
     pub metrics: TrackingMetrics,
     /// The controller's and the plant's reports, as attached to the file (timing percentiles,
     /// counters, real-time settings), if present.
-    pub controller_report: Option<serde_json::Value>,
+    pub controller_report: Option<ControllerReport>,
     /// See `controller_report`.
-    pub plant_report: Option<serde_json::Value>,
+    pub plant_report: Option<PlantReport>,
     /// Names of the attachments (e.g. the `.hgrm` histograms).
     pub attachments: Vec<String>,
     /// The metadata records by name.
@@ -296,10 +297,9 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), Re
         let region = read_at(&mut f, size, idx.offset, idx.length, &name)?;
         let a = mcap::read::attachment(&region, &mcap::records::AttachmentIndex { offset: 0, ..idx.clone() })
             .map_err(corrupt)?;
-        let json = || serde_json::from_slice::<serde_json::Value>(&a.data).ok();
         match a.name.as_str() {
-            "controller_report.json" => controller_report = json(),
-            "plant_report.json" => plant_report = json(),
+            report::CONTROLLER_REPORT => controller_report = serde_json::from_slice(&a.data).ok(),
+            report::PLANT_REPORT => plant_report = serde_json::from_slice(&a.data).ok(),
             _ => {}
         }
         attachments.push(a.name.clone());

@@ -22,11 +22,10 @@ use crate::schema::{FOXGLOVE_LOG_JSON_SCHEMA, Header, Message, encode_cdr, foxgl
 use flexjoint_common::clock::EpochMap;
 use flexjoint_common::config::{Compression, LoggerParams};
 use flexjoint_common::samples::{
-    ControllerState, JointSensorSample, LogEvent, MotorCommand, ParameterState, PlantTruth, SeqGaps, TimingSummary,
+    ControllerState, JointSensorSample, LogEvent, MotorCommand, ParameterState, PlantTruth, TimingSummary,
 };
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, WriteOptions, Writer};
-use serde::Serialize;
 use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -85,39 +84,7 @@ impl Topic {
     }
 }
 
-/// Count, sequence range and gaps of one channel.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
-pub struct TopicStats {
-    /// Messages written.
-    pub messages: u64,
-    /// Samples missing between consecutive sequence numbers (lost before the logger saw them).
-    pub gaps: u64,
-    /// First sequence number.
-    pub first_seq: Option<u64>,
-    /// Last sequence number.
-    pub last_seq: Option<u64>,
-    /// Samples of this channel that are not in the file: the sequence gaps, plus the samples its
-    /// first publisher sent before the first one recorded (`first_seq`: a logger started or
-    /// restarted after the run began). The run's loss, as launch reports it.
-    pub lost: u64,
-    #[serde(skip)]
-    per_publisher: SeqGaps,
-}
-
-impl TopicStats {
-    fn saw(&mut self, seq: u64, publisher: Option<u128>) {
-        if let Some(p) = publisher {
-            self.per_publisher.saw(p, seq);
-            self.gaps = self.per_publisher.gaps();
-        }
-        self.first_seq.get_or_insert(seq);
-        self.last_seq = Some(seq);
-        self.messages += 1;
-        if publisher.is_some() {
-            self.lost = self.gaps + self.first_seq.unwrap_or(0);
-        }
-    }
-}
+pub use flexjoint_common::report::TopicStats;
 
 /// A failure writing the file.
 #[derive(Debug, thiserror::Error)]

@@ -27,7 +27,9 @@ pub mod companion;
 use companion::{CompanionLink, CycleRecord, ToCompanion, ToLoop};
 use flexjoint_common::clock::monotonic_ns;
 use flexjoint_common::config::Config;
-use flexjoint_common::metrics::{TrackingAccumulator, TrackingMetrics};
+use flexjoint_common::metrics::TrackingAccumulator;
+pub use flexjoint_common::report::{ControllerEnd, ControllerReport};
+use flexjoint_common::report::{ControllerTiming, RtSettings, RunMode};
 use flexjoint_common::samples::{
     ControllerState, JointSensorSample, MotorCommand, ParameterReply, ParameterRequest, ParameterState, SampleCheck,
     SeqGaps, TimingSummary, command_flags, param_status, sensor_status,
@@ -38,7 +40,7 @@ use flexjoint_controller::cycle::ControlCycle;
 use flexjoint_ipc::events::EventLog;
 use flexjoint_ipc::services::{self, Instance, ServiceError};
 use flexjoint_rt::runner::{Clock, Grid, MonotonicClock};
-use flexjoint_rt::session::{CpuLatencyState, RtSession};
+use flexjoint_rt::session::RtSession;
 use hdrhistogram::Histogram;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -82,21 +84,6 @@ impl Default for ControllerOptions {
     }
 }
 
-/// Why the run ended.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ControllerEnd {
-    /// The plant's last sample carried SHUTDOWN (scenario over, or the plant was stopped).
-    PlantShutdown,
-    /// A termination signal arrived (its number); a SHUTDOWN command was sent to the plant.
-    Signal(i32),
-    /// `max_cycles` reached.
-    CycleLimit,
-    /// The plant stopped publishing mid-run without a SHUTDOWN sample, for this many seconds
-    /// (it died or hangs); the controller commanded zero torque meanwhile. A failed run.
-    PlantSilent(f64),
-}
-
 /// The loop's histograms (ns).
 #[derive(Debug, Clone)]
 pub struct LoopHistograms {
@@ -128,65 +115,6 @@ impl LoopHistograms {
             ("sensor age", &self.sensor_age),
         ])
     }
-}
-
-/// What the controller reports at exit.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct ControllerReport {
-    /// "real-time" or "lockstep".
-    pub mode: &'static str,
-    /// Why it ended.
-    pub end: ControllerEnd,
-    /// Control mode.
-    pub control_mode: String,
-    /// Cycles run.
-    pub cycles: u64,
-    /// Commands published (taken by iceoryx2; a computed command whose loan or send failed is in
-    /// `publish_failures` instead).
-    pub commands: u64,
-    /// Periods skipped because a cycle (or a wake-up) was late.
-    pub missed_periods: u64,
-    /// Cycles whose execution time exceeded one period.
-    pub overruns: u64,
-    /// Wake-ups with no new sensor sample even after the wait window (no command sent).
-    pub cycles_without_new_sample: u64,
-    /// Samples that arrived after the wake-up, inside the wait window (the plant was late).
-    pub late_samples: u64,
-    /// Cycles that commanded zero torque because the sensor was stale (`sensor_timeout_s`).
-    pub stale_cycles: u64,
-    /// Gaps in the received sensor sequence numbers.
-    pub sensor_seq_gaps: u64,
-    /// Sensor samples rejected as implausible.
-    pub rejected_samples: u64,
-    /// Loans, sends or notifications that iceoryx2 refused inside the loop (0 in a healthy run).
-    pub publish_failures: u64,
-    /// Per-cycle records the companion thread fell too far behind to take (live view only;
-    /// the histograms of this report are complete).
-    pub summary_records_dropped: u64,
-    /// Wake-up latency [ns].
-    pub wake_latency: Percentiles,
-    /// Period [ns].
-    pub period: Percentiles,
-    /// Execution time [ns].
-    pub exec: Percentiles,
-    /// Sensor age [ns].
-    pub sensor_age: Percentiles,
-    /// Tracking metrics (same definitions as `flexjoint simulate`).
-    pub metrics: TrackingMetrics,
-    /// Scheduling obtained, in words.
-    pub rt: String,
-    /// Whether SCHED_FIFO was obtained.
-    pub fifo: bool,
-    /// Whether the thread was pinned.
-    pub pinned: bool,
-    /// Whether memory is locked.
-    pub memory_locked: bool,
-    /// The CPU latency (PM QoS) request held for the run.
-    pub cpu_latency: CpuLatencyState,
-    /// Settings refused by the OS (empty = all granted).
-    pub rt_refusals: Vec<String>,
-    /// Linux thread id of the loop.
-    pub tid: i64,
 }
 
 /// A finished run: report, histograms, trace.
@@ -464,31 +392,28 @@ pub fn run(
         cycle.rejected_samples()
     ));
     let report = ControllerReport {
-        mode: if opts.lockstep { "lockstep" } else { "real-time" },
+        mode: RunMode::of(opts.lockstep),
         end,
         control_mode: cycle.controller().mode().to_string(),
-        cycles: st.cycles,
-        commands: ports.commands_published.get(),
-        missed_periods: st.missed,
-        overruns: st.overruns,
-        cycles_without_new_sample: st.no_new_sample,
-        late_samples: st.late_samples,
+        timing: ControllerTiming {
+            cycles: st.cycles,
+            commands: ports.commands_published.get(),
+            missed_periods: st.missed,
+            overruns: st.overruns,
+            late_samples: st.late_samples,
+            cycles_without_new_sample: st.no_new_sample,
+            sensor_seq_gaps: st.gaps.gaps(),
+            rejected_samples: cycle.rejected_samples() + st.rejected,
+            publish_failures: ports.failures(),
+            wake_latency: Percentiles::of(&hist.wake_latency),
+            period: Percentiles::of(&hist.period),
+            exec: Percentiles::of(&hist.exec),
+            sensor_age: Percentiles::of(&hist.sensor_age),
+        },
         stale_cycles: st.stale_cycles,
-        sensor_seq_gaps: st.gaps.gaps(),
-        rejected_samples: cycle.rejected_samples() + st.rejected,
-        publish_failures: ports.failures(),
         summary_records_dropped,
-        wake_latency: Percentiles::of(&hist.wake_latency),
-        period: Percentiles::of(&hist.period),
-        exec: Percentiles::of(&hist.exec),
-        sensor_age: Percentiles::of(&hist.sensor_age),
         metrics: metrics.finish(),
-        rt: if opts.lockstep { "lockstep (no real-time settings)".to_owned() } else { rt.report().to_string() },
-        fifo: rt.report().fifo,
-        pinned: rt.report().pinned,
-        memory_locked: rt.report().locked,
-        cpu_latency: rt.report().cpu_latency,
-        rt_refusals: rt.report().refusals.clone(),
+        rt: if opts.lockstep { RtSettings::lockstep() } else { rt.report().settings() },
         tid,
     };
     Ok(ControllerRun { report, histograms: hist, trace })
@@ -850,25 +775,26 @@ fn lockstep_loop(
 /// The report as text: the timing table (real-time mode) and the key counters.
 pub fn format_report(run: &ControllerRun) -> String {
     let r = &run.report;
+    let t = &r.timing;
     let mut s = String::new();
-    if r.mode == "real-time" {
+    if r.mode == RunMode::RealTime {
         s += &run.histograms.table();
     }
     s += &format!(
         "controller: {} / {}, {} cycles, {} commands, missed periods {}, overruns {}, late samples {}, cycles without a new sample {}, sensor seq gaps {}, rejected samples {}, publish failures {}\n",
         r.mode,
         r.control_mode,
-        r.cycles,
-        r.commands,
-        r.missed_periods,
-        r.overruns,
-        r.late_samples,
-        r.cycles_without_new_sample,
-        r.sensor_seq_gaps,
-        r.rejected_samples,
-        r.publish_failures
+        t.cycles,
+        t.commands,
+        t.missed_periods,
+        t.overruns,
+        t.late_samples,
+        t.cycles_without_new_sample,
+        t.sensor_seq_gaps,
+        t.rejected_samples,
+        t.publish_failures
     );
-    s += &format!("controller: real-time settings: {}\n", r.rt);
+    s += &format!("controller: real-time settings: {}\n", r.rt.rt);
     s
 }
 

@@ -13,6 +13,7 @@
 
 use flexjoint_common::clock::{EpochMap, monotonic_ns};
 use flexjoint_common::config::Config;
+use flexjoint_common::report::{self, Logged, RtSettings};
 use flexjoint_common::samples::{
     ControllerState, JointSensorSample, LogEvent, MotorCommand, ParameterState, PlantTruth, TimingSummary, log_level,
     sensor_status,
@@ -20,11 +21,10 @@ use flexjoint_common::samples::{
 use flexjoint_common::signals::termination_requested;
 use flexjoint_ipc::events::EventLog;
 use flexjoint_ipc::services::{self, Instance, LOGGED_TOPIC_BUFFER, ServiceError};
-use flexjoint_logger::recorder::{McapRecorder, RecorderError, TimeBase, Topic, TopicStats};
+use flexjoint_logger::recorder::{McapRecorder, RecorderError, TimeBase, Topic};
 use flexjoint_rt::session::{self as rt, RtReport};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -42,24 +42,7 @@ pub struct LoggerOptions {
     pub lockstep: bool,
 }
 
-/// What the logger reports at exit.
-#[derive(Debug, Clone, Serialize)]
-pub struct LoggerReport {
-    /// The file written.
-    pub path: String,
-    /// Per channel: messages, gaps, sequence range.
-    pub topics: BTreeMap<&'static str, TopicStats>,
-    /// Mean encode + write cost per 1 kHz-topic message [ns].
-    pub mean_write_ns: Option<f64>,
-    /// File size [bytes].
-    pub file_bytes: u64,
-    /// Recording time [s].
-    pub duration_s: f64,
-    /// File size per hour of recording at this rate [MB/h].
-    pub mb_per_hour: f64,
-    /// Why it ended.
-    pub end: String,
-}
+pub use flexjoint_common::report::LoggerReport;
 
 /// A failure of the logger.
 #[derive(Debug, thiserror::Error)]
@@ -230,11 +213,13 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
     let file_bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
     let report = LoggerReport {
         path: path.display().to_string(),
-        topics,
-        mean_write_ns,
-        file_bytes,
+        logged: Logged {
+            topics: topics.into_iter().map(|(k, v)| (k.to_owned(), v)).collect(),
+            mean_write_ns,
+            file_bytes,
+            mb_per_hour: if duration_s > 0.0 { file_bytes as f64 / duration_s * 3600.0 / 1e6 } else { 0.0 },
+        },
         duration_s,
-        mb_per_hour: if duration_s > 0.0 { file_bytes as f64 / duration_s * 3600.0 / 1e6 } else { 0.0 },
         end,
     };
     log.info(&format!("finished {} ({} bytes, {:.1} s)", report.path, file_bytes, duration_s));
@@ -278,15 +263,14 @@ fn host_info() -> BTreeMap<String, String> {
 /// The real-time settings the processes reported, from their report files in the run directory.
 fn rt_settings(dir: &Path) -> BTreeMap<String, String> {
     let mut m = BTreeMap::new();
-    for (role, file) in [("controller", "controller_report.json"), ("plant-sim", "plant_report.json")] {
-        let v = std::fs::read_to_string(dir.join(file))
-            .ok()
-            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-            .map(|j| {
-                let refusals = j["rt_refusals"].as_array().map(|a| a.len()).unwrap_or(0);
-                format!("{} (refused: {refusals})", j["rt"].as_str().unwrap_or("?"))
+    for (role, file) in [("controller", report::CONTROLLER_REPORT), ("plant-sim", report::PLANT_REPORT)] {
+        // Each report is a different struct; both carry their settings as `RtSettings` (flattened).
+        let v = report::read_in::<RtSettings>(dir, file)
+            .map(|r| match r {
+                Some(r) => format!("{} (refused: {})", r.rt, r.rt_refusals.len()),
+                None => "no report in the run directory".to_owned(),
             })
-            .unwrap_or_else(|| "no report in the run directory".to_owned());
+            .unwrap_or_else(|e| format!("unreadable report: {e}"));
         m.insert(role.to_owned(), v);
     }
     m

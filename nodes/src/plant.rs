@@ -20,6 +20,8 @@
 
 use flexjoint_common::clock::{NS_PER_S, monotonic_ns};
 use flexjoint_common::config::Config;
+pub use flexjoint_common::report::{PlantEnd, PlantReport};
+use flexjoint_common::report::{PlantTiming, RtSettings, RunMode};
 use flexjoint_common::samples::{
     JointSensorSample, MotorCommand, PlantTruth, SampleCheck, SeqGaps, command_flags, log_level, sensor_status,
 };
@@ -29,7 +31,7 @@ use flexjoint_ipc::events::EventLog;
 use flexjoint_ipc::services::{self, Instance, ServiceError};
 use flexjoint_plant_sim::plant::{CommandWatchdog, PlantSim};
 use flexjoint_rt::runner::Grid;
-use flexjoint_rt::session::{CpuLatencyState, RtSession};
+use flexjoint_rt::session::RtSession;
 use flexjoint_rt::wakeup::{PeriodicTimer, wait_tick_or_event};
 use hdrhistogram::Histogram;
 use iceoryx2::port::publisher::Publisher;
@@ -55,61 +57,6 @@ impl Default for PlantOptions {
     }
 }
 
-/// Why the run ended.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum PlantEnd {
-    /// The scenario's duration elapsed.
-    ScenarioComplete,
-    /// A termination signal arrived (its number).
-    Signal(i32),
-    /// The controller sent its SHUTDOWN command.
-    ControllerShutdown,
-    /// The plant left a safety limit (the reason).
-    SafetyStop(String),
-}
-
-/// What the plant reports at exit.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct PlantReport {
-    /// "real-time" or "lockstep".
-    pub mode: &'static str,
-    /// Why it ended.
-    pub end: PlantEnd,
-    /// Sensor samples published (not counting the final SHUTDOWN sample).
-    pub samples_published: u64,
-    /// Commands received and applied.
-    pub commands_applied: u64,
-    /// Commands rejected: implausible (NaN, inf, absurd) or from a second publisher.
-    pub commands_rejected: u64,
-    /// Loans, sends or notifications iceoryx2 refused (0 in a healthy run).
-    pub publish_failures: u64,
-    /// Of those, commands from a publisher other than the accepted controller (one actuator, one
-    /// commander), while the accepted one was connected.
-    pub commands_from_second_publisher: u64,
-    /// Ticks the plant woke too late for (skipped and counted).
-    pub missed_ticks: u64,
-    /// Gaps in the command sequence numbers (commands the plant never saw).
-    pub command_seq_gaps: u64,
-    /// Times the command watchdog switched to zero torque.
-    pub watchdog_trips: u64,
-    /// The longest watchdog interval, trip to the next command, in simulated time [ms].
-    pub longest_watchdog_safe_torque_ms: f64,
-    /// Largest |motor torque| the actuator applied [Nm] (never beyond `plant.motor_torque_limit_nm`,
-    /// never NaN: implausible commands are rejected before they reach it).
-    pub max_abs_applied_torque_nm: f64,
-    /// Loop delay: command arrival - stamp of the sensor sample it answers.
-    pub loop_delay: Percentiles,
-    /// Tick wake-up latency of the plant itself.
-    pub tick_latency: Percentiles,
-    /// Scheduling obtained.
-    pub rt: String,
-    /// The CPU latency (PM QoS) request held for the run.
-    pub cpu_latency: CpuLatencyState,
-    /// Settings refused by the OS (empty = all granted).
-    pub rt_refusals: Vec<String>,
-}
-
 /// A finished run: the report and the histograms (for `.hgrm` files).
 #[derive(Debug)]
 pub struct PlantRun {
@@ -125,21 +72,22 @@ impl PlantRun {
     /// The report as text.
     pub fn format(&self) -> String {
         let r = &self.report;
+        let t = &r.timing;
         let mut s = String::new();
-        if r.mode == "real-time" {
+        if r.mode == RunMode::RealTime {
             s += &percentile_table(&[("loop delay", &self.loop_delay), ("plant tick latency", &self.tick_latency)]);
         }
         s += &format!(
             "plant-sim: {} run ended ({:?}): {} samples, {} commands applied, {} rejected, {} missed ticks, {} command seq gaps\n",
             r.mode,
-            r.end,
-            r.samples_published,
-            r.commands_applied,
-            r.commands_rejected,
-            r.missed_ticks,
-            r.command_seq_gaps
+            t.end,
+            t.samples_published,
+            t.commands_applied,
+            t.commands_rejected,
+            t.missed_ticks,
+            t.command_seq_gaps
         );
-        s += &format!("plant-sim: real-time settings: {}\n", r.rt);
+        s += &format!("plant-sim: real-time settings: {}\n", r.rt.rt);
         s
     }
 }
@@ -273,23 +221,23 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
         )),
     }
     let report = PlantReport {
-        mode: if opts.lockstep { "lockstep" } else { "real-time" },
-        end,
-        samples_published: stats.published,
-        commands_applied: stats.applied,
-        commands_rejected: plant.rejected_commands(),
-        publish_failures: ctx.failures.get(),
+        mode: RunMode::of(opts.lockstep),
+        timing: PlantTiming {
+            samples_published: stats.published,
+            commands_applied: stats.applied,
+            commands_rejected: plant.rejected_commands(),
+            publish_failures: ctx.failures.get(),
+            missed_ticks: stats.missed_ticks,
+            command_seq_gaps: stats.gaps.gaps(),
+            loop_delay: Percentiles::of(&hist.loop_delay),
+            end,
+        },
         commands_from_second_publisher: stats.commander.foreign,
-        missed_ticks: stats.missed_ticks,
-        command_seq_gaps: stats.gaps.gaps(),
         watchdog_trips: stats.watchdog_trips,
         longest_watchdog_safe_torque_ms: stats.longest_safe_torque_s * 1e3,
         max_abs_applied_torque_nm: stats.max_abs_applied_nm,
-        loop_delay: Percentiles::of(&hist.loop_delay),
         tick_latency: Percentiles::of(&hist.tick_latency),
-        rt: if opts.lockstep { "lockstep (no real-time settings)".to_owned() } else { rt.report().to_string() },
-        cpu_latency: rt.report().cpu_latency,
-        rt_refusals: rt.report().refusals.clone(),
+        rt: if opts.lockstep { RtSettings::lockstep() } else { rt.report().settings() },
     };
     Ok(PlantRun { report, loop_delay: hist.loop_delay, tick_latency: hist.tick_latency })
 }

@@ -48,8 +48,8 @@ fn run(lockstep: bool, tag: &str) -> (AllocProbe, u64) {
     let run = controller::run(&cfg, &opts, &mut probe).expect("controller run");
     plant_thread.join().unwrap();
     let _ = flexjoint_ipc::services::Instance::new(&cfg.instance).unwrap().remove_leftovers();
-    assert!(run.report.commands > 1000, "{:?}", run.report);
-    (probe, run.report.commands)
+    assert!(run.report.timing.commands > 1000, "{:?}", run.report);
+    (probe, run.report.timing.commands)
 }
 
 #[test]

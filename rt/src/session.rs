@@ -23,18 +23,8 @@ use std::fs::File;
 use std::io::{Read, Write};
 use std::path::Path;
 
-/// The CPU latency (PM QoS) request of a process, as reported (`cpu_latency` in the process
-/// reports, `launch --json` and the MCAP metadata).
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct CpuLatencyState {
-    /// Limit asked for [us] (None = left alone, as configured).
-    pub requested_us: Option<u32>,
-    /// The request is held (written, and kept open for the whole run).
-    pub held: bool,
-    /// The kernel's effective system-wide limit read back after the request [us]: the minimum of
-    /// every holder's request (None if it could not be read).
-    pub effective_us: Option<i32>,
-}
+pub use flexjoint_common::report::CpuLatencyState;
+use flexjoint_common::report::RtSettings;
 
 /// What was asked for and what the OS granted.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -61,6 +51,18 @@ impl RtReport {
     /// True if everything asked for was granted.
     pub fn all_granted(&self) -> bool {
         self.refusals.is_empty()
+    }
+
+    /// The settings as the process reports carry them.
+    pub fn settings(&self) -> RtSettings {
+        RtSettings {
+            rt: self.to_string(),
+            fifo: self.fifo,
+            pinned: self.pinned,
+            memory_locked: self.locked,
+            cpu_latency: self.cpu_latency,
+            rt_refusals: self.refusals.clone(),
+        }
     }
 }
 

@@ -3,6 +3,7 @@
 //! (the round trip over iceoryx2, stack vs bare). The Criterion micro-benchmarks are `cargo bench`.
 
 use super::common_args::ScenarioArgs;
+use super::launch_report::LaunchReport;
 use anyhow::Result;
 use clap::{Args, Subcommand};
 use flexjoint_bench::background::Background;
@@ -213,7 +214,7 @@ impl Figures {
 }
 
 /// One real-time run of the whole stack through `flexjoint launch --json` (a child process).
-fn run_loop(scenario: &ScenarioArgs, seconds: f64) -> Result<serde_json::Value> {
+fn run_loop(scenario: &ScenarioArgs, seconds: f64) -> Result<LaunchReport> {
     let dir = std::env::temp_dir().join(format!("flexjoint-bench-{}", std::process::id()));
     let instance = format!("bench{}", std::process::id());
     let exe = std::env::current_exe()?;
@@ -225,24 +226,27 @@ fn run_loop(scenario: &ScenarioArgs, seconds: f64) -> Result<serde_json::Value> 
     }
     let o = cmd.stderr(std::process::Stdio::null()).output()?;
     let _ = std::fs::remove_dir_all(&dir);
-    let report: serde_json::Value = serde_json::from_slice(&o.stdout)
-        .map_err(|e| anyhow::anyhow!("bench loop: launch gave no JSON report ({e}); status {:?}", o.status))?;
-    if report["ok"] != true {
-        anyhow::bail!("bench loop: the stack failed: {}", report["failure"]);
+    let report: LaunchReport = serde_json::from_slice(&o.stdout)
+        .map_err(|e| anyhow::anyhow!("bench loop: launch gave no valid JSON report ({e}); status {:?}", o.status))?;
+    if !report.ok {
+        anyhow::bail!("bench loop: the stack failed: {}", report.failure.as_deref().unwrap_or("(no reason given)"));
     }
     Ok(report)
 }
 
 /// The wake-up figures of a `launch --json` report, plus the execution time and loop delay.
-fn loop_figures(report: &serde_json::Value) -> Result<Figures> {
-    let percentiles = |v: &serde_json::Value, what: &str| -> Result<Percentiles> {
-        serde_json::from_value(v.clone()).map_err(|e| anyhow::anyhow!("bench loop: launch's report has no {what}: {e}"))
-    };
-    let c = &report["controller_timing"];
-    let w = percentiles(&c["wake_latency"], "controller_timing.wake_latency")?;
-    let mut f = Figures::from_percentiles(&w, c["missed_periods"].as_u64());
-    f.exec_p999_ns = Some(percentiles(&c["exec"], "controller_timing.exec")?.p999_ns);
-    f.loop_delay_p999_ns = Some(percentiles(&report["plant_timing"]["loop_delay"], "plant_timing.loop_delay")?.p999_ns);
+fn loop_figures(report: &LaunchReport) -> Result<Figures> {
+    let c = report
+        .controller_timing
+        .as_ref()
+        .ok_or_else(|| anyhow::anyhow!("bench loop: launch's report has no controller_timing"))?;
+    let p = report
+        .plant_timing
+        .as_ref()
+        .ok_or_else(|| anyhow::anyhow!("bench loop: launch's report has no plant_timing"))?;
+    let mut f = Figures::from_percentiles(&c.wake_latency, Some(c.missed_periods));
+    f.exec_p999_ns = Some(c.exec.p999_ns);
+    f.loop_delay_p999_ns = Some(p.loop_delay.p999_ns);
     Ok(f)
 }
 

@@ -3,6 +3,7 @@
 use anyhow::Context;
 use anyhow::Result;
 use clap::Args;
+use flexjoint_common::report::RunMode;
 use flexjoint_logger::reader::{TraceRow, read_run, read_run_trace};
 use flexjoint_plots::Figure;
 use flexjoint_plots::figures::{
@@ -67,12 +68,12 @@ pub fn run(a: ReportArgs) -> Result<ExitCode> {
         f(m.max_abs_tau_m)
     );
     if let Some(c) = &r.controller_report {
-        if c["mode"] == "real-time" {
-            s += &super::launch_report::timing_table(c, r.plant_report.as_ref());
+        if c.mode == RunMode::RealTime {
+            s += &super::launch_report::timing_table(&c.timing, r.plant_report.as_ref().map(|p| &p.timing));
         }
         s += &format!(
             "controller: {} cycles, missed periods {}, overruns {}; real-time settings: {}\n",
-            c["cycles"], c["missed_periods"], c["overruns"], c["rt"]
+            c.timing.cycles, c.timing.missed_periods, c.timing.overruns, c.rt.rt
         );
     }
     if let Some(rt) = r.metadata.get("host") {

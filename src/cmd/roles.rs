@@ -142,14 +142,14 @@ pub fn run_plant(a: PlantArgs) -> Result<ExitCode> {
             write_out(dir, "plant_tick_latency.hgrm", &hgrm(&run.tick_latency))?;
         }
     }
-    if let PlantEnd::SafetyStop(reason) = &run.report.end {
+    if let PlantEnd::SafetyStop(reason) = &run.report.timing.end {
         bail!("plant-sim: safety stop: {reason}");
     }
     // A stack that never controlled anything must not report success.
-    if run.report.commands_applied == 0 && run.report.end == PlantEnd::ScenarioComplete {
+    if run.report.timing.commands_applied == 0 && run.report.timing.end == PlantEnd::ScenarioComplete {
         bail!(
             "plant-sim: the scenario ran to its end without a single command applied ({} rejected): nothing was controlled",
-            run.report.commands_rejected
+            run.report.timing.commands_rejected
         );
     }
     Ok(ExitCode::SUCCESS)
@@ -230,16 +230,16 @@ pub fn run_logger(a: LoggerArgs) -> Result<ExitCode> {
     let report = flexjoint_nodes::logger::run(&cfg, &opts);
     remove_leftovers_if_last(&cfg);
     let report = report?;
-    for (topic, s) in &report.topics {
+    for (topic, s) in &report.logged.topics {
         outln!("logger: {topic:<20} {:>8} messages, {} gaps", s.messages, s.gaps);
     }
     outln!(
         "logger: {} ({} bytes, {:.1} s, {:.0} MB/h, {} per message) ended by {}",
         report.path,
-        report.file_bytes,
+        report.logged.file_bytes,
         report.duration_s,
-        report.mb_per_hour,
-        report.mean_write_ns.map_or("-".to_owned(), |w| format!("{:.2} us", w / 1000.0)),
+        report.logged.mb_per_hour,
+        report.logged.mean_write_ns.map_or("-".to_owned(), |w| format!("{:.2} us", w / 1000.0)),
         report.end
     );
     write_out(&dir, "logger_report.json", &serde_json::to_string_pretty(&report)?)?;
