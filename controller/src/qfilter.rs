@@ -74,8 +74,9 @@ impl QFilter {
     }
 }
 
-/// One frequency of the Bode data.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// One frequency of the Bode data. Serialised (`flexjoint bode --csv`), the field names are the
+/// CSV columns.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct BodePoint {
     /// Frequency [Hz].
     pub freq_hz: f64,

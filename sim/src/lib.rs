@@ -19,57 +19,46 @@ use flexjoint_common::samples::MotorCommand;
 use flexjoint_controller::ControlCycle;
 use flexjoint_plant_sim::PlantSim;
 
-/// One control sample of a run (the CSV columns).
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+/// One control sample of a run. Serialised (`flexjoint simulate --csv`), the field names are the
+/// CSV columns: `t_s,tau_d_nm,tau_d_rate_nm_s,tau_nm,tau_rate_nm_s,e_nm,u_nm,d_hat_nm,tau_m_nm,
+/// q_rad,theta_m_over_n_rad,rho_m_nm`, the torque columns the same as the controller's trace.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct SimRow {
     /// Scenario time [s].
     pub t_s: f64,
     /// tau_d [Nm].
+    #[serde(rename = "tau_d_nm")]
     pub tau_d: f64,
     /// tau_d' [Nm/s].
+    #[serde(rename = "tau_d_rate_nm_s")]
     pub tau_d_rate: f64,
     /// Measured tau [Nm].
+    #[serde(rename = "tau_nm")]
     pub tau: f64,
     /// tau' used by the controller [Nm/s].
+    #[serde(rename = "tau_rate_nm_s")]
     pub tau_rate: f64,
     /// e = tau_d - tau [Nm].
+    #[serde(rename = "e_nm")]
     pub e: f64,
     /// PD (+FF) output [Nm].
+    #[serde(rename = "u_nm")]
     pub u: f64,
     /// DOB estimate [Nm].
+    #[serde(rename = "d_hat_nm")]
     pub d_hat: f64,
     /// Motor torque command [Nm].
+    #[serde(rename = "tau_m_nm")]
     pub tau_m: f64,
     /// Link angle q [rad].
+    #[serde(rename = "q_rad")]
     pub q: f64,
     /// Motor angle on the link side, theta_m / n [rad].
+    #[serde(rename = "theta_m_over_n_rad")]
     pub theta_m_over_n: f64,
     /// Motor-side disturbance torque rho_m(t) (its motor-torque equivalent for `lumped`) [Nm].
+    #[serde(rename = "rho_m_nm")]
     pub rho_m: f64,
-}
-
-impl SimRow {
-    /// CSV header matching [`SimRow::csv_line`].
-    pub const CSV_HEADER: &'static str = "t_s,tau_d_nm,tau_d_rate_nm_s,tau_nm,tau_rate_nm_s,e_nm,u_nm,d_hat_nm,tau_m_nm,q_rad,theta_m_over_n_rad,rho_m_nm";
-
-    /// One CSV line (full precision, round-trips f64).
-    pub fn csv_line(&self) -> String {
-        let v = [
-            self.t_s,
-            self.tau_d,
-            self.tau_d_rate,
-            self.tau,
-            self.tau_rate,
-            self.e,
-            self.u,
-            self.d_hat,
-            self.tau_m,
-            self.q,
-            self.theta_m_over_n,
-            self.rho_m,
-        ];
-        v.iter().map(|x| format!("{x:?}")).collect::<Vec<_>>().join(",")
-    }
 }
 
 /// The result of a run.

@@ -1,10 +1,9 @@
 //! `flexjoint bode`: the Q31 filter's frequency response (the paper's Fig. 3).
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::Args;
 use flexjoint_common::config::Config;
 use flexjoint_controller::QFilter;
-use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -55,11 +54,7 @@ pub fn run(a: BodeArgs) -> Result<ExitCode> {
         outln!("{:>12.4} {:>10.3} {:>11.2} {:>12.3}", p.freq_hz, p.q_mag_db, p.q_phase_deg, p.one_minus_q_mag_db);
     }
     if let Some(path) = a.csv {
-        let mut f = std::fs::File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
-        writeln!(f, "freq_hz,q_mag_db,q_phase_deg,one_minus_q_mag_db")?;
-        for p in &data {
-            writeln!(f, "{:?},{:?},{:?},{:?}", p.freq_hz, p.q_mag_db, p.q_phase_deg, p.one_minus_q_mag_db)?;
-        }
+        super::write_csv(&path, &data)?;
     }
     Ok(ExitCode::SUCCESS)
 }

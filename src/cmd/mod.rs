@@ -50,6 +50,31 @@ pub fn write_atomic(path: &std::path::Path, contents: &[u8]) -> std::io::Result<
     }
 }
 
+/// Serialise records as CSV (a header from the field names, then one line per record) and write
+/// them with [`write_atomic`]. Floats are written shortest-round-trip (they parse back to the same
+/// f64), so two files of the same values compare equal as text. No records still give the header
+/// line (taken from a default record), as any other length does.
+pub fn write_csv<T: serde::Serialize + Default>(path: &std::path::Path, rows: &[T]) -> anyhow::Result<()> {
+    use anyhow::Context;
+    write_atomic(path, &csv_bytes(rows)?).with_context(|| format!("cannot write {}", path.display()))
+}
+
+fn csv_bytes<T: serde::Serialize + Default>(rows: &[T]) -> Result<Vec<u8>, csv::Error> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    if rows.is_empty() {
+        w.serialize(T::default())?;
+    }
+    for r in rows {
+        w.serialize(r)?;
+    }
+    let mut bytes = w.into_inner().map_err(|e| e.into_error())?;
+    if rows.is_empty() {
+        let header_end = bytes.iter().position(|&b| b == b'\n').map_or(bytes.len(), |i| i + 1);
+        bytes.truncate(header_end);
+    }
+    Ok(bytes)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -71,5 +96,30 @@ mod tests {
         let left: Vec<_> = std::fs::read_dir(&d).unwrap().flatten().map(|e| e.file_name()).collect();
         assert_eq!(left.len(), 2, "{left:?}");
         std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[derive(Default, serde::Serialize)]
+    struct Row {
+        t_s: f64,
+        #[serde(rename = "tau_nm")]
+        tau: f64,
+        flags: u64,
+    }
+
+    #[test]
+    fn csv_has_the_field_names_as_header_and_round_trips_floats() {
+        let rows = [Row { t_s: 0.001, tau: 0.1 + 0.2, flags: 3 }, Row { t_s: 1e-7, tau: -2.5e300, flags: 0 }];
+        let text = String::from_utf8(csv_bytes(&rows).unwrap()).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[0], "t_s,tau_nm,flags");
+        assert_eq!(lines.len(), 3, "{text}");
+        for (line, row) in lines[1..].iter().zip(&rows) {
+            let v: Vec<&str> = line.split(',').collect();
+            assert_eq!(v[0].parse::<f64>().unwrap(), row.t_s, "{line}");
+            assert_eq!(v[1].parse::<f64>().unwrap(), row.tau, "{line}");
+            assert_eq!(v[2].parse::<u64>().unwrap(), row.flags, "{line}");
+        }
+        // No rows: the header alone.
+        assert_eq!(csv_bytes::<Row>(&[]).unwrap(), b"t_s,tau_nm,flags\n");
     }
 }

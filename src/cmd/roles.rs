@@ -5,6 +5,7 @@ use super::common_args::{ScenarioArgs, with_instance};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use flexjoint_common::config::Config;
+use flexjoint_common::samples::ControllerState;
 use flexjoint_common::signals;
 use flexjoint_common::timing::hgrm;
 use flexjoint_controller::process::{self as ctrl, ControllerOptions, NoProbe};
@@ -76,32 +77,44 @@ fn write_out(dir: &Path, name: &str, contents: &str) -> Result<()> {
     super::write_atomic(&path, contents.as_bytes()).with_context(|| format!("cannot write {}", path.display()))
 }
 
-/// The controller's per-cycle trace as CSV.
-fn trace_csv(trace: &[flexjoint_common::samples::ControllerState]) -> String {
-    use std::fmt::Write as _;
-    let mut w = String::from(
-        "seq,sensor_seq,tau_d_nm,tau_d_rate_nm_s,tau_nm,tau_rate_nm_s,e_nm,u_nm,d_hat_nm,tau_m_nm,wake_latency_ns,exec_ns,flags\n",
-    );
-    for s in trace {
-        let _ = writeln!(
-            w,
-            "{},{},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{},{},{}",
-            s.seq,
-            s.sensor_seq,
-            s.tau_d_nm,
-            s.tau_d_rate_nm_s,
-            s.tau_nm,
-            s.tau_rate_nm_s,
-            s.e_nm,
-            s.u_nm,
-            s.d_hat_nm,
-            s.tau_m_nm,
-            s.wake_latency_ns,
-            s.exec_ns,
-            s.flags
-        );
+/// One line of the controller's per-cycle trace CSV (`--trace`): the [`ControllerState`] of the
+/// cycle without its stamp. The torque columns are named as in `simulate --csv`, so the lockstep
+/// test compares the two files column by column.
+#[derive(Debug, Default, serde::Serialize)]
+struct TraceRow {
+    seq: u64,
+    sensor_seq: u64,
+    tau_d_nm: f64,
+    tau_d_rate_nm_s: f64,
+    tau_nm: f64,
+    tau_rate_nm_s: f64,
+    e_nm: f64,
+    u_nm: f64,
+    d_hat_nm: f64,
+    tau_m_nm: f64,
+    wake_latency_ns: u64,
+    exec_ns: u64,
+    flags: u64,
+}
+
+impl From<&ControllerState> for TraceRow {
+    fn from(s: &ControllerState) -> Self {
+        Self {
+            seq: s.seq,
+            sensor_seq: s.sensor_seq,
+            tau_d_nm: s.tau_d_nm,
+            tau_d_rate_nm_s: s.tau_d_rate_nm_s,
+            tau_nm: s.tau_nm,
+            tau_rate_nm_s: s.tau_rate_nm_s,
+            e_nm: s.e_nm,
+            u_nm: s.u_nm,
+            d_hat_nm: s.d_hat_nm,
+            tau_m_nm: s.tau_m_nm,
+            wake_latency_ns: s.wake_latency_ns,
+            exec_ns: s.exec_ns,
+            flags: s.flags,
+        }
     }
-    w
 }
 
 /// The last process of an instance to exit removes its iceoryx2 files (nothing happens while any
@@ -186,8 +199,7 @@ pub fn run_controller(a: ControllerArgs) -> Result<ExitCode> {
         }
     }
     if let Some(path) = &a.trace {
-        super::write_atomic(path, trace_csv(&run.trace).as_bytes())
-            .with_context(|| format!("cannot write {}", path.display()))?;
+        super::write_csv(path, &run.trace.iter().map(TraceRow::from).collect::<Vec<_>>())?;
     }
     if let ctrl::ControllerEnd::PlantSilent(secs) = run.report.end {
         bail!("plant silent for {secs} s: sensor samples stopped without a SHUTDOWN sample (plant dead or hung)");
@@ -248,23 +260,36 @@ pub fn run_logger(a: LoggerArgs) -> Result<ExitCode> {
 
 /// `<logger.output_dir>/<YYYYmmdd-HHMMSS>-<instance>` in UTC.
 pub fn default_run_dir(cfg: &Config) -> PathBuf {
-    let secs = flexjoint_common::clock::realtime_ns() / 1_000_000_000;
-    let (days, rem) = (secs / 86_400, secs % 86_400);
-    // Civil date from days since 1970-01-01 (H. Hinnant's algorithm).
-    let z = days as i64 + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + i64::from(m <= 2);
-    PathBuf::from(&cfg.logger.output_dir).join(format!(
-        "{y:04}{m:02}{d:02}-{:02}{:02}{:02}-{}",
-        rem / 3600,
-        rem % 3600 / 60,
-        rem % 60,
-        cfg.instance
-    ))
+    PathBuf::from(&cfg.logger.output_dir).join(run_dir_name(time::OffsetDateTime::now_utc(), &cfg.instance))
+}
+
+/// `<YYYYmmdd-HHMMSS>-<instance>` of a UTC time.
+fn run_dir_name(at: time::OffsetDateTime, instance: &str) -> String {
+    let at = at.to_offset(time::UtcOffset::UTC);
+    format!(
+        "{:04}{:02}{:02}-{:02}{:02}{:02}-{instance}",
+        at.year(),
+        u8::from(at.month()),
+        at.day(),
+        at.hour(),
+        at.minute(),
+        at.second()
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn run_dir_names_sort_by_utc_time() {
+        let at = |unix_s: i64| time::OffsetDateTime::from_unix_timestamp(unix_s).unwrap();
+        assert_eq!(run_dir_name(at(0), "fj"), "19700101-000000-fj");
+        // A leap day, one second before midnight, and the second after.
+        assert_eq!(run_dir_name(at(1_709_251_199), "fj"), "20240229-235959-fj");
+        assert_eq!(run_dir_name(at(1_709_251_200), "fj"), "20240301-000000-fj");
+        // A time given in another offset is named by its UTC time.
+        let east = at(1_709_251_200).to_offset(time::UtcOffset::from_hms(2, 0, 0).unwrap());
+        assert_eq!(run_dir_name(east, "a"), "20240301-000000-a");
+    }
 }

@@ -1,11 +1,12 @@
 //! `flexjoint simulate`: the in-process lockstep run.
 
 use super::common_args::ScenarioArgs;
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::Args;
+use flexjoint_common::config::{ControlMode, Reference};
 use flexjoint_common::metrics::TrackingMetrics;
-use flexjoint_sim::{SimRow, simulate};
-use std::io::{BufWriter, Write};
+use flexjoint_sim::simulate;
+use serde::Serialize;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -27,6 +28,22 @@ pub struct SimulateArgs {
     json: bool,
 }
 
+/// What `simulate --json` prints: one JSON object on one line.
+#[derive(Debug, Serialize)]
+struct SimulateSummary<'a> {
+    scenario: Reference,
+    mode: ControlMode,
+    /// Simulated time [s].
+    duration_s: f64,
+    /// `samples`, `rms_e`, ... at the top level (null where a metric does not apply).
+    #[serde(flatten)]
+    metrics: &'a TrackingMetrics,
+    /// Why the plant stopped itself, or null.
+    safety_stop: Option<&'a str>,
+    /// Wall-clock time of the run [s].
+    wall_s: f64,
+}
+
 /// Run it.
 pub fn run(a: SimulateArgs) -> Result<ExitCode> {
     let mut cfg = a.scenario.load()?;
@@ -38,27 +55,19 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
     let result = simulate(&cfg);
     let wall_s = t0.elapsed().as_secs_f64();
     if let Some(path) = &a.csv {
-        write_csv(path, &result.rows).with_context(|| format!("cannot write {}", path.display()))?;
+        super::write_csv(path, &result.rows)?;
     }
     let sim_s = result.rows.len() as f64 * cfg.timing.period_s;
     if a.json {
-        let m = &result.metrics;
-        let opt = |v: Option<f64>| v.map_or("null".to_owned(), |x| format!("{x:?}"));
-        outln!(
-            "{{\"scenario\":\"{}\",\"mode\":\"{}\",\"duration_s\":{:?},\"samples\":{},\"rms_e\":{},\"max_abs_e\":{},\"ss_err\":{},\"tone_amp\":{},\"rms_tau_m\":{},\"max_abs_tau_m\":{},\"safety_stop\":{},\"wall_s\":{:?}}}",
-            cfg.scenario.reference.as_str(),
-            cfg.controller.mode,
-            sim_s,
-            m.samples,
-            opt(m.rms_e),
-            opt(m.max_abs_e),
-            opt(m.ss_err),
-            opt(m.tone_amp),
-            opt(m.rms_tau_m),
-            opt(m.max_abs_tau_m),
-            result.safety_stop.as_ref().map_or("null".to_owned(), |s| format!("{s:?}")),
-            wall_s
-        );
+        let summary = SimulateSummary {
+            scenario: cfg.scenario.reference,
+            mode: cfg.controller.mode,
+            duration_s: sim_s,
+            metrics: &result.metrics,
+            safety_stop: result.safety_stop.as_deref(),
+            wall_s,
+        };
+        outln!("{}", serde_json::to_string(&summary)?);
     } else {
         outln!(
             "simulate: {} / {}, {:.3} s simulated in {:.3} s ({:.0}x real time)",
@@ -85,13 +94,4 @@ fn print_metrics(m: &TrackingMetrics) {
     outln!("  tone_amp       {} Nm (disturbance frequency in e)", f(m.tone_amp));
     outln!("  rms_tau_m      {} Nm", f(m.rms_tau_m));
     outln!("  max_abs_tau_m  {} Nm", f(m.max_abs_tau_m));
-}
-
-fn write_csv(path: &PathBuf, rows: &[SimRow]) -> std::io::Result<()> {
-    let mut w = BufWriter::new(std::fs::File::create(path)?);
-    writeln!(w, "{}", SimRow::CSV_HEADER)?;
-    for r in rows {
-        writeln!(w, "{}", r.csv_line())?;
-    }
-    w.flush()
 }
