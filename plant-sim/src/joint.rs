@@ -110,6 +110,38 @@ impl JointModel {
         let theta_m_ddot = (tau_m - self.bm * x.theta_m_dot - tau / self.n - rho_m) / self.jm;
         JointState { q: x.q_dot, q_dot: q_ddot, theta_m: x.theta_m_dot, theta_m_dot: theta_m_ddot }
     }
+
+    /// The Jacobian of the state derivative x' = f(x, tau_m, rho_m) at the state `x`: the model
+    /// linearised there (`flexjoint analyze` takes q = 0, hanging at rest). f is affine in the
+    /// inputs, so the result holds for every tau_m and rho_m, and only q (through m g l sin q)
+    /// moves it. Checked against central differences of the derivative in the tests.
+    pub fn jacobian(&self, x: &JointState) -> Jacobian {
+        let (ks, n, jl, jm) = (self.ks, self.n, self.jl, self.jm);
+        #[rustfmt::skip]
+        let df_dx = [
+            [0.0, 1.0, 0.0, 0.0],
+            [(-ks - self.mgl() * x.q.cos()) / jl, -self.bl / jl, ks / (n * jl), 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+            [ks / (n * jm), 0.0, -ks / (n * n * jm), -self.bm / jm],
+        ];
+        Jacobian { df_dx, df_dtau_m: [0.0, 0.0, 0.0, 1.0 / jm] }
+    }
+
+    /// The gradient of the joint torque (eq. 3) over the state, d tau / dx (constant: tau is
+    /// linear in x). With [`Self::jacobian`], tau' = (d tau / dx) x'.
+    pub fn joint_torque_gradient(&self) -> [f64; 4] {
+        [-self.ks, 0.0, self.ks / self.n, 0.0]
+    }
+}
+
+/// The model linearised at a state: x' ≈ f(x0) + df_dx (x - x0) + df_dtau_m (tau_m - tau_m0).
+/// Rows and columns in the order of [`JointState::to_array`]: q, q', theta_m, theta_m'.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Jacobian {
+    /// ∂f/∂x, row i the derivative of component i of x'.
+    pub df_dx: [[f64; 4]; 4],
+    /// ∂f/∂tau_m (a motor-side disturbance rho_m enters as its negative).
+    pub df_dtau_m: [f64; 4],
 }
 
 /// The joint's state.
@@ -126,6 +158,14 @@ pub struct JointState {
 }
 
 impl JointState {
+    /// [q, q', theta_m, theta_m'].
+    pub fn to_array(&self) -> [f64; 4] {
+        [self.q, self.q_dot, self.theta_m, self.theta_m_dot]
+    }
+    /// The state of [q, q', theta_m, theta_m'].
+    pub fn from_array(x: [f64; 4]) -> Self {
+        Self { q: x[0], q_dot: x[1], theta_m: x[2], theta_m_dot: x[3] }
+    }
     #[inline]
     fn axpy(&self, k: f64, d: &JointState) -> JointState {
         JointState {
@@ -406,6 +446,88 @@ mod tests {
         a.advance(0.0, 0.3);
         b.advance(0.0, 0.3);
         assert!((a.joint_torque() - b.joint_torque()).abs() < 1e-9 * a.joint_torque().abs().max(1.0));
+    }
+
+    #[test]
+    fn jacobian_matches_central_differences_of_the_derivative() {
+        // Damped, so the damping entries are checked too; random states over the whole circle.
+        let m = JointModel { bl: 0.3, bm: 0.02, ..table1() };
+        let mut seed = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut uniform = |lo: f64, hi: f64| {
+            // splitmix64
+            seed = seed.wrapping_add(0x9e37_79b9_7f4a_7c15);
+            let mut z = seed;
+            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+            z ^= z >> 31;
+            lo + (hi - lo) * (z >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let eps = f64::EPSILON;
+        for _ in 0..50 {
+            let q = uniform(-PI, PI);
+            let x = JointState {
+                q,
+                q_dot: uniform(-10.0, 10.0),
+                theta_m: m.n * (q + uniform(-0.05, 0.05)),
+                theta_m_dot: uniform(-1000.0, 1000.0),
+            };
+            let (tau_m, rho_m) = (uniform(-50.0, 50.0), uniform(-40.0, 40.0));
+            let jac = m.jacobian(&x);
+            // Bound on the magnitude of the terms summed in each component of f (its rounding
+            // error is a few eps times this).
+            let spring = m.ks * (x.theta_m.abs() / m.n + x.q.abs());
+            let terms = [
+                x.q_dot.abs(),
+                (spring + m.mgl() + m.bl * x.q_dot.abs()) / m.jl,
+                x.theta_m_dot.abs(),
+                (tau_m.abs() + m.bm * x.theta_m_dot.abs() + spring / m.n + rho_m.abs()) / m.jm,
+            ];
+            let x0 = x.to_array();
+            for j in 0..4 {
+                let h = 1e-5 * x0[j].abs().max(1.0);
+                let (mut plus, mut minus) = (x0, x0);
+                plus[j] += h;
+                minus[j] -= h;
+                // The steps as represented (x + h rounds), exact by Sterbenz.
+                let step = (plus[j] - x0[j]) + (x0[j] - minus[j]);
+                let fp = m.derivative(&JointState::from_array(plus), tau_m, rho_m).to_array();
+                let fm = m.derivative(&JointState::from_array(minus), tau_m, rho_m).to_array();
+                for i in 0..4 {
+                    let fd = (fp[i] - fm[i]) / step;
+                    // Truncation h^2/6 |d^3 f/dx^3| (only m g l sin q / Jl is curved, in q) plus
+                    // rounding: 8 eps |terms| per evaluation, over the step.
+                    let curvature = if (i, j) == (1, 0) { m.mgl() / m.jl } else { 0.0 };
+                    let tol = h * h / 6.0 * curvature + 8.0 * eps * terms[i] / h;
+                    let exact = jac.df_dx[i][j];
+                    assert!(
+                        (fd - exact).abs() <= tol,
+                        "df{i}/dx{j} at {x:?}: {exact} vs central difference {fd} (tolerance {tol:e})"
+                    );
+                }
+                if j == 0 {
+                    // Tight enough to see the gravity term (m g l cos q / Jl) in the q column.
+                    let tol = h * h / 6.0 * m.mgl() / m.jl + 8.0 * eps * terms[1] / h;
+                    assert!(tol < 1e-3 * m.mgl() / m.jl, "tolerance {tol:e} would hide gravity");
+                }
+            }
+            // The input: f is affine in tau_m, so a difference of any size is exact up to rounding.
+            let h = 1.0;
+            let fp = m.derivative(&x, tau_m + h, rho_m).to_array();
+            let fm = m.derivative(&x, tau_m - h, rho_m).to_array();
+            for i in 0..4 {
+                let fd = (fp[i] - fm[i]) / (2.0 * h);
+                let tol = 8.0 * eps * (terms[i] + h / m.jm) / h;
+                assert!((fd - jac.df_dtau_m[i]).abs() <= tol, "df{i}/dtau_m: {} vs {fd}", jac.df_dtau_m[i]);
+            }
+            // tau' = (d tau / dx) x'.
+            let g = m.joint_torque_gradient();
+            let tau_rate = (0..4).map(|i| g[i] * m.derivative(&x, tau_m, rho_m).to_array()[i]).sum::<f64>();
+            let expected = m.ks * (x.theta_m_dot / m.n - x.q_dot);
+            assert!((tau_rate - expected).abs() <= 8.0 * eps * m.ks * (x.theta_m_dot.abs() / m.n + x.q_dot.abs()));
+        }
+        // Linearised at a state, not only at q = 0: the gravity entry follows cos q.
+        let up = m.jacobian(&JointState { q: PI, ..Default::default() });
+        assert!((up.df_dx[1][0] - (m.mgl() - m.ks) / m.jl).abs() < 1e-9 * m.ks / m.jl);
     }
 
     #[test]

@@ -15,6 +15,6 @@ pub mod plant;
 pub mod process;
 pub mod sensors;
 
-pub use joint::{Disturbance, FlexibleJoint, JointModel, JointState};
+pub use joint::{Disturbance, FlexibleJoint, Jacobian, JointModel, JointState};
 pub use plant::{PlantSim, SafetyStop};
 pub use sensors::{JointSensors, SensorReading};

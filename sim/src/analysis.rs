@@ -5,9 +5,10 @@
 //! this margin. A loop delay (sensor stamp → command applied) above it destabilises the joint.
 //!
 //! Model (exact for the linearised plant, no approximation of the delay):
-//! - plant: x = [q, q', θm, θm'], sin q ≈ q, zero-order-held input τm, discretised with the matrix
-//!   exponential; an input delay d = m T + r (0 ≤ r < T) makes the input over [kT, kT + r) the
-//!   command of k − m − 1 and over [kT + r, (k+1)T) that of k − m (the modified z-transform:
+//! - plant: x = [q, q', θm, θm'], the joint model's own Jacobian (`JointModel::jacobian`) at q = 0
+//!   (sin q ≈ q), zero-order-held input τm, discretised with the matrix exponential; an input
+//!   delay d = m T + r (0 ≤ r < T) makes the input over [kT, kT + r) the command of k − m − 1 and
+//!   over [kT + r, (k+1)T) that of k − m (the modified z-transform:
 //!   Γ0 = ∫₀^{T−r} e^{Aσ}dσ B, Γ1 = e^{A(T−r)} ∫₀^{r} e^{Aσ}dσ B), with the m + 1 past commands as
 //!   extra states;
 //! - controller: PD with τ' from the encoders, τ = Cτ x, τ' = Cτ' x, so PD is the state feedback
@@ -22,6 +23,7 @@
 
 use flexjoint_common::config::{Config, ControlMode, TorqueRateSource};
 use flexjoint_controller::{DisturbanceObserver, NominalPlant};
+use flexjoint_plant_sim::{JointModel, JointState};
 use nalgebra::{DMatrix, Matrix4, RowVector4, SMatrix, Vector4};
 use num_complex::Complex64;
 use std::f64::consts::PI;
@@ -66,23 +68,15 @@ struct Linear {
     c_rate: RowVector4<f64>,
 }
 
+/// The joint model linearised at q = 0 (hanging at rest) by its own Jacobian; the torque outputs
+/// from the gradient of eq. (3): tau = Cτ x, tau' = Cτ x' = Cτ A x (the input does not reach tau
+/// directly, Cτ B = 0).
 fn linear_plant(cfg: &Config) -> Linear {
-    let j = &cfg.joint;
-    let (ks, n, jl, jm) = (j.stiffness_nm_per_rad, j.gear_ratio, j.link_inertia_kgm2, j.motor_inertia_kgm2);
-    let mgl = j.link_mass_kg * j.gravity_m_per_s2 * j.link_length_m;
-    #[rustfmt::skip]
-    let a = Matrix4::new(
-        0.0, 1.0, 0.0, 0.0,
-        -(ks + mgl) / jl, -j.link_damping_nms_per_rad / jl, ks / (n * jl), 0.0,
-        0.0, 0.0, 0.0, 1.0,
-        ks / (n * jm), 0.0, -ks / (n * n * jm), -j.motor_damping_nms_per_rad / jm,
-    );
-    Linear {
-        a,
-        b: Vector4::new(0.0, 0.0, 0.0, 1.0 / jm),
-        c_tau: RowVector4::new(-ks, 0.0, ks / n, 0.0),
-        c_rate: RowVector4::new(0.0, -ks, 0.0, ks / n),
-    }
+    let model = JointModel::from(&cfg.joint);
+    let jac = model.jacobian(&JointState::default());
+    let a = Matrix4::from_fn(|i, j| jac.df_dx[i][j]);
+    let c_tau = RowVector4::from(model.joint_torque_gradient());
+    Linear { a, b: Vector4::from(jac.df_dtau_m), c_tau, c_rate: c_tau * a }
 }
 
 /// (e^{A t}, ∫₀ᵗ e^{Aσ} dσ B) by one 5×5 matrix exponential.
