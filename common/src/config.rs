@@ -186,21 +186,29 @@ impl Default for DisturbanceParams {
     }
 }
 
-/// Which control law runs.
+/// Which control law runs. The one definition of the mode: its config and command-line names
+/// (serde and, with the `clap` feature, `clap::ValueEnum`) and its wire code in
+/// [`MotorCommand::mode`](crate::samples::MotorCommand::mode) ([`Self::code`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum ControlMode {
     /// PD only, eq. (11): u = Kp (tau_d - tau) + Kd (tau_d' - tau').
     #[serde(rename = "pd")]
+    #[cfg_attr(feature = "clap", value(name = "pd"))]
     Pd,
     /// PD with the disturbance observer of Fig. 4: tau_m = u - d_hat.
     #[serde(rename = "pd+dob")]
+    #[cfg_attr(feature = "clap", value(name = "pd+dob"))]
     PdDob,
     /// PD + DOB + nominal-plant inverse feedforward (an tau_d + tau_d'')/b (not in the paper).
     #[serde(rename = "pd+dob+ff")]
+    #[cfg_attr(feature = "clap", value(name = "pd+dob+ff"))]
     PdDobFf,
 }
 
 impl ControlMode {
+    /// Every mode.
+    pub const ALL: [ControlMode; 3] = [ControlMode::Pd, ControlMode::PdDob, ControlMode::PdDobFf];
     /// The name used in the config and on the command line.
     pub fn as_str(self) -> &'static str {
         match self {
@@ -211,16 +219,24 @@ impl ControlMode {
     }
     /// Parse the config/CLI name.
     pub fn parse(s: &str) -> Option<Self> {
-        match s {
-            "pd" => Some(ControlMode::Pd),
-            "pd+dob" => Some(ControlMode::PdDob),
-            "pd+dob+ff" => Some(ControlMode::PdDobFf),
-            _ => None,
-        }
+        Self::ALL.into_iter().find(|m| m.as_str() == s)
     }
     /// Whether the disturbance observer is in the loop.
     pub fn uses_dob(self) -> bool {
         !matches!(self, ControlMode::Pd)
+    }
+    /// Its code in the wire samples' `mode` field (the `control_mode` constants of the schema).
+    pub fn code(self) -> u64 {
+        use crate::samples::control_mode::*;
+        match self {
+            ControlMode::Pd => MODE_PD,
+            ControlMode::PdDob => MODE_PD_DOB,
+            ControlMode::PdDobFf => MODE_PD_DOB_FF,
+        }
+    }
+    /// The mode of a wire code; None for a code no mode has.
+    pub fn from_code(code: u64) -> Option<Self> {
+        Self::ALL.into_iter().find(|m| m.code() == code)
     }
 }
 
@@ -295,8 +311,9 @@ impl Default for ControllerParams {
     }
 }
 
-/// The reference trajectory.
+/// The reference trajectory (config `scenario.reference`, command line `--scenario`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Reference {
     /// tau_d = step_nm from the first sample on, tau_d' = 0 (no derivative kick).
@@ -866,10 +883,37 @@ mod tests {
 
     #[test]
     fn mode_names_round_trip() {
-        for m in [ControlMode::Pd, ControlMode::PdDob, ControlMode::PdDobFf] {
+        for m in ControlMode::ALL {
             assert_eq!(ControlMode::parse(m.as_str()), Some(m));
+            // The config spelling is the same name.
+            let toml = format!("[controller]\nmode = \"{m}\"");
+            assert_eq!(Config::from_toml_str(&toml, "t").unwrap().controller.mode, m);
         }
         assert_eq!(ControlMode::parse("pid"), None);
+    }
+
+    #[test]
+    fn mode_codes_are_the_schema_constants_and_round_trip() {
+        use crate::samples::control_mode;
+        let codes: Vec<u64> = ControlMode::ALL.iter().map(|m| m.code()).collect();
+        let schema: Vec<u64> = control_mode::DEFS.iter().map(|d| d.value).collect();
+        assert_eq!(codes, schema, "every mode has one schema constant, in order");
+        for m in ControlMode::ALL {
+            assert_eq!(ControlMode::from_code(m.code()), Some(m));
+        }
+        assert_eq!(ControlMode::from_code(3), None);
+    }
+
+    #[cfg(feature = "clap")]
+    #[test]
+    fn command_line_names_are_the_config_names() {
+        use clap::ValueEnum;
+        for m in ControlMode::ALL {
+            assert_eq!(ControlMode::from_str(m.as_str(), false), Ok(m));
+        }
+        for r in [Reference::Step, Reference::Tracking] {
+            assert_eq!(Reference::from_str(r.as_str(), false), Ok(r));
+        }
     }
 }
 

@@ -8,7 +8,7 @@
 //! only swaps in the controller built from the accepted config, at a cycle boundary.
 
 use crate::config::{Config, ConfigError, ControlMode};
-use crate::samples::{ParameterState, control_mode, param_key};
+use crate::samples::{ParameterState, param_key};
 
 /// A value as a tool sends it: a number, or text for the enumerations.
 #[derive(Debug, Clone, PartialEq)]
@@ -91,13 +91,7 @@ impl Tunable {
 }
 
 fn mode_name(code: u64) -> ParamValue {
-    let name = match code {
-        control_mode::MODE_PD => ControlMode::Pd.as_str(),
-        control_mode::MODE_PD_DOB => ControlMode::PdDob.as_str(),
-        control_mode::MODE_PD_DOB_FF => ControlMode::PdDobFf.as_str(),
-        _ => "?",
-    };
-    ParamValue::Text(name.to_owned())
+    ParamValue::Text(ControlMode::from_code(code).map_or("?", ControlMode::as_str).to_owned())
 }
 
 fn number(key: &'static str, v: &ParamValue) -> Result<f64, ParamError> {

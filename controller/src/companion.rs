@@ -207,7 +207,7 @@ impl Worker {
             applied_cycle,
             kp: c.controller.kp,
             kd_s: c.controller.kd_s,
-            mode: crate::cycle::mode_code(c.controller.mode),
+            mode: c.controller.mode.code(),
             q_filter_time_constant_s: c.controller.q_filter_time_constant_s,
             step_nm: c.scenario.step_nm,
         }

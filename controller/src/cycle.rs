@@ -3,7 +3,7 @@
 //! call [`ControlCycle::run`], which is why lockstep reproduces `simulate` bit for bit.
 
 use crate::torque::{ControlInput, TorqueController};
-use flexjoint_common::config::{Config, ControlMode};
+use flexjoint_common::config::Config;
 use flexjoint_common::samples::{ControllerState, JointSensorSample, MotorCommand, SampleCheck, command_flags};
 
 /// The torque controller plus the bookkeeping of commands.
@@ -81,7 +81,7 @@ impl ControlCycle {
             sensor_seq: s.seq,
             stamp_ns,
             tau_m_nm: out.tau_m,
-            mode: mode_code(self.controller.mode()),
+            mode: self.controller.mode().code(),
             flags: out.flags,
         };
         let state = ControllerState {
@@ -117,21 +117,11 @@ impl ControlCycle {
             sensor_seq: last_sensor_seq,
             stamp_ns,
             tau_m_nm: 0.0,
-            mode: mode_code(self.controller.mode()),
+            mode: self.controller.mode().code(),
             flags,
         };
         let state = ControllerState { seq, sensor_seq: last_sensor_seq, stamp_ns, flags, ..Default::default() };
         (cmd, state)
-    }
-}
-
-/// The numeric code of a mode in [`MotorCommand::mode`].
-pub fn mode_code(m: ControlMode) -> u64 {
-    use flexjoint_common::samples::control_mode::*;
-    match m {
-        ControlMode::Pd => MODE_PD,
-        ControlMode::PdDob => MODE_PD_DOB,
-        ControlMode::PdDobFf => MODE_PD_DOB_FF,
     }
 }
 

@@ -1,32 +1,9 @@
 //! Arguments shared by the commands that run a scenario.
 
 use anyhow::Result;
-use clap::{Args, ValueEnum};
+use clap::Args;
 use flexjoint_common::config::{Config, ConfigError, ControlMode, Reference};
 use std::path::PathBuf;
-
-/// The scenario's reference, as a CLI value.
-#[derive(Debug, Clone, Copy, ValueEnum)]
-pub enum ScenarioArg {
-    /// tau_d = 2 Nm step (the paper's regulation case, Figs. 5-6).
-    Step,
-    /// tau_d = 2 sin 2t (eq. 12, the tracking case, Figs. 7-8).
-    Tracking,
-}
-
-/// The control mode, as a CLI value.
-#[derive(Debug, Clone, Copy, ValueEnum)]
-pub enum ModeArg {
-    /// PD only, eq. (11).
-    #[value(name = "pd")]
-    Pd,
-    /// PD with the disturbance observer (the paper's proposal).
-    #[value(name = "pd+dob")]
-    PdDob,
-    /// PD + DOB + nominal-plant inverse feedforward (not in the paper).
-    #[value(name = "pd+dob+ff")]
-    PdDobFf,
-}
 
 /// `--config`, `--scenario`, `--mode`, `--duration`: the config file plus its common overrides.
 #[derive(Debug, Clone, Args)]
@@ -36,10 +13,10 @@ pub struct ScenarioArgs {
     pub config: Option<PathBuf>,
     /// Reference to follow [default: from the config, `step`].
     #[arg(long, value_enum)]
-    pub scenario: Option<ScenarioArg>,
+    pub scenario: Option<Reference>,
     /// Control law [default: from the config, `pd+dob`].
     #[arg(long, value_enum)]
-    pub mode: Option<ModeArg>,
+    pub mode: Option<ControlMode>,
     /// Run length in seconds [default: from the config, 10].
     #[arg(long, value_name = "S", allow_hyphen_values = true)]
     pub duration: Option<f64>,
@@ -59,17 +36,10 @@ impl ScenarioArgs {
     pub fn load(&self) -> Result<Config, ConfigError> {
         let mut cfg = Config::load(self.config.as_deref())?;
         if let Some(s) = self.scenario {
-            cfg.scenario.reference = match s {
-                ScenarioArg::Step => Reference::Step,
-                ScenarioArg::Tracking => Reference::Tracking,
-            };
+            cfg.scenario.reference = s;
         }
         if let Some(m) = self.mode {
-            cfg.controller.mode = match m {
-                ModeArg::Pd => ControlMode::Pd,
-                ModeArg::PdDob => ControlMode::PdDob,
-                ModeArg::PdDobFf => ControlMode::PdDobFf,
-            };
+            cfg.controller.mode = m;
         }
         if let Some(d) = self.duration {
             cfg.scenario.duration_s = d;
