@@ -5,21 +5,11 @@
 //! (counters are reported at the end instead).
 
 use crate::clock::monotonic_ns;
-use crate::samples::{LogEvent, log_level};
+use crate::samples::{LogEvent, LogLevel};
 use crate::services::{self, ServiceError, StackNode};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
 use std::io::Write;
-
-/// What a printed event line carries after its source: "WARNING: ", "ERROR: " or nothing (info).
-/// Every printer of events uses it, so a warning reads the same wherever it is shown.
-pub fn level_tag(level: u64) -> &'static str {
-    match level {
-        log_level::WARNING => "WARNING: ",
-        log_level::ERROR | log_level::FATAL => "ERROR: ",
-        _ => "",
-    }
-}
 
 /// Publishes [`LogEvent`]s of one process.
 pub struct EventLog {
@@ -45,11 +35,11 @@ impl EventLog {
 
     /// Print and publish one event; the caller's file and line go with it (`foxglove.Log`).
     #[track_caller]
-    pub fn emit(&mut self, level: u64, text: &str) {
+    pub fn emit(&mut self, level: LogLevel, text: &str) {
         let at = std::panic::Location::caller();
         // Never a panic on a write error (a full disk under the run directory's log, a closed
         // pipe): the event still goes to the topic.
-        let _ = writeln!(std::io::stderr(), "{}: {}{text}", self.source, level_tag(level));
+        let _ = writeln!(std::io::stderr(), "{}: {}{text}", self.source, level.tag());
         if let Some(p) = &self.publisher {
             let e = LogEvent::new(self.seq, monotonic_ns(), level, self.source, text).at(at.file(), at.line());
             if let Ok(s) = p.loan_uninit() {
@@ -79,7 +69,7 @@ impl EventLog {
     /// event; iceoryx2 adds its one `Rc` per loan) and without I/O, for a real-time loop. Print
     /// a summary outside the loop instead. Returns the loans taken (0 or 1).
     #[track_caller]
-    pub fn publish_quiet(&mut self, level: u64, text: &str) -> u64 {
+    pub fn publish_quiet(&mut self, level: LogLevel, text: &str) -> u64 {
         let at = std::panic::Location::caller();
         self.publish_prepared(LogEvent::new(0, monotonic_ns(), level, self.source, text).at(at.file(), at.line()))
     }
@@ -87,16 +77,16 @@ impl EventLog {
     /// An informational event.
     #[track_caller]
     pub fn info(&mut self, text: &str) {
-        self.emit(log_level::INFO, text);
+        self.emit(LogLevel::Info, text);
     }
     /// A warning.
     #[track_caller]
     pub fn warn(&mut self, text: &str) {
-        self.emit(log_level::WARNING, text);
+        self.emit(LogLevel::Warning, text);
     }
     /// An error.
     #[track_caller]
     pub fn error(&mut self, text: &str) {
-        self.emit(log_level::ERROR, text);
+        self.emit(LogLevel::Error, text);
     }
 }

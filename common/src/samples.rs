@@ -348,18 +348,50 @@ impl ParameterReply {
     }
 }
 
-/// Severity of a [`LogEvent`], with the numbers of `foxglove.Log`.
-pub mod log_level {
+/// Severity of a [`LogEvent`]. On the wire ([`LogEvent::level`]) it is its [`code`](Self::code),
+/// the number of `foxglove.LogLevel`, so the logger writes it to `/log` unchanged. Ordered by
+/// severity.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum LogLevel {
     /// Debug.
-    pub const DEBUG: u64 = 1;
+    Debug,
     /// Info.
-    pub const INFO: u64 = 2;
+    Info,
     /// Warning.
-    pub const WARNING: u64 = 3;
+    Warning,
     /// Error.
-    pub const ERROR: u64 = 4;
+    Error,
     /// Fatal.
-    pub const FATAL: u64 = 5;
+    Fatal,
+}
+
+impl LogLevel {
+    /// Every level, least severe first.
+    pub const ALL: [LogLevel; 5] =
+        [LogLevel::Debug, LogLevel::Info, LogLevel::Warning, LogLevel::Error, LogLevel::Fatal];
+    /// Its number in [`LogEvent::level`] (`foxglove.LogLevel`; 0 is foxglove's UNKNOWN).
+    pub const fn code(self) -> u64 {
+        match self {
+            LogLevel::Debug => 1,
+            LogLevel::Info => 2,
+            LogLevel::Warning => 3,
+            LogLevel::Error => 4,
+            LogLevel::Fatal => 5,
+        }
+    }
+    /// The level of a wire number; None for UNKNOWN (0) and numbers no level has.
+    pub fn from_code(code: u64) -> Option<Self> {
+        Self::ALL.into_iter().find(|l| l.code() == code)
+    }
+    /// What a printed event line carries after its source: "WARNING: ", "ERROR: " or nothing
+    /// (debug, info). Every printer of events uses it, so a warning reads the same wherever shown.
+    pub fn tag(self) -> &'static str {
+        match self {
+            LogLevel::Warning => "WARNING: ",
+            LogLevel::Error | LogLevel::Fatal => "ERROR: ",
+            LogLevel::Debug | LogLevel::Info => "",
+        }
+    }
 }
 
 /// Bytes of [`LogEvent::source`].
@@ -380,7 +412,7 @@ pub struct LogEvent {
     pub seq: u64,
     /// CLOCK_MONOTONIC time [ns].
     pub stamp_ns: u64,
-    /// A [`log_level`] value.
+    /// A [`LogLevel`] as its [`LogLevel::code`] (read it with [`LogEvent::level`]).
     pub level: u64,
     /// Process role, NUL-padded.
     pub source: [u8; LOG_SOURCE_LEN],
@@ -408,11 +440,15 @@ impl Default for LogEvent {
 
 impl LogEvent {
     /// Build an event; `source` and `text` are truncated to fit.
-    pub fn new(seq: u64, stamp_ns: u64, level: u64, source: &str, text: &str) -> Self {
-        let mut e = Self { seq, stamp_ns, level, ..Default::default() };
+    pub fn new(seq: u64, stamp_ns: u64, level: LogLevel, source: &str, text: &str) -> Self {
+        let mut e = Self { seq, stamp_ns, level: level.code(), ..Default::default() };
         copy_truncated(&mut e.source, source);
         copy_truncated(&mut e.text, text);
         e
+    }
+    /// Its level; None for a number no level has (a foreign or corrupt publisher).
+    pub fn level(&self) -> Option<LogLevel> {
+        LogLevel::from_code(self.level)
     }
     /// Where in the source it was emitted; a path too long keeps its end (the file name).
     pub fn at(mut self, file: &str, line: u32) -> Self {
@@ -580,8 +616,26 @@ mod tests {
     }
 
     #[test]
+    fn log_levels_are_foxglove_numbers_ordered_by_severity() {
+        let codes: Vec<u64> = LogLevel::ALL.iter().map(|l| l.code()).collect();
+        assert_eq!(codes, [1, 2, 3, 4, 5], "foxglove.LogLevel DEBUG..FATAL");
+        for l in LogLevel::ALL {
+            assert_eq!(LogLevel::from_code(l.code()), Some(l));
+            let e = LogEvent::new(0, 0, l, "t", "x");
+            assert_eq!((e.level, e.level()), (l.code(), Some(l)));
+        }
+        assert_eq!(LogLevel::from_code(0), None, "foxglove UNKNOWN");
+        assert_eq!(LogLevel::from_code(6), None);
+        assert!(LogLevel::ALL.windows(2).all(|w| w[0] < w[1]));
+        assert_eq!(
+            [LogLevel::Info.tag(), LogLevel::Warning.tag(), LogLevel::Fatal.tag()],
+            ["", "WARNING: ", "ERROR: "]
+        );
+    }
+
+    #[test]
     fn log_event_text_is_truncated_at_a_char_boundary() {
-        let e = LogEvent::new(1, 2, log_level::WARNING, "controller", &"é".repeat(200))
+        let e = LogEvent::new(1, 2, LogLevel::Warning, "controller", &"é".repeat(200))
             .at(&format!("{}/controller/src/process.rs", "x".repeat(100)), 42);
         assert_eq!((e.file_str().len(), e.line), (LOG_FILE_LEN, 42));
         assert!(e.file_str().ends_with("/controller/src/process.rs"));

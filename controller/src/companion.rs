@@ -29,7 +29,7 @@ use flexjoint_common::config::Config;
 use flexjoint_common::params::{self, ParamValue};
 use flexjoint_common::rt::{RtReport, pin_current_thread};
 use flexjoint_common::samples::{
-    LogEvent, ParameterReply, ParameterRequest, ParameterState, TimingSummary, log_level, param_key, param_status,
+    LogEvent, LogLevel, ParameterReply, ParameterRequest, ParameterState, TimingSummary, param_key, param_status,
 };
 use flexjoint_common::timing::{Percentiles, new_histogram};
 use rtrb::{Consumer, Producer, RingBuffer};
@@ -213,10 +213,10 @@ impl Worker {
         }
     }
 
-    fn log(&mut self, level: u64, text: &str) {
+    fn log(&mut self, level: LogLevel, text: &str) {
         // Printed here, off the loop; the loop only publishes the finished event.
         // Never a panic on a write error (a closed pipe, a full disk under the run's log).
-        let _ = writeln!(std::io::stderr(), "controller: {}{text}", flexjoint_common::events::level_tag(level));
+        let _ = writeln!(std::io::stderr(), "controller: {}{text}", level.tag());
         self.send(ToLoop::Log(LogEvent::new(0, monotonic_ns(), level, "controller", text).at(file!(), line!())));
     }
 
@@ -234,7 +234,7 @@ impl Worker {
             Err(e) => {
                 let text = format!("parameter change refused: {e}");
                 self.send(ToLoop::Reply(ParameterReply::new(r.request_id, param_status::STATUS_REJECTED, 0, &text)));
-                self.log(log_level::WARNING, &text);
+                self.log(LogLevel::Warning, &text);
             }
         }
     }
@@ -249,7 +249,7 @@ impl Worker {
         self.send(ToLoop::Reply(ParameterReply::new(request_id, param_status::STATUS_APPLIED, cycle, &text)));
         let state = self.state(request_id, param_status::STATUS_APPLIED, p.tunable.code, cycle);
         self.send(ToLoop::State(state));
-        self.log(log_level::INFO, &text);
+        self.log(LogLevel::Info, &text);
     }
 
     /// The values in force, with the last change applied.
@@ -400,7 +400,7 @@ mod tests {
         let ToLoop::State(s) = next(&mut link, "state", |m| matches!(m, ToLoop::State(_))) else { unreachable!() };
         assert_eq!((s.kp, s.key, s.applied_cycle, s.request_id), (3.0, param_key::KEY_KP, 1234, 7));
         let ToLoop::Log(e) = next(&mut link, "log line", |m| matches!(m, ToLoop::Log(_))) else { unreachable!() };
-        assert_eq!((e.level, e.text_str()), (log_level::INFO, r.message_str()));
+        assert_eq!((e.level(), e.text_str()), (Some(LogLevel::Info), r.message_str()));
 
         // Refused: NaN, named; nothing to swap in.
         link.push(ToCompanion::Request(ParameterRequest::new(8, "controller.kp", &ParamValue::Number(f64::NAN))));
@@ -408,7 +408,7 @@ mod tests {
         assert_eq!((r.request_id, r.status), (8, param_status::STATUS_REJECTED));
         assert!(r.message_str().contains("controller.kp"), "{}", r.message_str());
         let ToLoop::Log(e) = next(&mut link, "warning", |m| matches!(m, ToLoop::Log(_))) else { unreachable!() };
-        assert_eq!(e.level, log_level::WARNING);
+        assert_eq!(e.level(), Some(LogLevel::Warning));
         assert!(link.ready().is_none(), "a refused change builds nothing");
         drop(link);
         companion.join();

@@ -17,7 +17,7 @@ use flexjoint_common::config::Config;
 use flexjoint_common::events::EventLog;
 use flexjoint_common::rt::{self, RtReport};
 use flexjoint_common::samples::{
-    ControllerState, JointSensorSample, LogEvent, MotorCommand, ParameterState, PlantTruth, TimingSummary, log_level,
+    ControllerState, JointSensorSample, LogEvent, LogLevel, MotorCommand, ParameterState, PlantTruth, TimingSummary,
     sensor_status,
 };
 use flexjoint_common::services::{self, Instance, LOGGED_TOPIC_BUFFER, ServiceError};
@@ -213,7 +213,7 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
             log.warn(&text);
             // Into this file too: the events topic is no longer drained.
             let now = monotonic_ns();
-            let e = LogEvent::new(0, now, log_level::WARNING, "logger", &text).at(file!(), line!());
+            let e = LogEvent::new(0, now, LogLevel::Warning, "logger", &text).at(file!(), line!());
             rec.log(&e, now)?;
         }
     }

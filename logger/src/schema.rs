@@ -118,4 +118,13 @@ mod tests {
         assert_eq!(v["name"], "controller");
         assert_eq!((v["file"].as_str(), v["line"].as_u64()), (Some("a.rs"), Some(7)));
     }
+
+    #[test]
+    fn every_log_level_is_its_foxglove_level() {
+        use flexjoint_common::samples::LogLevel;
+        for l in LogLevel::ALL {
+            let entry = format!("{{\"title\":\"{}\",\"const\":{}}}", format!("{l:?}").to_uppercase(), l.code());
+            assert!(FOXGLOVE_LOG_JSON_SCHEMA.contains(&entry), "{entry} not in the foxglove.Log schema");
+        }
+    }
 }

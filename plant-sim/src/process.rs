@@ -24,7 +24,7 @@ use flexjoint_common::config::Config;
 use flexjoint_common::events::EventLog;
 use flexjoint_common::rt::{CpuLatencyState, RtSession};
 use flexjoint_common::samples::{
-    JointSensorSample, MotorCommand, PlantTruth, SampleCheck, SeqGaps, command_flags, log_level, sensor_status,
+    JointSensorSample, LogLevel, MotorCommand, PlantTruth, SampleCheck, SeqGaps, command_flags, sensor_status,
 };
 use flexjoint_common::services::{self, Instance, ServiceError};
 use flexjoint_common::signals::termination_requested;
@@ -429,7 +429,7 @@ fn run_realtime(
                 let delay = arrival.saturating_sub(answered_stamp);
                 if let Some(t) = watchdog.command(plant, plant.joint().time_s()) {
                     stats.longest_safe_torque_s = stats.longest_safe_torque_s.max(plant.joint().time_s() - t);
-                    log.publish_quiet(log_level::INFO, "commands resumed (watchdog cleared)");
+                    log.publish_quiet(LogLevel::Info, "commands resumed (watchdog cleared)");
                 }
                 plant.apply(&cmd, delay);
                 if is_timed(&cmd, stats.published) {
@@ -480,7 +480,7 @@ fn is_timed(cmd: &MotorCommand, published: u64) -> bool {
 /// allocation or stderr write on the SCHED_FIFO thread; the count is printed at the end).
 fn watchdog_tripped(stats: &mut Stats, log: &mut EventLog, text: &str) {
     stats.watchdog_trips += 1;
-    log.publish_quiet(log_level::WARNING, text);
+    log.publish_quiet(LogLevel::Warning, text);
 }
 
 fn run_lockstep(

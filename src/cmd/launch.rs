@@ -22,7 +22,7 @@ use super::roles::default_run_dir;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use flexjoint_common::runtime_dir::InstanceLock;
-use flexjoint_common::samples::log_level;
+use flexjoint_common::samples::LogLevel;
 use flexjoint_common::services::{self, Instance};
 use flexjoint_common::signals;
 use std::io::{IsTerminal, Write};
@@ -247,8 +247,8 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
             summary = Some(*s);
         }
         while let Ok(Some(e)) = events_sub.receive() {
-            if e.level >= log_level::WARNING {
-                let tag = flexjoint_common::events::level_tag(e.level);
+            if let Some(level) = e.level().filter(|&l| l >= LogLevel::Warning) {
+                let tag = level.tag();
                 errln!("{}{}: {tag}{}", if tty { "\r\x1b[K" } else { "" }, e.source_str(), e.text_str());
             }
         }
