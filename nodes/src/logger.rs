@@ -15,7 +15,7 @@ use flexjoint_common::clock::{EpochMap, monotonic_ns};
 use flexjoint_common::config::Config;
 use flexjoint_common::report::{self, Logged, RtSettings};
 use flexjoint_common::samples::{
-    ControllerState, JointSensorSample, LogEvent, MotorCommand, ParameterState, PlantTruth, TimingSummary, log_level,
+    ControllerState, JointSensorSample, LogEvent, LogLevel, MotorCommand, ParameterState, PlantTruth, TimingSummary,
     sensor_status,
 };
 use flexjoint_common::signals::termination_requested;
@@ -195,7 +195,7 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
             log.warn(&text);
             // Into this file too: the events topic is no longer drained.
             let now = monotonic_ns();
-            let e = LogEvent::new(0, now, log_level::WARNING, "logger", &text).at(file!(), line!());
+            let e = LogEvent::new(0, now, LogLevel::Warning, "logger", &text).at(file!(), line!());
             rec.log(&e, now)?;
         }
     }

@@ -23,7 +23,7 @@ use flexjoint_common::config::Config;
 pub use flexjoint_common::report::{PlantEnd, PlantReport};
 use flexjoint_common::report::{PlantTiming, RtSettings, RunMode};
 use flexjoint_common::samples::{
-    JointSensorSample, MotorCommand, PlantTruth, SampleCheck, SeqGaps, command_flags, log_level, sensor_status,
+    JointSensorSample, LogLevel, MotorCommand, PlantTruth, SampleCheck, SeqGaps, command_flags, sensor_status,
 };
 use flexjoint_common::signals::termination_requested;
 use flexjoint_common::timing::{Percentiles, new_histogram, percentile_table};
@@ -407,7 +407,7 @@ impl RealtimePlant<'_> {
                     let delay = arrival.saturating_sub(answered_stamp);
                     if let Some(t) = watchdog.command(plant, plant.joint().time_s()) {
                         stats.longest_safe_torque_s = stats.longest_safe_torque_s.max(plant.joint().time_s() - t);
-                        log.publish_quiet(log_level::INFO, "commands resumed (watchdog cleared)");
+                        log.publish_quiet(LogLevel::Info, "commands resumed (watchdog cleared)");
                     }
                     plant.apply(&cmd, delay);
                     if is_timed(&cmd, stats.published) {
@@ -455,7 +455,7 @@ fn is_timed(cmd: &MotorCommand, published: u64) -> bool {
 /// allocation or stderr write on the SCHED_FIFO thread; the count is printed at the end).
 fn watchdog_tripped(stats: &mut Stats, log: &mut EventLog, text: &str) {
     stats.watchdog_trips += 1;
-    log.publish_quiet(log_level::WARNING, text);
+    log.publish_quiet(LogLevel::Warning, text);
 }
 
 fn run_lockstep(

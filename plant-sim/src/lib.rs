@@ -14,6 +14,6 @@ pub mod joint;
 pub mod plant;
 pub mod sensors;
 
-pub use joint::{Disturbance, FlexibleJoint, JointModel, JointState};
+pub use joint::{Disturbance, FlexibleJoint, Jacobian, JointModel, JointState};
 pub use plant::{PlantSim, SafetyStop};
 pub use sensors::{JointSensors, SensorReading};

@@ -21,7 +21,7 @@ use super::common_args::{ScenarioArgs, with_instance};
 use super::roles::default_run_dir;
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use flexjoint_common::samples::log_level;
+use flexjoint_common::samples::LogLevel;
 use flexjoint_common::signals;
 use flexjoint_ipc::runtime_dir::InstanceLock;
 use flexjoint_ipc::services::{self, Instance};
@@ -247,8 +247,8 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
             summary = Some(*s);
         }
         while let Ok(Some(e)) = events_sub.receive() {
-            if e.level >= log_level::WARNING {
-                let tag = flexjoint_ipc::events::level_tag(e.level);
+            if let Some(level) = e.level().filter(|&l| l >= LogLevel::Warning) {
+                let tag = level.tag();
                 errln!("{}{}: {tag}{}", if tty { "\r\x1b[K" } else { "" }, e.source_str(), e.text_str());
             }
         }
