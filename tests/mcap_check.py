@@ -2,7 +2,8 @@
 """Validate a flexjoint MCAP file with the official Python `mcap` reader (not our code).
 
 Reads the summary, decodes every message of every channel (ROS 2 CDR via mcap-ros2-support, with
-the schema text alone; JSON for /log), and prints per channel: message count, sequence range,
+the schema text alone; protobuf for /log, foxglove.Log, from the file's own descriptor set via
+mcap-protobuf-support), and prints per channel: message count, sequence range,
 gaps, time-order violations, the decoded field names of the first message, the log-time span and
 the steps between consecutive header stamps (min/p50/max). A CDR message whose decoded
 `header.stamp` differs from its record's publish_time is a problem. Exit 1 on any inconsistency.
@@ -15,6 +16,7 @@ import sys
 
 from mcap.decoder import DecoderFactory as McapDecoderFactory
 from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 
@@ -35,7 +37,7 @@ def main(path, series=()):
     out_series = {name: [] for name in series}
     out = {"channels": {}, "metadata": {}, "attachments": []}
     with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[Ros2DecoderFactory(), JsonDecoderFactory()])
+        reader = make_reader(f, decoder_factories=[Ros2DecoderFactory(), ProtobufDecoderFactory(), JsonDecoderFactory()])
         summary = reader.get_summary()
         if summary is None:
             print(json.dumps({"error": "no summary"}))
@@ -53,8 +55,12 @@ def main(path, series=()):
         for schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=False):
             c = per[channel.topic]
             if c["fields"] is None:
-                c["fields"] = list(decoded.keys()) if isinstance(decoded, dict) else [
-                    s for s in getattr(decoded, "__slots__", [])]
+                if isinstance(decoded, dict):
+                    c["fields"] = list(decoded.keys())
+                elif hasattr(decoded, "DESCRIPTOR"):  # a protobuf message
+                    c["fields"] = [f.name for f in decoded.DESCRIPTOR.fields]
+                else:
+                    c["fields"] = [s for s in getattr(decoded, "__slots__", [])]
             for field in wanted.get(channel.topic, []):
                 value = decoded.get(field) if isinstance(decoded, dict) else getattr(decoded, field)
                 out_series[f"{channel.topic}.{field}"].append(value)

@@ -41,6 +41,8 @@ pub struct LoggerOptions {
     pub exit_on_plant_shutdown: bool,
     /// The stack runs in lockstep: lossless delivery (publishers wait for the logger).
     pub lockstep: bool,
+    /// Serve the live view (Foxglove WebSocket protocol) on this address (`crate::live`).
+    pub live: Option<std::net::SocketAddr>,
 }
 
 /// What the logger reports at exit.
@@ -60,6 +62,8 @@ pub struct LoggerReport {
     pub mb_per_hour: f64,
     /// Why it ended.
     pub end: String,
+    /// The live view, if served: its address, messages sent and dropped, connections, changes.
+    pub live: Option<flexjoint_live::LiveStats>,
 }
 
 /// A failure of the logger.
@@ -82,6 +86,9 @@ pub enum LoggerError {
     /// Writing the file failed.
     #[error(transparent)]
     Recorder(#[from] RecorderError),
+    /// The live view could not start.
+    #[error(transparent)]
+    Live(#[from] flexjoint_live::LiveError),
 }
 
 struct Subs {
@@ -118,6 +125,8 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
     for r in &rt_report.refusals {
         log.warn(r);
     }
+    // The live view first: an address in use ends the logger before the stack waits for it.
+    let mut live = opts.live.map(|addr| crate::live::LiveLink::start(&node, cfg, addr)).transpose()?;
     let (sensor, command, state, truth, timing, events) = (
         services::open_sensor(&node)?,
         services::open_command(&node)?,
@@ -161,13 +170,22 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
         TimeBase::RealTime(epoch)
     };
     let mut rec = McapRecorder::create(&path, &cfg.logger, time)?;
+    if let Some(l) = &live {
+        l.mirror(&mut rec);
+    }
     let start = monotonic_ns();
     log.info(&format!("recording instance {:?} to {}", cfg.instance, path.display()));
+    if let Some(l) = &live {
+        log.info(&format!("live view on ws://{} (Foxglove: Open connection -> Foxglove WebSocket)", l.addr()));
+    }
 
     let mut shutdown_seen: Option<u64> = None;
     let end = loop {
         let sig = termination_requested();
         drain_all(&subs, &mut rec, &mut shutdown_seen)?;
+        if let Some(l) = live.as_mut() {
+            l.poll();
+        }
         if let Some(sig) = sig {
             break format!("signal {sig}");
         }
@@ -228,6 +246,7 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
         ("time_base".to_owned(), time.describe()),
     ];
     rec.finish(metadata, attachments(&opts.dir), stop)?;
+    let live = live.take().map(crate::live::LiveLink::finish);
     let file_bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
     let report = LoggerReport {
         path: path.display().to_string(),
@@ -237,6 +256,7 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
         duration_s,
         mb_per_hour: if duration_s > 0.0 { file_bytes as f64 / duration_s * 3600.0 / 1e6 } else { 0.0 },
         end,
+        live,
     };
     log.info(&format!("finished {} ({} bytes, {:.1} s)", report.path, file_bytes, duration_s));
     Ok(report)

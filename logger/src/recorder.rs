@@ -18,12 +18,14 @@
 //! controller's CPU), closed at `logger.chunk_size_bytes` of uncompressed data. A crashed logger
 //! loses at most the open chunk; the complete chunks before it stay readable.
 
-use crate::schema::{FOXGLOVE_LOG_JSON_SCHEMA, Header, Message, encode_cdr, foxglove_log_json, ros2msg_schema};
+use crate::schema::{Header, Message, encode_cdr, ros2msg_schema};
 use flexjoint_common::clock::EpochMap;
 use flexjoint_common::config::{Compression, LoggerParams};
 use flexjoint_common::samples::{
     ControllerState, JointSensorSample, LogEvent, MotorCommand, ParameterState, PlantTruth, SeqGaps, TimingSummary,
 };
+use flexjoint_live::ChannelSpec;
+use flexjoint_live::foxglove_log::{LogLine, encode_log, log_message_encoding, log_schema};
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, WriteOptions, Writer};
 use serde::Serialize;
@@ -133,6 +135,9 @@ pub enum RecorderError {
     /// A sample could not be CDR-encoded.
     #[error("CDR encoding failed: {0}")]
     Cdr(#[from] cdr_encoding::Error),
+    /// A `/log` line could not be encoded as `foxglove.Log`.
+    #[error("foxglove.Log encoding failed: {0}")]
+    Log(#[from] flexjoint_live::LiveError),
 }
 
 /// How the file's times are derived from the samples (see the module docs).
@@ -199,7 +204,12 @@ pub struct McapRecorder {
     buf: Vec<u8>,
     write_ns: u64,
     writes: u64,
+    mirror: Option<Mirror>,
 }
+
+/// Sees every message right after it is written to the file: its topic, `log_time` and bytes
+/// (the live view, `crate::live`).
+pub type Mirror = Box<dyn FnMut(Topic, u64, &[u8]) + Send>;
 
 impl std::fmt::Debug for McapRecorder {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -207,14 +217,38 @@ impl std::fmt::Debug for McapRecorder {
     }
 }
 
-fn schema_and_channel(
-    w: &mut Writer<BufWriter<File>>,
-    name: &str,
-    schema: &str,
-    topic: Topic,
-) -> Result<u16, RecorderError> {
-    let id = w.add_schema(name, "ros2msg", schema.as_bytes())?;
-    Ok(w.add_channel(id, topic.channel(), "cdr", &BTreeMap::new())?)
+/// Every channel's schema and encodings, in channel order: what the file declares and the live
+/// view serves (one list, so the two cannot differ).
+pub fn channel_schemas() -> Vec<(Topic, ChannelSpec)> {
+    fn ros2<T: Message>(topic: Topic) -> (Topic, ChannelSpec) {
+        let spec = ChannelSpec {
+            topic: topic.channel().to_owned(),
+            schema_name: T::ROS_NAME.to_owned(),
+            schema_encoding: "ros2msg".to_owned(),
+            schema_data: ros2msg_schema::<T>().into_bytes(),
+            message_encoding: "cdr".to_owned(),
+        };
+        (topic, spec)
+    }
+    let log = log_schema();
+    vec![
+        ros2::<JointSensorSample>(Topic::Sensor),
+        ros2::<MotorCommand>(Topic::Command),
+        ros2::<ControllerState>(Topic::ControllerState),
+        ros2::<PlantTruth>(Topic::PlantTruth),
+        ros2::<TimingSummary>(Topic::Timing),
+        ros2::<ParameterState>(Topic::Parameters),
+        (
+            Topic::Log,
+            ChannelSpec {
+                topic: Topic::Log.channel().to_owned(),
+                schema_name: log.name,
+                schema_encoding: log.encoding,
+                schema_data: log.data,
+                message_encoding: log_message_encoding(),
+            },
+        ),
+    ]
 }
 
 impl McapRecorder {
@@ -243,32 +277,10 @@ impl McapRecorder {
             .library(concat!("flexjoint ", env!("CARGO_PKG_VERSION"), " (mcap 0.26)"))
             .create(BufWriter::with_capacity(1 << 20, file))?;
         let mut channels = [0u16; TOPICS];
-        channels[Topic::Sensor as usize] = schema_and_channel(
-            &mut w,
-            JointSensorSample::ROS_NAME,
-            &ros2msg_schema::<JointSensorSample>(),
-            Topic::Sensor,
-        )?;
-        channels[Topic::Command as usize] =
-            schema_and_channel(&mut w, MotorCommand::ROS_NAME, &ros2msg_schema::<MotorCommand>(), Topic::Command)?;
-        channels[Topic::ControllerState as usize] = schema_and_channel(
-            &mut w,
-            ControllerState::ROS_NAME,
-            &ros2msg_schema::<ControllerState>(),
-            Topic::ControllerState,
-        )?;
-        channels[Topic::PlantTruth as usize] =
-            schema_and_channel(&mut w, PlantTruth::ROS_NAME, &ros2msg_schema::<PlantTruth>(), Topic::PlantTruth)?;
-        channels[Topic::Timing as usize] =
-            schema_and_channel(&mut w, TimingSummary::ROS_NAME, &ros2msg_schema::<TimingSummary>(), Topic::Timing)?;
-        channels[Topic::Parameters as usize] = schema_and_channel(
-            &mut w,
-            ParameterState::ROS_NAME,
-            &ros2msg_schema::<ParameterState>(),
-            Topic::Parameters,
-        )?;
-        let log_schema = w.add_schema("foxglove.Log", "jsonschema", FOXGLOVE_LOG_JSON_SCHEMA.as_bytes())?;
-        channels[Topic::Log as usize] = w.add_channel(log_schema, Topic::Log.channel(), "json", &BTreeMap::new())?;
+        for (topic, c) in channel_schemas() {
+            let id = w.add_schema(&c.schema_name, &c.schema_encoding, &c.schema_data)?;
+            channels[topic as usize] = w.add_channel(id, &c.topic, &c.message_encoding, &BTreeMap::new())?;
+        }
         let newest_unix_ns = match time {
             TimeBase::RealTime(e) => e.unix_ref_ns(),
             TimeBase::Lockstep { start_unix_ns, .. } => start_unix_ns,
@@ -282,6 +294,7 @@ impl McapRecorder {
             buf: Vec::with_capacity(256),
             write_ns: 0,
             writes: 0,
+            mirror: None,
         })
     }
 
@@ -315,17 +328,29 @@ impl McapRecorder {
         self.writer.write_to_known_channel(&header, &self.buf)?;
         self.write_ns += t.elapsed().as_nanos() as u64;
         self.writes += 1;
+        // After the file has it, and outside the write cost: the live view's copy.
+        if let Some(m) = &mut self.mirror {
+            m(topic, log_time, &self.buf);
+        }
         self.stats[topic as usize].saw(seq, Some(publisher));
         Ok(())
     }
 
-    /// Write one text event to `/log` (`foxglove.Log`).
+    /// Write one text event to `/log` (`foxglove.Log`, protobuf, the SDK's schema).
     pub fn log(&mut self, e: &LogEvent, recv_ns: u64) -> Result<(), RecorderError> {
         let (unix, log_time) = match self.time {
             TimeBase::RealTime(ep) => (ep.to_unix_ns(e.stamp_ns), ep.to_unix_ns(recv_ns)),
             TimeBase::Lockstep { .. } => (self.newest_unix_ns, self.newest_unix_ns),
         };
-        let json = foxglove_log_json(unix, e.level, e.source_str(), e.text_str(), e.file_str(), e.line);
+        let line = LogLine {
+            unix_ns: unix,
+            level: e.level,
+            name: e.source_str(),
+            message: e.text_str(),
+            file: e.file_str(),
+            line: e.line,
+        };
+        encode_log(&line, &mut self.buf)?;
         let stats = &mut self.stats[Topic::Log as usize];
         let seq = stats.messages;
         let header = MessageHeader {
@@ -334,9 +359,17 @@ impl McapRecorder {
             log_time,
             publish_time: unix,
         };
-        self.writer.write_to_known_channel(&header, json.as_bytes())?;
+        self.writer.write_to_known_channel(&header, &self.buf)?;
         stats.saw(seq, None);
+        if let Some(m) = &mut self.mirror {
+            m(Topic::Log, log_time, &self.buf);
+        }
         Ok(())
+    }
+
+    /// Show every message written from now on to `mirror` too (after the file has it).
+    pub fn mirror_to(&mut self, mirror: Mirror) {
+        self.mirror = Some(mirror);
     }
 
     /// Statistics per topic so far.

@@ -44,22 +44,6 @@ pub fn decode_cdr<T: serde::de::DeserializeOwned>(data: &[u8]) -> Result<(u64, T
     Ok((stamp, v))
 }
 
-/// The JSON Schema of `foxglove.Log` (Foxglove's Log panel), for the `/log` channel.
-pub const FOXGLOVE_LOG_JSON_SCHEMA: &str = r#"{"title":"foxglove.Log","description":"A log message","type":"object","properties":{"timestamp":{"type":"object","title":"time","properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0,"maximum":999999999}}},"level":{"title":"foxglove.LogLevel","type":"integer","oneOf":[{"title":"UNKNOWN","const":0},{"title":"DEBUG","const":1},{"title":"INFO","const":2},{"title":"WARNING","const":3},{"title":"ERROR","const":4},{"title":"FATAL","const":5}]},"message":{"type":"string"},"name":{"type":"string"},"file":{"type":"string"},"line":{"type":"integer","minimum":0}}}"#;
-
-/// One `foxglove.Log` message as JSON; `file` and `line` say where in the source it was emitted.
-pub fn foxglove_log_json(unix_ns: u64, level: u64, name: &str, message: &str, file: &str, line: u64) -> String {
-    serde_json::json!({
-        "timestamp": { "sec": unix_ns / 1_000_000_000, "nsec": unix_ns % 1_000_000_000 },
-        "level": level,
-        "message": message,
-        "name": name,
-        "file": file,
-        "line": line,
-    })
-    .to_string()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -105,17 +89,5 @@ mod tests {
         roundtrip(ControllerState { d_hat_nm: 3.0, exec_ns: 1234, ..Default::default() });
         roundtrip(PlantTruth { q_rad: 0.1, cmd_seq: u64::MAX, ..Default::default() });
         roundtrip(TimingSummary { wake_max_ns: 99, rms_e_nm: 0.5, ..Default::default() });
-    }
-
-    #[test]
-    fn log_json_has_the_foxglove_fields() {
-        let v: serde_json::Value =
-            serde_json::from_str(&foxglove_log_json(1_765_000_000_123_456_789, 3, "controller", "hi", "a.rs", 7))
-                .unwrap();
-        assert_eq!(v["timestamp"]["sec"], 1_765_000_000u64);
-        assert_eq!(v["timestamp"]["nsec"], 123_456_789u64);
-        assert_eq!(v["level"], 3);
-        assert_eq!(v["name"], "controller");
-        assert_eq!((v["file"].as_str(), v["line"].as_u64()), (Some("a.rs"), Some(7)));
     }
 }

@@ -54,6 +54,9 @@ pub struct LaunchArgs {
     /// Real time only: in lockstep a dead logger would block the publishers.
     #[arg(long)]
     pub keep_running_without_logger: bool,
+    #[arg(long, value_name = "ADDR:PORT", num_args = 0..=1, default_missing_value = super::live_addr::DEFAULT_LIVE_ADDR,
+          value_parser = super::live_addr::parse_live_addr, help = super::live_addr::LIVE_HELP)]
+    pub live: Option<std::net::SocketAddr>,
 }
 
 /// A supervised child process.
@@ -188,9 +191,10 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     let mut logger_lost: Option<String> = None;
 
     // 1. The logger, and wait until it subscribed (so it records from the first sample).
+    let live: Vec<String> = a.live.map(|addr| vec!["--live".to_owned(), addr.to_string()]).unwrap_or_default();
     children.push(spawn(
         "logger",
-        &[common.clone(), out_args.clone(), lockstep.clone(), vec!["--until-signal".to_owned()]].concat(),
+        &[common.clone(), out_args.clone(), lockstep.clone(), live, vec!["--until-signal".to_owned()]].concat(),
         &dir,
     )?);
     let t = Instant::now();
@@ -205,6 +209,11 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
             break;
         }
         std::thread::sleep(Duration::from_millis(5));
+    }
+    if let (None, Some(addr)) = (&failure, a.live) {
+        let at =
+            if addr.port() == 0 { format!("{}/logger.log says where", dir.display()) } else { format!("ws://{addr}") };
+        errln!("flexjoint launch: live view: {at} (Foxglove: Open connection -> Foxglove WebSocket)");
     }
     // 2. Controller, 3. plant (which starts the scenario clock once all three are connected).
     if failure.is_none() {

@@ -148,7 +148,7 @@ pub fn collect(
             )
         }),
         metrics: ctrl.as_ref().and_then(|c| c.get("metrics").cloned()),
-        logged: logger.as_ref().map(|l| pick(l, &["topics", "file_bytes", "mean_write_ns", "mb_per_hour"])),
+        logged: logger.as_ref().map(|l| pick(l, &["topics", "file_bytes", "mean_write_ns", "mb_per_hour", "live"])),
         rt,
         hgrm_files,
         delay_margin_us: flexjoint_sim::analysis::analyze(cfg, cfg.controller.mode)
@@ -271,6 +271,15 @@ pub fn print(r: &LaunchReport) {
         for (t, v) in topics {
             s += &format!("logged {t:<20} {:>8} messages, {} lost\n", v["messages"], v["lost"]);
         }
+    }
+    if let Some(l) = r.logged.as_ref().map(|l| &l["live"]).filter(|l| l.is_object()) {
+        s += &format!(
+            "live view ws://{}: {} connections, {} messages sent, {} dropped (queue full; the file has them all)\n",
+            l["address"].as_str().unwrap_or("?"),
+            l["connections"],
+            l["sent"],
+            l["dropped"]
+        );
     }
     for (role, v) in &r.rt {
         s += &format!("real-time settings, {role}: {}\n", v["rt"].as_str().unwrap_or("?"));

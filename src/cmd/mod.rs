@@ -9,6 +9,7 @@ pub mod config;
 pub mod inject;
 pub mod launch;
 pub mod launch_report;
+pub mod live_addr;
 pub mod param;
 pub mod report;
 pub mod reproduce;

@@ -214,6 +214,9 @@ pub struct LoggerArgs {
     /// lossless — publishers wait for the logger instead of overwriting its oldest samples.
     #[arg(long)]
     pub lockstep: bool,
+    #[arg(long, value_name = "ADDR:PORT", num_args = 0..=1, default_missing_value = super::live_addr::DEFAULT_LIVE_ADDR,
+          value_parser = super::live_addr::parse_live_addr, help = super::live_addr::LIVE_HELP)]
+    pub live: Option<std::net::SocketAddr>,
 }
 
 /// `flexjoint logger`.
@@ -226,6 +229,7 @@ pub fn run_logger(a: LoggerArgs) -> Result<ExitCode> {
         dir: dir.clone(),
         exit_on_plant_shutdown: !a.until_signal,
         lockstep: a.lockstep,
+        live: a.live,
     };
     let report = flexjoint_logger::process::run(&cfg, &opts);
     remove_leftovers_if_last(&cfg);
@@ -242,6 +246,17 @@ pub fn run_logger(a: LoggerArgs) -> Result<ExitCode> {
         report.mean_write_ns.map_or("-".to_owned(), |w| format!("{:.2} us", w / 1000.0)),
         report.end
     );
+    if let Some(l) = &report.live {
+        outln!(
+            "logger: live view ws://{}: {} connections, {} messages sent, {} dropped (queue full), {} parameter changes applied, {} refused",
+            l.address,
+            l.connections,
+            l.sent,
+            l.dropped,
+            l.tuning.applied,
+            l.tuning.refused
+        );
+    }
     write_out(&dir, "logger_report.json", &serde_json::to_string_pretty(&report)?)?;
     Ok(ExitCode::SUCCESS)
 }

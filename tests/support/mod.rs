@@ -191,7 +191,10 @@ pub fn mcap_python() -> String {
     let py = format!("{venv}/bin/python");
     static ONCE: std::sync::Mutex<()> = std::sync::Mutex::new(());
     let _guard = ONCE.lock().unwrap_or_else(|e| e.into_inner());
-    let have = Command::new(&py).args(["-c", "import mcap, mcap_ros2"]).output().is_ok_and(|o| o.status.success());
+    let have = Command::new(&py)
+        .args(["-c", "import mcap, mcap_ros2, mcap_protobuf"])
+        .output()
+        .is_ok_and(|o| o.status.success());
     if !have {
         let made = Command::new("python3").args(["-m", "venv", &venv]).status().is_ok_and(|s| s.success())
             && Command::new(&py)
@@ -204,6 +207,33 @@ pub fn mcap_python() -> String {
         );
     }
     py
+}
+
+/// The `node` that runs Foxglove's own WebSocket protocol client (tests/live_client.mjs), with
+/// its npm packages installed on first use into tests/node_modules from tests/package-lock.json
+/// (`.ci/run` installs them ahead).
+pub fn live_node() -> &'static str {
+    let root = env!("CARGO_MANIFEST_DIR");
+    static ONCE: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _guard = ONCE.lock().unwrap_or_else(|e| e.into_inner());
+    let have = |pkg: &str| std::path::Path::new(&format!("{root}/tests/node_modules/{pkg}/package.json")).exists();
+    let wanted = ["@foxglove/ws-protocol", "@foxglove/rosmsg", "@foxglove/rosmsg2-serialization", "ws"];
+    if !wanted.iter().all(|p| have(p)) {
+        let made = Command::new("npm")
+            .args(["ci", "--prefix", &format!("{root}/tests"), "--no-audit", "--no-fund", "--loglevel=error"])
+            .status()
+            .is_ok_and(|s| s.success());
+        assert!(
+            made,
+            "cannot install the Foxglove client for the live tests: run `npm ci --prefix tests` (Node 20 + npm)"
+        );
+    }
+    "node"
+}
+
+/// A TCP port on 127.0.0.1 that was free a moment ago (for a server the test starts).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
 /// Validate an MCAP file with the official Python reader (tests/mcap_check.py); returns its JSON.

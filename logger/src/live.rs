@@ -1,0 +1,126 @@
+//! The logger's live view (`flexjoint logger --live ADDR:PORT`): a Foxglove WebSocket server
+//! (`flexjoint-live`, the official `foxglove` SDK) that serves every channel of the file with the
+//! same schema, bytes and log time, and the controller's tunable parameters.
+//!
+//! Why in the logger: it already receives every topic at normal priority on the logger's CPU, and
+//! the live view must never run in a real-time thread. The server's threads (tokio, the feed
+//! thread) are started after the logger pinned itself, so they inherit its CPU. The file comes
+//! first: the recorder hands each message to the live view after writing it, through a queue that
+//! never blocks (`flexjoint_live::Feeder`).
+//!
+//! Live tuning uses the logger's own iceoryx2 node (no extra node): a publisher on the
+//! controller's parameter request service, subscribers to its replies and to the parameters in
+//! force, polled in the logger's loop — the services `flexjoint param` uses, so the controller
+//! validates and applies a change from Foxglove exactly as one from a terminal.
+
+use crate::process::LoggerError;
+use crate::recorder::{McapRecorder, TOPICS, Topic, channel_schemas};
+use flexjoint_common::config::Config;
+use flexjoint_common::samples::{ParameterReply, ParameterRequest, ParameterState, param_status};
+use flexjoint_common::services::{self, PubSub, StackNode};
+use flexjoint_live::params::Values;
+use flexjoint_live::{Feeder, LiveOptions, LiveServer, LiveStats};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use std::net::SocketAddr;
+
+/// The live view of one logger.
+pub struct LiveLink {
+    server: LiveServer,
+    feeder: Feeder,
+    /// Channel index of each [`Topic`] in the server's order.
+    index: [usize; TOPICS],
+    requests: Publisher<ipc::Service, ParameterRequest, ()>,
+    replies: Subscriber<ipc::Service, ParameterReply, ()>,
+    states: Subscriber<ipc::Service, ParameterState, ()>,
+    request_svc: PubSub<ParameterRequest>,
+    _services: (PubSub<ParameterReply>, PubSub<ParameterState>),
+}
+
+impl std::fmt::Debug for LiveLink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LiveLink").field("server", &self.server).finish()
+    }
+}
+
+fn port_err(what: &str, e: impl std::fmt::Debug) -> LoggerError {
+    LoggerError::Port(format!("live view {what}: {e:?}"))
+}
+
+impl LiveLink {
+    /// Start serving on `addr` (the channels are declared at once; messages come once
+    /// [`LiveLink::mirror`] attached the recorder).
+    pub fn start(node: &StackNode, cfg: &Config, addr: SocketAddr) -> Result<Self, LoggerError> {
+        let request_svc = services::open_parameter_requests(node)?;
+        let reply_svc = services::open_parameter_replies(node)?;
+        let state_svc = services::open_parameter_state(node)?;
+        let requests = request_svc.publisher_builder().create().map_err(|e| port_err("request publisher", e))?;
+        let replies = reply_svc.subscriber_builder().create().map_err(|e| port_err("reply subscriber", e))?;
+        let states = state_svc
+            .subscriber_builder()
+            .buffer_size(16)
+            .history_request(1)
+            .create()
+            .map_err(|e| port_err("parameter state subscriber", e))?;
+
+        let schemas = channel_schemas();
+        let mut index = [0usize; TOPICS];
+        for (i, (topic, _)) in schemas.iter().enumerate() {
+            index[*topic as usize] = i;
+        }
+        let specs: Vec<_> = schemas.into_iter().map(|(_, spec)| spec).collect();
+        let (server, feeder) = LiveServer::start(&LiveOptions::at(addr), &specs, Values::from_config(cfg))?;
+        Ok(Self { server, feeder, index, requests, replies, states, request_svc, _services: (reply_svc, state_svc) })
+    }
+
+    /// Serve every message `rec` writes from now on, right after the file has it.
+    pub fn mirror(&self, rec: &mut McapRecorder) {
+        let (feeder, index) = (self.feeder.clone(), self.index);
+        rec.mirror_to(Box::new(move |topic: Topic, log_time, data: &[u8]| {
+            feeder.offer(index[topic as usize], log_time, data);
+        }));
+    }
+
+    /// The address served.
+    pub fn addr(&self) -> SocketAddr {
+        self.server.addr()
+    }
+
+    /// One pass of live tuning (called in the logger's loop): the parameters in force, the
+    /// controller's replies, and the next change a client asked for.
+    pub fn poll(&mut self) {
+        while let Ok(Some(s)) = self.states.receive() {
+            self.server.on_parameter_state(&s);
+        }
+        while let Ok(Some(r)) = self.replies.receive() {
+            self.server.on_parameter_reply(&r);
+        }
+        let now = flexjoint_common::clock::monotonic_ns();
+        while let Some(request) = self.server.next_request(now) {
+            let sent = services::subscriber_count(&self.request_svc) > 0
+                && self.requests.loan_uninit().ok().is_some_and(|s| s.write_payload(request).send().is_ok());
+            if !sent {
+                let refusal = ParameterReply::new(
+                    request.request_id,
+                    param_status::STATUS_REJECTED,
+                    0,
+                    &format!(
+                        "parameter change of `{}` refused: no controller listens for parameter changes",
+                        request.key_str()
+                    ),
+                );
+                self.server.on_parameter_reply(&refusal);
+            } else {
+                // One request in flight at a time: the next after its reply.
+                break;
+            }
+        }
+    }
+
+    /// Stop serving; what the live view did.
+    pub fn finish(self) -> LiveStats {
+        drop(self.feeder);
+        self.server.stop()
+    }
+}

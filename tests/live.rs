@@ -1,0 +1,259 @@
+//! The live view end to end: `flexjoint launch --live` in real time, watched and tuned by
+//! Foxglove's own WebSocket protocol client (npm `@foxglove/ws-protocol` over `ws`, decoding with
+//! Foxglove's `@foxglove/rosmsg` + `@foxglove/rosmsg2-serialization` from the advertised schema
+//! alone: tests/live_client.mjs), checked against the run's MCAP read by the official Python
+//! reader. Real-time runs are serialised (a lock) so they do not measure each other.
+
+mod support;
+use flexjoint_common::config::Config;
+use serde_json::Value;
+use std::process::Command;
+use std::sync::Mutex;
+use std::time::Duration;
+use support::*;
+
+static REALTIME: Mutex<()> = Mutex::new(());
+
+/// ws-protocol's `StatusLevel.ERROR`.
+const STATUS_ERROR: u64 = 2;
+
+fn client(mode: &str, url: &str, extra: &[&str]) -> Value {
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/live_client.mjs");
+    let o = Command::new(live_node()).arg(script).arg(mode).arg(url).args(extra).output().expect("run node");
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "live_client.mjs {mode} failed:\n{text}\n{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("live_client.mjs printed no JSON ({e}):\n{text}"))
+}
+
+fn launch_live(inst: &TestInstance, port: u16, duration: &str) -> Proc {
+    let live = format!("127.0.0.1:{port}");
+    let out = inst.path("run");
+    let args = ["launch", "--instance", &inst.name, "--out", &out, "--duration", duration, "--json", "--live", &live];
+    Proc::spawn("launch", &args)
+}
+
+fn launch_report(launch: Proc) -> Value {
+    let o = launch.wait(Duration::from_secs(60));
+    let report: Value = serde_json::from_slice(&o.stdout).unwrap_or_else(|e| {
+        panic!("launch --json is not JSON ({e}):\n{}", String::from_utf8_lossy(&o.stderr));
+    });
+    assert!(o.status.success(), "{report:#}\n{}", String::from_utf8_lossy(&o.stderr));
+    report
+}
+
+/// Per channel of the file: message and schema encodings, schema name and data (base64), and the
+/// log time and bytes (hex) of the `/controller/state` messages with the given sequence numbers.
+fn mcap_channels_and_messages(path: &str, seqs: &[u64]) -> Value {
+    let script = r#"
+import base64, json, sys
+from mcap.reader import make_reader
+seqs = set(json.loads(sys.argv[2]))
+out = {"channels": {}, "messages": {}}
+with open(sys.argv[1], "rb") as f:
+    r = make_reader(f)
+    s = r.get_summary()
+    for c in s.channels.values():
+        sc = s.schemas[c.schema_id]
+        out["channels"][c.topic] = {"encoding": c.message_encoding, "schema_name": sc.name,
+                                    "schema_encoding": sc.encoding, "schema_b64": base64.b64encode(sc.data).decode()}
+    for schema, channel, m in r.iter_messages(topics=["/controller/state"]):
+        if m.sequence in seqs:
+            out["messages"][str(m.sequence)] = {"log_time": str(m.log_time), "hex": m.data.hex()}
+print(json.dumps(out))
+"#;
+    let seqs = serde_json::to_string(seqs).unwrap();
+    let o = Command::new(mcap_python()).args(["-c", script, path, &seqs]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice(&o.stdout).unwrap()
+}
+
+fn number(p: &Value) -> Option<f64> {
+    p.as_array()?.first()?["value"].as_f64()
+}
+
+#[test]
+fn a_foxglove_client_watches_every_topic_tunes_kp_and_the_mcap_records_the_change() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("live");
+    let port = free_port();
+    let launch = launch_live(&inst, port, "6");
+    let seen = client("tune", &format!("ws://127.0.0.1:{port}"), &[]);
+    let report = launch_report(launch);
+    assert_eq!(seen["errors"].as_array().unwrap().len(), 0, "{:#}", seen["errors"]);
+
+    // The SDK's server, speaking the protocol with parameters.
+    assert_eq!(seen["subprotocol"], "foxglove.sdk.v1");
+    let caps: Vec<&str> = seen["capabilities"].as_array().unwrap().iter().filter_map(|c| c.as_str()).collect();
+    assert!(caps.contains(&"parameters") && caps.contains(&"parametersSubscribe"), "{caps:?}");
+
+    // Every channel of the file is served with its schema and encodings.
+    let out = inst.path("run");
+    let mcap = format!("{out}/flexjoint.mcap");
+    let raw = seen["state"]["raw"].as_array().unwrap();
+    let seqs: Vec<u64> = raw.iter().map(|r| r["seq"].as_u64().unwrap()).collect();
+    let file = mcap_channels_and_messages(&mcap, &seqs);
+    let served = seen["channels"].as_object().unwrap();
+    let channels = file["channels"].as_object().unwrap();
+    assert_eq!(served.len(), channels.len(), "served {served:#?}\nfile {channels:#?}");
+    for (topic, c) in channels {
+        let s = &served[topic];
+        assert_eq!(s["schemaName"], c["schema_name"], "{topic}");
+        assert_eq!(s["schemaEncoding"], c["schema_encoding"], "{topic}");
+        assert_eq!(s["encoding"], c["encoding"], "{topic}");
+    }
+    assert_eq!(served["/log"]["schemaName"], "foxglove.Log");
+    assert_eq!(served["/log"]["encoding"], "protobuf");
+    // The same bytes, logged at the same time, as the file.
+    assert!(raw.len() >= 3, "{raw:?}");
+    for r in raw {
+        let m = &file["messages"][r["seq"].as_u64().unwrap().to_string()];
+        assert_eq!(r["hex"], m["hex"], "seq {}: the live bytes differ from the file's", r["seq"]);
+        assert_eq!(r["log_time"], m["log_time"], "seq {}: log time", r["seq"]);
+    }
+
+    // /controller/state at the control rate, decoded with the advertised schema.
+    let period_s = Config::default().timing.period_s;
+    let rows = seen["state"]["rows"].as_array().unwrap();
+    let stamp = |r: &Value| r[6].as_str().unwrap().parse::<u64>().unwrap();
+    let span_s = (stamp(rows.last().unwrap()) - stamp(&rows[0])) as f64 / 1e9;
+    let rate_hz = (rows.len() - 1) as f64 / span_s;
+    let wall_rate_hz = rows.len() as f64 / (seen["state"]["wall_span_ms"].as_f64().unwrap() / 1e3);
+    assert!((rate_hz * period_s - 1.0).abs() < 0.05, "{rate_hz} Hz by header stamp over {span_s} s");
+    assert!((wall_rate_hz * period_s - 1.0).abs() < 0.15, "{wall_rate_hz} Hz received");
+    let gaps = seen["state"]["gaps"].as_u64().unwrap();
+    assert!(gaps * 100 <= rows.len() as u64, "{gaps} of {} samples missed by the client", rows.len());
+
+    // Read kp, set it, read it back; refusals name the key and change nothing.
+    let d = Config::default().controller;
+    assert_eq!(number(&seen["kp_before"]), Some(d.kp));
+    let all: Vec<&str> = seen["all"].as_array().unwrap().iter().map(|p| p["name"].as_str().unwrap()).collect();
+    for key in flexjoint_common::params::TUNABLE.iter().map(|t| t.key) {
+        assert!(all.contains(&key), "{key} not served: {all:?}");
+    }
+    let new_kp = 3.0;
+    assert_eq!(number(&seen["set_kp"]), Some(new_kp), "the set answers with the value in force");
+    assert_eq!(number(&seen["kp_after"]), Some(new_kp));
+    for r in seen["refusals"].as_array().unwrap() {
+        let key = r["sent"]["name"].as_str().unwrap();
+        let errors: Vec<&str> = r["status"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|s| s["level"].as_u64() == Some(STATUS_ERROR))
+            .filter_map(|s| s["message"].as_str())
+            .collect();
+        assert!(errors.iter().any(|m| m.contains(key)), "{r:#}: no error status naming {key}");
+        let answer = r["answer"].as_array().unwrap_or_else(|| panic!("{r:#}: no answer"));
+        match key {
+            "controller.kp" => assert_eq!(number(&r["answer"]), Some(new_kp), "{r:#}"),
+            "controller.kd_s" => assert_eq!(number(&r["answer"]), Some(d.kd_s), "{r:#}"),
+            "controller.q_filter_time_constant_s" => {
+                assert_eq!(number(&r["answer"]), Some(d.q_filter_time_constant_s), "{r:#}")
+            }
+            "controller.mode" => assert_eq!(answer[0]["value"], d.mode.as_str(), "{r:#}"),
+            _ => assert!(answer.is_empty(), "an unknown key has no value: {r:#}"),
+        }
+    }
+    let null = seen["null_refusal"].as_array().unwrap();
+    assert!(null.iter().any(|s| s["level"].as_u64() == Some(STATUS_ERROR)), "a null value: {null:?}");
+    assert_eq!(number(&seen["kp_end"]), Some(new_kp), "the refusals left kp alone");
+
+    // The change as the controller published it, and the subscription's update.
+    let params = seen["parameters"].as_array().unwrap();
+    let first_new = params.iter().find(|p| p["kp"].as_f64() == Some(new_kp)).expect("a state with the new kp");
+    let applied = first_new["applied_cycle"].as_u64().unwrap();
+    let said = format!("parameter controller.kp: {} -> {} from cycle {applied}", d.kp, new_kp);
+    assert!(seen["status"].as_array().unwrap().iter().any(|s| s["message"] == said.as_str()), "{:#}", seen["status"]);
+    let update = seen["parameterValues"].as_array().unwrap().iter().any(|ev| {
+        ev.get("id").is_none_or(Value::is_null)
+            && ev["parameters"].as_array().unwrap().iter().any(|p| p["name"] == "controller.kp" && p["value"] == new_kp)
+    });
+    assert!(update, "no update for the subscribed controller.kp: {:#}", seen["parameterValues"]);
+
+    // The output follows the gain from exactly that cycle: u = kp e + kd (tau_d' - tau'), in the
+    // samples the client received live.
+    let (mut before, mut after, mut telling) = (0, 0, 0);
+    for r in rows {
+        let (seq, u, e, rd, rt) = (
+            r[0].as_u64().unwrap(),
+            r[1].as_f64().unwrap(),
+            r[2].as_f64().unwrap(),
+            r[3].as_f64().unwrap(),
+            r[4].as_f64().unwrap(),
+        );
+        if e == 0.0 && u == 0.0 {
+            continue; // a stale or shutdown cycle: no control law ran
+        }
+        let kp = if seq < applied { d.kp } else { new_kp };
+        let expected = kp * e + d.kd_s * (rd - rt);
+        assert!((u - expected).abs() < 1e-9, "seq {seq}: u {u} vs kp {kp}: {expected}");
+        if seq < applied {
+            before += 1;
+        } else {
+            after += 1;
+            // A sample the old gain would not explain.
+            telling += usize::from(((new_kp - d.kp) * e).abs() > 1e-6);
+        }
+    }
+    assert!(before > 0 && after > 500 && telling > 100, "{before} before, {after} after, {telling} telling");
+
+    // The file has the change: /controller/parameters and the /log line (foxglove.Log, protobuf,
+    // decoded by the official reader), and the controller's refusal of an out-of-range kp.
+    let c =
+        mcap_check(&mcap, &["--series", "/controller/parameters.kp,/controller/parameters.applied_cycle,/log.message"]);
+    let kp: Vec<f64> =
+        c["series"]["/controller/parameters.kp"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    let first_3 = kp.iter().position(|&k| k == new_kp).expect("the new kp recorded");
+    assert!(kp[..first_3].iter().all(|&k| k == d.kp) && kp[first_3..].iter().all(|&k| k == new_kp), "{kp:?}");
+    assert_eq!(c["series"]["/controller/parameters.applied_cycle"][first_3].as_u64(), Some(applied));
+    let log: Vec<&str> = c["series"]["/log.message"].as_array().unwrap().iter().filter_map(|v| v.as_str()).collect();
+    assert!(log.contains(&said.as_str()), "{log:?}");
+    assert!(log.iter().any(|l| l.starts_with("parameter change refused: ") && l.contains("controller.kp")), "{log:?}");
+    assert!(log.iter().any(|l| l.starts_with("live view on ws://127.0.0.1:")), "{log:?}");
+
+    // The logger's report counts the live view; nothing was lost from the file.
+    let live = &report["logged"]["live"];
+    assert!(live["connections"].as_u64().unwrap() >= 1, "{live:#}");
+    assert!(live["sent"].as_u64().unwrap() >= rows.len() as u64, "{live:#}");
+    assert_eq!(live["tuning"]["applied"].as_u64(), Some(1), "{live:#}");
+    assert_mcap_holds_every_published_sample(&out);
+    inst.assert_clean_after_run();
+}
+
+#[test]
+fn a_client_that_stalls_then_vanishes_costs_the_record_nothing() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("lstall");
+    let port = free_port();
+    let launch = launch_live(&inst, port, "5");
+    let seen = client("stall", &format!("ws://127.0.0.1:{port}"), &["3"]);
+    assert_eq!(seen["stalled_s"], 3);
+    let report = launch_report(launch);
+    assert_eq!(report["ok"], true, "{report:#}");
+    // Every published sample is in the file, none lost.
+    assert_mcap_holds_every_published_sample(&inst.path("run"));
+    for (topic, t) in report["logged"]["topics"].as_object().unwrap() {
+        assert_eq!(t["lost"].as_u64(), Some(0), "{topic}: {t:#}");
+    }
+    assert!(report["logged"]["live"]["connections"].as_u64().unwrap() >= 1, "{:#}", report["logged"]);
+    inst.assert_clean_after_run();
+}
+
+#[test]
+fn a_live_address_in_use_fails_the_launch_naming_it() {
+    let inst = TestInstance::new("lbusy");
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap().port();
+    let out = inst.path("run");
+    let live = format!("127.0.0.1:{port}");
+    let o = flexjoint(&["launch", "--instance", &inst.name, "--out", &out, "--duration", "1", "--live", &live]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("FAILED: logger"), "the failure names the logger: {err}");
+    let log = std::fs::read_to_string(format!("{out}/logger.log")).unwrap();
+    assert!(log.contains(&format!("cannot serve on {live}")), "{log}");
+    // A bad address is a usage error (exit 2), nothing started.
+    let o = flexjoint(&["launch", "--instance", &inst.name, "--live", "127.0.0.1:99999"]);
+    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_no_processes_left(&inst.name, Duration::from_secs(5));
+}
