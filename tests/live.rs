@@ -257,3 +257,17 @@ fn a_live_address_in_use_fails_the_launch_naming_it() {
     assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
     assert_no_processes_left(&inst.name, Duration::from_secs(5));
 }
+
+#[test]
+fn the_layout_shows_the_parameters_in_a_live_connection() {
+    // Foxglove's Parameters panel lists and edits the parameters of the connected data source.
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/foxglove/flexjoint.json")).unwrap();
+    let layout: Value = serde_json::from_str(&text).unwrap();
+    let ids: Vec<&String> =
+        layout["configById"].as_object().unwrap().keys().filter(|k| k.starts_with("Parameters!")).collect();
+    assert_eq!(ids.len(), 1, "{ids:?}");
+    fn placed(node: &Value, id: &str) -> bool {
+        node.as_str() == Some(id) || ["first", "second"].iter().any(|k| node.get(*k).is_some_and(|n| placed(n, id)))
+    }
+    assert!(placed(&layout["layout"], ids[0]), "{} is not in the layout tree", ids[0]);
+}
