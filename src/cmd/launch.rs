@@ -55,7 +55,8 @@ pub struct LaunchArgs {
     #[arg(long)]
     pub keep_running_without_logger: bool,
     #[arg(long, value_name = "ADDR:PORT", num_args = 0..=1, default_missing_value = super::live_addr::DEFAULT_LIVE_ADDR,
-          value_parser = super::live_addr::parse_live_addr, help = super::live_addr::LIVE_HELP)]
+          value_parser = super::live_addr::parse_live_addr, help = super::live_addr::LIVE_SHORT_HELP,
+          long_help = super::live_addr::LIVE_HELP)]
     pub live: Option<std::net::SocketAddr>,
 }
 

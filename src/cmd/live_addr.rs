@@ -6,7 +6,11 @@ use std::net::{SocketAddr, ToSocketAddrs};
 /// Where `--live` without a value listens: the Foxglove app's default connection address.
 pub const DEFAULT_LIVE_ADDR: &str = "127.0.0.1:8765";
 
-/// The help text of `--live`, shared by `launch` and `logger`.
+/// The one-line help of `--live` (`-h`), shared by `launch` and `logger`.
+pub const LIVE_SHORT_HELP: &str =
+    "Serve a live view and live tuning for Foxglove (WebSocket) on ADDR:PORT [default: 127.0.0.1:8765]";
+
+/// The help text of `--live` (`--help`), shared by `launch` and `logger`.
 pub const LIVE_HELP: &str = "Serve a live view for Foxglove on ADDR:PORT [default without a value: 127.0.0.1:8765]: the \
     Foxglove WebSocket protocol, from the logger process. In Foxglove: Open connection -> Foxglove WebSocket -> \
     ws://ADDR:PORT. Every recorded topic, with the file's schemas and bytes, and the tunable parameters (a \
