@@ -101,9 +101,12 @@ pub enum IpcBenchError {
     /// The controller's own ports could not be opened (stack variant).
     #[error(transparent)]
     Controller(#[from] flexjoint_nodes::controller::ControllerError),
-    /// A port or service could not be created.
+    /// A port or service of the bare iceoryx2 variant could not be created.
     #[error("iceoryx2 port error: {0}")]
     Port(String),
+    /// A port of the stack's openers could not be created.
+    #[error(transparent)]
+    StackPort(#[from] services::PortError),
     /// The peer did not answer.
     #[error("the other process did not answer within {0} s")]
     PeerSilent(f64),
@@ -151,10 +154,10 @@ impl StackInitiator {
         let sensor_ev = services::open_sensor_event(&node)?;
         let command_ev = services::open_command_event(&node)?;
         Ok(Self {
-            sensor_pub: sensor.publisher_builder().max_loaned_samples(1).create().map_err(port("sensor publisher"))?,
-            command_sub: command.subscriber_builder().buffer_size(16).create().map_err(port("command subscriber"))?,
-            notifier: sensor_ev.notifier_builder().create().map_err(port("sensor notifier"))?,
-            listener: command_ev.listener_builder().create().map_err(port("command listener"))?,
+            sensor_pub: services::publisher(&sensor, "sensor publisher")?,
+            command_sub: services::subscriber(&command, "command subscriber", Some(services::port_qos::LOOP_INPUT))?,
+            notifier: services::notifier(&sensor_ev, "sensor notifier")?,
+            listener: services::listener(&command_ev, "command listener")?,
             _services: (sensor, command, sensor_ev, command_ev),
             _node: node,
         })

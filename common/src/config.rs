@@ -23,13 +23,13 @@ use std::path::Path;
 /// Default instance name: namespaces every iceoryx2 resource of a run.
 pub const DEFAULT_INSTANCE: &str = "flexjoint";
 
-/// The whole stack's configuration.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// The whole stack's configuration (every default is the paper's Table 1 or a documented choice).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
     /// Instance name: prefix of this run's iceoryx2 resources, so two stacks (or two parallel
     /// tests) on one machine never see each other. `[A-Za-z0-9_-]`, 1..=32 characters.
-    pub instance: String,
+    pub instance: InstanceName,
     /// The flexible joint's physical parameters (paper Table 1).
     pub joint: JointParams,
     /// Settings of the simulated plant only (integration, sensor model, safety limits).
@@ -46,22 +46,6 @@ pub struct Config {
     pub realtime: RealtimeParams,
     /// The MCAP logger.
     pub logger: LoggerParams,
-}
-
-impl Default for Config {
-    fn default() -> Self {
-        Self {
-            instance: DEFAULT_INSTANCE.to_owned(),
-            joint: JointParams::default(),
-            plant: PlantParams::default(),
-            disturbance: DisturbanceParams::default(),
-            controller: ControllerParams::default(),
-            scenario: ScenarioParams::default(),
-            timing: TimingParams::default(),
-            realtime: RealtimeParams::default(),
-            logger: LoggerParams::default(),
-        }
-    }
 }
 
 /// Physical parameters of the one-degree-of-freedom flexible joint, paper Table 1.
@@ -534,8 +518,6 @@ impl Config {
 
     /// Check every value; the first bad one is reported.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        check_instance_name(&self.instance)?;
-
         let j = &self.joint;
         positive("joint.stiffness_nm_per_rad", j.stiffness_nm_per_rad)?;
         positive("joint.link_mass_kg", j.link_mass_kg)?;
@@ -672,20 +654,75 @@ impl Config {
     }
 }
 
-/// Instance names become file-name prefixes of shared-memory segments and command-line arguments
-/// of the processes launch starts: so no leading '-' (it would be read as an option).
-pub fn check_instance_name(name: &str) -> Result<(), ConfigError> {
-    let ok = (1..=32).contains(&name.len())
-        && name.as_bytes()[0].is_ascii_alphanumeric()
-        && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
-    if ok {
-        Ok(())
-    } else {
-        Err(invalid(
-            "instance",
-            format!("{name:?}"),
-            "1 ..= 32 characters of [A-Za-z0-9_-], starting with a letter or digit",
-        ))
+/// An instance name, validated once, where it is made: `[A-Za-z0-9_-]`, 1..=32 characters,
+/// starting with a letter or digit.
+///
+/// Why these rules: instance names become file-name prefixes of shared-memory segments
+/// (`fj_<name>.`, and no name contains the '.') and command-line arguments of the processes
+/// launch starts, so no leading '-' (it would be read as an option). Whoever holds an
+/// `InstanceName` (the config, `--instance`, the iceoryx2 namespace) needs no further check.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub struct InstanceName(String);
+
+impl InstanceName {
+    /// Check `name` against the rules.
+    pub fn new(name: &str) -> Result<Self, ConfigError> {
+        let ok = (1..=32).contains(&name.len())
+            && name.as_bytes()[0].is_ascii_alphanumeric()
+            && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+        if ok {
+            Ok(Self(name.to_owned()))
+        } else {
+            Err(invalid(
+                "instance",
+                format!("{name:?}"),
+                "1 ..= 32 characters of [A-Za-z0-9_-], starting with a letter or digit",
+            ))
+        }
+    }
+    /// The name.
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+}
+
+impl Default for InstanceName {
+    fn default() -> Self {
+        Self(DEFAULT_INSTANCE.to_owned())
+    }
+}
+
+impl std::ops::Deref for InstanceName {
+    type Target = str;
+    fn deref(&self) -> &str {
+        &self.0
+    }
+}
+
+impl fmt::Display for InstanceName {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl TryFrom<String> for InstanceName {
+    type Error = ConfigError;
+    fn try_from(s: String) -> Result<Self, ConfigError> {
+        Self::new(&s)
+    }
+}
+
+impl From<InstanceName> for String {
+    fn from(n: InstanceName) -> String {
+        n.0
+    }
+}
+
+impl std::str::FromStr for InstanceName {
+    type Err = ConfigError;
+    fn from_str(s: &str) -> Result<Self, ConfigError> {
+        Self::new(s)
     }
 }
 
@@ -840,7 +877,10 @@ mod tests {
         assert_eq!(key_of("[realtime]\nplant_priority = 100"), "realtime.plant_priority");
         assert_eq!(key_of("[controller]\nq_filter_time_constant_s = 0.0"), "controller.q_filter_time_constant_s");
         assert_eq!(key_of("[realtime]\ncontroller_cpu = 4096"), "realtime.controller_cpu");
-        assert_eq!(key_of("instance = \"a/b\""), "instance");
+        // The instance name is checked where it is parsed (`InstanceName`): the key, the value and
+        // the rule, with the TOML position.
+        let e = key_of("instance = \"a/b\"");
+        assert!(e.contains("invalid value for `instance`: \"a/b\"") && e.contains("line 1"), "{e}");
         assert_eq!(key_of("[plant]\nintegration_step_s = 3e-4"), "plant.integration_step_s");
         assert_eq!(key_of("[scenario]\ncommand_delay_s = 0.5"), "scenario.command_delay_s");
     }

@@ -82,6 +82,21 @@ macro_rules! flag_bits {
             /// Every constant above with its description (for the `.msg` schema).
             pub const DEFS: &[$crate::msg::ConstDef] =
                 &[ $( $crate::msg::ConstDef { name: stringify!($name), value: $value, doc: &[$($cdoc),*] } ),* ];
+
+            /// A set of these bits, typed; the wire field stays the bare `u64` the schema declares.
+            #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+            pub struct Bits(pub u64);
+
+            impl Bits {
+                /// True if every bit of `mask` is set.
+                pub const fn has(self, mask: u64) -> bool {
+                    self.0 & mask == mask
+                }
+                /// The names of the single bits that are set, in declaration order (for messages).
+                pub fn names(self) -> impl Iterator<Item = &'static str> {
+                    DEFS.iter().filter(move |d| d.value.count_ones() == 1 && self.0 & d.value != 0).map(|d| d.name)
+                }
+            }
         }
     };
 }
@@ -207,6 +222,15 @@ mod tests {
             /// (two lines).
             B = 1 << 3;
         }
+    }
+
+    #[test]
+    fn typed_bits_test_membership_and_name_the_set_bits() {
+        let b = test_bits::Bits(test_bits::A | test_bits::B);
+        assert!(b.has(test_bits::A) && b.has(test_bits::B) && b.has(test_bits::A | test_bits::B));
+        assert!(!test_bits::Bits(test_bits::A).has(test_bits::A | test_bits::B));
+        assert_eq!(b.names().collect::<Vec<_>>(), ["A", "B"]);
+        assert_eq!(test_bits::Bits(0).names().count(), 0);
     }
 
     crate::wire_message! {

@@ -270,6 +270,33 @@ pub struct Logged {
     pub mean_write_ns: Option<f64>,
     /// File size per hour of recording at this rate [MB/h].
     pub mb_per_hour: f64,
+    /// The live view, if served: its address, messages sent and dropped, connections, changes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub live: Option<LiveStats>,
+}
+
+/// What the live view (`--live`) did.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LiveStats {
+    /// The address served (`ws://` + this).
+    pub address: String,
+    /// Messages handed to the SDK for at least one subscribed client.
+    pub sent: u64,
+    /// Messages dropped because the logger → feed queue was full (the file has them all).
+    pub dropped: u64,
+    /// Client connections accepted.
+    pub connections: u64,
+    /// Parameter changes applied and refused through the live view.
+    pub tuning: TuningCounts,
+}
+
+/// Counters of the live tuning.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TuningCounts {
+    /// Changes the controller applied.
+    pub applied: u64,
+    /// Changes refused (by the controller, or here when no request could carry them).
+    pub refused: u64,
 }
 
 impl Logged {

@@ -541,6 +541,34 @@ pub mod plausible {
     pub const VELOCITY_RAD_S: f64 = 1e6;
 }
 
+impl JointSensorSample {
+    /// [`Self::status`] as typed bits.
+    pub const fn status_bits(&self) -> sensor_status::Bits {
+        sensor_status::Bits(self.status)
+    }
+}
+
+impl PlantTruth {
+    /// [`Self::status`] as typed bits.
+    pub const fn status_bits(&self) -> sensor_status::Bits {
+        sensor_status::Bits(self.status)
+    }
+}
+
+impl MotorCommand {
+    /// [`Self::flags`] as typed bits.
+    pub const fn flag_bits(&self) -> command_flags::Bits {
+        command_flags::Bits(self.flags)
+    }
+}
+
+impl ControllerState {
+    /// [`Self::flags`] as typed bits.
+    pub const fn flag_bits(&self) -> command_flags::Bits {
+        command_flags::Bits(self.flags)
+    }
+}
+
 impl SampleCheck for JointSensorSample {
     fn is_plausible(&self) -> bool {
         use plausible::*;

@@ -135,7 +135,7 @@ mod tests {
         let (good, _) = c.run(&JointSensorSample { seq: 0, tau_nm: 0.2, ..Default::default() }, 1);
         let (bad, st) = c.run(&JointSensorSample { seq: 1, tau_nm: f64::INFINITY, ..Default::default() }, 2);
         assert_eq!(bad.tau_m_nm, good.tau_m_nm);
-        assert!(bad.flags & command_flags::INPUT_REJECTED != 0 && st.flags == bad.flags);
+        assert!(bad.flag_bits().has(command_flags::INPUT_REJECTED) && st.flags == bad.flags);
         assert_eq!((bad.seq, bad.sensor_seq, c.rejected_samples()), (1, 1, 1));
     }
 }

@@ -16,12 +16,17 @@
 //! another's (`fj_x_` was one of `fj_x_y_`).
 
 use crate::runtime_dir::{self, RuntimeDirError};
-use flexjoint_common::config::{ConfigError, check_instance_name};
+use flexjoint_common::config::{ConfigError, InstanceName};
 use flexjoint_common::samples::{
     ControllerState, JointSensorSample, LogEvent, MotorCommand, ParameterReply, ParameterRequest, ParameterState,
     PlantTruth, TimingSummary,
 };
 use iceoryx2::node::NodeCreationFailure;
+use iceoryx2::port::listener::{Listener, ListenerCreateError};
+use iceoryx2::port::notifier::{Notifier, NotifierCreateError};
+use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
+use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
+use iceoryx2::port::update_connections::ConnectionFailure;
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::event::EventOpenOrCreateError;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
@@ -130,7 +135,7 @@ pub enum ServiceError {
         detail: String,
     },
     /// The node could not be created.
-    #[error("cannot create the iceoryx2 node {role:?} of instance {instance:?}: {source:?}")]
+    #[error("cannot create the iceoryx2 node {role:?} of instance {instance:?}: {source}")]
     Node {
         /// Process role.
         role: String,
@@ -140,7 +145,7 @@ pub enum ServiceError {
         source: NodeCreationFailure,
     },
     /// A publish-subscribe service could not be opened.
-    #[error("cannot open service {service:?}: {source:?}")]
+    #[error("cannot open service {service:?}: {source}")]
     PubSub {
         /// Service name.
         service: &'static str,
@@ -148,13 +153,142 @@ pub enum ServiceError {
         source: PublishSubscribeOpenOrCreateError,
     },
     /// An event service could not be opened.
-    #[error("cannot open event service {service:?}: {source:?}")]
+    #[error("cannot open event service {service:?}: {source}")]
     Event {
         /// Service name.
         service: &'static str,
         /// iceoryx2's error.
         source: EventOpenOrCreateError,
     },
+}
+
+/// A port that iceoryx2 refused to create, with its reason (iceoryx2's own error type).
+#[derive(Debug, thiserror::Error)]
+pub enum PortError {
+    /// A publisher.
+    #[error("cannot create the {port}: {source}")]
+    Publisher {
+        /// Which port (`command publisher`).
+        port: &'static str,
+        /// iceoryx2's error.
+        #[source]
+        source: PublisherCreateError,
+    },
+    /// A subscriber.
+    #[error("cannot create the {port}: {source}")]
+    Subscriber {
+        /// Which port.
+        port: &'static str,
+        /// iceoryx2's error.
+        #[source]
+        source: SubscriberCreateError,
+    },
+    /// A notifier.
+    #[error("cannot create the {port}: {source}")]
+    Notifier {
+        /// Which port.
+        port: &'static str,
+        /// iceoryx2's error.
+        #[source]
+        source: NotifierCreateError,
+    },
+    /// A listener.
+    #[error("cannot create the {port}: {source}")]
+    Listener {
+        /// Which port.
+        port: &'static str,
+        /// iceoryx2's error.
+        #[source]
+        source: ListenerCreateError,
+    },
+    /// A port could not connect to its peers' ports.
+    #[error("cannot connect the {port} to its peers: {source}")]
+    Connections {
+        /// Which port.
+        port: &'static str,
+        /// iceoryx2's error.
+        #[source]
+        source: ConnectionFailure,
+    },
+}
+
+/// Connect a publisher to its subscribers now (iceoryx2 otherwise connects lazily in the first
+/// `send`, which maps shared memory and allocates, and loses a sample sent before a connection).
+pub fn connect<T: Debug + ZeroCopySend>(
+    publisher: &Publisher<ipc::Service, T, ()>,
+    port: &'static str,
+) -> Result<(), PortError> {
+    use iceoryx2::port::update_connections::UpdateConnections;
+    publisher.update_connections().map_err(|source| PortError::Connections { port, source })
+}
+
+/// The ports' QoS, next to the services' (`TopicQos`): every buffer and loan limit of the stack.
+pub mod port_qos {
+    /// Subscriber buffer of a loop's 1 kHz input (sensor at the controller, command at the plant):
+    /// the newest sample wins, so a few are enough; 16 ms of backlog.
+    pub const LOOP_INPUT: usize = 16;
+    /// Subscriber buffer of the 1 Hz timing summary (launch, logger).
+    pub const TIMING: usize = 16;
+    /// Subscriber buffer of the events topic (launch, logger).
+    pub const EVENTS: usize = 64;
+    /// Events a late-joining logger asks for (the start-up lines it would otherwise miss).
+    pub const EVENTS_HISTORY: usize = 16;
+    /// Subscriber buffer of the parameter state (logger, live view).
+    pub const PARAMETERS: usize = 16;
+    /// The logger's buffer of every logged topic: [`super::LOGGED_TOPIC_BUFFER`].
+    pub const LOGGED: usize = super::LOGGED_TOPIC_BUFFER;
+    /// Samples a publisher holds loaned at once: one (loan, write, send in place).
+    pub const LOANS: usize = 1;
+}
+
+/// A publisher with the stack's loan limit ([`port_qos::LOANS`]).
+pub fn publisher<T: Debug + ZeroCopySend>(
+    svc: &PubSub<T>,
+    port: &'static str,
+) -> Result<Publisher<ipc::Service, T, ()>, PortError> {
+    svc.publisher_builder()
+        .max_loaned_samples(port_qos::LOANS)
+        .create()
+        .map_err(|source| PortError::Publisher { port, source })
+}
+
+/// A subscriber holding `buffer` samples (a [`port_qos`] constant; None = the service's maximum).
+pub fn subscriber<T: Debug + ZeroCopySend>(
+    svc: &PubSub<T>,
+    port: &'static str,
+    buffer: Option<usize>,
+) -> Result<Subscriber<ipc::Service, T, ()>, PortError> {
+    let b = svc.subscriber_builder();
+    let b = match buffer {
+        Some(n) => b.buffer_size(n),
+        None => b,
+    };
+    b.create().map_err(|source| PortError::Subscriber { port, source })
+}
+
+/// A subscriber that also asks for the last `history` samples published before it joined (the
+/// logger's events and parameter state, which it would otherwise miss when started late).
+pub fn late_joiner<T: Debug + ZeroCopySend>(
+    svc: &PubSub<T>,
+    port: &'static str,
+    buffer: usize,
+    history: usize,
+) -> Result<Subscriber<ipc::Service, T, ()>, PortError> {
+    svc.subscriber_builder()
+        .buffer_size(buffer)
+        .history_request(history)
+        .create()
+        .map_err(|source| PortError::Subscriber { port, source })
+}
+
+/// A notifier of an event service.
+pub fn notifier(svc: &EventService, port: &'static str) -> Result<Notifier<ipc::Service>, PortError> {
+    svc.notifier_builder().create().map_err(|source| PortError::Notifier { port, source })
+}
+
+/// A listener of an event service.
+pub fn listener(svc: &EventService, port: &'static str) -> Result<Listener<ipc::Service>, PortError> {
+    svc.listener_builder().create().map_err(|source| PortError::Listener { port, source })
 }
 
 /// The iceoryx2 namespace of one run.
@@ -166,16 +300,20 @@ pub struct Instance {
 }
 
 impl Instance {
-    /// A validated instance name (`[A-Za-z0-9_-]`, 1..=32 characters).
+    /// The namespace of the instance `name` (real-time delivery).
+    pub fn of(name: &InstanceName) -> Result<Self, ServiceError> {
+        let root = runtime_dir::base_path()?.join(name.as_str());
+        Ok(Self { name: name.to_string(), root, delivery: Delivery::Lossy })
+    }
+
+    /// The namespace of an instance named by text (checked as [`InstanceName::new`] checks it).
     pub fn new(name: &str) -> Result<Self, ServiceError> {
-        check_instance_name(name)?;
-        let root = runtime_dir::base_path()?.join(name);
-        Ok(Self { name: name.to_owned(), root, delivery: Delivery::Lossy })
+        Self::of(&InstanceName::new(name)?)
     }
 
     /// The instance of a run in lockstep (`true`: lossless delivery) or real-time mode.
-    pub fn for_mode(name: &str, lockstep: bool) -> Result<Self, ServiceError> {
-        let mut i = Self::new(name)?;
+    pub fn for_mode(name: &InstanceName, lockstep: bool) -> Result<Self, ServiceError> {
+        let mut i = Self::of(name)?;
         i.delivery = if lockstep { Delivery::Lossless } else { Delivery::Lossy };
         Ok(i)
     }

@@ -1,7 +1,8 @@
 //! The MCAP logger: records every topic of an instance to one MCAP file that Foxglove opens as is.
 //!
 //! - [`schema`]: ROS 2 `.msg` schemas from each sample's one declaration (`common::msg`), CDR
-//!   encoding behind a `std_msgs/Header` through `cdr-encoding`, the `foxglove.Log` JSON schema.
+//!   encoding behind a `std_msgs/Header` through `cdr-encoding` (`/log` is the `foxglove` SDK's
+//!   own `foxglove.Log`, protobuf, from `flexjoint_live::foxglove_log`).
 //! - [`recorder`]: the MCAP file: channels, record fields on one Unix epoch, per-topic counts and
 //!   sequence gaps, metadata and attachments, zstd chunks.
 //! - [`reader`]: reading a recorded run back for `flexjoint report`.

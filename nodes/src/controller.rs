@@ -38,7 +38,7 @@ use flexjoint_common::signals::termination_requested;
 use flexjoint_common::timing::{Percentiles, new_histogram, percentile_table};
 use flexjoint_controller::cycle::ControlCycle;
 use flexjoint_ipc::events::EventLog;
-use flexjoint_ipc::services::{self, Instance, ServiceError};
+use flexjoint_ipc::services::{self, Instance, PortError, ServiceError, port_qos};
 use flexjoint_rt::runner::{Clock, Grid, MonotonicClock};
 use flexjoint_rt::session::RtSession;
 use hdrhistogram::Histogram;
@@ -135,8 +135,8 @@ pub enum ControllerError {
     #[error(transparent)]
     Service(#[from] ServiceError),
     /// A port could not be created.
-    #[error("iceoryx2 port error: {0}")]
-    Port(String),
+    #[error(transparent)]
+    Port(#[from] PortError),
     /// No sensor sample arrived in time.
     #[error("no sensor sample within {0} s (is `flexjoint plant-sim` running with the same instance?)")]
     NoPlant(f64),
@@ -150,10 +150,6 @@ pub enum ControllerError {
         /// Who publishes commands now (`controller (pid N)`).
         owners: String,
     },
-}
-
-fn port<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> ControllerError {
-    move |e| ControllerError::Port(format!("{what}: {e:?}"))
 }
 
 /// The services behind [`Ports`], kept alive with them.
@@ -207,27 +203,15 @@ impl Ports {
         let replies = services::open_parameter_replies(&node)?;
         let params = services::open_parameter_state(&node)?;
         let ports = Self {
-            sensor_sub: sensor.subscriber_builder().buffer_size(16).create().map_err(port("sensor subscriber"))?,
-            command_pub: command
-                .publisher_builder()
-                .max_loaned_samples(1)
-                .create()
-                .map_err(port("command publisher"))?,
-            state_pub: state.publisher_builder().max_loaned_samples(1).create().map_err(port("state publisher"))?,
-            timing_pub: timing.publisher_builder().max_loaned_samples(1).create().map_err(port("timing publisher"))?,
-            notifier: command_ev.notifier_builder().create().map_err(port("command notifier"))?,
-            listener: sensor_ev.listener_builder().create().map_err(port("sensor listener"))?,
-            param_requests: requests.subscriber_builder().create().map_err(port("parameter request subscriber"))?,
-            param_replies: replies
-                .publisher_builder()
-                .max_loaned_samples(1)
-                .create()
-                .map_err(port("parameter reply publisher"))?,
-            param_state: params
-                .publisher_builder()
-                .max_loaned_samples(1)
-                .create()
-                .map_err(port("parameter state publisher"))?,
+            sensor_sub: services::subscriber(&sensor, "sensor subscriber", Some(port_qos::LOOP_INPUT))?,
+            command_pub: services::publisher(&command, "command publisher")?,
+            state_pub: services::publisher(&state, "state publisher")?,
+            timing_pub: services::publisher(&timing, "timing publisher")?,
+            notifier: services::notifier(&command_ev, "command notifier")?,
+            listener: services::listener(&sensor_ev, "sensor listener")?,
+            param_requests: services::subscriber(&requests, "parameter request subscriber", None)?,
+            param_replies: services::publisher(&replies, "parameter reply publisher")?,
+            param_state: services::publisher(&params, "parameter state publisher")?,
             failures: Cell::new(0),
             commands_published: Cell::new(0),
             _services: Services {
@@ -447,7 +431,7 @@ impl LoopState {
         self.saw(publisher, s.seq);
         // A SHUTDOWN sample ends the run whatever its values (the last sample of a non-finite
         // safety stop is sensed from the NaN state); the caller never runs a cycle on it.
-        if s.is_plausible() || s.status & sensor_status::SHUTDOWN != 0 {
+        if s.is_plausible() || s.status_bits().has(sensor_status::SHUTDOWN) {
             *newest = Some(*s);
         } else {
             self.rejected += 1; // never used; the newest plausible sample is
@@ -607,7 +591,7 @@ impl<C: Clock, P: ControllerIo> RealtimeLoop<'_, C, P> {
             }
             clock.sleep_until_ns(clock.now_ns() + 200_000);
         };
-        if first.status & sensor_status::SHUTDOWN != 0 {
+        if first.status_bits().has(sensor_status::SHUTDOWN) {
             return Ok(ControllerEnd::PlantShutdown);
         }
         io.connect_peers();
@@ -649,7 +633,7 @@ impl<C: Clock, P: ControllerIo> RealtimeLoop<'_, C, P> {
             let mut record =
                 CycleRecord { wake_latency_ns: wake_latency, exec_ns: None, e_nm: None, cycles: 0, missed_periods: 0 };
             match newest {
-                Some(s) if s.status & sensor_status::SHUTDOWN != 0 => {
+                Some(s) if s.status_bits().has(sensor_status::SHUTDOWN) => {
                     probe.end(loans);
                     break ControllerEnd::PlantShutdown;
                 }
@@ -733,7 +717,7 @@ fn lockstep_loop(
             let s = *sample;
             st.saw(sample.header().publisher_id().value(), s.seq);
             drop(sample);
-            if s.status & sensor_status::SHUTDOWN != 0 {
+            if s.status_bits().has(sensor_status::SHUTDOWN) {
                 return Ok(ControllerEnd::PlantShutdown);
             }
             if !connected {
@@ -946,13 +930,14 @@ mod tests {
         // sensor_timeout_s = 5 ms: from the 5th silent cycle on, 16 of the 20.
         assert_eq!(out.st.no_new_sample, 20);
         assert_eq!(out.st.stale_cycles, 16);
-        let stale: Vec<_> = out.published.iter().filter(|(c, _)| c.flags & command_flags::STALE_SENSOR != 0).collect();
+        let stale: Vec<_> =
+            out.published.iter().filter(|(c, _)| c.flag_bits().has(command_flags::STALE_SENSOR)).collect();
         assert_eq!(stale.len(), 16);
-        assert!(stale.iter().all(|(c, s)| c.tau_m_nm == 0.0 && s.flags & command_flags::STALE_SENSOR != 0));
+        assert!(stale.iter().all(|(c, s)| c.tau_m_nm == 0.0 && s.flag_bits().has(command_flags::STALE_SENSOR)));
         // Commands resume, unflagged, on the first sample back.
         let after: Vec<_> = out.published.iter().filter(|(c, _)| c.sensor_seq >= 41).collect();
         assert_eq!(after.first().map(|(c, _)| c.sensor_seq), Some(41));
-        assert!(after.iter().all(|(c, _)| c.flags & command_flags::STALE_SENSOR == 0));
+        assert!(after.iter().all(|(c, _)| !c.flag_bits().has(command_flags::STALE_SENSOR)));
     }
 
     #[test]

@@ -20,7 +20,7 @@ use flexjoint_common::samples::{
 };
 use flexjoint_common::signals::termination_requested;
 use flexjoint_ipc::events::EventLog;
-use flexjoint_ipc::services::{self, Instance, LOGGED_TOPIC_BUFFER, ServiceError};
+use flexjoint_ipc::services::{self, Instance, PortError, ServiceError, port_qos};
 use flexjoint_logger::recorder::{McapRecorder, RecorderError, TimeBase, Topic};
 use flexjoint_rt::session::{self as rt, RtReport};
 use iceoryx2::port::subscriber::Subscriber;
@@ -40,9 +40,13 @@ pub struct LoggerOptions {
     pub exit_on_plant_shutdown: bool,
     /// The stack runs in lockstep: lossless delivery (publishers wait for the logger).
     pub lockstep: bool,
+    /// Serve the live view (Foxglove WebSocket protocol) on this address (`crate::live`).
+    pub live: Option<std::net::SocketAddr>,
 }
 
 pub use flexjoint_common::report::LoggerReport;
+
+pub mod live;
 
 /// A failure of the logger.
 #[derive(Debug, thiserror::Error)]
@@ -51,8 +55,8 @@ pub enum LoggerError {
     #[error(transparent)]
     Service(#[from] ServiceError),
     /// A port could not be created.
-    #[error("iceoryx2 port error: {0}")]
-    Port(String),
+    #[error(transparent)]
+    Port(#[from] PortError),
     /// The run directory could not be created.
     #[error("cannot create {path}: {source}")]
     Dir {
@@ -64,6 +68,9 @@ pub enum LoggerError {
     /// Writing the file failed.
     #[error(transparent)]
     Recorder(#[from] RecorderError),
+    /// The live view could not start.
+    #[error(transparent)]
+    Live(#[from] flexjoint_live::LiveError),
 }
 
 struct Subs {
@@ -74,10 +81,6 @@ struct Subs {
     timing: Subscriber<ipc::Service, TimingSummary, ()>,
     params: Subscriber<ipc::Service, ParameterState, ()>,
     events: Subscriber<ipc::Service, LogEvent, ()>,
-}
-
-fn port_err(what: &str, e: impl std::fmt::Debug) -> LoggerError {
-    LoggerError::Port(format!("{what} subscriber: {e:?}"))
 }
 
 /// Drain one subscriber into the file (every sample type has `seq` and `stamp_ns`).
@@ -100,6 +103,8 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
     for r in &rt_report.refusals {
         log.warn(r);
     }
+    // The live view first: an address in use ends the logger before the stack waits for it.
+    let mut live = opts.live.map(|addr| live::LiveLink::start(&node, cfg, addr)).transpose()?;
     let (sensor, command, state, truth, timing, events) = (
         services::open_sensor(&node)?,
         services::open_command(&node)?,
@@ -110,24 +115,14 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
     );
     // The sensor subscriber last: its existence is what the plant and launch wait for, so when it
     // appears every other topic is subscribed too.
-    let events =
-        events.subscriber_builder().buffer_size(64).history_request(16).create().map_err(|e| port_err("events", e))?;
-    let timing = timing.subscriber_builder().buffer_size(16).create().map_err(|e| port_err("timing", e))?;
+    let events = services::late_joiner(&events, "events subscriber", port_qos::EVENTS, port_qos::EVENTS_HISTORY)?;
+    let timing = services::subscriber(&timing, "timing subscriber", Some(port_qos::TIMING))?;
     let params_svc = services::open_parameter_state(&node)?;
-    let params = params_svc
-        .subscriber_builder()
-        .buffer_size(16)
-        .history_request(1)
-        .create()
-        .map_err(|e| port_err("parameters", e))?;
-    let command =
-        command.subscriber_builder().buffer_size(LOGGED_TOPIC_BUFFER).create().map_err(|e| port_err("command", e))?;
-    let state =
-        state.subscriber_builder().buffer_size(LOGGED_TOPIC_BUFFER).create().map_err(|e| port_err("state", e))?;
-    let truth =
-        truth.subscriber_builder().buffer_size(LOGGED_TOPIC_BUFFER).create().map_err(|e| port_err("truth", e))?;
-    let sensor =
-        sensor.subscriber_builder().buffer_size(LOGGED_TOPIC_BUFFER).create().map_err(|e| port_err("sensor", e))?;
+    let params = services::late_joiner(&params_svc, "parameter state subscriber", port_qos::PARAMETERS, 1)?;
+    let command = services::subscriber(&command, "command subscriber", Some(port_qos::LOGGED))?;
+    let state = services::subscriber(&state, "state subscriber", Some(port_qos::LOGGED))?;
+    let truth = services::subscriber(&truth, "truth subscriber", Some(port_qos::LOGGED))?;
+    let sensor = services::subscriber(&sensor, "sensor subscriber", Some(port_qos::LOGGED))?;
     let subs = Subs { sensor, command, state, truth, timing, params, events };
     std::fs::create_dir_all(&opts.dir)
         .map_err(|source| LoggerError::Dir { path: opts.dir.display().to_string(), source })?;
@@ -143,13 +138,22 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
         TimeBase::RealTime(epoch)
     };
     let mut rec = McapRecorder::create(&path, &cfg.logger, time)?;
+    if let Some(l) = &live {
+        l.mirror(&mut rec);
+    }
     let start = monotonic_ns();
     log.info(&format!("recording instance {:?} to {}", cfg.instance, path.display()));
+    if let Some(l) = &live {
+        log.info(&format!("live view on ws://{} (Foxglove: Open connection -> Foxglove WebSocket)", l.addr()));
+    }
 
     let mut shutdown_seen: Option<u64> = None;
     let end = loop {
         let sig = termination_requested();
         drain_all(&subs, &mut rec, &mut shutdown_seen)?;
+        if let Some(l) = live.as_mut() {
+            l.poll();
+        }
         if let Some(sig) = sig {
             break format!("signal {sig}");
         }
@@ -202,7 +206,10 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
     let metadata = vec![
         (
             "run_config".to_owned(),
-            BTreeMap::from([("toml".to_owned(), cfg.to_toml_string()), ("instance".to_owned(), cfg.instance.clone())]),
+            BTreeMap::from([
+                ("toml".to_owned(), cfg.to_toml_string()),
+                ("instance".to_owned(), cfg.instance.to_string()),
+            ]),
         ),
         ("host".to_owned(), host_info()),
         ("rt_settings".to_owned(), rt_settings(&opts.dir)),
@@ -210,6 +217,7 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
         ("time_base".to_owned(), time.describe()),
     ];
     rec.finish(metadata, attachments(&opts.dir), stop)?;
+    let live = live.take().map(live::LiveLink::finish);
     let file_bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
     let report = LoggerReport {
         path: path.display().to_string(),
@@ -218,6 +226,7 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
             mean_write_ns,
             file_bytes,
             mb_per_hour: if duration_s > 0.0 { file_bytes as f64 / duration_s * 3600.0 / 1e6 } else { 0.0 },
+            live,
         },
         duration_s,
         end,
@@ -229,7 +238,7 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
 fn drain_all(subs: &Subs, rec: &mut McapRecorder, shutdown_seen: &mut Option<u64>) -> Result<(), LoggerError> {
     while let Ok(Some(s)) = subs.sensor.receive() {
         let recv = monotonic_ns();
-        if s.status & sensor_status::SHUTDOWN != 0 && shutdown_seen.is_none() {
+        if s.status_bits().has(sensor_status::SHUTDOWN) && shutdown_seen.is_none() {
             *shutdown_seen = Some(recv);
         }
         rec.record(Topic::Sensor, s.header().publisher_id().value(), recv, &*s)?;

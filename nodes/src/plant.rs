@@ -28,14 +28,13 @@ use flexjoint_common::samples::{
 use flexjoint_common::signals::termination_requested;
 use flexjoint_common::timing::{Percentiles, new_histogram, percentile_table};
 use flexjoint_ipc::events::EventLog;
-use flexjoint_ipc::services::{self, Instance, ServiceError};
+use flexjoint_ipc::services::{self, Instance, PortError, ServiceError, port_qos};
 use flexjoint_plant_sim::plant::{CommandWatchdog, PlantSim};
 use flexjoint_rt::runner::Grid;
 use flexjoint_rt::session::RtSession;
 use flexjoint_rt::wakeup::{PeriodicTimer, wait_tick_or_event};
 use hdrhistogram::Histogram;
 use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use std::time::Duration;
 
@@ -98,9 +97,9 @@ pub enum PlantError {
     /// iceoryx2 set-up failed.
     #[error(transparent)]
     Service(#[from] ServiceError),
-    /// A port could not be created or used.
-    #[error("iceoryx2 port error: {0}")]
-    Port(String),
+    /// A port could not be created or connected.
+    #[error(transparent)]
+    Port(#[from] PortError),
     /// The peers did not connect in time.
     #[error("no controller connected within {0} s (is `flexjoint controller` running with the same instance?)")]
     ConnectTimeout(f64),
@@ -110,10 +109,6 @@ pub enum PlantError {
     /// The timer could not be created.
     #[error("timerfd: {0}")]
     Timer(std::io::Error),
-}
-
-fn port<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> PlantError {
-    move |e| PlantError::Port(format!("{what}: {e:?}"))
 }
 
 /// Run the plant process until the scenario ends. Prints a refusal of any real-time setting on
@@ -133,11 +128,11 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
     let command_svc = services::open_command(&node)?;
     let sensor_ev = services::open_sensor_event(&node)?;
     let command_ev = services::open_command_event(&node)?;
-    let sensor_pub = sensor_svc.publisher_builder().max_loaned_samples(1).create().map_err(port("sensor publisher"))?;
-    let truth_pub = truth_svc.publisher_builder().max_loaned_samples(1).create().map_err(port("truth publisher"))?;
-    let command_sub = command_svc.subscriber_builder().buffer_size(16).create().map_err(port("command subscriber"))?;
-    let notifier = sensor_ev.notifier_builder().create().map_err(port("sensor notifier"))?;
-    let listener = command_ev.listener_builder().create().map_err(port("command listener"))?;
+    let sensor_pub = services::publisher(&sensor_svc, "sensor publisher")?;
+    let truth_pub = services::publisher(&truth_svc, "truth publisher")?;
+    let command_sub = services::subscriber(&command_svc, "command subscriber", Some(port_qos::LOOP_INPUT))?;
+    let notifier = services::notifier(&sensor_ev, "sensor notifier")?;
+    let listener = services::listener(&command_ev, "command listener")?;
 
     if !opts.lockstep {
         rt.enter_loop(cfg.realtime.plant_cpu, (cfg.realtime.plant_priority > 0).then_some(cfg.realtime.plant_priority));
@@ -163,8 +158,8 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
         std::thread::sleep(Duration::from_millis(1));
     }
     // Let the new peers' connections be established before the first sample (else it is lost).
-    sensor_pub.update_connections().map_err(port("sensor connections"))?;
-    truth_pub.update_connections().map_err(port("truth connections"))?;
+    services::connect(&sensor_pub, "sensor publisher")?;
+    services::connect(&truth_pub, "truth publisher")?;
 
     let mut hist = PlantHistograms { loop_delay: new_histogram(), tick_latency: new_histogram() };
     let ctx = Ports {
@@ -392,7 +387,7 @@ impl RealtimePlant<'_> {
                     }
                 }
                 if let Some(cmd) = newest {
-                    if cmd.flags & command_flags::SHUTDOWN != 0 {
+                    if cmd.flag_bits().has(command_flags::SHUTDOWN) {
                         return Ok(PlantEnd::ControllerShutdown);
                     }
                     if grid.next_ns() > t0 {
@@ -448,7 +443,7 @@ impl RealtimePlant<'_> {
 fn is_timed(cmd: &MotorCommand, published: u64) -> bool {
     cmd.sensor_seq < published
         && published - cmd.sensor_seq <= STAMP_RING as u64
-        && cmd.flags & command_flags::STALE_SENSOR == 0
+        && !cmd.flag_bits().has(command_flags::STALE_SENSOR)
 }
 
 /// Count a watchdog trip and publish its `/log` line, formatted before the loop (no formatting,
@@ -486,7 +481,7 @@ fn run_lockstep(
                     plant.reject_foreign();
                     continue;
                 }
-                if c.flags & command_flags::SHUTDOWN != 0 {
+                if c.flag_bits().has(command_flags::SHUTDOWN) {
                     return Ok(PlantEnd::ControllerShutdown);
                 }
                 if c.sensor_seq == k {

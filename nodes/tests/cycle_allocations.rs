@@ -36,7 +36,8 @@ impl CycleProbe for AllocProbe {
 }
 
 fn run(lockstep: bool, tag: &str) -> (AllocProbe, u64) {
-    let mut cfg = Config { instance: format!("alloc_{tag}_{}", std::process::id()), ..Default::default() };
+    let mut cfg =
+        Config { instance: format!("alloc_{tag}_{}", std::process::id()).parse().unwrap(), ..Default::default() };
     cfg.scenario.duration_s = 1.5;
     let plant_cfg = cfg.clone();
     let plant_thread = std::thread::spawn(move || {

@@ -265,7 +265,7 @@ mod tests {
         );
         assert_eq!(p.applied_torque(), 0.5);
         assert_eq!(p.rejected_commands(), 1);
-        assert!(p.sense(0).status & sensor_status::COMMAND_REJECTED != 0);
+        assert!(p.sense(0).status_bits().has(sensor_status::COMMAND_REJECTED));
     }
 
     #[test]
@@ -287,7 +287,7 @@ mod tests {
         }
         assert!(matches!(p.safety_stop(), Some(SafetyStop::LinkAngle(_))), "{:?}", p.safety_stop());
         assert_eq!(p.applied_torque(), 0.0);
-        assert!(p.sense(0).status & sensor_status::SAFETY_STOP != 0);
+        assert!(p.sense(0).status_bits().has(sensor_status::SAFETY_STOP));
     }
 
     #[test]
@@ -329,7 +329,7 @@ mod tests {
         // 500 ms without a command in one go (the process was stopped).
         assert!(wd.advance_to(&mut p, 0.5));
         assert_eq!(p.applied_torque(), 0.0);
-        assert!(p.sense(0).status & sensor_status::WATCHDOG_SAFE_TORQUE != 0);
+        assert!(p.sense(0).status_bits().has(sensor_status::WATCHDOG_SAFE_TORQUE));
         // The same as 5 ms of -43 Nm and 495 ms of zero.
         let mut r = PlantSim::new(&cfg);
         r.apply(&MotorCommand { tau_m_nm: -43.0, ..Default::default() }, 0);
@@ -340,6 +340,6 @@ mod tests {
         assert!(!wd.advance_to(&mut p, 0.6), "trips once");
         // A command clears it.
         assert_eq!(wd.command(&mut p, 0.6), Some(0.005));
-        assert!(p.sense(0).status & sensor_status::WATCHDOG_SAFE_TORQUE == 0);
+        assert!(!p.sense(0).status_bits().has(sensor_status::WATCHDOG_SAFE_TORQUE));
     }
 }

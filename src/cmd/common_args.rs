@@ -25,8 +25,7 @@ pub struct ScenarioArgs {
 /// Apply an `--instance NAME` override to a loaded config (validated like the config key).
 pub fn with_instance(mut cfg: Config, name: Option<&String>) -> Result<Config, ConfigError> {
     if let Some(name) = name {
-        flexjoint_common::config::check_instance_name(name)?;
-        cfg.instance = name.clone();
+        cfg.instance = flexjoint_common::config::InstanceName::new(name)?;
     }
     Ok(cfg)
 }

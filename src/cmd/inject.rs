@@ -41,7 +41,7 @@ pub enum BadValue {
 pub struct InjectArgs {
     /// Instance to inject into.
     #[arg(long, value_name = "NAME")]
-    instance: String,
+    instance: flexjoint_common::config::InstanceName,
     /// Topic.
     #[arg(long, value_enum)]
     topic: InjectTopic,
@@ -76,7 +76,7 @@ pub fn run(a: InjectArgs) -> Result<ExitCode> {
     match a.topic {
         InjectTopic::Sensor => {
             let svc = services::open_sensor(&node)?;
-            let p = svc.publisher_builder().create().map_err(|e| anyhow!("sensor publisher: {e:?}"))?;
+            let p = services::publisher(&svc, "injector's sensor publisher")?;
             for seq in 0..a.count {
                 let s = JointSensorSample {
                     seq,
@@ -97,9 +97,9 @@ pub fn run(a: InjectArgs) -> Result<ExitCode> {
         }
         InjectTopic::Command => {
             let svc = services::open_command(&node)?;
-            let p = svc.publisher_builder().create().map_err(|e| anyhow!("command publisher: {e:?}"))?;
+            let p = services::publisher(&svc, "injector's command publisher")?;
             let ev = services::open_command_event(&node)?;
-            let notifier = ev.notifier_builder().create().map_err(|e| anyhow!("notifier: {e:?}"))?;
+            let notifier = services::notifier(&ev, "injector's command notifier")?;
             for seq in 0..a.count {
                 let flags = if a.shutdown { command_flags::SHUTDOWN } else { 0 };
                 let c = MotorCommand { seq, sensor_seq: 0, stamp_ns: monotonic_ns(), tau_m_nm: v, mode: 0, flags };

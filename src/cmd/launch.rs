@@ -54,6 +54,10 @@ pub struct LaunchArgs {
     /// Real time only: in lockstep a dead logger would block the publishers.
     #[arg(long)]
     pub keep_running_without_logger: bool,
+    #[arg(long, value_name = "ADDR:PORT", num_args = 0..=1, default_missing_value = super::live_addr::DEFAULT_LIVE_ADDR,
+          value_parser = super::live_addr::parse_live_addr, help = super::live_addr::LIVE_SHORT_HELP,
+          long_help = super::live_addr::LIVE_HELP)]
+    pub live: Option<std::net::SocketAddr>,
 }
 
 /// A supervised child process.
@@ -173,11 +177,11 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     let sensor_svc = services::open_sensor(&node)?;
     let timing_svc = services::open_controller_timing(&node)?;
     let events_svc = services::open_events(&node)?;
-    let timing_sub = timing_svc.subscriber_builder().buffer_size(16).create().map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let events_sub = events_svc.subscriber_builder().buffer_size(64).create().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let timing_sub = services::subscriber(&timing_svc, "timing subscriber", Some(services::port_qos::TIMING))?;
+    let events_sub = services::subscriber(&events_svc, "events subscriber", Some(services::port_qos::EVENTS))?;
 
     let common: Vec<String> =
-        ["--config".to_owned(), config_path.display().to_string(), "--instance".to_owned(), cfg.instance.clone()]
+        ["--config".to_owned(), config_path.display().to_string(), "--instance".to_owned(), cfg.instance.to_string()]
             .into_iter()
             .collect();
     let out_args = vec!["--out".to_owned(), dir.display().to_string()];
@@ -188,9 +192,10 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     let mut logger_lost: Option<String> = None;
 
     // 1. The logger, and wait until it subscribed (so it records from the first sample).
+    let live: Vec<String> = a.live.map(|addr| vec!["--live".to_owned(), addr.to_string()]).unwrap_or_default();
     children.push(spawn(
         "logger",
-        &[common.clone(), out_args.clone(), lockstep.clone(), vec!["--until-signal".to_owned()]].concat(),
+        &[common.clone(), out_args.clone(), lockstep.clone(), live, vec!["--until-signal".to_owned()]].concat(),
         &dir,
     )?);
     let t = Instant::now();
@@ -205,6 +210,11 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
             break;
         }
         std::thread::sleep(Duration::from_millis(5));
+    }
+    if let (None, Some(addr)) = (&failure, a.live) {
+        let at =
+            if addr.port() == 0 { format!("{}/logger.log says where", dir.display()) } else { format!("ws://{addr}") };
+        errln!("flexjoint launch: live view: {at} (Foxglove: Open connection -> Foxglove WebSocket)");
     }
     // 2. Controller, 3. plant (which starts the scenario clock once all three are connected).
     if failure.is_none() {

@@ -126,7 +126,7 @@ pub fn collect(
         mode: RunMode::of(lockstep),
         control_mode: cfg.controller.mode.to_string(),
         scenario: cfg.scenario.reference.as_str().to_owned(),
-        instance: cfg.instance.clone(),
+        instance: cfg.instance.to_string(),
         run_dir: dir.display().to_string(),
         mcap: mcap.exists().then(|| mcap.display().to_string()),
         processes: outcome.iter().map(|(k, v)| ((*k).to_owned(), v.clone())).collect(),
@@ -222,6 +222,12 @@ pub fn print(r: &LaunchReport) {
         for (t, v) in &l.topics {
             s += &format!("logged {t:<20} {:>8} messages, {} lost\n", v.messages, v.lost);
         }
+    }
+    if let Some(l) = r.logged.as_ref().and_then(|l| l.live.as_ref()) {
+        s += &format!(
+            "live view ws://{}: {} connections, {} messages sent, {} dropped (queue full; the file has them all)\n",
+            l.address, l.connections, l.sent, l.dropped
+        );
     }
     for (role, v) in &r.rt {
         s += &format!("real-time settings, {role}: {}\n", v.rt);

@@ -31,7 +31,7 @@ pub enum ParamCommand {
 pub struct Target {
     /// Instance (namespace) of the running stack.
     #[arg(long, default_value = DEFAULT_INSTANCE)]
-    instance: String,
+    instance: flexjoint_common::config::InstanceName,
     /// How long to wait for the controller's answer [s].
     #[arg(long, default_value_t = 3.0)]
     timeout: f64,
@@ -61,7 +61,7 @@ pub struct SetArgs {
 
 /// The instance's node, in whichever delivery mode the stack runs (a port must match it: opening a
 /// service with the other overflow policy fails).
-fn node(name: &str) -> Result<StackNode> {
+fn node(name: &flexjoint_common::config::InstanceName) -> Result<StackNode> {
     let mut first: Option<ServiceError> = None;
     for lockstep in [false, true] {
         let node = Instance::for_mode(name, lockstep)?.create_node("param")?;
@@ -88,7 +88,7 @@ fn wait<T: Copy>(timeout: f64, mut poll: impl FnMut() -> Option<T>) -> Option<T>
 fn current(t: &Target) -> Result<ParameterState> {
     let node = node(&t.instance)?;
     let svc = services::open_parameter_state(&node)?;
-    let sub = svc.subscriber_builder().create().map_err(|e| anyhow::anyhow!("parameter subscriber: {e:?}"))?;
+    let sub = services::subscriber(&svc, "parameter state subscriber", None)?;
     let mut newest = None;
     wait(t.timeout, || {
         while let Ok(Some(s)) = sub.receive() {
@@ -128,9 +128,8 @@ pub fn run(c: ParamCommand) -> Result<ExitCode> {
             let node = node(&a.target.instance)?;
             let requests = services::open_parameter_requests(&node)?;
             let replies = services::open_parameter_replies(&node)?;
-            let sub = replies.subscriber_builder().create().map_err(|e| anyhow::anyhow!("reply subscriber: {e:?}"))?;
-            let publisher =
-                requests.publisher_builder().create().map_err(|e| anyhow::anyhow!("request publisher: {e:?}"))?;
+            let sub = services::subscriber(&replies, "parameter reply subscriber", None)?;
+            let publisher = services::publisher(&requests, "parameter request publisher")?;
             if services::subscriber_count(&requests) == 0 {
                 bail!("no controller listens for parameter changes on instance {:?}", a.target.instance);
             }
