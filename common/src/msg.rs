@@ -67,6 +67,21 @@ pub trait Message: serde::Serialize {
     fn tick(&self) -> Option<u64>;
 }
 
+/// One channel as the MCAP file declares it, and the live view serves it: topic, schema, encodings.
+#[derive(Debug, Clone)]
+pub struct ChannelSpec {
+    /// Topic, e.g. `/controller/state`.
+    pub topic: String,
+    /// Schema name, e.g. `flexjoint_msgs/msg/ControllerState`.
+    pub schema_name: String,
+    /// Schema encoding (`ros2msg`, `protobuf`).
+    pub schema_encoding: String,
+    /// Schema data (the `.msg` text, a descriptor set).
+    pub schema_data: Vec<u8>,
+    /// Message encoding (`cdr`, `protobuf`).
+    pub message_encoding: String,
+}
+
 /// Declare a module of `u64` bit constants and their descriptions ([`ConstDef`]s in `DEFS`).
 #[macro_export]
 macro_rules! flag_bits {

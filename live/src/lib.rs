@@ -23,10 +23,10 @@
 //! - Live tuning ([`params`]) is a bridge to the controller's parameter services: validation and
 //!   application happen in the controller, exactly as for `flexjoint param`.
 //!
-//! The `/log` channel uses the SDK's own `foxglove.Log` ([`foxglove_log`]), in the file too.
+//! The `/log` channel is the SDK's own `foxglove.Log` (encoded by `flexjoint_logger::foxglove_log`,
+//! the file's bytes, served like every other channel).
 #![warn(missing_docs)]
 
-pub mod foxglove_log;
 pub mod params;
 
 use foxglove::websocket::{Capability, ServerListener};
@@ -64,28 +64,12 @@ pub enum LiveError {
         /// What the SDK said.
         detail: String,
     },
-    /// A message could not be encoded.
-    #[error("cannot encode a message: {0}")]
-    Encode(String),
     /// The feed thread could not be started.
     #[error("live view: cannot start its feed thread: {0}")]
     Thread(std::io::Error),
 }
 
-/// One served channel: what the MCAP file declares for it.
-#[derive(Debug, Clone)]
-pub struct ChannelSpec {
-    /// Topic, e.g. `/controller/state`.
-    pub topic: String,
-    /// Schema name, e.g. `flexjoint_msgs/msg/ControllerState`.
-    pub schema_name: String,
-    /// Schema encoding (`ros2msg`, `protobuf`).
-    pub schema_encoding: String,
-    /// Schema data (the `.msg` text, a descriptor set).
-    pub schema_data: Vec<u8>,
-    /// Message encoding (`cdr`, `protobuf`).
-    pub message_encoding: String,
-}
+pub use flexjoint_common::msg::ChannelSpec;
 
 /// How the server runs.
 #[derive(Debug, Clone)]

@@ -2,15 +2,18 @@
 //!
 //! - [`schema`]: ROS 2 `.msg` schemas from each sample's one declaration (`common::msg`), CDR
 //!   encoding behind a `std_msgs/Header` through `cdr-encoding` (`/log` is the `foxglove` SDK's
-//!   own `foxglove.Log`, protobuf, from `flexjoint_live::foxglove_log`).
+//!   own `foxglove.Log`, protobuf, schema and encoding from the SDK: [`foxglove_log`]).
 //! - [`recorder`]: the MCAP file: channels, record fields on one Unix epoch, per-topic counts and
 //!   sequence gaps, metadata and attachments, zstd chunks.
 //! - [`reader`]: reading a recorded run back for `flexjoint report`.
+//! - [`foxglove_log`]: the `/log` channel's `foxglove.Log` schema and encoding, from the SDK
+//!   (its message types only: no WebSocket server, no tokio).
 //!
 //! No iceoryx2 here: the logger node (`flexjoint-nodes`) subscribes and feeds the recorder, so
 //! a recorder fed from elsewhere (a network bridge) writes the same file.
 #![warn(missing_docs)]
 
+pub mod foxglove_log;
 pub mod reader;
 pub mod recorder;
 pub mod schema;

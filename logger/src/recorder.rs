@@ -18,14 +18,14 @@
 //! controller's CPU), closed at `logger.chunk_size_bytes` of uncompressed data. A crashed logger
 //! loses at most the open chunk; the complete chunks before it stay readable.
 
+use crate::foxglove_log::{LogEncodeError, LogLine, encode_log, log_message_encoding, log_schema};
 use crate::schema::{Header, Message, encode_cdr, ros2msg_schema};
 use flexjoint_common::clock::EpochMap;
 use flexjoint_common::config::{Compression, LoggerParams};
+use flexjoint_common::msg::ChannelSpec;
 use flexjoint_common::samples::{
     ControllerState, JointSensorSample, LogEvent, MotorCommand, ParameterState, PlantTruth, TimingSummary,
 };
-use flexjoint_live::ChannelSpec;
-use flexjoint_live::foxglove_log::{LogLine, encode_log, log_message_encoding, log_schema};
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, WriteOptions, Writer};
 use std::borrow::Cow;
@@ -107,7 +107,7 @@ pub enum RecorderError {
     Cdr(#[from] cdr_encoding::Error),
     /// A `/log` line could not be encoded as `foxglove.Log`.
     #[error("foxglove.Log encoding failed: {0}")]
-    Log(#[from] flexjoint_live::LiveError),
+    Log(#[from] LogEncodeError),
 }
 
 /// How the file's times are derived from the samples (see the module docs).

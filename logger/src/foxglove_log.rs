@@ -6,6 +6,11 @@
 //! publishes (name `foxglove.Log`, encoding `protobuf`), file and line included.
 
 use foxglove::Encode;
+
+/// A `/log` line the SDK could not encode.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot encode a foxglove.Log message: {0}")]
+pub struct LogEncodeError(pub String);
 use foxglove::messages::{Log, Timestamp};
 
 /// Schema name, encoding and data of `foxglove.Log`, as the SDK declares it.
@@ -48,7 +53,7 @@ pub struct LogLine<'a> {
 }
 
 /// Encode `line` into `buf` (cleared first; reuse it to avoid allocating per message).
-pub fn encode_log(line: &LogLine<'_>, buf: &mut Vec<u8>) -> Result<(), crate::LiveError> {
+pub fn encode_log(line: &LogLine<'_>, buf: &mut Vec<u8>) -> Result<(), LogEncodeError> {
     buf.clear();
     let msg = Log {
         timestamp: Some(Timestamp::new(
@@ -61,7 +66,7 @@ pub fn encode_log(line: &LogLine<'_>, buf: &mut Vec<u8>) -> Result<(), crate::Li
         file: line.file.to_owned(),
         line: u32::try_from(line.line).unwrap_or(u32::MAX),
     };
-    msg.encode(buf).map_err(|e| crate::LiveError::Encode(e.to_string()))
+    msg.encode(buf).map_err(|e| LogEncodeError(e.to_string()))
 }
 
 #[cfg(test)]
