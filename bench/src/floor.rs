@@ -8,9 +8,10 @@
 use flexjoint_common::config::Config;
 use flexjoint_common::signals::termination_requested;
 use flexjoint_common::timing::{Percentiles, new_histogram};
-use flexjoint_rt::runner::{Clock, Grid, MonotonicClock};
+use flexjoint_rt::runner::{Clock, Grid, MonotonicClock, run_periodic};
 use flexjoint_rt::session::{RtReport, RtSession};
 use hdrhistogram::Histogram;
+use std::ops::ControlFlow;
 
 /// What the floor measured.
 #[derive(Debug, Clone)]
@@ -52,15 +53,20 @@ pub fn run_floor(cfg: &Config, seconds: f64) -> FloorRun {
     let clock = MonotonicClock;
     let now = clock.now_ns();
     let mut grid = Grid::after((now / period_ns + 1) * period_ns, phase_ns, period_ns, now + period_ns);
-    while cycles < cycles_wanted && termination_requested().is_none() {
-        let wake = grid.wait(&clock);
-        wake_latency.saturating_record(wake.latency_ns());
-        if prev != 0 {
-            period.saturating_record(wake.at_ns - prev);
-        }
-        prev = wake.at_ns;
-        cycles += 1;
-        grid.advance(clock.now_ns());
+    if cycles_wanted > 0 && termination_requested().is_none() {
+        run_periodic(&mut grid, &clock, |wake, _| {
+            wake_latency.saturating_record(wake.latency_ns());
+            if prev != 0 {
+                period.saturating_record(wake.at_ns - prev);
+            }
+            prev = wake.at_ns;
+            cycles += 1;
+            if cycles >= cycles_wanted || termination_requested().is_some() {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        });
     }
     let missed = grid.missed();
     FloorRun { wake_latency, period, cycles, missed_periods: missed, rt: rt.report().clone() }

@@ -34,7 +34,7 @@ use flexjoint_common::timing::new_histogram;
 use flexjoint_controller::cycle::ControlCycle;
 use flexjoint_ipc::services::{self, Instance, ServiceError};
 use flexjoint_nodes::controller::Ports;
-use flexjoint_rt::runner::{Clock, Grid, MonotonicClock};
+use flexjoint_rt::runner::{Clock, Grid, MonotonicClock, run_periodic};
 use flexjoint_rt::session::{RtReport, RtSession};
 use hdrhistogram::Histogram;
 use iceoryx2::port::listener::Listener;
@@ -42,6 +42,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use std::ops::ControlFlow;
 
 /// Which ports and payloads carry the round trip.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -415,11 +416,12 @@ pub fn run_initiator(
     let clock = MonotonicClock;
     let now = clock.now_ns();
     let mut grid = Grid::after((now / period_ns + 2) * period_ns, 0, period_ns, now);
-    for k in 0..warmup + rounds {
+    let mut k = 0u64;
+    run_periodic(&mut grid, &clock, |tick, _| {
         if termination_requested().is_some() {
-            break;
+            return ControlFlow::Break(());
         }
-        let t0 = grid.wait(&clock).at_ns;
+        let t0 = tick.at_ns;
         side.send(k);
         let answer = wait_for(side.as_mut(), wake, t0 + POLL_WINDOW_NS.max(period_ns / 2), Some(k), &mut stale);
         let t1 = monotonic_ns();
@@ -429,8 +431,9 @@ pub fn run_initiator(
             None if k >= warmup => lost += 1,
             _ => {}
         }
-        grid.advance(clock.now_ns());
-    }
+        k += 1;
+        if k >= warmup + rounds { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
+    });
     side.send(STOP);
     Ok(IpcRun { round_trip: hist, stale, lost, rt: rt.report().clone() })
 }

@@ -39,7 +39,7 @@ use flexjoint_common::timing::{Percentiles, new_histogram, percentile_table};
 use flexjoint_controller::cycle::ControlCycle;
 use flexjoint_ipc::events::EventLog;
 use flexjoint_ipc::services::{self, Instance, PortError, ServiceError, port_qos};
-use flexjoint_rt::runner::{Clock, Grid, MonotonicClock};
+use flexjoint_rt::runner::{Clock, Grid, MonotonicClock, run_periodic};
 use flexjoint_rt::session::RtSession;
 use hdrhistogram::Histogram;
 use iceoryx2::port::listener::Listener;
@@ -49,6 +49,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use std::cell::Cell;
+use std::ops::ControlFlow;
 use std::time::Duration;
 
 /// Hooks around each cycle's body (wake → everything published). Production uses [`NoProbe`]
@@ -598,19 +599,20 @@ impl<C: Clock, P: ControllerIo> RealtimeLoop<'_, C, P> {
         let mut grid = Grid::after(first.stamp_ns, rules.phase_ns, rules.period_ns, clock.now_ns());
         let mut silent_cycles = 0u64;
         let mut prev_wake = 0u64;
-        let end = loop {
-            let wake = grid.wait(clock);
+        let hist = &mut *self.hist;
+        let companion = &mut self.companion;
+        let end = run_periodic(&mut grid, clock, |wake, grid| {
             probe.begin();
             let mut loans = 0;
             let (wake_ns, wake_latency) = (wake.at_ns, wake.latency_ns());
-            self.hist.wake_latency.saturating_record(wake_latency);
+            hist.wake_latency.saturating_record(wake_latency);
             if prev_wake != 0 {
-                self.hist.period.saturating_record(wake_ns - prev_wake);
+                hist.period.saturating_record(wake_ns - prev_wake);
             }
             prev_wake = wake_ns;
             if let Some(sig) = termination_requested() {
                 probe.end(loans);
-                break ControllerEnd::Signal(sig);
+                return ControlFlow::Break(ControllerEnd::Signal(sig));
             }
             let mut newest = io.newest_sensor(st);
             // Time spent waiting for a late plant sample: not the cycle's own work, so it is kept
@@ -635,7 +637,7 @@ impl<C: Clock, P: ControllerIo> RealtimeLoop<'_, C, P> {
             match newest {
                 Some(s) if s.status_bits().has(sensor_status::SHUTDOWN) => {
                     probe.end(loans);
-                    break ControllerEnd::PlantShutdown;
+                    return ControlFlow::Break(ControllerEnd::PlantShutdown);
                 }
                 Some(s) => {
                     silent_cycles = 0;
@@ -647,8 +649,8 @@ impl<C: Clock, P: ControllerIo> RealtimeLoop<'_, C, P> {
                     state.wake_latency_ns = wake_latency;
                     state.exec_ns = exec;
                     loans += io.publish(&cmd, &state);
-                    self.hist.exec.saturating_record(exec);
-                    self.hist.sensor_age.saturating_record(published.saturating_sub(s.stamp_ns));
+                    hist.exec.saturating_record(exec);
+                    hist.sensor_age.saturating_record(published.saturating_sub(s.stamp_ns));
                     if published - wake_ns > rules.period_ns {
                         st.overruns += 1;
                     }
@@ -663,7 +665,9 @@ impl<C: Clock, P: ControllerIo> RealtimeLoop<'_, C, P> {
                     silent_cycles += 1;
                     if silent_cycles > rules.silence_limit {
                         probe.end(loans);
-                        break ControllerEnd::PlantSilent(rules.silence_limit as f64 * rules.period_ns as f64 / 1e9);
+                        return ControlFlow::Break(ControllerEnd::PlantSilent(
+                            rules.silence_limit as f64 * rules.period_ns as f64 / 1e9,
+                        ));
                     }
                     if silent_cycles >= rules.stale_after {
                         // Stale sensor: command zero torque, flagged, every cycle; restart
@@ -679,18 +683,17 @@ impl<C: Clock, P: ControllerIo> RealtimeLoop<'_, C, P> {
                 }
             }
             st.cycles += 1;
-            if let Some((link, log)) = self.companion.as_mut() {
+            if let Some((link, log)) = companion.as_mut() {
                 (record.cycles, record.missed_periods) = (st.cycles, grid.missed());
                 link.push(ToCompanion::Cycle(record));
                 loans += io.exchange_with_companion(link, cycle, log, clock.now_ns());
             }
             probe.end(loans);
             if rules.max_cycles.is_some_and(|m| st.cycles >= m) {
-                break ControllerEnd::CycleLimit;
+                return ControlFlow::Break(ControllerEnd::CycleLimit);
             }
-            // Next absolute deadline; skip (and count) the periods already missed.
-            grid.advance(clock.now_ns());
-        };
+            ControlFlow::Continue(())
+        });
         st.missed = grid.missed();
         Ok(end)
     }

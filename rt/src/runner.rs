@@ -11,6 +11,7 @@
 
 use flexjoint_common::clock;
 use std::cell::Cell;
+use std::ops::ControlFlow;
 
 /// The time source of a loop [ns on one monotonic time line].
 pub trait Clock {
@@ -163,6 +164,27 @@ impl Grid {
     }
 }
 
+/// The one periodic loop of the stack: sleep to each deadline of `grid`, run the node's `on_tick`
+/// (given the wake-up and the grid, for its missed count), then move to the next deadline,
+/// skipping and counting the ones already gone, until `on_tick` breaks with the run's end.
+///
+/// The node's start (finding its grid) and stop (its report) are its own; everything between is
+/// here, so no loop repeats these rules. Allocation-free; no lock.
+#[inline]
+pub fn run_periodic<E>(
+    grid: &mut Grid,
+    clock: &impl Clock,
+    mut on_tick: impl FnMut(Wake, &Grid) -> ControlFlow<E>,
+) -> E {
+    loop {
+        let wake = grid.wait(clock);
+        if let ControlFlow::Break(end) = on_tick(wake, grid) {
+            return end;
+        }
+        grid.advance(clock.now_ns());
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -225,6 +247,22 @@ mod tests {
         // Work ended exactly on the following deadline: it has passed.
         assert_eq!(grid.advance(2 * T), 1);
         assert_eq!(grid.next_ns(), 3 * T);
+    }
+
+    #[test]
+    fn the_periodic_runner_ticks_on_the_grid_skips_after_an_overrun_and_ends_when_told() {
+        let clock = MockClock::new(0);
+        let mut grid = Grid::after(0, 0, T, 0);
+        let mut wakes = Vec::new();
+        let end = run_periodic(&mut grid, &clock, |w, g| {
+            wakes.push((w.deadline_ns, g.missed()));
+            if wakes.len() == 3 {
+                clock.advance(2 * T + 1); // the third tick overruns two periods
+            }
+            if wakes.len() == 5 { ControlFlow::Break("done") } else { ControlFlow::Continue(()) }
+        });
+        assert_eq!(end, "done");
+        assert_eq!(wakes, [(T, 0), (2 * T, 0), (3 * T, 0), (6 * T, 2), (7 * T, 2)]);
     }
 
     #[test]
