@@ -330,7 +330,11 @@ pub fn run(
     }
     let mut st = LoopState::default();
     let end = if opts.lockstep {
-        lockstep_loop(opts, &ports, &mut cycle, &mut metrics, &mut trace, &mut st, probe)?
+        lockstep_loop(
+            opts,
+            &ports,
+            CycleWork { cycle: &mut cycle, metrics: &mut metrics, trace: &mut trace, st: &mut st, probe },
+        )?
     } else {
         let mut lp = RealtimeLoop {
             rules: LoopRules::new(cfg, opts),
@@ -339,7 +343,7 @@ pub fn run(
             hist: &mut hist,
             companion: companion.as_mut().map(|c| (&mut c.0, &mut log)),
         };
-        lp.run(&mut cycle, &mut metrics, &mut trace, &mut st, probe)?
+        lp.run(CycleWork { cycle: &mut cycle, metrics: &mut metrics, trace: &mut trace, st: &mut st, probe })?
     };
     let summary_records_dropped = companion.as_ref().map_or(0, |c| c.0.dropped());
     if let Some((link, thread)) = companion {
@@ -438,6 +442,16 @@ impl LoopState {
             self.rejected += 1; // never used; the newest plausible sample is
         }
     }
+}
+
+/// What a loop (real-time or lockstep) works on, borrowed from the run: the control cycle, the
+/// metrics and trace it feeds, its counters, the probe around each cycle.
+struct CycleWork<'a, Pr: CycleProbe> {
+    cycle: &'a mut ControlCycle,
+    metrics: &'a mut TrackingAccumulator,
+    trace: &'a mut Vec<ControllerState>,
+    st: &'a mut LoopState,
+    probe: &'a mut Pr,
 }
 
 /// The reply to a parameter change in a lockstep run.
@@ -569,14 +583,8 @@ struct RealtimeLoop<'a, C: Clock, P: ControllerIo> {
 }
 
 impl<C: Clock, P: ControllerIo> RealtimeLoop<'_, C, P> {
-    fn run(
-        &mut self,
-        cycle: &mut ControlCycle,
-        metrics: &mut TrackingAccumulator,
-        trace: &mut Vec<ControllerState>,
-        st: &mut LoopState,
-        probe: &mut impl CycleProbe,
-    ) -> Result<ControllerEnd, ControllerError> {
+    fn run(&mut self, work: CycleWork<'_, impl CycleProbe>) -> Result<ControllerEnd, ControllerError> {
+        let CycleWork { cycle, metrics, trace, st, probe } = work;
         let (rules, clock, io) = (self.rules, self.clock, self.io);
         // The first sample fixes the grid.
         let give_up = clock.now_ns() + rules.connect_timeout_ns;
@@ -702,12 +710,9 @@ impl<C: Clock, P: ControllerIo> RealtimeLoop<'_, C, P> {
 fn lockstep_loop(
     opts: &ControllerOptions,
     ports: &Ports,
-    cycle: &mut ControlCycle,
-    metrics: &mut TrackingAccumulator,
-    trace: &mut Vec<ControllerState>,
-    st: &mut LoopState,
-    probe: &mut impl CycleProbe,
+    work: CycleWork<'_, impl CycleProbe>,
 ) -> Result<ControllerEnd, ControllerError> {
+    let CycleWork { cycle, metrics, trace, st, probe } = work;
     let mut last_sample = monotonic_ns();
     let mut connected = false;
     loop {
@@ -891,7 +896,13 @@ mod tests {
         let mut lp =
             RealtimeLoop { rules: LoopRules::new(&cfg, opts), clock, io: plant, hist: &mut hist, companion: None };
         let mut work = Work { clock, at, extra_ns, cycles: 0 };
-        let end = lp.run(&mut cycle, &mut metrics, &mut Vec::new(), &mut st, &mut work);
+        let end = lp.run(CycleWork {
+            cycle: &mut cycle,
+            metrics: &mut metrics,
+            trace: &mut Vec::new(),
+            st: &mut st,
+            probe: &mut work,
+        });
         Outcome { end, st, hist, published: plant.published.take() }
     }
 
