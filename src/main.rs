@@ -76,10 +76,14 @@ enum Command {
     PlantSim(cmd::roles::PlantArgs),
     /// Run the 1 kHz torque controller process (pinned, SCHED_FIFO, memory locked).
     Controller(cmd::roles::ControllerArgs),
-    /// Run the MCAP logger process (records every topic of the instance).
+    /// Run the MCAP logger process (records every topic of the instance; with --zenoh-connect, a
+    /// remote run, from its bridge).
     Logger(cmd::roles::LoggerArgs),
     /// Start plant-sim, controller and logger as three processes, supervise them, report.
     Launch(cmd::launch::LaunchArgs),
+    /// Bridge every topic of a running instance onto Zenoh (normal priority, on the logger's CPU),
+    /// for recording, watching and tuning it from another host (docs/REMOTE.md).
+    Bridge(cmd::bridge::BridgeArgs),
     /// Read or change the running controller's tunable parameters (`controller.kp`,
     /// `controller.kd_s`, `controller.mode`, `controller.q_filter_time_constant_s`,
     /// `scenario.step_nm`), checked as in a config file, applied at a cycle boundary.
@@ -104,6 +108,7 @@ fn main() -> ExitCode {
         Command::Controller(a) => cmd::roles::run_controller(a),
         Command::Logger(a) => cmd::roles::run_logger(a),
         Command::Launch(a) => cmd::launch::run(a),
+        Command::Bridge(a) => cmd::bridge::run(a),
         Command::Param(c) => cmd::param::run(c),
         Command::Inject(a) => cmd::inject::run(a),
     };

@@ -53,6 +53,11 @@ impl EpochMap {
     pub fn now() -> Self {
         Self { mono0_ns: monotonic_ns(), real0_ns: realtime_ns() }
     }
+    /// A reference pair taken elsewhere: launch takes one and hands it to the logger and the Zenoh
+    /// bridge (`--epoch`), so the local and the remote file stamp the run on one epoch.
+    pub fn from_refs(monotonic_ref_ns: u64, unix_ref_ns: u64) -> Self {
+        Self { mono0_ns: monotonic_ref_ns, real0_ns: unix_ref_ns }
+    }
     /// The CLOCK_MONOTONIC half of the reference pair [ns].
     pub fn monotonic_ref_ns(&self) -> u64 {
         self.mono0_ns
@@ -67,9 +72,35 @@ impl EpochMap {
     }
 }
 
+/// `MONO_NS:UNIX_NS`, as `--epoch` takes it.
+impl std::fmt::Display for EpochMap {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}:{}", self.mono0_ns, self.real0_ns)
+    }
+}
+
+impl std::str::FromStr for EpochMap {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("{s:?} is not MONO_NS:UNIX_NS (two integers, e.g. 12345:1765000000000000000)");
+        let (m, u) = s.split_once(':').ok_or_else(bad)?;
+        Ok(Self::from_refs(m.parse().map_err(|_| bad())?, u.parse().map_err(|_| bad())?))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_epoch_round_trips_through_its_text() {
+        let e = EpochMap::from_refs(12_345, 1_765_000_000_000_000_000);
+        let back: EpochMap = e.to_string().parse().unwrap();
+        assert_eq!((back.monotonic_ref_ns(), back.unix_ref_ns()), (12_345, 1_765_000_000_000_000_000));
+        assert_eq!(back.to_unix_ns(12_346), 1_765_000_000_000_000_001);
+        assert!("12345".parse::<EpochMap>().is_err());
+        assert!("-1:5".parse::<EpochMap>().is_err());
+    }
 
     #[test]
     fn absolute_sleep_never_returns_early() {

@@ -46,6 +46,8 @@ pub struct Config {
     pub realtime: RealtimeParams,
     /// The MCAP logger.
     pub logger: LoggerParams,
+    /// The Zenoh bridge: recording and watching the run from another host (docs/REMOTE.md).
+    pub zenoh: ZenohParams,
 }
 
 /// Physical parameters of the one-degree-of-freedom flexible joint, paper Table 1.
@@ -440,6 +442,94 @@ impl Default for LoggerParams {
     }
 }
 
+/// Zenoh's role for a process of ours: a peer (talks to peers and routers directly) or a client
+/// (talks through one router, e.g. `zenohd`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ZenohMode {
+    /// Zenoh peer.
+    #[default]
+    Peer,
+    /// Zenoh client of a router.
+    Client,
+}
+
+impl ZenohMode {
+    /// The name Zenoh's own config uses.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ZenohMode::Peer => "peer",
+            ZenohMode::Client => "client",
+        }
+    }
+}
+
+/// The Zenoh bridge (`flexjoint bridge`) and the remote logger (`flexjoint logger --zenoh-connect`).
+///
+/// The endpoints here are used when no `--zenoh-listen`/`--zenoh-connect` is given on the command
+/// line; Zenoh's multicast scouting is off, so nothing connects unless told where.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ZenohParams {
+    /// "peer" or "client".
+    pub mode: ZenohMode,
+    /// Endpoints to listen on, e.g. `["tcp/0.0.0.0:7447"]` (this build: TCP only).
+    pub listen: Vec<String>,
+    /// Endpoints to connect to, e.g. `["tcp/robot:7447"]` or a router's.
+    pub connect: Vec<String>,
+    /// MCAP channel names to bridge (e.g. `["/joint/sensor", "/log"]`); empty: every channel.
+    pub topics: Vec<String>,
+    /// Optional Zenoh JSON5 config file (relative to this config file), read first; `mode` and the
+    /// endpoints above (or the command line's) are then set on top of it. "" = none.
+    pub config_file: String,
+    /// Messages the bridge holds for the network before it drops (and counts) new ones: what a
+    /// stalled or vanished remote side can cost, never the control loop.
+    pub queue_messages: usize,
+}
+
+impl Default for ZenohParams {
+    fn default() -> Self {
+        Self {
+            mode: ZenohMode::Peer,
+            listen: Vec::new(),
+            connect: Vec::new(),
+            topics: Vec::new(),
+            config_file: String::new(),
+            // Two seconds of every 1 kHz topic.
+            queue_messages: 8192,
+        }
+    }
+}
+
+impl ZenohParams {
+    /// The topics to bridge (every one when `topics` is empty; the names were validated).
+    pub fn bridged_topics(&self) -> Vec<crate::topics::Topic> {
+        if self.topics.is_empty() {
+            return crate::topics::Topic::ALL.to_vec();
+        }
+        crate::topics::Topic::ALL.into_iter().filter(|t| self.topics.iter().any(|n| n == t.channel())).collect()
+    }
+}
+
+/// Check a Zenoh endpoint as this build can use it: `tcp/<host>:<port>` (only Zenoh's TCP transport
+/// is compiled in), host a name, an IPv4 address or a bracketed IPv6 address.
+pub fn check_zenoh_endpoint(key: &'static str, endpoint: &str) -> Result<(), ConfigError> {
+    let allowed =
+        "tcp/<host>:<port>, e.g. tcp/0.0.0.0:7447 or tcp/[::1]:7447 (this build has Zenoh's TCP transport only)";
+    let bad = || invalid(key, format!("{endpoint:?}"), allowed);
+    let addr = endpoint.strip_prefix("tcp/").ok_or_else(bad)?;
+    let (host, port) = addr.rsplit_once(':').ok_or_else(bad)?;
+    let host_ok = if let Some(v6) = host.strip_prefix('[').and_then(|h| h.strip_suffix(']')) {
+        v6.parse::<std::net::Ipv6Addr>().is_ok()
+    } else {
+        !host.is_empty() && host.chars().all(|c| c.is_ascii_alphanumeric() || c == '.' || c == '-')
+    };
+    if !host_ok || port.parse::<u16>().is_err() {
+        return Err(bad());
+    }
+    Ok(())
+}
+
 /// A config that could not be read or is invalid. Every variant says which key is wrong.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -486,7 +576,15 @@ impl Config {
     pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path)
             .map_err(|source| ConfigError::Read { path: path.display().to_string(), source })?;
-        Self::from_toml_str(&text, &path.display().to_string())
+        let mut cfg = Self::from_toml_str(&text, &path.display().to_string())?;
+        // Paths in the file are relative to it (the effective config, copied into a run
+        // directory, then still names the same file).
+        let z = &mut cfg.zenoh.config_file;
+        if !z.is_empty() && Path::new(z.as_str()).is_relative() {
+            let base = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+            *z = base.join(z.as_str()).display().to_string();
+        }
+        Ok(cfg)
     }
 
     /// The file if given, else the defaults (validated either way).
@@ -650,6 +748,23 @@ impl Config {
         if !(4096..=64 * 1024 * 1024).contains(&l.chunk_size_bytes) {
             return Err(invalid("logger.chunk_size_bytes", l.chunk_size_bytes, "4096 ..= 67108864"));
         }
+
+        let z = &self.zenoh;
+        for e in &z.listen {
+            check_zenoh_endpoint("zenoh.listen", e)?;
+        }
+        for e in &z.connect {
+            check_zenoh_endpoint("zenoh.connect", e)?;
+        }
+        for t in &z.topics {
+            if crate::topics::Topic::from_channel(t).is_none() {
+                let names: Vec<&str> = crate::topics::Topic::ALL.iter().map(|t| t.channel()).collect();
+                return Err(invalid("zenoh.topics", format!("{t:?}"), &format!("channel names: {}", names.join(", "))));
+            }
+        }
+        if !(16..=1_048_576).contains(&z.queue_messages) {
+            return Err(invalid("zenoh.queue_messages", z.queue_messages, "16 ..= 1048576"));
+        }
         Ok(())
     }
 }
@@ -807,7 +922,12 @@ impl Config {
         let (r, cpus) = (&self.realtime, online_cpus());
         cpu("realtime.controller_cpu", r.controller_cpu, cpus)?;
         cpu("realtime.plant_cpu", r.plant_cpu, cpus)?;
-        cpu("realtime.logger_cpu", r.logger_cpu, cpus)
+        cpu("realtime.logger_cpu", r.logger_cpu, cpus)?;
+        let z = &self.zenoh.config_file;
+        if !z.is_empty() && !Path::new(z).is_file() {
+            return Err(invalid("zenoh.config_file", format!("{z:?}"), "an existing Zenoh JSON5 config file, or \"\""));
+        }
+        Ok(())
     }
 }
 
@@ -835,6 +955,41 @@ mod tests {
         c.timing.period_s = 1e-5;
         c.plant.integration_step_s = 1e-6;
         assert!(c.warnings().join("\n").contains("timing.period_s = 0.00001 s (100 kHz)"), "{:?}", c.warnings());
+    }
+
+    #[test]
+    fn the_zenoh_section_is_validated_naming_the_key() {
+        let ok = Config::from_toml_str(
+            "[zenoh]\nmode = \"client\"\nlisten = [\"tcp/0.0.0.0:7447\", \"tcp/[::1]:7448\"]\nconnect = [\"tcp/robot-1.lab:7447\"]\ntopics = [\"/joint/sensor\", \"/log\"]",
+            "test",
+        )
+        .unwrap();
+        assert_eq!(ok.zenoh.mode, ZenohMode::Client);
+        use crate::topics::Topic;
+        assert_eq!(ok.zenoh.bridged_topics(), vec![Topic::Sensor, Topic::Log]);
+        assert_eq!(Config::default().zenoh.bridged_topics(), Topic::ALL.to_vec());
+        for (text, key) in [
+            ("listen = [\"udp/0.0.0.0:7447\"]", "zenoh.listen"),
+            ("listen = [\"tcp/0.0.0.0\"]", "zenoh.listen"),
+            ("listen = [\"tcp/:7447\"]", "zenoh.listen"),
+            ("connect = [\"tcp/host:99999\"]", "zenoh.connect"),
+            ("connect = [\"tcp/[zz]:1\"]", "zenoh.connect"),
+            ("topics = [\"/joint/sensors\"]", "zenoh.topics"),
+            ("queue_messages = 0", "zenoh.queue_messages"),
+        ] {
+            assert_eq!(key_of(&format!("[zenoh]\n{text}")), key, "{text}");
+        }
+        assert!(key_of("[zenoh]\nmode = \"router\"").contains("unknown variant"));
+        // A Zenoh config file is named relative to the config file, and must exist on the host.
+        let d = std::env::temp_dir().join(format!("fj-zenoh-cfg-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        std::fs::write(d.join("stack.toml"), "[zenoh]\nconfig_file = \"z.json5\"\n").unwrap();
+        let c = Config::from_file(&d.join("stack.toml")).unwrap();
+        assert_eq!(c.zenoh.config_file, d.join("z.json5").display().to_string());
+        assert!(matches!(c.check_host(), Err(ConfigError::Invalid { key: "zenoh.config_file", .. })));
+        std::fs::write(d.join("z.json5"), "{}").unwrap();
+        c.check_host().unwrap();
+        std::fs::remove_dir_all(&d).unwrap();
     }
 
     #[test]
@@ -1105,6 +1260,8 @@ mod every_field {
                     toml::Value::Integer(_) => vec![toml::Value::Integer(-2)],
                     toml::Value::String(_) => vec![toml::Value::Integer(7)],
                     toml::Value::Boolean(_) => vec![toml::Value::String("yes".into())],
+                    // Lists of strings (`zenoh.listen`, ...): a list of a wrong type.
+                    toml::Value::Array(_) => vec![toml::Value::Array(vec![toml::Value::Integer(7)])],
                     other => panic!("{dotted}: unexpected {other:?}"),
                 };
                 for b in bad {

@@ -24,3 +24,4 @@ pub mod report;
 pub mod samples;
 pub mod signals;
 pub mod timing;
+pub mod topics;

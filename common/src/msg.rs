@@ -68,7 +68,7 @@ pub trait Message: serde::Serialize {
 }
 
 /// One channel as the MCAP file declares it, and the live view serves it: topic, schema, encodings.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct ChannelSpec {
     /// Topic, e.g. `/controller/state`.
     pub topic: String,

@@ -21,6 +21,8 @@ pub const CONTROLLER_REPORT: &str = "controller_report.json";
 pub const PLANT_REPORT: &str = "plant_report.json";
 /// The logger's report file in the run directory.
 pub const LOGGER_REPORT: &str = "logger_report.json";
+/// The Zenoh bridge's report in a run directory.
+pub const BRIDGE_REPORT: &str = "bridge_report.json";
 
 /// How a run keeps time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -318,6 +320,49 @@ pub struct LoggerReport {
     pub duration_s: f64,
     /// Why it ended.
     pub end: String,
+}
+
+/// One channel through the Zenoh bridge.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct BridgedTopic {
+    /// Messages the bridge received from iceoryx2.
+    pub received: u64,
+    /// Messages handed to Zenoh.
+    pub published: u64,
+    /// Messages dropped because the bridge's queue to the network was full (a slow or vanished
+    /// remote side): never waited for, counted here.
+    pub dropped: u64,
+}
+
+/// What the Zenoh bridge reports at exit (`bridge_report.json`, `bridge` of `launch --json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BridgeReport {
+    /// Where it listened / what it connected to.
+    pub endpoints: String,
+    /// Per bridged channel.
+    pub topics: BTreeMap<String, BridgedTopic>,
+    /// Times a remote subscriber appeared (0 -> some).
+    pub remote_joined: u64,
+    /// Times the last remote subscriber went away (some -> 0).
+    pub remote_left: u64,
+    /// Parameter changes asked over Zenoh and forwarded to the controller.
+    pub param_requests: u64,
+    /// Whether the end of the run was published.
+    pub end_sent: bool,
+    /// CPU time of the whole bridge process, Zenoh's threads included (user + system,
+    /// `getrusage`) [s]: its cost, next to `duration_s`.
+    pub cpu_s: f64,
+    /// Run time [s].
+    pub duration_s: f64,
+    /// Why it ended.
+    pub end: String,
+}
+
+impl BridgeReport {
+    /// Messages dropped on every channel.
+    pub fn dropped(&self) -> u64 {
+        self.topics.values().map(|t| t.dropped).sum()
+    }
 }
 
 /// Why a report could not be read back.

@@ -38,53 +38,7 @@ use std::time::Instant;
 /// Name of the MCAP file inside the run directory.
 pub const MCAP_FILE: &str = "flexjoint.mcap";
 
-/// The recorded topics, in channel order.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Topic {
-    /// `/joint/sensor`.
-    Sensor = 0,
-    /// `/motor/command`.
-    Command = 1,
-    /// `/controller/state`.
-    ControllerState = 2,
-    /// `/plant/truth`.
-    PlantTruth = 3,
-    /// `/controller/timing`.
-    Timing = 4,
-    /// `/log`.
-    Log = 5,
-    /// `/controller/parameters`.
-    Parameters = 6,
-}
-
-/// Number of channels.
-pub const TOPICS: usize = 7;
-
-impl Topic {
-    /// Every topic.
-    pub const ALL: [Topic; TOPICS] = [
-        Topic::Sensor,
-        Topic::Command,
-        Topic::ControllerState,
-        Topic::PlantTruth,
-        Topic::Timing,
-        Topic::Log,
-        Topic::Parameters,
-    ];
-
-    /// The MCAP channel (topic) name.
-    pub fn channel(self) -> &'static str {
-        match self {
-            Topic::Sensor => "/joint/sensor",
-            Topic::Command => "/motor/command",
-            Topic::ControllerState => "/controller/state",
-            Topic::PlantTruth => "/plant/truth",
-            Topic::Timing => "/controller/timing",
-            Topic::Parameters => "/controller/parameters",
-            Topic::Log => "/log",
-        }
-    }
-}
+pub use flexjoint_common::topics::{TOPICS, Topic};
 
 pub use flexjoint_common::report::TopicStats;
 
@@ -163,15 +117,106 @@ impl TimeBase {
     }
 }
 
+/// One message as the file holds it (and as the Zenoh bridge carries it): the CDR or protobuf
+/// bytes behind their header, the record's times and sequence number.
+#[derive(Debug, Clone, Copy)]
+pub struct Encoded<'a> {
+    /// The channel.
+    pub topic: Topic,
+    /// The sample's own `seq` (for `/log`: the line's number in the run).
+    pub sequence: u64,
+    /// iceoryx2 publisher id: sequence gaps are counted per publisher (`None`: `/log`, whose lines
+    /// come from every process and are numbered by the encoder).
+    pub publisher: Option<u128>,
+    /// The header stamp = MCAP `publish_time` [Unix ns].
+    pub publish_time: u64,
+    /// MCAP `log_time` [Unix ns]: when the recording process received it (lockstep: = stamp).
+    pub log_time: u64,
+    /// The message bytes.
+    pub data: &'a [u8],
+}
+
+/// Turns samples into [`Encoded`] messages under one [`TimeBase`]: what the recorder writes, and
+/// what the Zenoh bridge publishes, so a remote file holds the same bytes as the local one.
+#[derive(Debug)]
+pub struct MessageEncoder {
+    time: TimeBase,
+    /// Lockstep: the time of the newest sample encoded (a `/log` line's time).
+    newest_unix_ns: u64,
+    log_lines: u64,
+    buf: Vec<u8>,
+}
+
+impl MessageEncoder {
+    /// An encoder on `time`.
+    pub fn new(time: TimeBase) -> Self {
+        let newest_unix_ns = match time {
+            TimeBase::RealTime(e) => e.unix_ref_ns(),
+            TimeBase::Lockstep { start_unix_ns, .. } => start_unix_ns,
+        };
+        Self { time, newest_unix_ns, log_lines: 0, buf: Vec::with_capacity(256) }
+    }
+
+    /// The time base.
+    pub fn time_base(&self) -> &TimeBase {
+        &self.time
+    }
+
+    /// One sample: `recv_ns` (CLOCK_MONOTONIC) is when it was received, `publisher` its iceoryx2
+    /// publisher id; sequence number, stamp and tick come from the sample.
+    pub fn sample<T: Message>(
+        &mut self,
+        topic: Topic,
+        publisher: u128,
+        recv_ns: u64,
+        sample: &T,
+    ) -> Result<Encoded<'_>, RecorderError> {
+        let (stamp, log_time) = match self.time {
+            TimeBase::RealTime(e) => (e.to_unix_ns(sample.stamp_ns()), e.to_unix_ns(recv_ns)),
+            TimeBase::Lockstep { start_unix_ns, period_ns, .. } => {
+                let at = sample.tick().map_or(self.newest_unix_ns, |k| start_unix_ns + k * period_ns);
+                (at, at)
+            }
+        };
+        self.newest_unix_ns = self.newest_unix_ns.max(stamp);
+        encode_cdr(&Header::at(stamp), sample, &mut self.buf)?;
+        Ok(Encoded {
+            topic,
+            sequence: sample.seq(),
+            publisher: Some(publisher),
+            publish_time: stamp,
+            log_time,
+            data: &self.buf,
+        })
+    }
+
+    /// One text event for `/log` (`foxglove.Log`, protobuf, the SDK's schema), numbered in order.
+    pub fn log(&mut self, e: &LogEvent, recv_ns: u64) -> Result<Encoded<'_>, RecorderError> {
+        let (unix, log_time) = match self.time {
+            TimeBase::RealTime(ep) => (ep.to_unix_ns(e.stamp_ns), ep.to_unix_ns(recv_ns)),
+            TimeBase::Lockstep { .. } => (self.newest_unix_ns, self.newest_unix_ns),
+        };
+        let line = LogLine {
+            unix_ns: unix,
+            level: e.level,
+            name: e.source_str(),
+            message: e.text_str(),
+            file: e.file_str(),
+            line: e.line,
+        };
+        encode_log(&line, &mut self.buf)?;
+        let sequence = self.log_lines;
+        self.log_lines += 1;
+        Ok(Encoded { topic: Topic::Log, sequence, publisher: None, publish_time: unix, log_time, data: &self.buf })
+    }
+}
+
 /// The open MCAP file of a run.
 pub struct McapRecorder {
     writer: Writer<BufWriter<File>>,
-    time: TimeBase,
-    /// Lockstep: the time of the newest sample written (a `/log` line's time).
-    newest_unix_ns: u64,
+    encoder: MessageEncoder,
     channels: [u16; TOPICS],
     stats: [TopicStats; TOPICS],
-    buf: Vec<u8>,
     write_ns: u64,
     writes: u64,
     mirror: Option<Mirror>,
@@ -251,17 +296,11 @@ impl McapRecorder {
             let id = w.add_schema(&c.schema_name, &c.schema_encoding, &c.schema_data)?;
             channels[topic as usize] = w.add_channel(id, &c.topic, &c.message_encoding, &BTreeMap::new())?;
         }
-        let newest_unix_ns = match time {
-            TimeBase::RealTime(e) => e.unix_ref_ns(),
-            TimeBase::Lockstep { start_unix_ns, .. } => start_unix_ns,
-        };
         Ok(Self {
             writer: w,
-            time,
-            newest_unix_ns,
+            encoder: MessageEncoder::new(time),
             channels,
             stats: [TopicStats::default(); TOPICS],
-            buf: Vec::with_capacity(256),
             write_ns: 0,
             writes: 0,
             mirror: None,
@@ -279,61 +318,48 @@ impl McapRecorder {
         sample: &T,
     ) -> Result<(), RecorderError> {
         let t = Instant::now();
-        let (stamp, log_time) = match self.time {
-            TimeBase::RealTime(e) => (e.to_unix_ns(sample.stamp_ns()), e.to_unix_ns(recv_ns)),
-            TimeBase::Lockstep { start_unix_ns, period_ns, .. } => {
-                let at = sample.tick().map_or(self.newest_unix_ns, |k| start_unix_ns + k * period_ns);
-                (at, at)
-            }
-        };
-        self.newest_unix_ns = self.newest_unix_ns.max(stamp);
-        encode_cdr(&Header::at(stamp), sample, &mut self.buf)?;
-        let seq = sample.seq();
-        let header = MessageHeader {
-            channel_id: self.channels[topic as usize],
-            sequence: seq as u32,
-            log_time,
-            publish_time: stamp,
-        };
-        self.writer.write_to_known_channel(&header, &self.buf)?;
+        let m = self.encoder.sample(topic, publisher, recv_ns, sample)?;
+        Self::put(&mut self.writer, &self.channels, &m)?;
         self.write_ns += t.elapsed().as_nanos() as u64;
         self.writes += 1;
-        // After the file has it, and outside the write cost: the live view's copy.
-        if let Some(m) = &mut self.mirror {
-            m(topic, log_time, &self.buf);
-        }
-        self.stats[topic as usize].saw(seq, Some(publisher));
+        after_write(&mut self.stats, &mut self.mirror, &m);
         Ok(())
     }
 
     /// Write one text event to `/log` (`foxglove.Log`, protobuf, the SDK's schema).
     pub fn log(&mut self, e: &LogEvent, recv_ns: u64) -> Result<(), RecorderError> {
-        let (unix, log_time) = match self.time {
-            TimeBase::RealTime(ep) => (ep.to_unix_ns(e.stamp_ns), ep.to_unix_ns(recv_ns)),
-            TimeBase::Lockstep { .. } => (self.newest_unix_ns, self.newest_unix_ns),
-        };
-        let line = LogLine {
-            unix_ns: unix,
-            level: e.level,
-            name: e.source_str(),
-            message: e.text_str(),
-            file: e.file_str(),
-            line: e.line,
-        };
-        encode_log(&line, &mut self.buf)?;
-        let stats = &mut self.stats[Topic::Log as usize];
-        let seq = stats.messages;
-        let header = MessageHeader {
-            channel_id: self.channels[Topic::Log as usize],
-            sequence: seq as u32,
-            log_time,
-            publish_time: unix,
-        };
-        self.writer.write_to_known_channel(&header, &self.buf)?;
-        stats.saw(seq, None);
-        if let Some(m) = &mut self.mirror {
-            m(Topic::Log, log_time, &self.buf);
+        let mut m = self.encoder.log(e, recv_ns)?;
+        // Numbered in this file (a remote file also holds the bridge's lines, numbered by it).
+        m.sequence = self.stats[Topic::Log as usize].messages;
+        Self::put(&mut self.writer, &self.channels, &m)?;
+        after_write(&mut self.stats, &mut self.mirror, &m);
+        Ok(())
+    }
+
+    /// Write a message encoded elsewhere (the Zenoh bridge's, for the remote logger) as it is.
+    pub fn write(&mut self, m: &Encoded<'_>) -> Result<(), RecorderError> {
+        let t = Instant::now();
+        Self::put(&mut self.writer, &self.channels, m)?;
+        if m.topic != Topic::Log {
+            self.write_ns += t.elapsed().as_nanos() as u64;
+            self.writes += 1;
         }
+        after_write(&mut self.stats, &mut self.mirror, m);
+        Ok(())
+    }
+
+    fn put(
+        writer: &mut Writer<BufWriter<File>>,
+        channels: &[u16; TOPICS],
+        m: &Encoded<'_>,
+    ) -> Result<(), RecorderError> {
+        let header = MessageHeader {
+            channel_id: channels[m.topic as usize],
+            sequence: m.sequence as u32,
+            log_time: m.log_time,
+            publish_time: m.publish_time,
+        };
+        writer.write_to_known_channel(&header, m.data)?;
         Ok(())
     }
 
@@ -354,7 +380,7 @@ impl McapRecorder {
 
     /// Unix time [ns] of a CLOCK_MONOTONIC stamp, on this file's epoch.
     pub fn unix_ns(&self, mono_ns: u64) -> u64 {
-        self.time.epoch().to_unix_ns(mono_ns)
+        self.encoder.time.epoch().to_unix_ns(mono_ns)
     }
 
     /// Write metadata and attachments, then the summary and indexes, and close the file.
@@ -369,9 +395,9 @@ impl McapRecorder {
         for (name, map) in metadata {
             self.writer.write_metadata(&Metadata { name, metadata: map })?;
         }
-        let t = match self.time {
+        let t = match self.encoder.time {
             TimeBase::RealTime(e) => e.to_unix_ns(end_mono_ns),
-            TimeBase::Lockstep { .. } => self.newest_unix_ns,
+            TimeBase::Lockstep { .. } => self.encoder.newest_unix_ns,
         };
         for (name, media_type, data) in attachments {
             self.writer.attach(&Attachment {
@@ -384,5 +410,14 @@ impl McapRecorder {
         }
         self.writer.finish()?;
         Ok(())
+    }
+}
+
+/// After the file has a message, and outside the write cost: the statistics and the live view's
+/// copy.
+fn after_write(stats: &mut [TopicStats; TOPICS], mirror: &mut Option<Mirror>, m: &Encoded<'_>) {
+    stats[m.topic as usize].saw(m.sequence, m.publisher);
+    if let Some(mirror) = mirror {
+        mirror(m.topic, m.log_time, m.data);
     }
 }

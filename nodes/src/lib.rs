@@ -10,6 +10,8 @@
 //! the operating system: ports, clock, scheduling, files.
 #![warn(missing_docs)]
 
+pub mod bridge;
 pub mod controller;
 pub mod logger;
 pub mod plant;
+pub mod topics;

@@ -11,20 +11,17 @@
 //! attaches the run's `.hgrm` histograms and reports found in its directory, and finishes the file
 //! (summary, indexes, CRCs).
 
+use crate::topics::TopicSubscribers;
 use flexjoint_common::clock::{EpochMap, monotonic_ns};
 use flexjoint_common::config::Config;
 use flexjoint_common::report::{self, Logged, RtSettings};
-use flexjoint_common::samples::{
-    ControllerState, JointSensorSample, LogEvent, LogLevel, MotorCommand, ParameterState, PlantTruth, TimingSummary,
-    sensor_status,
-};
+use flexjoint_common::samples::{LogEvent, LogLevel};
 use flexjoint_common::signals::termination_requested;
 use flexjoint_ipc::events::EventLog;
-use flexjoint_ipc::services::{self, Instance, PortError, ServiceError, port_qos};
+use flexjoint_ipc::services::{Instance, PortError, ServiceError};
 use flexjoint_logger::recorder::{McapRecorder, RecorderError, TimeBase, Topic};
+use flexjoint_remote::wire::MetadataRecord;
 use flexjoint_rt::session::{self as rt, RtReport};
-use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::prelude::*;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -42,11 +39,14 @@ pub struct LoggerOptions {
     pub lockstep: bool,
     /// Serve the live view (Foxglove WebSocket protocol) on this address (`crate::live`).
     pub live: Option<std::net::SocketAddr>,
+    /// The run's epoch (launch hands the same one to the Zenoh bridge) [default: taken at start].
+    pub epoch: Option<EpochMap>,
 }
 
 pub use flexjoint_common::report::LoggerReport;
 
 pub mod live;
+pub mod remote;
 
 /// A failure of the logger.
 #[derive(Debug, thiserror::Error)]
@@ -71,26 +71,15 @@ pub enum LoggerError {
     /// The live view could not start.
     #[error(transparent)]
     Live(#[from] flexjoint_live::LiveError),
-}
-
-struct Subs {
-    sensor: Subscriber<ipc::Service, JointSensorSample, ()>,
-    command: Subscriber<ipc::Service, MotorCommand, ()>,
-    state: Subscriber<ipc::Service, ControllerState, ()>,
-    truth: Subscriber<ipc::Service, PlantTruth, ()>,
-    timing: Subscriber<ipc::Service, TimingSummary, ()>,
-    params: Subscriber<ipc::Service, ParameterState, ()>,
-    events: Subscriber<ipc::Service, LogEvent, ()>,
-}
-
-/// Drain one subscriber into the file (every sample type has `seq` and `stamp_ns`).
-macro_rules! drain {
-    ($sub:expr, $rec:expr, $topic:expr) => {{
-        while let Ok(Some(s)) = $sub.receive() {
-            let recv = monotonic_ns();
-            $rec.record($topic, s.header().publisher_id().value(), recv, &*s)?;
-        }
-    }};
+    /// Zenoh refused (the remote logger).
+    #[error(transparent)]
+    Remote(#[from] flexjoint_remote::RemoteError),
+    /// No bridge answered in time (the remote logger).
+    #[error("{0}")]
+    NoBridge(String),
+    /// The bridge's run cannot be recorded by this logger (another wire version or schemas).
+    #[error("cannot record this run: {0}")]
+    Incompatible(String),
 }
 
 /// Record until the run ends; returns the report.
@@ -105,38 +94,11 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
     }
     // The live view first: an address in use ends the logger before the stack waits for it.
     let mut live = opts.live.map(|addr| live::LiveLink::start(&node, cfg, addr)).transpose()?;
-    let (sensor, command, state, truth, timing, events) = (
-        services::open_sensor(&node)?,
-        services::open_command(&node)?,
-        services::open_controller_state(&node)?,
-        services::open_plant_truth(&node)?,
-        services::open_controller_timing(&node)?,
-        services::open_events(&node)?,
-    );
-    // The sensor subscriber last: its existence is what the plant and launch wait for, so when it
-    // appears every other topic is subscribed too.
-    let events = services::late_joiner(&events, "events subscriber", port_qos::EVENTS, port_qos::EVENTS_HISTORY)?;
-    let timing = services::subscriber(&timing, "timing subscriber", Some(port_qos::TIMING))?;
-    let params_svc = services::open_parameter_state(&node)?;
-    let params = services::late_joiner(&params_svc, "parameter state subscriber", port_qos::PARAMETERS, 1)?;
-    let command = services::subscriber(&command, "command subscriber", Some(port_qos::LOGGED))?;
-    let state = services::subscriber(&state, "state subscriber", Some(port_qos::LOGGED))?;
-    let truth = services::subscriber(&truth, "truth subscriber", Some(port_qos::LOGGED))?;
-    let sensor = services::subscriber(&sensor, "sensor subscriber", Some(port_qos::LOGGED))?;
-    let subs = Subs { sensor, command, state, truth, timing, params, events };
+    let subs: TopicSubscribers = TopicSubscribers::open::<LoggerError>(&node)?;
     std::fs::create_dir_all(&opts.dir)
         .map_err(|source| LoggerError::Dir { path: opts.dir.display().to_string(), source })?;
     let path = opts.dir.join(MCAP_FILE);
-    let epoch = EpochMap::now();
-    let time = if opts.lockstep {
-        TimeBase::Lockstep {
-            epoch,
-            start_unix_ns: epoch.unix_ref_ns(),
-            period_ns: (cfg.timing.period_s * 1e9).round() as u64,
-        }
-    } else {
-        TimeBase::RealTime(epoch)
-    };
+    let time = time_base(cfg, opts.lockstep, opts.epoch.unwrap_or_else(EpochMap::now));
     let mut rec = McapRecorder::create(&path, &cfg.logger, time)?;
     if let Some(l) = &live {
         l.mirror(&mut rec);
@@ -150,7 +112,7 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
     let mut shutdown_seen: Option<u64> = None;
     let end = loop {
         let sig = termination_requested();
-        drain_all(&subs, &mut rec, &mut shutdown_seen)?;
+        subs.drain(&mut rec, &mut shutdown_seen)?;
         if let Some(l) = live.as_mut() {
             l.poll();
         }
@@ -166,9 +128,71 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
     };
     // One more pass for anything published while we decided to stop.
     std::thread::sleep(Duration::from_millis(20));
-    drain_all(&subs, &mut rec, &mut shutdown_seen)?;
+    subs.drain(&mut rec, &mut shutdown_seen)?;
     let stop = monotonic_ns();
 
+    let metadata = RunMetadata { start: start_metadata(cfg, &time), end: end_metadata(&opts.dir) };
+    let mut report = finish_record(rec, &path, start, stop, metadata, attachments(&opts.dir), end, |t| log.warn(t))?;
+    report.logged.live = live.take().map(live::LiveLink::finish);
+    log.info(&format!("finished {} ({} bytes, {:.1} s)", report.path, report.logged.file_bytes, report.duration_s));
+    Ok(report)
+}
+
+/// The time base of a run's record: real time on `epoch`, or lockstep ticks from it.
+pub(crate) fn time_base(cfg: &Config, lockstep: bool, epoch: EpochMap) -> TimeBase {
+    if lockstep {
+        TimeBase::Lockstep {
+            epoch,
+            start_unix_ns: epoch.unix_ref_ns(),
+            period_ns: (cfg.timing.period_s * 1e9).round() as u64,
+        }
+    } else {
+        TimeBase::RealTime(epoch)
+    }
+}
+
+/// The metadata records of a run's file, but the recorder's own statistics.
+pub(crate) struct RunMetadata {
+    /// Known at the start: `run_config`, `host` (the stack's machine), `time_base`.
+    pub start: Vec<MetadataRecord>,
+    /// Known at the end: `rt_settings` (from the processes' reports).
+    pub end: Vec<MetadataRecord>,
+}
+
+/// The metadata known when a run starts (the Zenoh bridge sends the same to a remote logger).
+pub(crate) fn start_metadata(cfg: &Config, time: &TimeBase) -> Vec<MetadataRecord> {
+    vec![
+        (
+            "run_config".to_owned(),
+            BTreeMap::from([
+                ("toml".to_owned(), cfg.to_toml_string()),
+                ("instance".to_owned(), cfg.instance.to_string()),
+            ]),
+        ),
+        ("host".to_owned(), host_info()),
+        ("time_base".to_owned(), time.describe()),
+    ]
+}
+
+/// The metadata known when a run has ended, from its run directory.
+pub(crate) fn end_metadata(dir: &Path) -> Vec<MetadataRecord> {
+    vec![("rt_settings".to_owned(), rt_settings(dir))]
+}
+
+/// Finish a record: loss warnings (to `warn` and into the file's `/log`), the metadata with the
+/// recorder's statistics (`logger_stats`), the attachments, the summary; the report (no live
+/// statistics: the caller adds its own).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn finish_record(
+    mut rec: McapRecorder,
+    path: &Path,
+    start: u64,
+    stop: u64,
+    metadata: RunMetadata,
+    attachments: Vec<(String, String, Vec<u8>)>,
+    end: String,
+    mut warn: impl FnMut(&str),
+) -> Result<LoggerReport, LoggerError> {
     let mut topics = BTreeMap::new();
     for t in Topic::ALL {
         topics.insert(t.channel(), rec.stats(t));
@@ -196,65 +220,33 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
                 s.gaps,
                 s.lost - s.gaps
             );
-            log.warn(&text);
+            warn(&text);
             // Into this file too: the events topic is no longer drained.
             let now = monotonic_ns();
             let e = LogEvent::new(0, now, LogLevel::Warning, "logger", &text).at(file!(), line!());
             rec.log(&e, now)?;
         }
     }
-    let metadata = vec![
-        (
-            "run_config".to_owned(),
-            BTreeMap::from([
-                ("toml".to_owned(), cfg.to_toml_string()),
-                ("instance".to_owned(), cfg.instance.to_string()),
-            ]),
-        ),
-        ("host".to_owned(), host_info()),
-        ("rt_settings".to_owned(), rt_settings(&opts.dir)),
-        ("logger_stats".to_owned(), stats_meta),
-        ("time_base".to_owned(), time.describe()),
-    ];
-    rec.finish(metadata, attachments(&opts.dir), stop)?;
-    let live = live.take().map(live::LiveLink::finish);
-    let file_bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
-    let report = LoggerReport {
+    let mut records = metadata.start;
+    records.extend(metadata.end);
+    records.push(("logger_stats".to_owned(), stats_meta));
+    rec.finish(records, attachments, stop)?;
+    let file_bytes = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
+    Ok(LoggerReport {
         path: path.display().to_string(),
         logged: Logged {
             topics: topics.into_iter().map(|(k, v)| (k.to_owned(), v)).collect(),
             mean_write_ns,
             file_bytes,
             mb_per_hour: if duration_s > 0.0 { file_bytes as f64 / duration_s * 3600.0 / 1e6 } else { 0.0 },
-            live,
+            live: None,
         },
         duration_s,
         end,
-    };
-    log.info(&format!("finished {} ({} bytes, {:.1} s)", report.path, file_bytes, duration_s));
-    Ok(report)
+    })
 }
 
-fn drain_all(subs: &Subs, rec: &mut McapRecorder, shutdown_seen: &mut Option<u64>) -> Result<(), LoggerError> {
-    while let Ok(Some(s)) = subs.sensor.receive() {
-        let recv = monotonic_ns();
-        if s.status_bits().has(sensor_status::SHUTDOWN) && shutdown_seen.is_none() {
-            *shutdown_seen = Some(recv);
-        }
-        rec.record(Topic::Sensor, s.header().publisher_id().value(), recv, &*s)?;
-    }
-    drain!(subs.command, rec, Topic::Command);
-    drain!(subs.state, rec, Topic::ControllerState);
-    drain!(subs.truth, rec, Topic::PlantTruth);
-    drain!(subs.timing, rec, Topic::Timing);
-    drain!(subs.params, rec, Topic::Parameters);
-    while let Ok(Some(e)) = subs.events.receive() {
-        rec.log(&e, monotonic_ns())?;
-    }
-    Ok(())
-}
-
-fn host_info() -> BTreeMap<String, String> {
+pub(crate) fn host_info() -> BTreeMap<String, String> {
     let read = |p: &str| std::fs::read_to_string(p).map(|s| s.trim().to_owned()).unwrap_or_default();
     let cpu_model = read("/proc/cpuinfo")
         .lines()
@@ -286,7 +278,7 @@ fn rt_settings(dir: &Path) -> BTreeMap<String, String> {
 }
 
 /// The `.hgrm` histograms and JSON reports of the run directory, as attachments.
-fn attachments(dir: &Path) -> Vec<(String, String, Vec<u8>)> {
+pub(crate) fn attachments(dir: &Path) -> Vec<(String, String, Vec<u8>)> {
     let mut out = Vec::new();
     if let Ok(entries) = std::fs::read_dir(dir) {
         let mut files: Vec<PathBuf> = entries.flatten().map(|e| e.path()).collect();

@@ -58,6 +58,16 @@ pub struct LaunchArgs {
           value_parser = super::live_addr::parse_live_addr, help = super::live_addr::LIVE_SHORT_HELP,
           long_help = super::live_addr::LIVE_HELP)]
     pub live: Option<std::net::SocketAddr>,
+    /// With --zenoh-listen/--zenoh-connect (or endpoints in the config's [zenoh]), launch also starts
+    /// `flexjoint bridge`: every topic onto Zenoh for a remote logger, view or tuning tool
+    /// (docs/REMOTE.md). The network never holds up the run: a bridge that fails is reported and
+    /// the run goes on.
+    #[command(flatten)]
+    pub zenoh: super::zenoh_args::ZenohArgs,
+    /// With a bridge: hold the scenario's start up to S seconds until a remote subscriber (a
+    /// remote logger started first) is there, so it records the run from its first sample.
+    #[arg(long, value_name = "S", default_value_t = 0.0)]
+    pub wait_remote: f64,
 }
 
 /// A supervised child process.
@@ -153,6 +163,14 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         )
         .into());
     }
+    if !(a.wait_remote >= 0.0 && a.wait_remote <= 3600.0) {
+        return Err(super::UsageError(format!("--wait-remote must be 0 ..= 3600 s, not {}", a.wait_remote)).into());
+    }
+    if a.wait_remote > 0.0 && a.zenoh.endpoints(&cfg).is_empty() {
+        return Err(
+            super::UsageError("--wait-remote needs a bridge: --zenoh-listen or --zenoh-connect".to_owned()).into()
+        );
+    }
     signals::install_termination_handler();
     // Claim the instance before anything else (atomic: two launches started in the same instant
     // cannot both pass); the flock is held until launch exits, whatever ends it.
@@ -185,6 +203,10 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
             .into_iter()
             .collect();
     let out_args = vec!["--out".to_owned(), dir.display().to_string()];
+    // One epoch for the run: the logger's file and the bridge's messages carry the same stamps.
+    let epoch = vec!["--epoch".to_owned(), flexjoint_common::clock::EpochMap::now().to_string()];
+    let with_bridge = !a.zenoh.endpoints(&cfg).is_empty();
+    let mut bridge_lost: Option<String> = None;
     let lockstep: Vec<String> = if a.lockstep { vec!["--lockstep".to_owned()] } else { vec![] };
     let started = Instant::now();
     let mut children: Vec<Supervised> = Vec::new();
@@ -195,7 +217,8 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     let live: Vec<String> = a.live.map(|addr| vec!["--live".to_owned(), addr.to_string()]).unwrap_or_default();
     children.push(spawn(
         "logger",
-        &[common.clone(), out_args.clone(), lockstep.clone(), live, vec!["--until-signal".to_owned()]].concat(),
+        &[common.clone(), out_args.clone(), lockstep.clone(), live, epoch.clone(), vec!["--until-signal".to_owned()]]
+            .concat(),
         &dir,
     )?);
     let t = Instant::now();
@@ -216,7 +239,42 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
             if addr.port() == 0 { format!("{}/logger.log says where", dir.display()) } else { format!("ws://{addr}") };
         errln!("flexjoint launch: live view: {at} (Foxglove: Open connection -> Foxglove WebSocket)");
     }
-    // 2. Controller, 3. plant (which starts the scenario clock once all three are connected).
+    // 1b. The Zenoh bridge, if asked for, and wait until it subscribed (a remote logger then gets
+    // the run from its first sample). One that fails is reported; the run goes on without it.
+    if failure.is_none() && with_bridge {
+        children.push(spawn(
+            "bridge",
+            &[
+                common.clone(),
+                out_args.clone(),
+                lockstep.clone(),
+                a.zenoh.to_args(),
+                epoch,
+                vec!["--until-signal".to_owned(), "--wait-remote".to_owned(), a.wait_remote.to_string()],
+            ]
+            .concat(),
+            &dir,
+        )?);
+        let t = Instant::now();
+        let bridge = children.last_mut().expect("just pushed");
+        while services::subscriber_count(&sensor_svc) < 2 {
+            if let Some(s) = bridge.poll() {
+                bridge_lost = Some(format!("failed to start ({}): see {}/bridge.log", describe(s), dir.display()));
+                break;
+            }
+            if t.elapsed() > Duration::from_secs_f64(20.0 + a.wait_remote) {
+                bridge.stop(Duration::from_secs(3));
+                bridge_lost = Some(format!("did not subscribe within {} s (stopped)", 20.0 + a.wait_remote));
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        if let Some(l) = &bridge_lost {
+            errln!("flexjoint launch: WARNING: zenoh bridge {l}; the run goes on WITHOUT REMOTE ACCESS");
+        }
+    }
+    let sensor_subscribers = if with_bridge && bridge_lost.is_none() { 3 } else { 2 };
+    // 2. Controller, 3. plant (which starts the scenario clock once all are connected).
     if failure.is_none() {
         children.push(spawn("controller", &[common.clone(), out_args.clone(), lockstep.clone()].concat(), &dir)?);
         children.push(spawn(
@@ -225,7 +283,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
                 common.clone(),
                 out_args.clone(),
                 lockstep.clone(),
-                vec!["--wait-subscribers".to_owned(), "2".to_owned()],
+                vec!["--wait-subscribers".to_owned(), sensor_subscribers.to_string()],
             ]
             .concat(),
             &dir,
@@ -247,7 +305,8 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     // Supervise.
     let duration = cfg.scenario.duration_s;
     // Real time: the scenario plus start-up; lockstep: at least 20x slower than simulate's speed.
-    let deadline = Duration::from_secs_f64(if a.lockstep { 60.0 + duration * 2.0 } else { 40.0 + duration * 1.5 });
+    let deadline =
+        Duration::from_secs_f64(a.wait_remote + if a.lockstep { 60.0 + duration * 2.0 } else { 40.0 + duration * 1.5 });
     let tty = std::io::stdout().is_terminal() && !a.json;
     let mut last_status = Instant::now();
     let mut summary = None;
@@ -267,10 +326,21 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
             break;
         }
         // The plant ends the scenario; the controller follows; the logger waits for our signal.
-        let plant_done = children.get(2).and_then(|c| c.status).is_some();
-        let mut all_roles_done = children.len() == 3;
+        let plant_done = children.iter().any(|c| c.role == "plant-sim" && c.status.is_some());
+        let mut all_roles_done = children.iter().any(|c| c.role == "plant-sim");
         for c in children.iter_mut() {
             let st = c.poll();
+            if c.role == "bridge" {
+                if let (Some(s), None) = (st, &bridge_lost) {
+                    let lost = format!("{} at t = {:.1} s", describe(s), started.elapsed().as_secs_f64());
+                    errln!(
+                        "flexjoint launch: WARNING: zenoh bridge {lost}; the run goes on WITHOUT REMOTE ACCESS (see {}/bridge.log)",
+                        dir.display()
+                    );
+                    bridge_lost = Some(lost);
+                }
+                continue;
+            }
             if c.role != "logger" && st.is_none() {
                 all_roles_done = false;
             }
@@ -290,7 +360,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
                 Some(_) if c.role == "controller" && !plant_done => {
                     // A controller that ends cleanly while the plant still runs left the loop open.
                     std::thread::sleep(Duration::from_millis(300));
-                    if children[2].poll().is_none() {
+                    if children.iter_mut().find(|c| c.role == "plant-sim").is_some_and(|p| p.poll().is_none()) {
                         failure = Some("controller exited while the plant was still running".to_owned());
                     }
                     break;
@@ -322,10 +392,15 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     if tty {
         outln!();
     }
-    // Stop in order: controller, plant, then the logger after it drained.
-    for role in ["controller", "plant-sim", "logger"] {
+    // Stop in order: controller, plant (their reports written), the bridge (which sends the end
+    // of the run with those reports), then the logger after it drained.
+    for role in ["controller", "plant-sim", "bridge", "logger"] {
         if let Some(c) = children.iter_mut().find(|c| c.role == role) {
-            c.stop(Duration::from_secs(if role == "logger" { 15 } else { 3 }));
+            c.stop(Duration::from_secs(match role {
+                "logger" => 15,
+                "bridge" => 10,
+                _ => 3,
+            }));
         }
     }
     drop((timing_sub, events_sub, sensor_svc, timing_svc, events_svc, node));
@@ -336,7 +411,11 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     let mut outcome = Vec::new();
     for c in &children {
         let s = c.status.map_or("not reaped".to_owned(), describe);
-        let tolerated = c.role == "logger" && logger_lost.is_some();
+        // The network never fails the run: a bridge that ended badly is reported as lost.
+        if c.role == "bridge" && !c.status.is_some_and(|st| st.success()) {
+            bridge_lost.get_or_insert(format!("ended with {s}"));
+        }
+        let tolerated = (c.role == "logger" && logger_lost.is_some()) || c.role == "bridge";
         if !tolerated && !c.status.is_some_and(|st| st.success()) {
             failure.get_or_insert(format!("{} failed: {s}", c.role));
         }
@@ -367,6 +446,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     }
     let mut report = super::launch_report::collect(&dir, &cfg, a.lockstep, &outcome, failure.as_deref());
     report.logger_lost = logger_lost;
+    report.bridge_lost = bridge_lost;
     if a.json {
         if let Err(e) = super::write_stdout(&format!("{}\n", serde_json::to_string_pretty(&report)?)) {
             errln!("flexjoint launch: {e:#}: the report is lost (the run's files are in {})", dir.display());

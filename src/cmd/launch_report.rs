@@ -6,7 +6,8 @@
 use flexjoint_common::config::Config;
 use flexjoint_common::metrics::TrackingMetrics;
 use flexjoint_common::report::{
-    self, ControllerReport, ControllerTiming, Logged, LoggerReport, PlantReport, PlantTiming, RtSettings, RunMode,
+    self, BridgeReport, ControllerReport, ControllerTiming, Logged, LoggerReport, PlantReport, PlantTiming, RtSettings,
+    RunMode,
 };
 use flexjoint_common::timing::percentile_rows;
 use serde::{Deserialize, Serialize};
@@ -51,6 +52,12 @@ pub struct LaunchReport {
     pub delay_margin_us: Option<f64>,
     /// With `--keep-running-without-logger`: how and when the logger died (the run went on).
     pub logger_lost: Option<String>,
+    /// With `--zenoh-listen`/`--zenoh-connect`: the Zenoh bridge's report (null without a bridge).
+    #[serde(default)]
+    pub bridge: Option<BridgeReport>,
+    /// The bridge failed or died: how (the run went on without remote access).
+    #[serde(default)]
+    pub bridge_lost: Option<String>,
     /// Reports that were in the run directory but could not be read (a broken or foreign file).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub unreadable_reports: Vec<String>,
@@ -61,6 +68,7 @@ struct Reports {
     controller: Option<ControllerReport>,
     plant: Option<PlantReport>,
     logger: Option<LoggerReport>,
+    bridge: Option<BridgeReport>,
     unreadable: Vec<String>,
 }
 
@@ -76,7 +84,8 @@ impl Reports {
         let controller = take(dir, report::CONTROLLER_REPORT, &mut unreadable);
         let plant = take(dir, report::PLANT_REPORT, &mut unreadable);
         let logger = take(dir, report::LOGGER_REPORT, &mut unreadable);
-        Self { controller, plant, logger, unreadable }
+        let bridge = take(dir, report::BRIDGE_REPORT, &mut unreadable);
+        Self { controller, plant, logger, bridge, unreadable }
     }
 }
 
@@ -141,6 +150,8 @@ pub fn collect(
             .and_then(|a| a.delay_margin_s)
             .map(|d| d * 1e6),
         logger_lost: None,
+        bridge: reports.bridge,
+        bridge_lost: None,
         unreadable_reports: reports.unreadable,
     }
 }
@@ -228,6 +239,22 @@ pub fn print(r: &LaunchReport) {
             "live view ws://{}: {} connections, {} messages sent, {} dropped (queue full; the file has them all)\n",
             l.address, l.connections, l.sent, l.dropped
         );
+    }
+    if let Some(b) = &r.bridge {
+        s += &format!(
+            "zenoh bridge ({}): {} messages published, {} dropped for the network, remote subscribers joined {} / left {} times, end of run {}, CPU {:.2} s in {:.1} s\n",
+            b.endpoints,
+            b.topics.values().map(|t| t.published).sum::<u64>(),
+            b.dropped(),
+            b.remote_joined,
+            b.remote_left,
+            if b.end_sent { "published" } else { "NOT published" },
+            b.cpu_s,
+            b.duration_s
+        );
+    }
+    if let Some(l) = &r.bridge_lost {
+        s += &format!("WARNING: zenoh bridge: {l}; the run went on without remote access\n");
     }
     for (role, v) in &r.rt {
         s += &format!("real-time settings, {role}: {}\n", v.rt);

@@ -4,6 +4,7 @@
 pub mod analyze;
 pub mod bench;
 pub mod bode;
+pub mod bridge;
 pub mod common_args;
 pub mod config;
 pub mod inject;
@@ -15,6 +16,7 @@ pub mod report;
 pub mod reproduce;
 pub mod roles;
 pub mod simulate;
+pub mod zenoh_args;
 
 /// A command-line value that is wrong in a way clap cannot see (exit code 2).
 #[derive(Debug, thiserror::Error)]

@@ -5,6 +5,7 @@ use super::common_args::{ScenarioArgs, with_instance};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use flexjoint_common::config::Config;
+use flexjoint_common::report;
 use flexjoint_common::samples::ControllerState;
 use flexjoint_common::signals;
 use flexjoint_common::timing::hgrm;
@@ -230,6 +231,58 @@ pub struct LoggerArgs {
           value_parser = super::live_addr::parse_live_addr, help = super::live_addr::LIVE_SHORT_HELP,
           long_help = super::live_addr::LIVE_HELP)]
     pub live: Option<std::net::SocketAddr>,
+    /// Record a remote run: with --zenoh-connect (or --zenoh-listen) the logger records the
+    /// instance from its Zenoh bridge (`launch --zenoh-listen` on the robot) instead of iceoryx2,
+    /// never touching this host's shared memory, and ends by itself when the run ends.
+    #[command(flatten)]
+    pub zenoh: super::zenoh_args::ZenohArgs,
+    /// Remote run: seconds to wait for the bridge at start, and for a vanished bridge to come back.
+    #[arg(long, value_name = "S", default_value_t = 30.0)]
+    pub connect_timeout: f64,
+    /// The run's epoch MONO_NS:UNIX_NS (launch passes the bridge the same one).
+    #[arg(long, value_name = "MONO_NS:UNIX_NS", hide = true)]
+    pub epoch: Option<flexjoint_common::clock::EpochMap>,
+}
+
+/// `flexjoint logger --zenoh-connect`: a remote run, recorded from its bridge.
+fn run_remote_logger(a: LoggerArgs, cfg: Config) -> Result<ExitCode> {
+    use flexjoint_nodes::logger::remote::{self, RemoteEnd, RemoteOptions};
+    if a.lockstep || a.until_signal || a.epoch.is_some() {
+        return Err(UsageError(
+            "--lockstep, --until-signal and --epoch are for a local logger; a remote logger takes them from the bridge and ends with the run".to_owned(),
+        )
+        .into());
+    }
+    if !(a.connect_timeout > 0.0 && a.connect_timeout.is_finite()) {
+        return Err(UsageError(format!(
+            "--connect-timeout must be a number of seconds > 0, not {}",
+            a.connect_timeout
+        ))
+        .into());
+    }
+    let dir = a.out.clone().unwrap_or_else(|| default_run_dir(&cfg));
+    let opts = RemoteOptions {
+        endpoints: a.zenoh.endpoints(&cfg),
+        dir: dir.clone(),
+        connect_timeout_s: a.connect_timeout,
+        live: a.live,
+    };
+    let run = remote::run_remote(&cfg, &opts)?;
+    print_logger_report(&run.report);
+    if run.malformed > 0 {
+        errln!("logger: WARNING: {} messages from the bridge were not understood and skipped", run.malformed);
+    }
+    write_out(&dir, report::LOGGER_REPORT, &serde_json::to_string_pretty(&run.report)?)?;
+    match run.end {
+        RemoteEnd::RunEnded | RemoteEnd::Signal(_) => Ok(ExitCode::SUCCESS),
+        RemoteEnd::BridgeLost => {
+            errln!(
+                "logger: the bridge vanished and did not come back within {} s: the file holds the run until then",
+                a.connect_timeout
+            );
+            Ok(ExitCode::from(1))
+        }
+    }
 }
 
 /// `flexjoint logger`.
@@ -237,16 +290,26 @@ pub fn run_logger(a: LoggerArgs) -> Result<ExitCode> {
     let cfg = with_instance(a.scenario.load()?, a.instance.as_ref())?;
     cfg.check_host()?;
     signals::install_termination_handler();
+    if a.zenoh.given() {
+        return run_remote_logger(a, cfg);
+    }
     let dir = a.out.clone().unwrap_or_else(|| default_run_dir(&cfg));
     let opts = flexjoint_nodes::logger::LoggerOptions {
         dir: dir.clone(),
         exit_on_plant_shutdown: !a.until_signal,
         lockstep: a.lockstep,
         live: a.live,
+        epoch: a.epoch,
     };
     let report = flexjoint_nodes::logger::run(&cfg, &opts);
     remove_leftovers_if_last(&cfg);
     let report = report?;
+    print_logger_report(&report);
+    write_out(&dir, report::LOGGER_REPORT, &serde_json::to_string_pretty(&report)?)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_logger_report(report: &flexjoint_common::report::LoggerReport) {
     for (topic, s) in &report.logged.topics {
         outln!("logger: {topic:<20} {:>8} messages, {} gaps", s.messages, s.gaps);
     }
@@ -270,8 +333,6 @@ pub fn run_logger(a: LoggerArgs) -> Result<ExitCode> {
             l.tuning.refused
         );
     }
-    write_out(&dir, "logger_report.json", &serde_json::to_string_pretty(&report)?)?;
-    Ok(ExitCode::SUCCESS)
 }
 
 /// `<logger.output_dir>/<YYYYmmdd-HHMMSS>-<instance>` in UTC.

@@ -59,13 +59,17 @@ pub struct Proc {
 
 impl Proc {
     pub fn spawn(name: &'static str, args: &[&str]) -> Self {
-        let child = Command::new(env!("CARGO_BIN_EXE_flexjoint"))
+        Self::spawn_program(name, env!("CARGO_BIN_EXE_flexjoint"), args)
+    }
+    /// Another program (e.g. `unshare`, which then execs flexjoint in the same process).
+    pub fn spawn_program(name: &'static str, program: &str, args: &[&str]) -> Self {
+        let child = Command::new(program)
             .args(args)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
-            .expect("spawn flexjoint");
+            .unwrap_or_else(|e| panic!("spawn {program}: {e}"));
         Self { child: Some(child), name }
     }
     pub fn pid(&self) -> i32 {
@@ -143,7 +147,13 @@ pub struct Watched {
 
 impl Watched {
     pub fn spawn(name: &'static str, args: &[&str]) -> Self {
-        let mut proc = Proc::spawn(name, args);
+        Self::watch(Proc::spawn(name, args))
+    }
+    /// Another program, watched the same way (its stderr collected).
+    pub fn spawn_program(program: &'static str, args: &[&str]) -> Self {
+        Self::watch(Proc::spawn_program(program, program, args))
+    }
+    fn watch(mut proc: Proc) -> Self {
         let stderr = proc.child.as_mut().unwrap().stderr.take().unwrap();
         let lines = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
         let sink = lines.clone();

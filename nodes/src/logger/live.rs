@@ -25,6 +25,25 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use std::net::SocketAddr;
 
+/// The channels the live view serves (the file's, in its order) and each [`Topic`]'s index
+/// among them.
+pub(crate) fn served_channels() -> (Vec<flexjoint_common::msg::ChannelSpec>, [usize; TOPICS]) {
+    let schemas = channel_schemas();
+    let mut index = [0usize; TOPICS];
+    for (i, (topic, _)) in schemas.iter().enumerate() {
+        index[*topic as usize] = i;
+    }
+    (schemas.into_iter().map(|(_, spec)| spec).collect(), index)
+}
+
+/// Serve every message `rec` writes from now on through `feeder`, right after the file has it.
+pub(crate) fn mirror_into(feeder: &Feeder, index: [usize; TOPICS], rec: &mut McapRecorder) {
+    let feeder = feeder.clone();
+    rec.mirror_to(Box::new(move |topic: Topic, log_time, data: &[u8]| {
+        feeder.offer(index[topic as usize], log_time, data);
+    }));
+}
+
 /// The live view of one logger.
 pub struct LiveLink {
     server: LiveServer,
@@ -56,22 +75,14 @@ impl LiveLink {
         let states =
             services::late_joiner(&state_svc, "live view's parameter state subscriber", port_qos::PARAMETERS, 1)?;
 
-        let schemas = channel_schemas();
-        let mut index = [0usize; TOPICS];
-        for (i, (topic, _)) in schemas.iter().enumerate() {
-            index[*topic as usize] = i;
-        }
-        let specs: Vec<_> = schemas.into_iter().map(|(_, spec)| spec).collect();
+        let (specs, index) = served_channels();
         let (server, feeder) = LiveServer::start(&LiveOptions::at(addr), &specs, Values::from_config(cfg))?;
         Ok(Self { server, feeder, index, requests, replies, states, request_svc, _services: (reply_svc, state_svc) })
     }
 
     /// Serve every message `rec` writes from now on, right after the file has it.
     pub fn mirror(&self, rec: &mut McapRecorder) {
-        let (feeder, index) = (self.feeder.clone(), self.index);
-        rec.mirror_to(Box::new(move |topic: Topic, log_time, data: &[u8]| {
-            feeder.offer(index[topic as usize], log_time, data);
-        }));
+        mirror_into(&self.feeder, self.index, rec);
     }
 
     /// The address served.

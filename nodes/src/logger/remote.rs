@@ -1,0 +1,351 @@
+//! The remote logger (`flexjoint logger --zenoh-connect ENDPOINT --instance NAME`): a run recorded
+//! on another host, from the Zenoh bridge, never touching iceoryx2 (docs/REMOTE.md).
+//!
+//! The file equals the local one in content: the bridge sends each message's bytes as the local
+//! recorder encodes them, with the sequence number and header stamp, and the run's description
+//! (`bridge/info`: channels and schemas, config, the stack's host and time base) and end
+//! (`bridge/end`: the real-time settings, histograms and reports). Only `log_time` is this host's:
+//! when this logger received the message (in lockstep: the header stamp, as locally).
+//!
+//! - Started before the stack, it asks for the run's description until the bridge answers
+//!   (bounded by `--connect-timeout`); started after, it records from where it joined (the samples
+//!   before are reported as not in the file, like any late logger's).
+//! - It ends by itself when the run's end arrives, finishes its file on SIGINT/SIGTERM, and, when
+//!   the bridge vanishes (its liveliness token is gone) and does not come back within
+//!   `--connect-timeout`, finishes the file and says so (exit 1).
+//! - With `--live` it serves the Foxglove view on this host; parameter changes made there go to
+//!   the bridge's `bridge/param` queryable and on to the controller, which validates them as always.
+
+use super::{LoggerError, RunMetadata, finish_record};
+use flexjoint_common::clock::{EpochMap, monotonic_ns};
+use flexjoint_common::config::Config;
+use flexjoint_common::report::LoggerReport;
+use flexjoint_common::samples::{ParameterReply, ParameterRequest, ParameterState, param_status};
+use flexjoint_common::signals::termination_requested;
+use flexjoint_common::topics::{TOPICS, Topic};
+use flexjoint_live::params::Values;
+use flexjoint_live::{Feeder, LiveOptions, LiveServer};
+use flexjoint_logger::recorder::{Encoded, MCAP_FILE, McapRecorder, TimeBase, channel_schemas};
+use flexjoint_logger::schema::decode_cdr;
+use flexjoint_remote::keys::{Key, Keys};
+use flexjoint_remote::wire::{self, ParamChange, ParamOutcome, RunEnd, RunInfo, SampleMeta};
+use flexjoint_remote::zenoh::handlers::{FifoChannel, FifoChannelHandler};
+use flexjoint_remote::zenoh::query::Reply;
+use flexjoint_remote::zenoh::sample::SampleKind;
+use flexjoint_remote::zenoh::{self, Wait};
+use flexjoint_remote::{Endpoints, RemoteError};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// How the remote logger runs.
+#[derive(Debug, Clone)]
+pub struct RemoteOptions {
+    /// Where the bridge (or a router) is.
+    pub endpoints: Endpoints,
+    /// The run directory (created); the file is `<dir>/flexjoint.mcap`.
+    pub dir: PathBuf,
+    /// How long to wait for the bridge at start, and for a vanished bridge to come back [s].
+    pub connect_timeout_s: f64,
+    /// Serve the live view (Foxglove WebSocket protocol) on this address.
+    pub live: Option<SocketAddr>,
+}
+
+/// How a remote recording ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RemoteEnd {
+    /// The run's end arrived: the file is complete.
+    RunEnded,
+    /// A signal: the file holds what arrived until then.
+    Signal(i32),
+    /// The bridge vanished and did not come back.
+    BridgeLost,
+}
+
+/// A remote recording.
+#[derive(Debug, Clone)]
+pub struct RemoteRun {
+    /// The report (the same as a local logger's).
+    pub report: LoggerReport,
+    /// How it ended.
+    pub end: RemoteEnd,
+    /// Messages whose attachment or key was not understood (skipped).
+    pub malformed: u64,
+}
+
+/// Messages a remote logger holds between its drains before Zenoh's reception waits (and, through
+/// TCP, the bridge's queue fills): several seconds of every 1 kHz topic.
+const RECEIVE_QUEUE: usize = 32_768;
+
+/// Ask for the run's description until the bridge answers (or the deadline passes).
+fn wait_for_run(session: &zenoh::Session, keys: &Keys, opts: &RemoteOptions) -> Result<RunInfo, LoggerError> {
+    let deadline = monotonic_ns() + (opts.connect_timeout_s * 1e9) as u64;
+    loop {
+        let replies = session
+            .get(keys.info())
+            .timeout(Duration::from_millis(500))
+            .wait()
+            .map_err(|e| RemoteError::Declare { what: "query", key: keys.info(), message: e.to_string() })?;
+        while let Ok(reply) = replies.recv() {
+            if let Ok(sample) = reply.result() {
+                let info: RunInfo = wire::from_json("run description", &sample.payload().to_bytes())
+                    .map_err(|e| LoggerError::Incompatible(e.to_string()))?;
+                return Ok(info);
+            }
+        }
+        if termination_requested().is_some() {
+            return Err(LoggerError::NoBridge("interrupted while waiting for the bridge".to_owned()));
+        }
+        if monotonic_ns() > deadline {
+            return Err(LoggerError::NoBridge(format!(
+                "no flexjoint bridge of instance {:?} answered on {} within {} s ({}): is the stack running with --zenoh-listen, and the endpoint reachable?",
+                keys.info(),
+                opts.endpoints,
+                opts.connect_timeout_s,
+                "--connect-timeout"
+            )));
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+/// A bridge of another version or with other schemas would make a file that is not the stack's.
+fn check_compatible(info: &RunInfo) -> Result<(), LoggerError> {
+    if info.wire_version != wire::WIRE_VERSION {
+        return Err(LoggerError::Incompatible(format!(
+            "the bridge speaks wire version {} (flexjoint {}), this logger {} (flexjoint {})",
+            info.wire_version,
+            info.flexjoint_version,
+            wire::WIRE_VERSION,
+            env!("CARGO_PKG_VERSION")
+        )));
+    }
+    let ours: Vec<_> = channel_schemas().into_iter().map(|(_, s)| s).collect();
+    if info.channels != ours {
+        return Err(LoggerError::Incompatible(format!(
+            "the bridge's channel schemas differ from this logger's (bridge: flexjoint {}, here: {}): record with the same flexjoint version",
+            info.flexjoint_version,
+            env!("CARGO_PKG_VERSION")
+        )));
+    }
+    Ok(())
+}
+
+/// The live view on this host, its tuning sent to the bridge.
+struct RemoteLive {
+    server: LiveServer,
+    feeder: Feeder,
+    index: [usize; TOPICS],
+    in_flight: Option<(ParameterRequest, FifoChannelHandler<Reply>, u64)>,
+}
+
+impl RemoteLive {
+    fn start(addr: SocketAddr, stack: &Config) -> Result<Self, LoggerError> {
+        let (specs, index) = super::live::served_channels();
+        let (server, feeder) = LiveServer::start(&LiveOptions::at(addr), &specs, Values::from_config(stack))?;
+        Ok(Self { server, feeder, index, in_flight: None })
+    }
+
+    fn poll(&mut self, session: &zenoh::Session, keys: &Keys) {
+        if let Some((request, replies, asked)) = &self.in_flight {
+            let outcome = match replies.try_recv() {
+                Ok(Some(reply)) => Some(match reply.result() {
+                    Ok(s) => wire::from_json::<ParamOutcome>("parameter outcome", &s.payload().to_bytes())
+                        .unwrap_or_else(|e| refused(e.to_string())),
+                    Err(e) => refused(format!("the bridge answered with an error: {:?}", e.payload().to_bytes())),
+                }),
+                Ok(None) if monotonic_ns() < asked + 5_000_000_000 => None,
+                _ => Some(refused("no answer from the bridge within 5 s".to_owned())),
+            };
+            if let Some(o) = outcome {
+                let reply = ParameterReply::new(request.request_id, o.status, o.applied_cycle, &o.message);
+                self.server.on_parameter_reply(&reply);
+                self.in_flight = None;
+            }
+        }
+        if self.in_flight.is_some() {
+            return;
+        }
+        if let Some(request) = self.server.next_request(monotonic_ns()) {
+            let value = match request.value() {
+                flexjoint_common::params::ParamValue::Number(v) => serde_json::json!(v),
+                flexjoint_common::params::ParamValue::Text(t) => serde_json::json!(t),
+            };
+            let change = ParamChange { key: request.key_str().to_owned(), value };
+            match session
+                .get(keys.param())
+                .payload(wire::to_json(&change))
+                .timeout(Duration::from_secs(5))
+                .with(FifoChannel::new(4))
+                .wait()
+            {
+                Ok(replies) => self.in_flight = Some((request, replies, monotonic_ns())),
+                Err(e) => {
+                    let r = ParameterReply::new(
+                        request.request_id,
+                        param_status::STATUS_REJECTED,
+                        0,
+                        &format!("cannot ask the bridge: {e}"),
+                    );
+                    self.server.on_parameter_reply(&r);
+                }
+            }
+        }
+    }
+}
+
+fn refused(message: String) -> ParamOutcome {
+    ParamOutcome { status: param_status::STATUS_REJECTED, applied_cycle: 0, message }
+}
+
+/// Record the remote run until it ends; see the module docs.
+pub fn run_remote(cfg: &Config, opts: &RemoteOptions) -> Result<RemoteRun, LoggerError> {
+    let say = |t: &str| eprintln!("logger: {t}");
+    let keys = Keys::of(&cfg.instance);
+    let session = flexjoint_remote::open(&cfg.zenoh, &opts.endpoints)?;
+    let declare =
+        |what: &'static str, key: String, e: zenoh::Error| RemoteError::Declare { what, key, message: e.to_string() };
+    // Subscribed before asking for the run's description: nothing published in between is missed.
+    let samples = session
+        .declare_subscriber(keys.all())
+        .with(FifoChannel::new(RECEIVE_QUEUE))
+        .wait()
+        .map_err(|e| declare("subscriber", keys.all(), e))?;
+    let alive = session
+        .liveliness()
+        .declare_subscriber(keys.alive())
+        .history(true)
+        .wait()
+        .map_err(|e| declare("liveliness subscriber", keys.alive(), e))?;
+    say(&format!("waiting for the bridge of instance {:?} ({})", cfg.instance.to_string(), opts.endpoints));
+    let info = wait_for_run(&session, &keys, opts)?;
+    check_compatible(&info)?;
+    let stack = Config::from_toml_str(&info.config_toml, "the stack's config (from the bridge)")
+        .map_err(|e| LoggerError::Incompatible(e.to_string()))?;
+
+    std::fs::create_dir_all(&opts.dir)
+        .map_err(|source| LoggerError::Dir { path: opts.dir.display().to_string(), source })?;
+    let path = opts.dir.join(MCAP_FILE);
+    // This host's clock for log_time; the stamps are the stack's, as the bridge sent them.
+    let epoch = EpochMap::now();
+    let mut rec = McapRecorder::create(&path, &cfg.logger, TimeBase::RealTime(epoch))?;
+    let mut live = opts.live.map(|addr| RemoteLive::start(addr, &stack)).transpose()?;
+    if let Some(l) = &live {
+        super::live::mirror_into(&l.feeder, l.index, &mut rec);
+        say(&format!("live view on ws://{} (Foxglove: Open connection -> Foxglove WebSocket)", l.server.addr()));
+    }
+    say(&format!("recording instance {:?} from the bridge to {}", info.instance, path.display()));
+    let start = monotonic_ns();
+    let (mut present, mut lost_since) = (true, None::<u64>);
+    let mut malformed = 0u64;
+    let mut run_end: Option<RunEnd> = None;
+    let end = 'run: loop {
+        let sig = termination_requested();
+        while let Ok(Some(s)) = samples.try_recv() {
+            match keys.classify(s.key_expr().as_str()) {
+                Key::Topic(topic) => {
+                    let Some(meta) = s.attachment().and_then(|a| SampleMeta::from_bytes(&a.to_bytes()).ok()) else {
+                        malformed += 1;
+                        continue;
+                    };
+                    let data = s.payload().to_bytes();
+                    let log_time = if info.lockstep { meta.publish_time } else { epoch.to_unix_ns(monotonic_ns()) };
+                    let m = Encoded {
+                        topic,
+                        sequence: meta.sequence,
+                        publisher: meta.publisher,
+                        publish_time: meta.publish_time,
+                        log_time,
+                        data: &data,
+                    };
+                    rec.write(&m)?;
+                    if let (Topic::Parameters, Some(l)) = (topic, live.as_mut())
+                        && let Ok((_, state)) = decode_cdr::<ParameterState>(&data)
+                    {
+                        l.server.on_parameter_state(&state);
+                    }
+                }
+                Key::End => match wire::from_json::<RunEnd>("end of run", &s.payload().to_bytes()) {
+                    Ok(e) => {
+                        run_end = Some(e);
+                        break 'run RemoteEnd::RunEnded;
+                    }
+                    Err(e) => {
+                        say(&format!("WARNING: {e}"));
+                        malformed += 1;
+                    }
+                },
+                Key::Other => {}
+            }
+        }
+        while let Ok(Some(token)) = alive.try_recv() {
+            match token.kind() {
+                SampleKind::Put => {
+                    if !present {
+                        say("the bridge is back: recording goes on");
+                    }
+                    (present, lost_since) = (true, None);
+                }
+                SampleKind::Delete => {
+                    say(&format!(
+                        "WARNING: the bridge is gone (stack stopped, crashed, or the link dropped); waiting {} s for it",
+                        opts.connect_timeout_s
+                    ));
+                    (present, lost_since) = (false, Some(monotonic_ns()));
+                }
+            }
+        }
+        if let Some(l) = live.as_mut() {
+            l.poll(&session, &keys);
+        }
+        if let Some(sig) = sig {
+            break RemoteEnd::Signal(sig);
+        }
+        if let Some(t) = lost_since
+            && monotonic_ns() > t + (opts.connect_timeout_s * 1e9) as u64
+        {
+            break RemoteEnd::BridgeLost;
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    };
+    let stop = monotonic_ns();
+    let (end_metadata, attachments, reason) = match &run_end {
+        Some(e) => (
+            e.metadata.clone(),
+            e.attachments.iter().map(|a| (a.name.clone(), a.media_type.clone(), a.data.clone())).collect(),
+            format!("run ended (bridge: {})", e.reason),
+        ),
+        None => (
+            vec![(
+                "rt_settings".to_owned(),
+                std::collections::BTreeMap::from([(
+                    "unknown".to_owned(),
+                    "the run's end did not reach this logger".to_owned(),
+                )]),
+            )],
+            Vec::new(),
+            match &end {
+                RemoteEnd::Signal(s) => format!("signal {s}"),
+                _ => "bridge lost".to_owned(),
+            },
+        ),
+    };
+    if let Some(e) = &run_end {
+        let dropped: u64 = e.dropped.values().sum();
+        if dropped > 0 {
+            say(&format!("WARNING: the bridge dropped {dropped} messages for the network ({:?})", e.dropped));
+        }
+    }
+    let metadata = RunMetadata { start: info.metadata.clone(), end: end_metadata };
+    let mut report =
+        finish_record(rec, &path, start, stop, metadata, attachments, reason, |t| say(&format!("WARNING: {t}")))?;
+    report.logged.live = live.map(|l| {
+        drop(l.feeder);
+        l.server.stop()
+    });
+    drop(samples);
+    drop(alive);
+    let _ = session.close().wait();
+    say(&format!("finished {} ({} bytes, {:.1} s)", report.path, report.logged.file_bytes, report.duration_s));
+    Ok(RemoteRun { report, end, malformed })
+}

@@ -1,0 +1,299 @@
+//! Beyond one machine, end to end: `flexjoint launch --zenoh-listen` publishes the run over Zenoh,
+//! and a remote `flexjoint logger --zenoh-connect` records it. The remote logger stands in for a
+//! second host: it runs in its own mount namespace (`unshare --mount`) with fresh tmpfs on
+//! /dev/shm, /tmp and /run, so it cannot see the stack's shared memory or runtime directory, and
+//! the only way between the two is TCP over loopback. Both files are read by the official Python
+//! mcap reader (tests/mcap_compare.py compares them record by record). Real-time runs are
+//! serialised (a lock) so they do not measure each other.
+
+mod support;
+use serde_json::Value;
+use std::process::{Command, Output};
+use std::sync::Mutex;
+use std::time::Duration;
+use support::*;
+
+static REALTIME: Mutex<()> = Mutex::new(());
+
+/// A directory outside /tmp (which the remote side's namespace replaces), for the remote run.
+fn remote_dir(inst: &TestInstance) -> String {
+    let d = format!("{}/remote-{}", env!("CARGO_TARGET_TMPDIR"), inst.name);
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// `flexjoint logger --zenoh-connect tcp/127.0.0.1:PORT ...` as if on another host: in a new mount
+/// namespace whose /dev/shm, /tmp and /run are empty tmpfs. It first lists /dev/shm there (on
+/// stderr), so the test can see that it saw none of the stack's shared memory.
+fn remote_logger(inst: &TestInstance, port: u16, out: &str, extra: &[&str]) -> Watched {
+    let exe = env!("CARGO_BIN_EXE_flexjoint");
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let script = r#"set -e
+mount -t tmpfs tmpfs /dev/shm
+mount -t tmpfs tmpfs /tmp
+mount -t tmpfs tmpfs /run
+echo "isolated /dev/shm: [$(ls -A /dev/shm)]" >&2
+exe="$1"; shift
+exec "$exe" "$@""#;
+    let mut args = vec!["--mount", "--propagation", "private", "sh", "-c", script, "sh", exe, "logger"];
+    args.extend(["--zenoh-connect", &endpoint, "--instance", &inst.name, "--out", out, "--connect-timeout", "60"]);
+    args.extend(extra);
+    let w = Watched::spawn_program("unshare", &args);
+    let line = w.wait_for_line("isolated /dev/shm", Duration::from_secs(10));
+    assert_eq!(line, "isolated /dev/shm: []", "the remote side must not see the stack's shared memory");
+    w
+}
+
+fn launch(inst: &TestInstance, port: u16, duration: &str, extra: &[&str]) -> Proc {
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let out = inst.path("run");
+    let mut args = vec!["launch", "--instance", &inst.name, "--out", &out, "--duration", duration, "--json"];
+    args.extend(["--zenoh-listen", &endpoint]);
+    args.extend(extra);
+    Proc::spawn("launch", &args)
+}
+
+fn launch_report(launch: Proc, timeout_s: u64) -> Value {
+    let o = launch.wait(Duration::from_secs(timeout_s));
+    let report: Value = serde_json::from_slice(&o.stdout).unwrap_or_else(|e| {
+        panic!("launch --json is not JSON ({e}):\n{}", String::from_utf8_lossy(&o.stderr));
+    });
+    assert!(o.status.success(), "{report:#}\n{}", String::from_utf8_lossy(&o.stderr));
+    report
+}
+
+/// tests/mcap_compare.py on the two files; returns its JSON (asserting it found no problem).
+fn compare(local: &str, remote: &str, extra: &[&str]) -> Value {
+    let script = format!("{}/tests/mcap_compare.py", env!("CARGO_MANIFEST_DIR"));
+    let o: Output = Command::new(mcap_python()).arg(script).args([local, remote]).args(extra).output().unwrap();
+    let v: Value = serde_json::from_slice(&o.stdout)
+        .unwrap_or_else(|e| panic!("mcap_compare.py: {e}\n{}", String::from_utf8_lossy(&o.stderr)));
+    assert!(o.status.success(), "the remote file differs from the local one: {:#}", v["problems"]);
+    v
+}
+
+#[test]
+fn a_remote_logger_on_another_host_records_every_sample_and_the_same_metadata_as_the_local_file() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("zenoh");
+    let port = free_port();
+    let out = remote_dir(&inst);
+    // Started first: the stack waits (bounded) for it, so it records from the first sample.
+    let remote = remote_logger(&inst, port, &out, &[]);
+    let stack = launch(&inst, port, "5", &["--wait-remote", "30"]);
+    remote.wait_for_line("recording instance", Duration::from_secs(40));
+    let report = launch_report(stack, 90);
+    // It ends by itself when the run's end arrives.
+    let (status, stdout, stderr) = remote.wait(Duration::from_secs(30));
+    assert!(status.success(), "remote logger: {status}\n{stdout}\n{stderr}");
+    assert!(stdout.contains("ended by run ended"), "{stdout}");
+
+    let run = inst.path("run");
+    let (local_check, samples) = assert_mcap_holds_every_published_sample(&run);
+    assert!(samples > 4500, "a 5 s run at 1 kHz: {samples}");
+    let remote_mcap = format!("{out}/flexjoint.mcap");
+    let remote_check = mcap_check(&remote_mcap, &[]);
+    for topic in ["/joint/sensor", "/plant/truth", "/motor/command", "/controller/state"] {
+        let (l, r) = (&local_check["channels"][topic], &remote_check["channels"][topic]);
+        assert_eq!(r["messages"], l["messages"], "{topic}: {r:#}");
+        assert_eq!(r["first_seq"].as_u64(), Some(0), "{topic}: {r:#}");
+        assert_eq!(r["gaps"].as_u64(), Some(0), "{topic}: {r:#}");
+        assert_eq!(r["schema"], l["schema"], "{topic}");
+    }
+    let cmp = compare(&format!("{run}/flexjoint.mcap"), &remote_mcap, &[]);
+    assert_eq!(cmp["metadata"], serde_json::json!(["host", "logger_stats", "rt_settings", "run_config", "time_base"]));
+    // The end of the run brought the stack's histograms and reports along.
+    let att = remote_check["attachments"].as_array().unwrap();
+    for name in ["controller_report.json", "plant_report.json", "wake_latency.hgrm"] {
+        assert!(att.iter().any(|a| a == name), "{name} not attached remotely: {att:?}");
+    }
+    // The bridge's own account: everything published, nothing dropped, one remote subscriber.
+    let b = &report["bridge"];
+    assert_eq!(b["end_sent"], true, "{b:#}");
+    assert_eq!(b["remote_joined"].as_u64(), Some(1), "{b:#}");
+    for (topic, t) in b["topics"].as_object().unwrap() {
+        assert_eq!(t["dropped"].as_u64(), Some(0), "{topic}: {t}");
+        assert_eq!(t["published"], t["received"], "{topic}: {t}");
+    }
+    assert!(report["bridge_lost"].is_null(), "{report:#}");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn killing_the_remote_logger_mid_run_leaves_the_run_and_its_local_record_complete() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("zkill");
+    let port = free_port();
+    let out = remote_dir(&inst);
+    let remote = remote_logger(&inst, port, &out, &[]);
+    let stack = launch(&inst, port, "5", &["--wait-remote", "30"]);
+    remote.wait_for_line("recording instance", Duration::from_secs(40));
+    std::thread::sleep(Duration::from_millis(1500));
+    // The remote side vanishes without a word: SIGKILL to the logger (unshare and sh exec'd it, so
+    // it is the process spawned).
+    remote.proc.signal(libc::SIGKILL);
+    let (status, ..) = remote.wait(Duration::from_secs(10));
+    assert!(!status.success(), "the remote logger was killed");
+
+    let report = launch_report(stack, 90);
+    assert_eq!(report["ok"], true, "{report:#}");
+    let (check, _) = assert_mcap_holds_every_published_sample(&inst.path("run"));
+    let b = &report["bridge"];
+    assert_eq!(b["remote_left"].as_u64(), Some(1), "the bridge saw the remote side go: {b:#}");
+    assert!(report["bridge_lost"].is_null(), "{report:#}");
+    // Said loudly, into the local record too.
+    let log = std::fs::read_to_string(inst.path("run/bridge.log")).unwrap();
+    assert!(log.contains("no remote subscriber any more"), "{log}");
+    assert!(check["channels"]["/log"]["messages"].as_u64().unwrap() > 0);
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn a_remote_logger_started_after_the_stack_records_from_where_it_joined_with_the_schemas() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("zlate");
+    let port = free_port();
+    let out = remote_dir(&inst);
+    let stack = launch(&inst, port, "6", &[]);
+    // Join about two seconds into the run.
+    let t = std::time::Instant::now();
+    while !std::path::Path::new(&inst.path("run/bridge.log")).exists() && t.elapsed() < Duration::from_secs(20) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_secs(2));
+    let remote = remote_logger(&inst, port, &out, &[]);
+    let report = launch_report(stack, 90);
+    let (status, stdout, stderr) = remote.wait(Duration::from_secs(30));
+    assert!(status.success(), "remote logger: {status}\n{stdout}\n{stderr}");
+
+    let remote_mcap = format!("{out}/flexjoint.mcap");
+    let check = mcap_check(&remote_mcap, &[]);
+    let local = mcap_check(&inst.path("run/flexjoint.mcap"), &[]);
+    for topic in ["/joint/sensor", "/plant/truth", "/motor/command", "/controller/state"] {
+        let r = &check["channels"][topic];
+        let first = r["first_seq"].as_u64().unwrap();
+        assert!(first > 500, "{topic}: joined late, yet starts at seq {first}");
+        assert_eq!(r["gaps"].as_u64(), Some(0), "{topic}: {r:#}");
+        assert_eq!(r["last_seq"], local["channels"][topic]["last_seq"], "{topic}: to the end of the run");
+        // Decoded by the official reader with the schema the file carries.
+        assert!(r["fields"].as_array().is_some_and(|f| f.iter().any(|x| x == "header")), "{topic}: {r:#}");
+    }
+    compare(&inst.path("run/flexjoint.mcap"), &remote_mcap, &["--joined-late"]);
+    assert_eq!(report["bridge"]["remote_joined"].as_u64(), Some(1), "{:#}", report["bridge"]);
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn a_parameter_changed_in_the_remote_live_view_goes_through_the_controllers_validation() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("zlive");
+    let (port, live_port) = (free_port(), free_port());
+    let out = remote_dir(&inst);
+    let live = format!("127.0.0.1:{live_port}");
+    let remote = remote_logger(&inst, port, &out, &["--live", &live]);
+    let stack = launch(&inst, port, "6", &["--wait-remote", "30"]);
+    remote.wait_for_line("live view on", Duration::from_secs(40));
+    // Foxglove's own client, on the workstation's live view.
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/live_client.mjs");
+    let o = Command::new(live_node()).arg(script).args(["tune", &format!("ws://{live}")]).output().unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "live_client.mjs failed:\n{text}\n{}", String::from_utf8_lossy(&o.stderr));
+    let seen: Value = serde_json::from_str(&text).unwrap();
+    let report = launch_report(stack, 90);
+    let (status, ..) = remote.wait(Duration::from_secs(30));
+    assert!(status.success());
+
+    let kp = |p: &Value| p.as_array().and_then(|a| a.first()).and_then(|v| v["value"].as_f64());
+    assert_eq!(kp(&seen["set_kp"]), Some(3.0), "{:#}", seen["set_kp"]);
+    assert_eq!(kp(&seen["kp_after"]), Some(3.0));
+    // Every bad value refused with an error naming its key (the controller's validation).
+    let refusals = seen["refusals"].as_array().unwrap();
+    assert!(refusals.len() >= 5, "{refusals:#?}");
+    for r in refusals {
+        let key = r["sent"]["name"].as_str().unwrap();
+        let named =
+            r["status"].as_array().unwrap().iter().any(|s| s["message"].as_str().is_some_and(|m| m.contains(key)));
+        assert!(named, "no error naming {key}: {r:#}");
+    }
+    assert_eq!(kp(&seen["kp_end"]), Some(3.0), "the refusals left kp alone");
+    // The controller applied it: the stack's own record says so.
+    let params = Command::new(mcap_python())
+        .args([
+            "-c",
+            "import sys\nfrom mcap.reader import make_reader\nfrom mcap_ros2.decoder import DecoderFactory\n\
+             r = make_reader(open(sys.argv[1], 'rb'), decoder_factories=[DecoderFactory()])\n\
+             print(sorted({m.kp for _s, _c, _m, m in r.iter_decoded_messages(topics=['/controller/parameters'])}))",
+            &inst.path("run/flexjoint.mcap"),
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(
+        String::from_utf8_lossy(&params.stdout).trim(),
+        "[1.0, 3.0]",
+        "{}",
+        String::from_utf8_lossy(&params.stderr)
+    );
+    assert!(report["bridge"]["param_requests"].as_u64().unwrap() >= 1, "{:#}", report["bridge"]);
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn without_a_bridge_to_answer_a_remote_logger_gives_up_at_its_timeout_naming_the_endpoint() {
+    let inst = TestInstance::new("znone");
+    let port = free_port();
+    let out = remote_dir(&inst);
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let t = std::time::Instant::now();
+    let o = flexjoint(&[
+        "logger",
+        "--zenoh-connect",
+        &endpoint,
+        "--instance",
+        &inst.name,
+        "--out",
+        &out,
+        "--connect-timeout",
+        "2",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("no flexjoint bridge") && err.contains(&endpoint), "{err}");
+    assert!(t.elapsed() < Duration::from_secs(20), "{:?}", t.elapsed());
+    assert!(!std::path::Path::new(&format!("{out}/flexjoint.mcap")).exists(), "no file without a run");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn bad_zenoh_settings_are_refused_before_anything_starts() {
+    for (args, says) in [
+        (vec!["bridge", "--instance", "x"], "somewhere to listen or connect"),
+        (vec!["bridge", "--zenoh-listen", "udp/0.0.0.0:7447"], "tcp/<host>:<port>"),
+        (vec!["logger", "--zenoh-connect", "tcp/host"], "tcp/<host>:<port>"),
+        (vec!["logger", "--zenoh-connect", "tcp/127.0.0.1:7447", "--lockstep"], "for a local logger"),
+        (vec!["launch", "--wait-remote", "5"], "needs a bridge"),
+    ] {
+        let o = flexjoint(&args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(says), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn a_bridge_that_cannot_listen_is_reported_and_the_run_goes_on_without_it() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("zbusy");
+    // The port is taken: Zenoh cannot listen there.
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap().port();
+    let stack = launch(&inst, port, "2", &[]);
+    let o = stack.wait(Duration::from_secs(60));
+    let report: Value = serde_json::from_slice(&o.stdout).unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{report:#}\n{err}");
+    assert!(report["bridge_lost"].as_str().is_some_and(|l| l.contains("failed to start")), "{report:#}");
+    assert!(err.contains("WITHOUT REMOTE ACCESS"), "{err}");
+    assert_mcap_holds_every_published_sample(&inst.path("run"));
+    drop(taken);
+}
