@@ -260,9 +260,10 @@ impl FlexibleArm {
     pub fn dof(&self) -> usize {
         self.model.dof()
     }
-    /// The rigid-body workspace this arm owns (M(q) of the last derivative is in it).
-    pub fn workspace(&mut self) -> &mut ArmWorkspace {
-        &mut self.ws
+    /// The rigid-body model with the workspace this arm owns, to evaluate M(q), g(q), ... of
+    /// the arm without a second workspace (M(q) of the last derivative stage is in it).
+    pub fn model_and_workspace(&mut self) -> (&ArmModel, &mut ArmWorkspace) {
+        (&self.model, &mut self.ws)
     }
 
     /// Joint (spring) torques `tau_i = K_i (theta_i/n_i − q_i)` [Nm]: what the torque sensors read.
