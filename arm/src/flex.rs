@@ -34,7 +34,7 @@ use crate::model::{ArmModel, ArmWorkspace, DynamicsError};
 /// The physical parameters of one flexible joint (the names of the config's `[joint]` keys).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FlexJointParams {
-    /// n, gear ratio (motor turns per link turn) [-].
+    /// n, gear ratio (motor turns per link turn) (-).
     pub gear_ratio: f64,
     /// K, joint (torque sensor) stiffness [Nm/rad].
     pub stiffness_nm_per_rad: f64,
@@ -84,11 +84,11 @@ pub enum FlexParamsError {
 /// q', q'', theta', theta''). Each vector has N entries, joint order of [`ArmModel::joints`].
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct ArmState {
-    /// Link angles q [rad].
+    /// Link angles q (rad).
     pub q_rad: Vec<f64>,
     /// Link velocities q' [rad/s].
     pub q_dot_rad_per_s: Vec<f64>,
-    /// Motor angles theta (motor side of the gear) [rad].
+    /// Motor angles theta (motor side of the gear) (rad).
     pub theta_rad: Vec<f64>,
     /// Motor velocities theta' [rad/s].
     pub theta_dot_rad_per_s: Vec<f64>,
@@ -149,7 +149,7 @@ impl ArmState {
 
 /// Torques from outside the model, added to the joint equations (the disturbance hook).
 pub trait ExternalTorques {
-    /// Write the external torques at time `t_s` [s]: `link_nm[i]` is added to the link-side
+    /// Write the external torques at time `t_s` (s): `link_nm[i]` is added to the link-side
     /// equation of joint i (a torque on link i about its joint axis, tau_ext), `motor_nm[i]` to
     /// its motor side (tau_ext_m; plant-sim's motor disturbance ρm enters as −ρm). Both slices
     /// arrive zeroed. Called once per RK4 stage; must not allocate if the step is to stay
@@ -172,7 +172,7 @@ impl<F: FnMut(f64, &mut [f64], &mut [f64])> ExternalTorques for F {
     }
 }
 
-/// The total energy of the flexible arm and its parts [J] (see the module doc).
+/// The total energy of the flexible arm and its parts in J (see the module doc).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ArmEnergy {
     /// `½ q'ᵀ M(q) q'`.
@@ -266,7 +266,7 @@ impl FlexibleArm {
         (&self.model, &mut self.ws)
     }
 
-    /// Joint (spring) torques `tau_i = K_i (theta_i/n_i − q_i)` [Nm]: what the torque sensors read.
+    /// Joint (spring) torques `tau_i = K_i (theta_i/n_i − q_i)` (Nm): what the torque sensors read.
     pub fn joint_torques(&self, x: &ArmState, tau_nm: &mut [f64]) {
         for (((t, p), q), th) in tau_nm.iter_mut().zip(&self.joints).zip(&x.q_rad).zip(&x.theta_rad) {
             *t = p.stiffness_nm_per_rad * (th / p.gear_ratio - q);

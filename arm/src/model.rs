@@ -41,11 +41,11 @@ pub const DEFAULT_GRAVITY_M_PER_S2: f64 = 9.81;
 /// Position, velocity and effort limits of a joint as the URDF gives them. Exposed, not enforced.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct JointLimits {
-    /// Lowest position [rad] (−∞ for a continuous joint).
+    /// Lowest position in rad (−∞ for a continuous joint).
     pub lower_rad: f64,
-    /// Highest position [rad] (+∞ for a continuous joint).
+    /// Highest position in rad (+∞ for a continuous joint).
     pub upper_rad: f64,
-    /// Largest joint torque [Nm] (the URDF's `effort`; 0 if not given).
+    /// Largest joint torque in Nm (the URDF's `effort`; 0 if not given).
     pub effort_nm: f64,
     /// Largest speed [rad/s] (the URDF's `velocity`; 0 if not given).
     pub velocity_rad_per_s: f64,
@@ -174,7 +174,7 @@ impl ArmModel {
     pub fn locked_joints(&self) -> &[String] {
         &self.locked_joints
     }
-    /// Mass of body i [kg] (the link joint i moves plus everything fixed to it).
+    /// Mass of body i in kg (the link joint i moves plus everything fixed to it).
     pub fn body_mass_kg(&self, i: usize) -> f64 {
         self.bodies[i].inertia.mass
     }
@@ -266,7 +266,7 @@ impl ArmModel {
         }
     }
 
-    /// Inverse dynamics (RNEA): the joint torques `tau = M(q) q'' + C(q, q') q' + g(q)` [Nm] that
+    /// Inverse dynamics (RNEA): the joint torques `tau = M(q) q'' + C(q, q') q' + g(q)` (Nm) that
     /// produce the accelerations `qdd_rad_per_s2` at (q, q'). Panics if a slice's length is not N.
     pub fn inverse_dynamics(
         &self,
@@ -282,20 +282,20 @@ impl ArmModel {
         self.rnea_pass(ws, Some(qd_rad_per_s), Some(qdd_rad_per_s2), &self.gravity_m_per_s2, tau_nm);
     }
 
-    /// The gravity torques g(q) = RNEA(q, 0, 0) [Nm]: what the joints must apply to hold q.
+    /// The gravity torques g(q) = RNEA(q, 0, 0) (Nm): what the joints must apply to hold q.
     pub fn gravity_torques(&self, ws: &mut ArmWorkspace, q_rad: &[f64], g_nm: &mut [f64]) {
         self.update_transforms(ws, q_rad);
         self.rnea_pass(ws, None, None, &self.gravity_m_per_s2, g_nm);
     }
 
-    /// The bias torques `C(q, q') q' + g(q)` = RNEA(q, q', 0) [Nm].
+    /// The bias torques `C(q, q') q' + g(q)` = RNEA(q, q', 0) (Nm).
     pub fn bias_torques(&self, ws: &mut ArmWorkspace, q_rad: &[f64], qd_rad_per_s: &[f64], bias_nm: &mut [f64]) {
         self.check_len("q'", qd_rad_per_s.len());
         self.update_transforms(ws, q_rad);
         self.rnea_pass(ws, Some(qd_rad_per_s), None, &self.gravity_m_per_s2, bias_nm);
     }
 
-    /// The Coriolis and centrifugal torques `C(q, q') q'` [Nm] (RNEA with gravity off, equal to
+    /// The Coriolis and centrifugal torques `C(q, q') q'` in Nm (RNEA with gravity off, equal to
     /// RNEA(q, q', 0) − g(q)).
     pub fn coriolis_torques(&self, ws: &mut ArmWorkspace, q_rad: &[f64], qd_rad_per_s: &[f64], c_nm: &mut [f64]) {
         self.check_len("q'", qd_rad_per_s.len());
@@ -362,7 +362,7 @@ impl ArmModel {
         Ok(())
     }
 
-    /// Kinetic energy `½ Σ vᵢᵀ Iᵢ vᵢ` [J] (equal to `½ q'ᵀ M(q) q'`).
+    /// Kinetic energy `½ Σ vᵢᵀ Iᵢ vᵢ` in J (equal to `½ q'ᵀ M(q) q'`).
     pub fn kinetic_energy(&self, ws: &mut ArmWorkspace, q_rad: &[f64], qd_rad_per_s: &[f64]) -> f64 {
         self.check_len("q'", qd_rad_per_s.len());
         self.update_transforms(ws, q_rad);
@@ -376,7 +376,7 @@ impl ArmModel {
         0.5 * e
     }
 
-    /// Potential energy of gravity `U = −Σ mᵢ gᵀ cᵢ` [J], cᵢ body i's centre of mass in the base
+    /// Potential energy of gravity `U = −Σ mᵢ gᵀ cᵢ` (J), cᵢ body i's centre of mass in the base
     /// frame (zero at the base frame's origin; the fixed base itself is not counted).
     pub fn potential_energy(&self, ws: &mut ArmWorkspace, q_rad: &[f64]) -> f64 {
         self.update_transforms(ws, q_rad);

@@ -195,7 +195,7 @@ impl Transform {
 /// frame's origin (see the module doc).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SpatialInertia {
-    /// m [kg].
+    /// m (kg).
     pub mass: f64,
     /// h = m c [kg m], c the centre of mass in this frame.
     pub h: Vector3<f64>,

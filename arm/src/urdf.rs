@@ -123,7 +123,7 @@ pub enum LoadError {
     InvalidMass {
         /// The link.
         link: String,
-        /// Its mass [kg].
+        /// Its mass (kg).
         mass_kg: f64,
     },
     /// A rotational inertia that is not positive definite (or a massless link with inertia).
@@ -141,7 +141,7 @@ pub enum LoadError {
     MasslessBody {
         /// The joint.
         joint: String,
-        /// The folded body's mass [kg].
+        /// The folded body's mass (kg).
         mass_kg: f64,
     },
     /// A joint axis of zero length or with non-finite components.
@@ -157,9 +157,9 @@ pub enum LoadError {
     InvalidLimits {
         /// The joint.
         joint: String,
-        /// Lower limit [rad].
+        /// Lower limit (rad).
         lower_rad: f64,
-        /// Upper limit [rad].
+        /// Upper limit (rad).
         upper_rad: f64,
     },
     /// A non-finite number in an origin.
