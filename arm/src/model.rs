@@ -220,6 +220,7 @@ impl ArmModel {
     #[inline]
     fn update_transforms(&self, ws: &mut ArmWorkspace, q_rad: &[f64]) {
         self.check_len("q", q_rad.len());
+        assert_eq!(ws.x.len(), self.dof(), "the workspace was made for an arm of {} joints", ws.x.len());
         for ((x, b), &q) in ws.x.iter_mut().zip(&self.bodies).zip(q_rad) {
             *x = b.transform(q);
         }
