@@ -121,7 +121,7 @@ fn a_remote_logger_on_another_host_records_every_sample_and_the_same_metadata_as
 }
 
 #[test]
-fn killing_the_remote_logger_mid_run_leaves_the_run_and_its_local_record_complete() {
+fn killing_the_remote_logger_mid_run_leaves_the_run_and_its_local_record_complete_and_a_new_one_can_join() {
     let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     let inst = TestInstance::new("zkill");
     let port = free_port();
@@ -135,12 +135,22 @@ fn killing_the_remote_logger_mid_run_leaves_the_run_and_its_local_record_complet
     remote.proc.signal(libc::SIGKILL);
     let (status, ..) = remote.wait(Duration::from_secs(10));
     assert!(!status.success(), "the remote logger was killed");
+    // Reconnecting later works: a new remote logger records the rest of the run.
+    std::thread::sleep(Duration::from_millis(500));
+    let again_out = format!("{out}-again");
+    std::fs::create_dir_all(&again_out).unwrap();
+    let again = remote_logger(&inst, port, &again_out, &[]);
 
     let report = launch_report(stack, 90);
     assert_eq!(report["ok"], true, "{report:#}");
     let (check, _) = assert_mcap_holds_every_published_sample(&inst.path("run"));
     let b = &report["bridge"];
-    assert_eq!(b["remote_left"].as_u64(), Some(1), "the bridge saw the remote side go: {b:#}");
+    assert!(b["remote_left"].as_u64() >= Some(1), "the bridge saw the remote side go: {b:#}");
+    assert_eq!(b["remote_joined"].as_u64(), Some(2), "and the second one come: {b:#}");
+    let (status, stdout, stderr) = again.wait(Duration::from_secs(30));
+    assert!(status.success(), "second remote logger: {status}\n{stdout}\n{stderr}");
+    compare(&inst.path("run/flexjoint.mcap"), &format!("{again_out}/flexjoint.mcap"), &["--joined-late"]);
+    let _ = std::fs::remove_dir_all(&again_out);
     assert!(report["bridge_lost"].is_null(), "{report:#}");
     // Said loudly, into the local record too.
     let log = std::fs::read_to_string(inst.path("run/bridge.log")).unwrap();

@@ -241,7 +241,10 @@ pub fn run_remote(cfg: &Config, opts: &RemoteOptions) -> Result<RemoteRun, Logge
     let mut run_end: Option<RunEnd> = None;
     let end = 'run: loop {
         let sig = termination_requested();
-        while let Ok(Some(s)) = samples.try_recv() {
+        // Woken by the first message (or after 2 ms), then everything queued: a sample is written
+        // when it arrives, not at the next tick of a polling period.
+        let first = samples.recv_timeout(Duration::from_millis(2)).ok().flatten();
+        for s in first.into_iter().chain(std::iter::from_fn(|| samples.try_recv().ok().flatten())) {
             match keys.classify(s.key_expr().as_str()) {
                 Key::Topic(topic) => {
                     let Some(meta) = s.attachment().and_then(|a| SampleMeta::from_bytes(&a.to_bytes()).ok()) else {
@@ -306,7 +309,6 @@ pub fn run_remote(cfg: &Config, opts: &RemoteOptions) -> Result<RemoteRun, Logge
         {
             break RemoteEnd::BridgeLost;
         }
-        std::thread::sleep(Duration::from_millis(2));
     };
     let stop = monotonic_ns();
     let (end_metadata, attachments, reason) = match &run_end {
