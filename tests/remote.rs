@@ -17,7 +17,7 @@ static REALTIME: Mutex<()> = Mutex::new(());
 
 /// A directory outside /tmp (which the remote side's namespace replaces), for the remote run.
 fn remote_dir(inst: &TestInstance) -> String {
-    let d = format!("{}/remote-{}", env!("CARGO_TARGET_TMPDIR"), inst.name);
+    let d = format!("/var/tmp/flexjoint-remote-{}", inst.name);
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d
@@ -29,13 +29,15 @@ fn remote_dir(inst: &TestInstance) -> String {
 fn remote_logger(inst: &TestInstance, port: u16, out: &str, extra: &[&str]) -> Watched {
     let exe = env!("CARGO_BIN_EXE_flexjoint");
     let endpoint = format!("tcp/127.0.0.1:{port}");
+    // The executable is opened before /tmp is replaced (a clone under /tmp would vanish with it)
+    // and run through its descriptor.
     let script = r#"set -e
+exec 3<"$1"; shift
 mount -t tmpfs tmpfs /dev/shm
 mount -t tmpfs tmpfs /tmp
 mount -t tmpfs tmpfs /run
 echo "isolated /dev/shm: [$(ls -A /dev/shm)]" >&2
-exe="$1"; shift
-exec "$exe" "$@""#;
+exec /proc/self/fd/3 "$@""#;
     let mut args = vec!["--mount", "--propagation", "private", "sh", "-c", script, "sh", exe, "logger"];
     args.extend(["--zenoh-connect", &endpoint, "--instance", &inst.name, "--out", out, "--connect-timeout", "60"]);
     args.extend(extra);

@@ -42,7 +42,8 @@ for r in $(seq 1 "$rounds"); do
     else
       port=$(( 20000 + RANDOM % 20000 ))
       taskset -c 0 unshare --mount --propagation private sh -c '
-        mount -t tmpfs tmpfs /dev/shm && mount -t tmpfs tmpfs /tmp && exec "$0" logger --zenoh-connect "$1" --instance "$2" --out "$3" --connect-timeout 60' \
+        exec 3<"$0" && mount -t tmpfs tmpfs /dev/shm && mount -t tmpfs tmpfs /tmp &&
+        exec /proc/self/fd/3 logger --zenoh-connect "$1" --instance "$2" --out "$3" --connect-timeout 60' \
         "$exe" "tcp/127.0.0.1:$port" "$inst" "$out-remote" > "$work/remote.out" 2>&1 &
       remote=$!
       "$exe" launch --instance "$inst" --duration "$secs" --out "$out" --json \
