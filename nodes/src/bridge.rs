@@ -35,8 +35,7 @@ use flexjoint_common::report::{BridgeReport, BridgedTopic};
 use flexjoint_common::samples::{LogEvent, ParameterReply, ParameterRequest, param_status};
 use flexjoint_common::signals::termination_requested;
 use flexjoint_common::topics::{TOPICS, Topic};
-use flexjoint_ipc::events::EventLog;
-use flexjoint_ipc::services::{self, Instance, PortError, PubSub, ServiceError};
+use flexjoint_ipc::services::{self, PortError, PubSub, ServiceError};
 use flexjoint_logger::recorder::{Encoded, MessageEncoder, RecorderError, channel_schemas};
 use flexjoint_logger::schema::Message;
 use flexjoint_remote::keys::Keys;
@@ -46,7 +45,6 @@ use flexjoint_remote::zenoh::qos::CongestionControl;
 use flexjoint_remote::zenoh::query::Query;
 use flexjoint_remote::zenoh::{self, Wait};
 use flexjoint_remote::{Endpoints, RemoteError};
-use flexjoint_rt::session::{self as rt, RtReport};
 use iceoryx2::prelude::*;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -247,15 +245,8 @@ impl ParamForwarder {
 
 /// Bridge until stopped; returns the report.
 pub fn run(cfg: &Config, opts: &BridgeOptions) -> Result<BridgeReport, BridgeError> {
-    // Pinned first: Zenoh's and iceoryx2's threads inherit the non-real-time CPU.
-    let mut rt_report = RtReport::default();
-    rt::pin_current_thread(cfg.realtime.logger_cpu, &mut rt_report);
-    let instance = Instance::for_mode(&cfg.instance, opts.lockstep)?;
-    let node = instance.create_node("bridge")?;
-    let mut log = EventLog::open(&node, "bridge")?;
-    for r in &rt_report.refusals {
-        log.warn(r);
-    }
+    // Pinned first (in there): Zenoh's and iceoryx2's threads inherit the non-real-time CPU.
+    let (node, mut log) = crate::topics::open_recording_node::<BridgeError>(cfg, "bridge", opts.lockstep)?;
     let keys = Keys::of(&cfg.instance);
     let session = match flexjoint_remote::open(&cfg.zenoh, &opts.endpoints) {
         Ok(s) => s,

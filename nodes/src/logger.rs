@@ -17,11 +17,9 @@ use flexjoint_common::config::Config;
 use flexjoint_common::report::{self, Logged, RtSettings};
 use flexjoint_common::samples::{LogEvent, LogLevel};
 use flexjoint_common::signals::termination_requested;
-use flexjoint_ipc::events::EventLog;
-use flexjoint_ipc::services::{Instance, PortError, ServiceError};
+use flexjoint_ipc::services::{PortError, ServiceError};
 use flexjoint_logger::recorder::{McapRecorder, RecorderError, TimeBase, Topic};
 use flexjoint_remote::wire::MetadataRecord;
-use flexjoint_rt::session::{self as rt, RtReport};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -84,14 +82,7 @@ pub enum LoggerError {
 
 /// Record until the run ends; returns the report.
 pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerError> {
-    let mut rt_report = RtReport::default();
-    rt::pin_current_thread(cfg.realtime.logger_cpu, &mut rt_report);
-    let instance = Instance::for_mode(&cfg.instance, opts.lockstep)?;
-    let node = instance.create_node("logger")?;
-    let mut log = EventLog::open(&node, "logger")?;
-    for r in &rt_report.refusals {
-        log.warn(r);
-    }
+    let (node, mut log) = crate::topics::open_recording_node::<LoggerError>(cfg, "logger", opts.lockstep)?;
     // The live view first: an address in use ends the logger before the stack waits for it.
     let mut live = opts.live.map(|addr| live::LiveLink::start(&node, cfg, addr)).transpose()?;
     let subs: TopicSubscribers = TopicSubscribers::open::<LoggerError>(&node)?;

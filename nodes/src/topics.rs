@@ -17,6 +17,25 @@ use flexjoint_logger::schema::Message;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
+/// The node of a process that takes every topic at normal priority (logger, bridge): pinned to
+/// `realtime.logger_cpu` first (threads it starts later inherit that CPU, never the
+/// controller's), its node created, its events log opened; a refused pinning is said there.
+pub fn open_recording_node<E: From<ServiceError>>(
+    cfg: &flexjoint_common::config::Config,
+    role: &'static str,
+    lockstep: bool,
+) -> Result<(StackNode, flexjoint_ipc::events::EventLog), E> {
+    let mut rt_report = flexjoint_rt::session::RtReport::default();
+    flexjoint_rt::session::pin_current_thread(cfg.realtime.logger_cpu, &mut rt_report);
+    let instance = services::Instance::for_mode(&cfg.instance, lockstep)?;
+    let node = instance.create_node(role)?;
+    let mut log = flexjoint_ipc::events::EventLog::open(&node, role)?;
+    for r in &rt_report.refusals {
+        log.warn(r);
+    }
+    Ok((node, log))
+}
+
 /// Where the drained samples go.
 pub trait TopicSink {
     /// What a failed write is.
