@@ -309,3 +309,35 @@ fn a_bridge_that_cannot_listen_is_reported_and_the_run_goes_on_without_it() {
     assert_mcap_holds_every_published_sample(&inst.path("run"));
     drop(taken);
 }
+
+#[test]
+fn a_stalled_remote_side_costs_the_bridge_counted_drops_and_the_run_nothing() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("zstall");
+    let port = free_port();
+    let out = remote_dir(&inst);
+    // A small queue (a quarter of a second of traffic), so the stall shows as drops at once.
+    let cfg = inst.path("stall.toml");
+    std::fs::write(&cfg, "[zenoh]\nqueue_messages = 1024\n").unwrap();
+    let remote = remote_logger(&inst, port, &out, &[]);
+    let stack = launch(&inst, port, "12", &["--wait-remote", "30", "--config", &cfg]);
+    remote.wait_for_line("recording instance", Duration::from_secs(40));
+    std::thread::sleep(Duration::from_millis(1000));
+    // The remote logger stops reading (SIGSTOP): its socket fills, Zenoh's blocking publication
+    // waits, the bridge's queue fills and drops; after Zenoh's wait_before_close the link goes.
+    remote.proc.signal(libc::SIGSTOP);
+    let report = launch_report(stack, 120);
+    remote.proc.signal(libc::SIGKILL);
+    assert_eq!(report["ok"], true, "{report:#}");
+    assert_mcap_holds_every_published_sample(&inst.path("run"));
+    let b = &report["bridge"];
+    let dropped: u64 = b["topics"].as_object().unwrap().values().map(|t| t["dropped"].as_u64().unwrap()).sum();
+    eprintln!("bridge under a stalled remote side: {dropped} dropped, {b}");
+    assert!(dropped > 0, "a stalled remote side must cost the bridge's queue, counted: {b:#}");
+    let log = std::fs::read_to_string(inst.path("run/bridge.log")).unwrap();
+    assert!(log.contains("queue to the network full"), "{log}");
+    // The controller kept its rate: every period but a handful ran.
+    let c = &report["controller_timing"];
+    assert!(c["missed_periods"].as_u64().unwrap() * 20 < c["cycles"].as_u64().unwrap(), "{c:#}");
+    let _ = std::fs::remove_dir_all(&out);
+}
