@@ -235,6 +235,9 @@ pub fn run_remote(cfg: &Config, opts: &RemoteOptions) -> Result<RemoteRun, Logge
         say(&format!("live view on ws://{} (Foxglove: Open connection -> Foxglove WebSocket)", l.server.addr()));
     }
     say(&format!("recording instance {:?} from the bridge to {}", info.instance, path.display()));
+    if info.bridged.len() < info.channels.len() {
+        say(&format!("the bridge publishes only {} (zenoh.topics of the stack's config)", info.bridged.join(", ")));
+    }
     let start = monotonic_ns();
     let (mut present, mut lost_since) = (true, None::<u64>);
     let mut malformed = 0u64;
