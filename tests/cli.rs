@@ -104,7 +104,7 @@ fn config_check_rejects_bad_values_with_exit_2_naming_the_key() {
 
 #[test]
 fn shipped_configs_are_valid() {
-    for f in ["config/paper.toml", "config/sea.toml"] {
+    for f in ["config/paper.toml", "config/sea.toml", "config/two-link.toml", "config/panda.toml"] {
         let o = flexjoint(&["config", "check", &repo(f)]);
         assert!(o.status.success(), "{f}: {}", text(&o).1);
     }
@@ -136,6 +136,71 @@ fn simulate_writes_csv_and_json_metrics() {
     assert_eq!(lines.next().unwrap().split(',').count(), 12);
     assert_eq!(lines.count(), 1000, "one row per control sample");
     let _ = std::fs::remove_file(csv);
+}
+
+#[test]
+fn simulate_an_arm_writes_per_joint_columns_and_metrics() {
+    let csv = std::env::temp_dir().join(format!("flexjoint-cli-{}-arm.csv", std::process::id()));
+    let o = flexjoint(&[
+        "simulate",
+        "--config",
+        &repo("config/panda.toml"),
+        "--duration",
+        "0.6",
+        "--json",
+        "--csv",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let (out, _) = text(&o);
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["metrics"].as_array().unwrap().len(), 7, "{out}");
+    assert!(v["metrics"][3]["rms_e"].is_f64() && v["metrics"][3]["max_abs_coupling"].is_f64(), "{out}");
+    let body = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = body.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(header.len(), 1 + 6 * 7);
+    assert_eq!(header[..7], ["t_s", "q1_rad", "dq1_rad_s", "theta1_rad", "dtheta1_rad_s", "tau1_nm", "tau_m1_nm"]);
+    assert_eq!(header[42], "tau_m7_nm");
+    assert_eq!(lines.count(), 600, "one row per control sample");
+    let _ = std::fs::remove_file(csv);
+    // The two-link preset runs too (and the 1-DOF CSV kept its 12 columns: the test above).
+    let o = flexjoint(&["simulate", "--config", &repo("config/two-link.toml"), "--duration", "0.2"]);
+    assert!(o.status.success(), "{}", text(&o).1);
+}
+
+#[test]
+fn a_bad_arm_config_exits_2_naming_the_key() {
+    let two_link = std::fs::read_to_string(repo("config/two-link.toml")).unwrap();
+    let abs =
+        two_link.replace("urdf = \"urdf/two-link.urdf\"", &format!("urdf = \"{}\"", repo("config/urdf/two-link.urdf")));
+    let cases = [
+        ("missing.toml", abs.replace("urdf/two-link.urdf", "urdf/missing.urdf"), "`arm.urdf`"),
+        ("tip.toml", abs.replace("[arm]\n", "[arm]\ntip_link = \"no_such_link\"\n"), "`arm.tip_link`"),
+        (
+            "count.toml",
+            format!(
+                "{abs}\n[[arm.joint]]\ngear_ratio = 100.0\nstiffness_nm_per_rad = 1e4\nmotor_inertia_kgm2 = 5e-5\n"
+            ),
+            "`arm.joint`",
+        ),
+        (
+            "range.toml",
+            abs.replacen("stiffness_nm_per_rad = 1e4", "stiffness_nm_per_rad = -1e4", 2).replacen(
+                "stiffness_nm_per_rad = -1e4",
+                "stiffness_nm_per_rad = 1e4",
+                1,
+            ),
+            "`arm.joint[2].stiffness_nm_per_rad`",
+        ),
+    ];
+    for (name, text_, key) in cases {
+        let f = temp_file(name, &text_);
+        let o = flexjoint(&["simulate", "--config", f.to_str().unwrap()]);
+        let (_, err) = text(&o);
+        assert_eq!(o.status.code(), Some(2), "{name}: {err}");
+        assert!(err.contains(key), "{name}: {err}");
+    }
 }
 
 #[test]

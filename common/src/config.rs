@@ -48,6 +48,111 @@ pub struct Config {
     pub logger: LoggerParams,
     /// The Zenoh bridge: recording and watching the run from another host (docs/REMOTE.md).
     pub zenoh: ZenohParams,
+    /// An N-joint arm from a URDF instead of the one joint of `[joint]` (docs/ARM.md). Absent (the
+    /// default): the 1-DOF stack, unchanged.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub arm: Option<ArmParams>,
+}
+
+/// An arm of N flexible joints whose links come from a URDF (issue #18, docs/ARM.md).
+///
+/// With `[arm]` the plant is `flexjoint_arm::FlexibleArm` and the controller runs the paper's PD
+/// (+ DOB) on every joint; `[joint]` and `[disturbance]` do not apply (each `[[arm.joint]]` has its
+/// own), the `[controller]` table gives the shared settings (mode, discretisation, torque-rate
+/// source, limits) and the defaults of the per-joint gains. The checks that need the URDF (it can
+/// be read, it has as many joints as there are `[[arm.joint]]` tables) are made where the URDF is
+/// loaded (`flexjoint_sim::arm`), with the same key-naming errors.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArmParams {
+    /// The URDF file, relative to the config file (resolved by [`Config::from_file`]).
+    pub urdf: String,
+    /// g, gravity acceleration [m/s^2], along the URDF root frame's -z.
+    #[serde(default = "default_gravity_m_per_s2")]
+    pub gravity_m_per_s2: f64,
+    /// The chain's last link; "" = the chain down to the last revolute joint (one branch only).
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub tip_link: String,
+    /// One table per revolute joint of the chain, in chain order (`[[arm.joint]]`).
+    #[serde(rename = "joint", default)]
+    pub joints: Vec<ArmJointParams>,
+}
+
+fn default_gravity_m_per_s2() -> f64 {
+    9.81
+}
+
+/// One flexible joint of the arm: the physics (names of the `[joint]` keys; the link's inertia
+/// comes from the URDF) and its controller settings (names of the `[controller]` keys; a missing
+/// one takes the `[controller]` value).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArmJointParams {
+    /// n, gear ratio motor:link [-].
+    pub gear_ratio: f64,
+    /// K, joint (torque sensor) stiffness [Nm/rad].
+    pub stiffness_nm_per_rad: f64,
+    /// J_m, rotor inertia on the motor side [kg m^2].
+    pub motor_inertia_kgm2: f64,
+    /// B_m, motor viscous friction [Nm s/rad].
+    #[serde(default)]
+    pub motor_damping_nms_per_rad: f64,
+    /// B_l, link viscous friction [Nm s/rad].
+    #[serde(default)]
+    pub link_damping_nms_per_rad: f64,
+    /// Kp of this joint's PD, eq. (11); default `controller.kp`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kp: Option<f64>,
+    /// Kd of this joint's PD [s]; default `controller.kd_s`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kd_s: Option<f64>,
+    /// Jn, the DOB's nominal link inertia [kg m^2]; default: the diagonal entry M_ii of the
+    /// controller's own mass matrix at the nominal pose `scenario.initial_link_angles_rad`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub nominal_link_inertia_kgm2: Option<f64>,
+    /// fc of this joint's Q31 filter, eq. (10) [s]; default `controller.q_filter_time_constant_s`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub q_filter_time_constant_s: Option<f64>,
+    /// A load torque on this joint's motor shaft, rho_m(t) = offset + amplitude sin(frequency t)
+    /// (the `motor` placement of `[disturbance]`): constant part [Nm].
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub disturbance_offset_nm: f64,
+    /// Its amplitude [Nm].
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub disturbance_amplitude_nm: f64,
+    /// Its angular frequency [rad/s].
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub disturbance_frequency_rad_per_s: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
+}
+
+/// The arm's scenario (`scenario.arm_scenario`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ArmScenario {
+    /// Desired joint torques = gravity g(q) at the measured link angles, from the controller's
+    /// own model of the URDF (the arm floats), plus a torque step on `scenario.arm_step_joint`.
+    #[default]
+    GravityComp,
+    /// No controller: zero motor torque, no disturbance, released at rest with unloaded springs
+    /// (a physics check: with zero damping the total energy is conserved).
+    Free,
+}
+
+impl ArmScenario {
+    /// The name used in the config.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ArmScenario::GravityComp => "gravity-comp",
+            ArmScenario::Free => "free",
+        }
+    }
+    fn is_default(&self) -> bool {
+        *self == ArmScenario::default()
+    }
 }
 
 /// Physical parameters of the one-degree-of-freedom flexible joint, paper Table 1.
@@ -335,6 +440,27 @@ pub struct ScenarioParams {
     /// Extra command delay in `flexjoint simulate` only [s] (0 = the command acts over
     /// [t_k, t_k + period)). At most 10 periods.
     pub command_delay_s: f64,
+    /// Arm only: the link angles q(0) [rad], one per `[[arm.joint]]`; empty = all zero. Also the
+    /// nominal pose of the per-joint nominal link inertias.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub initial_link_angles_rad: Vec<f64>,
+    /// Arm only: "gravity-comp" (default) or "free".
+    #[serde(skip_serializing_if = "ArmScenario::is_default")]
+    pub arm_scenario: ArmScenario,
+    /// Arm only, gravity-comp: the joint (1 ..= N, as in `[[arm.joint]]` order) that gets a torque
+    /// step of `step_nm` on top of gravity compensation; absent = gravity compensation alone.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub arm_step_joint: Option<usize>,
+    /// Arm only: when the step starts [s] (default 0.5 s, the start of the metrics window).
+    #[serde(skip_serializing_if = "is_default_arm_step_time")]
+    pub arm_step_time_s: f64,
+}
+
+/// Default of [`ScenarioParams::arm_step_time_s`] [s].
+pub const DEFAULT_ARM_STEP_TIME_S: f64 = 0.5;
+
+fn is_default_arm_step_time(v: &f64) -> bool {
+    *v == DEFAULT_ARM_STEP_TIME_S
 }
 
 impl Default for ScenarioParams {
@@ -346,6 +472,10 @@ impl Default for ScenarioParams {
             tracking_frequency_rad_per_s: 2.0,
             duration_s: 10.0,
             command_delay_s: 0.0,
+            initial_link_angles_rad: Vec::new(),
+            arm_scenario: ArmScenario::GravityComp,
+            arm_step_joint: None,
+            arm_step_time_s: DEFAULT_ARM_STEP_TIME_S,
         }
     }
 }
@@ -559,6 +689,30 @@ pub enum ConfigError {
         /// The allowed range, in words.
         allowed: String,
     },
+    /// A value of one `[[arm.joint]]` table is outside its allowed range.
+    #[error("invalid value for `arm.joint[{joint}].{field}`: {value} (allowed: {allowed})")]
+    InvalidArmJoint {
+        /// Which table: 1 ..= N, in file order (the i of the CSV's `q{i}_rad`).
+        joint: usize,
+        /// The key inside the table, e.g. `gear_ratio`.
+        field: &'static str,
+        /// The offending value, as written.
+        value: String,
+        /// The allowed range, in words.
+        allowed: String,
+    },
+}
+
+impl ConfigError {
+    /// The dotted key an [`ConfigError::Invalid`] or [`ConfigError::InvalidArmJoint`] names
+    /// (`arm.joint[2].gear_ratio`); None for read and parse errors.
+    pub fn key(&self) -> Option<String> {
+        match self {
+            ConfigError::Invalid { key, .. } => Some((*key).to_owned()),
+            ConfigError::InvalidArmJoint { joint, field, .. } => Some(format!("arm.joint[{joint}].{field}")),
+            _ => None,
+        }
+    }
 }
 
 impl Config {
@@ -583,6 +737,12 @@ impl Config {
         if !z.is_empty() && Path::new(z.as_str()).is_relative() {
             let base = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
             *z = base.join(z.as_str()).display().to_string();
+        }
+        if let Some(arm) = &mut cfg.arm
+            && Path::new(arm.urdf.as_str()).is_relative()
+        {
+            let base = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+            arm.urdf = base.join(arm.urdf.as_str()).display().to_string();
         }
         Ok(cfg)
     }
@@ -765,7 +925,141 @@ impl Config {
         if !(16..=1_048_576).contains(&z.queue_messages) {
             return Err(invalid("zenoh.queue_messages", z.queue_messages, "16 ..= 1048576"));
         }
+        self.validate_arm()
+    }
+
+    /// The `[arm]` table and the arm-only scenario keys (what can be checked without the URDF).
+    fn validate_arm(&self) -> Result<(), ConfigError> {
+        let s = &self.scenario;
+        let Some(arm) = &self.arm else {
+            let only = "only with an [arm] table";
+            if !s.initial_link_angles_rad.is_empty() {
+                return Err(invalid(
+                    "scenario.initial_link_angles_rad",
+                    format!("{:?}", s.initial_link_angles_rad),
+                    only,
+                ));
+            }
+            if s.arm_scenario != ArmScenario::default() {
+                return Err(invalid("scenario.arm_scenario", s.arm_scenario.as_str(), only));
+            }
+            if let Some(j) = s.arm_step_joint {
+                return Err(invalid("scenario.arm_step_joint", j, only));
+            }
+            if s.arm_step_time_s != DEFAULT_ARM_STEP_TIME_S {
+                return Err(invalid("scenario.arm_step_time_s", s.arm_step_time_s, only));
+            }
+            return Ok(());
+        };
+        if arm.urdf.is_empty() {
+            return Err(invalid("arm.urdf", "\"\"", "a URDF file (relative to the config file)"));
+        }
+        non_negative("arm.gravity_m_per_s2", arm.gravity_m_per_s2)?;
+        let n = arm.joints.len();
+        if n == 0 {
+            return Err(invalid(
+                "arm.joint",
+                "no [[arm.joint]] table",
+                "one [[arm.joint]] table per revolute joint of the chain",
+            ));
+        }
+        let period = self.timing.period_s;
+        for (i, j) in arm.joints.iter().enumerate() {
+            let joint = i + 1;
+            let bad = |field: &'static str, value: f64, allowed: &str| ConfigError::InvalidArmJoint {
+                joint,
+                field,
+                value: value.to_string(),
+                allowed: allowed.to_owned(),
+            };
+            let pos = "a finite number > 0";
+            let nonneg = "a finite number >= 0";
+            for (field, v) in [
+                ("gear_ratio", j.gear_ratio),
+                ("stiffness_nm_per_rad", j.stiffness_nm_per_rad),
+                ("motor_inertia_kgm2", j.motor_inertia_kgm2),
+            ] {
+                if !(v.is_finite() && v > 0.0) {
+                    return Err(bad(field, v, pos));
+                }
+            }
+            for (field, v) in [
+                ("motor_damping_nms_per_rad", j.motor_damping_nms_per_rad),
+                ("link_damping_nms_per_rad", j.link_damping_nms_per_rad),
+                ("kp", j.kp.unwrap_or(0.0)),
+                ("kd_s", j.kd_s.unwrap_or(0.0)),
+                ("disturbance_frequency_rad_per_s", j.disturbance_frequency_rad_per_s),
+            ] {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err(bad(field, v, nonneg));
+                }
+            }
+            for (field, v) in [
+                ("disturbance_offset_nm", j.disturbance_offset_nm),
+                ("disturbance_amplitude_nm", j.disturbance_amplitude_nm),
+            ] {
+                if !v.is_finite() {
+                    return Err(bad(field, v, "a finite number"));
+                }
+            }
+            if let Some(v) = j.nominal_link_inertia_kgm2
+                && !(v.is_finite() && v > 0.0)
+            {
+                return Err(bad(
+                    "nominal_link_inertia_kgm2",
+                    v,
+                    "a finite number > 0 (or absent: M_ii at the nominal pose)",
+                ));
+            }
+            if let Some(v) = j.q_filter_time_constant_s
+                && !(v.is_finite() && v >= period && v <= 10.0)
+            {
+                return Err(bad("q_filter_time_constant_s", v, &format!("timing.period_s ({period} s) ..= 10 s")));
+            }
+        }
+        let q0 = &s.initial_link_angles_rad;
+        if !(q0.is_empty() || q0.len() == n) || q0.iter().any(|q| !q.is_finite()) {
+            return Err(invalid(
+                "scenario.initial_link_angles_rad",
+                format!("{q0:?}"),
+                &format!("{n} finite angles (one per [[arm.joint]]), or [] for all zero"),
+            ));
+        }
+        if let Some(j) = s.arm_step_joint
+            && !(1..=n).contains(&j)
+        {
+            return Err(invalid("scenario.arm_step_joint", j, &format!("1 ..= {n} (a [[arm.joint]] in file order)")));
+        }
+        if s.arm_step_joint.is_some() && s.arm_scenario == ArmScenario::Free {
+            return Err(invalid(
+                "scenario.arm_step_joint",
+                s.arm_step_joint.unwrap_or(0),
+                "absent with arm_scenario = \"free\" (no controller)",
+            ));
+        }
+        non_negative("scenario.arm_step_time_s", s.arm_step_time_s)?;
+        // What the arm's simulation does not model yet: refused rather than silently ignored.
+        if self.plant.torque_noise_std_nm != 0.0 || self.plant.encoder_counts_per_rev != 0 {
+            let key = if self.plant.torque_noise_std_nm != 0.0 {
+                "plant.torque_noise_std_nm"
+            } else {
+                "plant.encoder_counts_per_rev"
+            };
+            return Err(invalid(key, "non-zero", "0 with [arm] (the arm's sensors are ideal in this version)"));
+        }
+        if s.command_delay_s != 0.0 {
+            return Err(invalid(
+                "scenario.command_delay_s",
+                s.command_delay_s,
+                "0 with [arm] (not modelled for the arm yet)",
+            ));
+        }
         Ok(())
+    }
+
+    /// The number of arm joints (0 without `[arm]`).
+    pub fn arm_joints(&self) -> usize {
+        self.arm.as_ref().map_or(0, |a| a.joints.len())
     }
 }
 
@@ -989,6 +1283,84 @@ mod tests {
         assert!(matches!(c.check_host(), Err(ConfigError::Invalid { key: "zenoh.config_file", .. })));
         std::fs::write(d.join("z.json5"), "{}").unwrap();
         c.check_host().unwrap();
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    const ARM: &str = "[arm]\nurdf = \"urdf/two-link.urdf\"\n\n[[arm.joint]]\ngear_ratio = 100.0\nstiffness_nm_per_rad = 1e4\nmotor_inertia_kgm2 = 5e-5\n\n[[arm.joint]]\ngear_ratio = 100.0\nstiffness_nm_per_rad = 1e4\nmotor_inertia_kgm2 = 5e-5\nkp = 0.3\n";
+
+    fn arm_key_of(text: &str) -> String {
+        match Config::from_toml_str(text, "test") {
+            Err(e) => e.key().unwrap_or_else(|| e.to_string()),
+            Ok(_) => panic!("config {text:?} was accepted"),
+        }
+    }
+
+    #[test]
+    fn the_arm_table_parses_with_per_joint_defaults_and_no_arm_changes_nothing() {
+        let c = Config::from_toml_str(ARM, "t").unwrap();
+        let arm = c.arm.as_ref().unwrap();
+        assert_eq!((arm.joints.len(), arm.gravity_m_per_s2, arm.tip_link.as_str()), (2, 9.81, ""));
+        assert_eq!((arm.joints[0].kp, arm.joints[1].kp), (None, Some(0.3)));
+        assert_eq!(arm.joints[0].motor_damping_nms_per_rad, 0.0);
+        assert_eq!(c.arm_joints(), 2);
+        // Round trip, and the effective config of a 1-DOF file has no arm key at all.
+        assert_eq!(Config::from_toml_str(&c.to_toml_string(), "t").unwrap(), c);
+        let one = Config::default().to_toml_string();
+        assert!(!one.contains("arm") && !one.contains("initial_link_angles"), "{one}");
+    }
+
+    #[test]
+    fn bad_arm_values_name_the_key_with_the_joint() {
+        let with = |joint2: &str| ARM.replace("kp = 0.3\n", joint2);
+        let second = |from: &str, to: &str| {
+            let at = ARM.rfind(from).unwrap();
+            format!("{}{to}{}", &ARM[..at], &ARM[at + from.len()..])
+        };
+        assert_eq!(arm_key_of(&second("gear_ratio = 100.0", "gear_ratio = -1.0")), "arm.joint[2].gear_ratio");
+        assert_eq!(arm_key_of(&with("kd_s = nan\n")), "arm.joint[2].kd_s");
+        assert_eq!(arm_key_of(&with("nominal_link_inertia_kgm2 = 0.0\n")), "arm.joint[2].nominal_link_inertia_kgm2");
+        assert_eq!(arm_key_of(&with("q_filter_time_constant_s = 1e-4\n")), "arm.joint[2].q_filter_time_constant_s");
+        assert_eq!(arm_key_of(&with("link_damping_nms_per_rad = -0.1\n")), "arm.joint[2].link_damping_nms_per_rad");
+        assert_eq!(
+            arm_key_of(&ARM.replacen("stiffness_nm_per_rad = 1e4", "stiffness_nm_per_rad = 0.0", 1)),
+            "arm.joint[1].stiffness_nm_per_rad"
+        );
+        let e = Config::from_toml_str(&with("gear_ratio = -1.0\n"), "t").unwrap_err().to_string();
+        assert!(e.contains("gear_ratio"), "a duplicate key is refused by the parser, naming it: {e}");
+        // A missing physical key is named by the parser.
+        let e =
+            Config::from_toml_str(&ARM.replacen("motor_inertia_kgm2 = 5e-5\n", "", 1), "t").unwrap_err().to_string();
+        assert!(e.contains("motor_inertia_kgm2"), "{e}");
+        assert_eq!(
+            arm_key_of(&format!("{ARM}[scenario]\ninitial_link_angles_rad = [0.1]\n")),
+            "scenario.initial_link_angles_rad"
+        );
+        assert_eq!(arm_key_of(&format!("{ARM}[scenario]\narm_step_joint = 3\n")), "scenario.arm_step_joint");
+        assert_eq!(
+            arm_key_of(&format!("{ARM}[scenario]\narm_step_joint = 1\narm_scenario = \"free\"\n")),
+            "scenario.arm_step_joint"
+        );
+        assert_eq!(arm_key_of(&format!("{ARM}[plant]\ntorque_noise_std_nm = 0.1\n")), "plant.torque_noise_std_nm");
+        assert_eq!(arm_key_of("[arm]\nurdf = \"a.urdf\"\n"), "arm.joint");
+        assert_eq!(arm_key_of(&ARM.replace("urdf = \"urdf/two-link.urdf\"", "urdf = \"\"")), "arm.urdf");
+        assert_eq!(arm_key_of(&ARM.replace("[arm]\n", "[arm]\ngravity_m_per_s2 = -9.81\n")), "arm.gravity_m_per_s2");
+        // Arm keys without [arm] are refused, not ignored.
+        assert_eq!(arm_key_of("[scenario]\ninitial_link_angles_rad = [0.1]"), "scenario.initial_link_angles_rad");
+        assert_eq!(arm_key_of("[scenario]\narm_scenario = \"free\""), "scenario.arm_scenario");
+        assert_eq!(arm_key_of("[scenario]\narm_step_joint = 1"), "scenario.arm_step_joint");
+        let e = Config::from_toml_str(&with("kp = 0.3\nbogus = 1\n"), "t").unwrap_err().to_string();
+        assert!(e.contains("bogus"), "{e}");
+    }
+
+    #[test]
+    fn the_urdf_is_named_relative_to_the_config_file() {
+        let d = std::env::temp_dir().join(format!("fj-arm-cfg-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        std::fs::write(d.join("arm.toml"), ARM).unwrap();
+        let c = Config::from_file(&d.join("arm.toml")).unwrap();
+        assert_eq!(c.arm.unwrap().urdf, d.join("urdf/two-link.urdf").display().to_string());
+        std::fs::write(d.join("abs.toml"), ARM.replace("urdf/two-link.urdf", "/x/y.urdf")).unwrap();
+        assert_eq!(Config::from_file(&d.join("abs.toml")).unwrap().arm.unwrap().urdf, "/x/y.urdf");
         std::fs::remove_dir_all(&d).unwrap();
     }
 

@@ -4,6 +4,8 @@
 //! - [`dob`]: the nominal plant (eq. 8) and the DOB as one discrete 3-state filter.
 //! - [`torque`]: reference, PD law, modes pd / pd+dob / pd+dob+ff, saturation, fault holding.
 //! - [`cycle`]: one cycle in the stack's vocabulary (sensor sample in, command and state out).
+//! - [`arm`]: the same PD (+ DOB) on every joint of an N-joint arm, with gravity compensation from
+//!   the controller's own `flexjoint_arm::ArmModel` as the outer loop (issue #18).
 //!
 //! Pure math in the stack's sample vocabulary: no iceoryx2, no MCAP, no CLI, no clock (the cycle is
 //! handed the time). All of it is allocation-free after construction; the controller node
@@ -11,11 +13,13 @@
 //! simulate` runs the same code in-process.
 #![warn(missing_docs)]
 
+pub mod arm;
 pub mod cycle;
 pub mod dob;
 pub mod qfilter;
 pub mod torque;
 
+pub use arm::{ArmController, ArmInput};
 pub use cycle::ControlCycle;
 pub use dob::{DisturbanceObserver, NominalPlant};
 pub use qfilter::QFilter;

@@ -169,8 +169,14 @@ impl TorqueController {
     /// Bumpless (re)start: set the DOB as if tau and a zero command had been constant, and forget
     /// the torque-rate history.
     pub fn reset(&mut self, tau_nm: f64) {
+        self.reset_holding(tau_nm, 0.0);
+    }
+
+    /// [`Self::reset`] with the DOB set as if `tau_nm` and the command `tau_m_nm` had been
+    /// constant (an arm joint held in a pose by its motor: `tau_m = tau / n`).
+    pub fn reset_holding(&mut self, tau_nm: f64, tau_m_nm: f64) {
         if self.mode.uses_dob() {
-            self.dob.reset_to_steady_state(tau_nm, 0.0);
+            self.dob.reset_to_steady_state(tau_nm, tau_m_nm);
         }
         self.prev_tau = None;
         self.rate_filtered = 0.0;
@@ -194,9 +200,17 @@ impl TorqueController {
         *self = new;
     }
 
-    /// One control cycle. Allocation-free.
+    /// One control cycle, following the configured reference. Allocation-free.
     #[inline]
     pub fn step(&mut self, input: &ControlInput) -> ControlOutput {
+        let desired = self.reference.at(input.t_s);
+        self.step_to(input, desired)
+    }
+
+    /// One control cycle towards a desired torque given by the caller (an outer loop: the arm's
+    /// gravity compensation). Allocation-free.
+    #[inline]
+    pub fn step_to(&mut self, input: &ControlInput, desired: Desired) -> ControlOutput {
         let finite = input.t_s.is_finite()
             && input.tau_nm.is_finite()
             && input.motor_velocity_rad_s.is_finite()
@@ -206,7 +220,6 @@ impl TorqueController {
             held.flags |= command_flags::INPUT_REJECTED;
             return held;
         }
-        let desired = self.reference.at(input.t_s);
         let tau = input.tau_nm;
         let tau_rate = match self.rate_source {
             TorqueRateSource::Encoders => self.ks * (input.motor_velocity_rad_s / self.n - input.link_velocity_rad_s),

@@ -12,6 +12,7 @@
 #![warn(missing_docs)]
 
 pub mod analysis;
+pub mod arm;
 
 use flexjoint_common::config::Config;
 use flexjoint_common::metrics::{TrackingAccumulator, TrackingMetrics};

@@ -1,0 +1,222 @@
+//! The arm's controller (issue #18): the paper's PD (+ DOB) of Fig. 4 on every joint, and an
+//! outer loop that sets each joint's desired torque as arms are used.
+//!
+//! ```text
+//! tau_d,i = g_i(q_measured) [+ step_nm on joint j for t >= arm_step_time_s]    gravity-comp
+//! tau_m,i = TorqueController_i(tau_d,i, tau_i, theta_i', q_i')                 PD (11) + DOB (Fig. 4)
+//! ```
+//!
+//! Each joint runs its own [`TorqueController`] — the 1-DOF code unchanged, with its own nominal
+//! plant (eq. 8) and Q31 (eq. 10) — so whatever the other links do to joint i (inertial coupling
+//! through M(q), Coriolis/centrifugal torques, gravity error) is, for joint i's DOB, part of its
+//! lumped disturbance: what a per-joint DOB is for.
+//!
+//! **Nominal link inertia.** Joint i's nominal plant needs one link inertia Jn,i. Unless the config
+//! gives `arm.joint[i].nominal_link_inertia_kgm2`, it is `M(q_nom)_ii`, the diagonal entry of the
+//! controller's own mass matrix at the nominal pose `q_nom = scenario.initial_link_angles_rad`:
+//! the inertia joint i moves when every other joint is locked, at the pose the arm works around.
+//! Its change with the pose (and the off-diagonal terms) is left to the DOB.
+//!
+//! **Desired torque rate.** tau_d' = 0 and tau_d'' = 0: the rate of g(q(t)) (∂g/∂q q') is not fed
+//! forward (the arm moves slowly in gravity-comp; the step has no derivative kick, as the 1-DOF
+//! step).
+//!
+//! **Start.** At the first plausible sample every joint's DOB is set to its steady state for the
+//! measured tau_i and the holding command tau_i/n_i (the arm held in its pose by its motors), so
+//! d_hat starts at its static value instead of a transient from zero.
+//!
+//! The gravity model is the controller's own [`ArmModel`] (loaded from the same URDF as the plant,
+//! but a separate instance with its own workspace). [`ArmController::step`] allocates nothing
+//! (N = 7 tested, `tests/arm_alloc.rs`).
+
+use crate::torque::{ControlInput, ControlOutput, Desired, TorqueController};
+use flexjoint_arm::{ArmModel, ArmWorkspace};
+use flexjoint_common::config::{ArmParams, Config, ControlMode};
+use flexjoint_common::metrics::WINDOW_TOLERANCE_S;
+use flexjoint_common::samples::command_flags;
+
+/// What the controller reads from the arm's sensors at one sample: N entries per slice, joint order
+/// of the URDF chain (= `[[arm.joint]]` order).
+#[derive(Debug, Clone, Copy)]
+pub struct ArmInput<'a> {
+    /// Scenario time of the sample [s].
+    pub t_s: f64,
+    /// Measured joint torques [Nm].
+    pub tau_nm: &'a [f64],
+    /// Link angles q [rad] (for the gravity model).
+    pub link_angle_rad: &'a [f64],
+    /// Link velocities q' [rad/s].
+    pub link_velocity_rad_s: &'a [f64],
+    /// Motor velocities theta' (motor side) [rad/s].
+    pub motor_velocity_rad_s: &'a [f64],
+}
+
+/// The torque step on top of gravity compensation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmStep {
+    /// 0-based joint index.
+    pub joint: usize,
+    /// Height [Nm].
+    pub step_nm: f64,
+    /// Start [s].
+    pub time_s: f64,
+}
+
+/// PD (+ DOB) on every joint with gravity compensation. Build once (allocates), then call
+/// [`ArmController::step`] once per period (allocation-free).
+#[derive(Debug, Clone)]
+pub struct ArmController {
+    model: ArmModel,
+    ws: ArmWorkspace,
+    joints: Vec<TorqueController>,
+    gear_ratio: Vec<f64>,
+    nominal_inertia_kgm2: Vec<f64>,
+    g_nm: Vec<f64>,
+    out: Vec<ControlOutput>,
+    step: Option<ArmStep>,
+    started: bool,
+}
+
+impl ArmController {
+    /// The controller of `cfg`'s `[arm]` with `model`, the controller's own rigid-body model of
+    /// the URDF (gravity set). Computes the nominal link inertias at the nominal pose and
+    /// discretises every joint's DOB.
+    ///
+    /// Panics if `cfg` has no `[arm]` or `model` has another number of joints than
+    /// `[[arm.joint]]` tables (the setup, `flexjoint_sim::arm`, checks both first with errors
+    /// naming the key).
+    pub fn new(cfg: &Config, model: ArmModel) -> Self {
+        let arm: &ArmParams = cfg.arm.as_ref().expect("ArmController needs a config with [arm]");
+        let n = arm.joints.len();
+        assert_eq!(model.dof(), n, "the model has {} joints, the config {n} [[arm.joint]] tables", model.dof());
+        let mut ws = model.workspace();
+        let q_nom = if cfg.scenario.initial_link_angles_rad.is_empty() {
+            vec![0.0; n]
+        } else {
+            cfg.scenario.initial_link_angles_rad.clone()
+        };
+        let m_nom = model.mass_matrix(&mut ws, &q_nom).clone();
+        let mut joints = Vec::with_capacity(n);
+        let mut nominal_inertia_kgm2 = Vec::with_capacity(n);
+        for (i, j) in arm.joints.iter().enumerate() {
+            let jn = j.nominal_link_inertia_kgm2.unwrap_or(m_nom[(i, i)]);
+            let mut c = cfg.clone();
+            c.joint.gear_ratio = j.gear_ratio;
+            c.joint.stiffness_nm_per_rad = j.stiffness_nm_per_rad;
+            c.joint.motor_inertia_kgm2 = j.motor_inertia_kgm2;
+            c.joint.motor_damping_nms_per_rad = j.motor_damping_nms_per_rad;
+            c.joint.link_damping_nms_per_rad = j.link_damping_nms_per_rad;
+            c.joint.link_inertia_kgm2 = jn;
+            c.controller.kp = j.kp.unwrap_or(cfg.controller.kp);
+            c.controller.kd_s = j.kd_s.unwrap_or(cfg.controller.kd_s);
+            c.controller.nominal_link_inertia_kgm2 = jn;
+            c.controller.q_filter_time_constant_s =
+                j.q_filter_time_constant_s.unwrap_or(cfg.controller.q_filter_time_constant_s);
+            joints.push(TorqueController::new(&c));
+            nominal_inertia_kgm2.push(jn);
+        }
+        let s = &cfg.scenario;
+        let step = s.arm_step_joint.map(|j| ArmStep { joint: j - 1, step_nm: s.step_nm, time_s: s.arm_step_time_s });
+        Self {
+            gear_ratio: arm.joints.iter().map(|j| j.gear_ratio).collect(),
+            model,
+            ws,
+            joints,
+            nominal_inertia_kgm2,
+            g_nm: vec![0.0; n],
+            out: vec![ControlOutput::default(); n],
+            step,
+            started: false,
+        }
+    }
+
+    /// Number of joints N.
+    pub fn dof(&self) -> usize {
+        self.joints.len()
+    }
+
+    /// The control mode (the same on every joint).
+    pub fn mode(&self) -> ControlMode {
+        self.joints[0].mode()
+    }
+
+    /// Joint i's controller (its nominal plant, last output).
+    pub fn joint(&self, i: usize) -> &TorqueController {
+        &self.joints[i]
+    }
+
+    /// The nominal link inertias Jn,i in use [kg m^2].
+    pub fn nominal_link_inertias_kgm2(&self) -> &[f64] {
+        &self.nominal_inertia_kgm2
+    }
+
+    /// The step on top of gravity compensation, if any.
+    pub fn arm_step(&self) -> Option<ArmStep> {
+        self.step
+    }
+
+    /// The gravity torques of the last cycle, g(q_measured) [Nm].
+    pub fn gravity_nm(&self) -> &[f64] {
+        &self.g_nm
+    }
+
+    /// The last outputs, one per joint.
+    pub fn outputs(&self) -> &[ControlOutput] {
+        &self.out
+    }
+
+    /// Start over bumplessly at the next sample.
+    pub fn restart(&mut self) {
+        self.started = false;
+    }
+
+    /// One control cycle: gravity at the measured link angles, the desired torques, then every
+    /// joint's PD (+ DOB). Returns one output per joint (`tau_m` is the command). A sample with a
+    /// non-finite link angle is not used: every joint repeats its last output, flagged
+    /// `INPUT_REJECTED` (a non-finite torque or velocity is handled per joint by
+    /// [`TorqueController::step_to`]). Allocation-free.
+    pub fn step(&mut self, x: &ArmInput<'_>) -> &[ControlOutput] {
+        let n = self.joints.len();
+        assert!(
+            x.tau_nm.len() == n
+                && x.link_angle_rad.len() == n
+                && x.link_velocity_rad_s.len() == n
+                && x.motor_velocity_rad_s.len() == n,
+            "ArmInput slices must have {n} entries"
+        );
+        if !x.link_angle_rad.iter().all(|q| q.is_finite()) {
+            for (o, c) in self.out.iter_mut().zip(&self.joints) {
+                *o = *c.last_output();
+                o.flags |= command_flags::INPUT_REJECTED;
+            }
+            return &self.out;
+        }
+        if !self.started {
+            for ((c, &tau), &ratio) in self.joints.iter_mut().zip(x.tau_nm).zip(&self.gear_ratio) {
+                if tau.is_finite() {
+                    c.reset_holding(tau, tau / ratio);
+                }
+            }
+            self.started = true;
+        }
+        self.model.gravity_torques(&mut self.ws, x.link_angle_rad, &mut self.g_nm);
+        for i in 0..n {
+            let mut tau_d = self.g_nm[i];
+            if let Some(s) = self.step
+                && s.joint == i
+                // Plant time is a sum of RK4 steps: the sample at the step time may be 1e-12 early.
+                && x.t_s >= s.time_s - WINDOW_TOLERANCE_S
+            {
+                tau_d += s.step_nm;
+            }
+            let input = ControlInput {
+                t_s: x.t_s,
+                tau_nm: x.tau_nm[i],
+                motor_velocity_rad_s: x.motor_velocity_rad_s[i],
+                link_velocity_rad_s: x.link_velocity_rad_s[i],
+            };
+            self.out[i] = self.joints[i].step_to(&input, Desired { tau: tau_d, rate: 0.0, accel: 0.0 });
+        }
+        &self.out
+    }
+}

@@ -1,0 +1,186 @@
+//! The arm in `simulate` (issue #18): the two-link arm against the hand calculation, gravity
+//! compensation holding a pose, the free swing conserving energy, the set-up errors naming the
+//! key, and the PD vs PD+DOB study on the 7-joint Panda (docs/ARM.md §8, whose table this test
+//! prints with `--nocapture`).
+
+use flexjoint_common::config::{ArmScenario, Config, ControlMode};
+use flexjoint_sim::arm::{ArmSetupError, StepResponse, load_arm, simulate_arm, step_response};
+use std::path::Path;
+
+fn preset(name: &str) -> Config {
+    Config::from_file(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config").join(name)).unwrap()
+}
+
+const G: f64 = 9.81;
+
+/// The two-link arm's g(q) by hand (config/two-link.toml's comment).
+fn two_link_gravity(q: [f64; 2]) -> [f64; 2] {
+    [G * (q[0].cos() + 0.25 * (q[0] + q[1]).cos()), 0.25 * G * (q[0] + q[1]).cos()]
+}
+
+#[test]
+fn two_link_gravity_comp_starts_in_the_hand_computed_equilibrium_and_holds_it() {
+    let q0 = [0.3, 0.6];
+    let mut cfg = preset("two-link.toml");
+    cfg.scenario.initial_link_angles_rad = q0.to_vec();
+    cfg.controller.mode = ControlMode::PdDobFf;
+    let r = simulate_arm(&cfg).unwrap();
+    assert!(r.safety_stop.is_none(), "{:?}", r.safety_stop);
+    let tr = &r.trace;
+    let g = two_link_gravity(q0);
+    // The springs carry gravity at the start: tau(0) = g(q0), by hand.
+    for i in 0..2 {
+        assert!((tr.tau_nm[i] - g[i]).abs() < 1e-9 * g[i].abs(), "joint {}: {} vs {}", i + 1, tr.tau_nm[i], g[i]);
+        // The first command is the holding torque g_i / n_i: u = (an/b) tau_d (feedforward), the DOB's
+        // steady state d_hat = (an/b) tau - tau/n, so tau_m = u - d_hat = tau/n.
+        assert!((tr.tau_m_nm[i] - g[i] / 100.0).abs() < 1e-9, "joint {}: tau_m {}", i + 1, tr.tau_m_nm[i]);
+    }
+    // The nominal link inertias are M_ii at the nominal pose q0, by hand.
+    let m11 = 0.5075 + 0.25 * q0[1].cos();
+    assert!(
+        (r.nominal_link_inertias_kgm2[0] - m11).abs() < 1e-12
+            && (r.nominal_link_inertias_kgm2[1] - 0.0825).abs() < 1e-12
+    );
+    // It holds the pose: over 2 s every link stays within 1e-9 rad/s (measured: 0 to rounding;
+    // the controller's model is the plant's, and the start is the exact equilibrium).
+    let max_dq = r.metrics.iter().map(|m| m.max_abs_dq).fold(0.0, f64::max);
+    assert!(max_dq < 1e-9, "{max_dq}");
+}
+
+#[test]
+fn two_link_gravity_comp_with_the_dob_holds_against_a_motor_load_that_pd_does_not() {
+    // A constant load of 2e-3 Nm on each motor shaft: 0.2 Nm at the link (1.7 % of g1 at q0),
+    // not in the controller's model. The DOB estimates and cancels it; PD alone leaves it (and its
+    // own static error 1/(1 + n Kp) of g) to move the floating arm.
+    let run = |mode| {
+        let mut cfg = preset("two-link.toml");
+        cfg.scenario.initial_link_angles_rad = vec![0.3, 0.6];
+        cfg.controller.mode = mode;
+        for j in &mut cfg.arm.as_mut().unwrap().joints {
+            j.disturbance_offset_nm = 2e-3;
+        }
+        let r = simulate_arm(&cfg).unwrap();
+        assert!(r.safety_stop.is_none(), "{mode}: {:?}", r.safety_stop);
+        r.metrics.iter().map(|m| m.max_abs_dq).fold(0.0, f64::max)
+    };
+    let (pd, ff) = (run(ControlMode::Pd), run(ControlMode::PdDobFf));
+    println!("two-link, motor load 2e-3 Nm: max |q'| over 0.5..2 s: pd {pd:.4}, pd+dob+ff {ff:.5} rad/s");
+    // Measured: pd 1.80 rad/s, pd+dob+ff 9e-5 rad/s (what is left is the DOB's Q31 converging on
+    // the load, which starts at t = 0). Bounds: ~10x and ~3x away from the measurements.
+    assert!(ff < 1e-3, "pd+dob+ff: {ff}");
+    assert!(pd > 0.5 && pd > 100.0 * ff, "pd {pd} vs pd+dob+ff {ff}");
+}
+
+#[test]
+fn the_free_swing_conserves_energy() {
+    // Two-link, released at rest with unloaded springs from (0.3, 0.6), no damping, zero torque:
+    // 1 s of swinging through the whole workspace (the angle limit is lifted for it).
+    let mut cfg = preset("two-link.toml");
+    cfg.scenario.arm_scenario = ArmScenario::Free;
+    cfg.scenario.initial_link_angles_rad = vec![0.3, 0.6];
+    cfg.scenario.duration_s = 1.0;
+    cfg.plant.link_angle_limit_rad = 100.0;
+    let r = simulate_arm(&cfg).unwrap();
+    assert!(r.safety_stop.is_none(), "{:?}", r.safety_stop);
+    let tr = &r.trace;
+    assert!(tr.tau_m_nm.iter().all(|&t| t == 0.0));
+    let (e0, peak_speed) = (tr.energy_j[0], r.metrics.iter().map(|m| m.max_abs_dq).fold(0.0, f64::max));
+    let drift = tr.energy_j.iter().map(|e| (e - e0).abs()).fold(0.0, f64::max);
+    // Scale: the potential energy it swings through, m g (height range) ~ 3 kg g 1 m = 29 J.
+    println!("free swing: E0 {e0:.6} J, max |E - E0| {drift:.3e} J, peak |q'| {peak_speed:.2} rad/s");
+    assert!(peak_speed > 3.0, "it did swing: {peak_speed}");
+    // Measured 7.0e-10 J (RK4 at h = 100 us, 10 000 steps); bound 100x.
+    assert!(drift < 1e-7, "{drift}");
+    // With damping on one joint the energy can only fall.
+    cfg.arm.as_mut().unwrap().joints[1].link_damping_nms_per_rad = 0.05;
+    let d = simulate_arm(&cfg).unwrap();
+    let e = &d.trace.energy_j;
+    assert!(
+        e.windows(2).all(|w| w[1] <= w[0] + 1e-9) && e[e.len() - 1] < e[0] - 1e-3,
+        "{} -> {}",
+        e[0],
+        e[e.len() - 1]
+    );
+}
+
+#[test]
+fn set_up_errors_name_the_key() {
+    let mut cfg = preset("two-link.toml");
+    cfg.arm.as_mut().unwrap().urdf.push_str(".missing");
+    let e = load_arm(&cfg).unwrap_err();
+    assert!(matches!(e, ArmSetupError::Urdf { key: "arm.urdf", .. }) && e.to_string().contains("`arm.urdf`"), "{e}");
+    let mut cfg = preset("two-link.toml");
+    cfg.arm.as_mut().unwrap().tip_link = "link7".into();
+    assert_eq!(load_arm(&cfg).unwrap_err().key(), "arm.tip_link");
+    let mut cfg = preset("panda.toml");
+    cfg.arm.as_mut().unwrap().joints.pop();
+    cfg.scenario.initial_link_angles_rad.pop();
+    cfg.scenario.arm_step_joint = None;
+    let e = load_arm(&cfg).unwrap_err();
+    assert_eq!(e.key(), "arm.joint");
+    assert!(e.to_string().contains("6 [[arm.joint]] tables") && e.to_string().contains("7 revolute joints"), "{e}");
+    // A tip inside the chain makes it shorter: then 4 tables are right.
+    let mut cfg = preset("panda.toml");
+    let arm = cfg.arm.as_mut().unwrap();
+    arm.tip_link = "panda_link4".into();
+    arm.joints.truncate(4);
+    cfg.scenario.initial_link_angles_rad.truncate(4);
+    assert_eq!(load_arm(&cfg).unwrap().0.dof(), 4);
+}
+
+/// The PD vs PD+DOB study (docs/ARM.md §8): the Panda in gravity-comp at its ready pose, a 1 Nm
+/// step on joint 4 at 0.1 s, 300 ms after it; each mode run with and without the step.
+fn panda_study(mode: ControlMode) -> (Vec<StepResponse>, f64, f64) {
+    let mut cfg = preset("panda.toml");
+    cfg.controller.mode = mode;
+    cfg.scenario.step_nm = 1.0;
+    cfg.scenario.arm_step_joint = Some(4);
+    cfg.scenario.arm_step_time_s = 0.1;
+    cfg.scenario.duration_s = 0.4;
+    let with = simulate_arm(&cfg).unwrap();
+    cfg.scenario.arm_step_joint = None;
+    let without = simulate_arm(&cfg).unwrap();
+    assert!(with.safety_stop.is_none() && without.safety_stop.is_none(), "{mode}");
+    // Without the step: how well the pose is held (static error of joint 4, drift).
+    let tr = &without.trace;
+    let last = tr.len() - 1;
+    let hold_e4 = tr.tau_d_nm[last * 7 + 3] - tr.tau_nm[last * 7 + 3];
+    let hold_dq = (0..7).map(|i| tr.dq_rad_s[last * 7 + i].abs()).fold(0.0, f64::max);
+    (step_response(&with.trace, &without.trace, 0.1, 0.4), hold_e4, hold_dq)
+}
+
+#[test]
+fn panda_pd_dob_vs_pd_on_a_torque_step_in_gravity_comp() {
+    let modes = [ControlMode::Pd, ControlMode::PdDob, ControlMode::PdDobFf];
+    let runs: Vec<_> = modes.iter().map(|&m| panda_study(m)).collect();
+    println!("Panda, gravity-comp at the ready pose, 1 Nm step on joint 4 at 0.1 s, 0.1 <= t < 0.4 s:");
+    println!("| joint | {} |", modes.map(|m| format!("{m}: rms Δe / max Δe / rms Δc [Nm]")).join(" | "));
+    println!("|---|---|---|---|");
+    for i in 0..7 {
+        let cell = |r: &StepResponse| format!("{:.4} / {:.4} / {:.4}", r.rms_de, r.max_abs_de, r.rms_dcoupling);
+        println!("| {} | {} |", i + 1, runs.iter().map(|(s, _, _)| cell(&s[i])).collect::<Vec<_>>().join(" | "));
+    }
+    for ((_, e4, dq), m) in runs.iter().zip(modes) {
+        println!("{m}: without the step, at 0.4 s: e4 = {e4:.4} Nm, max |q'| = {dq:.4} rad/s");
+    }
+    let (pd, dob, ff) = (&runs[0].0, &runs[1].0, &runs[2].0);
+    // The stepped joint's tracking error after the step (rms Δe of joint 4). Measured:
+    // pd 0.1834, pd+dob 0.1485 (0.81x), pd+dob+ff 0.0767 (0.42x) Nm. Bounds: 0.9x and 0.5x, i.e.
+    // half the measured gain (the 1 Nm jump of e at the first sample is in all three, ~0.058 Nm of
+    // the rms, so the ratios cannot get far below 0.3).
+    assert!(dob[3].rms_de < 0.9 * pd[3].rms_de, "pd+dob {} vs pd {}", dob[3].rms_de, pd[3].rms_de);
+    assert!(ff[3].rms_de < 0.5 * pd[3].rms_de, "pd+dob+ff {} vs pd {}", ff[3].rms_de, pd[3].rms_de);
+    // The coupling the step puts on the other joints, per unit of coupling torque (rms Δe / rms Δc):
+    // with the DOB and its nominal inverse every other joint rejects it better than under PD
+    // (measured 3x to 13x better); bound: 2x on every joint.
+    for i in [0, 1, 2, 4, 5, 6] {
+        let (rp, rf) = (pd[i].rms_de / pd[i].rms_dcoupling, ff[i].rms_de / ff[i].rms_dcoupling);
+        assert!(rf < 0.5 * rp, "joint {}: pd+dob+ff {rf} vs pd {rp}", i + 1);
+    }
+    // The holding: pd+dob+ff holds the pose (the feedforward gives the DOB loop the nominal
+    // plant's DC inverse); pd and pd+dob leave a static error (1/(1 + n Kp) and an/(an + Kp b)
+    // of g) under which the floating arm sags. Measured |e4| at 0.4 s: pd 1.74, pd+dob 2.56,
+    // pd+dob+ff < 1e-9 Nm.
+    assert!(runs[2].1.abs() < 1e-6 && runs[2].2 < 1e-6, "{:?}", (runs[2].1, runs[2].2));
+    assert!(runs[0].1.abs() > 0.5 && runs[1].1.abs() > 0.5);
+}
