@@ -181,7 +181,8 @@ fn a_bad_arm_config_exits_2_naming_the_key() {
             "count.toml",
             format!(
                 "{abs}\n[[arm.joint]]\ngear_ratio = 100.0\nstiffness_nm_per_rad = 1e4\nmotor_inertia_kgm2 = 5e-5\n"
-            ),
+            )
+            .replace("initial_link_angles_rad = [0.0, 0.0]", "initial_link_angles_rad = [0.0, 0.0, 0.0]"),
             "`arm.joint`",
         ),
         (

@@ -29,11 +29,11 @@ fn two_link_gravity_comp_starts_in_the_hand_computed_equilibrium_and_holds_it() 
     let tr = &r.trace;
     let g = two_link_gravity(q0);
     // The springs carry gravity at the start: tau(0) = g(q0), by hand.
-    for i in 0..2 {
-        assert!((tr.tau_nm[i] - g[i]).abs() < 1e-9 * g[i].abs(), "joint {}: {} vs {}", i + 1, tr.tau_nm[i], g[i]);
+    for (i, &gi) in g.iter().enumerate() {
+        assert!((tr.tau_nm[i] - gi).abs() < 1e-9 * gi.abs(), "joint {}: {} vs {gi}", i + 1, tr.tau_nm[i]);
         // The first command is the holding torque g_i / n_i: u = (an/b) tau_d (feedforward), the DOB's
         // steady state d_hat = (an/b) tau - tau/n, so tau_m = u - d_hat = tau/n.
-        assert!((tr.tau_m_nm[i] - g[i] / 100.0).abs() < 1e-9, "joint {}: tau_m {}", i + 1, tr.tau_m_nm[i]);
+        assert!((tr.tau_m_nm[i] - gi / 100.0).abs() < 1e-9, "joint {}: tau_m {}", i + 1, tr.tau_m_nm[i]);
     }
     // The nominal link inertias are M_ii at the nominal pose q0, by hand.
     let m11 = 0.5075 + 0.25 * q0[1].cos();
@@ -172,7 +172,7 @@ fn panda_pd_dob_vs_pd_on_a_torque_step_in_gravity_comp() {
     assert!(ff[3].rms_de < 0.5 * pd[3].rms_de, "pd+dob+ff {} vs pd {}", ff[3].rms_de, pd[3].rms_de);
     // The coupling the step puts on the other joints, per unit of coupling torque (rms Δe / rms Δc):
     // with the DOB and its nominal inverse every other joint rejects it better than under PD
-    // (measured 3x to 13x better); bound: 2x on every joint.
+    // (measured 5x to 14x better); bound: 2x on every joint.
     for i in [0, 1, 2, 4, 5, 6] {
         let (rp, rf) = (pd[i].rms_de / pd[i].rms_dcoupling, ff[i].rms_de / ff[i].rms_dcoupling);
         assert!(rf < 0.5 * rp, "joint {}: pd+dob+ff {rf} vs pd {rp}", i + 1);
