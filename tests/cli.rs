@@ -349,3 +349,14 @@ fn cpu_indices_are_checked_against_this_host_only_when_the_stack_starts() {
         assert!(err.contains("realtime.controller_cpu") && err.contains("online on this machine"), "{role}: {err}");
     }
 }
+
+#[test]
+fn the_processes_refuse_an_arm_config_instead_of_running_the_one_joint_model() {
+    let panda = concat!(env!("CARGO_MANIFEST_DIR"), "/config/panda.toml");
+    for role in ["launch", "plant-sim", "controller", "logger", "bridge", "analyze"] {
+        let o = Command::new(env!("CARGO_BIN_EXE_flexjoint")).args([role, "--config", panda]).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{role}: {err}");
+        assert!(err.contains("describes an arm") && err.contains("flexjoint simulate"), "{role}: {err}");
+    }
+}

@@ -38,7 +38,7 @@ fn json(a: &LoopAnalysis, period_s: f64) -> serde_json::Value {
 
 /// Run it: both modes with a DOB difference (pd, pd+dob), or the one given with `--mode`.
 pub fn run(a: AnalyzeArgs) -> Result<ExitCode> {
-    let cfg = a.scenario.load()?;
+    let cfg = a.scenario.load_one_joint()?;
     let modes = match a.scenario.mode {
         Some(_) => vec![cfg.controller.mode],
         None => vec![ControlMode::Pd, ControlMode::PdDob],

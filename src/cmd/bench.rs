@@ -122,7 +122,7 @@ pub struct RunArgs {
 impl RunArgs {
     /// The config, with `--seconds` checked (both are usage errors before anything runs).
     fn load(&self) -> Result<flexjoint_common::config::Config> {
-        let cfg = self.scenario.load()?;
+        let cfg = self.scenario.load_one_joint()?;
         if !(self.seconds > 0.0 && self.seconds <= 86_400.0) {
             return Err(super::UsageError(format!("--seconds must be in (0, 86400], not {}", self.seconds)).into());
         }

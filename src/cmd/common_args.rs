@@ -49,6 +49,23 @@ impl ScenarioArgs {
     }
 }
 
+impl ScenarioArgs {
+    /// [`ScenarioArgs::load`] for the processes of the stack (launch, the roles, the bridge,
+    /// `analyze`, `bench`), which run the one-joint model only: an `[arm]` config is refused
+    /// (exit 2) rather than silently run as the paper's joint.
+    pub fn load_one_joint(&self) -> anyhow::Result<Config> {
+        let cfg = self.load()?;
+        if cfg.arm.is_some() {
+            return Err(super::UsageError(format!(
+                "{} describes an arm ([arm]): the processes (launch, plant-sim, controller, logger, bridge), analyze and bench run the one-joint model only so far; run the arm with `flexjoint simulate --config {0}` (docs/ARM.md)",
+                self.config.as_deref().map_or("the config".to_owned(), |p| p.display().to_string())
+            ))
+            .into());
+        }
+        Ok(cfg)
+    }
+}
+
 /// Print the config's warnings (settings that validate but cannot work as meant) on stderr.
 pub fn warn_about(cfg: &Config) {
     for w in cfg.warnings() {

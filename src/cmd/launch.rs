@@ -155,7 +155,7 @@ fn spawn(role: &'static str, args: &[String], dir: &Path) -> Result<Supervised> 
 
 /// `flexjoint launch`.
 pub fn run(a: LaunchArgs) -> Result<ExitCode> {
-    let cfg = with_instance(a.scenario.load()?, a.instance.as_ref())?;
+    let cfg = with_instance(a.scenario.load_one_joint()?, a.instance.as_ref())?;
     cfg.check_host()?;
     if a.keep_running_without_logger && a.lockstep {
         return Err(super::UsageError(

@@ -37,7 +37,7 @@ pub struct RoleArgs {
 
 impl RoleArgs {
     fn load(&self) -> Result<Config> {
-        let cfg = with_instance(self.scenario.load()?, self.instance.as_ref())?;
+        let cfg = with_instance(self.scenario.load_one_joint()?, self.instance.as_ref())?;
         cfg.check_host()?;
         if !(self.connect_timeout > 0.0 && self.connect_timeout.is_finite()) {
             return Err(UsageError(format!(
@@ -287,7 +287,7 @@ fn run_remote_logger(a: LoggerArgs, cfg: Config) -> Result<ExitCode> {
 
 /// `flexjoint logger`.
 pub fn run_logger(a: LoggerArgs) -> Result<ExitCode> {
-    let cfg = with_instance(a.scenario.load()?, a.instance.as_ref())?;
+    let cfg = with_instance(a.scenario.load_one_joint()?, a.instance.as_ref())?;
     cfg.check_host()?;
     signals::install_termination_handler();
     if a.zenoh.given() {
