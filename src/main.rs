@@ -70,6 +70,9 @@ enum Command {
     /// Margins of the sampled-data torque loop: poles, gain and phase margins, and the delay
     /// margin in microseconds (how late the controller may be before the loop goes unstable).
     Analyze(cmd::analyze::AnalyzeArgs),
+    /// Print the Foxglove layout for a config's stack: the one-joint layout, or one made for an
+    /// arm's N joints (Foxglove: Layouts -> Import from file).
+    Layout(cmd::layout::LayoutArgs),
     /// Print the Q31 filter's Bode data (the paper's Fig. 3): |Q|, phase, |1 - Q|, -3 dB point, peak.
     Bode(cmd::bode::BodeArgs),
     /// Run the plant simulator process (publishes sensor samples, applies motor commands).
@@ -100,6 +103,7 @@ fn main() -> ExitCode {
         Command::Config(c) => cmd::config::run(c),
         Command::Simulate(a) => cmd::simulate::run(a),
         Command::Bode(a) => cmd::bode::run(a),
+        Command::Layout(a) => cmd::layout::run(a),
         Command::Analyze(a) => cmd::analyze::run(a),
         Command::Reproduce(a) => cmd::reproduce::run(a),
         Command::Report(a) => cmd::report::run(a),

@@ -23,6 +23,7 @@ fn panda_step_figures() {
     ] {
         // The study of sim/tests/arm.rs: 1 Nm on joint 4 at 0.1 s, with and without the step.
         let mut cfg = Config::from_file(&root.join("config/panda.toml")).unwrap();
+        cfg.arm.as_mut().unwrap().enforce_urdf_limits = false; // as the study (sim/tests/arm.rs)
         cfg.controller.mode = mode;
         cfg.scenario.step_nm = 1.0;
         cfg.scenario.arm_step_joint = Some(4);

@@ -351,12 +351,25 @@ fn cpu_indices_are_checked_against_this_host_only_when_the_stack_starts() {
 }
 
 #[test]
-fn the_processes_refuse_an_arm_config_instead_of_running_the_one_joint_model() {
+fn analyze_and_bench_refuse_an_arm_config_and_the_processes_check_it_against_its_urdf() {
     let panda = concat!(env!("CARGO_MANIFEST_DIR"), "/config/panda.toml");
-    for role in ["launch", "plant-sim", "controller", "logger", "bridge", "analyze"] {
-        let o = Command::new(env!("CARGO_BIN_EXE_flexjoint")).args([role, "--config", panda]).output().unwrap();
+    for args in [&["analyze", "--config", panda][..], &["bench", "loop", "--config", panda]] {
+        let o = Command::new(env!("CARGO_BIN_EXE_flexjoint")).args(args).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains("describes an arm") && err.contains("flexjoint simulate"), "{args:?}: {err}");
+    }
+    // The processes run an arm; one whose initial pose is outside its URDF limits (Panda joint 4:
+    // [-3.0718, -0.0698] rad) is refused before anything starts, naming the key.
+    let text = std::fs::read_to_string(panda)
+        .unwrap()
+        .replace("-2.356194490192345", "0.5")
+        .replace("\"urdf/panda.urdf\"", &format!("{:?}", repo("config/urdf/panda.urdf")));
+    let bad = temp_file("bad_pose.toml", &text);
+    for role in ["launch", "plant-sim", "controller", "logger", "simulate"] {
+        let o = Command::new(env!("CARGO_BIN_EXE_flexjoint")).args([role, "--config"]).arg(&bad.0).output().unwrap();
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{role}: {err}");
-        assert!(err.contains("describes an arm") && err.contains("flexjoint simulate"), "{role}: {err}");
+        assert!(err.contains("scenario.initial_link_angles_rad") && err.contains("panda_joint4"), "{role}: {err}");
     }
 }

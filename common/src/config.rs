@@ -73,9 +73,22 @@ pub struct ArmParams {
     /// The chain's last link; "" = the chain down to the last revolute joint (one branch only).
     #[serde(default, skip_serializing_if = "String::is_empty")]
     pub tip_link: String,
+    /// Stop the plant (safety stop, zero torque) when a joint leaves the URDF's `<limit>`
+    /// position range or exceeds its `velocity`. `false` only for studies that must compare
+    /// control laws over the same interval even where one lets the arm run past its limits.
+    #[serde(default = "yes", skip_serializing_if = "is_true")]
+    pub enforce_urdf_limits: bool,
     /// One table per revolute joint of the chain, in chain order (`[[arm.joint]]`).
     #[serde(rename = "joint", default)]
     pub joints: Vec<ArmJointParams>,
+}
+
+fn yes() -> bool {
+    true
+}
+
+fn is_true(b: &bool) -> bool {
+    *b
 }
 
 fn default_gravity_m_per_s2() -> f64 {
@@ -632,12 +645,13 @@ impl Default for ZenohParams {
 }
 
 impl ZenohParams {
-    /// The topics to bridge (every one when `topics` is empty; the names were validated).
-    pub fn bridged_topics(&self) -> Vec<crate::topics::Topic> {
+    /// The topics of `stack` to bridge (every one when `topics` is empty; the names were validated).
+    pub fn bridged_topics(&self, stack: crate::topics::Stack) -> Vec<crate::topics::Topic> {
+        let all = stack.topics().iter().copied();
         if self.topics.is_empty() {
-            return crate::topics::Topic::ALL.to_vec();
+            return all.collect();
         }
-        crate::topics::Topic::ALL.into_iter().filter(|t| self.topics.iter().any(|n| n == t.channel())).collect()
+        all.filter(|t| self.topics.iter().any(|n| n == t.channel())).collect()
     }
 }
 
@@ -963,6 +977,13 @@ impl Config {
                 "one [[arm.joint]] table per revolute joint of the chain",
             ));
         }
+        if n > crate::samples::ARM_MAX_JOINTS {
+            return Err(invalid(
+                "arm.joint",
+                format!("{n} [[arm.joint]] tables"),
+                &format!("at most {} joints (the arm samples' fixed capacity)", crate::samples::ARM_MAX_JOINTS),
+            ));
+        }
         let period = self.timing.period_s;
         for (i, j) in arm.joints.iter().enumerate() {
             let joint = i + 1;
@@ -1060,6 +1081,11 @@ impl Config {
     /// The number of arm joints (0 without `[arm]`).
     pub fn arm_joints(&self) -> usize {
         self.arm.as_ref().map_or(0, |a| a.joints.len())
+    }
+
+    /// The stack this config runs: an arm with `[arm]`, else the paper's joint.
+    pub fn stack(&self) -> crate::topics::Stack {
+        if self.arm.is_some() { crate::topics::Stack::Arm } else { crate::topics::Stack::Joint }
     }
 }
 
@@ -1259,9 +1285,11 @@ mod tests {
         )
         .unwrap();
         assert_eq!(ok.zenoh.mode, ZenohMode::Client);
+        use crate::topics::Stack;
         use crate::topics::Topic;
-        assert_eq!(ok.zenoh.bridged_topics(), vec![Topic::Sensor, Topic::Log]);
-        assert_eq!(Config::default().zenoh.bridged_topics(), Topic::ALL.to_vec());
+        assert_eq!(ok.zenoh.bridged_topics(Stack::Joint), vec![Topic::Sensor, Topic::Log]);
+        assert_eq!(ok.zenoh.bridged_topics(Stack::Arm), vec![Topic::Log]);
+        assert_eq!(Config::default().zenoh.bridged_topics(Stack::Joint), Stack::Joint.topics().to_vec());
         for (text, key) in [
             ("listen = [\"udp/0.0.0.0:7447\"]", "zenoh.listen"),
             ("listen = [\"tcp/0.0.0.0\"]", "zenoh.listen"),

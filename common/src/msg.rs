@@ -15,10 +15,18 @@
 
 use std::fmt::Write as _;
 
-/// A Rust type that has a ROS 2 primitive equivalent.
+/// A Rust type that has a ROS 2 equivalent: a primitive, or a fixed-size array of one.
 pub trait RosField {
-    /// Its ROS 2 `.msg` type name.
+    /// Its ROS 2 `.msg` element type name.
     const ROS_TYPE: &'static str;
+    /// `Some(N)` for a fixed-size array `T[N]` (CDR: N elements, no length prefix, as serde
+    /// writes a Rust array); None for a scalar.
+    const ARRAY_LEN: Option<usize> = None;
+}
+
+impl<T: RosField, const N: usize> RosField for [T; N] {
+    const ROS_TYPE: &'static str = T::ROS_TYPE;
+    const ARRAY_LEN: Option<usize> = Some(N);
 }
 
 macro_rules! ros_primitive {
@@ -31,8 +39,10 @@ ros_primitive!(u64 => "uint64", i64 => "int64", u32 => "uint32", i32 => "int32",
 pub struct FieldDef {
     /// Field name (snake_case, as in the struct).
     pub name: &'static str,
-    /// ROS 2 type.
+    /// ROS 2 type (the element type of an array).
     pub ros_type: &'static str,
+    /// `Some(N)` for a fixed-size array field (`float64[N]`).
+    pub array_len: Option<usize>,
     /// The field's doc comment, line by line (units in brackets).
     pub doc: &'static [&'static str],
 }
@@ -148,6 +158,7 @@ macro_rules! wire_message {
                 $( $crate::msg::FieldDef {
                     name: stringify!($field),
                     ros_type: <$ty as $crate::msg::RosField>::ROS_TYPE,
+                    array_len: <$ty as $crate::msg::RosField>::ARRAY_LEN,
                     doc: &[$($fdoc),*],
                 } ),*
             ];
@@ -195,7 +206,11 @@ pub fn ros2msg_schema<M: Message>() -> String {
         "std_msgs/Header header  # stamp: the sample's own time on the Unix epoch of the run (lockstep: start + simulated time)"
     );
     for f in M::FIELDS {
-        let _ = writeln!(s, "{} {}  # {}", f.ros_type, f.name, comment(f.doc));
+        let ty = match f.array_len {
+            Some(n) => format!("{}[{n}]", f.ros_type),
+            None => f.ros_type.to_owned(),
+        };
+        let _ = writeln!(s, "{ty} {}  # {}", f.name, comment(f.doc));
     }
     for c in M::CONSTANTS.iter().flat_map(|defs| defs.iter()) {
         let _ = writeln!(s, "uint64 {}={}  # {}", c.name, c.value, comment(c.doc));
@@ -263,6 +278,8 @@ mod tests {
             pub on: bool,
             /// A value [Nm].
             pub tau_nm: f64,
+            /// Per joint [Nm].
+            pub joints_nm: [f64; 3],
         }
     }
 
@@ -276,8 +293,9 @@ mod tests {
         assert_eq!(lines[4], "int64 delta  # A signed count.");
         assert_eq!(lines[5], "bool on  # A switch.");
         assert_eq!(lines[6], "float64 tau_nm  # A value [Nm].");
-        assert_eq!(lines[7], "uint64 A=1  # The first.");
-        assert_eq!(lines[8], "uint64 B=8  # The second (two lines).");
+        assert_eq!(lines[7], "float64[3] joints_nm  # Per joint [Nm].");
+        assert_eq!(lines[8], "uint64 A=1  # The first.");
+        assert_eq!(lines[9], "uint64 B=8  # The second (two lines).");
         assert!(s.contains("MSG: std_msgs/Header\n") && s.contains("MSG: builtin_interfaces/Time\n"), "{s}");
         assert_eq!((test_bits::A, test_bits::B), (1, 8));
         let m = TestMessage { seq: 4, stamp_ns: 9, ..Default::default() };

@@ -159,8 +159,12 @@ pub struct ControllerReport {
     /// Per-cycle records the companion thread fell too far behind to take (live view only;
     /// the histograms of this report are complete).
     pub summary_records_dropped: u64,
-    /// Tracking metrics (same definitions as `flexjoint simulate`).
+    /// Tracking metrics (same definitions as `flexjoint simulate`); for an arm, those of its
+    /// chosen joint (`scenario.arm_step_joint`, else joint 1).
     pub metrics: TrackingMetrics,
+    /// An arm's per-joint tracking metrics, joint 1 first (empty for the one-joint stack).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub joints: Vec<TrackingMetrics>,
     /// Real-time settings obtained.
     #[serde(flatten)]
     pub rt: RtSettings,

@@ -524,6 +524,185 @@ impl SeqGaps {
     }
 }
 
+/// Joints an arm sample has room for: every per-joint field is a fixed array of this length (the
+/// zero-copy layout cannot vary), of which the first `joint_count` entries are used and the rest
+/// are zero. Eight: a 7-axis arm (the Franka Panda) plus one; `[arm]` configs with more joints are
+/// refused when the config is validated.
+pub const ARM_MAX_JOINTS: usize = 8;
+
+/// One value per joint, joint 1 first (entries from `joint_count` on are zero).
+pub type PerJoint = [f64; ARM_MAX_JOINTS];
+
+crate::wire_message! {
+    /// Sensor sample of an N-joint arm (arm plant or driver → arm controller, logger), once per
+    /// period: every joint's torque sensor and both encoders at one instant.
+    #[type_name("flexjoint::ArmSensorSample_v1")]
+    #[ros(name = "flexjoint_msgs/msg/ArmSensorSample", stamp = stamp_ns, tick = seq, constants = [sensor_status])]
+    pub struct ArmSensorSample {
+        /// Sequence number, 0 for the first sample of a run, +1 per sample.
+        pub seq: u64,
+        /// CLOCK_MONOTONIC time the state was sampled [ns].
+        pub stamp_ns: u64,
+        /// Plant time of the sample since the scenario start [s].
+        pub sim_time_s: f64,
+        /// Joints N in use (entries 0..N of every array).
+        pub joint_count: u64,
+        /// [`sensor_status`] bits (for the whole arm).
+        pub status: u64,
+        /// Joint torques tau_i = K_i (theta_i/n_i - q_i) [Nm].
+        pub tau_nm: PerJoint,
+        /// Motor encoder angles theta_i (motor side, before the gear) [rad].
+        pub motor_angle_rad: PerJoint,
+        /// Motor encoder velocities theta_i' [rad/s].
+        pub motor_velocity_rad_s: PerJoint,
+        /// Link encoder angles q_i (the URDF's joint angles) [rad].
+        pub link_angle_rad: PerJoint,
+        /// Link encoder velocities q_i' [rad/s].
+        pub link_velocity_rad_s: PerJoint,
+    }
+}
+
+crate::wire_message! {
+    /// Motor torque commands of an N-joint arm (arm controller → arm plant, logger).
+    #[type_name("flexjoint::ArmCommand_v1")]
+    #[ros(name = "flexjoint_msgs/msg/ArmCommand", stamp = stamp_ns, tick = sensor_seq, constants = [command_flags, control_mode])]
+    pub struct ArmCommand {
+        /// Sequence number of the command, +1 per command.
+        pub seq: u64,
+        /// `seq` of the sensor sample this command answers.
+        pub sensor_seq: u64,
+        /// CLOCK_MONOTONIC time of publication [ns].
+        pub stamp_ns: u64,
+        /// Joints N in use.
+        pub joint_count: u64,
+        /// The control mode of every joint: 0 = pd, 1 = pd+dob, 2 = pd+dob+ff.
+        pub mode: u64,
+        /// [`command_flags`] bits, any joint's (SATURATED: at least one joint was clamped).
+        pub flags: u64,
+        /// Commanded motor torques tau_m,i [Nm].
+        pub tau_m_nm: PerJoint,
+    }
+}
+
+crate::wire_message! {
+    /// The arm controller's internals for logging (arm controller → logger), once per cycle.
+    #[type_name("flexjoint::ArmControllerState_v1")]
+    #[ros(name = "flexjoint_msgs/msg/ArmControllerState", stamp = stamp_ns, tick = sensor_seq, constants = [command_flags])]
+    pub struct ArmControllerState {
+        /// Equal to the [`ArmCommand::seq`] published in the same cycle.
+        pub seq: u64,
+        /// `seq` of the sensor sample used.
+        pub sensor_seq: u64,
+        /// CLOCK_MONOTONIC time of publication [ns].
+        pub stamp_ns: u64,
+        /// Joints N in use.
+        pub joint_count: u64,
+        /// Wake-up latency of this cycle (actual wake - deadline) [ns]; 0 in lockstep.
+        pub wake_latency_ns: u64,
+        /// Execution time of this cycle (wake - command published) [ns]; 0 in lockstep.
+        pub exec_ns: u64,
+        /// [`command_flags`] bits, any joint's.
+        pub flags: u64,
+        /// Desired joint torques tau_d,i = g_i(q) (+ the step on the chosen joint) [Nm].
+        pub tau_d_nm: PerJoint,
+        /// Measured joint torques tau_i [Nm].
+        pub tau_nm: PerJoint,
+        /// Tracking errors e_i = tau_d,i - tau_i [Nm].
+        pub e_nm: PerJoint,
+        /// PD (+ feedforward) outputs u_i [Nm].
+        pub u_nm: PerJoint,
+        /// Disturbance estimates d_hat_i (0 without DOB) [Nm].
+        pub d_hat_nm: PerJoint,
+        /// Gravity torques g_i(q) from the controller's own model of the URDF [Nm].
+        pub gravity_nm: PerJoint,
+        /// Commanded motor torques tau_m,i = u_i - d_hat_i, after saturation [Nm].
+        pub tau_m_nm: PerJoint,
+    }
+}
+
+crate::wire_message! {
+    /// Ground truth of the simulated arm for logging (arm plant → logger), once per period. A real
+    /// arm driver does not publish this topic.
+    #[type_name("flexjoint::ArmPlantTruth_v1")]
+    #[ros(name = "flexjoint_msgs/msg/ArmPlantTruth", stamp = stamp_ns, tick = seq, constants = [sensor_status])]
+    pub struct ArmPlantTruth {
+        /// Equal to the [`ArmSensorSample::seq`] published at the same tick.
+        pub seq: u64,
+        /// CLOCK_MONOTONIC time of the state [ns].
+        pub stamp_ns: u64,
+        /// Plant time since the scenario start [s].
+        pub sim_time_s: f64,
+        /// Joints N in use.
+        pub joint_count: u64,
+        /// [`sensor_status`] bits.
+        pub status: u64,
+        /// `seq` of the command being applied (u64::MAX before the first one).
+        pub cmd_seq: u64,
+        /// Loop delay of that command: its arrival - the stamp of the sensor sample it answers [ns].
+        pub loop_delay_ns: u64,
+        /// Total energy: links (kinetic + gravity), motors, springs [J].
+        pub energy_j: f64,
+        /// Link angles q_i [rad].
+        pub q_rad: PerJoint,
+        /// Link velocities q_i' [rad/s].
+        pub q_rate_rad_s: PerJoint,
+        /// Motor angles theta_i (motor side) [rad].
+        pub theta_rad: PerJoint,
+        /// Motor velocities theta_i' [rad/s].
+        pub theta_rate_rad_s: PerJoint,
+        /// True joint torques K_i (theta_i/n_i - q_i) [Nm].
+        pub tau_true_nm: PerJoint,
+        /// Motor torques being applied (after the plant's clamp) [Nm].
+        pub tau_m_applied_nm: PerJoint,
+        /// Motor-side load torques rho_m,i(t) applied now (the joints' disturbances) [Nm].
+        pub disturbance_nm: PerJoint,
+        /// Coupling torques on each joint from the other links' motion: sum over k != i of
+        /// M_ik(q) q_k'' + (C(q, q') q')_i [Nm] (what each joint's DOB sees as disturbance).
+        pub coupling_nm: PerJoint,
+    }
+}
+
+impl ArmSensorSample {
+    /// [`Self::status`] as typed bits.
+    pub const fn status_bits(&self) -> sensor_status::Bits {
+        sensor_status::Bits(self.status)
+    }
+    /// Joints in use, clamped to the arrays' length (a corrupt count never indexes out of bounds).
+    pub fn joints(&self) -> usize {
+        (self.joint_count as usize).min(ARM_MAX_JOINTS)
+    }
+}
+
+impl ArmCommand {
+    /// [`Self::flags`] as typed bits.
+    pub const fn flag_bits(&self) -> command_flags::Bits {
+        command_flags::Bits(self.flags)
+    }
+}
+
+impl SampleCheck for ArmSensorSample {
+    fn is_plausible(&self) -> bool {
+        use plausible::*;
+        let n = self.joints();
+        let within = |v: &PerJoint, bound: f64| v[..n].iter().all(|x| x.abs() <= bound);
+        self.joint_count as usize <= ARM_MAX_JOINTS
+            && self.joint_count > 0
+            && self.sim_time_s.is_finite()
+            && within(&self.tau_nm, TORQUE_NM)
+            && within(&self.motor_angle_rad, ANGLE_RAD)
+            && within(&self.link_angle_rad, ANGLE_RAD)
+            && within(&self.motor_velocity_rad_s, VELOCITY_RAD_S)
+            && within(&self.link_velocity_rad_s, VELOCITY_RAD_S)
+    }
+}
+
+impl SampleCheck for ArmCommand {
+    fn is_plausible(&self) -> bool {
+        let n = self.joint_count as usize;
+        (1..=ARM_MAX_JOINTS).contains(&n) && self.tau_m_nm[..n].iter().all(|t| t.abs() <= plausible::TORQUE_NM)
+    }
+}
+
 /// Validation of values that cross a process boundary: a receiver never acts on a sample that
 /// fails it (NaN, infinities, or physically absurd magnitudes).
 pub trait SampleCheck {
@@ -600,6 +779,26 @@ mod tests {
         assert_eq!((size_of::<ControllerState>(), align_of::<ControllerState>()), (112, 8));
         assert_eq!((size_of::<PlantTruth>(), align_of::<PlantTruth>()), (112, 8));
         assert_eq!((size_of::<TimingSummary>(), align_of::<TimingSummary>()), (80, 8));
+        assert_eq!((size_of::<ArmSensorSample>(), align_of::<ArmSensorSample>()), (40 + 5 * 64, 8));
+        assert_eq!((size_of::<ArmCommand>(), align_of::<ArmCommand>()), (48 + 64, 8));
+        assert_eq!((size_of::<ArmControllerState>(), align_of::<ArmControllerState>()), (56 + 7 * 64, 8));
+        assert_eq!((size_of::<ArmPlantTruth>(), align_of::<ArmPlantTruth>()), (64 + 8 * 64, 8));
+    }
+
+    #[test]
+    fn arm_samples_check_only_the_joints_in_use() {
+        let mut s = ArmSensorSample { joint_count: 2, ..Default::default() };
+        s.tau_nm[5] = f64::NAN; // beyond joint_count: not looked at
+        assert!(s.is_plausible());
+        s.tau_nm[1] = f64::NAN;
+        assert!(!s.is_plausible());
+        let bad_count = ArmSensorSample { joint_count: ARM_MAX_JOINTS as u64 + 1, ..Default::default() };
+        assert!(!bad_count.is_plausible() && bad_count.joints() == ARM_MAX_JOINTS);
+        assert!(!ArmSensorSample::default().is_plausible(), "no joints");
+        let mut c = ArmCommand { joint_count: 7, ..Default::default() };
+        assert!(c.is_plausible());
+        c.tau_m_nm[6] = f64::INFINITY;
+        assert!(!c.is_plausible());
     }
 
     #[test]

@@ -21,10 +21,63 @@ pub enum Topic {
     Log = 5,
     /// `/controller/parameters`.
     Parameters = 6,
+    /// `/arm/sensor` (an `[arm]` run's sensor topic).
+    ArmSensor = 7,
+    /// `/arm/command`.
+    ArmCommand = 8,
+    /// `/arm/controller/state`.
+    ArmControllerState = 9,
+    /// `/arm/plant/truth`.
+    ArmPlantTruth = 10,
 }
 
-/// Number of channels.
-pub const TOPICS: usize = 7;
+/// Number of topics (both stacks).
+pub const TOPICS: usize = 11;
+
+/// Which stack a run is: the paper's one joint, or an N-joint arm (`[arm]` in the config). Each
+/// has its own data topics (the arm's carry every joint in one sample); the timing, `/log` and
+/// parameter topics are shared.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Stack {
+    /// One flexible joint (eqs. 1-3): `/joint/sensor`, `/motor/command`, ...
+    #[default]
+    Joint,
+    /// N flexible joints from a URDF: `/arm/sensor`, `/arm/command`, ...
+    Arm,
+}
+
+impl Stack {
+    /// The topics a run of this stack records, in channel order.
+    pub fn topics(self) -> &'static [Topic] {
+        const JOINT: [Topic; 7] = [
+            Topic::Sensor,
+            Topic::Command,
+            Topic::ControllerState,
+            Topic::PlantTruth,
+            Topic::Timing,
+            Topic::Log,
+            Topic::Parameters,
+        ];
+        const ARM: [Topic; 7] = [
+            Topic::ArmSensor,
+            Topic::ArmCommand,
+            Topic::ArmControllerState,
+            Topic::ArmPlantTruth,
+            Topic::Timing,
+            Topic::Log,
+            Topic::Parameters,
+        ];
+        match self {
+            Stack::Joint => &JOINT,
+            Stack::Arm => &ARM,
+        }
+    }
+
+    /// The stack's sensor topic (the one a run's record is judged by).
+    pub fn sensor(self) -> Topic {
+        self.topics()[0]
+    }
+}
 
 impl Topic {
     /// Every topic.
@@ -36,6 +89,10 @@ impl Topic {
         Topic::Timing,
         Topic::Log,
         Topic::Parameters,
+        Topic::ArmSensor,
+        Topic::ArmCommand,
+        Topic::ArmControllerState,
+        Topic::ArmPlantTruth,
     ];
 
     /// The MCAP channel (topic) name.
@@ -48,6 +105,10 @@ impl Topic {
             Topic::Timing => "/controller/timing",
             Topic::Parameters => "/controller/parameters",
             Topic::Log => "/log",
+            Topic::ArmSensor => "/arm/sensor",
+            Topic::ArmCommand => "/arm/command",
+            Topic::ArmControllerState => "/arm/controller/state",
+            Topic::ArmPlantTruth => "/arm/plant/truth",
         }
     }
 }

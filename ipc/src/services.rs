@@ -18,8 +18,8 @@
 use crate::runtime_dir::{self, RuntimeDirError};
 use flexjoint_common::config::{ConfigError, InstanceName};
 use flexjoint_common::samples::{
-    ControllerState, JointSensorSample, LogEvent, MotorCommand, ParameterReply, ParameterRequest, ParameterState,
-    PlantTruth, TimingSummary,
+    ArmCommand, ArmControllerState, ArmPlantTruth, ArmSensorSample, ControllerState, JointSensorSample, LogEvent,
+    MotorCommand, ParameterReply, ParameterRequest, ParameterState, PlantTruth, TimingSummary,
 };
 use iceoryx2::node::NodeCreationFailure;
 use iceoryx2::port::listener::{Listener, ListenerCreateError};
@@ -94,6 +94,14 @@ pub mod names {
     pub const PARAMETER_REPLY: &str = "flexjoint/controller/parameters/reply";
     /// [`flexjoint_common::samples::ParameterState`], controller → logger, tools (the values in force).
     pub const PARAMETER_STATE: &str = "flexjoint/controller/parameters";
+    /// Arm sensor samples (`ArmSensorSample`, an `[arm]` run's plant → controller, logger).
+    pub const ARM_SENSOR: &str = "flexjoint/arm/sensor";
+    /// Arm motor commands (`ArmCommand`, controller → plant, logger).
+    pub const ARM_COMMAND: &str = "flexjoint/arm/command";
+    /// The arm controller's state (`ArmControllerState`, → logger).
+    pub const ARM_CONTROLLER_STATE: &str = "flexjoint/arm/controller/state";
+    /// The simulated arm's ground truth (`ArmPlantTruth`, → logger).
+    pub const ARM_PLANT_TRUTH: &str = "flexjoint/arm/plant/truth";
 }
 
 /// Largest subscriber buffer of a 1 kHz topic: one second of samples.
@@ -595,6 +603,53 @@ pub fn open_controller_state(node: &StackNode) -> Result<PubSub<ControllerState>
 /// The plant ground-truth topic.
 pub fn open_plant_truth(node: &StackNode) -> Result<PubSub<PlantTruth>, ServiceError> {
     open_pubsub(node, names::PLANT_TRUTH, LOGGED)
+}
+
+/// The arm's sensor topic (an `[arm]` run; its events are the joint stack's: one instance runs
+/// one stack).
+pub fn open_arm_sensor(node: &StackNode) -> Result<PubSub<ArmSensorSample>, ServiceError> {
+    open_pubsub(node, names::ARM_SENSOR, LOGGED)
+}
+
+/// The arm's motor command topic.
+pub fn open_arm_command(node: &StackNode) -> Result<PubSub<ArmCommand>, ServiceError> {
+    open_pubsub(node, names::ARM_COMMAND, LOGGED)
+}
+
+/// The arm controller's state topic.
+pub fn open_arm_controller_state(node: &StackNode) -> Result<PubSub<ArmControllerState>, ServiceError> {
+    open_pubsub(node, names::ARM_CONTROLLER_STATE, LOGGED)
+}
+
+/// The simulated arm's ground-truth topic.
+pub fn open_arm_plant_truth(node: &StackNode) -> Result<PubSub<ArmPlantTruth>, ServiceError> {
+    open_pubsub(node, names::ARM_PLANT_TRUTH, LOGGED)
+}
+
+/// The sensor topic of one stack (what launch and tools count subscribers on).
+pub enum SensorService {
+    /// The one-joint stack's `JointSensorSample` topic.
+    Joint(PubSub<JointSensorSample>),
+    /// The arm's `ArmSensorSample` topic.
+    Arm(PubSub<ArmSensorSample>),
+}
+
+impl SensorService {
+    /// Open the sensor topic of `stack`.
+    pub fn open(node: &StackNode, stack: flexjoint_common::topics::Stack) -> Result<Self, ServiceError> {
+        Ok(match stack {
+            flexjoint_common::topics::Stack::Joint => Self::Joint(open_sensor(node)?),
+            flexjoint_common::topics::Stack::Arm => Self::Arm(open_arm_sensor(node)?),
+        })
+    }
+
+    /// Its subscribers now.
+    pub fn subscribers(&self) -> usize {
+        match self {
+            Self::Joint(s) => subscriber_count(s),
+            Self::Arm(s) => subscriber_count(s),
+        }
+    }
 }
 
 /// The once-per-second timing summary topic.

@@ -7,14 +7,14 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use flexjoint_common::clock::EpochMap;
 use flexjoint_common::config::Config;
 use flexjoint_common::samples::{ControllerState, JointSensorSample};
-use flexjoint_logger::recorder::{McapRecorder, TimeBase, Topic};
+use flexjoint_logger::recorder::{McapRecorder, Stack, TimeBase, Topic};
 use std::hint::black_box;
 
 fn encode_write(c: &mut Criterion) {
     let cfg = Config::default();
     let path = std::env::temp_dir().join(format!("flexjoint_bench_{}.mcap", std::process::id()));
-    let mut rec =
-        McapRecorder::create(&path, &cfg.logger, TimeBase::RealTime(EpochMap::now())).expect("temp MCAP file");
+    let mut rec = McapRecorder::create(&path, &cfg.logger, TimeBase::RealTime(EpochMap::now()), Stack::Joint)
+        .expect("temp MCAP file");
     let mut g = c.benchmark_group("logger_record");
     let mut seq = 0u64;
     g.bench_function("controller_state", |b| {

@@ -5,6 +5,7 @@
 //!   own `foxglove.Log`, protobuf, schema and encoding from the SDK: [`foxglove_log`]).
 //! - [`recorder`]: the MCAP file: channels, record fields on one Unix epoch, per-topic counts and
 //!   sequence gaps, metadata and attachments, zstd chunks.
+//! - [`layout`]: Foxglove layouts, the one-joint stack's and one made for an arm's N joints.
 //! - [`reader`]: reading a recorded run back for `flexjoint report`.
 //! - [`foxglove_log`]: the `/log` channel's `foxglove.Log` schema and encoding, from the SDK
 //!   (its message types only: no WebSocket server, no tokio).
@@ -14,6 +15,7 @@
 #![warn(missing_docs)]
 
 pub mod foxglove_log;
+pub mod layout;
 pub mod reader;
 pub mod recorder;
 pub mod schema;

@@ -261,9 +261,9 @@ pub fn run(cfg: &Config, opts: &BridgeOptions) -> Result<BridgeReport, BridgeErr
         message: e.to_string(),
     };
 
-    let bridged_list = cfg.zenoh.bridged_topics();
+    let bridged_list = cfg.zenoh.bridged_topics(cfg.stack());
     let mut bridged = [false; TOPICS];
-    let schemas = channel_schemas();
+    let schemas = channel_schemas(cfg.stack());
     let mut publishers: Vec<Option<zenoh::pubsub::Publisher<'static>>> = (0..TOPICS).map(|_| None).collect();
     for (topic, spec) in &schemas {
         if !bridged_list.contains(topic) {
@@ -343,7 +343,7 @@ pub fn run(cfg: &Config, opts: &BridgeOptions) -> Result<BridgeReport, BridgeErr
             log.warn(&format!("no remote subscriber within {} s: the run starts without one", opts.wait_remote_s));
         }
     }
-    let subs: TopicSubscribers = TopicSubscribers::open::<BridgeError>(&node)?;
+    let subs: TopicSubscribers = TopicSubscribers::open::<BridgeError>(&node, cfg.stack())?;
     let mut out =
         Outbox { encoder: MessageEncoder::new(time), bridged, queue, received: [0; TOPICS], dropped: [0; TOPICS] };
     let start = monotonic_ns();

@@ -99,7 +99,7 @@ pub struct LoopHistograms {
 }
 
 impl LoopHistograms {
-    fn new() -> Self {
+    pub(crate) fn new() -> Self {
         Self {
             wake_latency: new_histogram(),
             period: new_histogram(),
@@ -141,6 +141,9 @@ pub enum ControllerError {
     /// No sensor sample arrived in time.
     #[error("no sensor sample within {0} s (is `flexjoint plant-sim` running with the same instance?)")]
     NoPlant(f64),
+    /// The arm of an `[arm]` config could not be set up (the roles check it first, naming the key).
+    #[error("{0}")]
+    ArmSetup(String),
     /// Another process already commands this instance's actuator.
     #[error(
         "instance {instance:?} already has a commander: {owners}; one actuator, one commander — stop it first or choose another --instance"
@@ -294,6 +297,9 @@ pub fn run(
     opts: &ControllerOptions,
     probe: &mut impl CycleProbe,
 ) -> Result<ControllerRun, ControllerError> {
+    if cfg.arm.is_some() {
+        return crate::arm::controller::run(cfg, opts, probe);
+    }
     let mut rt = if opts.lockstep {
         RtSession::none()
     } else {
@@ -402,6 +408,7 @@ pub fn run(
         stale_cycles: st.stale_cycles,
         summary_records_dropped,
         metrics: metrics.finish(),
+        joints: Vec::new(),
         rt: if opts.lockstep { RtSettings::lockstep() } else { rt.report().settings() },
         tid,
     };
@@ -411,21 +418,21 @@ pub fn run(
 /// The loop's counters, and what it remembers of the sensor stream.
 #[derive(Debug, Default)]
 pub struct LoopState {
-    cycles: u64,
-    missed: u64,
-    overruns: u64,
-    no_new_sample: u64,
-    stale_cycles: u64,
-    late_samples: u64,
-    gaps: SeqGaps,
-    last_seq: Option<u64>,
-    rejected: u64,
+    pub(crate) cycles: u64,
+    pub(crate) missed: u64,
+    pub(crate) overruns: u64,
+    pub(crate) no_new_sample: u64,
+    pub(crate) stale_cycles: u64,
+    pub(crate) late_samples: u64,
+    pub(crate) gaps: SeqGaps,
+    pub(crate) last_seq: Option<u64>,
+    pub(crate) rejected: u64,
 }
 
 impl LoopState {
     /// Note one received sensor sample.
     #[inline]
-    fn saw(&mut self, publisher: u128, seq: u64) {
+    pub(crate) fn saw(&mut self, publisher: u128, seq: u64) {
         self.gaps.saw(publisher, seq);
         self.last_seq = Some(seq);
     }
@@ -455,11 +462,11 @@ struct CycleWork<'a, Pr: CycleProbe> {
 }
 
 /// The reply to a parameter change in a lockstep run.
-const LOCKSTEP_NO_TUNING: &str =
+pub(crate) const LOCKSTEP_NO_TUNING: &str =
     "parameter change refused: live tuning needs a real-time run (a lockstep run is a reproducible simulation)";
 
 /// Poll step while waiting for a late sensor sample [ns].
-const SENSOR_POLL_NS: u64 = 20_000;
+pub(crate) const SENSOR_POLL_NS: u64 = 20_000;
 
 /// What the real-time loop needs from the world besides the clock: the sensor samples in, the
 /// command and state out, and (with a companion thread) the parameter and timing traffic.
@@ -542,22 +549,22 @@ impl ControllerIo for Ports {
 
 /// The real-time loop's rules in the period's units, from the config and options.
 #[derive(Debug, Clone, Copy)]
-struct LoopRules {
-    period_ns: u64,
-    phase_ns: u64,
+pub(crate) struct LoopRules {
+    pub(crate) period_ns: u64,
+    pub(crate) phase_ns: u64,
     /// How long a wake-up waits for a late plant sample.
-    wait_ns: u64,
+    pub(crate) wait_ns: u64,
     /// How long to wait for the plant's first sample.
-    connect_timeout_ns: u64,
+    pub(crate) connect_timeout_ns: u64,
     /// Cycles without a new sample after which the plant is taken as gone.
-    silence_limit: u64,
+    pub(crate) silence_limit: u64,
     /// Cycles without a new sample after which the sensor is stale (zero torque).
-    stale_after: u64,
-    max_cycles: Option<u64>,
+    pub(crate) stale_after: u64,
+    pub(crate) max_cycles: Option<u64>,
 }
 
 impl LoopRules {
-    fn new(cfg: &Config, opts: &ControllerOptions) -> Self {
+    pub(crate) fn new(cfg: &Config, opts: &ControllerOptions) -> Self {
         let ns = |s: f64| (s * 1e9).round() as u64;
         Self {
             period_ns: ns(cfg.timing.period_s),

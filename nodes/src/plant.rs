@@ -109,11 +109,17 @@ pub enum PlantError {
     /// The timer could not be created.
     #[error("timerfd: {0}")]
     Timer(std::io::Error),
+    /// The arm of an `[arm]` config could not be set up (the roles check it first, naming the key).
+    #[error("{0}")]
+    ArmSetup(String),
 }
 
 /// Run the plant process until the scenario ends. Prints a refusal of any real-time setting on
 /// stderr at once; the report carries them too.
 pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
+    if cfg.arm.is_some() {
+        return crate::arm::plant::run(cfg, opts);
+    }
     // Before the ports: their shared memory gets locked too.
     let mut rt = if opts.lockstep {
         RtSession::none()
@@ -141,22 +147,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
         }
     }
 
-    // Wait for the peers: a command publisher (the controller) and the sensor subscribers.
-    let deadline = monotonic_ns() + (opts.connect_timeout_s * 1e9) as u64;
-    loop {
-        let subs = services::subscriber_count(&sensor_svc);
-        let pubs = services::publisher_count(&command_svc);
-        if subs >= opts.wait_subscribers && pubs >= 1 {
-            break;
-        }
-        if termination_requested().is_some() {
-            break;
-        }
-        if monotonic_ns() > deadline {
-            return Err(PlantError::ConnectTimeout(opts.connect_timeout_s));
-        }
-        std::thread::sleep(Duration::from_millis(1));
-    }
+    wait_for_peers(opts, || services::subscriber_count(&sensor_svc), || services::publisher_count(&command_svc))?;
     // Let the new peers' connections be established before the first sample (else it is lost).
     services::connect(&sensor_pub, "sensor publisher")?;
     services::connect(&truth_pub, "truth publisher")?;
@@ -237,6 +228,28 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
     Ok(PlantRun { report, loop_delay: hist.loop_delay, tick_latency: hist.tick_latency })
 }
 
+/// Wait for the peers: a command publisher (the controller) and `opts.wait_subscribers` sensor
+/// subscribers, or a termination signal.
+pub(crate) fn wait_for_peers(
+    opts: &PlantOptions,
+    sensor_subscribers: impl Fn() -> usize,
+    command_publishers: impl Fn() -> usize,
+) -> Result<(), PlantError> {
+    let deadline = monotonic_ns() + (opts.connect_timeout_s * 1e9) as u64;
+    loop {
+        if sensor_subscribers() >= opts.wait_subscribers && command_publishers() >= 1 {
+            return Ok(());
+        }
+        if termination_requested().is_some() {
+            return Ok(());
+        }
+        if monotonic_ns() > deadline {
+            return Err(PlantError::ConnectTimeout(opts.connect_timeout_s));
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
 struct Ports<'a> {
     sensor_pub: &'a iceoryx2::port::publisher::Publisher<ipc::Service, JointSensorSample, ()>,
     truth_pub: &'a iceoryx2::port::publisher::Publisher<ipc::Service, PlantTruth, ()>,
@@ -269,13 +282,19 @@ fn send<T: Copy + std::fmt::Debug + ZeroCopySend>(port: &Publisher<ipc::Service,
 /// controller restarted after a crash: its dead port is removed when the new node is created),
 /// the next publisher is accepted.
 #[derive(Debug, Default)]
-struct Commander {
+pub(crate) struct Commander {
     accepted: Option<u128>,
-    foreign: u64,
+    /// Commands rejected from a second publisher.
+    pub(crate) foreign: u64,
 }
 
 impl Commander {
-    fn admits(&mut self, publisher: u128, svc: &services::PubSub<MotorCommand>) -> bool {
+    /// Whether a command of `publisher` on `svc` is taken (see the type's docs).
+    pub(crate) fn admits<T: std::fmt::Debug + ZeroCopySend>(
+        &mut self,
+        publisher: u128,
+        svc: &services::PubSub<T>,
+    ) -> bool {
         match self.accepted {
             Some(a) if a == publisher => true,
             Some(a) if services::has_publisher(svc, a) => {
@@ -304,7 +323,7 @@ struct Stats {
 
 /// Samples whose stamps are remembered for the loop delay (a command answering an older one is
 /// applied but not timed).
-const STAMP_RING: usize = 64;
+pub(crate) const STAMP_RING: usize = 64;
 
 /// The plant's histograms (ns).
 #[derive(Debug)]
@@ -441,9 +460,14 @@ impl RealtimePlant<'_> {
 /// samples published (a `sensor_seq` at or beyond the samples published is bogus), and have been
 /// computed from that sample (a stale-sensor zero command repeats the last seq it saw).
 fn is_timed(cmd: &MotorCommand, published: u64) -> bool {
-    cmd.sensor_seq < published
-        && published - cmd.sensor_seq <= STAMP_RING as u64
-        && !cmd.flag_bits().has(command_flags::STALE_SENSOR)
+    answers_recent_sample(cmd.sensor_seq, cmd.flags, published)
+}
+
+/// [`is_timed`] on the fields every command type has (the arm's too).
+pub(crate) fn answers_recent_sample(sensor_seq: u64, flags: u64, published: u64) -> bool {
+    sensor_seq < published
+        && published - sensor_seq <= STAMP_RING as u64
+        && !command_flags::Bits(flags).has(command_flags::STALE_SENSOR)
 }
 
 /// Count a watchdog trip and publish its `/log` line, formatted before the loop (no formatting,

@@ -36,8 +36,11 @@ impl CycleProbe for AllocProbe {
 }
 
 fn run(lockstep: bool, tag: &str) -> (AllocProbe, u64) {
-    let mut cfg =
-        Config { instance: format!("alloc_{tag}_{}", std::process::id()).parse().unwrap(), ..Default::default() };
+    run_config(Config::default(), lockstep, tag)
+}
+
+fn run_config(mut cfg: Config, lockstep: bool, tag: &str) -> (AllocProbe, u64) {
+    cfg.instance = format!("alloc_{tag}_{}", std::process::id()).parse().unwrap();
     cfg.scenario.duration_s = 1.5;
     let plant_cfg = cfg.clone();
     let plant_thread = std::thread::spawn(move || {
@@ -45,7 +48,7 @@ fn run(lockstep: bool, tag: &str) -> (AllocProbe, u64) {
         plant::run(&plant_cfg, &opts).expect("plant run")
     });
     let mut probe = AllocProbe::default();
-    let opts = ControllerOptions { lockstep, trace: true, ..Default::default() };
+    let opts = ControllerOptions { lockstep, trace: cfg.arm.is_none(), ..Default::default() };
     let run = controller::run(&cfg, &opts, &mut probe).expect("controller run");
     plant_thread.join().unwrap();
     let _ = flexjoint_ipc::services::Instance::new(&cfg.instance).unwrap().remove_leftovers();
@@ -58,6 +61,26 @@ fn each_cycle_allocates_exactly_its_iceoryx2_loans() {
     for (lockstep, tag) in [(false, "rt"), (true, "ls")] {
         let (p, commands) = run(lockstep, tag);
         // Two loans per command (command, state), plus one timing summary per second.
+        assert!(p.loans >= 2 * commands && p.loans <= 2 * commands + 3, "{} loans for {commands} commands", p.loans);
+        assert_eq!(
+            p.allocs, p.loans,
+            "{tag}: {} allocations vs {} loans in {} cycles ({} cycles allocated more than they loaned)",
+            p.allocs, p.loans, p.cycles, p.cycles_with_extra
+        );
+    }
+}
+
+/// The 7-joint Panda's cycle (gravity by RNEA, seven PD + DOB joint controllers, the arm samples):
+/// the same rule, N = 7.
+#[test]
+fn the_seven_joint_arm_cycle_allocates_exactly_its_iceoryx2_loans() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/panda.toml");
+    let mut cfg = Config::load(Some(std::path::Path::new(path))).expect("config/panda.toml");
+    // Held (no step): the 1.5 s run stays inside the URDF limits (the step would reach joint 6's
+    // velocity limit after 0.43 s, docs/ARM.md §9).
+    cfg.scenario.arm_step_joint = None;
+    for (lockstep, tag) in [(false, "arm_rt"), (true, "arm_ls")] {
+        let (p, commands) = run_config(cfg.clone(), lockstep, tag);
         assert!(p.loans >= 2 * commands && p.loans <= 2 * commands + 3, "{} loans for {commands} commands", p.loans);
         assert_eq!(
             p.allocs, p.loans,

@@ -74,6 +74,22 @@ pub enum ArmSetupError {
         /// The URDF joints' names, in chain order.
         names: String,
     },
+    /// An initial link angle outside its joint's URDF position limits.
+    #[error(
+        "invalid value for `scenario.initial_link_angles_rad`: joint {joint} ({name}) at {q_rad} rad is outside its URDF limits [{lower_rad}, {upper_rad}] rad"
+    )]
+    InitialAngle {
+        /// Joint, 1 ..= N.
+        joint: usize,
+        /// The URDF joint's name.
+        name: String,
+        /// The configured angle [rad].
+        q_rad: f64,
+        /// Lower limit [rad].
+        lower_rad: f64,
+        /// Upper limit [rad].
+        upper_rad: f64,
+    },
     /// A joint parameter the arm refuses (validation normally catches it first).
     #[error("invalid value for `arm.joint[{joint}]`: {source}", joint = joint_of(.0), source = .0)]
     Params(FlexParamsError),
@@ -93,6 +109,7 @@ impl ArmSetupError {
             ArmSetupError::NoArm => "arm".to_owned(),
             ArmSetupError::Urdf { key, .. } => (*key).to_owned(),
             ArmSetupError::JointCount { .. } => "arm.joint".to_owned(),
+            ArmSetupError::InitialAngle { .. } => "scenario.initial_link_angles_rad".to_owned(),
             ArmSetupError::Params(FlexParamsError::OutOfRange { joint, key, .. }) => {
                 format!("arm.joint[{}].{key}", joint + 1)
             }
@@ -141,6 +158,10 @@ pub enum ArmSafetyStop {
     LinkAngle(usize, f64),
     /// |q_i'| beyond `plant.link_velocity_limit_rad_per_s`: (0-based joint, q' [rad/s]).
     LinkVelocity(usize, f64),
+    /// q_i outside the URDF joint's `<limit lower upper>`: (0-based joint, q [rad]).
+    JointLimit(usize, f64),
+    /// |q_i'| beyond the URDF joint's `<limit velocity>` (when given): (0-based joint, q' [rad/s]).
+    JointVelocityLimit(usize, f64),
     /// The state became non-finite (or M(q) lost positive definiteness).
     NonFinite,
 }
@@ -151,6 +172,12 @@ impl std::fmt::Display for ArmSafetyStop {
             ArmSafetyStop::LinkAngle(i, q) => write!(f, "joint {} link angle {q:.3} rad beyond its limit", i + 1),
             ArmSafetyStop::LinkVelocity(i, v) => {
                 write!(f, "joint {} link velocity {v:.3} rad/s beyond its limit", i + 1)
+            }
+            ArmSafetyStop::JointLimit(i, q) => {
+                write!(f, "joint {} link angle {q:.3} rad outside its URDF position limits", i + 1)
+            }
+            ArmSafetyStop::JointVelocityLimit(i, v) => {
+                write!(f, "joint {} link velocity {v:.3} rad/s beyond its URDF velocity limit", i + 1)
             }
             ArmSafetyStop::NonFinite => write!(f, "state became non-finite"),
         }
@@ -178,6 +205,9 @@ pub struct ArmPlant {
     torque_limit_nm: f64,
     angle_limit_rad: f64,
     velocity_limit_rad_s: f64,
+    /// The URDF's position limits [rad] (±∞ for a continuous joint) and velocity limits [rad/s]
+    /// (∞ where the URDF gives none), per joint.
+    urdf_limits: Vec<(f64, f64, f64)>,
     stop: Option<ArmSafetyStop>,
     // Scratch for the coupling torque.
     dx: ArmState,
@@ -189,20 +219,51 @@ impl ArmPlant {
     pub fn new(cfg: &Config, model: ArmModel, joints: Vec<FlexJointParams>) -> Result<Self, ArmSetupError> {
         let arm_cfg = cfg.arm.as_ref().ok_or(ArmSetupError::NoArm)?;
         let n = joints.len();
-        let mut arm = FlexibleArm::new(model, joints).map_err(ArmSetupError::Params)?;
+        let enforce = arm_cfg.enforce_urdf_limits;
+        let urdf_limits: Vec<(f64, f64, f64)> = model
+            .joints()
+            .iter()
+            .map(|j| {
+                let v = j.limits.velocity_rad_per_s;
+                if enforce {
+                    (j.limits.lower_rad, j.limits.upper_rad, if v > 0.0 { v } else { f64::INFINITY })
+                } else {
+                    (f64::NEG_INFINITY, f64::INFINITY, f64::INFINITY)
+                }
+            })
+            .collect();
         let q0 = if cfg.scenario.initial_link_angles_rad.is_empty() {
             vec![0.0; n]
         } else {
             cfg.scenario.initial_link_angles_rad.clone()
         };
+        for (i, (j, &q)) in model.joints().iter().zip(&q0).enumerate() {
+            if enforce && !j.limits.contains(q) {
+                return Err(ArmSetupError::InitialAngle {
+                    joint: i + 1,
+                    name: j.name.clone(),
+                    q_rad: q,
+                    lower_rad: j.limits.lower_rad,
+                    upper_rad: j.limits.upper_rad,
+                });
+            }
+        }
+        let mut arm = FlexibleArm::new(model, joints).map_err(ArmSetupError::Params)?;
         let mut x = ArmState::at_rest_unloaded(&q0, arm.joints());
         let free = cfg.scenario.arm_scenario == ArmScenario::Free;
+        // Held at rest until the first command: the springs carry gravity, and the motors the
+        // springs (tau_m,i = g_i / n_i: static equilibrium of the motor side). `simulate` applies
+        // its first command before it integrates; a real-time plant integrates the loop delay
+        // before the first command arrives, which with zero torque would kick every motor.
+        let mut tau_m_applied = vec![0.0; n];
         if !free {
             let mut g = vec![0.0; n];
             let (model, ws) = arm.model_and_workspace();
             model.gravity_torques(ws, &q0, &mut g);
             for (i, p) in arm.joints().iter().enumerate() {
                 x.theta_rad[i] = p.gear_ratio * (q0[i] + g[i] / p.stiffness_nm_per_rad);
+                tau_m_applied[i] =
+                    (g[i] / p.gear_ratio).clamp(-cfg.plant.motor_torque_limit_nm, cfg.plant.motor_torque_limit_nm);
             }
         }
         let loads = arm_cfg
@@ -225,11 +286,12 @@ impl ArmPlant {
             x,
             t_s: 0.0,
             h_s: cfg.plant.integration_step_s,
-            tau_m_applied: vec![0.0; n],
+            tau_m_applied,
             loads,
             torque_limit_nm: cfg.plant.motor_torque_limit_nm,
             angle_limit_rad: cfg.plant.link_angle_limit_rad,
             velocity_limit_rad_s: cfg.plant.link_velocity_limit_rad_per_s,
+            urdf_limits,
             stop: None,
             dx: ArmState::zeros(n),
             c_nm: vec![0.0; n],
@@ -263,6 +325,18 @@ impl ArmPlant {
     /// The torques applied now [Nm].
     pub fn applied_torques(&self) -> &[f64] {
         &self.tau_m_applied
+    }
+
+    /// The motor-side load torques rho_m,i(t) acting now (the joints' disturbances), into `out` [Nm].
+    pub fn motor_loads(&self, out: &mut [f64]) {
+        for (o, l) in out.iter_mut().zip(&self.loads) {
+            *o = l.offset + l.amplitude * (l.omega * self.t_s).sin();
+        }
+    }
+
+    /// Zero motor torque from now on (the command watchdog); lifted by the next [`Self::apply`].
+    pub fn apply_zero(&mut self) {
+        self.tau_m_applied.fill(0.0);
     }
 
     /// The torque sensors now: tau_i = K_i (theta_i/n_i − q_i) [Nm] (ideal; the encoders are the
@@ -351,6 +425,15 @@ impl ArmPlant {
             }
             if v.abs() > self.velocity_limit_rad_s {
                 self.stop = Some(ArmSafetyStop::LinkVelocity(i, v));
+                return;
+            }
+            let (lower, upper, v_max) = self.urdf_limits[i];
+            if !(lower..=upper).contains(&q) {
+                self.stop = Some(ArmSafetyStop::JointLimit(i, q));
+                return;
+            }
+            if v.abs() > v_max {
+                self.stop = Some(ArmSafetyStop::JointVelocityLimit(i, v));
                 return;
             }
         }

@@ -132,6 +132,9 @@ fn set_up_errors_name_the_key() {
 /// step on joint 4 at 0.1 s, 300 ms after it; each mode run with and without the step.
 fn panda_study(mode: ControlMode) -> (Vec<StepResponse>, f64, f64) {
     let mut cfg = preset("panda.toml");
+    // Under pd+dob the sagging wrist passes joint 6's URDF velocity limit at 0.13 s (a safety stop
+    // when enforced, as by default): the laws are compared over the same 300 ms without them.
+    cfg.arm.as_mut().unwrap().enforce_urdf_limits = false;
     cfg.controller.mode = mode;
     cfg.scenario.step_nm = 1.0;
     cfg.scenario.arm_step_joint = Some(4);

@@ -44,7 +44,7 @@ pub struct BridgeArgs {
 
 /// `flexjoint bridge`.
 pub fn run(a: BridgeArgs) -> Result<ExitCode> {
-    let cfg = with_instance(a.scenario.load_one_joint()?, a.instance.as_ref())?;
+    let cfg = with_instance(a.scenario.load_stack()?, a.instance.as_ref())?;
     cfg.check_host()?;
     let endpoints = a.zenoh.endpoints(&cfg);
     if endpoints.is_empty() {

@@ -50,17 +50,28 @@ impl ScenarioArgs {
 }
 
 impl ScenarioArgs {
-    /// [`ScenarioArgs::load`] for the processes of the stack (launch, the roles, the bridge,
-    /// `analyze`, `bench`), which run the one-joint model only: an `[arm]` config is refused
-    /// (exit 2) rather than silently run as the paper's joint.
+    /// [`ScenarioArgs::load`] for `analyze` and `bench`, which study the one-joint model only: an
+    /// `[arm]` config is refused (exit 2) rather than silently run as the paper's joint.
     pub fn load_one_joint(&self) -> anyhow::Result<Config> {
         let cfg = self.load()?;
         if cfg.arm.is_some() {
             return Err(super::UsageError(format!(
-                "{} describes an arm ([arm]): the processes (launch, plant-sim, controller, logger, bridge), analyze and bench run the one-joint model only so far; run the arm with `flexjoint simulate --config {0}` (docs/ARM.md)",
+                "{} describes an arm ([arm]): analyze and bench study the one-joint model only so far; run the arm with `flexjoint simulate --config {0}` or `flexjoint launch --config {0}` (docs/ARM.md)",
                 self.config.as_deref().map_or("the config".to_owned(), |p| p.display().to_string())
             ))
             .into());
+        }
+        Ok(cfg)
+    }
+
+    /// [`ScenarioArgs::load`] for the processes of the stack (launch, the roles, the bridge): an
+    /// `[arm]` config is also checked against its URDF (readable, as many joints as
+    /// `[[arm.joint]]` tables, initial angles inside the joint limits), exit 2 naming the key.
+    pub fn load_stack(&self) -> anyhow::Result<Config> {
+        let cfg = self.load()?;
+        if cfg.arm.is_some() {
+            let (model, joints) = flexjoint_sim::arm::load_arm(&cfg)?;
+            flexjoint_sim::arm::ArmPlant::new(&cfg, model, joints)?;
         }
         Ok(cfg)
     }

@@ -155,7 +155,7 @@ fn spawn(role: &'static str, args: &[String], dir: &Path) -> Result<Supervised> 
 
 /// `flexjoint launch`.
 pub fn run(a: LaunchArgs) -> Result<ExitCode> {
-    let cfg = with_instance(a.scenario.load_one_joint()?, a.instance.as_ref())?;
+    let cfg = with_instance(a.scenario.load_stack()?, a.instance.as_ref())?;
     cfg.check_host()?;
     if a.keep_running_without_logger && a.lockstep {
         return Err(super::UsageError(
@@ -192,7 +192,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     // mask, and the controller could then not be pinned to its own CPU.
 
     let node = instance.create_node("launch")?;
-    let sensor_svc = services::open_sensor(&node)?;
+    let sensor_svc = services::SensorService::open(&node, cfg.stack())?;
     let timing_svc = services::open_controller_timing(&node)?;
     let events_svc = services::open_events(&node)?;
     let timing_sub = services::subscriber(&timing_svc, "timing subscriber", Some(services::port_qos::TIMING))?;
@@ -222,7 +222,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         &dir,
     )?);
     let t = Instant::now();
-    while services::subscriber_count(&sensor_svc) < 1 {
+    while sensor_svc.subscribers() < 1 {
         if let Some(s) = children[0].poll() {
             failure =
                 Some(format!("logger ended before it was ready ({}); see {}/logger.log", describe(s), dir.display()));
@@ -257,7 +257,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         )?);
         let t = Instant::now();
         let bridge = children.last_mut().expect("just pushed");
-        while services::subscriber_count(&sensor_svc) < 2 {
+        while sensor_svc.subscribers() < 2 {
             if let Some(s) = bridge.poll() {
                 bridge_lost = Some(format!("failed to start ({}): see {}/bridge.log", describe(s), dir.display()));
                 break;

@@ -39,8 +39,12 @@ pub struct LaunchReport {
     pub controller_timing: Option<ControllerTiming>,
     /// Plant: loop_delay percentiles (ns), missed ticks, commands, end.
     pub plant_timing: Option<PlantTiming>,
-    /// Tracking metrics (the definitions of `flexjoint simulate`).
+    /// Tracking metrics (the definitions of `flexjoint simulate`); for an arm, its chosen
+    /// joint's (`scenario.arm_step_joint`, else joint 1).
     pub metrics: Option<TrackingMetrics>,
+    /// An arm's tracking metrics per joint, joint 1 first (absent for the one-joint stack).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub joint_metrics: Vec<TrackingMetrics>,
     /// Per MCAP channel: messages and sequence gaps; file size.
     pub logged: Option<Logged>,
     /// Real-time settings obtained and refused, per process.
@@ -134,7 +138,11 @@ pub fn collect(
         failure: failure.map(str::to_owned),
         mode: RunMode::of(lockstep),
         control_mode: cfg.controller.mode.to_string(),
-        scenario: cfg.scenario.reference.as_str().to_owned(),
+        scenario: if cfg.arm.is_some() {
+            cfg.scenario.arm_scenario.as_str().to_owned()
+        } else {
+            cfg.scenario.reference.as_str().to_owned()
+        },
         instance: cfg.instance.to_string(),
         run_dir: dir.display().to_string(),
         mcap: mcap.exists().then(|| mcap.display().to_string()),
@@ -142,11 +150,14 @@ pub fn collect(
         controller_timing: reports.controller.as_ref().map(|c| c.timing.clone()),
         plant_timing: reports.plant.as_ref().map(|p| p.timing.clone()),
         metrics: reports.controller.as_ref().map(|c| c.metrics),
+        joint_metrics: reports.controller.as_ref().map_or(Vec::new(), |c| c.joints.clone()),
         logged: reports.logger.map(|l| l.logged),
         rt,
         hgrm_files,
-        delay_margin_us: flexjoint_sim::analysis::analyze(cfg, cfg.controller.mode)
-            .ok()
+        // The one-joint loop's margin; an arm's per-joint loops are not analysed here (None).
+        delay_margin_us: (cfg.arm.is_none())
+            .then(|| flexjoint_sim::analysis::analyze(cfg, cfg.controller.mode).ok())
+            .flatten()
             .and_then(|a| a.delay_margin_s)
             .map(|d| d * 1e6),
         logger_lost: None,
@@ -226,6 +237,16 @@ pub fn print(r: &LaunchReport) {
             f(m.max_abs_e),
             f(m.ss_err),
             f(m.tone_amp),
+            f(m.rms_tau_m)
+        );
+    }
+    for (i, m) in r.joint_metrics.iter().enumerate() {
+        let f = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.4}"));
+        s += &format!(
+            "  joint {}: rms_e {} Nm, max_abs_e {} Nm, rms_tau_m {} Nm\n",
+            i + 1,
+            f(m.rms_e),
+            f(m.max_abs_e),
             f(m.rms_tau_m)
         );
     }

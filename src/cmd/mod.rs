@@ -10,6 +10,7 @@ pub mod config;
 pub mod inject;
 pub mod launch;
 pub mod launch_report;
+pub mod layout;
 pub mod live_addr;
 pub mod param;
 pub mod report;

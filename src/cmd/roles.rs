@@ -37,7 +37,7 @@ pub struct RoleArgs {
 
 impl RoleArgs {
     fn load(&self) -> Result<Config> {
-        let cfg = with_instance(self.scenario.load_one_joint()?, self.instance.as_ref())?;
+        let cfg = with_instance(self.scenario.load_stack()?, self.instance.as_ref())?;
         cfg.check_host()?;
         if !(self.connect_timeout > 0.0 && self.connect_timeout.is_finite()) {
             return Err(UsageError(format!(
@@ -172,6 +172,12 @@ pub fn run_plant(a: PlantArgs) -> Result<ExitCode> {
 /// `flexjoint controller`.
 pub fn run_controller(a: ControllerArgs) -> Result<ExitCode> {
     let cfg = a.role.load()?;
+    if a.trace.is_some() && cfg.arm.is_some() {
+        return Err(UsageError(
+            "--trace writes the one-joint controller's states; an arm run's every cycle is in the MCAP (/arm/controller/state)".to_owned(),
+        )
+        .into());
+    }
     signals::install_termination_handler();
     let opts = ControllerOptions {
         lockstep: a.role.lockstep,
@@ -287,7 +293,7 @@ fn run_remote_logger(a: LoggerArgs, cfg: Config) -> Result<ExitCode> {
 
 /// `flexjoint logger`.
 pub fn run_logger(a: LoggerArgs) -> Result<ExitCode> {
-    let cfg = with_instance(a.scenario.load_one_joint()?, a.instance.as_ref())?;
+    let cfg = with_instance(a.scenario.load_stack()?, a.instance.as_ref())?;
     cfg.check_host()?;
     signals::install_termination_handler();
     if a.zenoh.given() {

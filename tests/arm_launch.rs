@@ -1,0 +1,163 @@
+//! An `[arm]` config through the real processes (issue #18): `flexjoint launch` runs the arm's
+//! plant, controller and logger over real iceoryx2 on the `/arm/...` topics, and the official
+//! Python reader reads the MCAP back: every sample of every joint, no gap. In lockstep the joint
+//! torques through the processes equal `flexjoint simulate`'s to the last bit (the same calls in
+//! the same order, iceoryx2 in between); in real time the 7-joint Panda is held in gravity-comp.
+
+mod support;
+use serde_json::Value;
+use support::*;
+
+const ARM_TOPICS: [&str; 4] = ["/arm/sensor", "/arm/plant/truth", "/arm/command", "/arm/controller/state"];
+
+fn config(name: &str) -> String {
+    format!("{}/config/{name}", env!("CARGO_MANIFEST_DIR"))
+}
+
+fn launch(inst: &TestInstance, cfg: &str, extra: &[&str]) -> Value {
+    let out = inst.path("run");
+    let args = [&["launch", "--config", cfg, "--instance", &inst.name, "--out", &out, "--json"][..], extra].concat();
+    let o = flexjoint(&args);
+    assert!(o.status.success(), "launch failed:\n{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("launch --json is not JSON ({e})"))
+}
+
+#[test]
+fn lockstep_two_link_launch_equals_simulate_bit_for_bit_on_every_joint() {
+    let inst = TestInstance::new("arm_ls");
+    let cfg = config("two-link.toml");
+    let report = launch(&inst, &cfg, &["--lockstep", "--duration", "1"]);
+    assert_eq!(report["ok"], true, "{report:#}");
+    let run = inst.path("run");
+    let (check, samples) = assert_mcap_holds_every_sample_of(
+        &run,
+        ARM_TOPICS,
+        &["--series", "/arm/sensor.tau_nm,/arm/sensor.joint_count"],
+    );
+    assert_eq!(samples, 1001, "1 s at 1 kHz plus the SHUTDOWN sample");
+    assert_eq!(check["channels"]["/arm/sensor"]["schema"], "flexjoint_msgs/msg/ArmSensorSample");
+    let counts = check["series"]["/arm/sensor.joint_count"].as_array().unwrap();
+    assert!(counts.iter().all(|c| c == 2), "joint_count is 2 in every sample");
+    let tau = check["series"]["/arm/sensor.tau_nm"].as_array().unwrap();
+
+    let csv = inst.path("sim.csv");
+    ok(&flexjoint(&["simulate", "--config", &cfg, "--duration", "1", "--csv", &csv]), "simulate");
+    for joint in 1..=2 {
+        let sim: Vec<f64> = csv_column(&csv, &format!("tau{joint}_nm")).iter().map(|v| v.parse().unwrap()).collect();
+        assert_eq!(sim.len(), 1000);
+        for (k, s) in sim.iter().enumerate() {
+            let logged = tau[k][joint - 1].as_f64().unwrap();
+            assert!(logged.to_bits() == s.to_bits(), "joint {joint}, sample {k}: processes {logged:e}, simulate {s:e}");
+        }
+        // The slots past joint_count stay zero.
+        assert!(tau[500].as_array().unwrap()[2..].iter().all(|v| v == 0.0));
+    }
+    inst.assert_clean_after_run();
+}
+
+#[test]
+fn realtime_panda_launch_holds_the_arm_and_records_all_seven_joints() {
+    // The preset without its step: gravity-comp alone must keep the floating arm where it is.
+    let inst = TestInstance::new("arm_rt");
+    let text = std::fs::read_to_string(config("panda.toml"))
+        .unwrap()
+        .replace("arm_step_joint = 4", "# no step")
+        .replace("\"urdf/panda.urdf\"", &format!("{:?}", config("urdf/panda.urdf")));
+    let cfg = inst.path("panda-hold.toml");
+    std::fs::write(&cfg, text).unwrap();
+    let report = launch(&inst, &cfg, &["--duration", "3"]);
+    assert_eq!(report["ok"], true, "{report:#}");
+    assert_eq!(report["scenario"], "gravity-comp");
+    let run = inst.path("run");
+    let (check, samples) = assert_mcap_holds_every_sample_of(
+        &run,
+        ARM_TOPICS,
+        &["--series", "/arm/controller/state.e_nm,/arm/plant/truth.q_rad,/arm/controller/state.exec_ns"],
+    );
+    assert!(samples >= 2900, "{samples} samples in 3 s");
+    let ch = &check["channels"];
+    assert_eq!(ch["/arm/command"]["schema"], "flexjoint_msgs/msg/ArmCommand");
+    let fields = ch["/arm/controller/state"]["fields"].as_array().unwrap();
+    for f in ["tau_d_nm", "e_nm", "d_hat_nm", "gravity_nm", "tau_m_nm"] {
+        assert!(fields.iter().any(|x| x == f), "{f} not in {fields:?}");
+    }
+    // Per joint metrics in the report, for all seven.
+    let joints = report["joint_metrics"].as_array().unwrap();
+    assert_eq!(joints.len(), 7, "{report:#}");
+    // Held: no joint wandered (gravity compensation works through the processes, over the real
+    // loop delay), and every joint's torque error stays small.
+    let q = check["series"]["/arm/plant/truth.q_rad"].as_array().unwrap();
+    let (q0, q_end) = (q[0].as_array().unwrap(), q[q.len() - 2].as_array().unwrap());
+    for i in 0..7 {
+        let drift = (q_end[i].as_f64().unwrap() - q0[i].as_f64().unwrap()).abs();
+        println!("joint {}: drift {drift:.5} rad, rms_e {}", i + 1, joints[i]["rms_e"]);
+        assert!(drift < 0.05, "joint {}: drifted {drift} rad in 3 s", i + 1);
+        let rms_e = joints[i]["rms_e"].as_f64().unwrap();
+        assert!(rms_e.is_finite() && rms_e < 0.5, "joint {}: rms_e {rms_e} Nm", i + 1);
+    }
+    let e = check["series"]["/arm/controller/state.e_nm"].as_array().unwrap();
+    assert!(e.iter().all(|row| row.as_array().unwrap().len() == 8), "fixed capacity of 8 joints");
+    let t = &report["controller_timing"];
+    assert!(t["cycles"].as_u64().unwrap() >= 2900, "{t:#}");
+    assert!(t["exec"]["p50_ns"].as_u64().unwrap() > 0);
+    inst.assert_clean_after_run();
+
+    // The preset as it is: the 1 Nm step on joint 4 at 0.5 s, tracked through the real loop delay
+    // about as well as in `simulate` (which applies every command with zero delay).
+    let inst = TestInstance::new("arm_rt_step");
+    let report = launch(&inst, &config("panda.toml"), &[]);
+    assert_eq!(report["ok"], true, "{report:#}");
+    let rt_e4 = report["joint_metrics"][3]["rms_e"].as_f64().unwrap();
+    let o = flexjoint(&["simulate", "--config", &config("panda.toml"), "--json"]);
+    ok(&o, "simulate");
+    let sim: Value = serde_json::from_slice(&o.stdout).unwrap();
+    let sim_e4 = sim["metrics"][3]["rms_e"].as_f64().unwrap();
+    println!("joint 4 after the step: rms_e real time {rt_e4:.4} Nm, simulate {sim_e4:.4} Nm");
+    assert!(rt_e4 > 0.5 * sim_e4 && rt_e4 < 2.0 * sim_e4, "real time {rt_e4} vs simulate {sim_e4} Nm");
+    inst.assert_clean_after_run();
+}
+
+/// The committed layouts are `flexjoint layout`'s output for the presets; every path of the
+/// Panda's names a field of a recorded run, at an index below its joint count.
+#[test]
+fn the_arm_layouts_are_generated_and_plot_fields_that_exist() {
+    for (preset, layout) in [("panda.toml", "panda.json"), ("two-link.toml", "two-link.json")] {
+        let o = flexjoint(&["layout", "--config", &config(preset)]);
+        ok(&o, "flexjoint layout");
+        let committed = std::fs::read_to_string(format!("{}/foxglove/{layout}", env!("CARGO_MANIFEST_DIR"))).unwrap();
+        assert_eq!(
+            String::from_utf8_lossy(&o.stdout),
+            committed,
+            "foxglove/{layout} is stale: regenerate it with `flexjoint layout --config config/{preset} --out foxglove/{layout}`"
+        );
+    }
+    let inst = TestInstance::new("arm_fox");
+    let report = launch(&inst, &config("two-link.toml"), &["--lockstep", "--duration", "0.2"]);
+    let check = mcap_check(report["mcap"].as_str().unwrap(), &[]);
+    let layout: Value = serde_json::from_str(
+        &std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/foxglove/two-link.json")).unwrap(),
+    )
+    .unwrap();
+    let mut checked = 0;
+    for (id, panel) in layout["configById"].as_object().unwrap() {
+        for p in panel["paths"].as_array().into_iter().flatten() {
+            let value = p["value"].as_str().unwrap();
+            let (topic, field) = value.split_once('.').unwrap();
+            let (field, index) = match field.split_once('[') {
+                Some((f, i)) => (f, Some(i.trim_end_matches(']').parse::<usize>().unwrap())),
+                None => (field, None),
+            };
+            let fields =
+                check["channels"][topic]["fields"].as_array().unwrap_or_else(|| panic!("{id}: no channel {topic}"));
+            assert!(fields.iter().any(|f| f == field), "{id}: {topic} has no field {field}");
+            assert!(index.is_none_or(|i| i < 2), "{id}: {value} is past the two-link arm's joints");
+            assert_eq!(p["timestampMethod"], "headerStamp", "{id}: {value}");
+            checked += 1;
+        }
+        if let Some(topic) = panel["topicToRender"].as_str().or(panel["topicPath"].as_str()) {
+            assert!(check["channels"].get(topic).is_some(), "{id}: no channel {topic}");
+        }
+    }
+    assert!(checked >= 12, "{checked} plot paths checked");
+    inst.assert_clean_after_run();
+}
