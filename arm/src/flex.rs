@@ -205,6 +205,9 @@ pub struct FlexibleArm {
     ext_motor_nm: Vec<f64>,
     k: [ArmState; 4],
     stage: ArmState,
+    /// Motor brakes engaged: every motor shaft held still (theta' = 0, theta'' = 0), the links
+    /// on their springs.
+    brakes: bool,
 }
 
 impl FlexibleArm {
@@ -244,8 +247,23 @@ impl FlexibleArm {
             ext_motor_nm: vec![0.0; n],
             k: std::array::from_fn(|_| ArmState::zeros(n)),
             stage: ArmState::zeros(n),
+            brakes: false,
             model,
         })
+    }
+
+    /// Engage (true) or release the motor brakes. Engaged, every motor shaft is held where it
+    /// is: the derivative has theta'' = 0 and theta' = 0 (the caller stops the shafts, e.g.
+    /// [`ArmState::theta_dot_rad_per_s`] set to zero: a brake that clamps at once), the motor
+    /// torques are ignored, and the links swing on the loaded springs, which keep carrying
+    /// gravity. What a torque-controlled arm does when its controller falls silent.
+    pub fn set_brakes(&mut self, engaged: bool) {
+        self.brakes = engaged;
+    }
+
+    /// Whether the motor brakes are engaged.
+    pub fn brakes(&self) -> bool {
+        self.brakes
     }
 
     /// The rigid-body model.
@@ -289,6 +307,10 @@ impl FlexibleArm {
         }
         dx.q_rad.copy_from_slice(&x.q_dot_rad_per_s);
         dx.theta_rad.copy_from_slice(&x.theta_dot_rad_per_s);
+        if self.brakes {
+            dx.theta_rad.fill(0.0);
+            dx.theta_dot_rad_per_s.fill(0.0);
+        }
         self.model.forward_dynamics(&mut self.ws, &x.q_rad, &x.q_dot_rad_per_s, &self.link_nm, &mut dx.q_dot_rad_per_s)
     }
 

@@ -12,7 +12,7 @@
 //!
 //! Results and method: BENCHMARKS.md ("The arm").
 
-use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use criterion::{BatchSize, Criterion, Throughput, criterion_group, criterion_main};
 use flexjoint_common::config::Config;
 use flexjoint_controller::{ArmController, ArmInput};
 use flexjoint_sim::arm::{ArmPlant, load_arm, simulate_arm};
@@ -28,19 +28,27 @@ fn arm(c: &mut Criterion) {
     let (model, joints) = load_arm(&cfg).expect("the Panda URDF");
     let mut g = c.benchmark_group("arm_panda");
 
-    let mut plant = ArmPlant::new(&cfg, model.clone(), joints).expect("panda plant");
+    // Every iteration from the initial state (a fresh clone, not timed): held at rest by
+    // tau_m = g/n the arm is in an unstable equilibrium, and millions of periods in a row would
+    // carry it into a safety stop, after which `advance` does nothing.
+    let plant = ArmPlant::new(&cfg, model.clone(), joints).expect("panda plant");
     let n = plant.dof();
     let (mut tau, mut coupling, mut loads) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
     let hold: Vec<f64> = plant.applied_torques().to_vec();
     g.bench_function("plant_tick", |b| {
-        b.iter(|| {
-            plant.apply(black_box(&hold));
-            plant.advance(cfg.timing.period_s);
-            plant.read_torques(&mut tau);
-            plant.motor_loads(&mut loads);
-            let _ = plant.coupling_torques(&mut coupling);
-            black_box((plant.energy_j(), &tau, &coupling, &loads));
-        })
+        b.iter_batched_ref(
+            || plant.clone(),
+            |p| {
+                p.apply(black_box(&hold));
+                p.advance(cfg.timing.period_s);
+                p.read_torques(&mut tau);
+                p.motor_loads(&mut loads);
+                let _ = p.coupling_torques(&mut coupling);
+                assert!(p.safety_stop().is_none());
+                black_box((p.energy_j(), &tau, &coupling, &loads));
+            },
+            BatchSize::SmallInput,
+        )
     });
 
     let mut ctl = ArmController::new(&cfg, model);

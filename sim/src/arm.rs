@@ -334,9 +334,18 @@ impl ArmPlant {
         }
     }
 
-    /// Zero motor torque from now on (the command watchdog); lifted by the next [`Self::apply`].
-    pub fn apply_zero(&mut self) {
+    /// Engage the motor brakes (the command watchdog's safe state): the motors stop at once and
+    /// are held, their torque zero; the links stay on the loaded springs, which carry gravity, so
+    /// the arm does not fall (with zero torque it would). Released by the next [`Self::apply`].
+    pub fn engage_brakes(&mut self) {
         self.tau_m_applied.fill(0.0);
+        self.x.theta_dot_rad_per_s.fill(0.0);
+        self.arm.set_brakes(true);
+    }
+
+    /// Whether the motor brakes are engaged.
+    pub fn brakes_engaged(&self) -> bool {
+        self.arm.brakes()
     }
 
     /// The torque sensors now: tau_i = K_i (theta_i/n_i − q_i) [Nm] (ideal; the encoders are the
@@ -351,6 +360,7 @@ impl ArmPlant {
         if self.stop.is_some() {
             return;
         }
+        self.arm.set_brakes(false);
         for (a, &t) in self.tau_m_applied.iter_mut().zip(tau_m_nm) {
             if t.is_finite() {
                 *a = t.clamp(-self.torque_limit_nm, self.torque_limit_nm);

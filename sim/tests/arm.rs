@@ -187,3 +187,44 @@ fn panda_pd_dob_vs_pd_on_a_torque_step_in_gravity_comp() {
     assert!(runs[2].1.abs() < 1e-6 && runs[2].2 < 1e-6, "{:?}", (runs[2].1, runs[2].2));
     assert!(runs[0].1.abs() > 0.5 && runs[1].1.abs() > 0.5);
 }
+
+/// The command watchdog's safe state for an arm: with the motor brakes engaged the Panda stays up
+/// on its loaded springs (the motors held, the links swinging a little, no energy gained), while
+/// zero motor torque alone lets it fall onto a limit (why the arm's watchdog brakes).
+#[test]
+fn braked_motors_keep_the_panda_up_where_zero_torque_lets_it_fall() {
+    use flexjoint_sim::arm::ArmPlant;
+    let cfg = preset("panda.toml");
+    let (model, joints) = load_arm(&cfg).unwrap();
+    let start = ArmPlant::new(&cfg, model, joints).unwrap();
+    let q0 = start.state().q_rad.clone();
+
+    let mut braked = start.clone();
+    // Some motion first: a kick of every motor for 20 ms, then the brakes.
+    let kick: Vec<f64> = braked.applied_torques().iter().map(|t| t * 1.05).collect();
+    braked.apply(&kick);
+    braked.advance(0.02);
+    braked.engage_brakes();
+    assert!(braked.brakes_engaged());
+    let theta = braked.state().theta_rad.clone();
+    let e0 = braked.energy_j();
+    for _ in 0..1000 {
+        braked.advance(1e-3);
+        assert!(braked.safety_stop().is_none(), "{:?}", braked.safety_stop());
+    }
+    assert_eq!(braked.state().theta_rad, theta, "the braked shafts did not move");
+    let drift = braked.state().q_rad.iter().zip(&q0).map(|(q, a)| (q - a).abs()).fold(0.0, f64::max);
+    assert!(drift < 0.01, "links moved {drift} rad with the brakes on");
+    let e1 = braked.energy_j();
+    assert!((e1 - e0).abs() < 1e-6 * e0.abs().max(1.0), "energy {e0} -> {e1} J with the motors held, no damping");
+    // The next command releases them.
+    braked.apply(&kick);
+    assert!(!braked.brakes_engaged());
+
+    let mut unbraked = start;
+    unbraked.apply(&[0.0; 7]);
+    for _ in 0..1000 {
+        unbraked.advance(1e-3);
+    }
+    assert!(unbraked.safety_stop().is_some(), "with zero torque the floating arm falls onto a limit");
+}

@@ -240,10 +240,19 @@ impl ArmCycle {
         }
         st.gravity_nm[..n].copy_from_slice(self.ctl.gravity_nm());
         st.flags = cmd.flags;
-        for (i, m) in self.metrics.iter_mut().enumerate() {
-            m.push(s.sim_time_s, st.e_nm[i], st.tau_m_nm[i]);
-        }
         (cmd, st)
+    }
+
+    /// Feed the per-joint metrics with a cycle's state (after publishing: not the loop's latency);
+    /// a cycle whose input was rejected does not count.
+    #[inline]
+    fn record(&mut self, sim_time_s: f64, st: &ArmControllerState) {
+        if self.free || st.flags & command_flags::INPUT_REJECTED != 0 {
+            return;
+        }
+        for (i, m) in self.metrics.iter_mut().enumerate() {
+            m.push(sim_time_s, st.e_nm[i], st.tau_m_nm[i]);
+        }
     }
 
     /// Zero torque on every joint, flagged STALE_SENSOR (the sensor is stale).
@@ -468,6 +477,7 @@ fn realtime_loop(
                 state.wake_latency_ns = wake_latency;
                 state.exec_ns = exec;
                 loans += io.publish(&cmd, &state);
+                cycle.record(s.sim_time_s, &state);
                 hist.exec.saturating_record(exec);
                 hist.sensor_age.saturating_record(published.saturating_sub(s.stamp_ns));
                 if published - wake_ns > rules.period_ns {
@@ -558,6 +568,7 @@ fn lockstep_loop(
                 (c, x)
             };
             let loans = ports.publish(&cmd, &state);
+            cycle.record(s.sim_time_s, &state);
             st.cycles += 1;
             probe.end(loans);
             if opts.max_cycles.is_some_and(|m| st.cycles >= m) {

@@ -3,8 +3,8 @@
 //!
 //! It behaves as the one-joint plant does (`crate::plant`): real time on a 1 ms `timerfd` grid,
 //! a command applied at its real arrival instant (zero-order hold from then), one commander, the
-//! command watchdog (zero torque on every joint `plant.command_watchdog_s` after the last command,
-//! in simulated time), safety stops (the config's angle and velocity bounds and the URDF's joint
+//! command watchdog (the motor brakes on every joint `plant.command_watchdog_s` after the last
+//! command, in simulated time: zero torque, shafts held, the arm kept up by its springs), safety stops (the config's angle and velocity bounds and the URDF's joint
 //! limits); or lockstep, sample k answered by command k. Its last sample carries SHUTDOWN.
 //!
 //! Each tick also publishes the ground truth (`/arm/plant/truth`): the state, the applied
@@ -150,8 +150,9 @@ impl SimulatedArm {
     }
 }
 
-/// The command watchdog in simulated time: with no command for `bound_s`, zero torque on every
-/// joint from exactly then until the next command.
+/// The command watchdog in simulated time: with no command for `bound_s`, the motor brakes from
+/// exactly then until the next command (zero motor torque, shafts held: the arm stays up on its
+/// springs; with zero torque alone a floating arm falls onto its limits).
 struct Watchdog {
     bound_s: f64,
     last_command_s: Option<f64>,
@@ -168,7 +169,7 @@ impl Watchdog {
             let expiry = last + self.bound_s;
             if t_s > expiry {
                 arm.advance_to(expiry);
-                arm.plant.apply_zero();
+                arm.plant.engage_brakes();
                 arm.set(sensor_status::WATCHDOG_SAFE_TORQUE, true);
                 self.tripped_at_s = Some(expiry);
                 self.trips += 1;
@@ -289,7 +290,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
 
     if watchdog.trips > 0 {
         log.warn(&format!(
-            "command watchdog tripped {} times: zero motor torque while no command came for {:.1} ms",
+            "command watchdog tripped {} times: motor brakes engaged while no command came for {:.1} ms",
             watchdog.trips,
             cfg.plant.command_watchdog_s * 1e3
         ));
@@ -347,7 +348,7 @@ fn run_realtime(
 ) -> Result<PlantEnd, PlantError> {
     let period_ns = (cfg.timing.period_s * 1e9).round() as u64;
     let tripped_text = format!(
-        "command watchdog: no command for {:.1} ms; zero motor torque on every joint until commands resume",
+        "command watchdog: no command for {:.1} ms; motor brakes engaged on every joint (zero torque, shafts held) until commands resume",
         cfg.plant.command_watchdog_s * 1e3
     );
     let cycles = cfg.cycles();
