@@ -23,8 +23,9 @@
 //! Wait for the sensor event, answer every sample in order, never look at the clock.
 
 pub mod companion;
+pub(crate) mod stack_loop;
 
-use companion::{CompanionLink, CycleRecord, ToCompanion, ToLoop};
+use companion::{CompanionLink, ToCompanion, ToLoop};
 use flexjoint_common::clock::monotonic_ns;
 use flexjoint_common::config::Config;
 use flexjoint_common::metrics::TrackingAccumulator;
@@ -34,12 +35,11 @@ use flexjoint_common::samples::{
     ControllerState, JointSensorSample, MotorCommand, ParameterReply, ParameterRequest, ParameterState, SampleCheck,
     SeqGaps, TimingSummary, command_flags, param_status, sensor_status,
 };
-use flexjoint_common::signals::termination_requested;
 use flexjoint_common::timing::{Percentiles, new_histogram, percentile_table};
 use flexjoint_controller::cycle::ControlCycle;
 use flexjoint_ipc::events::EventLog;
 use flexjoint_ipc::services::{self, Instance, PortError, ServiceError, port_qos};
-use flexjoint_rt::runner::{Clock, Grid, MonotonicClock, run_periodic};
+use flexjoint_rt::runner::{Clock, MonotonicClock};
 use flexjoint_rt::session::RtSession;
 use hdrhistogram::Histogram;
 use iceoryx2::port::listener::Listener;
@@ -49,7 +49,6 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use std::cell::Cell;
-use std::ops::ControlFlow;
 use std::time::Duration;
 
 /// Hooks around each cycle's body (wake → everything published). Production uses [`NoProbe`]
@@ -479,6 +478,16 @@ pub trait ControllerIo {
     fn publish(&self, cmd: &MotorCommand, state: &ControllerState) -> u64;
     /// Connect to the peers' ports before the first cycle (see [`Ports::connect_peers`]).
     fn connect_peers(&self) {}
+    /// The next received sensor sample in order, counted into `st` (lockstep).
+    fn next_sensor(&self, _st: &mut LoopState) -> Option<JointSensorSample> {
+        None
+    }
+    /// Refuse every pending parameter request with `why`; the loans taken.
+    fn refuse_requests(&self, _why: &str) -> u64 {
+        0
+    }
+    /// Sleep until the sensor event or `timeout` (lockstep).
+    fn wait_for_sensor(&self, _timeout: Duration) {}
     /// Hand the companion thread this cycle's parameter requests and publish or apply what it
     /// finished; the loans taken.
     fn exchange_with_companion(
@@ -507,6 +516,23 @@ impl ControllerIo for Ports {
     }
     fn connect_peers(&self) {
         Ports::connect_peers(self);
+    }
+    #[inline]
+    fn next_sensor(&self, st: &mut LoopState) -> Option<JointSensorSample> {
+        let sample = self.sensor_sub.receive().ok().flatten()?;
+        st.saw(sample.header().publisher_id().value(), sample.seq);
+        Some(*sample)
+    }
+    fn refuse_requests(&self, why: &str) -> u64 {
+        let mut loans = 0;
+        while let Ok(Some(r)) = self.param_requests.receive() {
+            loans += self
+                .send(&self.param_replies, ParameterReply::new(r.request_id, param_status::STATUS_REJECTED, 0, why));
+        }
+        loans
+    }
+    fn wait_for_sensor(&self, timeout: Duration) {
+        let _ = self.listener.timed_wait(|_| {}, timeout);
     }
     #[inline]
     fn exchange_with_companion(
@@ -592,125 +618,83 @@ struct RealtimeLoop<'a, C: Clock, P: ControllerIo> {
 impl<C: Clock, P: ControllerIo> RealtimeLoop<'_, C, P> {
     fn run(&mut self, work: CycleWork<'_, impl CycleProbe>) -> Result<ControllerEnd, ControllerError> {
         let CycleWork { cycle, metrics, trace, st, probe } = work;
-        let (rules, clock, io) = (self.rules, self.clock, self.io);
-        // The first sample fixes the grid.
-        let give_up = clock.now_ns() + rules.connect_timeout_ns;
-        let first = loop {
-            if let Some(sig) = termination_requested() {
-                return Ok(ControllerEnd::Signal(sig));
-            }
-            if let Some(s) = io.newest_sensor(st) {
-                break s;
-            }
-            if clock.now_ns() > give_up {
-                return Err(ControllerError::NoPlant(rules.connect_timeout_ns as f64 / 1e9));
-            }
-            clock.sleep_until_ns(clock.now_ns() + 200_000);
-        };
-        if first.status_bits().has(sensor_status::SHUTDOWN) {
-            return Ok(ControllerEnd::PlantShutdown);
+        let mut body = JointCycle { io: self.io, cycle, metrics, trace };
+        let companion = self.companion.as_mut().map(|(l, g)| (&mut **l, &mut **g));
+        stack_loop::run_realtime(self.rules, self.clock, &mut body, st, self.hist, companion, probe)
+    }
+}
+
+/// The one-joint stack for the loops of [`stack_loop`]: the paper's cycle ([`ControlCycle`]) on
+/// [`JointSensorSample`]s, its metrics and trace, through a [`ControllerIo`].
+struct JointCycle<'a, P: ControllerIo> {
+    io: &'a P,
+    cycle: &'a mut ControlCycle,
+    metrics: &'a mut TrackingAccumulator,
+    trace: &'a mut Vec<ControllerState>,
+}
+
+impl<P: ControllerIo> stack_loop::StackCycle for JointCycle<'_, P> {
+    type Sample = JointSensorSample;
+    type Output = (MotorCommand, ControllerState);
+
+    #[inline]
+    fn newest_sensor(&mut self, st: &mut LoopState) -> Option<JointSensorSample> {
+        self.io.newest_sensor(st)
+    }
+    #[inline]
+    fn next_sensor(&mut self, st: &mut LoopState) -> Option<JointSensorSample> {
+        self.io.next_sensor(st)
+    }
+    #[inline]
+    fn stamp_ns(s: &JointSensorSample) -> u64 {
+        s.stamp_ns
+    }
+    #[inline]
+    fn is_shutdown(s: &JointSensorSample) -> bool {
+        s.status_bits().has(sensor_status::SHUTDOWN)
+    }
+    fn connect_peers(&mut self) {
+        self.io.connect_peers();
+    }
+    #[inline]
+    fn compute(&mut self, s: &JointSensorSample, now_ns: u64) -> Self::Output {
+        self.cycle.run(s, now_ns)
+    }
+    #[inline]
+    fn publish(
+        &mut self,
+        (cmd, mut state): Self::Output,
+        s: &JointSensorSample,
+        wake_ns: u64,
+        exec_ns: u64,
+    ) -> (u64, f64) {
+        state.wake_latency_ns = wake_ns;
+        state.exec_ns = exec_ns;
+        let loans = self.io.publish(&cmd, &state);
+        self.metrics.push(s.sim_time_s, state.e_nm, state.tau_m_nm);
+        if self.trace.len() < self.trace.capacity() {
+            self.trace.push(state);
         }
-        io.connect_peers();
-        let mut grid = Grid::after(first.stamp_ns, rules.phase_ns, rules.period_ns, clock.now_ns());
-        let mut silent_cycles = 0u64;
-        let mut prev_wake = 0u64;
-        let hist = &mut *self.hist;
-        let companion = &mut self.companion;
-        let end = run_periodic(&mut grid, clock, |wake, grid| {
-            probe.begin();
-            let mut loans = 0;
-            let (wake_ns, wake_latency) = (wake.at_ns, wake.latency_ns());
-            hist.wake_latency.saturating_record(wake_latency);
-            if prev_wake != 0 {
-                hist.period.saturating_record(wake_ns - prev_wake);
-            }
-            prev_wake = wake_ns;
-            if let Some(sig) = termination_requested() {
-                probe.end(loans);
-                return ControlFlow::Break(ControllerEnd::Signal(sig));
-            }
-            let mut newest = io.newest_sensor(st);
-            // Time spent waiting for a late plant sample: not the cycle's own work, so it is kept
-            // out of the execution time (the late sample is counted in `late_samples`).
-            let mut waited = 0u64;
-            if newest.is_none() && rules.wait_ns > 0 {
-                let wait_start = clock.now_ns();
-                // The plant is late: poll for its sample in a bounded window (short absolute
-                // sleeps, so the FIFO thread never spins), then give up on this cycle.
-                let give_up = wake_ns + rules.wait_ns;
-                while newest.is_none() && clock.now_ns() < give_up {
-                    clock.sleep_until_ns(clock.now_ns() + SENSOR_POLL_NS);
-                    newest = io.newest_sensor(st);
-                }
-                if newest.is_some() {
-                    st.late_samples += 1;
-                }
-                waited = clock.now_ns() - wait_start;
-            }
-            let mut record =
-                CycleRecord { wake_latency_ns: wake_latency, exec_ns: None, e_nm: None, cycles: 0, missed_periods: 0 };
-            match newest {
-                Some(s) if s.status_bits().has(sensor_status::SHUTDOWN) => {
-                    probe.end(loans);
-                    return ControlFlow::Break(ControllerEnd::PlantShutdown);
-                }
-                Some(s) => {
-                    silent_cycles = 0;
-                    let (cmd, mut state) = cycle.run(&s, clock.now_ns());
-                    let published = clock.now_ns();
-                    // Execution: wake -> command published, minus any wait for a late sample. An
-                    // overrun is judged on the whole, wait included.
-                    let exec = (published - wake_ns).saturating_sub(waited);
-                    state.wake_latency_ns = wake_latency;
-                    state.exec_ns = exec;
-                    loans += io.publish(&cmd, &state);
-                    hist.exec.saturating_record(exec);
-                    hist.sensor_age.saturating_record(published.saturating_sub(s.stamp_ns));
-                    if published - wake_ns > rules.period_ns {
-                        st.overruns += 1;
-                    }
-                    metrics.push(s.sim_time_s, state.e_nm, state.tau_m_nm);
-                    (record.exec_ns, record.e_nm) = (Some(exec), Some(state.e_nm));
-                    if trace.len() < trace.capacity() {
-                        trace.push(state);
-                    }
-                }
-                None => {
-                    st.no_new_sample += 1;
-                    silent_cycles += 1;
-                    if silent_cycles > rules.silence_limit {
-                        probe.end(loans);
-                        return ControlFlow::Break(ControllerEnd::PlantSilent(
-                            rules.silence_limit as f64 * rules.period_ns as f64 / 1e9,
-                        ));
-                    }
-                    if silent_cycles >= rules.stale_after {
-                        // Stale sensor: command zero torque, flagged, every cycle; restart
-                        // bumplessly when samples come back.
-                        let (cmd, state) = cycle.stale_command(st.last_seq.unwrap_or(0), clock.now_ns());
-                        loans += io.publish(&cmd, &state);
-                        if trace.len() < trace.capacity() {
-                            trace.push(state);
-                        }
-                        cycle.restart();
-                        st.stale_cycles += 1;
-                    }
-                }
-            }
-            st.cycles += 1;
-            if let Some((link, log)) = companion.as_mut() {
-                (record.cycles, record.missed_periods) = (st.cycles, grid.missed());
-                link.push(ToCompanion::Cycle(record));
-                loans += io.exchange_with_companion(link, cycle, log, clock.now_ns());
-            }
-            probe.end(loans);
-            if rules.max_cycles.is_some_and(|m| st.cycles >= m) {
-                return ControlFlow::Break(ControllerEnd::CycleLimit);
-            }
-            ControlFlow::Continue(())
-        });
-        st.missed = grid.missed();
-        Ok(end)
+        (loans, state.e_nm)
+    }
+    fn stale(&mut self, last_seq: u64, now_ns: u64) -> u64 {
+        let (cmd, state) = self.cycle.stale_command(last_seq, now_ns);
+        let loans = self.io.publish(&cmd, &state);
+        if self.trace.len() < self.trace.capacity() {
+            self.trace.push(state);
+        }
+        self.cycle.restart();
+        loans
+    }
+    #[inline]
+    fn after_cycle(&mut self, companion: Option<(&mut CompanionLink, &mut EventLog)>, now_ns: u64) -> u64 {
+        companion.map_or(0, |(link, log)| self.io.exchange_with_companion(link, self.cycle, log, now_ns))
+    }
+    fn refuse_requests(&mut self, why: &str) -> u64 {
+        self.io.refuse_requests(why)
+    }
+    fn wait_for_sensor(&mut self, timeout: Duration) {
+        self.io.wait_for_sensor(timeout);
     }
 }
 
@@ -720,55 +704,7 @@ fn lockstep_loop(
     work: CycleWork<'_, impl CycleProbe>,
 ) -> Result<ControllerEnd, ControllerError> {
     let CycleWork { cycle, metrics, trace, st, probe } = work;
-    let mut last_sample = monotonic_ns();
-    let mut connected = false;
-    loop {
-        if let Some(sig) = termination_requested() {
-            return Ok(ControllerEnd::Signal(sig));
-        }
-        let mut got_any = false;
-        while let Ok(Some(sample)) = ports.sensor_sub.receive() {
-            got_any = true;
-            let s = *sample;
-            st.saw(sample.header().publisher_id().value(), s.seq);
-            drop(sample);
-            if s.status_bits().has(sensor_status::SHUTDOWN) {
-                return Ok(ControllerEnd::PlantShutdown);
-            }
-            if !connected {
-                ports.connect_peers();
-                connected = true;
-            }
-            probe.begin();
-            let (cmd, state) = cycle.run(&s, monotonic_ns());
-            let loans = ports.publish(&cmd, &state);
-            metrics.push(s.sim_time_s, state.e_nm, state.tau_m_nm);
-            if trace.len() < trace.capacity() {
-                trace.push(state);
-            }
-            st.cycles += 1;
-            probe.end(loans);
-            if opts.max_cycles.is_some_and(|m| st.cycles >= m) {
-                return Ok(ControllerEnd::CycleLimit);
-            }
-        }
-        // Live tuning needs the companion of a real-time run; a lockstep run refuses, saying so.
-        while let Ok(Some(r)) = ports.param_requests.receive() {
-            let reply = ParameterReply::new(r.request_id, param_status::STATUS_REJECTED, 0, LOCKSTEP_NO_TUNING);
-            ports.send(&ports.param_replies, reply);
-        }
-        let now = monotonic_ns();
-        if got_any {
-            last_sample = now;
-        } else if (now - last_sample) as f64 > opts.connect_timeout_s * 1e9 {
-            return if st.cycles == 0 {
-                Err(ControllerError::NoPlant(opts.connect_timeout_s))
-            } else {
-                Ok(ControllerEnd::PlantSilent(opts.connect_timeout_s))
-            };
-        }
-        let _ = ports.listener.timed_wait(|_| {}, Duration::from_millis(50));
-    }
+    stack_loop::run_lockstep(opts, &mut JointCycle { io: ports, cycle, metrics, trace }, st, probe)
 }
 
 /// The report as text: the timing table (real-time mode) and the key counters.

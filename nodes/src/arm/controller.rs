@@ -2,7 +2,8 @@
 //! gravity compensation from the controller's own model of the URDF
 //! ([`ArmController`](flexjoint_controller::ArmController), docs/ARM.md §7), at 1 kHz.
 //!
-//! The loop is the one-joint controller's (`crate::controller`), on the same runner and rules:
+//! The loops are the one-joint controller's (`crate::controller::stack_loop`, written once for
+//! both stacks through its `StackCycle` trait), on the same runner and rules:
 //! pinned, SCHED_FIFO, memory locked, absolute-deadline sleep on the plant's grid (first sample
 //! fixes t0, wake at t_k + phase offset), a bounded wait for a late sample, zero torque on every
 //! joint when the sensor is stale, the run ended when the plant falls silent, missed periods
@@ -15,10 +16,10 @@
 //! Live parameter changes are refused with a reason: the tunable keys are the one-joint
 //! controller's, and an arm's per-joint keys are not tunable yet.
 
-use super::super::controller::companion::{self, CycleRecord, ToCompanion, ToLoop};
+use crate::controller::companion::{self, CompanionLink, ToLoop};
+use crate::controller::stack_loop::{self, StackCycle};
 use crate::controller::{
-    ControllerError, ControllerOptions, ControllerRun, CycleProbe, LOCKSTEP_NO_TUNING, LoopHistograms, LoopRules,
-    LoopState, SENSOR_POLL_NS,
+    ControllerError, ControllerOptions, ControllerRun, CycleProbe, LoopHistograms, LoopRules, LoopState,
 };
 use flexjoint_common::clock::monotonic_ns;
 use flexjoint_common::config::Config;
@@ -28,12 +29,11 @@ use flexjoint_common::samples::{
     ArmCommand, ArmControllerState, ArmSensorSample, ParameterReply, ParameterRequest, SampleCheck, TimingSummary,
     command_flags, param_status, sensor_status,
 };
-use flexjoint_common::signals::termination_requested;
 use flexjoint_common::timing::Percentiles;
 use flexjoint_controller::{ArmController, ArmInput};
 use flexjoint_ipc::events::EventLog;
 use flexjoint_ipc::services::{self, Instance, port_qos};
-use flexjoint_rt::runner::{Clock, Grid, MonotonicClock, run_periodic};
+use flexjoint_rt::runner::MonotonicClock;
 use flexjoint_rt::session::RtSession;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -42,7 +42,6 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use std::cell::Cell;
-use std::ops::ControlFlow;
 use std::time::Duration;
 
 /// Why a parameter change is refused in an arm run.
@@ -215,8 +214,10 @@ impl ArmCycle {
             st.tau_nm[..n].copy_from_slice(&s.tau_nm[..n]);
             return (cmd, st);
         }
-        if s.joints() != n {
-            // A sample of another arm: never acted on; zero torque, flagged.
+        if s.joints() != n || !s.is_plausible() {
+            // A sample of another arm, or with a non-finite or absurd value (the real-time loop
+            // never passes one on; lockstep answers every sample): never acted on; zero torque,
+            // flagged.
             cmd.flags = command_flags::INPUT_REJECTED;
             st.flags = cmd.flags;
             return (cmd, st);
@@ -326,19 +327,13 @@ pub fn run(
         log.info(&format!("lockstep mode, arm of {n} joints, {}", cycle.ctl.mode()));
     }
     let mut st = LoopState::default();
+    let mut body = ArmBody { io: &ports, cycle: &mut cycle };
     let end = if opts.lockstep {
-        lockstep_loop(opts, &ports, &mut cycle, &mut st, probe)?
+        stack_loop::run_lockstep(opts, &mut body, &mut st, probe)?
     } else {
         let rules = LoopRules::new(cfg, opts);
-        realtime_loop(
-            rules,
-            &ports,
-            &mut cycle,
-            &mut st,
-            &mut hist,
-            companion.as_mut().map(|c| (&mut c.0, &mut log)),
-            probe,
-        )?
+        let companion = companion.as_mut().map(|c| (&mut c.0, &mut log));
+        stack_loop::run_realtime(rules, &MonotonicClock, &mut body, &mut st, &mut hist, companion, probe)?
     };
     let summary_records_dropped = companion.as_ref().map_or(0, |c| c.0.dropped());
     if let Some((link, thread)) = companion {
@@ -405,113 +400,69 @@ pub fn run(
     Ok(ControllerRun { report, histograms: hist, trace: Vec::new() })
 }
 
-/// The real-time loop (module docs): the one-joint loop's rules on the arm's samples.
-fn realtime_loop(
-    rules: LoopRules,
-    io: &Ports,
-    cycle: &mut ArmCycle,
-    st: &mut LoopState,
-    hist: &mut LoopHistograms,
-    mut companion: Option<(&mut companion::CompanionLink, &mut EventLog)>,
-    probe: &mut impl CycleProbe,
-) -> Result<ControllerEnd, ControllerError> {
-    let clock = &MonotonicClock;
-    let give_up = clock.now_ns() + rules.connect_timeout_ns;
-    let first = loop {
-        if let Some(sig) = termination_requested() {
-            return Ok(ControllerEnd::Signal(sig));
-        }
-        if let Some(s) = io.newest_sensor(st) {
-            break s;
-        }
-        if clock.now_ns() > give_up {
-            return Err(ControllerError::NoPlant(rules.connect_timeout_ns as f64 / 1e9));
-        }
-        clock.sleep_until_ns(clock.now_ns() + 200_000);
-    };
-    if first.status_bits().has(sensor_status::SHUTDOWN) {
-        return Ok(ControllerEnd::PlantShutdown);
+/// The arm for the loops of `crate::controller::stack_loop`: its ports and its cycle.
+struct ArmBody<'a> {
+    io: &'a Ports,
+    cycle: &'a mut ArmCycle,
+}
+
+impl StackCycle for ArmBody<'_> {
+    type Sample = ArmSensorSample;
+    type Output = (ArmCommand, ArmControllerState);
+
+    #[inline]
+    fn newest_sensor(&mut self, st: &mut LoopState) -> Option<ArmSensorSample> {
+        self.io.newest_sensor(st)
     }
-    io.connect_peers();
-    let mut grid = Grid::after(first.stamp_ns, rules.phase_ns, rules.period_ns, clock.now_ns());
-    let (mut silent_cycles, mut prev_wake) = (0u64, 0u64);
-    let end = run_periodic(&mut grid, clock, |wake, grid| {
-        probe.begin();
-        let mut loans = 0;
-        let (wake_ns, wake_latency) = (wake.at_ns, wake.latency_ns());
-        hist.wake_latency.saturating_record(wake_latency);
-        if prev_wake != 0 {
-            hist.period.saturating_record(wake_ns - prev_wake);
-        }
-        prev_wake = wake_ns;
-        if let Some(sig) = termination_requested() {
-            probe.end(loans);
-            return ControlFlow::Break(ControllerEnd::Signal(sig));
-        }
-        let mut newest = io.newest_sensor(st);
-        let mut waited = 0u64;
-        if newest.is_none() && rules.wait_ns > 0 {
-            let wait_start = clock.now_ns();
-            let give_up = wake_ns + rules.wait_ns;
-            while newest.is_none() && clock.now_ns() < give_up {
-                clock.sleep_until_ns(clock.now_ns() + SENSOR_POLL_NS);
-                newest = io.newest_sensor(st);
-            }
-            if newest.is_some() {
-                st.late_samples += 1;
-            }
-            waited = clock.now_ns() - wait_start;
-        }
-        let mut record =
-            CycleRecord { wake_latency_ns: wake_latency, exec_ns: None, e_nm: None, cycles: 0, missed_periods: 0 };
-        match newest {
-            Some(s) if s.status_bits().has(sensor_status::SHUTDOWN) => {
-                probe.end(loans);
-                return ControlFlow::Break(ControllerEnd::PlantShutdown);
-            }
-            Some(s) => {
-                silent_cycles = 0;
-                let (cmd, mut state) = cycle.run(&s, clock.now_ns());
-                let published = clock.now_ns();
-                let exec = (published - wake_ns).saturating_sub(waited);
-                state.wake_latency_ns = wake_latency;
-                state.exec_ns = exec;
-                loans += io.publish(&cmd, &state);
-                cycle.record(s.sim_time_s, &state);
-                hist.exec.saturating_record(exec);
-                hist.sensor_age.saturating_record(published.saturating_sub(s.stamp_ns));
-                if published - wake_ns > rules.period_ns {
-                    st.overruns += 1;
-                }
-                (record.exec_ns, record.e_nm) = (Some(exec), Some(state.e_nm[cycle.chosen]));
-            }
-            None => {
-                st.no_new_sample += 1;
-                silent_cycles += 1;
-                if silent_cycles > rules.silence_limit {
-                    probe.end(loans);
-                    return ControlFlow::Break(ControllerEnd::PlantSilent(
-                        rules.silence_limit as f64 * rules.period_ns as f64 / 1e9,
-                    ));
-                }
-                if silent_cycles >= rules.stale_after {
-                    let (cmd, state) = cycle.stale_command(st.last_seq.unwrap_or(0), clock.now_ns());
-                    loans += io.publish(&cmd, &state);
-                    cycle.ctl.restart();
-                    st.stale_cycles += 1;
-                }
-            }
-        }
-        st.cycles += 1;
-        loans += io.refuse_requests(ARM_NO_TUNING);
-        if let Some((link, log)) = companion.as_mut() {
-            (record.cycles, record.missed_periods) = (st.cycles, grid.missed());
-            link.push(ToCompanion::Cycle(record));
+    #[inline]
+    fn next_sensor(&mut self, st: &mut LoopState) -> Option<ArmSensorSample> {
+        let sample = self.io.sensor_sub.receive().ok().flatten()?;
+        st.saw(sample.header().publisher_id().value(), sample.seq);
+        Some(*sample)
+    }
+    #[inline]
+    fn stamp_ns(s: &ArmSensorSample) -> u64 {
+        s.stamp_ns
+    }
+    #[inline]
+    fn is_shutdown(s: &ArmSensorSample) -> bool {
+        s.status_bits().has(sensor_status::SHUTDOWN)
+    }
+    fn connect_peers(&mut self) {
+        self.io.connect_peers();
+    }
+    #[inline]
+    fn compute(&mut self, s: &ArmSensorSample, now_ns: u64) -> Self::Output {
+        self.cycle.run(s, now_ns)
+    }
+    #[inline]
+    fn publish(
+        &mut self,
+        (cmd, mut state): Self::Output,
+        s: &ArmSensorSample,
+        wake_ns: u64,
+        exec_ns: u64,
+    ) -> (u64, f64) {
+        state.wake_latency_ns = wake_ns;
+        state.exec_ns = exec_ns;
+        let loans = self.io.publish(&cmd, &state);
+        self.cycle.record(s.sim_time_s, &state);
+        (loans, state.e_nm[self.cycle.chosen])
+    }
+    fn stale(&mut self, last_seq: u64, now_ns: u64) -> u64 {
+        let (cmd, state) = self.cycle.stale_command(last_seq, now_ns);
+        let loans = self.io.publish(&cmd, &state);
+        self.cycle.ctl.restart();
+        loans
+    }
+    fn after_cycle(&mut self, companion: Option<(&mut CompanionLink, &mut EventLog)>, now_ns: u64) -> u64 {
+        let mut loans = self.io.refuse_requests(ARM_NO_TUNING);
+        if let Some((link, log)) = companion {
             while let Some(m) = link.ready() {
                 loans += match m {
                     ToLoop::Summary(mut summary) => {
-                        summary.stamp_ns = clock.now_ns();
-                        io.send(&io.timing_pub, summary)
+                        summary.stamp_ns = now_ns;
+                        self.io.send(&self.io.timing_pub, summary)
                     }
                     ToLoop::Log(e) => log.publish_prepared(e),
                     // The one-joint parameters are not this run's: not published, never retuned
@@ -520,72 +471,12 @@ fn realtime_loop(
                 };
             }
         }
-        probe.end(loans);
-        if rules.max_cycles.is_some_and(|m| st.cycles >= m) {
-            return ControlFlow::Break(ControllerEnd::CycleLimit);
-        }
-        ControlFlow::Continue(())
-    });
-    st.missed = grid.missed();
-    Ok(end)
-}
-
-/// Lockstep: answer every sample in order, never look at the clock.
-fn lockstep_loop(
-    opts: &ControllerOptions,
-    ports: &Ports,
-    cycle: &mut ArmCycle,
-    st: &mut LoopState,
-    probe: &mut impl CycleProbe,
-) -> Result<ControllerEnd, ControllerError> {
-    let mut last_sample = monotonic_ns();
-    let mut connected = false;
-    loop {
-        if let Some(sig) = termination_requested() {
-            return Ok(ControllerEnd::Signal(sig));
-        }
-        let mut got_any = false;
-        while let Ok(Some(sample)) = ports.sensor_sub.receive() {
-            got_any = true;
-            let s = *sample;
-            st.saw(sample.header().publisher_id().value(), s.seq);
-            drop(sample);
-            if s.status_bits().has(sensor_status::SHUTDOWN) {
-                return Ok(ControllerEnd::PlantShutdown);
-            }
-            if !connected {
-                ports.connect_peers();
-                connected = true;
-            }
-            probe.begin();
-            let (cmd, state) = if s.is_plausible() {
-                cycle.run(&s, monotonic_ns())
-            } else {
-                st.rejected += 1;
-                // Answered all the same (lockstep waits for it), with zero torque, flagged.
-                let (mut c, mut x) = cycle.stale_command(s.seq, monotonic_ns());
-                (c.flags, x.flags) = (command_flags::INPUT_REJECTED, command_flags::INPUT_REJECTED);
-                (c, x)
-            };
-            let loans = ports.publish(&cmd, &state);
-            cycle.record(s.sim_time_s, &state);
-            st.cycles += 1;
-            probe.end(loans);
-            if opts.max_cycles.is_some_and(|m| st.cycles >= m) {
-                return Ok(ControllerEnd::CycleLimit);
-            }
-        }
-        ports.refuse_requests(LOCKSTEP_NO_TUNING);
-        let now = monotonic_ns();
-        if got_any {
-            last_sample = now;
-        } else if (now - last_sample) as f64 > opts.connect_timeout_s * 1e9 {
-            return if st.cycles == 0 {
-                Err(ControllerError::NoPlant(opts.connect_timeout_s))
-            } else {
-                Ok(ControllerEnd::PlantSilent(opts.connect_timeout_s))
-            };
-        }
-        let _ = ports.listener.timed_wait(|_| {}, Duration::from_millis(50));
+        loans
+    }
+    fn refuse_requests(&mut self, why: &str) -> u64 {
+        self.io.refuse_requests(why)
+    }
+    fn wait_for_sensor(&mut self, timeout: Duration) {
+        let _ = self.io.listener.timed_wait(|_| {}, timeout);
     }
 }

@@ -6,11 +6,14 @@
 //! live tuning and its lockstep equality with `simulate` are the paper's reproduction and must not
 //! move; the arm speaks its own topics (`/arm/sensor`, `/arm/command`, ..., every joint in one
 //! sample of fixed capacity [`ARM_MAX_JOINTS`](flexjoint_common::samples::ARM_MAX_JOINTS)). What
-//! the two share is shared code: the real-time runner (`Grid`, `run_periodic`, `RtSession`), the
-//! loop rules (stale sensor, silent plant, late-sample wait), the counters, the companion thread
-//! for the live timing summary, the one-commander rule, the reports.
+//! the two share is shared code: the controller's real-time and lockstep loops
+//! (`controller::stack_loop`: the rules for a stale sensor, a silent plant, a late sample, what
+//! the execution time includes), the runner (`Grid`, `run_periodic`, `RtSession`), the counters,
+//! the companion thread for the live timing summary, the one-commander rule and the plant's wait
+//! for its peers, the reports.
 //!
-//! Not yet for the arm: live parameter changes (refused with a reason), the Zenoh bridge.
+//! Not yet for the arm: live parameter changes (refused with a reason); the Zenoh bridge carries
+//! the arm's channels but is tested with the one-joint stack only.
 
 pub mod controller;
 pub mod plant;
