@@ -12,8 +12,7 @@
 //! the companion thread for the live timing summary, the one-commander rule and the plant's wait
 //! for its peers, the reports.
 //!
-//! Not yet for the arm: live parameter changes (refused with a reason); the Zenoh bridge carries
-//! the arm's channels but is tested with the one-joint stack only.
+//! Not yet for the arm: live parameter changes (refused with a reason).
 
 pub mod controller;
 pub mod plant;
