@@ -265,18 +265,7 @@ impl Ports {
     /// Loan, write, send one sample; returns the loans taken (0 or 1).
     #[inline]
     fn send<T: Copy + std::fmt::Debug + ZeroCopySend>(&self, port: &Publisher<ipc::Service, T, ()>, value: T) -> u64 {
-        match port.loan_uninit() {
-            Ok(s) => {
-                if s.write_payload(value).send().is_err() {
-                    self.fail();
-                }
-                1
-            }
-            Err(_) => {
-                self.fail();
-                0
-            }
-        }
+        send_counted(port, value, &self.failures)
     }
 
     #[inline]
@@ -288,6 +277,44 @@ impl Ports {
     pub fn failures(&self) -> u64 {
         self.failures.get()
     }
+}
+
+/// Loan, write and send one sample in place; the loans taken (0 or 1). A refused loan or send is
+/// counted in `failures` (a `Cell`: the loop is single-threaded, no lock). Both stacks'
+/// controllers publish through this.
+#[inline]
+pub(crate) fn send_counted<T: Copy + std::fmt::Debug + ZeroCopySend>(
+    port: &Publisher<ipc::Service, T, ()>,
+    value: T,
+    failures: &Cell<u64>,
+) -> u64 {
+    match port.loan_uninit() {
+        Ok(s) => {
+            if s.write_payload(value).send().is_err() {
+                failures.set(failures.get() + 1);
+            }
+            1
+        }
+        Err(_) => {
+            failures.set(failures.get() + 1);
+            0
+        }
+    }
+}
+
+/// Refuse every pending parameter request with `why` (a lockstep run; an arm's); the loans taken.
+pub(crate) fn refuse_parameter_requests(
+    requests: &Subscriber<ipc::Service, ParameterRequest, ()>,
+    replies: &Publisher<ipc::Service, ParameterReply, ()>,
+    why: &str,
+    failures: &Cell<u64>,
+) -> u64 {
+    let mut loans = 0;
+    while let Ok(Some(r)) = requests.receive() {
+        loans +=
+            send_counted(replies, ParameterReply::new(r.request_id, param_status::STATUS_REJECTED, 0, why), failures);
+    }
+    loans
 }
 
 /// Run the controller process until the plant ends the run (or a signal, or `max_cycles`).
@@ -524,12 +551,7 @@ impl ControllerIo for Ports {
         Some(*sample)
     }
     fn refuse_requests(&self, why: &str) -> u64 {
-        let mut loans = 0;
-        while let Ok(Some(r)) = self.param_requests.receive() {
-            loans += self
-                .send(&self.param_replies, ParameterReply::new(r.request_id, param_status::STATUS_REJECTED, 0, why));
-        }
-        loans
+        refuse_parameter_requests(&self.param_requests, &self.param_replies, why, &self.failures)
     }
     fn wait_for_sensor(&self, timeout: Duration) {
         let _ = self.listener.timed_wait(|_| {}, timeout);

@@ -20,6 +20,7 @@ use crate::controller::companion::{self, CompanionLink, ToLoop};
 use crate::controller::stack_loop::{self, StackCycle};
 use crate::controller::{
     ControllerError, ControllerOptions, ControllerRun, CycleProbe, LoopHistograms, LoopRules, LoopState,
+    refuse_parameter_requests, send_counted,
 };
 use flexjoint_common::clock::monotonic_ns;
 use flexjoint_common::config::Config;
@@ -27,7 +28,7 @@ use flexjoint_common::metrics::TrackingAccumulator;
 use flexjoint_common::report::{ControllerEnd, ControllerReport, ControllerTiming, RtSettings, RunMode};
 use flexjoint_common::samples::{
     ArmCommand, ArmControllerState, ArmSensorSample, ParameterReply, ParameterRequest, SampleCheck, TimingSummary,
-    command_flags, param_status, sensor_status,
+    command_flags, sensor_status,
 };
 use flexjoint_common::timing::Percentiles;
 use flexjoint_controller::{ArmController, ArmInput};
@@ -136,18 +137,7 @@ impl Ports {
     /// Loan, write, send; the loans taken (0 or 1), a refusal counted.
     #[inline]
     fn send<T: Copy + std::fmt::Debug + ZeroCopySend>(&self, port: &Publisher<ipc::Service, T, ()>, value: T) -> u64 {
-        match port.loan_uninit() {
-            Ok(s) => {
-                if s.write_payload(value).send().is_err() {
-                    self.fail();
-                }
-                1
-            }
-            Err(_) => {
-                self.fail();
-                0
-            }
-        }
+        send_counted(port, value, &self.failures)
     }
 
     /// Command (then notify the plant) and state; the loans taken.
@@ -167,12 +157,7 @@ impl Ports {
 
     /// Refuse every pending parameter request, saying why; the loans taken.
     fn refuse_requests(&self, why: &str) -> u64 {
-        let mut loans = 0;
-        while let Ok(Some(r)) = self.param_requests.receive() {
-            loans += self
-                .send(&self.param_replies, ParameterReply::new(r.request_id, param_status::STATUS_REJECTED, 0, why));
-        }
-        loans
+        refuse_parameter_requests(&self.param_requests, &self.param_replies, why, &self.failures)
     }
 
     #[inline]

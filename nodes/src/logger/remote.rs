@@ -200,7 +200,11 @@ fn refused(message: String) -> ParamOutcome {
 
 /// Record the remote run until it ends; see the module docs.
 pub fn run_remote(cfg: &Config, opts: &RemoteOptions) -> Result<RemoteRun, LoggerError> {
-    let say = |t: &str| eprintln!("logger: {t}");
+    // Never `eprintln!`: it panics when stderr is gone, and the file must still be finished.
+    let say = |t: &str| {
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), "logger: {t}");
+    };
     let keys = Keys::of(&cfg.instance);
     let session = flexjoint_remote::open(&cfg.zenoh, &opts.endpoints)?;
     let declare =
