@@ -100,6 +100,18 @@ fn realtime_panda_launch_holds_the_arm_and_records_all_seven_joints() {
     let t = &report["controller_timing"];
     assert!(t["cycles"].as_u64().unwrap() >= 2900, "{t:#}");
     assert!(t["exec"]["p50_ns"].as_u64().unwrap() > 0);
+    // The report's delay margin is the smallest of the joints' (`flexjoint analyze`, the
+    // config's mode), to set against the measured loop delay.
+    let o = flexjoint(&["analyze", "--json", "--mode", "pd+dob+ff", "--config", &cfg]);
+    let a: Value = serde_json::from_slice(&o.stdout).unwrap();
+    let smallest = a["joints"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|j| j["modes"][0]["delay_margin_us"].as_f64().unwrap())
+        .fold(f64::INFINITY, f64::min);
+    let reported = report["delay_margin_us"].as_f64().expect("an arm's delay margin");
+    assert!((reported - smallest).abs() < 1e-6 * smallest, "report {reported} vs analyze {smallest} us");
     inst.assert_clean_after_run();
 
     // The preset as it is: the 1 Nm step on joint 4 at 0.5 s, tracked through the real loop delay

@@ -351,14 +351,34 @@ fn cpu_indices_are_checked_against_this_host_only_when_the_stack_starts() {
 }
 
 #[test]
-fn analyze_and_bench_refuse_an_arm_config_and_the_processes_check_it_against_its_urdf() {
+fn analyze_takes_an_arm_joint_by_joint_bench_refuses_it_and_the_processes_check_it_against_its_urdf() {
     let panda = concat!(env!("CARGO_MANIFEST_DIR"), "/config/panda.toml");
-    for args in [&["analyze", "--config", panda][..], &["bench", "loop", "--config", panda]] {
-        let o = Command::new(env!("CARGO_BIN_EXE_flexjoint")).args(args).output().unwrap();
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
-        assert!(err.contains("describes an arm") && err.contains("flexjoint simulate"), "{args:?}: {err}");
+    let o = Command::new(env!("CARGO_BIN_EXE_flexjoint")).args(["bench", "loop", "--config", panda]).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "bench: {err}");
+    assert!(err.contains("describes an arm") && err.contains("flexjoint simulate"), "bench: {err}");
+    // analyze: every joint, named, at the nominal pose, in every mode of the config's family.
+    let o =
+        Command::new(env!("CARGO_BIN_EXE_flexjoint")).args(["analyze", "--json", "--config", panda]).output().unwrap();
+    assert!(o.status.success(), "analyze: {}", String::from_utf8_lossy(&o.stderr));
+    let doc: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let joints = doc["joints"].as_array().unwrap();
+    assert_eq!(joints.len(), 7);
+    assert_eq!(doc["nominal_pose_rad"].as_array().unwrap().len(), 7);
+    for (i, j) in joints.iter().enumerate() {
+        assert_eq!(j["name"], format!("panda_joint{}", i + 1));
+        assert!(j["link_inertia_kgm2"].as_f64().unwrap() > 0.0, "{j}");
+        let modes: Vec<&str> = j["modes"].as_array().unwrap().iter().map(|m| m["mode"].as_str().unwrap()).collect();
+        assert_eq!(modes, ["pd", "pd+dob", "pd+dob+ff"], "joint {}", i + 1);
+        for m in j["modes"].as_array().unwrap() {
+            assert_eq!(m["stable"], true, "joint {}: {m}", i + 1);
+            let d = m["delay_margin_us"].as_f64().unwrap();
+            assert!(d > 0.0 && d < 1000.0, "joint {}: delay margin {d} us", i + 1);
+        }
     }
+    let o = Command::new(env!("CARGO_BIN_EXE_flexjoint")).args(["analyze", "--config", panda]).output().unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("7 joints") && out.contains("joint 7 (panda_joint7)") && out.contains("M_ii"), "{out}");
     // The processes run an arm; one whose initial pose is outside its URDF limits (Panda joint 4:
     // [-3.0718, -0.0698] rad) is refused before anything starts, naming the key.
     let text = std::fs::read_to_string(panda)
@@ -366,7 +386,7 @@ fn analyze_and_bench_refuse_an_arm_config_and_the_processes_check_it_against_its
         .replace("-2.356194490192345", "0.5")
         .replace("\"urdf/panda.urdf\"", &format!("{:?}", repo("config/urdf/panda.urdf")));
     let bad = temp_file("bad_pose.toml", &text);
-    for role in ["launch", "plant-sim", "controller", "logger", "simulate"] {
+    for role in ["launch", "plant-sim", "controller", "logger", "simulate", "analyze"] {
         let o = Command::new(env!("CARGO_BIN_EXE_flexjoint")).args([role, "--config"]).arg(&bad.0).output().unwrap();
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{role}: {err}");

@@ -1196,6 +1196,48 @@ fn cpu(key: &'static str, v: usize, cpus: usize) -> Result<(), ConfigError> {
     if v < cpus { Ok(()) } else { Err(invalid(key, v, &format!("0 ..= {} ({on})", cpus - 1))) }
 }
 
+impl Config {
+    /// The arm's nominal pose: `scenario.initial_link_angles_rad`, or all zeros (`[arm]`'s joint
+    /// count) when it is not given. The plant starts there; the controller takes its nominal
+    /// link inertias M_ii there; `flexjoint analyze` linearises every joint there.
+    pub fn arm_nominal_pose_rad(&self) -> Vec<f64> {
+        let n = self.arm.as_ref().map_or(0, |a| a.joints.len());
+        if self.scenario.initial_link_angles_rad.is_empty() {
+            vec![0.0; n]
+        } else {
+            self.scenario.initial_link_angles_rad.clone()
+        }
+    }
+
+    /// Joint `i` (0-based) of an `[arm]` config as a one-joint config: `[joint]` takes the
+    /// `[[arm.joint]]` table's gear ratio, stiffness, rotor inertia and dampings, and
+    /// `link_inertia_kgm2`; `[controller]` takes the joint's gains, Q31 time constant and nominal
+    /// link inertia `nominal_link_inertia_kgm2` (each absent per-joint key: `[controller]`'s).
+    /// Everything else (timing, mode, limits) is this config's. The one place the arm controller
+    /// (one `TorqueController` per joint) and `flexjoint analyze` (one 1-DOF loop per joint) make
+    /// a joint's paper model. `[joint]`'s link mass and length are left as they are: the caller
+    /// says what gravity does to the joint.
+    ///
+    /// Panics if there is no `[arm]` or no joint `i` (callers hold a validated arm config).
+    pub fn arm_joint_config(&self, i: usize, link_inertia_kgm2: f64, nominal_link_inertia_kgm2: f64) -> Config {
+        let arm = self.arm.as_ref().expect("arm_joint_config needs a config with [arm]");
+        let j = &arm.joints[i];
+        let mut c = self.clone();
+        c.joint.gear_ratio = j.gear_ratio;
+        c.joint.stiffness_nm_per_rad = j.stiffness_nm_per_rad;
+        c.joint.motor_inertia_kgm2 = j.motor_inertia_kgm2;
+        c.joint.motor_damping_nms_per_rad = j.motor_damping_nms_per_rad;
+        c.joint.link_damping_nms_per_rad = j.link_damping_nms_per_rad;
+        c.joint.link_inertia_kgm2 = link_inertia_kgm2;
+        c.controller.kp = j.kp.unwrap_or(self.controller.kp);
+        c.controller.kd_s = j.kd_s.unwrap_or(self.controller.kd_s);
+        c.controller.nominal_link_inertia_kgm2 = nominal_link_inertia_kgm2;
+        c.controller.q_filter_time_constant_s =
+            j.q_filter_time_constant_s.unwrap_or(self.controller.q_filter_time_constant_s);
+        c
+    }
+}
+
 /// Fastest control period a real-time run is expected to keep on ordinary hardware [s] (wake-up
 /// latencies of tens of microseconds, docs/REALTIME.md).
 const FASTEST_PRACTICAL_PERIOD_S: f64 = 1e-4;

@@ -90,28 +90,13 @@ impl ArmController {
         let n = arm.joints.len();
         assert_eq!(model.dof(), n, "the model has {} joints, the config {n} [[arm.joint]] tables", model.dof());
         let mut ws = model.workspace();
-        let q_nom = if cfg.scenario.initial_link_angles_rad.is_empty() {
-            vec![0.0; n]
-        } else {
-            cfg.scenario.initial_link_angles_rad.clone()
-        };
+        let q_nom = cfg.arm_nominal_pose_rad();
         let m_nom = model.mass_matrix(&mut ws, &q_nom).clone();
         let mut joints = Vec::with_capacity(n);
         let mut nominal_inertia_kgm2 = Vec::with_capacity(n);
         for (i, j) in arm.joints.iter().enumerate() {
             let jn = j.nominal_link_inertia_kgm2.unwrap_or(m_nom[(i, i)]);
-            let mut c = cfg.clone();
-            c.joint.gear_ratio = j.gear_ratio;
-            c.joint.stiffness_nm_per_rad = j.stiffness_nm_per_rad;
-            c.joint.motor_inertia_kgm2 = j.motor_inertia_kgm2;
-            c.joint.motor_damping_nms_per_rad = j.motor_damping_nms_per_rad;
-            c.joint.link_damping_nms_per_rad = j.link_damping_nms_per_rad;
-            c.joint.link_inertia_kgm2 = jn;
-            c.controller.kp = j.kp.unwrap_or(cfg.controller.kp);
-            c.controller.kd_s = j.kd_s.unwrap_or(cfg.controller.kd_s);
-            c.controller.nominal_link_inertia_kgm2 = jn;
-            c.controller.q_filter_time_constant_s =
-                j.q_filter_time_constant_s.unwrap_or(cfg.controller.q_filter_time_constant_s);
+            let c = cfg.arm_joint_config(i, jn, jn);
             joints.push(TorqueController::new(&c));
             nominal_inertia_kgm2.push(jn);
         }

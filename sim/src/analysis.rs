@@ -15,12 +15,17 @@
 //!   u = −(Kp Cτ + Kd Cτ') x; the DOB is its discrete 3-state filter; the feedforward acts on the
 //!   reference only and does not change the loop.
 //!
+//! An arm (`[arm]`) is analysed joint by joint ([`arm_joint_loops`]): each joint as this 1-DOF
+//! loop at the nominal pose, with its link inertia M_ii and its gravity slope, the coupling left to
+//! its DOB ([`ArmJointLoop`] says what is assumed).
+//!
 //! The closed loop is stable iff every eigenvalue of the augmented transition matrix has |λ| < 1.
 //! The delay margin is found by scanning d in steps of T/100 up to 10 T and bisecting the first
 //! crossing. The link-pendulum pair (|arg λ| < 2π·3 Hz·T, |λ| > 0.99) is reported separately: with
 //! bl = 0 it is slightly unstable under PD+DOB (docs/PHYSICS.md §7), a slow mode the torque loop's
 //! margins are not about.
 
+use flexjoint_arm::ArmModel;
 use flexjoint_common::config::{Config, ControlMode, TorqueRateSource};
 use flexjoint_controller::{DisturbanceObserver, NominalPlant};
 use flexjoint_plant_sim::{JointModel, JointState};
@@ -68,13 +73,42 @@ struct Linear {
     c_rate: RowVector4<f64>,
 }
 
-/// The joint model linearised at q = 0 (hanging at rest) by its own Jacobian; the torque outputs
-/// from the gradient of eq. (3): tau = Cτ x, tau' = Cτ x' = Cτ A x (the input does not reach tau
-/// directly, Cτ B = 0).
-fn linear_plant(cfg: &Config) -> Linear {
-    let model = JointModel::from(&cfg.joint);
+/// One joint's torque loop as the analysis sees it: the paper's 1-DOF joint and controller of
+/// `cfg` (`[joint]`, `[controller]`, `[timing]`), with what gravity does to it at the
+/// linearisation point said explicitly.
+#[derive(Debug, Clone, Copy)]
+pub struct JointLoop<'a> {
+    /// The one-joint config: the plant's joint, the controller, the period.
+    pub cfg: &'a Config,
+    /// ∂g/∂q, the gravity torque's slope at the linearisation point [Nm/rad] (> 0: restoring,
+    /// a hanging pendulum's m g l). Replaces the `[joint]` pendulum's m g l cos q.
+    pub gravity_stiffness_nm_per_rad: f64,
+    /// The desired torque's slope over q [Nm/rad]: an outer loop's gravity compensation
+    /// tau_d = g(q) linearised (0: a fixed reference, the one-joint stack).
+    pub reference_stiffness_nm_per_rad: f64,
+}
+
+impl<'a> JointLoop<'a> {
+    /// The one-joint stack: the `[joint]` pendulum hanging at q = 0 (∂g/∂q = m g l), a fixed
+    /// reference.
+    pub fn one_joint(cfg: &'a Config) -> Self {
+        Self {
+            cfg,
+            gravity_stiffness_nm_per_rad: JointModel::from(&cfg.joint).mgl(),
+            reference_stiffness_nm_per_rad: 0.0,
+        }
+    }
+}
+
+/// The joint model linearised by its own Jacobian, with the loop's gravity slope; the torque
+/// outputs from the gradient of eq. (3): tau = Cτ x, tau' = Cτ x' = Cτ A x (the input does not
+/// reach tau directly, Cτ B = 0).
+fn linear_plant(jl: &JointLoop) -> Linear {
+    let model = JointModel::from(&jl.cfg.joint);
     let jac = model.jacobian(&JointState::default());
-    let a = Matrix4::from_fn(|i, j| jac.df_dx[i][j]);
+    let mut a = Matrix4::from_fn(|i, j| jac.df_dx[i][j]);
+    // The Jacobian's own (-ks - m g l cos 0) / Jl, with the loop's gravity slope for m g l.
+    a[(1, 0)] = (-jl.cfg.joint.stiffness_nm_per_rad - jl.gravity_stiffness_nm_per_rad) / jl.cfg.joint.link_inertia_kgm2;
     let c_tau = RowVector4::from(model.joint_torque_gradient());
     Linear { a, b: Vector4::from(jac.df_dtau_m), c_tau, c_rate: c_tau * a }
 }
@@ -98,9 +132,17 @@ struct Law {
     dob: bool,
 }
 
-fn control_law(cfg: &Config, mode: ControlMode, l: &Linear) -> Law {
+fn control_law(jl: &JointLoop, mode: ControlMode, l: &Linear) -> Law {
+    let cfg = jl.cfg;
     let c = &cfg.controller;
-    let k = l.c_tau * c.kp + l.c_rate * c.kd_s; // u = -k x (reference 0)
+    // tau_d = r x (r = reference slope on q); PD on tau_d - tau, no reference rate (as the arm
+    // controller: tau_d' = 0); pd+dob+ff adds an tau_d / b. u = -k x.
+    let r = RowVector4::new(jl.reference_stiffness_nm_per_rad, 0.0, 0.0, 0.0);
+    let mut k = (l.c_tau - r) * c.kp + l.c_rate * c.kd_s;
+    if mode == ControlMode::PdDobFf {
+        let nominal = NominalPlant::new(&cfg.joint, c.nominal_link_inertia_kgm2);
+        k -= r * (nominal.an / nominal.b);
+    }
     if !mode.uses_dob() {
         return Law {
             fx: -k,
@@ -124,10 +166,10 @@ fn control_law(cfg: &Config, mode: ControlMode, l: &Linear) -> Law {
 }
 
 /// The closed-loop transition matrix with an extra input delay `delay_s`.
-fn closed_loop(cfg: &Config, mode: ControlMode, delay_s: f64, input_gain: f64) -> DMatrix<f64> {
-    let t = cfg.timing.period_s;
-    let l = linear_plant(cfg);
-    let law = control_law(cfg, mode, &l);
+fn closed_loop(jl: &JointLoop, mode: ControlMode, delay_s: f64, input_gain: f64) -> DMatrix<f64> {
+    let t = jl.cfg.timing.period_s;
+    let l = linear_plant(jl);
+    let law = control_law(jl, mode, &l);
     let m = (delay_s / t + 1e-12).floor() as usize;
     let r = (delay_s - m as f64 * t).max(0.0);
     let (phi, _) = zoh(&l, t);
@@ -190,30 +232,36 @@ fn is_pendulum(l: &Complex64, t: f64) -> bool {
     l.arg().abs() < 2.0 * PI * 3.0 * t && l.norm() > 0.99
 }
 
-fn radii(cfg: &Config, mode: ControlMode, delay_s: f64) -> (f64, Option<f64>, Vec<Complex64>) {
-    radii_with_gain(cfg, mode, delay_s, 1.0)
+fn radii(jl: &JointLoop, mode: ControlMode, delay_s: f64) -> (f64, Option<f64>, Vec<Complex64>) {
+    radii_with_gain(jl, mode, delay_s, 1.0)
 }
 
-fn radii_with_gain(cfg: &Config, mode: ControlMode, delay_s: f64, gain: f64) -> (f64, Option<f64>, Vec<Complex64>) {
-    let t = cfg.timing.period_s;
-    let poles: Vec<Complex64> = closed_loop(cfg, mode, delay_s, gain).complex_eigenvalues().iter().copied().collect();
+fn radii_with_gain(jl: &JointLoop, mode: ControlMode, delay_s: f64, gain: f64) -> (f64, Option<f64>, Vec<Complex64>) {
+    let t = jl.cfg.timing.period_s;
+    let poles: Vec<Complex64> = closed_loop(jl, mode, delay_s, gain).complex_eigenvalues().iter().copied().collect();
     let torque = poles.iter().filter(|p| !is_pendulum(p, t)).map(|p| p.norm()).fold(0.0, f64::max);
     let pendulum = poles.iter().filter(|p| is_pendulum(p, t)).map(|p| p.norm()).reduce(f64::max);
     (torque, pendulum, poles)
 }
 
-/// Largest |λ| of the torque-loop poles with an extra input delay [s].
+/// Largest |λ| of the torque-loop poles with an extra input delay [s] (the one-joint stack).
 pub fn torque_loop_radius(cfg: &Config, mode: ControlMode, delay_s: f64) -> f64 {
-    radii(cfg, mode, delay_s).0
+    radii(&JointLoop::one_joint(cfg), mode, delay_s).0
 }
 
-/// Analyse the loop of `mode` with the config's gains and period.
+/// Analyse the one-joint stack's loop of `mode` with the config's gains and period.
 pub fn analyze(cfg: &Config, mode: ControlMode) -> Result<LoopAnalysis, AnalysisError> {
+    analyze_loop(&JointLoop::one_joint(cfg), mode)
+}
+
+/// Analyse the loop `jl` under `mode`.
+pub fn analyze_loop(jl: &JointLoop, mode: ControlMode) -> Result<LoopAnalysis, AnalysisError> {
+    let cfg = jl.cfg;
     if cfg.controller.torque_rate_source != TorqueRateSource::Encoders {
         return Err(AnalysisError::UnsupportedRateSource);
     }
     let t = cfg.timing.period_s;
-    let (torque_loop_radius, pendulum_radius, poles) = radii(cfg, mode, 0.0);
+    let (torque_loop_radius, pendulum_radius, poles) = radii(jl, mode, 0.0);
     let stable = torque_loop_radius < 1.0;
     let delay_margin_s = if stable {
         let step = t / 100.0;
@@ -221,7 +269,7 @@ pub fn analyze(cfg: &Config, mode: ControlMode) -> Result<LoopAnalysis, Analysis
         let mut found = None;
         let mut d = step;
         while d <= 10.0 * t + 1e-15 {
-            if torque_loop_radius_at(cfg, mode, d) >= 1.0 {
+            if radii(jl, mode, d).0 >= 1.0 {
                 found = Some((lo, d));
                 break;
             }
@@ -231,18 +279,18 @@ pub fn analyze(cfg: &Config, mode: ControlMode) -> Result<LoopAnalysis, Analysis
         found.map(|(mut a, mut b)| {
             for _ in 0..40 {
                 let mid = 0.5 * (a + b);
-                if torque_loop_radius_at(cfg, mode, mid) < 1.0 { a = mid } else { b = mid }
+                if radii(jl, mode, mid).0 < 1.0 { a = mid } else { b = mid }
             }
             a
         })
     } else {
         None
     };
-    let (phase_margin_deg, crossover_hz) = phase_margin(cfg, mode);
+    let (phase_margin_deg, crossover_hz) = phase_margin(jl, mode);
     // Gain margin, exactly: the factor on the plant input at which the torque loop loses stability
     // (scan up to 1000x, then bisect).
     let gain_margin_db = if stable {
-        let unstable = |k: f64| radii_with_gain(cfg, mode, 0.0, k).0 >= 1.0;
+        let unstable = |k: f64| radii_with_gain(jl, mode, 0.0, k).0 >= 1.0;
         let mut lo = 1.0;
         let mut hi = None;
         let mut k = 1.05;
@@ -278,18 +326,14 @@ pub fn analyze(cfg: &Config, mode: ControlMode) -> Result<LoopAnalysis, Analysis
     })
 }
 
-fn torque_loop_radius_at(cfg: &Config, mode: ControlMode, d: f64) -> f64 {
-    torque_loop_radius(cfg, mode, d)
-}
-
 /// Phase margin and crossover of the loop transfer broken at the plant input,
 /// L(z) = -G(z) (zI - Phi)^{-1} Gamma, where the
 /// controller maps the plant state to its command through G(z) (the DOB's own feedback of its
 /// command closed inside). Scanned on the unit circle up to Nyquist.
-fn phase_margin(cfg: &Config, mode: ControlMode) -> (Option<f64>, Option<f64>) {
-    let t = cfg.timing.period_s;
-    let l = linear_plant(cfg);
-    let law = control_law(cfg, mode, &l);
+fn phase_margin(jl: &JointLoop, mode: ControlMode) -> (Option<f64>, Option<f64>) {
+    let t = jl.cfg.timing.period_s;
+    let l = linear_plant(jl);
+    let law = control_law(jl, mode, &l);
     let (phi, gamma) = zoh(&l, t);
     let c = |x: f64| Complex64::new(x, 0.0);
     let loop_at = |w: f64| -> Option<Complex64> {
@@ -327,6 +371,100 @@ fn phase_margin(cfg: &Config, mode: ControlMode) -> (Option<f64>, Option<f64>) {
         }
     }
     (pm, wc)
+}
+
+/// One joint of an `[arm]` as the paper's 1-DOF loop at the nominal pose
+/// (`Config::arm_nominal_pose_rad`), the other joints held there.
+///
+/// The choices (docs/ARM.md §10):
+/// - link inertia: the plant's M_ii(q_nom), the inertia joint i moves with the others held; the
+///   off-diagonal M_ij and the Coriolis terms are the coupling, which this joint's DOB lumps
+///   into its disturbance and the analysis leaves out;
+/// - the DOB's nominal inertia Jn: the controller's (`nominal_link_inertia_kgm2`, default M_ii);
+/// - gravity: its slope ∂g_i/∂q_i at q_nom enters the link as a spring, and the controller's
+///   gravity compensation tau_d,i = g_i(q) linearised feeds the same slope into the reference.
+///   The two cancel in the outer loop as far as the torque loop tracks; what is left shows in
+///   the link-pendulum pair (under PD, whose torque gain is below 1 at DC, a residual spring).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ArmJointLoop {
+    /// The joint's URDF name.
+    pub name: String,
+    /// The joint as a one-joint config (`Config::arm_joint_config`): plant Jl = M_ii, the
+    /// controller's gains and Jn.
+    pub cfg: Config,
+    /// ∂g_i/∂q_i at the nominal pose [Nm/rad] (> 0: restoring), by a central difference of the
+    /// RNEA gravity torques (h = 1e-6 rad).
+    pub gravity_stiffness_nm_per_rad: f64,
+}
+
+impl ArmJointLoop {
+    /// The loop the analysis solves: gravity slope in the link and, compensated, in the reference.
+    pub fn as_loop(&self) -> JointLoop<'_> {
+        JointLoop {
+            cfg: &self.cfg,
+            gravity_stiffness_nm_per_rad: self.gravity_stiffness_nm_per_rad,
+            reference_stiffness_nm_per_rad: self.gravity_stiffness_nm_per_rad,
+        }
+    }
+
+    /// M_ii at the nominal pose [kg m^2].
+    pub fn link_inertia_kgm2(&self) -> f64 {
+        self.cfg.joint.link_inertia_kgm2
+    }
+
+    /// The DOB's nominal link inertia Jn [kg m^2].
+    pub fn nominal_link_inertia_kgm2(&self) -> f64 {
+        self.cfg.controller.nominal_link_inertia_kgm2
+    }
+}
+
+/// Every joint of `cfg`'s `[arm]` as its 1-DOF loop at the nominal pose, `model` being the arm's
+/// rigid-body model (`crate::arm::load_arm`, gravity set). Panics if `cfg` has no `[arm]` or
+/// `model` another joint count (`load_arm` checks both).
+pub fn arm_joint_loops(cfg: &Config, model: &ArmModel) -> Vec<ArmJointLoop> {
+    let arm = cfg.arm.as_ref().expect("arm_joint_loops needs a config with [arm]");
+    let n = model.dof();
+    assert_eq!(n, arm.joints.len(), "the model and [[arm.joint]] disagree on the joint count");
+    let q_nom = cfg.arm_nominal_pose_rad();
+    let mut ws = model.workspace();
+    let m_nom = model.mass_matrix(&mut ws, &q_nom).clone();
+    const H_RAD: f64 = 1e-6;
+    let (mut g_plus, mut g_minus) = (vec![0.0; n], vec![0.0; n]);
+    let mut q = q_nom.clone();
+    (0..n)
+        .map(|i| {
+            q[i] = q_nom[i] + H_RAD;
+            model.gravity_torques(&mut ws, &q, &mut g_plus);
+            q[i] = q_nom[i] - H_RAD;
+            model.gravity_torques(&mut ws, &q, &mut g_minus);
+            q[i] = q_nom[i];
+            let jl = m_nom[(i, i)];
+            let jn = arm.joints[i].nominal_link_inertia_kgm2.unwrap_or(jl);
+            ArmJointLoop {
+                name: model.joints()[i].name.clone(),
+                cfg: cfg.arm_joint_config(i, jl, jn),
+                gravity_stiffness_nm_per_rad: (g_plus[i] - g_minus[i]) / (2.0 * H_RAD),
+            }
+        })
+        .collect()
+}
+
+/// The stack's delay margin in its configured mode [s]: the one-joint loop's, or for an `[arm]`
+/// the smallest of its joints'. None when a loop is unstable without delay, keeps its stability
+/// over 10 periods, or cannot be analysed (a rate source the analysis does not model, an arm
+/// whose URDF does not load).
+pub fn stack_delay_margin_s(cfg: &Config) -> Option<f64> {
+    let mode = cfg.controller.mode;
+    if cfg.arm.is_none() {
+        return analyze(cfg, mode).ok()?.delay_margin_s;
+    }
+    let (model, _) = crate::arm::load_arm(cfg).ok()?;
+    let mut smallest: Option<f64> = None;
+    for l in arm_joint_loops(cfg, &model) {
+        let d = analyze_loop(&l.as_loop(), mode).ok()?.delay_margin_s?;
+        smallest = Some(smallest.map_or(d, |s| s.min(d)));
+    }
+    smallest
 }
 
 #[cfg(test)]

@@ -232,11 +232,7 @@ impl ArmPlant {
                 }
             })
             .collect();
-        let q0 = if cfg.scenario.initial_link_angles_rad.is_empty() {
-            vec![0.0; n]
-        } else {
-            cfg.scenario.initial_link_angles_rad.clone()
-        };
+        let q0 = cfg.arm_nominal_pose_rad();
         for (i, (j, &q)) in model.joints().iter().zip(&q0).enumerate() {
             if enforce && !j.limits.contains(q) {
                 return Err(ArmSetupError::InitialAngle {

@@ -1,14 +1,21 @@
-//! `flexjoint analyze`: margins of the sampled-data torque loop (see `flexjoint_sim::analysis`).
+//! `flexjoint analyze`: margins of the sampled-data torque loop (see `flexjoint_sim::analysis`);
+//! for an `[arm]`, of every joint's loop at the nominal pose.
 
 use super::common_args::ScenarioArgs;
 use anyhow::Result;
 use clap::Args;
-use flexjoint_common::config::ControlMode;
-use flexjoint_sim::analysis::{LoopAnalysis, analyze};
+use flexjoint_common::config::{ArmScenario, Config, ControlMode};
+use flexjoint_sim::analysis::{ArmJointLoop, LoopAnalysis, analyze, analyze_loop, arm_joint_loops};
 use std::process::ExitCode;
 
 /// Arguments of `flexjoint analyze`.
 #[derive(Debug, Args)]
+#[command(
+    after_help = "For an [arm] config every joint is analysed as the paper's one-joint loop at the nominal pose \
+(scenario.initial_link_angles_rad): link inertia M_ii there, the other joints held, gravity's slope dg_i/dq_i in the \
+link and, through the gravity compensation, in the reference; the coupling between joints is left to each joint's DOB \
+(docs/ARM.md §10)."
+)]
 pub struct AnalyzeArgs {
     #[command(flatten)]
     scenario: ScenarioArgs,
@@ -36,16 +43,59 @@ fn json(a: &LoopAnalysis, period_s: f64) -> serde_json::Value {
     })
 }
 
+/// The modes to analyse: the one given with `--mode`, else pd and pd+dob (pd+dob+ff has the loop
+/// of pd+dob for a fixed reference; an arm's gravity compensation feeds it forward too, so an
+/// arm configured with pd+dob+ff gets that mode as well).
+fn modes(a: &AnalyzeArgs, cfg: &Config) -> Vec<ControlMode> {
+    match a.scenario.mode {
+        Some(_) => vec![cfg.controller.mode],
+        None if cfg.arm.is_some() && cfg.controller.mode == ControlMode::PdDobFf => {
+            vec![ControlMode::Pd, ControlMode::PdDob, ControlMode::PdDobFf]
+        }
+        None => vec![ControlMode::Pd, ControlMode::PdDob],
+    }
+}
+
+/// What a growing link pair means: the one-joint pendulum lacks damping (docs/PHYSICS.md §7);
+/// an arm joint's gravity compensation leaves a negative spring (docs/ARM.md §10).
+const PENDULUM_GROWS: &str = "grows: add link damping, see docs/PHYSICS.md §7";
+const ARM_LINK_GROWS: &str = "grows: the gravity compensation leaves part of a falling slope dg/dq < 0 in the loop; pd+dob+ff leaves the least, see docs/ARM.md §10";
+
+fn print_analysis(x: &LoopAnalysis, t: f64, indent: &str, grows: &str) {
+    outln!("{indent}== {}", x.mode);
+    outln!(
+        "{indent}  torque loop: {} (largest |pole| {:.6})",
+        if x.stable { "stable" } else { "UNSTABLE" },
+        x.torque_loop_radius
+    );
+    if let Some(r) = x.pendulum_radius {
+        let g = r.powf(10.0 / t);
+        outln!(
+            "{indent}  link-pendulum pair: |pole| {r:.8} -> x{g:.3} per 10 s ({})",
+            if r < 1.0 { "decays" } else { grows }
+        );
+    }
+    outln!(
+        "{indent}  gain margin {} dB, phase margin {} deg at {} Hz",
+        opt(x.gain_margin_db, 1),
+        opt(x.phase_margin_deg, 1),
+        opt(x.crossover_hz, 1)
+    );
+    outln!(
+        "{indent}  delay margin: {} us of loop delay (sensor stamp -> command applied) before the torque loop goes unstable",
+        opt(x.delay_margin_s.map(|d| d * 1e6), 0)
+    );
+}
+
 /// Run it: both modes with a DOB difference (pd, pd+dob), or the one given with `--mode`.
 pub fn run(a: AnalyzeArgs) -> Result<ExitCode> {
-    let cfg = a.scenario.load_one_joint()?;
-    let modes = match a.scenario.mode {
-        Some(_) => vec![cfg.controller.mode],
-        None => vec![ControlMode::Pd, ControlMode::PdDob],
-    };
+    let cfg = a.scenario.load_stack()?;
+    if cfg.arm.is_some() {
+        return run_arm(&a, &cfg);
+    }
     let t = cfg.timing.period_s;
     let mut out = Vec::new();
-    for m in modes {
+    for m in modes(&a, &cfg) {
         out.push(analyze(&cfg, m)?);
     }
     if a.json {
@@ -60,29 +110,77 @@ pub fn run(a: AnalyzeArgs) -> Result<ExitCode> {
         cfg.controller.nominal_link_inertia_kgm2
     );
     for x in &out {
-        outln!("== {}", x.mode);
+        print_analysis(x, t, "", PENDULUM_GROWS);
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Every joint of an arm at the nominal pose.
+fn run_arm(a: &AnalyzeArgs, cfg: &Config) -> Result<ExitCode> {
+    let (model, _) = flexjoint_sim::arm::load_arm(cfg)?;
+    let loops = arm_joint_loops(cfg, &model);
+    let t = cfg.timing.period_s;
+    let modes = modes(a, cfg);
+    let mut results: Vec<(&ArmJointLoop, Vec<LoopAnalysis>)> = Vec::new();
+    for l in &loops {
+        let mut per_mode = Vec::new();
+        for &m in &modes {
+            per_mode.push(analyze_loop(&l.as_loop(), m)?);
+        }
+        results.push((l, per_mode));
+    }
+    if a.json {
+        let joints: Vec<_> = results
+            .iter()
+            .enumerate()
+            .map(|(i, (l, per_mode))| {
+                serde_json::json!({
+                    "joint": i + 1,
+                    "name": l.name,
+                    "link_inertia_kgm2": l.link_inertia_kgm2(),
+                    "nominal_link_inertia_kgm2": l.nominal_link_inertia_kgm2(),
+                    "gravity_stiffness_nm_per_rad": l.gravity_stiffness_nm_per_rad,
+                    "kp": l.cfg.controller.kp,
+                    "kd_s": l.cfg.controller.kd_s,
+                    "modes": per_mode.iter().map(|x| json(x, t)).collect::<Vec<_>>(),
+                })
+            })
+            .collect();
+        let doc = serde_json::json!({
+            "nominal_pose_rad": cfg.arm_nominal_pose_rad(),
+            "period_s": t,
+            "joints": joints,
+        });
+        outln!("{}", serde_json::to_string_pretty(&doc)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    outln!(
+        "{} joints, each the paper's sampled-data loop at the nominal pose q = {:?} rad (the other joints held; the coupling is each DOB's disturbance), T = {t} s",
+        loops.len(),
+        cfg.arm_nominal_pose_rad()
+    );
+    if cfg.scenario.arm_scenario == ArmScenario::Free {
+        outln!("note: scenario free runs no controller; these are the loops of gravity-comp with the configured gains");
+    }
+    for (i, (l, per_mode)) in results.iter().enumerate() {
         outln!(
-            "  torque loop: {} (largest |pole| {:.6})",
-            if x.stable { "stable" } else { "UNSTABLE" },
-            x.torque_loop_radius
+            "joint {} ({}): M_ii = {:.6} kg m^2, Jn = {:.6} kg m^2, dg/dq = {:.4} Nm/rad (compensated), Kp = {}, Kd = {} s",
+            i + 1,
+            l.name,
+            l.link_inertia_kgm2(),
+            l.nominal_link_inertia_kgm2(),
+            l.gravity_stiffness_nm_per_rad,
+            l.cfg.controller.kp,
+            l.cfg.controller.kd_s
         );
-        if let Some(r) = x.pendulum_radius {
-            let g = r.powf(10.0 / t);
-            outln!(
-                "  link-pendulum pair: |pole| {r:.8} -> swing x{g:.3} per 10 s ({})",
-                if r < 1.0 { "decays" } else { "grows: add link damping, see docs/PHYSICS.md §7" }
+        for x in per_mode {
+            print_analysis(
+                x,
+                t,
+                "  ",
+                if l.gravity_stiffness_nm_per_rad < 0.0 { ARM_LINK_GROWS } else { PENDULUM_GROWS },
             );
         }
-        outln!(
-            "  gain margin {} dB, phase margin {} deg at {} Hz",
-            opt(x.gain_margin_db, 1),
-            opt(x.phase_margin_deg, 1),
-            opt(x.crossover_hz, 1)
-        );
-        outln!(
-            "  delay margin: {} us of loop delay (sensor stamp -> command applied) before the torque loop goes unstable",
-            opt(x.delay_margin_s.map(|d| d * 1e6), 0)
-        );
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -56,7 +56,7 @@ impl ScenarioArgs {
         let cfg = self.load()?;
         if cfg.arm.is_some() {
             return Err(super::UsageError(format!(
-                "{} describes an arm ([arm]): analyze and bench study the one-joint model only so far; run the arm with `flexjoint simulate --config {0}` or `flexjoint launch --config {0}` (docs/ARM.md)",
+                "{} describes an arm ([arm]): bench measures the one-joint loop only so far; run the arm with `flexjoint simulate --config {0}` or `flexjoint launch --config {0}` (docs/ARM.md)",
                 self.config.as_deref().map_or("the config".to_owned(), |p| p.display().to_string())
             ))
             .into());

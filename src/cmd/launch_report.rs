@@ -51,8 +51,8 @@ pub struct LaunchReport {
     pub rt: BTreeMap<String, RtSettings>,
     /// `.hgrm` histogram files written.
     pub hgrm_files: Vec<String>,
-    /// The loop's delay margin [us] from `flexjoint analyze` (null if the loop is unstable without
-    /// delay): compare with `plant_timing.loop_delay.max_ns`.
+    /// The loop's delay margin [us] from `flexjoint analyze`, an arm's smallest over its joints
+    /// (null if a loop is unstable without delay): compare with `plant_timing.loop_delay.max_ns`.
     pub delay_margin_us: Option<f64>,
     /// With `--keep-running-without-logger`: how and when the logger died (the run went on).
     pub logger_lost: Option<String>,
@@ -154,12 +154,8 @@ pub fn collect(
         logged: reports.logger.map(|l| l.logged),
         rt,
         hgrm_files,
-        // The one-joint loop's margin; an arm's per-joint loops are not analysed here (None).
-        delay_margin_us: (cfg.arm.is_none())
-            .then(|| flexjoint_sim::analysis::analyze(cfg, cfg.controller.mode).ok())
-            .flatten()
-            .and_then(|a| a.delay_margin_s)
-            .map(|d| d * 1e6),
+        // The one-joint loop's margin; an arm's smallest over its joints.
+        delay_margin_us: flexjoint_sim::analysis::stack_delay_margin_s(cfg).map(|d| d * 1e6),
         logger_lost: None,
         bridge: reports.bridge,
         bridge_lost: None,

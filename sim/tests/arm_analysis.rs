@@ -1,0 +1,153 @@
+//! `flexjoint analyze` for an arm (issue #18): every joint as the paper's 1-DOF loop at the
+//! nominal pose (`flexjoint_sim::analysis::arm_joint_loops`). Checked against the hand
+//! calculation of the two-link arm (M_ii, ∂g_i/∂q_i), and its predictions against the nonlinear
+//! N-joint simulation, a different code path: the drift rate of a link whose gravity compensation
+//! leaves a net negative spring, and the gain margin of a joint's torque loop.
+
+use flexjoint_common::config::{Config, ControlMode};
+use flexjoint_sim::analysis::{JointLoop, analyze_loop, arm_joint_loops};
+use flexjoint_sim::arm::{load_arm, simulate_arm};
+use std::path::Path;
+
+fn preset(name: &str) -> Config {
+    Config::from_file(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config").join(name)).unwrap()
+}
+
+const G: f64 = 9.81;
+
+#[test]
+fn two_link_joint_loops_have_the_hand_computed_inertia_and_gravity_slope() {
+    let mut cfg = preset("two-link.toml");
+    let q = [-0.9, 0.7];
+    cfg.scenario.initial_link_angles_rad = q.to_vec();
+    let (model, _) = load_arm(&cfg).unwrap();
+    let loops = arm_joint_loops(&cfg, &model);
+    // config/urdf/two-link.urdf's comment: M11 = 0.5075 + 0.25 cos q2, M22 = 0.0825,
+    // g1 = g (cos q1 + 0.25 cos(q1 + q2)), g2 = 0.25 g cos(q1 + q2).
+    let m = [0.5075 + 0.25 * q[1].cos(), 0.0825];
+    let dg = [-G * (q[0].sin() + 0.25 * (q[0] + q[1]).sin()), -0.25 * G * (q[0] + q[1]).sin()];
+    for i in 0..2 {
+        let l = &loops[i];
+        assert!((l.link_inertia_kgm2() - m[i]).abs() < 1e-12, "joint {i}: M_ii {} vs {}", l.link_inertia_kgm2(), m[i]);
+        assert_eq!(l.nominal_link_inertia_kgm2(), l.link_inertia_kgm2(), "Jn defaults to M_ii");
+        assert!(
+            (l.gravity_stiffness_nm_per_rad - dg[i]).abs() < 1e-7,
+            "joint {i}: dg/dq {} vs {}",
+            l.gravity_stiffness_nm_per_rad,
+            dg[i]
+        );
+        assert_eq!(l.cfg.joint.gear_ratio, 100.0);
+        assert_eq!(l.cfg.controller.kp, 0.2);
+    }
+    // A per-joint Jn is the controller's, the plant keeps M_ii.
+    cfg.arm.as_mut().unwrap().joints[1].nominal_link_inertia_kgm2 = Some(0.1);
+    let l = &arm_joint_loops(&cfg, &model)[1];
+    assert_eq!((l.link_inertia_kgm2(), l.nominal_link_inertia_kgm2()), (0.0825, 0.1));
+}
+
+/// The two-link URDF cut after its first joint (`arm.tip_link = "link1"`: joint 2 locked at 0,
+/// link 2 folded into link 1): one link of m = 3 kg, g1 = 1.25 g cos q1, M11 = 0.7575 kg m^2. One
+/// joint has no coupling, so the per-joint analysis is the whole linearisation.
+fn one_link(q0: f64, mode: ControlMode) -> Config {
+    let mut cfg = preset("two-link.toml");
+    let arm = cfg.arm.as_mut().unwrap();
+    arm.tip_link = "link1".to_owned();
+    arm.joints.truncate(1);
+    arm.enforce_urdf_limits = false;
+    cfg.scenario.initial_link_angles_rad = vec![q0];
+    cfg.controller.mode = mode;
+    cfg
+}
+
+/// Upright (q0 = π/2, g = 0: every law holds the pose exactly) gravity's slope is -1.25 g = -12.3
+/// Nm/rad. The gravity compensation cancels it only as far as the torque loop's DC gain reaches 1;
+/// what is left is a negative spring, and the link falls away as e^{λ1 t}. The analysis gives the
+/// link pair's two real poles λ1 > 0 > λ2 (|z| = e^{λT}); after a step F at t_s the link's
+/// velocity is, in the linear range, F (e^{λ1 τ} - e^{λ2 τ}) / (λ1 - λ2), τ = t - t_s. The
+/// nonlinear simulation, excited by a 1 mNm step, must grow by the predicted ratio between τ = 2 s
+/// and 4 s. (PD + DOB + feedforward leaves almost no residual spring, λ1 ≈ 0.02 1/s: too slow to
+/// measure here; the gain-margin test below covers its torque loop's kind.)
+#[test]
+fn the_fall_rate_the_analysis_predicts_is_the_upright_one_link_arm_s_in_simulate() {
+    let q0 = std::f64::consts::FRAC_PI_2;
+    for mode in [ControlMode::Pd, ControlMode::PdDob] {
+        let mut cfg = one_link(q0, mode);
+        let (model, _) = load_arm(&cfg).unwrap();
+        let loops = arm_joint_loops(&cfg, &model);
+        assert_eq!(loops.len(), 1);
+        assert!((loops[0].gravity_stiffness_nm_per_rad + 1.25 * G).abs() < 1e-7);
+        let a = analyze_loop(&loops[0].as_loop(), mode).unwrap();
+        assert!(a.stable, "{mode}: the torque loop itself is stable");
+        let t = cfg.timing.period_s;
+        let mut slow: Vec<f64> = a.poles.iter().filter(|p| p.im == 0.0 && p.re > 0.99).map(|p| p.re.ln() / t).collect();
+        slow.sort_by(f64::total_cmp);
+        assert_eq!(slow.len(), 2, "{mode}: the link pair is real: {:?}", a.poles);
+        let (l2, l1) = (slow[0], slow[1]);
+        assert!(l1 > 0.2 && l2 < 0.0, "{mode}: one pole falls away, one settles ({l1}, {l2} 1/s)");
+        let shape = |tau: f64| (l1 * tau).exp() - (l2 * tau).exp();
+        let (tau1, tau2, t_step) = (2.0, 4.0, 0.5);
+        cfg.scenario.arm_step_joint = Some(1);
+        cfg.scenario.step_nm = 1e-3;
+        cfg.scenario.arm_step_time_s = t_step;
+        cfg.scenario.duration_s = t_step + tau2 + 0.01;
+        let run = simulate_arm(&cfg).unwrap();
+        assert!(run.safety_stop.is_none(), "{mode}: {:?}", run.safety_stop);
+        let tr = &run.trace;
+        let at = |t: f64| tr.t_s.iter().position(|&s| s >= t - 1e-9).unwrap();
+        let (dq1, dq2) = (tr.dq_rad_s[at(t_step + tau1)], tr.dq_rad_s[at(t_step + tau2)]);
+        let (predicted, measured) = (shape(tau2) / shape(tau1), dq2 / dq1);
+        let drift = tr.q_rad[at(t_step + tau2)] - q0;
+        println!(
+            "{mode}: poles {l1:.4}, {l2:.4} 1/s; q' grows x{measured:.3} from {tau1} s to {tau2} s after the step, predicted x{predicted:.3} (q - q0 = {drift:.2e} rad at the end)"
+        );
+        assert!(drift.abs() < 0.05, "{mode}: still in the linear range");
+        assert!((measured / predicted - 1.0).abs() < 0.01, "{mode}: simulated x{measured} vs predicted x{predicted}");
+        // The gravity compensation is part of the loop: left out of the analysis (a fixed
+        // reference), the link would fall at sqrt(|dg/dq| / M11) ≈ 4 1/s, which the run refutes.
+        let uncompensated = JointLoop { reference_stiffness_nm_per_rad: 0.0, ..loops[0].as_loop() };
+        let r = analyze_loop(&uncompensated, mode).unwrap().poles.iter().map(|p| p.norm()).fold(0.0, f64::max);
+        let wrong = r.ln() / t;
+        assert!(wrong > 3.0 * l1, "{mode}: without the compensation the analysis predicts {wrong} 1/s");
+    }
+}
+
+/// The gain margin of joint 2's PD loop, from the analysis, against the nonlinear two-link
+/// simulation with joint 2's Kp and Kd scaled (in PD, u = Kp e - Kd tau' is linear in both: a
+/// factor on them is a factor on the plant input): 0.8 x the margin stays bounded, 1.25 x grows.
+#[test]
+fn joint_2_s_gain_margin_separates_a_bounded_two_link_run_from_a_growing_one() {
+    let mut cfg = preset("two-link.toml");
+    cfg.controller.mode = ControlMode::Pd;
+    // Hanging down, where g(q) = 0: PD holds the pose without a static error.
+    cfg.scenario.initial_link_angles_rad = vec![-std::f64::consts::FRAC_PI_2, 0.0];
+    let (model, _) = load_arm(&cfg).unwrap();
+    let a = analyze_loop(&arm_joint_loops(&cfg, &model)[1].as_loop(), ControlMode::Pd).unwrap();
+    let margin = 10f64.powf(a.gain_margin_db.expect("a gain margin") / 20.0);
+    println!("joint 2, pd: gain margin {:.2} dB = x{margin:.3}", a.gain_margin_db.unwrap());
+    cfg.scenario.arm_step_joint = Some(2);
+    cfg.scenario.step_nm = 0.1;
+    cfg.scenario.arm_step_time_s = 0.1;
+    cfg.scenario.duration_s = 0.6;
+    // Bounded: e settles (its sample-to-sample change dies out); beyond the margin it oscillates
+    // at the loop's crossover until the motor torque limit holds it in a limit cycle.
+    let ripple = |factor: f64| {
+        let mut c = cfg.clone();
+        let j = &mut c.arm.as_mut().unwrap().joints[1];
+        j.kp = Some(cfg.controller.kp * factor * margin);
+        j.kd_s = Some(cfg.controller.kd_s * factor * margin);
+        let run = simulate_arm(&c).unwrap();
+        let tr = &run.trace;
+        let e: Vec<f64> = tr.joint(&tr.tau_d_nm, 1).zip(tr.joint(&tr.tau_nm, 1)).map(|(d, t)| d - t).collect();
+        let end = tr.t_s[tr.len() - 1];
+        let r = (1..e.len()).filter(|&k| tr.t_s[k] >= end - 0.1).map(|k| (e[k] - e[k - 1]).abs()).fold(0.0, f64::max);
+        println!(
+            "x{factor} of the margin: max |e_k - e_k-1| over the last 0.1 s {r:.3e} Nm, stop {:?}",
+            run.safety_stop
+        );
+        (r, run.safety_stop.is_some())
+    };
+    let (bounded, stopped) = ripple(0.8);
+    assert!(!stopped && bounded < 1e-4, "0.8 x the margin: settled ({bounded} Nm per sample)");
+    let (growing, stopped) = ripple(1.25);
+    assert!(stopped || growing > 1e-2, "1.25 x the margin: oscillating ({growing} Nm per sample)");
+}
