@@ -52,6 +52,21 @@ fn lockstep_two_link_launch_equals_simulate_bit_for_bit_on_every_joint() {
         // The slots past joint_count stay zero.
         assert!(tau[500].as_array().unwrap()[2..].iter().all(|v| v == 0.0));
     }
+    // `flexjoint report` recomputes every joint's metrics from the file alone: the same as the
+    // controller's own (its report, fed in the loop), to the bit.
+    let mcap = report["mcap"].as_str().unwrap();
+    let o = flexjoint(&["report", "--json", mcap]);
+    ok(&o, "report");
+    let read: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(read["stack"], "arm");
+    assert_eq!(read["joint_metrics"], report["joint_metrics"], "report vs the controller");
+    assert_eq!(read["joint_metrics"].as_array().unwrap().len(), 2);
+    assert_eq!(read["joint_metrics"][1]["samples"], 500, "0.5 s <= t < 1 s");
+    assert_eq!(read["metrics"], read["joint_metrics"][0], "no step: the summary follows joint 1");
+    let text = String::from_utf8_lossy(&flexjoint(&["report", mcap]).stdout).into_owned();
+    assert!(text.contains("tracking per joint") && text.contains("  joint 2: rms_e"), "{text}");
+    let o = flexjoint(&["report", mcap, "--plot", &inst.path("plots")]);
+    assert_eq!(o.status.code(), Some(2), "--plot of an arm: {}", String::from_utf8_lossy(&o.stderr));
     inst.assert_clean_after_run();
 }
 

@@ -1,6 +1,7 @@
 //! Reading a recorded run back (`flexjoint report`): counts and sequence gaps per channel, the
 //! tracking metrics with the same definitions as `flexjoint simulate` (one
-//! [`TrackingAccumulator`] for both), and the timing figures the processes attached.
+//! [`TrackingAccumulator`] for both; an arm's per joint, as its controller counts them), and the
+//! timing figures the processes attached.
 //!
 //! Robustness: a file that is not MCAP, is cut short (a crashed logger) or has corrupt records
 //! gives a [`ReadError`] that says which, never a panic (`tests/report.rs` feeds it truncated,
@@ -8,10 +9,13 @@
 
 use crate::recorder::MCAP_FILE;
 use crate::recorder::Topic;
+use flexjoint_common::config::ArmScenario;
 use flexjoint_common::config::Config;
 use flexjoint_common::metrics::{TrackingAccumulator, TrackingMetrics};
 use flexjoint_common::report::{self, ControllerReport, PlantReport};
-use flexjoint_common::samples::{ControllerState, JointSensorSample, PlantTruth, command_flags};
+use flexjoint_common::samples::{
+    ArmControllerState, ArmSensorSample, ControllerState, JointSensorSample, PlantTruth, command_flags,
+};
 use serde::Serialize;
 use std::collections::{BTreeMap, VecDeque};
 use std::fs::File;
@@ -25,8 +29,16 @@ pub struct RunSummary {
     pub path: String,
     /// Per channel: messages, sequence range, gaps (by sequence number per channel).
     pub channels: BTreeMap<String, ChannelSummary>,
-    /// Tracking metrics over the recorded controller states, with the run's own config.
+    /// `joint` (the paper's one joint) or `arm` (`[arm]` in the run's config).
+    pub stack: &'static str,
+    /// Tracking metrics over the recorded controller states, with the run's own config; for an
+    /// arm, those of the joint its controller's summary follows (the step's joint, else joint 1),
+    /// as in the launch report.
     pub metrics: TrackingMetrics,
+    /// An arm's tracking metrics per joint, joint 1 first, over the recorded
+    /// `/arm/controller/state` (empty for one joint and in scenario `free`).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub joint_metrics: Vec<TrackingMetrics>,
     /// The controller's and the plant's reports, as attached to the file (timing percentiles,
     /// counters, real-time settings), if present.
     pub controller_report: Option<ControllerReport>,
@@ -181,20 +193,47 @@ fn read_at(f: &mut File, size: u64, offset: u64, length: u64, name: &str) -> Res
 /// plant truth in the file: the logger's buffers hold 1 s; 10 s of margin at 1 kHz.
 const JOIN_WINDOW: u64 = 10_000;
 
+/// A controller state the [`Join`] pairs with the sensor sample it answered.
+trait JoinedState {
+    fn sensor_seq(&self) -> u64;
+}
+
+impl JoinedState for ControllerState {
+    fn sensor_seq(&self) -> u64 {
+        self.sensor_seq
+    }
+}
+
+impl JoinedState for ArmControllerState {
+    fn sensor_seq(&self) -> u64 {
+        self.sensor_seq
+    }
+}
+
 /// The join of controller states with the sim time (sensor) and the true disturbance (truth) of
 /// the sensor sample each used, in bounded memory: entries more than [`JOIN_WINDOW`] behind are
 /// dropped, states are emitted in the controller's order as soon as their partners are known.
-#[derive(Default)]
-struct Join {
+struct Join<S> {
     want_truth: bool,
     sensors: BTreeMap<u64, f64>,
     truth: BTreeMap<u64, f64>,
     newest_sensor: u64,
     newest_truth: u64,
-    pending: VecDeque<ControllerState>,
+    pending: VecDeque<S>,
 }
 
-impl Join {
+impl<S: JoinedState> Join<S> {
+    fn new(want_truth: bool) -> Self {
+        Self {
+            want_truth,
+            sensors: BTreeMap::new(),
+            truth: BTreeMap::new(),
+            newest_sensor: 0,
+            newest_truth: 0,
+            pending: VecDeque::new(),
+        }
+    }
+
     fn sensor(&mut self, seq: u64, sim_time_s: f64) {
         self.sensors.insert(seq, sim_time_s);
         self.newest_sensor = self.newest_sensor.max(seq);
@@ -207,10 +246,12 @@ impl Join {
         }
     }
 
-    /// Emit every state whose partners are known (or will not come: `done`, or the window passed).
-    fn emit(&mut self, done: bool, acc: &mut TrackingAccumulator, trace: &mut Vec<TraceRow>) {
+    /// Hand every state whose partners are known (or will not come: `done`, or the window passed)
+    /// to `joined` with its sensor sample's sim time and its truth (NaN when not wanted or not in
+    /// the file).
+    fn emit(&mut self, done: bool, mut joined: impl FnMut(&S, f64, f64)) {
         while let Some(s) = self.pending.front() {
-            let k = s.sensor_seq;
+            let k = s.sensor_seq();
             let gone = |newest: u64| done || newest > k.saturating_add(JOIN_WINDOW);
             let Some(&t) = self.sensors.get(&k) else {
                 if gone(self.newest_sensor) {
@@ -224,24 +265,44 @@ impl Join {
                 None if !self.want_truth || gone(self.newest_truth) => f64::NAN,
                 None => break,
             };
-            acc.push(t, s.e_nm, s.tau_m_nm);
-            if self.want_truth {
-                trace.push(TraceRow {
-                    t_s: t,
-                    tau_d_nm: s.tau_d_nm,
-                    tau_nm: s.tau_nm,
-                    d_hat_nm: s.d_hat_nm,
-                    td_nm: td,
-                    tau_m_nm: s.tau_m_nm,
-                    wake_latency_ns: s.wake_latency_ns,
-                });
-            }
+            joined(s, t, td);
             self.pending.pop_front();
         }
         if self.sensors.len() + self.truth.len() > 4 * JOIN_WINDOW as usize {
-            let low = self.pending.front().map_or(self.newest_sensor, |s| s.sensor_seq).saturating_sub(JOIN_WINDOW);
+            let low = self.pending.front().map_or(self.newest_sensor, |s| s.sensor_seq()).saturating_sub(JOIN_WINDOW);
             self.sensors = self.sensors.split_off(&low);
             self.truth = self.truth.split_off(&low);
+        }
+    }
+}
+
+/// The one-joint stack's use of a joined state: the metrics and, when wanted, the trace row.
+fn one_joint_sample(
+    want_trace: bool,
+    acc: &mut TrackingAccumulator,
+    trace: &mut Vec<TraceRow>,
+) -> impl FnMut(&ControllerState, f64, f64) {
+    move |s, t, td| {
+        acc.push(t, s.e_nm, s.tau_m_nm);
+        if want_trace {
+            trace.push(TraceRow {
+                t_s: t,
+                tau_d_nm: s.tau_d_nm,
+                tau_nm: s.tau_nm,
+                d_hat_nm: s.d_hat_nm,
+                td_nm: td,
+                tau_m_nm: s.tau_m_nm,
+                wake_latency_ns: s.wake_latency_ns,
+            });
+        }
+    }
+}
+
+/// An arm's use of a joined state: every joint's metrics.
+fn arm_sample(accs: &mut [TrackingAccumulator]) -> impl FnMut(&ArmControllerState, f64, f64) {
+    move |s, t, _| {
+        for (i, a) in accs.iter_mut().enumerate() {
+            a.push(t, s.e_nm[i], s.tau_m_nm[i]);
         }
     }
 }
@@ -309,8 +370,15 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), Re
     // Every control sample, in the controller's order, joined with the sensor time (and truth) of
     // the sample it used: the logger drains topics one after the other, so a controller state can
     // precede its sensor sample in the file.
-    let mut join = Join { want_truth: want_trace, ..Join::default() };
+    let mut join = Join::<ControllerState>::new(want_trace);
     let mut trace = Vec::new();
+    // An arm: one accumulator per joint, fed as the arm controller feeds its own (no metrics in
+    // scenario `free`, whose controller runs no law).
+    let arm_joints = cfg.arm.as_ref().map_or(0, |a| a.joints.len());
+    let arm_metrics = arm_joints > 0 && cfg.scenario.arm_scenario != ArmScenario::Free;
+    let mut arm_join = Join::<ArmControllerState>::new(false);
+    let mut joint_accs: Vec<TrackingAccumulator> =
+        (0..if arm_metrics { arm_joints } else { 0 }).map(|_| TrackingAccumulator::for_run(&cfg)).collect();
     let mut channels: BTreeMap<String, ChannelSummary> = BTreeMap::new();
     // The bounded reader: record and chunk lengths are capped and every chunk's CRC is checked
     // before any record in it is parsed. With the default MessageStream, a corrupt length inside a
@@ -375,18 +443,39 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), Re
         } else if want_trace && topic == Topic::PlantTruth.channel() {
             let s: PlantTruth = decode(data).map_err(err)?;
             join.truth(s.seq, s.disturbance_equiv_nm);
+        } else if arm_metrics && topic == Topic::ArmSensor.channel() {
+            let s: ArmSensorSample = decode(data).map_err(err)?;
+            arm_join.sensor(s.seq, s.sim_time_s);
+        } else if arm_metrics && topic == Topic::ArmControllerState.channel() {
+            let s: ArmControllerState = decode(data).map_err(err)?;
+            // As the arm controller counts: neither stale-sensor cycles nor rejected inputs.
+            if s.flags & (command_flags::STALE_SENSOR | command_flags::INPUT_REJECTED) == 0 {
+                arm_join.pending.push_back(s);
+            }
         }
-        join.emit(false, &mut acc, &mut trace);
+        join.emit(false, one_joint_sample(want_trace, &mut acc, &mut trace));
+        arm_join.emit(false, arm_sample(&mut joint_accs));
     }
-    join.emit(true, &mut acc, &mut trace);
+    join.emit(true, one_joint_sample(want_trace, &mut acc, &mut trace));
+    arm_join.emit(true, arm_sample(&mut joint_accs));
     // The /log channel's sequence numbers are the logger's own count; gaps are meaningless there.
     if let Some(c) = channels.get_mut(Topic::Log.channel()) {
         c.gaps = 0;
     }
+    let joint_metrics: Vec<TrackingMetrics> = joint_accs.iter().map(TrackingAccumulator::finish).collect();
+    let metrics = if cfg.arm.is_some() {
+        // The joint the arm controller's own summary follows (nodes/src/arm/controller.rs).
+        let chosen = cfg.scenario.arm_step_joint.map_or(0, |j| j - 1);
+        joint_metrics.get(chosen).copied().unwrap_or_else(|| acc.finish())
+    } else {
+        acc.finish()
+    };
     let run = RunSummary {
         path: name,
+        stack: if cfg.arm.is_some() { "arm" } else { "joint" },
         channels,
-        metrics: acc.finish(),
+        metrics,
+        joint_metrics,
         controller_report,
         plant_report,
         attachments,
@@ -401,7 +490,7 @@ mod tests {
 
     #[test]
     fn the_join_pairs_states_with_later_sensor_samples_in_order_in_bounded_memory() {
-        let mut join = Join { want_truth: true, ..Join::default() };
+        let mut join = Join::<ControllerState>::new(true);
         let mut acc = TrackingAccumulator::new(flexjoint_common::metrics::MetricsSpec {
             tone_rad_s: 0.0,
             tracking_rad_s: 0.0,
@@ -413,15 +502,15 @@ mod tests {
         for k in 0..n {
             // The state of sample k reaches the file before its sensor sample and truth.
             join.pending.push_back(ControllerState { sensor_seq: k, e_nm: 1.0, ..Default::default() });
-            join.emit(false, &mut acc, &mut trace);
+            join.emit(false, one_joint_sample(true, &mut acc, &mut trace));
             join.sensor(k, k as f64 * 1e-3);
             join.truth(k, -(k as f64));
-            join.emit(false, &mut acc, &mut trace);
+            join.emit(false, one_joint_sample(true, &mut acc, &mut trace));
             assert!(join.sensors.len() + join.truth.len() <= 4 * JOIN_WINDOW as usize + 2);
         }
         // A state whose sensor sample never comes is dropped once the window has passed.
         join.pending.push_back(ControllerState { sensor_seq: n + 5, ..Default::default() });
-        join.emit(true, &mut acc, &mut trace);
+        join.emit(true, one_joint_sample(true, &mut acc, &mut trace));
         assert_eq!(trace.len() as u64, n);
         assert!(trace.iter().enumerate().all(|(k, r)| r.t_s == k as f64 * 1e-3 && r.td_nm == -(k as f64)));
         assert!(join.pending.is_empty());

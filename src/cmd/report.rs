@@ -23,6 +23,7 @@ pub struct ReportArgs {
     json: bool,
     /// Also draw the run into DIR (created): tau_d_vs_tau.png, d_hat_vs_disturbance.png,
     /// tau_m.png and, for a real-time run, wake_latency.png (histogram and percentile spectrum).
+    /// One-joint runs only (an arm's: Foxglove with `flexjoint layout`).
     #[arg(long, value_name = "DIR")]
     plot: Option<PathBuf>,
 }
@@ -36,6 +37,13 @@ pub fn run(a: ReportArgs) -> Result<ExitCode> {
         None => read_run(&a.run)?,
         Some(dir) => {
             let (r, trace) = read_run_trace(&a.run)?;
+            if r.stack == "arm" {
+                return Err(super::UsageError(format!(
+                    "{}: --plot draws the one-joint figures; an arm's run is plotted per joint in Foxglove (`flexjoint layout --config CONFIG` writes its layout, docs/ARM.md §9)",
+                    r.path
+                ))
+                .into());
+            }
             let written = plot(dir, &r.path, &trace)?;
             errln!("report: wrote {}", written.join(", "));
             r
@@ -57,16 +65,34 @@ pub fn run(a: ReportArgs) -> Result<ExitCode> {
     }
     let m = &r.metrics;
     let f = |v: Option<f64>| v.map_or("-".to_owned(), |x| format!("{x:.4}"));
-    s += &format!(
-        "tracking over 0.5 s <= t < end ({} samples): rms_e {} Nm, max_abs_e {} Nm, ss_err {} Nm, tone_amp {} Nm, rms_tau_m {} Nm, max_abs_tau_m {} Nm\n",
-        m.samples,
-        f(m.rms_e),
-        f(m.max_abs_e),
-        f(m.ss_err),
-        f(m.tone_amp),
-        f(m.rms_tau_m),
-        f(m.max_abs_tau_m)
-    );
+    if !r.joint_metrics.is_empty() {
+        s += &format!("tracking per joint over 0.5 s <= t < end ({} samples each):\n", m.samples);
+        for (i, j) in r.joint_metrics.iter().enumerate() {
+            s += &format!(
+                "  joint {}: rms_e {} Nm, max_abs_e {} Nm, ss_err {} Nm, rms_tau_m {} Nm, max_abs_tau_m {} Nm\n",
+                i + 1,
+                f(j.rms_e),
+                f(j.max_abs_e),
+                f(j.ss_err),
+                f(j.rms_tau_m),
+                f(j.max_abs_tau_m)
+            );
+        }
+    } else if r.stack == "arm" {
+        s += "tracking: none (scenario free: no control law)\n";
+    }
+    if r.stack == "joint" {
+        s += &format!(
+            "tracking over 0.5 s <= t < end ({} samples): rms_e {} Nm, max_abs_e {} Nm, ss_err {} Nm, tone_amp {} Nm, rms_tau_m {} Nm, max_abs_tau_m {} Nm\n",
+            m.samples,
+            f(m.rms_e),
+            f(m.max_abs_e),
+            f(m.ss_err),
+            f(m.tone_amp),
+            f(m.rms_tau_m),
+            f(m.max_abs_tau_m)
+        );
+    }
     if let Some(c) = &r.controller_report {
         if c.mode == RunMode::RealTime {
             s += &super::launch_report::timing_table(&c.timing, r.plant_report.as_ref().map(|p| &p.timing));
