@@ -78,6 +78,11 @@ pub struct ArmParams {
     /// control laws over the same interval even where one lets the arm run past its limits.
     #[serde(default = "yes", skip_serializing_if = "is_true")]
     pub enforce_urdf_limits: bool,
+    /// The controller's gravity compensation for sample k is computed at the end of cycle k−1, at
+    /// the predicted angles q + T q', so the sample-to-command path does not hold the rigid-body
+    /// model (`flexjoint_controller::arm`). `false`: g(q_k) of the sample itself, inside the path.
+    #[serde(default = "yes", skip_serializing_if = "is_true")]
+    pub predict_gravity: bool,
     /// One table per revolute joint of the chain, in chain order (`[[arm.joint]]`).
     #[serde(rename = "joint", default)]
     pub joints: Vec<ArmJointParams>,

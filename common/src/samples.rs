@@ -37,7 +37,8 @@ crate::flag_bits! {
         INPUT_REJECTED = 1 << 0;
         /// The command was clamped by the controller's torque limit.
         SATURATED = 1 << 1;
-        /// The sensor sample was older than the stale bound: zero torque commanded.
+        /// The sensor sample was older than the stale bound: zero torque commanded (an arm's
+        /// plant takes it as the request for its safe state: the motor brakes).
         STALE_SENSOR = 1 << 2;
         /// This is the last command: the controller is shutting down.
         SHUTDOWN = 1 << 3;

@@ -2,7 +2,7 @@
 //! outer loop that sets each joint's desired torque as arms are used.
 //!
 //! ```text
-//! tau_d,i = g_i(q_measured) [+ step_nm on joint j for t >= arm_step_time_s]    gravity-comp
+//! tau_d,i = g_i(q̂) [+ step_nm on joint j for t >= arm_step_time_s]            gravity-comp
 //! tau_m,i = TorqueController_i(tau_d,i, tau_i, theta_i', q_i')                 PD (11) + DOB (Fig. 4)
 //! ```
 //!
@@ -25,9 +25,22 @@
 //! measured tau_i and the holding command tau_i/n_i (the arm held in its pose by its motors), so
 //! d_hat starts at its static value instead of a transient from zero.
 //!
+//! **Gravity off the critical path.** g(q) by RNEA is the cycle's largest piece of work: about
+//! 0.9 µs at the median in the real-time loop (cold caches), more than the seven joint controllers
+//! together (BENCHMARKS.md "The arm"). The command of sample k therefore uses
+//! g(q̂_k), computed by [`ArmController::prepare_next`] at the end of cycle k−1, once command k−1
+//! has gone out, at the prediction q̂_k = q_{k−1} + T q'_{k−1}. The sample-to-command path holds
+//! only the joint controllers. The prediction's error is T²|q''|/2: 5e-5 rad at 100 rad/s², a few
+//! mNm of gravity. That is far below what the zero-order hold already costs the exact law, whose
+//! command acts ~0.25–1.25 ms after its sample (docs/ARM.md §7 measures the difference).
+//! [`ArmController::step`] falls back to the exact g(q_k) whenever no prediction was made for
+//! this sample's time: the first sample, after a restart, after skipped samples.
+//! `arm.predict_gravity = false` keeps the exact law (for comparison, or a driver whose samples
+//! are not evenly spaced).
+//!
 //! The gravity model is the controller's own [`ArmModel`] (loaded from the same URDF as the plant,
-//! but a separate instance with its own workspace). [`ArmController::step`] allocates nothing
-//! (N = 7 tested, `tests/arm_alloc.rs`).
+//! but a separate instance with its own workspace). [`ArmController::step`] and
+//! [`ArmController::prepare_next`] allocate nothing (N = 7 tested, `tests/arm_alloc.rs`).
 
 use crate::torque::{ControlInput, ControlOutput, Desired, TorqueController};
 use flexjoint_arm::{ArmModel, ArmWorkspace};
@@ -75,6 +88,12 @@ pub struct ArmController {
     out: Vec<ControlOutput>,
     step: Option<ArmStep>,
     started: bool,
+    period_s: f64,
+    /// Predicted gravity for the sample at `next_t_s`, and the predicted angles it was taken at.
+    g_next_nm: Vec<f64>,
+    q_pred_rad: Vec<f64>,
+    next_t_s: Option<f64>,
+    predict: bool,
 }
 
 impl ArmController {
@@ -112,7 +131,31 @@ impl ArmController {
             out: vec![ControlOutput::default(); n],
             step,
             started: false,
+            period_s: cfg.timing.period_s,
+            g_next_nm: vec![0.0; n],
+            q_pred_rad: vec![0.0; n],
+            next_t_s: None,
+            predict: arm.predict_gravity,
         }
+    }
+
+    /// After the command of `x` has gone out: gravity at the predicted angles of the next sample,
+    /// q̂ = q + T q' (T = `timing.period_s`), for [`Self::step`] to use if that sample comes at
+    /// `x.t_s + T`. Nothing with `arm.predict_gravity = false`, or if `x` is not finite.
+    /// Allocation-free.
+    pub fn prepare_next(&mut self, x: &ArmInput<'_>) {
+        self.next_t_s = None;
+        if !self.predict || !self.started {
+            return;
+        }
+        for ((p, &q), &qd) in self.q_pred_rad.iter_mut().zip(x.link_angle_rad).zip(x.link_velocity_rad_s) {
+            *p = q + self.period_s * qd;
+        }
+        if !(x.t_s.is_finite() && self.q_pred_rad.iter().all(|p| p.is_finite())) {
+            return;
+        }
+        self.model.gravity_torques(&mut self.ws, &self.q_pred_rad, &mut self.g_next_nm);
+        self.next_t_s = Some(x.t_s + self.period_s);
     }
 
     /// Number of joints N.
@@ -140,7 +183,7 @@ impl ArmController {
         self.step
     }
 
-    /// The gravity torques of the last cycle, g(q_measured) [Nm].
+    /// The gravity torques the last cycle used, g(q̂) or g(q) (module doc) [Nm].
     pub fn gravity_nm(&self) -> &[f64] {
         &self.g_nm
     }
@@ -153,10 +196,11 @@ impl ArmController {
     /// Start over bumplessly at the next sample.
     pub fn restart(&mut self) {
         self.started = false;
+        self.next_t_s = None;
     }
 
-    /// One control cycle: gravity at the measured link angles, the desired torques, then every
-    /// joint's PD (+ DOB). Returns one output per joint (`tau_m` is the command). A sample with a
+    /// One control cycle: gravity (predicted by [`Self::prepare_next`] for this sample, else at
+    /// its measured link angles), the desired torques, then every joint's PD (+ DOB). Returns one output per joint (`tau_m` is the command). A sample with a
     /// non-finite link angle is not used: every joint repeats its last output, flagged
     /// `INPUT_REJECTED` (a non-finite torque or velocity is handled per joint by
     /// [`TorqueController::step_to`]). Allocation-free.
@@ -184,7 +228,12 @@ impl ArmController {
             }
             self.started = true;
         }
-        self.model.gravity_torques(&mut self.ws, x.link_angle_rad, &mut self.g_nm);
+        // The prediction made for this sample's time, else g(q) of the sample (module doc).
+        match self.next_t_s.take() {
+            // Half a period: a real driver's sample times jitter; a skipped sample is a whole one.
+            Some(t) if (x.t_s - t).abs() < 0.5 * self.period_s => std::mem::swap(&mut self.g_nm, &mut self.g_next_nm),
+            _ => self.model.gravity_torques(&mut self.ws, x.link_angle_rad, &mut self.g_nm),
+        }
         for i in 0..n {
             let mut tau_d = self.g_nm[i];
             if let Some(s) = self.step

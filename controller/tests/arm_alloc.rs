@@ -36,14 +36,16 @@ fn the_arm_cycle_allocates_nothing_for_seven_joints() {
                 q[2] = f64::NAN; // a rejected sample: held outputs, still no allocation
                 c.restart();
             }
-            let out = c.step(&ArmInput {
+            let x = ArmInput {
                 t_s: t,
                 tau_nm: &tau,
                 link_angle_rad: &q,
                 link_velocity_rad_s: &dq,
                 motor_velocity_rad_s: &dth,
-            });
-            sum += out.iter().map(|o| o.tau_m).sum::<f64>();
+            };
+            sum += c.step(&x).iter().map(|o| o.tau_m).sum::<f64>();
+            // The next sample's gravity, as the process computes it once the command is out.
+            c.prepare_next(&x);
         }
         let allocations = allocations_on_this_thread() - before;
         assert!(sum.is_finite());

@@ -152,6 +152,41 @@ fn panda_study(mode: ControlMode) -> (Vec<StepResponse>, f64, f64) {
     (step_response(&with.trace, &without.trace, 0.1, 0.4), hold_e4, hold_dq)
 }
 
+/// The gravity predicted at q + T q' (the default, `arm.predict_gravity`, computed off the
+/// sample-to-command path) against the exact g(q_k) of each sample, on the §8 study in every
+/// mode: the tracking errors agree to 1e-4 of their own rms (measured: 3e-6 and less).
+#[test]
+fn predicted_gravity_changes_the_panda_study_by_a_small_fraction() {
+    for mode in [ControlMode::Pd, ControlMode::PdDob, ControlMode::PdDobFf] {
+        let run = |predict: bool| {
+            let mut cfg = preset("panda.toml");
+            let arm = cfg.arm.as_mut().unwrap();
+            arm.enforce_urdf_limits = false;
+            arm.predict_gravity = predict;
+            cfg.controller.mode = mode;
+            cfg.scenario.arm_step_joint = Some(4);
+            cfg.scenario.arm_step_time_s = 0.1;
+            cfg.scenario.duration_s = 0.4;
+            simulate_arm(&cfg).unwrap().trace
+        };
+        let (p, x) = (run(true), run(false));
+        // Gravity used: tau_d minus the step, per sample and joint.
+        let dg = p.tau_d_nm.iter().zip(&x.tau_d_nm).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        let de: Vec<f64> =
+            (0..p.tau_nm.len()).map(|k| (p.tau_d_nm[k] - p.tau_nm[k]) - (x.tau_d_nm[k] - x.tau_nm[k])).collect();
+        let e_rms = ((0..x.tau_nm.len()).map(|k| (x.tau_d_nm[k] - x.tau_nm[k]).powi(2)).sum::<f64>()
+            / x.tau_nm.len() as f64)
+            .sqrt();
+        let de_rms = (de.iter().map(|d| d * d).sum::<f64>() / de.len() as f64).sqrt();
+        let dq = p.q_rad.iter().zip(&x.q_rad).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        println!(
+            "{mode}: predicted vs exact gravity: max |Δτd| {dg:.2e} Nm, rms Δe {de_rms:.2e} Nm (rms e {e_rms:.3} Nm), max |Δq| {dq:.2e} rad"
+        );
+        assert!(de_rms < 1e-4 * e_rms, "{mode}: rms Δe {de_rms} vs rms e {e_rms} Nm");
+        assert!(dg > 0.0, "{mode}: the default predicts");
+    }
+}
+
 #[test]
 fn panda_pd_dob_vs_pd_on_a_torque_step_in_gravity_comp() {
     let modes = [ControlMode::Pd, ControlMode::PdDob, ControlMode::PdDobFf];

@@ -4,8 +4,10 @@
 //! It behaves as the one-joint plant does (`crate::plant`): real time on a 1 ms `timerfd` grid,
 //! a command applied at its real arrival instant (zero-order hold from then), one commander, the
 //! command watchdog (the motor brakes on every joint `plant.command_watchdog_s` after the last
-//! command, in simulated time: zero torque, shafts held, the arm kept up by its springs), safety stops (the config's angle and velocity bounds and the URDF's joint
-//! limits); or lockstep, sample k answered by command k. Its last sample carries SHUTDOWN.
+//! command, in simulated time: zero torque, shafts held, the arm kept up by its springs; the same
+//! brakes for a command flagged `STALE_SENSOR`, the controller's zero torque when it has lost the
+//! sensor), safety stops (the config's angle and velocity bounds and the URDF's joint limits); or
+//! lockstep, sample k answered by command k. Its last sample carries SHUTDOWN.
 //!
 //! Each tick also publishes the ground truth (`/arm/plant/truth`): the state, the applied
 //! torques, the loads, the total energy and the coupling torques each joint's DOB has to reject.
@@ -131,7 +133,13 @@ impl SimulatedArm {
             return false;
         }
         self.set(sensor_status::COMMAND_REJECTED, false);
-        self.plant.apply(&c.tau_m_nm[..self.n]);
+        if c.flag_bits().has(command_flags::STALE_SENSOR) {
+            // The controller has lost the sensor: the arm's safe state, the watchdog's (its zero
+            // torque would let a floating arm fall), until a command with a measurement comes.
+            self.plant.engage_brakes();
+        } else {
+            self.plant.apply(&c.tau_m_nm[..self.n]);
+        }
         self.cmd_seq = c.seq;
         self.loop_delay_ns = loop_delay_ns;
         true
@@ -469,4 +477,24 @@ fn run_lockstep(
         }
     }
     Ok(PlantEnd::ScenarioComplete)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    /// A command flagged STALE_SENSOR (the controller lost the sensor and commands zero torque)
+    /// brakes the arm, as the watchdog does; the next command with a measurement releases it.
+    #[test]
+    fn a_stale_sensor_command_brakes_the_arm_and_the_next_command_releases_it() {
+        let cfg = Config::from_file(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/two-link.toml")).unwrap();
+        let (model, joints) = load_arm(&cfg).unwrap();
+        let mut arm = SimulatedArm::new(ArmPlant::new(&cfg, model, joints).unwrap());
+        let cmd = |flags: u64| ArmCommand { seq: 1, joint_count: 2, flags, ..Default::default() };
+        assert!(arm.apply(&cmd(command_flags::STALE_SENSOR), 0));
+        assert!(arm.plant.brakes_engaged(), "stale: brakes");
+        assert!(arm.apply(&cmd(0), 0));
+        assert!(!arm.plant.brakes_engaged(), "a measured command: released");
+    }
 }
