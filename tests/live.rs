@@ -118,7 +118,14 @@ fn a_foxglove_client_watches_every_topic_tunes_kp_and_the_mcap_records_the_chang
     let span_s = (stamp(rows.last().unwrap()) - stamp(&rows[0])) as f64 / 1e9;
     let rate_hz = (rows.len() - 1) as f64 / span_s;
     let wall_rate_hz = rows.len() as f64 / (seen["state"]["wall_span_ms"].as_f64().unwrap() / 1e3);
-    assert!((rate_hz * period_s - 1.0).abs() < 0.05, "{rate_hz} Hz by header stamp over {span_s} s");
+    // The typical interval between states is the period (the median: a hypervisor stall of tens of
+    // ms, which this VM has, skips periods but does not change it; in CI one took 5 % of a 2.8 s
+    // window). The mean rate only has to be near it.
+    let mut intervals: Vec<u64> = rows.windows(2).map(|w| stamp(&w[1]).saturating_sub(stamp(&w[0]))).collect();
+    intervals.sort_unstable();
+    let median_s = intervals[intervals.len() / 2] as f64 / 1e9;
+    assert!((median_s / period_s - 1.0).abs() < 0.05, "median interval {median_s} s between states");
+    assert!((rate_hz * period_s - 1.0).abs() < 0.15, "{rate_hz} Hz by header stamp over {span_s} s");
     assert!((wall_rate_hz * period_s - 1.0).abs() < 0.15, "{wall_rate_hz} Hz received");
     let gaps = seen["state"]["gaps"].as_u64().unwrap();
     assert!(gaps * 100 <= rows.len() as u64, "{gaps} of {} samples missed by the client", rows.len());

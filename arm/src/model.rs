@@ -38,7 +38,8 @@ use crate::spatial::{Force, Motion, SpatialInertia, Transform, skew};
 /// Standard gravity used when none is given [m/s²] (the config's default `gravity_m_per_s2`).
 pub const DEFAULT_GRAVITY_M_PER_S2: f64 = 9.81;
 
-/// Position, velocity and effort limits of a joint as the URDF gives them. Exposed, not enforced.
+/// Position, velocity and effort limits of a joint as the URDF gives them. The model exposes them;
+/// the simulated plant (`flexjoint_sim::arm`) enforces them.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct JointLimits {
     /// Lowest position in rad (−∞ for a continuous joint).

@@ -75,6 +75,26 @@ pub struct ArmStep {
     pub time_s: f64,
 }
 
+/// The motor torque bound of every joint [Nm]: `limit_nm` (the config's `plant.` or
+/// `controller.motor_torque_limit_nm`), lowered to the URDF's `effort` reflected to the motor
+/// side, effort_i / n_i, where the URDF gives an effort and `arm.enforce_urdf_limits` holds. The
+/// joint torque then settles at most at the effort (n τm at rest); the spring may carry more for
+/// a moment.
+pub fn motor_torque_limits_nm(cfg: &Config, limit_nm: f64, model: &ArmModel) -> Vec<f64> {
+    let Some(arm) = cfg.arm.as_ref() else {
+        return vec![limit_nm; model.dof()];
+    };
+    model
+        .joints()
+        .iter()
+        .zip(&arm.joints)
+        .map(|(j, p)| {
+            let effort = j.limits.effort_nm;
+            if arm.enforce_urdf_limits && effort > 0.0 { limit_nm.min(effort / p.gear_ratio) } else { limit_nm }
+        })
+        .collect()
+}
+
 /// PD (+ DOB) on every joint with gravity compensation. Build once (allocates), then call
 /// [`ArmController::step`] once per period (allocation-free).
 #[derive(Debug, Clone)]
@@ -111,11 +131,15 @@ impl ArmController {
         let mut ws = model.workspace();
         let q_nom = cfg.arm_nominal_pose_rad();
         let m_nom = model.mass_matrix(&mut ws, &q_nom).clone();
+        let limits_nm = motor_torque_limits_nm(cfg, cfg.controller.motor_torque_limit_nm, &model);
         let mut joints = Vec::with_capacity(n);
         let mut nominal_inertia_kgm2 = Vec::with_capacity(n);
         for (i, j) in arm.joints.iter().enumerate() {
             let jn = j.nominal_link_inertia_kgm2.unwrap_or(m_nom[(i, i)]);
-            let c = cfg.arm_joint_config(i, jn, jn);
+            let mut c = cfg.arm_joint_config(i, jn, jn);
+            // The plant's bound on this motor (the URDF's effort / n): the DOB must know what the
+            // motor can give, or it integrates a torque that never arrives.
+            c.controller.motor_torque_limit_nm = limits_nm[i];
             joints.push(TorqueController::new(&c));
             nominal_inertia_kgm2.push(jn);
         }

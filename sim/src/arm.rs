@@ -25,10 +25,11 @@
 //! disturbance_amplitude_nm sin(disturbance_frequency_rad_per_s t)` (placement `motor`), none in
 //! `free`.
 //!
-//! **Limits.** Per joint, the 1-DOF `[plant]` limits: commands clamped to ±`motor_torque_limit_nm`,
+//! **Limits.** Per joint, the 1-DOF `[plant]` limits: commands clamped to ±`motor_torque_limit_nm`
+//! (lowered to the URDF's effort / n where it gives one and the URDF limits are enforced),
 //! a safety stop (zero torque, the run ends) beyond |q_i| > `link_angle_limit_rad` or
-//! |q_i'| > `link_velocity_limit_rad_per_s` or on a non-finite state. The URDF's joint limits are
-//! not enforced yet.
+//! |q_i'| > `link_velocity_limit_rad_per_s` or on a non-finite state; with
+//! `arm.enforce_urdf_limits`, the URDF's position and velocity limits too (a safety stop).
 //!
 //! **The coupling torque**, recorded per joint: from the plant's truth at each sample,
 //! `c_i = (M(q) q'')_i − M_ii(q) q''_i + (C(q, q') q')_i` — the link-side torque on joint i from the
@@ -202,7 +203,9 @@ pub struct ArmPlant {
     h_s: f64,
     tau_m_applied: Vec<f64>,
     loads: Vec<MotorLoad>,
-    torque_limit_nm: f64,
+    /// Per joint: `plant.motor_torque_limit_nm`, or the URDF's effort reflected to the motor,
+    /// effort / n, if lower and enforced (`flexjoint_controller::arm::motor_torque_limits_nm`).
+    torque_limits_nm: Vec<f64>,
     angle_limit_rad: f64,
     velocity_limit_rad_s: f64,
     /// The URDF's position limits [rad] (±∞ for a continuous joint) and velocity limits [rad/s]
@@ -244,6 +247,8 @@ impl ArmPlant {
                 });
             }
         }
+        let torque_limits_nm =
+            flexjoint_controller::arm::motor_torque_limits_nm(cfg, cfg.plant.motor_torque_limit_nm, &model);
         let mut arm = FlexibleArm::new(model, joints).map_err(ArmSetupError::Params)?;
         let mut x = ArmState::at_rest_unloaded(&q0, arm.joints());
         let free = cfg.scenario.arm_scenario == ArmScenario::Free;
@@ -258,8 +263,7 @@ impl ArmPlant {
             model.gravity_torques(ws, &q0, &mut g);
             for (i, p) in arm.joints().iter().enumerate() {
                 x.theta_rad[i] = p.gear_ratio * (q0[i] + g[i] / p.stiffness_nm_per_rad);
-                tau_m_applied[i] =
-                    (g[i] / p.gear_ratio).clamp(-cfg.plant.motor_torque_limit_nm, cfg.plant.motor_torque_limit_nm);
+                tau_m_applied[i] = (g[i] / p.gear_ratio).clamp(-torque_limits_nm[i], torque_limits_nm[i]);
             }
         }
         let loads = arm_cfg
@@ -284,7 +288,7 @@ impl ArmPlant {
             h_s: cfg.plant.integration_step_s,
             tau_m_applied,
             loads,
-            torque_limit_nm: cfg.plant.motor_torque_limit_nm,
+            torque_limits_nm,
             angle_limit_rad: cfg.plant.link_angle_limit_rad,
             velocity_limit_rad_s: cfg.plant.link_velocity_limit_rad_per_s,
             urdf_limits,
@@ -357,9 +361,9 @@ impl ArmPlant {
             return;
         }
         self.arm.set_brakes(false);
-        for (a, &t) in self.tau_m_applied.iter_mut().zip(tau_m_nm) {
+        for ((a, &t), &limit) in self.tau_m_applied.iter_mut().zip(tau_m_nm).zip(&self.torque_limits_nm) {
             if t.is_finite() {
-                *a = t.clamp(-self.torque_limit_nm, self.torque_limit_nm);
+                *a = t.clamp(-limit, limit);
             }
         }
     }

@@ -263,3 +263,28 @@ fn braked_motors_keep_the_panda_up_where_zero_torque_lets_it_fall() {
     }
     assert!(unbraked.safety_stop().is_some(), "with zero torque the floating arm falls onto a limit");
 }
+
+/// The URDF's effort bounds each motor at effort / n (Panda: 87 Nm on joints 1-4, 12 Nm on 5-7,
+/// n = 100), in the plant and in the controller; with the URDF limits off, only
+/// `plant.motor_torque_limit_nm` does.
+#[test]
+fn the_urdf_effort_bounds_each_motor_at_effort_over_the_gear_ratio() {
+    use flexjoint_controller::arm::motor_torque_limits_nm;
+    use flexjoint_sim::arm::ArmPlant;
+    let mut cfg = preset("panda.toml");
+    let (model, joints) = load_arm(&cfg).unwrap();
+    let expected = [0.87, 0.87, 0.87, 0.87, 0.12, 0.12, 0.12];
+    let limits = motor_torque_limits_nm(&cfg, cfg.plant.motor_torque_limit_nm, &model);
+    assert!(limits.iter().zip(expected).all(|(a, b)| (a - b).abs() < 1e-12), "{limits:?}");
+    let mut plant = ArmPlant::new(&cfg, model.clone(), joints.clone()).unwrap();
+    plant.apply(&[5.0, -5.0, 0.5, 5.0, 5.0, -0.05, -5.0]);
+    let applied = plant.applied_torques().to_vec();
+    let want = [0.87, -0.87, 0.5, 0.87, 0.12, -0.05, -0.12];
+    assert!(applied.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-12), "{applied:?}");
+    cfg.arm.as_mut().unwrap().enforce_urdf_limits = false;
+    let limit = cfg.plant.motor_torque_limit_nm;
+    assert!(motor_torque_limits_nm(&cfg, limit, &model).iter().all(|&l| l == limit));
+    let mut plant = ArmPlant::new(&cfg, model, joints).unwrap();
+    plant.apply(&[5.0; 7]);
+    assert!(plant.applied_torques().iter().all(|&t| t == 5.0f64.min(limit)));
+}

@@ -120,6 +120,9 @@ fn joint_2_s_gain_margin_separates_a_bounded_two_link_run_from_a_growing_one() {
     cfg.controller.mode = ControlMode::Pd;
     // Hanging down, where g(q) = 0: PD holds the pose without a static error.
     cfg.scenario.initial_link_angles_rad = vec![-std::f64::consts::FRAC_PI_2, 0.0];
+    // The margin is the linear loop's: no URDF effort bound (0.2 Nm on joint 2's motor) to
+    // saturate the growing oscillation into a small limit cycle.
+    cfg.arm.as_mut().unwrap().enforce_urdf_limits = false;
     let (model, _) = load_arm(&cfg).unwrap();
     let a = analyze_loop(&arm_joint_loops(&cfg, &model)[1].as_loop(), ControlMode::Pd).unwrap();
     let margin = 10f64.powf(a.gain_margin_db.expect("a gain margin") / 20.0);
@@ -129,7 +132,7 @@ fn joint_2_s_gain_margin_separates_a_bounded_two_link_run_from_a_growing_one() {
     cfg.scenario.arm_step_time_s = 0.1;
     cfg.scenario.duration_s = 0.6;
     // Bounded: e settles (its sample-to-sample change dies out); beyond the margin it oscillates
-    // at the loop's crossover until the motor torque limit holds it in a limit cycle.
+    // at the loop's crossover until `plant.motor_torque_limit_nm` holds it in a limit cycle.
     let ripple = |factor: f64| {
         let mut c = cfg.clone();
         let j = &mut c.arm.as_mut().unwrap().joints[1];
