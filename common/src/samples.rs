@@ -614,7 +614,8 @@ crate::wire_message! {
         pub u_nm: PerJoint,
         /// Disturbance estimates d_hat_i (0 without DOB) [Nm].
         pub d_hat_nm: PerJoint,
-        /// Gravity torques g_i(q) from the controller's own model of the URDF [Nm].
+        /// The gravity compensation this cycle used, g_i(q + T q') predicted from the previous sample
+        /// (or g_i(q) of this one: `arm.predict_gravity`), from the controller's own model [Nm].
         pub gravity_nm: PerJoint,
         /// Commanded motor torques tau_m,i = u_i - d_hat_i, after saturation [Nm].
         pub tau_m_nm: PerJoint,
