@@ -109,11 +109,14 @@ pub struct ArmController {
     step: Option<ArmStep>,
     started: bool,
     period_s: f64,
-    /// Predicted gravity for the sample at `next_t_s`, and the predicted angles it was taken at.
-    g_next_nm: Vec<f64>,
-    q_pred_rad: Vec<f64>,
-    next_t_s: Option<f64>,
     predict: bool,
+    /// The last step's predicted angles of the next sample, q + T q', and that sample's time
+    /// (None: nothing to predict from, the step did not run the law).
+    q_pred_rad: Vec<f64>,
+    pred_t_s: Option<f64>,
+    /// Gravity at `q_pred_rad`, for the sample at `next_t_s` ([`ArmController::prepare_next`]).
+    g_next_nm: Vec<f64>,
+    next_t_s: Option<f64>,
 }
 
 impl ArmController {
@@ -156,30 +159,24 @@ impl ArmController {
             step,
             started: false,
             period_s: cfg.timing.period_s,
-            g_next_nm: vec![0.0; n],
-            q_pred_rad: vec![0.0; n],
-            next_t_s: None,
             predict: arm.predict_gravity,
+            q_pred_rad: vec![0.0; n],
+            pred_t_s: None,
+            g_next_nm: vec![0.0; n],
+            next_t_s: None,
         }
     }
 
-    /// After the command of `x` has gone out: gravity at the predicted angles of the next sample,
-    /// q̂ = q + T q' (T = `timing.period_s`), for [`Self::step`] to use if that sample comes at
-    /// `x.t_s + T`. Nothing with `arm.predict_gravity = false`, or if `x` is not finite.
-    /// Allocation-free.
-    pub fn prepare_next(&mut self, x: &ArmInput<'_>) {
+    /// After the command of the last [`Self::step`] has gone out: gravity at the angles that step
+    /// predicted for the next sample, q̂ = q + T q' (T = `timing.period_s`), for the next step to
+    /// use if its sample comes at the predicted time. Nothing if that step did not run the law (a
+    /// rejected sample), or with `arm.predict_gravity = false`. Allocation-free.
+    pub fn prepare_next(&mut self) {
         self.next_t_s = None;
-        if !self.predict || !self.started {
-            return;
+        if let Some(t) = self.pred_t_s.take() {
+            self.model.gravity_torques(&mut self.ws, &self.q_pred_rad, &mut self.g_next_nm);
+            self.next_t_s = Some(t);
         }
-        for ((p, &q), &qd) in self.q_pred_rad.iter_mut().zip(x.link_angle_rad).zip(x.link_velocity_rad_s) {
-            *p = q + self.period_s * qd;
-        }
-        if !(x.t_s.is_finite() && self.q_pred_rad.iter().all(|p| p.is_finite())) {
-            return;
-        }
-        self.model.gravity_torques(&mut self.ws, &self.q_pred_rad, &mut self.g_next_nm);
-        self.next_t_s = Some(x.t_s + self.period_s);
     }
 
     /// Number of joints N.
@@ -220,14 +217,15 @@ impl ArmController {
     /// Start over bumplessly at the next sample.
     pub fn restart(&mut self) {
         self.started = false;
+        self.pred_t_s = None;
         self.next_t_s = None;
     }
 
     /// One control cycle: gravity (predicted by [`Self::prepare_next`] for this sample, else at
-    /// its measured link angles), the desired torques, then every joint's PD (+ DOB). Returns one output per joint (`tau_m` is the command). A sample with a
-    /// non-finite link angle is not used: every joint repeats its last output, flagged
-    /// `INPUT_REJECTED` (a non-finite torque or velocity is handled per joint by
-    /// [`TorqueController::step_to`]). Allocation-free.
+    /// its measured link angles), the desired torques, then every joint's PD (+ DOB). Returns one
+    /// output per joint (`tau_m` is the command). A sample with a non-finite link angle is not
+    /// used: every joint repeats its last output, flagged `INPUT_REJECTED` (a non-finite torque or
+    /// velocity is handled per joint by [`TorqueController::step_to`]). Allocation-free.
     pub fn step(&mut self, x: &ArmInput<'_>) -> &[ControlOutput] {
         let n = self.joints.len();
         assert!(
@@ -237,6 +235,7 @@ impl ArmController {
                 && x.motor_velocity_rad_s.len() == n,
             "ArmInput slices must have {n} entries"
         );
+        self.pred_t_s = None;
         if !x.link_angle_rad.iter().all(|q| q.is_finite()) {
             for (o, c) in self.out.iter_mut().zip(&self.joints) {
                 *o = *c.last_output();
@@ -257,6 +256,14 @@ impl ArmController {
             // Half a period: a real driver's sample times jitter; a skipped sample is a whole one.
             Some(t) if (x.t_s - t).abs() < 0.5 * self.period_s => std::mem::swap(&mut self.g_nm, &mut self.g_next_nm),
             _ => self.model.gravity_torques(&mut self.ws, x.link_angle_rad, &mut self.g_nm),
+        }
+        // What the next sample's gravity will be taken at (computed after the command is out).
+        if self.predict {
+            for ((p, &q), &qd) in self.q_pred_rad.iter_mut().zip(x.link_angle_rad).zip(x.link_velocity_rad_s) {
+                *p = q + self.period_s * qd;
+            }
+            let t = x.t_s + self.period_s;
+            self.pred_t_s = (t.is_finite() && self.q_pred_rad.iter().all(|p| p.is_finite())).then_some(t);
         }
         for i in 0..n {
             let mut tau_d = self.g_nm[i];

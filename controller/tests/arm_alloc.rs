@@ -45,7 +45,7 @@ fn the_arm_cycle_allocates_nothing_for_seven_joints() {
             };
             sum += c.step(&x).iter().map(|o| o.tau_m).sum::<f64>();
             // The next sample's gravity, as the process computes it once the command is out.
-            c.prepare_next(&x);
+            c.prepare_next();
         }
         let allocations = allocations_on_this_thread() - before;
         assert!(sum.is_finite());

@@ -56,7 +56,7 @@ fn each_sample_uses_the_gravity_predicted_for_it_and_the_exact_one_otherwise() {
     let first = Sample::at(0.0);
     c.step(&first.input());
     assert_eq!(c.gravity_nm(), gravity(&model, &first.q), "the first sample: exact");
-    c.prepare_next(&first.input());
+    c.prepare_next();
     let mut prev = first;
     for k in 1..50 {
         let s = Sample::at(k as f64 * t_period);
@@ -67,7 +67,7 @@ fn each_sample_uses_the_gravity_predicted_for_it_and_the_exact_one_otherwise() {
         let exact = gravity(&model, &s.q);
         let err = c.gravity_nm().iter().zip(&exact).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
         assert!(err > 0.0 && err < 1e-3, "sample {k}: |g(q̂) - g(q)| = {err} Nm");
-        c.prepare_next(&s.input());
+        c.prepare_next();
         prev = s;
     }
     // A skipped sample (the next one comes 2 T later): no prediction for it, the exact gravity.
@@ -75,11 +75,20 @@ fn each_sample_uses_the_gravity_predicted_for_it_and_the_exact_one_otherwise() {
     c.step(&late.input());
     assert_eq!(c.gravity_nm(), gravity(&model, &late.q), "after a skipped sample: exact");
     // After a restart (stale sensor): exact.
-    c.prepare_next(&late.input());
+    c.prepare_next();
     c.restart();
     let next = Sample::at(late.t + t_period);
     c.step(&next.input());
     assert_eq!(c.gravity_nm(), gravity(&model, &next.q), "after a restart: exact");
+    // A rejected sample (a non-finite angle) predicts nothing: the one after it is exact.
+    c.prepare_next();
+    let mut bad = Sample::at(next.t + t_period);
+    bad.q[3] = f64::NAN;
+    c.step(&bad.input());
+    c.prepare_next();
+    let after = Sample::at(bad.t + t_period);
+    c.step(&after.input());
+    assert_eq!(c.gravity_nm(), gravity(&model, &after.q), "after a rejected sample: exact");
 }
 
 #[test]
@@ -89,6 +98,6 @@ fn predict_gravity_false_is_the_exact_law() {
         let s = Sample::at(k as f64 * 1e-3);
         c.step(&s.input());
         assert_eq!(c.gravity_nm(), gravity(&model, &s.q), "sample {k}");
-        c.prepare_next(&s.input());
+        c.prepare_next();
     }
 }

@@ -595,21 +595,20 @@ pub fn simulate_arm(cfg: &Config) -> Result<ArmSimResult, ArmSetupError> {
         plant.read_torques(&mut tau);
         if let Some(c) = controller.as_mut() {
             let x = plant.state();
-            let input = ArmInput {
+            let out = c.step(&ArmInput {
                 t_s: t,
                 tau_nm: &tau,
                 link_angle_rad: &x.q_rad,
                 link_velocity_rad_s: &x.q_dot_rad_per_s,
                 motor_velocity_rad_s: &x.theta_dot_rad_per_s,
-            };
-            let out = c.step(&input);
+            });
             for (i, o) in out.iter().enumerate() {
                 tau_m[i] = o.tau_m;
                 tr.tau_d_nm.push(o.tau_d);
                 tr.d_hat_nm.push(o.d_hat);
             }
             // As the controller process does once its command is out.
-            c.prepare_next(&input);
+            c.prepare_next();
         } else {
             tr.tau_d_nm.extend(std::iter::repeat_n(0.0, n));
             tr.d_hat_nm.extend(std::iter::repeat_n(0.0, n));

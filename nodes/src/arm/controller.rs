@@ -10,7 +10,8 @@
 //! skipped and counted, every refused loan counted. The cycle: newest `/arm/sensor` sample →
 //! N joint controllers (gravity as predicted for this sample) → `/arm/command` (loan, in place)
 //! → notify → `/arm/controller/state` → the next sample's gravity g(q + T q') by RNEA
-//! (`ArmController::prepare_next`: off the sample-to-command path). It allocates nothing but iceoryx2's one `Rc` per loan
+//! (`ArmController::prepare_next`: off the sample-to-command path). It allocates nothing but
+//! iceoryx2's one `Rc` per loan
 //! (`tests/cycle_allocations.rs` counts both for N = 7). The companion thread makes the live
 //! `/controller/timing` summary, as for one joint.
 //!
@@ -177,8 +178,6 @@ struct ArmCycle {
     /// Scenario `free`: no control, zero motor torque (the plant's physics check).
     free: bool,
     metrics: Vec<TrackingAccumulator>,
-    /// The law ran on the last sample: predict the next one's gravity from it.
-    predict_from: bool,
 }
 
 impl ArmCycle {
@@ -194,20 +193,10 @@ impl ArmCycle {
         }
     }
 
-    /// Once the command of `s` is out: the next sample's gravity (`ArmController::prepare_next`),
-    /// if the law ran on `s`.
-    #[inline]
-    fn prepare_next(&mut self, s: &ArmSensorSample) {
-        if std::mem::take(&mut self.predict_from) {
-            self.ctl.prepare_next(&Self::input(s, self.n));
-        }
-    }
-
     /// One cycle on sample `s`: the command and the state, stamped `stamp_ns`.
     #[inline]
     fn run(&mut self, s: &ArmSensorSample, stamp_ns: u64) -> (ArmCommand, ArmControllerState) {
         let n = self.n;
-        self.predict_from = false;
         let seq = self.seq;
         self.seq += 1;
         let mut cmd = ArmCommand {
@@ -233,7 +222,6 @@ impl ArmCycle {
             return (cmd, st);
         }
         let out = self.ctl.step(&Self::input(s, n));
-        self.predict_from = true;
         for (i, o) in out.iter().enumerate() {
             cmd.tau_m_nm[i] = o.tau_m;
             cmd.flags |= o.flags;
@@ -305,15 +293,8 @@ pub fn run(
     let n = ctl.dof();
     let chosen = ctl.arm_step().map_or(0, |s| s.joint);
     let free = cfg.scenario.arm_scenario == flexjoint_common::config::ArmScenario::Free;
-    let mut cycle = ArmCycle {
-        ctl,
-        n,
-        seq: 0,
-        chosen,
-        free,
-        metrics: (0..n).map(|_| TrackingAccumulator::for_run(cfg)).collect(),
-        predict_from: false,
-    };
+    let mut cycle =
+        ArmCycle { ctl, n, seq: 0, chosen, free, metrics: (0..n).map(|_| TrackingAccumulator::for_run(cfg)).collect() };
     let instance = Instance::for_mode(&cfg.instance, opts.lockstep)?;
     let (ports, mut log) = Ports::open(&instance)?;
     let mut hist = LoopHistograms::new();
@@ -459,7 +440,7 @@ impl StackCycle for ArmBody<'_> {
         state.exec_ns = exec_ns;
         let loans = self.io.publish(&cmd, &state);
         // The command is out: the next sample's gravity, then the bookkeeping.
-        self.cycle.prepare_next(s);
+        self.cycle.ctl.prepare_next();
         self.cycle.record(s.sim_time_s, &state);
         (loans, state.e_nm[self.cycle.chosen])
     }
