@@ -322,8 +322,15 @@ fn bad_samples_are_rejected_counted_and_never_reach_the_actuator() {
     let max_applied = p["max_abs_applied_torque_nm"].as_f64().expect("a finite number");
     assert!(max_applied.is_finite() && max_applied <= 200.0, "{max_applied}");
     assert!(c["metrics"]["max_abs_tau_m"].as_f64().unwrap() < 200.0);
-    // The injector's own numbering does not show up as lost samples of the real publishers.
-    assert_eq!(c["sensor_seq_gaps"], 0);
+    // The injector's own numbering does not show up as lost samples of the real publishers: no
+    // gap, unless the controller itself stalled longer than its 16-sample input buffer (a
+    // hypervisor stall of this VM, seen in CI), and then at most the samples of that stall.
+    let period_ns = flexjoint_common::config::Config::default().timing.period_s * 1e9;
+    let longest_ns = c["period"]["max_ns"].as_f64().unwrap();
+    let buffer = flexjoint_ipc::services::port_qos::LOOP_INPUT as f64;
+    let lost_in_stall = (longest_ns / period_ns - buffer).max(0.0).ceil() as u64;
+    let gaps = c["sensor_seq_gaps"].as_u64().unwrap();
+    assert!(gaps <= lost_in_stall, "{gaps} sensor gaps, longest controller period {longest_ns} ns: {c:#}");
     assert_no_processes_left(&inst.name, Duration::from_secs(5));
     inst.assert_clean_after_run();
 }
