@@ -119,7 +119,7 @@ fn main() -> ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {
-            errln!("flexjoint: error: {e:#}");
+            errln!("flexjoint: error: {}", cmd::error_chain(&e));
             // Bad usage or bad config: nothing was started (exit 2, as clap's own usage errors).
             if e.downcast_ref::<flexjoint_common::config::ConfigError>().is_some()
                 || e.downcast_ref::<cmd::UsageError>().is_some()

@@ -70,6 +70,31 @@ fn lockstep_two_link_launch_equals_simulate_bit_for_bit_on_every_joint() {
     inst.assert_clean_after_run();
 }
 
+/// `flexjoint launch --config config/two-link.toml` from the repository's root: the URDF the
+/// preset names relative to itself is found by every process, which read the effective config
+/// from the run directory (a relative path once resolved against it and failed there).
+#[test]
+fn a_config_named_by_a_relative_path_finds_its_urdf_in_every_process() {
+    let inst = TestInstance::new("arm_rel");
+    let out = inst.path("run");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_flexjoint"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(["launch", "--config", "config/two-link.toml", "--instance", &inst.name, "--out", &out])
+        .args(["--lockstep", "--duration", "0.05", "--json"])
+        .output()
+        .unwrap();
+    ok(&o, "launch with a relative config path");
+    let effective = std::fs::read_to_string(format!("{out}/config.toml")).unwrap();
+    let line = effective.lines().find(|l| l.starts_with("urdf = ")).expect("an urdf line");
+    let urdf = std::path::PathBuf::from(line["urdf = ".len()..].trim_matches('"'));
+    assert!(urdf.is_absolute() && urdf.ends_with("config/urdf/two-link.urdf"), "{line}");
+    assert_eq!(
+        urdf.canonicalize().unwrap(),
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/urdf/two-link.urdf").canonicalize().unwrap()
+    );
+    inst.assert_clean_after_run();
+}
+
 #[test]
 fn realtime_panda_launch_holds_the_arm_and_records_all_seven_joints() {
     // The preset without its step: gravity-comp alone must keep the floating arm where it is.
@@ -131,17 +156,55 @@ fn realtime_panda_launch_holds_the_arm_and_records_all_seven_joints() {
 
     // The preset as it is: the 1 Nm step on joint 4 at 0.5 s, tracked through the real loop delay
     // about as well as in `simulate` (which applies every command with zero delay).
-    let inst = TestInstance::new("arm_rt_step");
-    let report = launch(&inst, &config("panda.toml"), &[]);
-    assert_eq!(report["ok"], true, "{report:#}");
-    let rt_e4 = report["joint_metrics"][3]["rms_e"].as_f64().unwrap();
     let o = flexjoint(&["simulate", "--config", &config("panda.toml"), "--json"]);
     ok(&o, "simulate");
     let sim: Value = serde_json::from_slice(&o.stdout).unwrap();
     let sim_e4 = sim["metrics"][3]["rms_e"].as_f64().unwrap();
-    println!("joint 4 after the step: rms_e real time {rt_e4:.4} Nm, simulate {sim_e4:.4} Nm");
-    assert!(rt_e4 > 0.5 * sim_e4 && rt_e4 < 2.0 * sim_e4, "real time {rt_e4} vs simulate {sim_e4} Nm");
-    inst.assert_clean_after_run();
+    // A stall of the machine in the window (this VM stops for 10-65 ms now and then) that lasts
+    // the plant's command watchdog (5 ms) brakes the motors of the moving arm: ~30 Nm of torque
+    // error on joint 4 (measured), the defined fault behaviour (docs/FAULTS.md), not the loop's
+    // tracking; a shorter hold of the last command costs nothing (sim/tests/arm.rs
+    // `a_held_command_costs_the_panda_step_little_...`). Such a run is seen in the MCAP (a step
+    // of the plant's sample stamps or the controller's command stamps longer than 3 periods from
+    // 0.4 s on) and run again, at most three times.
+    for attempt in 1..=3 {
+        let inst = TestInstance::new("arm_rt_step");
+        let report = launch(&inst, &config("panda.toml"), &[]);
+        assert_eq!(report["ok"], true, "{report:#}");
+        let rt_e4 = report["joint_metrics"][3]["rms_e"].as_f64().unwrap();
+        println!("joint 4 after the step: rms_e real time {rt_e4:.4} Nm, simulate {sim_e4:.4} Nm");
+        let stall_ms = longest_stall_ms(&inst.path("run"), 0.4);
+        inst.assert_clean_after_run();
+        if stall_ms > 3.0 && attempt < 3 {
+            let trips = read_json(&inst.path("run/plant_report.json"))["watchdog_trips"].clone();
+            println!(
+                "attempt {attempt}: the stack stood still {stall_ms:.1} ms in the window (watchdog trips: {trips}): again"
+            );
+            continue;
+        }
+        assert!(stall_ms <= 3.0, "a stall of {stall_ms:.1} ms in each of three runs: no run to judge");
+        assert!(rt_e4 > 0.5 * sim_e4 && rt_e4 < 2.0 * sim_e4, "real time {rt_e4} vs simulate {sim_e4} Nm");
+        return;
+    }
+}
+
+/// The longest time, in ms, that the plant published no sample or the controller sent no
+/// command, from `from_s` after the first sample on (the official reader's stamps).
+fn longest_stall_ms(run_dir: &str, from_s: f64) -> f64 {
+    let check =
+        mcap_check(&format!("{run_dir}/flexjoint.mcap"), &["--series", "/arm/sensor.stamp_ns,/arm/command.stamp_ns"]);
+    let stamps = |name: &str| -> Vec<u64> {
+        check["series"][name].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect()
+    };
+    let (sensor, command) = (stamps("/arm/sensor.stamp_ns"), stamps("/arm/command.stamp_ns"));
+    let from = sensor[0] + (from_s * 1e9) as u64;
+    // The last sensor sample is the SHUTDOWN one, sent when the run ends: not a period.
+    [&sensor[..sensor.len() - 1], &command[..]]
+        .iter()
+        .flat_map(|s| s.windows(2).filter(|w| w[0] >= from).map(|w| w[1].saturating_sub(w[0])))
+        .max()
+        .unwrap_or(0) as f64
+        / 1e6
 }
 
 /// The committed layouts are `flexjoint layout`'s output for the presets; every path of the

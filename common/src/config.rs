@@ -18,7 +18,7 @@
 
 use serde::{Deserialize, Serialize};
 use std::fmt;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Default instance name: namespaces every iceoryx2 resource of a run.
 pub const DEFAULT_INSTANCE: &str = "flexjoint";
@@ -750,17 +750,20 @@ impl Config {
         let text = std::fs::read_to_string(path)
             .map_err(|source| ConfigError::Read { path: path.display().to_string(), source })?;
         let mut cfg = Self::from_toml_str(&text, &path.display().to_string())?;
-        // Paths in the file are relative to it (the effective config, copied into a run
-        // directory, then still names the same file).
+        // Paths in the file are relative to it, and become absolute here: the effective config,
+        // copied into a run directory and read by processes started elsewhere, then still names
+        // the same file (`--config config/panda.toml` from the repository's root included).
+        let base = std::path::absolute(path)
+            .ok()
+            .and_then(|p| p.parent().map(Path::to_path_buf))
+            .unwrap_or_else(|| PathBuf::from("."));
         let z = &mut cfg.zenoh.config_file;
         if !z.is_empty() && Path::new(z.as_str()).is_relative() {
-            let base = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
             *z = base.join(z.as_str()).display().to_string();
         }
         if let Some(arm) = &mut cfg.arm
             && Path::new(arm.urdf.as_str()).is_relative()
         {
-            let base = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
             arm.urdf = base.join(arm.urdf.as_str()).display().to_string();
         }
         Ok(cfg)

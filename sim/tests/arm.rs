@@ -288,3 +288,63 @@ fn the_urdf_effort_bounds_each_motor_at_effort_over_the_gear_ratio() {
     plant.apply(&[5.0; 7]);
     assert!(plant.applied_torques().iter().all(|&t| t == 5.0f64.min(limit)));
 }
+
+/// The Panda's torque step (joint 4, 1 Nm at 0.5 s) with the controller away for `hold_ms` from
+/// 0.75 s, the last command held, and the motor brakes engaged from `brake_after_ms` of silence
+/// on (the plant's command watchdog) if given. Returns joint 4's rms and peak |e| over t >= 0.5 s.
+fn panda_step_with_an_outage(hold_ms: usize, brake_after_ms: Option<usize>) -> (f64, f64) {
+    use flexjoint_controller::{ArmController, ArmInput};
+    use flexjoint_sim::arm::ArmPlant;
+    let cfg = preset("panda.toml");
+    let (model, joints) = load_arm(&cfg).unwrap();
+    let mut controller = ArmController::new(&cfg, model.clone());
+    let mut plant = ArmPlant::new(&cfg, model, joints).unwrap();
+    let (mut tau, mut tau_m) = (vec![0.0; 7], vec![0.0; 7]);
+    let (mut sum, mut count, mut peak) = (0.0, 0, 0.0f64);
+    for k in 0..cfg.cycles() as usize {
+        let t = plant.time_s();
+        plant.read_torques(&mut tau);
+        let silent_ms = k.checked_sub(750).filter(|&s| s < hold_ms);
+        if silent_ms.is_none() {
+            let x = plant.state();
+            let input = ArmInput {
+                t_s: t,
+                tau_nm: &tau,
+                link_angle_rad: &x.q_rad,
+                link_velocity_rad_s: &x.q_dot_rad_per_s,
+                motor_velocity_rad_s: &x.theta_dot_rad_per_s,
+            };
+            let out = controller.step(&input);
+            tau_m.iter_mut().zip(out).for_each(|(m, o)| *m = o.tau_m);
+            controller.prepare_next();
+            plant.apply(&tau_m); // releases the brakes, if engaged
+        } else if brake_after_ms.is_some_and(|b| silent_ms >= Some(b)) && !plant.brakes_engaged() {
+            plant.engage_brakes();
+        }
+        if t >= 0.5 {
+            // e = tau_d - tau, with the reference of the controller's last cycle during the outage.
+            let e = controller.outputs()[3].tau_d - tau[3];
+            sum += e * e;
+            count += 1;
+            peak = peak.max(e.abs());
+        }
+        plant.advance(cfg.timing.period_s);
+    }
+    ((sum / count as f64).sqrt(), peak)
+}
+
+/// Why a machine stall ruins a real-time Panda run (tests/arm_launch.rs runs again when one
+/// hits): holding the last command for 10 ms barely moves the step's tracking, but the plant's
+/// command watchdog (5 ms) brakes the motors of a moving arm, and the links wind the springs up:
+/// tens of Nm of torque error, what the stack showed after a 5 ms stall.
+#[test]
+fn a_held_command_costs_the_panda_step_little_and_the_watchdogs_brakes_cost_tens_of_nm() {
+    let (rms0, peak0) = panda_step_with_an_outage(0, None);
+    let (rms_held, peak_held) = panda_step_with_an_outage(10, None);
+    let (rms_braked, peak_braked) = panda_step_with_an_outage(10, Some(5));
+    println!(
+        "joint 4 rms/peak e: {rms0:.4}/{peak0:.3} Nm; held 10 ms {rms_held:.4}/{peak_held:.3}; braked {rms_braked:.4}/{peak_braked:.3}"
+    );
+    assert!((rms_held - rms0).abs() < 0.05 * rms0, "held: {rms_held} vs {rms0} Nm");
+    assert!(peak_braked > 10.0 && rms_braked > 10.0 * rms0, "braked: {rms_braked} rms, {peak_braked} peak");
+}

@@ -449,7 +449,11 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     report.bridge_lost = bridge_lost;
     if a.json {
         if let Err(e) = super::write_stdout(&format!("{}\n", serde_json::to_string_pretty(&report)?)) {
-            errln!("flexjoint launch: {e:#}: the report is lost (the run's files are in {})", dir.display());
+            errln!(
+                "flexjoint launch: {}: the report is lost (the run's files are in {})",
+                super::error_chain(&e),
+                dir.display()
+            );
         }
     } else {
         super::launch_report::print(&report);

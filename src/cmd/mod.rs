@@ -24,6 +24,53 @@ pub mod zenoh_args;
 #[error("{0}")]
 pub struct UsageError(pub String);
 
+/// An error and its causes on one line, `outer: cause: cause`, each cause once: a library error
+/// whose message already quotes its source (`cannot read {path}: {source}`) would otherwise
+/// print that source twice, or three times through two such layers (anyhow's `{:#}`).
+pub fn error_chain(e: &anyhow::Error) -> String {
+    let mut text = String::new();
+    for cause in e.chain() {
+        let c = cause.to_string();
+        if !text.contains(&c) {
+            if !text.is_empty() {
+                text.push_str(": ");
+            }
+            text.push_str(&c);
+        }
+    }
+    text
+}
+
+#[cfg(test)]
+mod error_chain_tests {
+    use super::error_chain;
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("cannot load the arm from a.urdf: {source}")]
+    struct Outer {
+        source: Inner,
+    }
+    #[derive(Debug, thiserror::Error)]
+    #[error("cannot read a.urdf: {source}")]
+    struct Inner {
+        source: std::io::Error,
+    }
+
+    #[test]
+    fn each_cause_is_printed_once() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "No such file or directory (os error 2)");
+        let e = anyhow::Error::new(Outer { source: Inner { source: io } });
+        assert_eq!(format!("{e:#}").matches("os error 2").count(), 3, "anyhow's own chain repeats it");
+        assert_eq!(
+            error_chain(&e),
+            "cannot load the arm from a.urdf: cannot read a.urdf: No such file or directory (os error 2)"
+        );
+        // A context that does not quote its cause still gets it appended.
+        let e = anyhow::anyhow!("disk full").context("cannot write the report");
+        assert_eq!(error_chain(&e), "cannot write the report: disk full");
+    }
+}
+
 /// Write a command's result to stdout (flushed): unlike [`outln!`], a failure (`> /dev/full`, a
 /// closed pipe) is returned, so the command exits 1 saying so instead of aborting.
 pub fn write_stdout(text: &str) -> anyhow::Result<()> {
