@@ -14,6 +14,18 @@ fn config(name: &str) -> String {
     format!("{}/config/{name}", env!("CARGO_MANIFEST_DIR"))
 }
 
+/// A copy of `config/{preset}.toml` in the test's directory with `edit` = (from, to) applied and
+/// its URDF named by absolute path (the copy is elsewhere); returns the copy's path.
+fn edited_preset(inst: &TestInstance, preset: &str, (from, to): (&str, &str)) -> String {
+    let text = std::fs::read_to_string(config(&format!("{preset}.toml"))).unwrap();
+    assert!(text.contains(from), "{preset}.toml has no {from:?}");
+    let urdf = format!("\"urdf/{preset}.urdf\"");
+    let text = text.replace(from, to).replace(&urdf, &format!("{:?}", config(&format!("urdf/{preset}.urdf"))));
+    let path = inst.path(&format!("{preset}-edited.toml"));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
 fn launch(inst: &TestInstance, cfg: &str, extra: &[&str]) -> Value {
     let out = inst.path("run");
     let args = [&["launch", "--config", cfg, "--instance", &inst.name, "--out", &out, "--json"][..], extra].concat();
@@ -25,16 +37,29 @@ fn launch(inst: &TestInstance, cfg: &str, extra: &[&str]) -> Value {
 #[test]
 fn lockstep_two_link_launch_equals_simulate_bit_for_bit_on_every_joint() {
     let inst = TestInstance::new("arm_ls");
-    let cfg = config("two-link.toml");
+    // On noisy, quantised sensors: the plant process draws each joint's noise as `simulate` does.
+    let cfg = edited_preset(
+        &inst,
+        "two-link",
+        ("[plant]\n", "[plant]\ntorque_noise_std_nm = 0.01\nencoder_counts_per_rev = 65536\n"),
+    );
     let report = launch(&inst, &cfg, &["--lockstep", "--duration", "1"]);
     assert_eq!(report["ok"], true, "{report:#}");
     let run = inst.path("run");
     let (check, samples) = assert_mcap_holds_every_sample_of(
         &run,
         ARM_TOPICS,
-        &["--series", "/arm/sensor.tau_nm,/arm/sensor.joint_count"],
+        &["--series", "/arm/sensor.tau_nm,/arm/sensor.joint_count,/arm/plant/truth.tau_true_nm"],
     );
     assert_eq!(samples, 1001, "1 s at 1 kHz plus the SHUTDOWN sample");
+    // The sensor reads the truth plus the configured noise (std 0.01 Nm).
+    let (measured, truth) = (&check["series"]["/arm/sensor.tau_nm"], &check["series"]["/arm/plant/truth.tau_true_nm"]);
+    let noise: Vec<f64> = (0..1000)
+        .flat_map(|k| (0..2).map(move |j| (k, j)))
+        .map(|(k, j)| measured[k][j].as_f64().unwrap() - truth[k][j].as_f64().unwrap())
+        .collect();
+    let std = (noise.iter().map(|v| v * v).sum::<f64>() / noise.len() as f64).sqrt();
+    assert!((std - 0.01).abs() < 0.001, "sensor - truth: std {std} Nm, configured 0.01");
     assert_eq!(check["channels"]["/arm/sensor"]["schema"], "flexjoint_msgs/msg/ArmSensorSample");
     let counts = check["series"]["/arm/sensor.joint_count"].as_array().unwrap();
     assert!(counts.iter().all(|c| c == 2), "joint_count is 2 in every sample");
@@ -65,8 +90,16 @@ fn lockstep_two_link_launch_equals_simulate_bit_for_bit_on_every_joint() {
     assert_eq!(read["metrics"], read["joint_metrics"][0], "no step: the summary follows joint 1");
     let text = String::from_utf8_lossy(&flexjoint(&["report", mcap]).stdout).into_owned();
     assert!(text.contains("tracking per joint") && text.contains("  joint 2: rms_e"), "{text}");
-    let o = flexjoint(&["report", mcap, "--plot", &inst.path("plots")]);
-    assert_eq!(o.status.code(), Some(2), "--plot of an arm: {}", String::from_utf8_lossy(&o.stderr));
+    // --plot: the one-joint figures with a panel per joint, from every control sample of the file.
+    let plots = inst.path("plots");
+    let o = flexjoint(&["report", mcap, "--plot", &plots]);
+    ok(&o, "report --plot of an arm");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(stderr.contains("plotted 1000 control samples of 2 joints"), "{stderr}");
+    assert!(stderr.contains("wake_latency.png not drawn"), "lockstep: no wake-ups: {stderr}");
+    for f in ["tau_d_vs_tau.png", "d_hat.png", "tau_m.png"] {
+        assert_eq!(png_size(&format!("{plots}/{f}")), (900, 40 + 2 * 320), "{f}: a panel per joint");
+    }
     inst.assert_clean_after_run();
 }
 
@@ -99,12 +132,7 @@ fn a_config_named_by_a_relative_path_finds_its_urdf_in_every_process() {
 fn realtime_panda_launch_holds_the_arm_and_records_all_seven_joints() {
     // The preset without its step: gravity-comp alone must keep the floating arm where it is.
     let inst = TestInstance::new("arm_rt");
-    let text = std::fs::read_to_string(config("panda.toml"))
-        .unwrap()
-        .replace("arm_step_joint = 4", "# no step")
-        .replace("\"urdf/panda.urdf\"", &format!("{:?}", config("urdf/panda.urdf")));
-    let cfg = inst.path("panda-hold.toml");
-    std::fs::write(&cfg, text).unwrap();
+    let cfg = edited_preset(&inst, "panda", ("arm_step_joint = 4", "# no step"));
     let report = launch(&inst, &cfg, &["--duration", "3"]);
     assert_eq!(report["ok"], true, "{report:#}");
     assert_eq!(report["scenario"], "gravity-comp");

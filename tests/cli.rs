@@ -251,6 +251,22 @@ fn bench_compare_alternates_reference_and_subject_and_reports_ratios() {
     }
 }
 
+/// `bench loop` on an arm runs the arm's stack (the two-link preset holds its pose): the
+/// controller's wake-up latency, execution time and loop delay, as for the one-joint stack.
+#[test]
+fn bench_loop_times_an_arms_stack() {
+    let two_link = concat!(env!("CARGO_MANIFEST_DIR"), "/config/two-link.toml");
+    let o = flexjoint(&["bench", "loop", "--config", two_link, "--seconds", "0.5", "--json"]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["scenario"], "gravity-comp", "{v}");
+    assert_eq!(v["joint_metrics"].as_array().map(Vec::len), Some(2), "the two joints: {v}");
+    let (c, p) = (&v["controller_timing"], &v["plant_timing"]);
+    assert!(c["cycles"].as_u64().unwrap() > 400, "{v}");
+    assert!(c["exec"]["p999_ns"].as_u64().is_some_and(|x| x > 0), "{v}");
+    assert!(p["loop_delay"]["p999_ns"].as_u64().is_some_and(|x| x > 0), "{v}");
+}
+
 /// The default yardstick is real cyclictest: the floor against it, one short round (when the
 /// machine has it; CI installs rt-tests). Without it on the PATH, a clear error names the package.
 #[test]
@@ -351,12 +367,12 @@ fn cpu_indices_are_checked_against_this_host_only_when_the_stack_starts() {
 }
 
 #[test]
-fn analyze_takes_an_arm_joint_by_joint_bench_refuses_it_and_the_processes_check_it_against_its_urdf() {
+fn analyze_takes_an_arm_joint_by_joint_bench_ipc_refuses_it_and_the_processes_check_it_against_its_urdf() {
     let panda = concat!(env!("CARGO_MANIFEST_DIR"), "/config/panda.toml");
-    let o = Command::new(env!("CARGO_BIN_EXE_flexjoint")).args(["bench", "loop", "--config", panda]).output().unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_flexjoint")).args(["bench", "ipc", "--config", panda]).output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "bench: {err}");
-    assert!(err.contains("describes an arm") && err.contains("flexjoint simulate"), "bench: {err}");
+    assert_eq!(o.status.code(), Some(2), "bench ipc: {err}");
+    assert!(err.contains("describes an arm") && err.contains("bench loop"), "bench ipc: {err}");
     // analyze: every joint, named, at the nominal pose, in every mode of the config's family.
     let o =
         Command::new(env!("CARGO_BIN_EXE_flexjoint")).args(["analyze", "--json", "--config", panda]).output().unwrap();

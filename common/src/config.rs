@@ -225,11 +225,14 @@ pub struct PlantParams {
     /// Default 100 us: h times the fastest mode of Table 1 (sqrt(a) = 717 rad/s) is 0.07, and
     /// halving it changes the metrics by < 1e-8 relative (docs/PHYSICS.md §1).
     pub integration_step_s: f64,
-    /// Standard deviation of additive Gaussian noise on the torque sensor [Nm]; 0 = ideal.
+    /// Standard deviation of additive Gaussian noise on the torque sensor [Nm]; 0 = ideal. With
+    /// `[arm]`: every joint's sensor, each with its own noise stream.
     pub torque_noise_std_nm: f64,
     /// Encoder resolution [counts per revolution] of both encoders; 0 = ideal (no quantisation).
+    /// With `[arm]`: every joint's two encoders.
     pub encoder_counts_per_rev: u32,
-    /// Seed of the sensor-noise generator (runs are deterministic for a given seed).
+    /// Seed of the sensor-noise generator (runs are deterministic for a given seed; an arm's
+    /// joint 1 draws the one-joint plant's stream, the others streams of their own).
     pub noise_seed: u64,
     /// Safety limit on |q| [rad]: the plant stops safely beyond it.
     pub link_angle_limit_rad: f64,
@@ -1068,14 +1071,6 @@ impl Config {
         }
         non_negative("scenario.arm_step_time_s", s.arm_step_time_s)?;
         // What the arm's simulation does not model yet: refused rather than silently ignored.
-        if self.plant.torque_noise_std_nm != 0.0 || self.plant.encoder_counts_per_rev != 0 {
-            let key = if self.plant.torque_noise_std_nm != 0.0 {
-                "plant.torque_noise_std_nm"
-            } else {
-                "plant.encoder_counts_per_rev"
-            };
-            return Err(invalid(key, "non-zero", "0 with [arm] (the arm's sensors are ideal in this version)"));
-        }
         if s.command_delay_s != 0.0 {
             return Err(invalid(
                 "scenario.command_delay_s",
@@ -1418,7 +1413,14 @@ mod tests {
             arm_key_of(&format!("{ARM}[scenario]\narm_step_joint = 1\narm_scenario = \"free\"\n")),
             "scenario.arm_step_joint"
         );
-        assert_eq!(arm_key_of(&format!("{ARM}[plant]\ntorque_noise_std_nm = 0.1\n")), "plant.torque_noise_std_nm");
+        // The sensors' noise and resolution apply to every joint of an arm, and are validated as
+        // for one joint.
+        let noisy = Config::from_toml_str(
+            &format!("{ARM}[plant]\ntorque_noise_std_nm = 0.1\nencoder_counts_per_rev = 4096\n"),
+            "t",
+        );
+        assert!(noisy.is_ok(), "{noisy:?}");
+        assert_eq!(arm_key_of(&format!("{ARM}[plant]\ntorque_noise_std_nm = -0.1\n")), "plant.torque_noise_std_nm");
         assert_eq!(arm_key_of("[arm]\nurdf = \"a.urdf\"\n"), "arm.joint");
         assert_eq!(arm_key_of(&ARM.replace("urdf = \"urdf/two-link.urdf\"", "urdf = \"\"")), "arm.urdf");
         assert_eq!(arm_key_of(&ARM.replace("[arm]\n", "[arm]\ngravity_m_per_s2 = -9.81\n")), "arm.gravity_m_per_s2");

@@ -83,6 +83,25 @@ pub struct TraceRow {
     pub wake_latency_ns: u64,
 }
 
+/// One control sample of a recorded arm run, for figures: the controller's state (every joint's
+/// tau_d, tau, d_hat, tau_m, ...) and the sim time of the sensor sample it used.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmTraceRow {
+    /// Scenario time: the sim time of the sensor sample the controller used [s].
+    pub t_s: f64,
+    /// The controller's state of that cycle (its first `joint_count` joints are the arm's).
+    pub state: ArmControllerState,
+}
+
+/// A run's per-sample trace: the one-joint stack's or an arm's.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RunTrace {
+    /// One row per control sample of the one-joint stack.
+    Joint(Vec<TraceRow>),
+    /// One row per control sample of an arm (empty in scenario `free`: no control law).
+    Arm(Vec<ArmTraceRow>),
+}
+
 /// Why a file cannot be reported on.
 #[derive(Debug, thiserror::Error)]
 pub enum ReadError {
@@ -151,8 +170,9 @@ pub fn read_run(path: &Path) -> Result<RunSummary, ReadError> {
 }
 
 /// Read a run's summary and its per-sample trace (one row per control sample, in the
-/// controller's order; stale-sensor cycles and samples whose sensor message is missing left out).
-pub fn read_run_trace(path: &Path) -> Result<(RunSummary, Vec<TraceRow>), ReadError> {
+/// controller's order; stale-sensor cycles, an arm's rejected inputs and samples whose sensor
+/// message is missing left out: the samples the metrics count).
+pub fn read_run_trace(path: &Path) -> Result<(RunSummary, RunTrace), ReadError> {
     read(path, true)
 }
 
@@ -298,18 +318,25 @@ fn one_joint_sample(
     }
 }
 
-/// An arm's use of a joined state: every joint's metrics.
-fn arm_sample(accs: &mut [TrackingAccumulator]) -> impl FnMut(&ArmControllerState, f64, f64) {
+/// An arm's use of a joined state: every joint's metrics and, when wanted, the trace row.
+fn arm_sample<'a>(
+    want_trace: bool,
+    accs: &'a mut [TrackingAccumulator],
+    trace: &'a mut Vec<ArmTraceRow>,
+) -> impl FnMut(&ArmControllerState, f64, f64) + 'a {
     move |s, t, _| {
         for (i, a) in accs.iter_mut().enumerate() {
             a.push(t, s.e_nm[i], s.tau_m_nm[i]);
+        }
+        if want_trace {
+            trace.push(ArmTraceRow { t_s: t, state: *s });
         }
     }
 }
 
 /// Read a run: the summary (from the end of the file), metadata and attachments (by their
 /// indexes), then every message once, from the file in pieces — never the whole file in memory.
-fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), ReadError> {
+fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, RunTrace), ReadError> {
     let path = resolve(path);
     let name = path.display().to_string();
     let (mut f, size) = open_file(&path, &name)?;
@@ -377,6 +404,7 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), Re
     let arm_joints = cfg.arm.as_ref().map_or(0, |a| a.joints.len());
     let arm_metrics = arm_joints > 0 && cfg.scenario.arm_scenario != ArmScenario::Free;
     let mut arm_join = Join::<ArmControllerState>::new(false);
+    let mut arm_trace = Vec::new();
     let mut joint_accs: Vec<TrackingAccumulator> =
         (0..if arm_metrics { arm_joints } else { 0 }).map(|_| TrackingAccumulator::for_run(&cfg)).collect();
     let mut channels: BTreeMap<String, ChannelSummary> = BTreeMap::new();
@@ -454,10 +482,10 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), Re
             }
         }
         join.emit(false, one_joint_sample(want_trace, &mut acc, &mut trace));
-        arm_join.emit(false, arm_sample(&mut joint_accs));
+        arm_join.emit(false, arm_sample(want_trace, &mut joint_accs, &mut arm_trace));
     }
     join.emit(true, one_joint_sample(want_trace, &mut acc, &mut trace));
-    arm_join.emit(true, arm_sample(&mut joint_accs));
+    arm_join.emit(true, arm_sample(want_trace, &mut joint_accs, &mut arm_trace));
     // The /log channel's sequence numbers are the logger's own count; gaps are meaningless there.
     if let Some(c) = channels.get_mut(Topic::Log.channel()) {
         c.gaps = 0;
@@ -481,6 +509,7 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), Re
         attachments,
         metadata,
     };
+    let trace = if cfg.arm.is_some() { RunTrace::Arm(arm_trace) } else { RunTrace::Joint(trace) };
     Ok((run, trace))
 }
 

@@ -42,6 +42,23 @@ impl JointSensors {
         }
     }
 
+    /// The sensors of joint `joint` (0-based) of an arm, as configured in `[plant]`: the same noise
+    /// level and resolution on every joint, each joint's noise its own stream. Joint 0's stream is
+    /// the one-joint plant's (the seed itself); joint i > 0 starts at the i-th output of a
+    /// generator seeded from the seed, a state unrelated to the others' (seeding with seed + i
+    /// would not do: SplitMix64 steps its state by a constant, so such streams are one stream
+    /// shifted by a sample).
+    pub fn for_joint(p: &PlantParams, joint: usize) -> Self {
+        let mut s = Self::new(p);
+        if joint > 0 {
+            let mut seeder = SplitMix64(p.noise_seed ^ 0xD1B5_4A32_D192_ED03);
+            for _ in 0..joint {
+                s.rng.0 = seeder.next_u64();
+            }
+        }
+        s
+    }
+
     /// Ideal sensors.
     pub fn ideal() -> Self {
         Self { noise_std_nm: 0.0, counts_per_rev: 0, rng: SplitMix64(0) }
@@ -49,17 +66,34 @@ impl JointSensors {
 
     /// Read the sensors for a state. Allocation-free.
     pub fn read(&mut self, model: &JointModel, x: &JointState) -> SensorReading {
-        let mut tau = model.joint_torque(x);
+        self.read_values(&SensorReading {
+            tau_nm: model.joint_torque(x),
+            motor_angle_rad: x.theta_m,
+            motor_velocity_rad_s: x.theta_m_dot,
+            link_angle_rad: x.q,
+            link_velocity_rad_s: x.q_dot,
+        })
+    }
+
+    /// What the sensors read of the true values `truth` (one joint of an arm, say): the torque
+    /// plus noise, both angles quantised, the velocities as they are. Allocation-free.
+    pub fn read_values(&mut self, truth: &SensorReading) -> SensorReading {
+        let mut tau = truth.tau_nm;
         if self.noise_std_nm > 0.0 {
             tau += self.noise_std_nm * self.rng.gaussian();
         }
         SensorReading {
             tau_nm: tau,
-            motor_angle_rad: self.quantise(x.theta_m),
-            motor_velocity_rad_s: x.theta_m_dot,
-            link_angle_rad: self.quantise(x.q),
-            link_velocity_rad_s: x.q_dot,
+            motor_angle_rad: self.quantise(truth.motor_angle_rad),
+            motor_velocity_rad_s: truth.motor_velocity_rad_s,
+            link_angle_rad: self.quantise(truth.link_angle_rad),
+            link_velocity_rad_s: truth.link_velocity_rad_s,
         }
+    }
+
+    /// Whether these sensors read the truth exactly (no noise, no quantisation).
+    pub fn is_ideal(&self) -> bool {
+        self.noise_std_nm == 0.0 && self.counts_per_rev == 0
     }
 
     fn quantise(&self, angle: f64) -> f64 {
@@ -120,6 +154,38 @@ mod tests {
         let mean = xs.iter().sum::<f64>() / xs.len() as f64;
         let std = (xs.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / xs.len() as f64).sqrt();
         assert!(mean.abs() < 0.002 && (std - 0.05).abs() < 0.002, "mean {mean} std {std}");
+    }
+
+    /// An arm's joints: joint 0 reads as the one-joint plant does; the joints' noise streams are
+    /// uncorrelated (a shifted copy of one stream would correlate fully at lag 1).
+    #[test]
+    fn each_joint_of_an_arm_has_its_own_noise_stream() {
+        let p = PlantParams { torque_noise_std_nm: 1.0, noise_seed: 7, ..Default::default() };
+        let m = JointModel::from(&JointParams::default());
+        let x = JointState::default();
+        let n = 20_000;
+        let one: Vec<f64> = {
+            let mut s = JointSensors::new(&p);
+            (0..n).map(|_| s.read(&m, &x).tau_nm).collect()
+        };
+        let streams: Vec<Vec<f64>> = (0..4)
+            .map(|j| {
+                let mut s = JointSensors::for_joint(&p, j);
+                (0..n).map(|_| s.read_values(&SensorReading::default()).tau_nm).collect()
+            })
+            .collect();
+        assert_eq!(streams[0], one, "joint 0 is the one-joint plant's stream");
+        let corr = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>() / a.len() as f64;
+        for i in 0..4 {
+            for j in 0..4 {
+                if i != j {
+                    for lag in 0..3 {
+                        let r = corr(&streams[i][lag..], &streams[j][..n - lag]);
+                        assert!(r.abs() < 0.05, "joints {i}, {j} at lag {lag}: correlation {r}");
+                    }
+                }
+            }
+        }
     }
 
     #[test]

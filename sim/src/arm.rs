@@ -43,6 +43,7 @@ use flexjoint_arm::{
 use flexjoint_common::config::{ArmScenario, Config, ControlMode};
 use flexjoint_common::metrics::{WINDOW_START_S, WINDOW_TOLERANCE_S};
 use flexjoint_controller::{ArmController, ArmInput};
+use flexjoint_plant_sim::{JointSensors, SensorReading};
 use serde::Serialize;
 
 /// A check against the URDF failed. Each variant names the config key it is about ([`Self::key`]).
@@ -193,6 +194,35 @@ struct MotorLoad {
     omega: f64,
 }
 
+/// What an arm's sensors read at one instant, per joint (see [`ArmPlant::read_sensors`]).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ArmReading {
+    /// Torque sensors [Nm].
+    pub tau_nm: Vec<f64>,
+    /// Motor encoder angles theta_i [rad] (motor shaft).
+    pub motor_angle_rad: Vec<f64>,
+    /// Motor velocities [rad/s].
+    pub motor_velocity_rad_s: Vec<f64>,
+    /// Link encoder angles q_i [rad].
+    pub link_angle_rad: Vec<f64>,
+    /// Link velocities [rad/s].
+    pub link_velocity_rad_s: Vec<f64>,
+}
+
+impl ArmReading {
+    /// Zeros for `n` joints (allocated once; [`ArmPlant::read_sensors`] fills it in place).
+    pub fn zeros(n: usize) -> Self {
+        let z = vec![0.0; n];
+        Self {
+            tau_nm: z.clone(),
+            motor_angle_rad: z.clone(),
+            motor_velocity_rad_s: z.clone(),
+            link_angle_rad: z.clone(),
+            link_velocity_rad_s: z,
+        }
+    }
+}
+
 /// The simulated arm: the flexible arm, its state and time, the applied torques, limits and the
 /// per-joint motor loads. Allocation-free after construction.
 #[derive(Debug, Clone)]
@@ -212,6 +242,9 @@ pub struct ArmPlant {
     /// (∞ where the URDF gives none), per joint.
     urdf_limits: Vec<(f64, f64, f64)>,
     stop: Option<ArmSafetyStop>,
+    /// Each joint's torque sensor and encoders (`[plant]`'s noise and resolution, a noise stream
+    /// per joint).
+    sensors: Vec<JointSensors>,
     // Scratch for the coupling torque.
     dx: ArmState,
     c_nm: Vec<f64>,
@@ -293,6 +326,7 @@ impl ArmPlant {
             velocity_limit_rad_s: cfg.plant.link_velocity_limit_rad_per_s,
             urdf_limits,
             stop: None,
+            sensors: (0..n).map(|i| JointSensors::for_joint(&cfg.plant, i)).collect(),
             dx: ArmState::zeros(n),
             c_nm: vec![0.0; n],
         })
@@ -348,10 +382,32 @@ impl ArmPlant {
         self.arm.brakes()
     }
 
-    /// The torque sensors now: tau_i = K_i (theta_i/n_i − q_i) [Nm] (ideal; the encoders are the
-    /// state's q, q', theta, theta').
+    /// The true joint torques now: tau_i = K_i (theta_i/n_i − q_i) [Nm].
     pub fn read_torques(&self, tau_nm: &mut [f64]) {
         self.arm.joint_torques(&self.x, tau_nm);
+    }
+
+    /// What the sensors read now, into `out`: each joint's torque sensor (the true torque plus
+    /// `plant.torque_noise_std_nm` of Gaussian noise) and its encoders (both angles quantised to
+    /// `plant.encoder_counts_per_rev`; the velocities as they are), as the one-joint plant's
+    /// sensors. Each call draws the next noise sample: call it once per sensor sample.
+    /// Allocation-free.
+    pub fn read_sensors(&mut self, out: &mut ArmReading) {
+        self.arm.joint_torques(&self.x, &mut out.tau_nm);
+        for (i, s) in self.sensors.iter_mut().enumerate() {
+            let r = s.read_values(&SensorReading {
+                tau_nm: out.tau_nm[i],
+                motor_angle_rad: self.x.theta_rad[i],
+                motor_velocity_rad_s: self.x.theta_dot_rad_per_s[i],
+                link_angle_rad: self.x.q_rad[i],
+                link_velocity_rad_s: self.x.q_dot_rad_per_s[i],
+            });
+            out.tau_nm[i] = r.tau_nm;
+            out.motor_angle_rad[i] = r.motor_angle_rad;
+            out.motor_velocity_rad_s[i] = r.motor_velocity_rad_s;
+            out.link_angle_rad[i] = r.link_angle_rad;
+            out.link_velocity_rad_s[i] = r.link_velocity_rad_s;
+        }
     }
 
     /// Apply motor torques from now on, each clamped to the actuator limit; a non-finite entry
@@ -588,19 +644,18 @@ pub fn simulate_arm(cfg: &Config) -> Result<ArmSimResult, ArmSetupError> {
     ] {
         v.reserve(cycles * n);
     }
-    let (mut tau, mut tau_m, mut coupling) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+    let (mut sensed, mut tau_m, mut coupling) = (ArmReading::zeros(n), vec![0.0; n], vec![0.0; n]);
     let mut safety_stop = None;
     for _ in 0..cycles {
         let t = plant.time_s();
-        plant.read_torques(&mut tau);
+        plant.read_sensors(&mut sensed);
         if let Some(c) = controller.as_mut() {
-            let x = plant.state();
             let out = c.step(&ArmInput {
                 t_s: t,
-                tau_nm: &tau,
-                link_angle_rad: &x.q_rad,
-                link_velocity_rad_s: &x.q_dot_rad_per_s,
-                motor_velocity_rad_s: &x.theta_dot_rad_per_s,
+                tau_nm: &sensed.tau_nm,
+                link_angle_rad: &sensed.link_angle_rad,
+                link_velocity_rad_s: &sensed.link_velocity_rad_s,
+                motor_velocity_rad_s: &sensed.motor_velocity_rad_s,
             });
             for (i, o) in out.iter().enumerate() {
                 tau_m[i] = o.tau_m;
@@ -623,7 +678,7 @@ pub fn simulate_arm(cfg: &Config) -> Result<ArmSimResult, ArmSetupError> {
         tr.dq_rad_s.extend_from_slice(&x.q_dot_rad_per_s);
         tr.theta_rad.extend_from_slice(&x.theta_rad);
         tr.dtheta_rad_s.extend_from_slice(&x.theta_dot_rad_per_s);
-        tr.tau_nm.extend_from_slice(&tau);
+        tr.tau_nm.extend_from_slice(&sensed.tau_nm);
         tr.tau_m_nm.extend_from_slice(&tau_m);
         tr.coupling_nm.extend_from_slice(&coupling);
         tr.energy_j.push(plant.energy_j());

@@ -348,3 +348,66 @@ fn a_held_command_costs_the_panda_step_little_and_the_watchdogs_brakes_cost_tens
     assert!((rms_held - rms0).abs() < 0.05 * rms0, "held: {rms_held} vs {rms0} Nm");
     assert!(peak_braked > 10.0 && rms_braked > 10.0 * rms0, "braked: {rms_braked} rms, {peak_braked} peak");
 }
+
+/// `[plant]`'s sensor imperfections on an arm: every joint's torque sensor reads the true torque
+/// plus Gaussian noise of the configured std (zero mean), both encoders of every joint read whole
+/// counts at or below the truth, the velocities pass; the same seed gives the same run; the
+/// tracking error is the noise's size, and the floating arm drifts (nothing holds its position).
+#[test]
+fn an_arms_sensors_add_the_configured_noise_and_counts_on_every_joint() {
+    use flexjoint_sim::arm::{ArmPlant, ArmReading};
+    let (sigma, counts) = (0.02, 4096u32);
+    let step = std::f64::consts::TAU / f64::from(counts);
+    let mut cfg = preset("two-link.toml");
+    cfg.scenario.initial_link_angles_rad = vec![0.3, 0.6];
+    cfg.controller.mode = ControlMode::PdDobFf;
+    cfg.plant.torque_noise_std_nm = sigma;
+    cfg.plant.encoder_counts_per_rev = counts;
+    cfg.validate().unwrap();
+    let (model, joints) = load_arm(&cfg).unwrap();
+    let mut plant = ArmPlant::new(&cfg, model, joints).unwrap();
+    let (mut r, mut truth) = (ArmReading::zeros(2), [0.0; 2]);
+    plant.read_torques(&mut truth);
+    let x = plant.state().clone();
+    let n = 20_000;
+    let mut dev = [Vec::new(), Vec::new()];
+    for _ in 0..n {
+        plant.read_sensors(&mut r);
+        for i in 0..2 {
+            dev[i].push(r.tau_nm[i] - truth[i]);
+            for (read, true_angle) in [(r.link_angle_rad[i], x.q_rad[i]), (r.motor_angle_rad[i], x.theta_rad[i])] {
+                let k = read / step;
+                assert!((k - k.round()).abs() < 1e-6, "joint {}: {read} is not a whole count", i + 1);
+                assert!(read <= true_angle && true_angle - read < step, "joint {}: {read} vs {true_angle}", i + 1);
+            }
+            assert_eq!(r.link_velocity_rad_s[i], x.q_dot_rad_per_s[i]);
+            assert_eq!(r.motor_velocity_rad_s[i], x.theta_dot_rad_per_s[i]);
+        }
+    }
+    for (i, d) in dev.iter().enumerate() {
+        let mean = d.iter().sum::<f64>() / n as f64;
+        let std = (d.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64).sqrt();
+        // Standard errors: sigma/sqrt(n) = 1.4e-4 on the mean, sigma/sqrt(2n) = 1e-4 on the std.
+        assert!(mean.abs() < 1e-3 && (std - sigma).abs() < 1e-3, "joint {}: mean {mean}, std {std}", i + 1);
+    }
+    let corr = dev[0].iter().zip(&dev[1]).map(|(a, b)| a * b).sum::<f64>() / (n as f64 * sigma * sigma);
+    assert!(corr.abs() < 0.05, "the two joints' noise correlates: {corr}");
+
+    let a = simulate_arm(&cfg).unwrap();
+    assert_eq!(a.trace.tau_nm, simulate_arm(&cfg).unwrap().trace.tau_nm, "same seed, same run");
+    let mut other = cfg.clone();
+    other.plant.noise_seed += 1;
+    assert_ne!(a.trace.tau_nm, simulate_arm(&other).unwrap().trace.tau_nm, "another seed, other noise");
+    assert!(a.safety_stop.is_none(), "{:?}", a.safety_stop);
+    let max_dq = a.metrics.iter().map(|m| m.max_abs_dq).fold(0.0, f64::max);
+    let rms_e: Vec<f64> = a.metrics.iter().map(|m| m.rms_e).collect();
+    println!("two-link on noisy sensors (0.02 Nm, 4096 counts): rms e {rms_e:?} Nm, max |q'| {max_dq:.4} rad/s");
+    // e = tau_d - tau as measured: the noise itself (sigma) plus what the loop lets through of it
+    // and of the quantised gravity (measured: 0.0222, 0.0224 Nm).
+    assert!(rms_e.iter().all(|&e| e > sigma && e < 1.5 * sigma), "rms e {rms_e:?} against sigma {sigma}");
+    // In gravity-comp nothing holds the links' positions: the torque the loop lets through of the
+    // noise, and the gravity of the quantised angles (floor: half a count low on average), accelerate
+    // the floating arm, so it drifts, where on ideal sensors it stays at rest (the test above).
+    // Measured over 0.5-2 s: max |q'| 0.13 rad/s; noise alone 0.05, counts alone 0.09.
+    assert!(max_dq > 1e-3 && max_dq < 0.5, "max |q'| {max_dq} rad/s");
+}

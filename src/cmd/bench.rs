@@ -24,7 +24,9 @@ pub enum BenchCommand {
     /// cycle on the controller's CPU (a cyclictest equivalent). Prints the wake-up latency table.
     Floor(FloorArgs),
     /// The full stack in real time (`launch`): the controller's wake-up latency, execution time
-    /// and the plant's loop delay.
+    /// and the plant's loop delay. An `[arm]` config runs the arm's stack (give it one that holds
+    /// the arm for the whole run: the Panda preset's torque step lets the floating arm reach a
+    /// joint limit ~0.4 s after it, which ends the run in a safety stop).
     Loop(LoopArgs),
     /// A reference (real cyclictest by default, or the home-made floor) and a subject (the full
     /// stack by default, or the floor) alternately, A B A B ..., so a noisy machine's drift hits
@@ -120,13 +122,28 @@ pub struct RunArgs {
 }
 
 impl RunArgs {
-    /// The config, with `--seconds` checked (both are usage errors before anything runs).
+    /// The config, with `--seconds` checked (both are usage errors before anything runs). An
+    /// `[arm]` config is checked against its URDF as `launch` checks it: `loop`, `compare` and
+    /// `floor` run it (the arm's stack, or just its controller's period and priority).
     fn load(&self) -> Result<flexjoint_common::config::Config> {
+        let cfg = self.scenario.load_stack()?;
+        self.check_seconds()?;
+        Ok(cfg)
+    }
+
+    /// [`Self::load`] for `ipc`, which times the one-joint stack's ports and payloads: an `[arm]`
+    /// config is refused (exit 2).
+    fn load_one_joint(&self) -> Result<flexjoint_common::config::Config> {
         let cfg = self.scenario.load_one_joint()?;
+        self.check_seconds()?;
+        Ok(cfg)
+    }
+
+    fn check_seconds(&self) -> Result<()> {
         if !(self.seconds > 0.0 && self.seconds <= 86_400.0) {
             return Err(super::UsageError(format!("--seconds must be in (0, 86400], not {}", self.seconds)).into());
         }
-        Ok(cfg)
+        Ok(())
     }
 }
 
@@ -298,7 +315,7 @@ fn ipc_run(
 }
 
 fn run_ipc(a: IpcArgs) -> Result<ExitCode> {
-    let cfg = a.run.load()?;
+    let cfg = a.run.load_one_joint()?;
     if a.rounds == 0 {
         return Err(super::UsageError("--rounds must be >= 1".to_owned()).into());
     }

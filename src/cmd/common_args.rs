@@ -50,13 +50,13 @@ impl ScenarioArgs {
 }
 
 impl ScenarioArgs {
-    /// [`ScenarioArgs::load`] for `analyze` and `bench`, which study the one-joint model only: an
+    /// [`ScenarioArgs::load`] for `bench ipc`, which times the one-joint stack's ports only: an
     /// `[arm]` config is refused (exit 2) rather than silently run as the paper's joint.
     pub fn load_one_joint(&self) -> anyhow::Result<Config> {
         let cfg = self.load()?;
         if cfg.arm.is_some() {
             return Err(super::UsageError(format!(
-                "{} describes an arm ([arm]): bench measures the one-joint loop only so far; run the arm with `flexjoint simulate --config {0}` or `flexjoint launch --config {0}` (docs/ARM.md)",
+                "{} describes an arm ([arm]): bench ipc times the one-joint stack's ports only so far; time the arm's loop with `flexjoint bench loop --config {0}` or `flexjoint bench compare --config {0}` (docs/ARM.md)",
                 self.config.as_deref().map_or("the config".to_owned(), |p| p.display().to_string())
             ))
             .into());

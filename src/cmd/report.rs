@@ -4,7 +4,7 @@ use anyhow::Context;
 use anyhow::Result;
 use clap::Args;
 use flexjoint_common::report::RunMode;
-use flexjoint_logger::reader::{TraceRow, read_run, read_run_trace};
+use flexjoint_logger::reader::{ArmTraceRow, RunTrace, TraceRow, read_run, read_run_trace};
 use flexjoint_plots::Figure;
 use flexjoint_plots::figures::{
     RunTraces, ZOOM_S, disturbance_panel, latency_figure, motor_torque_panel, torque_panel, window,
@@ -21,9 +21,9 @@ pub struct ReportArgs {
     /// Print JSON instead of text.
     #[arg(long)]
     json: bool,
-    /// Also draw the run into DIR (created): tau_d_vs_tau.png, d_hat_vs_disturbance.png,
-    /// tau_m.png and, for a real-time run, wake_latency.png (histogram and percentile spectrum).
-    /// One-joint runs only (an arm's: Foxglove with `flexjoint layout`).
+    /// Also draw the run into DIR (created): tau_d_vs_tau.png, d_hat_vs_disturbance.png (an
+    /// arm's: d_hat.png), tau_m.png, a panel per joint for an arm, and, for a real-time run,
+    /// wake_latency.png (histogram and percentile spectrum).
     #[arg(long, value_name = "DIR")]
     plot: Option<PathBuf>,
 }
@@ -37,14 +37,10 @@ pub fn run(a: ReportArgs) -> Result<ExitCode> {
         None => read_run(&a.run)?,
         Some(dir) => {
             let (r, trace) = read_run_trace(&a.run)?;
-            if r.stack == "arm" {
-                return Err(super::UsageError(format!(
-                    "{}: --plot draws the one-joint figures; an arm's run is plotted per joint in Foxglove (`flexjoint layout --config CONFIG` writes its layout, docs/ARM.md §9)",
-                    r.path
-                ))
-                .into());
-            }
-            let written = plot(dir, &r.path, &trace)?;
+            let written = match &trace {
+                RunTrace::Joint(rows) => plot(dir, &r.path, rows)?,
+                RunTrace::Arm(rows) => plot_arm(dir, &r.path, rows)?,
+            };
             errln!("report: wrote {}", written.join(", "));
             r
         }
@@ -152,17 +148,29 @@ fn plot(dir: &Path, name: &str, trace: &[TraceRow]) -> Result<Vec<String>> {
         ),
     ];
     errln!("report: plotted {} control samples", trace.len());
+    let mut written = render(dir, figures)?;
+    let lat: Vec<f64> = trace.iter().map(|t| t.wake_latency_ns as f64 / 1e3).collect();
+    plot_latency(dir, name, &lat, &mut written)?;
+    Ok(written)
+}
+
+/// Render each (file name, figure) into `dir`; returns the paths written.
+fn render<const N: usize>(dir: &Path, figures: [(&str, Figure); N]) -> Result<Vec<String>> {
     let mut written = Vec::new();
     for (file, fig) in figures {
         let path = dir.join(file);
         fig.render_png(&path)?;
         written.push(path.display().to_string());
     }
+    Ok(written)
+}
+
+/// The wake-up latency figure of a real-time run into `dir`, added to `written`.
+fn plot_latency(dir: &Path, name: &str, lat: &[f64], written: &mut Vec<String>) -> Result<()> {
     // A lockstep run has no wake-ups (every latency is 0): no histogram, said so.
-    let lat: Vec<f64> = trace.iter().map(|t| t.wake_latency_ns as f64 / 1e3).collect();
     if lat.iter().any(|&v| v > 0.0) {
         let title = format!("{name}: controller wake-up latency (actual wake - deadline)");
-        if let Some(fig) = latency_figure(&title, &lat, LATENCY_BIN_US) {
+        if let Some(fig) = latency_figure(&title, lat, LATENCY_BIN_US) {
             let path = dir.join("wake_latency.png");
             fig.render_png(&path)?;
             written.push(path.display().to_string());
@@ -171,5 +179,57 @@ fn plot(dir: &Path, name: &str, trace: &[TraceRow]) -> Result<Vec<String>> {
     } else {
         errln!("report: no wake-up latencies in this run (lockstep): wake_latency.png not drawn");
     }
+    Ok(())
+}
+
+/// Draw an arm run's figures into `dir`, a panel per joint (the one-joint figures' panels, fed
+/// joint by joint); returns the files written. The DOB's estimate stands alone: what it should
+/// estimate on an arm is each joint's coupling plus its motor load, which `/arm/plant/truth`
+/// holds but this figure does not join (Foxglove plots both, `flexjoint layout`).
+fn plot_arm(dir: &Path, name: &str, trace: &[ArmTraceRow]) -> Result<Vec<String>> {
+    anyhow::ensure!(
+        !trace.is_empty(),
+        "{name} holds no control samples to plot (scenario free runs no control law: plot /arm/plant/truth in Foxglove)"
+    );
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let n = (trace[0].state.joint_count as usize).min(flexjoint_common::samples::ARM_MAX_JOINTS);
+    let joints: Vec<RunTraces> = (0..n)
+        .map(|i| {
+            let mut r = RunTraces::default();
+            for row in trace {
+                let s = &row.state;
+                r.push(row.t_s, s.tau_d_nm[i], s.tau_nm[i], s.d_hat_nm[i], f64::NAN, s.tau_m_nm[i]);
+            }
+            r
+        })
+        .collect();
+    let label = |i: usize| format!("joint {}", i + 1);
+    let figures = [
+        (
+            "tau_d_vs_tau.png",
+            Figure::new(
+                &format!("{name}: joint torques, desired (dashed) and measured (solid)"),
+                joints.iter().enumerate().map(|(i, r)| torque_panel(&label(i), r)).collect(),
+            ),
+        ),
+        (
+            "d_hat.png",
+            Figure::new(
+                &format!("{name}: DOB estimates d̂ (coupling and loads lumped)"),
+                joints.iter().enumerate().map(|(i, r)| disturbance_panel(&label(i), r)).collect(),
+            ),
+        ),
+        (
+            "tau_m.png",
+            Figure::new(
+                &format!("{name}: motor torque commands"),
+                joints.iter().enumerate().map(|(i, r)| motor_torque_panel(&label(i), r)).collect(),
+            ),
+        ),
+    ];
+    errln!("report: plotted {} control samples of {n} joints", trace.len());
+    let mut written = render(dir, figures)?;
+    let lat: Vec<f64> = trace.iter().map(|t| t.state.wake_latency_ns as f64 / 1e3).collect();
+    plot_latency(dir, name, &lat, &mut written)?;
     Ok(written)
 }

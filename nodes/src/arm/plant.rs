@@ -26,7 +26,7 @@ use flexjoint_ipc::services::{self, Instance, port_qos};
 use flexjoint_rt::runner::Grid;
 use flexjoint_rt::session::RtSession;
 use flexjoint_rt::wakeup::{PeriodicTimer, wait_tick_or_event};
-use flexjoint_sim::arm::{ArmPlant, load_arm};
+use flexjoint_sim::arm::{ArmPlant, ArmReading, load_arm};
 use hdrhistogram::Histogram;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -47,6 +47,7 @@ struct SimulatedArm {
     rejected: u64,
     // Scratch (allocated once).
     tau: Vec<f64>,
+    sensed: ArmReading,
     coupling: Vec<f64>,
     loads: Vec<f64>,
 }
@@ -63,6 +64,7 @@ impl SimulatedArm {
             loop_delay_ns: 0,
             rejected: 0,
             tau: vec![0.0; n],
+            sensed: ArmReading::zeros(n),
             coupling: vec![0.0; n],
             loads: vec![0.0; n],
         }
@@ -81,6 +83,7 @@ impl SimulatedArm {
         let n = self.n;
         self.set(sensor_status::SAFETY_STOP, self.plant.safety_stop().is_some());
         self.plant.read_torques(&mut self.tau);
+        self.plant.read_sensors(&mut self.sensed);
         self.plant.motor_loads(&mut self.loads);
         if self.plant.coupling_torques(&mut self.coupling).is_err() {
             self.coupling.fill(f64::NAN);
@@ -96,11 +99,12 @@ impl SimulatedArm {
             status: self.status,
             ..Default::default()
         };
-        s.tau_nm[..n].copy_from_slice(&self.tau);
-        s.motor_angle_rad[..n].copy_from_slice(&x.theta_rad);
-        s.motor_velocity_rad_s[..n].copy_from_slice(&x.theta_dot_rad_per_s);
-        s.link_angle_rad[..n].copy_from_slice(&x.q_rad);
-        s.link_velocity_rad_s[..n].copy_from_slice(&x.q_dot_rad_per_s);
+        let r = &self.sensed;
+        s.tau_nm[..n].copy_from_slice(&r.tau_nm);
+        s.motor_angle_rad[..n].copy_from_slice(&r.motor_angle_rad);
+        s.motor_velocity_rad_s[..n].copy_from_slice(&r.motor_velocity_rad_s);
+        s.link_angle_rad[..n].copy_from_slice(&r.link_angle_rad);
+        s.link_velocity_rad_s[..n].copy_from_slice(&r.link_velocity_rad_s);
         let mut truth = ArmPlantTruth {
             seq: self.seq,
             stamp_ns,
