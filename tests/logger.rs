@@ -71,9 +71,13 @@ fn a_sigkilled_logger_leaves_its_complete_chunks_readable() {
         v[(v.len() as f64 * 0.99) as usize]
     };
     // ~2.5 s of cycles ran before the kill and ~1.2 s after it: [1.4 s, 2.4 s) is before, the
-    // 900 cycles ending 0.1 s before the end are after.
+    // 900 cycles ending 0.1 s before the end are after. A controller that waited on the dead
+    // logger would miss whole periods (>= 1 ms late); the VM's own noise moves the p99 by a few
+    // hundred us between two seconds (CI, 2026-12-15: 42 us before, 235 us after), so the bound
+    // is 3x the p99 before + 100 us, or half a period, whichever is larger.
     let (before, after) = (p99(&wake[1400..2400]), p99(&wake[n - 1000..n - 100]));
-    assert!(after <= 3.0 * before + 100_000.0, "wake-up p99 {after} ns after the logger died vs {before} ns before");
+    let bound = (3.0 * before + 100_000.0).max(500_000.0);
+    assert!(after <= bound, "wake-up p99 {after} ns after the logger died vs {before} ns before");
 
     let r = mcap_check(&format!("{dir}/flexjoint.mcap"), &["--recover"]);
     // ~2.5 s were recorded; the complete chunks hold all but the last, open one (16 KiB
