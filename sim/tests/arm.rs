@@ -411,3 +411,80 @@ fn an_arms_sensors_add_the_configured_noise_and_counts_on_every_joint() {
     // Measured over 0.5-2 s: max |q'| 0.13 rad/s; noise alone 0.05, counts alone 0.09.
     assert!(max_dq > 1e-3 && max_dq < 0.5, "max |q'| {max_dq} rad/s");
 }
+
+/// What each joint's DOB estimates on the arm, from the physics: with the link equation
+/// M_ii q''_i = tau_i - g_i - c_i (c_i: the other joints' inertial and Coriolis torques, the
+/// trace's `coupling_nm`), the motor side (2') and tau = K (theta/n - q), the joint torque obeys
+/// tau'' = b (tau_m + d) - a_n tau, the nominal plant of eq. (8) with J_n, for the input-equivalent
+/// disturbance
+///   d = -rho_m + n J_m [ (g + c) / M_ii(q) + tau (1/J_n - 1/M_ii(q)) ].
+/// The DOB's estimate is Q31 of it: d_hat = Q (Pn^-1 tau - tau_m) = Q d. Checked on the §8 study
+/// (1 Nm step on joint 4, pd+dob+ff): d from the plant's trace, filtered here by a continuous
+/// Q31 (RK4, 10 substeps a period), against the controller's discrete d_hat.
+#[test]
+#[allow(clippy::needless_range_loop)] // k and i index the trace, d and the joints alike
+fn each_joints_dob_estimates_q31_of_its_coupling_and_gravity_as_derived() {
+    let mut cfg = preset("panda.toml");
+    cfg.arm.as_mut().unwrap().enforce_urdf_limits = false;
+    cfg.scenario.step_nm = 1.0;
+    cfg.scenario.arm_step_joint = Some(4);
+    cfg.scenario.arm_step_time_s = 0.1;
+    cfg.scenario.duration_s = 0.4;
+    let r = simulate_arm(&cfg).unwrap();
+    assert!(r.safety_stop.is_none(), "{:?}", r.safety_stop);
+    let (model, _) = load_arm(&cfg).unwrap();
+    let mut ws = model.workspace();
+    let tr = &r.trace;
+    let (n, steps, period) = (7, tr.len(), cfg.timing.period_s);
+    let joints = &cfg.arm.as_ref().unwrap().joints;
+    // d_k per joint from the trace (motor loads are zero in the preset: rho_m = 0).
+    let mut d = vec![vec![0.0; steps]; n];
+    let mut g = vec![0.0; n];
+    for k in 0..steps {
+        let q = &tr.q_rad[k * n..(k + 1) * n];
+        model.gravity_torques(&mut ws, q, &mut g);
+        let m = model.mass_matrix(&mut ws, q).clone();
+        for i in 0..n {
+            let (nj, jm, jn) = (joints[i].gear_ratio, joints[i].motor_inertia_kgm2, r.nominal_link_inertias_kgm2[i]);
+            let (tau, c, mii) = (tr.tau_nm[k * n + i], tr.coupling_nm[k * n + i], m[(i, i)]);
+            d[i][k] = nj * jm * ((g[i] + c) / mii + tau * (1.0 / jn - 1.0 / mii));
+        }
+    }
+    // Continuous Q31 = (3 p^2 s + p^3) / (s + p)^3, p = 1/fc, started at its steady state, driven
+    // by d interpolated linearly between samples.
+    for i in 0..n {
+        let p = 1.0 / joints[i].q_filter_time_constant_s.unwrap_or(cfg.controller.q_filter_time_constant_s);
+        let deriv = |x: [f64; 3], u: f64| [x[1], x[2], u - p * p * p * x[0] - 3.0 * p * p * x[1] - 3.0 * p * x[2]];
+        let mut x = [d[i][0] / (p * p * p), 0.0, 0.0];
+        let (mut worst, mut moved) = (0.0f64, 0.0f64);
+        for k in 0..steps {
+            let y = p * p * p * x[0] + 3.0 * p * p * x[1];
+            let d_hat = tr.d_hat_nm[k * n + i];
+            worst = worst.max((d_hat - y).abs());
+            moved = moved.max((y - d[i][0]).abs());
+            if k + 1 < steps {
+                let h = period / 10.0;
+                for s in 0..10 {
+                    let u = |f: f64| d[i][k] + (d[i][k + 1] - d[i][k]) * f;
+                    let (f0, f1) = (s as f64 / 10.0, (s as f64 + 0.5) / 10.0);
+                    let f2 = (s as f64 + 1.0) / 10.0;
+                    let add = |a: [f64; 3], b: [f64; 3], c: f64| [a[0] + b[0] * c, a[1] + b[1] * c, a[2] + b[2] * c];
+                    let k1 = deriv(x, u(f0));
+                    let k2 = deriv(add(x, k1, h / 2.0), u(f1));
+                    let k3 = deriv(add(x, k2, h / 2.0), u(f1));
+                    let k4 = deriv(add(x, k3, h), u(f2));
+                    for j in 0..3 {
+                        x[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
+                    }
+                }
+            }
+        }
+        println!("joint {}: |d_hat - Q31 d| <= {worst:.3e} Nm, Q31 d moved {moved:.3e} Nm", i + 1);
+        // Measured: 0.08-1.1 % of how far Q31 d moved on the six other joints, 4.1 % on the
+        // stepped joint 4 (the discrete DOB holds tau constant over a period, and tau moves most
+        // there). Without the M_ii(q) terms (J_n for M_ii) joints 1, 2, 3 and 5 are off by 3-8 %.
+        let bound = if i == 3 { 0.05 } else { 0.02 };
+        assert!(worst < bound * moved, "joint {}: d_hat off Q31 d by {worst} Nm of {moved} Nm", i + 1);
+        assert!(moved > 2e-4, "joint {}: the step moved d by only {moved} Nm (nothing checked)", i + 1);
+    }
+}
