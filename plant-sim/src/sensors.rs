@@ -91,11 +91,6 @@ impl JointSensors {
         }
     }
 
-    /// Whether these sensors read the truth exactly (no noise, no quantisation).
-    pub fn is_ideal(&self) -> bool {
-        self.noise_std_nm == 0.0 && self.counts_per_rev == 0
-    }
-
     fn quantise(&self, angle: f64) -> f64 {
         if self.counts_per_rev == 0 {
             return angle;

@@ -184,8 +184,8 @@ fn plot_latency(dir: &Path, name: &str, lat: &[f64], written: &mut Vec<String>) 
 
 /// Draw an arm run's figures into `dir`, a panel per joint (the one-joint figures' panels, fed
 /// joint by joint); returns the files written. The DOB's estimate stands alone: what it should
-/// estimate on an arm is each joint's coupling plus its motor load, which `/arm/plant/truth`
-/// holds but this figure does not join (Foxglove plots both, `flexjoint layout`).
+/// estimate on an arm (docs/ARM.md §8's d_i) needs `/arm/plant/truth` and the model's g and M,
+/// which this figure does not join (Foxglove plots the truth's coupling, `flexjoint layout`).
 fn plot_arm(dir: &Path, name: &str, trace: &[ArmTraceRow]) -> Result<Vec<String>> {
     anyhow::ensure!(
         !trace.is_empty(),
