@@ -309,7 +309,7 @@ fn ipc_run(
     let run = run?;
     anyhow::ensure!(status.success(), "bench ipc: the responder process failed ({status})");
     for r in &run.rt.refusals {
-        eprintln!("bench ipc: WARNING: initiator: {r}; these are not real-time figures");
+        errln!("bench ipc: WARNING: initiator: {r}; these are not real-time figures");
     }
     Ok(run)
 }
@@ -338,7 +338,7 @@ fn run_ipc(a: IpcArgs) -> Result<ExitCode> {
                 merged[i].add(&run.round_trip).map_err(|e| anyhow::anyhow!("histogram: {e}"))?;
                 if !a.run.json {
                     let p = Percentiles::of(&run.round_trip);
-                    println!(
+                    outln!(
                         "{} round {}: {:<5} p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us ({} round trips, {} lost, {} stale)",
                         wake.as_str(),
                         r + 1,
@@ -373,7 +373,7 @@ fn run_ipc(a: IpcArgs) -> Result<ExitCode> {
                 })
             })
             .collect();
-        println!(
+        outln!(
             "{}",
             serde_json::to_string_pretty(
                 &serde_json::json!({"seconds_per_run": a.run.seconds, "rounds": a.rounds, "modes": v})
@@ -382,10 +382,10 @@ fn run_ipc(a: IpcArgs) -> Result<ExitCode> {
     } else {
         for (wake, m, stale, lost) in &out {
             let rows: [(&str, &Histogram<u64>); 2] = [("stack", &m[0]), ("bare", &m[1])];
-            println!("== round trip, {} wake-ups, all rounds merged", wake.as_str());
+            outln!("== round trip, {} wake-ups, all rounds merged", wake.as_str());
             print!("{}", percentile_table(&rows));
             let (s, b) = (Percentiles::of(&m[0]), Percentiles::of(&m[1]));
-            println!(
+            outln!(
                 "ratio stack/bare: p50 {:.2}, p99 {:.2}, p99.9 {:.2}, max {:.2}; {lost} lost, {stale} stale",
                 ratio(s.p50_ns, b.p50_ns),
                 ratio(s.p99_ns, b.p99_ns),
@@ -407,7 +407,7 @@ pub fn run(c: BenchCommand) -> Result<ExitCode> {
             let instance = Instance::new(&a.instance)?;
             let (rt, _answered) = run_responder(&cfg, &instance, a.variant.into(), a.wake.into())?;
             for r in &rt.refusals {
-                eprintln!("bench ipc: WARNING: responder: {r}; these are not real-time figures");
+                errln!("bench ipc: WARNING: responder: {r}; these are not real-time figures");
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -416,7 +416,7 @@ pub fn run(c: BenchCommand) -> Result<ExitCode> {
             signals::install_termination_handler();
             let f = run_floor(&cfg, a.run.seconds);
             for r in &f.rt.refusals {
-                eprintln!("bench floor: WARNING: {r}; this is not the real-time floor");
+                errln!("bench floor: WARNING: {r}; this is not the real-time floor");
             }
             if let Some(dir) = &a.out {
                 std::fs::create_dir_all(dir)?;
@@ -432,10 +432,10 @@ pub fn run(c: BenchCommand) -> Result<ExitCode> {
                     "rt": f.rt.to_string(),
                     "rt_refusals": f.rt.refusals,
                 });
-                println!("{}", serde_json::to_string_pretty(&v)?);
+                outln!("{}", serde_json::to_string_pretty(&v)?);
             } else {
                 print!("{}", percentile_table(&[("wake-up latency", &f.wake_latency), ("period", &f.period)]));
-                println!("floor: {} cycles, {} missed periods; {}", f.cycles, f.missed_periods, f.rt);
+                outln!("floor: {} cycles, {} missed periods; {}", f.cycles, f.missed_periods, f.rt);
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -443,7 +443,7 @@ pub fn run(c: BenchCommand) -> Result<ExitCode> {
             a.run.load()?;
             let report = run_loop(&a.run.scenario, a.run.seconds)?;
             if a.run.json {
-                println!("{}", serde_json::to_string_pretty(&report)?);
+                outln!("{}", serde_json::to_string_pretty(&report)?);
             } else {
                 super::launch_report::print_timing(&report);
             }
@@ -489,7 +489,7 @@ impl Measured {
                 let floor =
                     std::thread::scope(|s| s.spawn(|| run_floor(cfg, a.run.seconds)).join().expect("floor thread"));
                 for r in &floor.rt.refusals {
-                    eprintln!("bench compare: WARNING: floor: {r}; this is not the real-time floor");
+                    errln!("bench compare: WARNING: floor: {r}; this is not the real-time floor");
                 }
                 Figures::from_percentiles(&floor.wake(), Some(floor.missed_periods))
             }
@@ -521,7 +521,7 @@ fn run_compare(a: CompareArgs) -> Result<ExitCode> {
     }
     for (what, b) in &background {
         for r in &b.rt.refusals {
-            eprintln!("bench compare: WARNING: {what}: {r}");
+            errln!("bench compare: WARNING: {what}: {r}");
         }
     }
     let (rn, sn) = (a.reference.name(), a.subject.name());
@@ -537,7 +537,7 @@ fn run_compare(a: CompareArgs) -> Result<ExitCode> {
             ratio(l.max_ns, f.max_ns),
         ];
         if !a.run.json {
-            println!(
+            outln!(
                 "round {}: {rn} p50/p99/p99.9/p99.99/max {} | {sn} {} | ratio p50/p99/p99.9/max {:.2}/{:.2}/{:.2}/{:.2}",
                 r + 1,
                 f.line(),
@@ -568,9 +568,9 @@ fn run_compare(a: CompareArgs) -> Result<ExitCode> {
             })).collect::<Vec<_>>(),
             "median_ratio": {"p50": medians[0], "p99": medians[1], "p999": medians[2], "max": medians[3]},
         });
-        println!("{}", serde_json::to_string_pretty(&v)?);
+        outln!("{}", serde_json::to_string_pretty(&v)?);
     } else {
-        println!(
+        outln!(
             "median ratio {sn}/{rn} over {} rounds: p50 {:.2}, p99 {:.2}, p99.9 {:.2}, max {:.2}",
             rounds.len(),
             medians[0],
