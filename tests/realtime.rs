@@ -14,6 +14,15 @@ static SERIAL: Mutex<()> = Mutex::new(());
 #[test]
 fn realtime_run_is_stable_close_to_lockstep_and_reports_what_proc_says() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    for attempt in 1..=3 {
+        if realtime_run_once(attempt) {
+            return;
+        }
+    }
+}
+
+/// One real-time run and its checks; false if a machine stall disrupted it (run again).
+fn realtime_run_once(attempt: u32) -> bool {
     let inst = TestInstance::new("rt");
     let out = inst.path("out");
     let common = ["--instance", &inst.name, "--duration", "2", "--out", &out];
@@ -80,6 +89,16 @@ fn realtime_run_is_stable_close_to_lockstep_and_reports_what_proc_says() {
     let faults = report["missed_periods"].as_u64().unwrap()
         + report["cycles_without_new_sample"].as_u64().unwrap()
         + plant_report["missed_ticks"].as_u64().unwrap();
+    // A stall long enough for the fault handling to take over (the controller's stale-sensor
+    // zero torque, the plant's watchdog) replaces the control law for a while: that run measures
+    // the machine, not the loop (CI, 2026-12-15: 26 stale cycles, 104 missed periods in 2 s,
+    // rms_e 5x simulate's). It is run again, at most three times; the settings checks above
+    // passed for it all the same.
+    let disrupted = report["stale_cycles"].as_u64().unwrap() + plant_report["watchdog_trips"].as_u64().unwrap();
+    if disrupted > 0 && attempt < 3 {
+        println!("attempt {attempt}: {disrupted} stale cycles + watchdog trips (a machine stall): again");
+        return false;
+    }
     let tolerance = if faults == 0 { 0.10 } else { 0.25 };
     for key in ["rms_e", "tone_amp", "ss_err", "rms_tau_m"] {
         let (a, b) = (rt[key].as_f64().unwrap(), sim[key].as_f64().unwrap());
@@ -94,6 +113,7 @@ fn realtime_run_is_stable_close_to_lockstep_and_reports_what_proc_says() {
         assert!(text.contains("Total count"), "{f}");
     }
     assert!(stdout.contains("wake-up latency") && stdout.contains("p99.99"), "{stdout}");
+    true
 }
 
 fn ctrl_c_ends_both(target: &str) {
