@@ -123,7 +123,7 @@ fn main() -> ExitCode {
             // Bad usage or bad config: nothing was started (exit 2, as clap's own usage errors).
             if e.downcast_ref::<flexjoint_common::config::ConfigError>().is_some()
                 || e.downcast_ref::<cmd::UsageError>().is_some()
-                || e.downcast_ref::<flexjoint_sim::arm::ArmSetupError>().is_some()
+                || e.downcast_ref::<flexjoint_sim::SetupError>().is_some()
             {
                 ExitCode::from(2)
             } else {

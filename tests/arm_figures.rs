@@ -3,10 +3,10 @@
 
 use flexjoint_common::config::{Config, ControlMode};
 use flexjoint_plots::{Figure, Legend, Line, Panel, Stroke};
-use flexjoint_sim::arm::{ArmTrace, simulate_arm};
+use flexjoint_sim::{Trace, simulate};
 use std::path::Path;
 
-fn column(tr: &ArmTrace, v: &[f64], i: usize) -> Vec<f64> {
+fn column(tr: &Trace, v: &[f64], i: usize) -> Vec<f64> {
     tr.joint(v, i).collect()
 }
 
@@ -29,11 +29,11 @@ fn panda_step_figures() {
         cfg.scenario.arm_step_joint = Some(4);
         cfg.scenario.arm_step_time_s = 0.1;
         cfg.scenario.duration_s = 0.4;
-        let with = simulate_arm(&cfg).unwrap().trace;
+        let with = simulate(&cfg).unwrap().trace;
         cfg.scenario.arm_step_joint = None;
-        let without = simulate_arm(&cfg).unwrap().trace;
+        let without = simulate(&cfg).unwrap().trace;
         let t = &with.t_s;
-        let delta = |v: fn(&ArmTrace) -> &Vec<f64>, i: usize| -> Vec<f64> {
+        let delta = |v: fn(&Trace) -> &Vec<f64>, i: usize| -> Vec<f64> {
             column(&with, v(&with), i).iter().zip(column(&without, v(&without), i)).map(|(a, b)| a - b).collect()
         };
         let de = |i: usize| -> Vec<f64> {

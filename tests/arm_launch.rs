@@ -1,6 +1,7 @@
 //! An `[arm]` config through the real processes (issue #18): `flexjoint launch` runs the arm's
-//! plant, controller and logger over real iceoryx2 on the `/arm/...` topics, and the official
-//! Python reader reads the MCAP back: every sample of every joint, no gap. In lockstep the joint
+//! plant, controller and logger over real iceoryx2 on the stack's topics (every joint in one
+//! sample, as for the paper's one joint), and the official Python reader reads the MCAP back:
+//! every sample of every joint, no gap. In lockstep the joint
 //! torques through the processes equal `flexjoint simulate`'s to the last bit (the same calls in
 //! the same order, iceoryx2 in between); in real time the 7-joint Panda is held in gravity-comp.
 
@@ -8,7 +9,7 @@ mod support;
 use serde_json::Value;
 use support::*;
 
-const ARM_TOPICS: [&str; 4] = ["/arm/sensor", "/arm/plant/truth", "/arm/command", "/arm/controller/state"];
+const ARM_TOPICS: [&str; 4] = ["/joint/sensor", "/plant/truth", "/motor/command", "/controller/state"];
 
 fn config(name: &str) -> String {
     format!("{}/config/{name}", env!("CARGO_MANIFEST_DIR"))
@@ -49,21 +50,21 @@ fn lockstep_two_link_launch_equals_simulate_bit_for_bit_on_every_joint() {
     let (check, samples) = assert_mcap_holds_every_sample_of(
         &run,
         ARM_TOPICS,
-        &["--series", "/arm/sensor.tau_nm,/arm/sensor.joint_count,/arm/plant/truth.tau_true_nm"],
+        &["--series", "/joint/sensor.tau_nm,/joint/sensor.joint_count,/plant/truth.tau_true_nm"],
     );
     assert_eq!(samples, 1001, "1 s at 1 kHz plus the SHUTDOWN sample");
     // The sensor reads the truth plus the configured noise (std 0.01 Nm).
-    let (measured, truth) = (&check["series"]["/arm/sensor.tau_nm"], &check["series"]["/arm/plant/truth.tau_true_nm"]);
+    let (measured, truth) = (&check["series"]["/joint/sensor.tau_nm"], &check["series"]["/plant/truth.tau_true_nm"]);
     let noise: Vec<f64> = (0..1000)
         .flat_map(|k| (0..2).map(move |j| (k, j)))
         .map(|(k, j)| measured[k][j].as_f64().unwrap() - truth[k][j].as_f64().unwrap())
         .collect();
     let std = (noise.iter().map(|v| v * v).sum::<f64>() / noise.len() as f64).sqrt();
     assert!((std - 0.01).abs() < 0.001, "sensor - truth: std {std} Nm, configured 0.01");
-    assert_eq!(check["channels"]["/arm/sensor"]["schema"], "flexjoint_msgs/msg/ArmSensorSample");
-    let counts = check["series"]["/arm/sensor.joint_count"].as_array().unwrap();
+    assert_eq!(check["channels"]["/joint/sensor"]["schema"], "flexjoint_msgs/msg/JointSensorSample");
+    let counts = check["series"]["/joint/sensor.joint_count"].as_array().unwrap();
     assert!(counts.iter().all(|c| c == 2), "joint_count is 2 in every sample");
-    let tau = check["series"]["/arm/sensor.tau_nm"].as_array().unwrap();
+    let tau = check["series"]["/joint/sensor.tau_nm"].as_array().unwrap();
 
     let csv = inst.path("sim.csv");
     ok(&flexjoint(&["simulate", "--config", &cfg, "--duration", "1", "--csv", &csv]), "simulate");
@@ -74,8 +75,8 @@ fn lockstep_two_link_launch_equals_simulate_bit_for_bit_on_every_joint() {
             let logged = tau[k][joint - 1].as_f64().unwrap();
             assert!(logged.to_bits() == s.to_bits(), "joint {joint}, sample {k}: processes {logged:e}, simulate {s:e}");
         }
-        // The slots past joint_count stay zero.
-        assert!(tau[500].as_array().unwrap()[2..].iter().all(|v| v == 0.0));
+        // The record holds the joints in use only (not the samples' 32 slots).
+        assert_eq!(tau[500].as_array().unwrap().len(), 2);
     }
     // `flexjoint report` recomputes every joint's metrics from the file alone: the same as the
     // controller's own (its report, fed in the loop), to the bit.
@@ -83,7 +84,7 @@ fn lockstep_two_link_launch_equals_simulate_bit_for_bit_on_every_joint() {
     let o = flexjoint(&["report", "--json", mcap]);
     ok(&o, "report");
     let read: Value = serde_json::from_slice(&o.stdout).unwrap();
-    assert_eq!(read["stack"], "arm");
+    assert_eq!(read["joints"], 2);
     assert_eq!(read["joint_metrics"], report["joint_metrics"], "report vs the controller");
     assert_eq!(read["joint_metrics"].as_array().unwrap().len(), 2);
     assert_eq!(read["joint_metrics"][1]["samples"], 500, "0.5 s <= t < 1 s");
@@ -97,7 +98,7 @@ fn lockstep_two_link_launch_equals_simulate_bit_for_bit_on_every_joint() {
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(stderr.contains("plotted 1000 control samples of 2 joints"), "{stderr}");
     assert!(stderr.contains("wake_latency.png not drawn"), "lockstep: no wake-ups: {stderr}");
-    for f in ["tau_d_vs_tau.png", "d_hat.png", "tau_m.png"] {
+    for f in ["tau_d_vs_tau.png", "d_hat_vs_disturbance.png", "tau_m.png"] {
         assert_eq!(png_size(&format!("{plots}/{f}")), (900, 40 + 2 * 320), "{f}: a panel per joint");
     }
     inst.assert_clean_after_run();
@@ -140,12 +141,12 @@ fn realtime_panda_launch_holds_the_arm_and_records_all_seven_joints() {
     let (check, samples) = assert_mcap_holds_every_sample_of(
         &run,
         ARM_TOPICS,
-        &["--series", "/arm/controller/state.e_nm,/arm/plant/truth.q_rad,/arm/controller/state.exec_ns"],
+        &["--series", "/controller/state.e_nm,/plant/truth.q_rad,/controller/state.exec_ns"],
     );
     assert!(samples >= 2900, "{samples} samples in 3 s");
     let ch = &check["channels"];
-    assert_eq!(ch["/arm/command"]["schema"], "flexjoint_msgs/msg/ArmCommand");
-    let fields = ch["/arm/controller/state"]["fields"].as_array().unwrap();
+    assert_eq!(ch["/motor/command"]["schema"], "flexjoint_msgs/msg/MotorCommand");
+    let fields = ch["/controller/state"]["fields"].as_array().unwrap();
     for f in ["tau_d_nm", "e_nm", "d_hat_nm", "gravity_nm", "tau_m_nm"] {
         assert!(fields.iter().any(|x| x == f), "{f} not in {fields:?}");
     }
@@ -154,7 +155,7 @@ fn realtime_panda_launch_holds_the_arm_and_records_all_seven_joints() {
     assert_eq!(joints.len(), 7, "{report:#}");
     // Held: no joint wandered (gravity compensation works through the processes, over the real
     // loop delay), and every joint's torque error stays small.
-    let q = check["series"]["/arm/plant/truth.q_rad"].as_array().unwrap();
+    let q = check["series"]["/plant/truth.q_rad"].as_array().unwrap();
     let (q0, q_end) = (q[0].as_array().unwrap(), q[q.len() - 2].as_array().unwrap());
     for i in 0..7 {
         let drift = (q_end[i].as_f64().unwrap() - q0[i].as_f64().unwrap()).abs();
@@ -163,8 +164,8 @@ fn realtime_panda_launch_holds_the_arm_and_records_all_seven_joints() {
         let rms_e = joints[i]["rms_e"].as_f64().unwrap();
         assert!(rms_e.is_finite() && rms_e < 0.5, "joint {}: rms_e {rms_e} Nm", i + 1);
     }
-    let e = check["series"]["/arm/controller/state.e_nm"].as_array().unwrap();
-    assert!(e.iter().all(|row| row.as_array().unwrap().len() == 8), "fixed capacity of 8 joints");
+    let e = check["series"]["/controller/state.e_nm"].as_array().unwrap();
+    assert!(e.iter().all(|row| row.as_array().unwrap().len() == 7), "the record holds the seven joints in use");
     let t = &report["controller_timing"];
     assert!(t["cycles"].as_u64().unwrap() >= 2900, "{t:#}");
     assert!(t["exec"]["p50_ns"].as_u64().unwrap() > 0);
@@ -187,7 +188,7 @@ fn realtime_panda_launch_holds_the_arm_and_records_all_seven_joints() {
     let o = flexjoint(&["simulate", "--config", &config("panda.toml"), "--json"]);
     ok(&o, "simulate");
     let sim: Value = serde_json::from_slice(&o.stdout).unwrap();
-    let sim_e4 = sim["metrics"][3]["rms_e"].as_f64().unwrap();
+    let sim_e4 = sim["joint_metrics"][3]["rms_e"].as_f64().unwrap();
     // A stall of the machine in the window (this VM stops for 10-65 ms now and then) that lasts
     // the plant's command watchdog (5 ms) brakes the motors of the moving arm: ~30 Nm of torque
     // error on joint 4 (measured), the defined fault behaviour (docs/FAULTS.md), not the loop's
@@ -219,12 +220,14 @@ fn realtime_panda_launch_holds_the_arm_and_records_all_seven_joints() {
 /// The longest time, in ms, that the plant published no sample or the controller sent no
 /// command, from `from_s` after the first sample on (the official reader's stamps).
 fn longest_stall_ms(run_dir: &str, from_s: f64) -> f64 {
-    let check =
-        mcap_check(&format!("{run_dir}/flexjoint.mcap"), &["--series", "/arm/sensor.stamp_ns,/arm/command.stamp_ns"]);
+    let check = mcap_check(
+        &format!("{run_dir}/flexjoint.mcap"),
+        &["--series", "/joint/sensor.stamp_ns,/motor/command.stamp_ns"],
+    );
     let stamps = |name: &str| -> Vec<u64> {
         check["series"][name].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect()
     };
-    let (sensor, command) = (stamps("/arm/sensor.stamp_ns"), stamps("/arm/command.stamp_ns"));
+    let (sensor, command) = (stamps("/joint/sensor.stamp_ns"), stamps("/motor/command.stamp_ns"));
     let from = sensor[0] + (from_s * 1e9) as u64;
     // The last sensor sample is the SHUTDOWN one, sent when the run ends: not a period.
     [&sensor[..sensor.len() - 1], &command[..]]
@@ -235,11 +238,14 @@ fn longest_stall_ms(run_dir: &str, from_s: f64) -> f64 {
         / 1e6
 }
 
-/// The committed layouts are `flexjoint layout`'s output for the presets; every path of the
-/// Panda's names a field of a recorded run, at an index below its joint count.
+/// The committed layouts are `flexjoint layout`'s output for the presets (the paper's joint's
+/// too); every path of the two-link arm's names a field of a recorded run, at an index below its
+/// joint count.
 #[test]
 fn the_arm_layouts_are_generated_and_plot_fields_that_exist() {
-    for (preset, layout) in [("panda.toml", "panda.json"), ("two-link.toml", "two-link.json")] {
+    for (preset, layout) in
+        [("panda.toml", "panda.json"), ("two-link.toml", "two-link.json"), ("paper.toml", "flexjoint.json")]
+    {
         let o = flexjoint(&["layout", "--config", &config(preset)]);
         ok(&o, "flexjoint layout");
         let committed = std::fs::read_to_string(format!("{}/foxglove/{layout}", env!("CARGO_MANIFEST_DIR"))).unwrap();

@@ -133,7 +133,11 @@ fn simulate_writes_csv_and_json_metrics() {
     }
     let body = std::fs::read_to_string(&csv).unwrap();
     let mut lines = body.lines();
-    assert_eq!(lines.next().unwrap().split(',').count(), 12);
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    // The paper's twelve columns, as they always were, then the rest.
+    let paper = "t_s,tau_d_nm,tau_d_rate_nm_s,tau_nm,tau_rate_nm_s,e_nm,u_nm,d_hat_nm,tau_m_nm,q_rad,theta_m_over_n_rad,rho_m_nm";
+    assert_eq!(header[..12].join(","), paper);
+    assert_eq!(header[12..], ["dq_rad_s", "theta_rad", "dtheta_rad_s", "d_nm", "coupling_nm"]);
     assert_eq!(lines.count(), 1000, "one row per control sample");
     let _ = std::fs::remove_file(csv);
 }
@@ -154,17 +158,21 @@ fn simulate_an_arm_writes_per_joint_columns_and_metrics() {
     assert!(o.status.success(), "{}", text(&o).1);
     let (out, _) = text(&o);
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
-    assert_eq!(v["metrics"].as_array().unwrap().len(), 7, "{out}");
-    assert!(v["metrics"][3]["rms_e"].is_f64() && v["metrics"][3]["max_abs_coupling"].is_f64(), "{out}");
+    assert_eq!(v["joint_metrics"].as_array().unwrap().len(), 7, "{out}");
+    assert!(v["joint_metrics"][3]["rms_e"].is_f64() && v["joint_metrics"][3]["max_abs_coupling"].is_f64(), "{out}");
     let body = std::fs::read_to_string(&csv).unwrap();
     let mut lines = body.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    assert_eq!(header.len(), 1 + 6 * 7);
-    assert_eq!(header[..7], ["t_s", "q1_rad", "dq1_rad_s", "theta1_rad", "dtheta1_rad_s", "tau1_nm", "tau_m1_nm"]);
-    assert_eq!(header[42], "tau_m7_nm");
+    assert_eq!(header.len(), 1 + 16 * 7);
+    assert_eq!(header[..4], ["t_s", "tau_d1_nm", "tau_d_rate1_nm_s", "tau1_nm"]);
+    for name in ["q1_rad", "dq1_rad_s", "theta1_rad", "dtheta1_rad_s", "tau1_nm", "tau_m1_nm", "d7_nm", "coupling7_nm"]
+    {
+        assert!(header.contains(&name), "{name} not in {header:?}");
+    }
+    assert_eq!(header[1 + 16 * 6 + 7], "tau_m7_nm");
     assert_eq!(lines.count(), 600, "one row per control sample");
     let _ = std::fs::remove_file(csv);
-    // The two-link preset runs too (and the 1-DOF CSV kept its 12 columns: the test above).
+    // The two-link preset runs too (and the 1-DOF CSV kept its 12 first columns: the test above).
     let o = flexjoint(&["simulate", "--config", &repo("config/two-link.toml"), "--duration", "0.2"]);
     assert!(o.status.success(), "{}", text(&o).1);
 }
@@ -367,12 +375,19 @@ fn cpu_indices_are_checked_against_this_host_only_when_the_stack_starts() {
 }
 
 #[test]
-fn analyze_takes_an_arm_joint_by_joint_bench_ipc_refuses_it_and_the_processes_check_it_against_its_urdf() {
+fn analyze_takes_an_arm_joint_by_joint_bench_ipc_times_its_ports_and_the_processes_check_it_against_its_urdf() {
     let panda = concat!(env!("CARGO_MANIFEST_DIR"), "/config/panda.toml");
-    let o = Command::new(env!("CARGO_BIN_EXE_flexjoint")).args(["bench", "ipc", "--config", panda]).output().unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "bench ipc: {err}");
-    assert!(err.contains("describes an arm") && err.contains("bench loop"), "bench ipc: {err}");
+    // bench ipc: the round trip of the Panda's seven-joint samples through the controller's ports
+    // and its control law (gravity by RNEA included).
+    let o = Command::new(env!("CARGO_BIN_EXE_flexjoint"))
+        .args(["bench", "ipc", "--config", panda, "--seconds", "0.3", "--rounds", "1", "--json"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "bench ipc: {}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    for m in v["modes"].as_array().unwrap() {
+        assert!(m["stack"]["count"].as_u64().unwrap() > 200, "{m}");
+    }
     // analyze: every joint, named, at the nominal pose, in every mode of the config's family.
     let o =
         Command::new(env!("CARGO_BIN_EXE_flexjoint")).args(["analyze", "--json", "--config", panda]).output().unwrap();

@@ -71,13 +71,13 @@ fn a_stalled_controller_trips_the_plant_watchdog_within_its_bound_and_recovers()
         &inst.path("run/flexjoint.mcap"),
         &[
             "--series",
-            "/plant/truth.stamp_ns,/plant/truth.status,/plant/truth.tau_m_applied_nm,/motor/command.stamp_ns",
+            "/plant/truth.stamp_ns,/plant/truth.status,/plant/truth.tau_m_applied_nm[0],/motor/command.stamp_ns",
         ],
     );
     let (stamp, status, applied) = (
         series(&check, "/plant/truth.stamp_ns"),
         series(&check, "/plant/truth.status"),
-        series(&check, "/plant/truth.tau_m_applied_nm"),
+        series(&check, "/plant/truth.tau_m_applied_nm[0]"),
     );
     let flagged: Vec<usize> = (0..status.len()).filter(|&i| status[i] as u64 & WATCHDOG_BIT != 0).collect();
     assert!(flagged.iter().all(|&i| applied[i] == 0.0), "every flagged sample has zero applied torque");
@@ -130,17 +130,39 @@ fn a_killed_controller_restarted_by_hand_resumes_bumplessly_on_the_running_plant
     assert!(plant_report["watchdog_trips"].as_u64().unwrap() >= 1, "{plant_report:#}");
     // Bumpless: the DOB starts at its steady estimate for the held zero torque, d_hat = (an/b) tau,
     // so d_hat has no start transient (a cold start would begin at 0.32 tau and ramp for ~50 ms).
-    let d_hat = csv_column(&trace, "d_hat_nm");
-    let tau = csv_column(&trace, "tau_nm");
-    let (d0, d1, t0) =
-        (d_hat[0].parse::<f64>().unwrap(), d_hat[1].parse::<f64>().unwrap(), tau[0].parse::<f64>().unwrap());
+    let col = |name: &str| -> Vec<f64> { csv_column(&trace, name).iter().map(|v| v.parse().unwrap()).collect() };
+    let (d_hat, tau, tau_m) = (col("d_hat_nm"), col("tau_nm"), col("tau_m_nm"));
     let an_over_b = 570_316.666_666_666_7 / 95_000.0;
     assert!(
-        (d0 - an_over_b * t0).abs() < 1e-6 * (1.0 + d0.abs()),
-        "first d_hat {d0} vs (an/b) tau = {}",
-        an_over_b * t0
+        (d_hat[0] - an_over_b * tau[0]).abs() < 1e-6 * (1.0 + d_hat[0].abs()),
+        "first d_hat {} vs (an/b) tau = {}",
+        d_hat[0],
+        an_over_b * tau[0]
     );
-    assert!((d1 - d0).abs() < 0.05 * d0.abs().max(1.0), "d_hat jumped from {d0} to {d1} in one cycle");
+    // And the next estimate moves from that steady state exactly as the discrete DOB does: by its
+    // feedthrough of the torque's change and its response to the first command. (The joint rings at
+    // its 114 Hz torsional mode under the watchdog's zero torque, several Nm per period: d_hat
+    // follows tau, as it must.)
+    let cfg = flexjoint_common::config::Config::default();
+    let nominal = flexjoint_controller::NominalPlant::new(&cfg.joint, cfg.controller.nominal_link_inertia_kgm2);
+    let c = &cfg.controller;
+    let m = flexjoint_controller::DisturbanceObserver::new(
+        nominal,
+        c.q_filter_time_constant_s,
+        cfg.timing.period_s,
+        c.discretisation,
+    )
+    .matrices();
+    let from_command = (m.cd * m.bd.column(1))[(0, 0)];
+    let predicted = d_hat[0] + m.d_tau * (tau[1] - tau[0]) + from_command * tau_m[0];
+    assert!(
+        (d_hat[1] - predicted).abs() < 1e-6 * (1.0 + d_hat[1].abs()),
+        "second d_hat {} vs {predicted} from the steady state (tau {} -> {}, first command {})",
+        d_hat[1],
+        tau[0],
+        tau[1],
+        tau_m[0]
+    );
     assert_no_processes_left(&inst.name, Duration::from_secs(5));
     inst.assert_clean_after_run();
 }
@@ -368,11 +390,12 @@ fn divergence_ends_in_a_safe_stop_with_a_reason_not_nan() {
     assert_eq!(o.status.code(), Some(1), "{err}");
     assert!(err.contains("plant-sim failed: exit code 1"), "{err}");
     let log = std::fs::read_to_string(format!("{out}/plant-sim.log")).unwrap();
-    assert!(log.contains("safety stop: link angle"), "{log}");
-    let check = mcap_check(&format!("{out}/flexjoint.mcap"), &["--series", "/plant/truth.status,/plant/truth.q_rad"]);
+    assert!(log.contains("safety stop: joint 1 link angle"), "{log}");
+    let check =
+        mcap_check(&format!("{out}/flexjoint.mcap"), &["--series", "/plant/truth.status,/plant/truth.q_rad[0]"]);
     let status = series(&check, "/plant/truth.status");
     assert!(status.last().is_some_and(|&s| s as u64 & SAFETY_STOP_BIT != 0), "the last sample says why");
-    assert!(series(&check, "/plant/truth.q_rad").iter().all(|q| q.is_finite()));
+    assert!(series(&check, "/plant/truth.q_rad[0]").iter().all(|q| q.is_finite()));
     assert_no_processes_left(&inst.name, Duration::from_secs(5));
     inst.assert_clean_after_run();
 }

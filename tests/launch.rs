@@ -237,6 +237,9 @@ fn the_foxglove_layout_plots_fields_that_exist() {
         for p in panel["paths"].as_array().into_iter().flatten() {
             let value = p["value"].as_str().unwrap();
             let (topic, field) = value.split_once('.').unwrap();
+            // A per-joint field at the paper's one joint: `tau_nm[0]`.
+            let (field, index) = field.split_once('[').unwrap_or((field, "0]"));
+            assert_eq!(index, "0]", "{id}: {value} is past the one joint");
             let fields =
                 check["channels"][topic]["fields"].as_array().unwrap_or_else(|| panic!("{id}: no channel {topic}"));
             assert!(fields.iter().any(|f| f == field), "{id}: {topic} has no field {field}");

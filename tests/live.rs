@@ -134,8 +134,8 @@ fn a_foxglove_client_watches_every_topic_tunes_kp_and_the_mcap_records_the_chang
     let d = Config::default().controller;
     assert_eq!(number(&seen["kp_before"]), Some(d.kp));
     let all: Vec<&str> = seen["all"].as_array().unwrap().iter().map(|p| p["name"].as_str().unwrap()).collect();
-    for key in flexjoint_common::params::TUNABLE.iter().map(|t| t.key) {
-        assert!(all.contains(&key), "{key} not served: {all:?}");
+    for key in flexjoint_common::params::tunables(&Config::default()).iter().map(|k| k.to_string()) {
+        assert!(all.contains(&key.as_str()), "{key} not served: {all:?}");
     }
     let new_kp = 3.0;
     assert_eq!(number(&seen["set_kp"]), Some(new_kp), "the set answers with the value in force");

@@ -126,7 +126,7 @@ client.on("message", ({ subscriptionId, timestamp, data }) => {
     if (state.lastSeq !== null && BigInt(m.seq) > state.lastSeq + 1n) state.gaps += Number(BigInt(m.seq) - state.lastSeq - 1n);
     state.lastSeq = BigInt(m.seq);
     state.n += 1;
-    state.rows.push([Number(m.seq), m.u_nm, m.e_nm, m.tau_d_rate_nm_s, m.tau_rate_nm_s, m.flags === undefined ? 0 : Number(m.flags), stamp.toString()]);
+    state.rows.push([Number(m.seq), m.u_nm[0], m.e_nm[0], m.tau_d_rate_nm_s[0], m.tau_rate_nm_s[0], m.flags === undefined ? 0 : Number(m.flags), stamp.toString()]);
     if (state.n % 500 === 1 && state.raw.length < 8) {
       state.raw.push({ seq: Number(m.seq), log_time: timestamp.toString(), hex: Buffer.from(bytes).toString("hex") });
     }

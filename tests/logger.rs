@@ -9,6 +9,11 @@ use support::*;
 /// Both tests run real-time stacks: one at a time.
 static REALTIME: Mutex<()> = Mutex::new(());
 
+/// `command_flags::INPUT_REJECTED`: the cycle held its last output, not a control sample.
+const INPUT_REJECTED: u64 = 1 << 0;
+/// `command_flags::STALE_SENSOR`: the cycle commanded zero torque, not a control sample.
+const STALE_SENSOR: u64 = 1 << 2;
+
 #[test]
 fn sixty_seconds_at_1_khz_keep_every_sample() {
     let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
@@ -23,13 +28,24 @@ fn sixty_seconds_at_1_khz_keep_every_sample() {
         check["channels"]["/controller/timing"]["messages"].as_u64().unwrap() >= 55,
         "one timing summary per second"
     );
-    // `report --plot` draws this run, the latency histogram over every control sample.
+    // `report --plot` draws this run, the latency histogram over every control sample: every
+    // controller state the official reader finds that is a control sample (not a stale-sensor
+    // cycle, not a rejected input). How many there are depends on the host (a VM that stops the
+    // stack for 10 ms costs 10 of them), what report makes of them does not.
+    let states = mcap_check(&format!("{out}/flexjoint.mcap"), &["--series", "/controller/state.flags"]);
+    let control_samples = states["series"]["/controller/state.flags"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|f| f.as_u64().unwrap() & (STALE_SENSOR | INPUT_REJECTED) == 0)
+        .count();
+    assert!(control_samples > 55_000, "{control_samples} control samples in 60 s");
     let plots = inst.path("plots");
     let o = flexjoint(&["report", &out, "--plot", &plots]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{err}");
     let plotted = number_after(&err, "plotted ");
-    assert!(plotted > 59_000, "{err}");
+    assert_eq!(plotted as usize, control_samples, "{err}");
     assert_eq!(number_after(&err, "histogram of "), plotted, "{err}");
     for f in ["tau_d_vs_tau.png", "d_hat_vs_disturbance.png", "tau_m.png", "wake_latency.png"] {
         assert_eq!(png_size(&format!("{plots}/{f}")), (900, 40 + 2 * 320), "{f}");
@@ -81,10 +97,13 @@ fn a_sigkilled_logger_leaves_its_complete_chunks_readable() {
 
     let r = mcap_check(&format!("{dir}/flexjoint.mcap"), &["--recover"]);
     // ~2.5 s were recorded; the complete chunks hold all but the last, open one (16 KiB
-    // uncompressed: ~30 ms of the four 1 kHz topics). The reader stops at that incomplete record.
+    // uncompressed: ~20 ms of the four 1 kHz topics). The reader stops at that incomplete record.
+    // The counts of two topics differ by at most the logger's last batch (it drains one topic
+    // after the other, 2 ms at a time, more after a stall of its process: 47 seen under the suite's
+    // load on this VM).
     let sensor = r["messages"]["/joint/sensor"].as_u64().unwrap_or(0);
     assert!(sensor > 2000, "{r:#}");
-    assert_eq!(r["messages"]["/motor/command"].as_u64().map(|c| c.abs_diff(sensor) < 40), Some(true), "{r:#}");
+    assert_eq!(r["messages"]["/motor/command"].as_u64().map(|c| c.abs_diff(sensor) < 100), Some(true), "{r:#}");
     assert!(r["stopped_at"].as_str().is_some_and(|s| !s.is_empty()), "the file was cut: {r:#}");
     assert_no_processes_left(&inst.name, Duration::from_secs(5));
     inst.assert_clean_after_run();

@@ -28,7 +28,9 @@ class JsonDecoderFactory(McapDecoderFactory):
 
 
 def main(path, series=()):
-    """series: "topic.field" names whose values are returned in order (out["series"])."""
+    """series: "topic.field" names whose values are returned in order (out["series"]); a per-joint
+    field gives its list of the joints in use, "topic.field[i]" its element i (as Foxglove's
+    message paths write it)."""
     problems = []
     wanted = {}
     for name in series:
@@ -62,7 +64,13 @@ def main(path, series=()):
                 else:
                     c["fields"] = [s for s in getattr(decoded, "__slots__", [])]
             for field in wanted.get(channel.topic, []):
-                value = decoded.get(field) if isinstance(decoded, dict) else getattr(decoded, field)
+                name, index = field, None
+                if field.endswith("]") and "[" in field:
+                    name, index = field[:-1].split("[")
+                    index = int(index)
+                value = decoded.get(name) if isinstance(decoded, dict) else getattr(decoded, name)
+                if index is not None:
+                    value = value[index] if index < len(value) else None
                 out_series[f"{channel.topic}.{field}"].append(value)
             if c["first_log_time"] is None:
                 c["first_log_time"] = message.log_time

@@ -342,8 +342,8 @@ fn a_stalled_remote_side_costs_the_bridge_counted_drops_and_the_run_nothing() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
-/// An arm's run (`[arm]`: the `/arm/...` channels) travels the same way: the remote file holds the
-/// stack's channels, every sample, and equals the local one.
+/// An arm's run (`[arm]`: every joint in each sample of the stack's channels) travels the same
+/// way: the remote file holds the stack's channels, every sample, and equals the local one.
 #[test]
 fn a_remote_logger_records_an_arm_run_equal_to_the_local_file() {
     let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
@@ -361,19 +361,18 @@ fn a_remote_logger_records_an_arm_run_equal_to_the_local_file() {
     let run = inst.path("run");
     let (local_check, samples) = assert_mcap_holds_every_sample_of(
         &run,
-        ["/arm/sensor", "/arm/plant/truth", "/arm/command", "/arm/controller/state"],
+        ["/joint/sensor", "/plant/truth", "/motor/command", "/controller/state"],
         &[],
     );
     assert!(samples > 1900, "a 2 s run at 1 kHz: {samples}");
     let remote_mcap = format!("{out}/flexjoint.mcap");
     let remote_check = mcap_check(&remote_mcap, &[]);
-    for topic in ["/arm/sensor", "/arm/plant/truth", "/arm/command", "/arm/controller/state"] {
+    for topic in ["/joint/sensor", "/plant/truth", "/motor/command", "/controller/state"] {
         let (l, r) = (&local_check["channels"][topic], &remote_check["channels"][topic]);
         assert_eq!(r["messages"], l["messages"], "{topic}: {r:#}");
         assert_eq!(r["gaps"].as_u64(), Some(0), "{topic}: {r:#}");
         assert_eq!(r["schema"], l["schema"], "{topic}");
     }
-    assert!(remote_check["channels"].get("/joint/sensor").is_none(), "only the arm's channels");
     compare(&format!("{run}/flexjoint.mcap"), &remote_mcap, &[]);
     assert!(report["bridge_lost"].is_null(), "{report:#}");
     let _ = std::fs::remove_dir_all(&out);

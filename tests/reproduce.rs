@@ -57,7 +57,7 @@ fn reproduce_writes_every_figure_and_the_metrics_of_simulate() {
     }
     // The loop margins are analyze's.
     let a: Value = serde_json::from_slice(&flexjoint(&["analyze", "--json"]).stdout).unwrap();
-    let dm = format!("{:.0}", a[1]["delay_margin_us"].as_f64().unwrap());
+    let dm = format!("{:.0}", a["joints"][0]["modes"][1]["delay_margin_us"].as_f64().unwrap());
     let paper = table.split("## sea").next().unwrap();
     assert!(paper.lines().any(|l| l.starts_with("| pd+dob | stable |") && l.contains(&format!("| {dm} |"))), "{paper}");
     // docs/REPRODUCTION.md quotes docs/figures/metrics.md: it must be the current code's output

@@ -64,7 +64,7 @@ fn param_set_changes_the_running_controller_and_is_recorded() {
         &format!("{out}/flexjoint.mcap"),
         &[
             "--series",
-            "/controller/state.seq,/controller/state.u_nm,/controller/state.e_nm,/controller/state.tau_d_rate_nm_s,/controller/state.tau_rate_nm_s,/controller/parameters.kp,/controller/parameters.applied_cycle,/log.message",
+            "/controller/state.seq,/controller/state.u_nm[0],/controller/state.e_nm[0],/controller/state.tau_d_rate_nm_s[0],/controller/state.tau_rate_nm_s[0],/controller/parameters.kp,/controller/parameters.applied_cycle,/log.message",
         ],
     );
     let s = |k: &str| -> Vec<f64> {
@@ -72,10 +72,10 @@ fn param_set_changes_the_running_controller_and_is_recorded() {
     };
     let (seq, u, e, rd, r) = (
         s("/controller/state.seq"),
-        s("/controller/state.u_nm"),
-        s("/controller/state.e_nm"),
-        s("/controller/state.tau_d_rate_nm_s"),
-        s("/controller/state.tau_rate_nm_s"),
+        s("/controller/state.u_nm[0]"),
+        s("/controller/state.e_nm[0]"),
+        s("/controller/state.tau_d_rate_nm_s[0]"),
+        s("/controller/state.tau_rate_nm_s[0]"),
     );
     let (mut before, mut after) = (0, 0);
     for i in 0..seq.len() {

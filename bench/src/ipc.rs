@@ -10,9 +10,10 @@
 //! a hot back-to-back loop):
 //! 1. the **initiator** (plant side, this process) stamps t0, publishes a request and notifies;
 //! 2. the **responder** (controller side, a child process) takes it and publishes the reply:
-//!    *stack* — `JointSensorSample` in, the controller's own ports and [`ControlCycle::run`],
-//!    `MotorCommand` + `ControllerState` out; *bare* — `[u64; 10]` in (80 bytes, the size of a
-//!    sensor sample), `[u64; 6]` out (48 bytes, a command), default QoS, the sequence number copied;
+//!    *stack* — a `JointSensorSample` of the config's joints in, the controller's own ports and
+//!    [`ControlCycle::run`] (the config's control law: the paper's joint, or an arm's with its
+//!    gravity model), `MotorCommand` + `ControllerState` out; *bare* — a `u64` array of the size of
+//!    a sensor sample in, one of the size of a command out, default QoS, the sequence number copied;
 //! 3. the initiator takes the reply and stamps t1: round trip = t1 − t0. A round without its reply
 //!    within the window is counted as lost; a late reply to an earlier round is skipped and
 //!    counted as stale; neither is recorded.
@@ -33,6 +34,7 @@ use flexjoint_common::signals::termination_requested;
 use flexjoint_common::timing::new_histogram;
 use flexjoint_controller::cycle::ControlCycle;
 use flexjoint_ipc::services::{self, Instance, ServiceError};
+use flexjoint_nodes::controller::ControllerIo;
 use flexjoint_nodes::controller::Ports;
 use flexjoint_rt::runner::{Clock, Grid, MonotonicClock, run_periodic};
 use flexjoint_rt::session::{RtReport, RtSession};
@@ -108,9 +110,18 @@ pub enum IpcBenchError {
     /// A port of the stack's openers could not be created.
     #[error(transparent)]
     StackPort(#[from] services::PortError),
+    /// The config's controller cannot be built (a check against its URDF failed).
+    #[error(transparent)]
+    Setup(Box<flexjoint_sim::SetupError>),
     /// The peer did not answer.
     #[error("the other process did not answer within {0} s")]
     PeerSilent(f64),
+}
+
+impl From<flexjoint_sim::SetupError> for IpcBenchError {
+    fn from(e: flexjoint_sim::SetupError) -> Self {
+        IpcBenchError::Setup(Box::new(e))
+    }
 }
 
 fn port<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> IpcBenchError {
@@ -133,6 +144,8 @@ trait Side {
 // ---- stack variant ---------------------------------------------------------------------------
 
 struct StackInitiator {
+    /// Joints of the config: the samples carry them all.
+    joints: u64,
     sensor_pub: Publisher<ipc::Service, JointSensorSample, ()>,
     command_sub: Subscriber<ipc::Service, MotorCommand, ()>,
     notifier: Notifier<ipc::Service>,
@@ -148,13 +161,14 @@ struct StackInitiator {
 
 impl StackInitiator {
     /// The plant's side of the stack's topics, opened through the same functions as the plant.
-    fn open(instance: &Instance) -> Result<Self, IpcBenchError> {
+    fn open(instance: &Instance, joints: usize) -> Result<Self, IpcBenchError> {
         let node = instance.create_node("ipc-initiator")?;
         let sensor = services::open_sensor(&node)?;
         let command = services::open_command(&node)?;
         let sensor_ev = services::open_sensor_event(&node)?;
         let command_ev = services::open_command_event(&node)?;
         Ok(Self {
+            joints: joints as u64,
             sensor_pub: services::publisher(&sensor, "sensor publisher")?,
             command_sub: services::subscriber(&command, "command subscriber", Some(services::port_qos::LOOP_INPUT))?,
             notifier: services::notifier(&sensor_ev, "sensor notifier")?,
@@ -167,7 +181,13 @@ impl StackInitiator {
 
 impl Side for StackInitiator {
     fn send(&mut self, seq: u64) {
-        let sample = JointSensorSample { seq, stamp_ns: monotonic_ns(), sim_time_s: 0.0, ..Default::default() };
+        let sample = JointSensorSample {
+            seq,
+            stamp_ns: monotonic_ns(),
+            sim_time_s: 0.0,
+            joint_count: self.joints,
+            ..Default::default()
+        };
         if let Ok(s) = self.sensor_pub.loan_uninit() {
             let _ = s.write_payload(sample).send();
         }
@@ -223,17 +243,17 @@ impl Side for StackResponder {
 
 // ---- bare variant ----------------------------------------------------------------------------
 
-/// A request of the size of a `JointSensorSample` (80 bytes), sequence number first.
-type BareRequest = [u64; 10];
-/// A reply of the size of a `MotorCommand` (48 bytes), the answered sequence number first.
-type BareReply = [u64; 6];
+/// A request of the size of a `JointSensorSample`, sequence number first.
+type BareRequest = [u64; std::mem::size_of::<JointSensorSample>() / 8];
+/// A reply of the size of a `MotorCommand`, the answered sequence number first.
+type BareReply = [u64; std::mem::size_of::<MotorCommand>() / 8];
 
 const BARE_REQUEST: &str = "flexjoint/bench/bare/request";
 const BARE_REPLY: &str = "flexjoint/bench/bare/reply";
 const BARE_REQUEST_EVENT: &str = "flexjoint/bench/bare/request/event";
 const BARE_REPLY_EVENT: &str = "flexjoint/bench/bare/reply/event";
 
-struct BareSide<In: std::fmt::Debug + ZeroCopySend + 'static, Out: std::fmt::Debug + ZeroCopySend + Default + 'static> {
+struct BareSide<In: std::fmt::Debug + ZeroCopySend + 'static, Out: std::fmt::Debug + ZeroCopySend + 'static> {
     publisher: Publisher<ipc::Service, Out, ()>,
     subscriber: Subscriber<ipc::Service, In, ()>,
     notifier: Notifier<ipc::Service>,
@@ -258,7 +278,7 @@ fn bare_event(node: &Node<ipc::Service>, name: &'static str) -> Result<services:
 impl<In, Out> BareSide<In, Out>
 where
     In: std::fmt::Debug + ZeroCopySend + 'static,
-    Out: std::fmt::Debug + ZeroCopySend + Default + 'static,
+    Out: std::fmt::Debug + ZeroCopySend + 'static,
 {
     fn open(
         instance: &Instance,
@@ -308,7 +328,7 @@ impl<const N: usize> SeqPayload for [u64; N] {
 impl<In, Out> Side for BareSide<In, Out>
 where
     In: std::fmt::Debug + ZeroCopySend + SeqPayload + 'static,
-    Out: std::fmt::Debug + ZeroCopySend + Default + SeqPayload + 'static,
+    Out: std::fmt::Debug + ZeroCopySend + SeqPayload + 'static,
 {
     fn send(&mut self, seq: u64) {
         if let Ok(s) = self.publisher.loan_uninit() {
@@ -389,7 +409,7 @@ pub fn run_initiator(
 ) -> Result<IpcRun, IpcBenchError> {
     let rt = rt_settings(cfg, cfg.realtime.plant_cpu, cfg.realtime.plant_priority);
     let mut side: Box<dyn Side> = match variant {
-        Variant::Stack => Box::new(StackInitiator::open(instance)?),
+        Variant::Stack => Box::new(StackInitiator::open(instance, cfg.joint_count())?),
         Variant::Bare => Box::new(BareSide::<BareReply, BareRequest>::open(
             instance,
             "ipc-initiator",
@@ -450,7 +470,8 @@ pub fn run_responder(
     let mut side: Box<dyn Side> = match variant {
         Variant::Stack => {
             let (ports, _log) = Ports::open(instance)?;
-            Box::new(StackResponder { ports, cycle: ControlCycle::new(cfg), last: None })
+            let cycle = flexjoint_sim::setup::control_cycle(cfg)?;
+            Box::new(StackResponder { ports, cycle, last: None })
         }
         Variant::Bare => Box::new(BareSide::<BareRequest, BareReply>::open(
             instance,

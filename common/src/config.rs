@@ -20,8 +20,7 @@ use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-/// Default instance name: namespaces every iceoryx2 resource of a run.
-pub const DEFAULT_INSTANCE: &str = "flexjoint";
+pub use flexjoint_msgs::instance::{DEFAULT_INSTANCE, InstanceName, InstanceNameError};
 
 /// The whole stack's configuration (every default is the paper's Table 1 or a documented choice).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -653,9 +652,9 @@ impl Default for ZenohParams {
 }
 
 impl ZenohParams {
-    /// The topics of `stack` to bridge (every one when `topics` is empty; the names were validated).
-    pub fn bridged_topics(&self, stack: crate::topics::Stack) -> Vec<crate::topics::Topic> {
-        let all = stack.topics().iter().copied();
+    /// The topics to bridge (every one when `topics` is empty; the names were validated).
+    pub fn bridged_topics(&self) -> Vec<crate::topics::Topic> {
+        let all = crate::topics::Topic::ALL.into_iter();
         if self.topics.is_empty() {
             return all.collect();
         }
@@ -723,6 +722,12 @@ pub enum ConfigError {
         /// The allowed range, in words.
         allowed: String,
     },
+}
+
+impl From<InstanceNameError> for ConfigError {
+    fn from(e: InstanceNameError) -> Self {
+        invalid("instance", format!("{:?}", e.value), flexjoint_msgs::instance::ALLOWED)
+    }
 }
 
 impl ConfigError {
@@ -988,11 +993,11 @@ impl Config {
                 "one [[arm.joint]] table per revolute joint of the chain",
             ));
         }
-        if n > crate::samples::ARM_MAX_JOINTS {
+        if n > crate::samples::MAX_JOINTS {
             return Err(invalid(
                 "arm.joint",
                 format!("{n} [[arm.joint]] tables"),
-                &format!("at most {} joints (the arm samples' fixed capacity)", crate::samples::ARM_MAX_JOINTS),
+                &format!("at most {} joints (the samples' fixed capacity)", crate::samples::MAX_JOINTS),
             ));
         }
         let period = self.timing.period_s;
@@ -1086,81 +1091,38 @@ impl Config {
         self.arm.as_ref().map_or(0, |a| a.joints.len())
     }
 
-    /// The stack this config runs: an arm with `[arm]`, else the paper's joint.
-    pub fn stack(&self) -> crate::topics::Stack {
-        if self.arm.is_some() { crate::topics::Stack::Arm } else { crate::topics::Stack::Joint }
+    /// Whether the controller runs a control law (not in an arm's scenario `free`: zero torque,
+    /// the plant's physics check), so that its cycles are control samples with metrics.
+    pub fn runs_control_law(&self) -> bool {
+        !(self.arm.is_some() && self.scenario.arm_scenario == ArmScenario::Free)
     }
-}
 
-/// An instance name, validated once, where it is made: `[A-Za-z0-9_-]`, 1..=32 characters,
-/// starting with a letter or digit.
-///
-/// Why these rules: instance names become file-name prefixes of shared-memory segments
-/// (`fj_<name>.`, and no name contains the '.') and command-line arguments of the processes
-/// launch starts, so no leading '-' (it would be read as an option). Whoever holds an
-/// `InstanceName` (the config, `--instance`, the iceoryx2 namespace) needs no further check.
-#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(try_from = "String", into = "String")]
-pub struct InstanceName(String);
+    /// The number of joints the stack runs: the arm's, or the paper's one joint.
+    pub fn joint_count(&self) -> usize {
+        self.arm.as_ref().map_or(1, |a| a.joints.len())
+    }
 
-impl InstanceName {
-    /// Check `name` against the rules.
-    pub fn new(name: &str) -> Result<Self, ConfigError> {
-        let ok = (1..=32).contains(&name.len())
-            && name.as_bytes()[0].is_ascii_alphanumeric()
-            && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
-        if ok {
-            Ok(Self(name.to_owned()))
-        } else {
-            Err(invalid(
-                "instance",
-                format!("{name:?}"),
-                "1 ..= 32 characters of [A-Za-z0-9_-], starting with a letter or digit",
-            ))
+    /// Every joint's gear ratio n_i, joint 1 first (the paper's joint: `joint.gear_ratio`).
+    pub fn gear_ratios(&self) -> Vec<f64> {
+        match &self.arm {
+            Some(arm) => arm.joints.iter().map(|j| j.gear_ratio).collect(),
+            None => vec![self.joint.gear_ratio],
         }
     }
-    /// The name.
-    pub fn as_str(&self) -> &str {
-        &self.0
-    }
-}
 
-impl Default for InstanceName {
-    fn default() -> Self {
-        Self(DEFAULT_INSTANCE.to_owned())
+    /// The scenario's name in reports: an arm's `scenario.arm_scenario`, the paper's joint's
+    /// `scenario.reference`.
+    pub fn scenario_name(&self) -> &'static str {
+        match &self.arm {
+            Some(_) => self.scenario.arm_scenario.as_str(),
+            None => self.scenario.reference.as_str(),
+        }
     }
-}
 
-impl std::ops::Deref for InstanceName {
-    type Target = str;
-    fn deref(&self) -> &str {
-        &self.0
-    }
-}
-
-impl fmt::Display for InstanceName {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-
-impl TryFrom<String> for InstanceName {
-    type Error = ConfigError;
-    fn try_from(s: String) -> Result<Self, ConfigError> {
-        Self::new(&s)
-    }
-}
-
-impl From<InstanceName> for String {
-    fn from(n: InstanceName) -> String {
-        n.0
-    }
-}
-
-impl std::str::FromStr for InstanceName {
-    type Err = ConfigError;
-    fn from_str(s: &str) -> Result<Self, ConfigError> {
-        Self::new(s)
+    /// The joint (0-based) a run's one-line summaries follow (the live timing summary's rms e,
+    /// `metrics` in the reports): the arm's stepped joint, else the first.
+    pub fn summary_joint(&self) -> usize {
+        self.scenario.arm_step_joint.map_or(0, |j| j - 1)
     }
 }
 
@@ -1200,11 +1162,12 @@ fn cpu(key: &'static str, v: usize, cpus: usize) -> Result<(), ConfigError> {
 }
 
 impl Config {
-    /// The arm's nominal pose: `scenario.initial_link_angles_rad`, or all zeros (`[arm]`'s joint
-    /// count) when it is not given. The plant starts there; the controller takes its nominal
-    /// link inertias M_ii there; `flexjoint analyze` linearises every joint there.
-    pub fn arm_nominal_pose_rad(&self) -> Vec<f64> {
-        let n = self.arm.as_ref().map_or(0, |a| a.joints.len());
+    /// The nominal pose, one angle per joint: an arm's `scenario.initial_link_angles_rad`, or all
+    /// zeros when it is not given; the paper's joint hanging at q = 0. The plant starts there; an
+    /// arm's controller takes its nominal link inertias M_ii there; `flexjoint analyze`
+    /// linearises every joint there.
+    pub fn nominal_pose_rad(&self) -> Vec<f64> {
+        let n = self.joint_count();
         if self.scenario.initial_link_angles_rad.is_empty() {
             vec![0.0; n]
         } else {
@@ -1330,11 +1293,9 @@ mod tests {
         )
         .unwrap();
         assert_eq!(ok.zenoh.mode, ZenohMode::Client);
-        use crate::topics::Stack;
         use crate::topics::Topic;
-        assert_eq!(ok.zenoh.bridged_topics(Stack::Joint), vec![Topic::Sensor, Topic::Log]);
-        assert_eq!(ok.zenoh.bridged_topics(Stack::Arm), vec![Topic::Log]);
-        assert_eq!(Config::default().zenoh.bridged_topics(Stack::Joint), Stack::Joint.topics().to_vec());
+        assert_eq!(ok.zenoh.bridged_topics(), vec![Topic::Sensor, Topic::Log]);
+        assert_eq!(Config::default().zenoh.bridged_topics(), Topic::ALL.to_vec());
         for (text, key) in [
             ("listen = [\"udp/0.0.0.0:7447\"]", "zenoh.listen"),
             ("listen = [\"tcp/0.0.0.0\"]", "zenoh.listen"),

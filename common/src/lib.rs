@@ -1,8 +1,8 @@
 //! flexjoint's shared vocabulary: what every process must agree on.
 //!
-//! - [`samples`]: the `#[repr(C)]` layouts of every topic (the wire contract).
+//! - [`samples`], [`msg`], [`topics`], [`clock`]: the wire vocabulary, re-exported from
+//!   `flexjoint-msgs` (what a joint driver links, without this crate's toml and histograms).
 //! - [`config`]: the stack's one TOML config, with the paper's Table 1 as defaults.
-//! - [`clock`]: CLOCK_MONOTONIC and absolute-deadline sleep.
 //! - [`metrics`]: the tracking metrics every command reports, defined once.
 //! - [`timing`]: loop-timing histograms, percentile tables, `.hgrm` files.
 //! - [`signals`]: SIGINT/SIGTERM as a flag the loops poll.
@@ -15,13 +15,11 @@
 #![warn(missing_docs)]
 
 pub mod alloc_count;
-pub mod clock;
 pub mod config;
 pub mod metrics;
-pub mod msg;
 pub mod params;
 pub mod report;
-pub mod samples;
 pub mod signals;
 pub mod timing;
-pub mod topics;
+
+pub use flexjoint_msgs::{clock, msg, samples, topics};

@@ -162,8 +162,9 @@ pub struct ControllerReport {
     /// Tracking metrics (same definitions as `flexjoint simulate`); for an arm, those of its
     /// chosen joint (`scenario.arm_step_joint`, else joint 1).
     pub metrics: TrackingMetrics,
-    /// An arm's per-joint tracking metrics, joint 1 first (empty for the one-joint stack).
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    /// Every joint's tracking metrics, joint 1 first (empty when no control law runs: an arm's
+    /// scenario `free`).
+    #[serde(default)]
     pub joints: Vec<TrackingMetrics>,
     /// Real-time settings obtained.
     #[serde(flatten)]

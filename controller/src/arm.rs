@@ -1,12 +1,13 @@
-//! The arm's controller (issue #18): the paper's PD (+ DOB) of Fig. 4 on every joint, and an
-//! outer loop that sets each joint's desired torque as arms are used.
+//! An arm's outer loop (issue #18): gravity compensation from the controller's own model of the
+//! URDF, which sets each joint's desired torque for the paper's PD (+ DOB) of Fig. 4 on every
+//! joint ([`crate::cycle::ControlCycle`] runs both).
 //!
 //! ```text
 //! tau_d,i = g_i(q̂) [+ step_nm on joint j for t >= arm_step_time_s]            gravity-comp
 //! tau_m,i = TorqueController_i(tau_d,i, tau_i, theta_i', q_i')                 PD (11) + DOB (Fig. 4)
 //! ```
 //!
-//! Each joint runs its own [`TorqueController`] — the 1-DOF code unchanged, with its own nominal
+//! Each joint runs its own [`TorqueController`](crate::TorqueController) — the 1-DOF code unchanged, with its own nominal
 //! plant (eq. 8) and Q31 (eq. 10) — so whatever the other links do to joint i (inertial coupling
 //! through M(q), Coriolis/centrifugal torques, gravity error) is, for joint i's DOB, part of its
 //! lumped disturbance: what a per-joint DOB is for.
@@ -28,41 +29,24 @@
 //! **Gravity off the critical path.** g(q) by RNEA is the cycle's largest piece of work: about
 //! 0.9 µs at the median in the real-time loop (cold caches), more than the seven joint controllers
 //! together (BENCHMARKS.md "The arm"). The command of sample k therefore uses
-//! g(q̂_k), computed by [`ArmController::prepare_next`] at the end of cycle k−1, once command k−1
+//! g(q̂_k), computed by [`GravityCompensation::prepare_next`] at the end of cycle k−1, once command k−1
 //! has gone out, at the prediction q̂_k = q_{k−1} + T q'_{k−1}. The sample-to-command path holds
 //! only the joint controllers. The prediction's error is T²|q''|/2: 5e-5 rad at 100 rad/s², a few
 //! mNm of gravity. That is far below what the zero-order hold already costs the exact law, whose
 //! command acts ~0.25–1.25 ms after its sample (docs/ARM.md §7 measures the difference).
-//! [`ArmController::step`] falls back to the exact g(q_k) whenever no prediction was made for
+//! [`GravityCompensation::desired`] falls back to the exact g(q_k) whenever no prediction was made for
 //! this sample's time: the first sample, after a restart, after skipped samples.
 //! `arm.predict_gravity = false` keeps the exact law (for comparison, or a driver whose samples
 //! are not evenly spaced).
 //!
 //! The gravity model is the controller's own [`ArmModel`] (loaded from the same URDF as the plant,
-//! but a separate instance with its own workspace). [`ArmController::step`] and
-//! [`ArmController::prepare_next`] allocate nothing (N = 7 tested, `tests/arm_alloc.rs`).
+//! but a separate instance with its own workspace). [`GravityCompensation::desired`] and
+//! [`GravityCompensation::prepare_next`] allocate nothing (N = 7 tested, `tests/arm_alloc.rs`).
 
-use crate::torque::{ControlInput, ControlOutput, Desired, TorqueController};
+use crate::cycle::JointsInput;
 use flexjoint_arm::{ArmModel, ArmWorkspace};
-use flexjoint_common::config::{ArmParams, Config, ControlMode};
+use flexjoint_common::config::Config;
 use flexjoint_common::metrics::WINDOW_TOLERANCE_S;
-use flexjoint_common::samples::command_flags;
-
-/// What the controller reads from the arm's sensors at one sample: N entries per slice, joint order
-/// of the URDF chain (= `[[arm.joint]]` order).
-#[derive(Debug, Clone, Copy)]
-pub struct ArmInput<'a> {
-    /// Scenario time of the sample [s].
-    pub t_s: f64,
-    /// Measured joint torques [Nm].
-    pub tau_nm: &'a [f64],
-    /// Link angles q [rad] (for the gravity model).
-    pub link_angle_rad: &'a [f64],
-    /// Link velocities q' [rad/s].
-    pub link_velocity_rad_s: &'a [f64],
-    /// Motor velocities theta' (motor side) [rad/s].
-    pub motor_velocity_rad_s: &'a [f64],
-}
 
 /// The torque step on top of gravity compensation.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -95,71 +79,53 @@ pub fn motor_torque_limits_nm(cfg: &Config, limit_nm: f64, model: &ArmModel) -> 
         .collect()
 }
 
-/// PD (+ DOB) on every joint with gravity compensation. Build once (allocates), then call
-/// [`ArmController::step`] once per period (allocation-free).
+/// The nominal link inertia Jn,i of every joint of `cfg`'s arm [kg m^2]: the configured
+/// `arm.joint[i].nominal_link_inertia_kgm2`, else M(q_nom)_ii of `model` at the nominal pose
+/// (module doc). The DOBs' nominal plants use it, and the plant's truth defines each joint's
+/// input-equivalent disturbance against it.
+pub fn nominal_link_inertias_kgm2(cfg: &Config, model: &ArmModel) -> Vec<f64> {
+    let Some(arm) = cfg.arm.as_ref() else { return Vec::new() };
+    let mut ws = model.workspace();
+    let m_nom = model.mass_matrix(&mut ws, &cfg.nominal_pose_rad()).clone();
+    arm.joints.iter().enumerate().map(|(i, j)| j.nominal_link_inertia_kgm2.unwrap_or(m_nom[(i, i)])).collect()
+}
+
+/// Gravity compensation (+ the torque step of `scenario.arm_step_joint`): every joint's desired
+/// torque from the controller's own rigid-body model. Build once (allocates), then
+/// [`Self::desired`] once per period (allocation-free).
 #[derive(Debug, Clone)]
-pub struct ArmController {
+pub struct GravityCompensation {
     model: ArmModel,
     ws: ArmWorkspace,
-    joints: Vec<TorqueController>,
-    gear_ratio: Vec<f64>,
-    nominal_inertia_kgm2: Vec<f64>,
     g_nm: Vec<f64>,
-    out: Vec<ControlOutput>,
+    tau_d_nm: Vec<f64>,
     step: Option<ArmStep>,
-    started: bool,
     period_s: f64,
     predict: bool,
     /// The last step's predicted angles of the next sample, q + T q', and that sample's time
-    /// (None: nothing to predict from, the step did not run the law).
+    /// (None: nothing to predict from).
     q_pred_rad: Vec<f64>,
     pred_t_s: Option<f64>,
-    /// Gravity at `q_pred_rad`, for the sample at `next_t_s` ([`ArmController::prepare_next`]).
+    /// Gravity at `q_pred_rad`, for the sample at `next_t_s` ([`Self::prepare_next`]).
     g_next_nm: Vec<f64>,
     next_t_s: Option<f64>,
 }
 
-impl ArmController {
-    /// The controller of `cfg`'s `[arm]` with `model`, the controller's own rigid-body model of
-    /// the URDF (gravity set). Computes the nominal link inertias at the nominal pose and
-    /// discretises every joint's DOB.
-    ///
-    /// Panics if `cfg` has no `[arm]` or `model` has another number of joints than
-    /// `[[arm.joint]]` tables (the setup, `flexjoint_sim::arm`, checks both first with errors
-    /// naming the key).
+impl GravityCompensation {
+    /// The outer loop of `cfg`'s `[arm]` on `model`, the controller's own rigid-body model of the
+    /// URDF (gravity set).
     pub fn new(cfg: &Config, model: ArmModel) -> Self {
-        let arm: &ArmParams = cfg.arm.as_ref().expect("ArmController needs a config with [arm]");
-        let n = arm.joints.len();
-        assert_eq!(model.dof(), n, "the model has {} joints, the config {n} [[arm.joint]] tables", model.dof());
-        let mut ws = model.workspace();
-        let q_nom = cfg.arm_nominal_pose_rad();
-        let m_nom = model.mass_matrix(&mut ws, &q_nom).clone();
-        let limits_nm = motor_torque_limits_nm(cfg, cfg.controller.motor_torque_limit_nm, &model);
-        let mut joints = Vec::with_capacity(n);
-        let mut nominal_inertia_kgm2 = Vec::with_capacity(n);
-        for (i, j) in arm.joints.iter().enumerate() {
-            let jn = j.nominal_link_inertia_kgm2.unwrap_or(m_nom[(i, i)]);
-            let mut c = cfg.arm_joint_config(i, jn, jn);
-            // The plant's bound on this motor (the URDF's effort / n): the DOB must know what the
-            // motor can give, or it integrates a torque that never arrives.
-            c.controller.motor_torque_limit_nm = limits_nm[i];
-            joints.push(TorqueController::new(&c));
-            nominal_inertia_kgm2.push(jn);
-        }
+        let n = model.dof();
         let s = &cfg.scenario;
         let step = s.arm_step_joint.map(|j| ArmStep { joint: j - 1, step_nm: s.step_nm, time_s: s.arm_step_time_s });
         Self {
-            gear_ratio: arm.joints.iter().map(|j| j.gear_ratio).collect(),
+            ws: model.workspace(),
             model,
-            ws,
-            joints,
-            nominal_inertia_kgm2,
             g_nm: vec![0.0; n],
-            out: vec![ControlOutput::default(); n],
+            tau_d_nm: vec![0.0; n],
             step,
-            started: false,
             period_s: cfg.timing.period_s,
-            predict: arm.predict_gravity,
+            predict: cfg.arm.as_ref().is_none_or(|a| a.predict_gravity),
             q_pred_rad: vec![0.0; n],
             pred_t_s: None,
             g_next_nm: vec![0.0; n],
@@ -167,10 +133,10 @@ impl ArmController {
         }
     }
 
-    /// After the command of the last [`Self::step`] has gone out: gravity at the angles that step
-    /// predicted for the next sample, q̂ = q + T q' (T = `timing.period_s`), for the next step to
-    /// use if its sample comes at the predicted time. Nothing if that step did not run the law (a
-    /// rejected sample), or with `arm.predict_gravity = false`. Allocation-free.
+    /// After the command of the last [`Self::desired`] has gone out: gravity at the angles it
+    /// predicted for the next sample, q̂ = q + T q' (T = `timing.period_s`), for the next call to
+    /// use if its sample comes at the predicted time. Nothing if no prediction was made (a
+    /// rejected sample, or `arm.predict_gravity = false`). Allocation-free.
     pub fn prepare_next(&mut self) {
         self.next_t_s = None;
         if let Some(t) = self.pred_t_s.take() {
@@ -179,24 +145,10 @@ impl ArmController {
         }
     }
 
-    /// Number of joints N.
-    pub fn dof(&self) -> usize {
-        self.joints.len()
-    }
-
-    /// The control mode (the same on every joint).
-    pub fn mode(&self) -> ControlMode {
-        self.joints[0].mode()
-    }
-
-    /// Joint i's controller (its nominal plant, last output).
-    pub fn joint(&self, i: usize) -> &TorqueController {
-        &self.joints[i]
-    }
-
-    /// The nominal link inertias Jn,i in use [kg m^2].
-    pub fn nominal_link_inertias_kgm2(&self) -> &[f64] {
-        &self.nominal_inertia_kgm2
+    /// Forget the prediction (a restart, a rejected sample): the next sample gets the exact g(q).
+    pub fn forget_prediction(&mut self) {
+        self.pred_t_s = None;
+        self.next_t_s = None;
     }
 
     /// The step on top of gravity compensation, if any.
@@ -204,53 +156,23 @@ impl ArmController {
         self.step
     }
 
-    /// The gravity torques the last cycle used, g(q̂) or g(q) (module doc) [Nm].
+    /// A new height of the step (`scenario.step_nm`, tuned live), from the next sample on.
+    pub fn set_step_nm(&mut self, step_nm: f64) {
+        if let Some(s) = &mut self.step {
+            s.step_nm = step_nm;
+        }
+    }
+
+    /// The gravity torques the last call used, g(q̂) or g(q) (module doc) [Nm].
     pub fn gravity_nm(&self) -> &[f64] {
         &self.g_nm
     }
 
-    /// The last outputs, one per joint.
-    pub fn outputs(&self) -> &[ControlOutput] {
-        &self.out
-    }
-
-    /// Start over bumplessly at the next sample.
-    pub fn restart(&mut self) {
-        self.started = false;
+    /// Every joint's desired torque for sample `x`: gravity (predicted by [`Self::prepare_next`]
+    /// for this sample, else at its measured link angles) plus the step; and the prediction for
+    /// the next sample. `x`'s link angles must be finite. Allocation-free.
+    pub fn desired(&mut self, x: &JointsInput<'_>) -> &[f64] {
         self.pred_t_s = None;
-        self.next_t_s = None;
-    }
-
-    /// One control cycle: gravity (predicted by [`Self::prepare_next`] for this sample, else at
-    /// its measured link angles), the desired torques, then every joint's PD (+ DOB). Returns one
-    /// output per joint (`tau_m` is the command). A sample with a non-finite link angle is not
-    /// used: every joint repeats its last output, flagged `INPUT_REJECTED` (a non-finite torque or
-    /// velocity is handled per joint by [`TorqueController::step_to`]). Allocation-free.
-    pub fn step(&mut self, x: &ArmInput<'_>) -> &[ControlOutput] {
-        let n = self.joints.len();
-        assert!(
-            x.tau_nm.len() == n
-                && x.link_angle_rad.len() == n
-                && x.link_velocity_rad_s.len() == n
-                && x.motor_velocity_rad_s.len() == n,
-            "ArmInput slices must have {n} entries"
-        );
-        self.pred_t_s = None;
-        if !x.link_angle_rad.iter().all(|q| q.is_finite()) {
-            for (o, c) in self.out.iter_mut().zip(&self.joints) {
-                *o = *c.last_output();
-                o.flags |= command_flags::INPUT_REJECTED;
-            }
-            return &self.out;
-        }
-        if !self.started {
-            for ((c, &tau), &ratio) in self.joints.iter_mut().zip(x.tau_nm).zip(&self.gear_ratio) {
-                if tau.is_finite() {
-                    c.reset_holding(tau, tau / ratio);
-                }
-            }
-            self.started = true;
-        }
         // The prediction made for this sample's time, else g(q) of the sample (module doc).
         match self.next_t_s.take() {
             // Half a period: a real driver's sample times jitter; a skipped sample is a whole one.
@@ -265,23 +187,13 @@ impl ArmController {
             let t = x.t_s + self.period_s;
             self.pred_t_s = (t.is_finite() && self.q_pred_rad.iter().all(|p| p.is_finite())).then_some(t);
         }
-        for i in 0..n {
-            let mut tau_d = self.g_nm[i];
-            if let Some(s) = self.step
-                && s.joint == i
-                // Plant time is a sum of RK4 steps: the sample at the step time may be 1e-12 early.
-                && x.t_s >= s.time_s - WINDOW_TOLERANCE_S
-            {
-                tau_d += s.step_nm;
-            }
-            let input = ControlInput {
-                t_s: x.t_s,
-                tau_nm: x.tau_nm[i],
-                motor_velocity_rad_s: x.motor_velocity_rad_s[i],
-                link_velocity_rad_s: x.link_velocity_rad_s[i],
-            };
-            self.out[i] = self.joints[i].step_to(&input, Desired { tau: tau_d, rate: 0.0, accel: 0.0 });
+        self.tau_d_nm.copy_from_slice(&self.g_nm);
+        if let Some(s) = self.step
+            // Plant time is a sum of RK4 steps: the sample at the step time may be 1e-12 early.
+            && x.t_s >= s.time_s - WINDOW_TOLERANCE_S
+        {
+            self.tau_d_nm[s.joint] += s.step_nm;
         }
-        &self.out
+        &self.tau_d_nm
     }
 }

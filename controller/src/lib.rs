@@ -3,9 +3,11 @@
 //! - [`qfilter`]: Q31 (eq. 10) and its Bode data (Fig. 3).
 //! - [`dob`]: the nominal plant (eq. 8) and the DOB as one discrete 3-state filter.
 //! - [`torque`]: reference, PD law, modes pd / pd+dob / pd+dob+ff, saturation, fault holding.
-//! - [`cycle`]: one cycle in the stack's vocabulary (sensor sample in, command and state out).
-//! - [`arm`]: the same PD (+ DOB) on every joint of an N-joint arm, with gravity compensation from
-//!   the controller's own `flexjoint_arm::ArmModel` as the outer loop (issue #18).
+//! - [`cycle`]: one cycle in the stack's vocabulary for N joints (sensor sample in, command and
+//!   state out): a [`TorqueController`] per joint under an outer loop — the paper's reference, or
+//!   an arm's gravity compensation.
+//! - [`arm`]: an arm's outer loop, gravity compensation from the controller's own
+//!   `flexjoint_arm::ArmModel` (issue #18).
 //!
 //! Pure math in the stack's sample vocabulary: no iceoryx2, no MCAP, no CLI, no clock (the cycle is
 //! handed the time). All of it is allocation-free after construction; the controller node
@@ -19,8 +21,8 @@ pub mod dob;
 pub mod qfilter;
 pub mod torque;
 
-pub use arm::{ArmController, ArmInput};
-pub use cycle::ControlCycle;
+pub use arm::GravityCompensation;
+pub use cycle::{ControlCycle, JointSpecs, JointsInput, OuterLoop};
 pub use dob::{DisturbanceObserver, NominalPlant};
 pub use qfilter::QFilter;
 pub use torque::{ControlInput, ControlOutput, TorqueController, TorqueReference};

@@ -4,7 +4,7 @@
 use flexjoint_arm::{ArmModel, Chain};
 use flexjoint_common::alloc_count::{CountingAllocator, allocations_on_this_thread};
 use flexjoint_common::config::{Config, ControlMode};
-use flexjoint_controller::{ArmController, ArmInput};
+use flexjoint_controller::{ControlCycle, JointsInput};
 use std::path::Path;
 
 #[global_allocator]
@@ -18,8 +18,8 @@ fn the_arm_cycle_allocates_nothing_for_seven_joints() {
         cfg.controller.mode = mode;
         let arm = cfg.arm.as_ref().unwrap();
         let model = ArmModel::from_urdf_file(&arm.urdf, &Chain::Auto).unwrap().with_gravity_magnitude(9.81);
-        let mut c = ArmController::new(&cfg, model);
-        assert_eq!(c.dof(), 7);
+        let mut c = ControlCycle::arm(&cfg, model);
+        assert_eq!(c.joints(), 7);
         let (mut tau, mut q, mut dq, mut dth) = ([0.0; 7], [0.0; 7], [0.0; 7], [0.0; 7]);
         let mut sum = 0.0;
         let before = allocations_on_this_thread();
@@ -36,7 +36,7 @@ fn the_arm_cycle_allocates_nothing_for_seven_joints() {
                 q[2] = f64::NAN; // a rejected sample: held outputs, still no allocation
                 c.restart();
             }
-            let x = ArmInput {
+            let x = JointsInput {
                 t_s: t,
                 tau_nm: &tau,
                 link_angle_rad: &q,

@@ -4,7 +4,7 @@
 
 use flexjoint_arm::{ArmModel, Chain};
 use flexjoint_common::config::Config;
-use flexjoint_controller::{ArmController, ArmInput};
+use flexjoint_controller::{ControlCycle, JointsInput};
 use std::path::Path;
 
 struct Sample {
@@ -23,9 +23,9 @@ impl Sample {
         }
         Self { t, q, dq }
     }
-    fn input(&self) -> ArmInput<'_> {
+    fn input(&self) -> JointsInput<'_> {
         const TAU: [f64; 7] = [1.0; 7];
-        ArmInput {
+        JointsInput {
             t_s: self.t,
             tau_nm: &TAU,
             link_angle_rad: &self.q,
@@ -35,12 +35,12 @@ impl Sample {
     }
 }
 
-fn panda(predict: bool) -> (ArmController, ArmModel) {
+fn panda(predict: bool) -> (ControlCycle, ArmModel) {
     let mut cfg = Config::from_file(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/panda.toml")).unwrap();
     cfg.arm.as_mut().unwrap().predict_gravity = predict;
     let model =
         ArmModel::from_urdf_file(&cfg.arm.as_ref().unwrap().urdf, &Chain::Auto).unwrap().with_gravity_magnitude(9.81);
-    (ArmController::new(&cfg, model.clone()), model)
+    (ControlCycle::arm(&cfg, model.clone()), model)
 }
 
 fn gravity(model: &ArmModel, q: &[f64]) -> Vec<f64> {

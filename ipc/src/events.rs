@@ -5,8 +5,8 @@
 //! (counters are reported at the end instead).
 
 use crate::services::{self, ServiceError, StackNode};
-use flexjoint_common::clock::monotonic_ns;
-use flexjoint_common::samples::{LogEvent, LogLevel};
+use flexjoint_msgs::clock::monotonic_ns;
+use flexjoint_msgs::samples::{LogEvent, LogLevel};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
 use std::io::Write;

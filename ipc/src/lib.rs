@@ -4,13 +4,12 @@
 //! - [`runtime_dir`]: the owner-only runtime directory of the iceoryx2 registries and instance locks.
 //! - [`events`]: text events (start, stop, faults) on stderr and on the events topic.
 //!
-//! The sample layouts themselves are `flexjoint_common::samples` (with its `iceoryx2` feature,
-//! which this crate turns on). A process of the stack does, in this order:
+//! The sample layouts themselves are `flexjoint_msgs::samples` (with its `iceoryx2` feature,
+//! which this crate turns on); with `flexjoint-msgs`, this crate is all a driver in Rust links (no
+//! config file, no histograms, no JSON). A process of the stack does, in this order:
 //! ```no_run
-//! use flexjoint_common::config::Config;
 //! use flexjoint_ipc::services;
-//! let cfg = Config::load(None)?;
-//! let instance = services::Instance::new(&cfg.instance)?;
+//! let instance = services::Instance::new("flexjoint")?;
 //! let node = instance.create_node("controller")?;
 //! let sensor = services::open_sensor(&node)?;
 //! let subscriber = sensor.subscriber_builder().create()?;
@@ -24,7 +23,7 @@ pub mod services;
 
 #[cfg(test)]
 mod tests {
-    use flexjoint_common::samples::*;
+    use flexjoint_msgs::samples::*;
     use iceoryx2::prelude::ZeroCopySend;
 
     fn name<T: ZeroCopySend>() -> &'static str {
@@ -36,14 +35,14 @@ mod tests {
     /// version would let old and new processes exchange garbage.
     #[test]
     fn type_names_are_stable_and_versioned() {
-        assert_eq!(name::<JointSensorSample>(), "flexjoint::JointSensorSample_v1");
-        assert_eq!(name::<MotorCommand>(), "flexjoint::MotorCommand_v1");
-        assert_eq!(name::<ControllerState>(), "flexjoint::ControllerState_v1");
-        assert_eq!(name::<PlantTruth>(), "flexjoint::PlantTruth_v1");
+        assert_eq!(name::<JointSensorSample>(), "flexjoint::JointSensorSample_v2");
+        assert_eq!(name::<MotorCommand>(), "flexjoint::MotorCommand_v2");
+        assert_eq!(name::<ControllerState>(), "flexjoint::ControllerState_v2");
+        assert_eq!(name::<PlantTruth>(), "flexjoint::PlantTruth_v2");
         assert_eq!(name::<TimingSummary>(), "flexjoint::TimingSummary_v1");
         assert_eq!(name::<LogEvent>(), "flexjoint::LogEvent_v2");
         assert_eq!(name::<ParameterRequest>(), "flexjoint::ParameterRequest_v1");
         assert_eq!(name::<ParameterReply>(), "flexjoint::ParameterReply_v1");
-        assert_eq!(name::<ParameterState>(), "flexjoint::ParameterState_v1");
+        assert_eq!(name::<ParameterState>(), "flexjoint::ParameterState_v2");
     }
 }

@@ -16,10 +16,10 @@
 //! another's (`fj_x_` was one of `fj_x_y_`).
 
 use crate::runtime_dir::{self, RuntimeDirError};
-use flexjoint_common::config::{ConfigError, InstanceName};
-use flexjoint_common::samples::{
-    ArmCommand, ArmControllerState, ArmPlantTruth, ArmSensorSample, ControllerState, JointSensorSample, LogEvent,
-    MotorCommand, ParameterReply, ParameterRequest, ParameterState, PlantTruth, TimingSummary,
+use flexjoint_msgs::instance::{InstanceName, InstanceNameError};
+use flexjoint_msgs::samples::{
+    ControllerState, JointSensorSample, LogEvent, MotorCommand, ParameterReply, ParameterRequest, ParameterState,
+    PlantTruth, TimingSummary,
 };
 use iceoryx2::node::NodeCreationFailure;
 use iceoryx2::port::listener::{Listener, ListenerCreateError};
@@ -72,36 +72,28 @@ impl StackNode {
 
 /// Service names (relative to the instance: the instance lives in the iceoryx2 prefix).
 pub mod names {
-    /// [`flexjoint_common::samples::JointSensorSample`], plant → controller, logger.
+    /// [`flexjoint_msgs::samples::JointSensorSample`], plant → controller, logger.
     pub const SENSOR: &str = "flexjoint/joint/sensor";
     /// Event: "a new sensor sample was published" (wakes the controller in lockstep mode).
     pub const SENSOR_EVENT: &str = "flexjoint/joint/sensor/event";
-    /// [`flexjoint_common::samples::MotorCommand`], controller → plant, logger.
+    /// [`flexjoint_msgs::samples::MotorCommand`], controller → plant, logger.
     pub const COMMAND: &str = "flexjoint/motor/command";
     /// Event: "a new command was published" (wakes the plant to apply it at its arrival time).
     pub const COMMAND_EVENT: &str = "flexjoint/motor/command/event";
-    /// [`flexjoint_common::samples::ControllerState`], controller → logger.
+    /// [`flexjoint_msgs::samples::ControllerState`], controller → logger.
     pub const CONTROLLER_STATE: &str = "flexjoint/controller/state";
-    /// [`flexjoint_common::samples::PlantTruth`], plant → logger.
+    /// [`flexjoint_msgs::samples::PlantTruth`], plant → logger.
     pub const PLANT_TRUTH: &str = "flexjoint/plant/truth";
-    /// [`flexjoint_common::samples::TimingSummary`], controller → logger, launch.
+    /// [`flexjoint_msgs::samples::TimingSummary`], controller → logger, launch.
     pub const CONTROLLER_TIMING: &str = "flexjoint/controller/timing";
-    /// [`flexjoint_common::samples::LogEvent`], every process → logger, launch.
+    /// [`flexjoint_msgs::samples::LogEvent`], every process → logger, launch.
     pub const EVENTS: &str = "flexjoint/events";
-    /// [`flexjoint_common::samples::ParameterRequest`], tools (`flexjoint param`, the live view) → controller.
+    /// [`flexjoint_msgs::samples::ParameterRequest`], tools (`flexjoint param`, the live view) → controller.
     pub const PARAMETER_REQUEST: &str = "flexjoint/controller/parameters/request";
-    /// [`flexjoint_common::samples::ParameterReply`], controller → the requesting tool.
+    /// [`flexjoint_msgs::samples::ParameterReply`], controller → the requesting tool.
     pub const PARAMETER_REPLY: &str = "flexjoint/controller/parameters/reply";
-    /// [`flexjoint_common::samples::ParameterState`], controller → logger, tools (the values in force).
+    /// [`flexjoint_msgs::samples::ParameterState`], controller → logger, tools (the values in force).
     pub const PARAMETER_STATE: &str = "flexjoint/controller/parameters";
-    /// Arm sensor samples (`ArmSensorSample`, an `[arm]` run's plant → controller, logger).
-    pub const ARM_SENSOR: &str = "flexjoint/arm/sensor";
-    /// Arm motor commands (`ArmCommand`, controller → plant, logger).
-    pub const ARM_COMMAND: &str = "flexjoint/arm/command";
-    /// The arm controller's state (`ArmControllerState`, → logger).
-    pub const ARM_CONTROLLER_STATE: &str = "flexjoint/arm/controller/state";
-    /// The simulated arm's ground truth (`ArmPlantTruth`, → logger).
-    pub const ARM_PLANT_TRUTH: &str = "flexjoint/arm/plant/truth";
 }
 
 /// Largest subscriber buffer of a 1 kHz topic: one second of samples.
@@ -116,7 +108,7 @@ const MAX_NODES: usize = 6;
 pub enum ServiceError {
     /// The instance name is not usable as a file-name prefix.
     #[error(transparent)]
-    InstanceName(#[from] ConfigError),
+    InstanceName(#[from] InstanceNameError),
     /// The runtime directory is missing, unsafe or unusable.
     #[error(transparent)]
     RuntimeDir(#[from] RuntimeDirError),
@@ -605,53 +597,6 @@ pub fn open_plant_truth(node: &StackNode) -> Result<PubSub<PlantTruth>, ServiceE
     open_pubsub(node, names::PLANT_TRUTH, LOGGED)
 }
 
-/// The arm's sensor topic (an `[arm]` run; its events are the joint stack's: one instance runs
-/// one stack).
-pub fn open_arm_sensor(node: &StackNode) -> Result<PubSub<ArmSensorSample>, ServiceError> {
-    open_pubsub(node, names::ARM_SENSOR, LOGGED)
-}
-
-/// The arm's motor command topic.
-pub fn open_arm_command(node: &StackNode) -> Result<PubSub<ArmCommand>, ServiceError> {
-    open_pubsub(node, names::ARM_COMMAND, LOGGED)
-}
-
-/// The arm controller's state topic.
-pub fn open_arm_controller_state(node: &StackNode) -> Result<PubSub<ArmControllerState>, ServiceError> {
-    open_pubsub(node, names::ARM_CONTROLLER_STATE, LOGGED)
-}
-
-/// The simulated arm's ground-truth topic.
-pub fn open_arm_plant_truth(node: &StackNode) -> Result<PubSub<ArmPlantTruth>, ServiceError> {
-    open_pubsub(node, names::ARM_PLANT_TRUTH, LOGGED)
-}
-
-/// The sensor topic of one stack (what launch and tools count subscribers on).
-pub enum SensorService {
-    /// The one-joint stack's `JointSensorSample` topic.
-    Joint(PubSub<JointSensorSample>),
-    /// The arm's `ArmSensorSample` topic.
-    Arm(PubSub<ArmSensorSample>),
-}
-
-impl SensorService {
-    /// Open the sensor topic of `stack`.
-    pub fn open(node: &StackNode, stack: flexjoint_common::topics::Stack) -> Result<Self, ServiceError> {
-        Ok(match stack {
-            flexjoint_common::topics::Stack::Joint => Self::Joint(open_sensor(node)?),
-            flexjoint_common::topics::Stack::Arm => Self::Arm(open_arm_sensor(node)?),
-        })
-    }
-
-    /// Its subscribers now.
-    pub fn subscribers(&self) -> usize {
-        match self {
-            Self::Joint(s) => subscriber_count(s),
-            Self::Arm(s) => subscriber_count(s),
-        }
-    }
-}
-
 /// The once-per-second timing summary topic.
 pub fn open_controller_timing(node: &StackNode) -> Result<PubSub<TimingSummary>, ServiceError> {
     open_pubsub(
@@ -707,6 +652,7 @@ pub fn open_command_event(node: &StackNode) -> Result<EventService, ServiceError
 #[cfg(test)]
 mod tests {
     use super::*;
+    use flexjoint_msgs::samples::per_joint;
 
     #[test]
     fn instance_names_are_validated() {
@@ -788,9 +734,17 @@ mod tests {
         let publisher = s1.publisher_builder().create().unwrap();
         let subscriber = s1.subscriber_builder().buffer_size(4).create().unwrap();
         let sample = publisher.loan_uninit().unwrap();
-        sample.write_payload(JointSensorSample { seq: 7, tau_nm: 1.5, ..Default::default() }).send().unwrap();
+        sample
+            .write_payload(JointSensorSample {
+                seq: 7,
+                joint_count: 1,
+                tau_nm: per_joint(&[1.5]),
+                ..Default::default()
+            })
+            .send()
+            .unwrap();
         let got = subscriber.receive().unwrap().expect("sample");
-        assert_eq!((got.seq, got.tau_nm), (7, 1.5));
+        assert_eq!((got.seq, got.tau_nm[0]), (7, 1.5));
         assert!(!inst.shm_files().is_empty());
         assert!(!inst.remove_leftovers().unwrap(), "must refuse while our node is alive");
         drop((got, subscriber, publisher, s1, _s2, node));

@@ -1,5 +1,6 @@
 //! Live tuning from Foxglove: the WebSocket protocol's parameters (get, set, subscribe), named
-//! after the config keys of [`flexjoint_common::params::TUNABLE`], bridged to the controller's
+//! after the config keys of the run's tunables ([`flexjoint_common::params::tunables`]: the
+//! controller's, and an arm's per joint, `arm.joint[i].kp`), bridged to the controller's
 //! parameter request/reply services — the ones `flexjoint param` uses.
 //!
 //! Why a bridge and no second implementation: the controller's companion thread is the one place
@@ -21,7 +22,8 @@
 //! naming the key. Every new [`ParameterState`] that changes a value is published to the clients
 //! subscribed to it.
 
-use flexjoint_common::params::{self, ParamError, ParamValue, TUNABLE};
+use flexjoint_common::config::Config;
+use flexjoint_common::params::{self, ParamError, ParamKey, ParamValue};
 use flexjoint_common::samples::{ParameterReply, ParameterRequest, ParameterState, param_status};
 use foxglove::websocket::{
     AnyClient, GetParametersResponder, Parameter, ParameterHandler, ParameterType, ParameterValue,
@@ -38,24 +40,81 @@ pub const STATE_TIMEOUT_NS: u64 = 1_000_000_000;
 /// Set requests queued for the logger's thread; a client that sends more is told the server is busy.
 pub const SET_QUEUE: usize = 64;
 
-/// The values in force, one per [`TUNABLE`], in its order.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Values(pub Vec<ParamValue>);
+/// The run's tunables and the values in force, one per [`params::tunables`] of its config, in
+/// its order.
+#[derive(Debug, Clone)]
+pub struct Values {
+    cfg: Arc<Config>,
+    keys: Vec<ParamKey>,
+    /// The values, in the keys' order.
+    pub values: Vec<ParamValue>,
+}
+
+impl PartialEq for Values {
+    fn eq(&self, other: &Self) -> bool {
+        self.keys == other.keys && self.values == other.values
+    }
+}
 
 impl Values {
     /// From the run's config (what the controller starts with).
-    pub fn from_config(cfg: &flexjoint_common::config::Config) -> Self {
-        Values(TUNABLE.iter().map(|t| t.get(cfg)).collect())
+    pub fn from_config(cfg: &Config) -> Self {
+        let keys = params::tunables(cfg);
+        let values = keys.iter().map(|k| k.get(cfg)).collect();
+        Self { cfg: Arc::new(cfg.clone()), keys, values }
     }
 
-    /// From a published [`ParameterState`].
-    pub fn from_state(s: &ParameterState) -> Self {
-        Values(TUNABLE.iter().map(|t| t.in_state(s)).collect())
+    /// The same tunables with the values of a published [`ParameterState`].
+    pub fn with_state(&self, s: &ParameterState) -> Self {
+        Self {
+            cfg: self.cfg.clone(),
+            keys: self.keys.clone(),
+            values: self.keys.iter().map(|k| k.in_state(s)).collect(),
+        }
+    }
+
+    /// Tunables.
+    pub fn len(&self) -> usize {
+        self.keys.len()
+    }
+
+    /// No tunables.
+    pub fn is_empty(&self) -> bool {
+        self.keys.is_empty()
+    }
+
+    /// The tunable named `name`.
+    pub fn position(&self, name: &str) -> Option<usize> {
+        self.keys.iter().position(|k| k.to_string() == name)
     }
 
     /// The protocol parameter of tunable `i`.
     fn parameter(&self, i: usize) -> Parameter {
-        to_protocol(TUNABLE[i].key, &self.0[i])
+        to_protocol(&self.keys[i].to_string(), &self.values[i])
+    }
+
+    /// Why `name` is not a tunable of this run, in the words `flexjoint param` uses.
+    fn unknown(&self, name: &str) -> ParamError {
+        params::tunable(&self.cfg, name).err().unwrap_or_else(|| ParamError::UnknownKey(name.to_owned()))
+    }
+
+    /// A protocol value as a tool's value for tunable `i`, or the refusal (naming the key) when
+    /// no [`ParameterRequest`] can carry it.
+    fn request_of(&self, p: &Parameter) -> Result<(usize, ParamValue), ParamError> {
+        let i = self.position(&p.name).ok_or_else(|| self.unknown(&p.name))?;
+        let numeric = self.keys[i].is_numeric();
+        let expected = if numeric { "a number" } else { "text (\"pd\", \"pd+dob\" or \"pd+dob+ff\")" };
+        let wrong = |got: String| ParamError::WrongType { key: p.name.clone(), expected, got };
+        match &p.value {
+            Some(ParameterValue::Float64(x)) => Ok((i, ParamValue::Number(*x))),
+            Some(ParameterValue::Integer(v)) => Ok((i, ParamValue::Number(*v as f64))),
+            Some(ParameterValue::String(s)) if numeric => Ok((i, ParamValue::parse_cli(s))),
+            Some(ParameterValue::String(s)) => Ok((i, ParamValue::Text(s.clone()))),
+            Some(ParameterValue::Bool(b)) => Err(wrong(format!("the boolean {b}"))),
+            Some(ParameterValue::Array(_)) => Err(wrong("an array".to_owned())),
+            Some(ParameterValue::Dict(_)) => Err(wrong("an object".to_owned())),
+            None => Err(wrong("no value".to_owned())),
+        }
     }
 }
 
@@ -70,25 +129,6 @@ pub fn to_protocol(key: &str, v: &ParamValue) -> Parameter {
         ParamValue::Text(t) => {
             Parameter { name: key.to_owned(), r#type: None, value: Some(ParameterValue::String(t.clone())) }
         }
-    }
-}
-
-/// A protocol value as a tool's value, or the refusal (naming the key) when no
-/// [`ParameterRequest`] can carry it.
-pub fn from_protocol(p: &Parameter) -> Result<(&'static params::Tunable, ParamValue), ParamError> {
-    let t = params::tunable(&p.name)?;
-    let numeric = matches!(t.get(&flexjoint_common::config::Config::default()), ParamValue::Number(_));
-    let expected = if numeric { "a number" } else { "text (\"pd\", \"pd+dob\" or \"pd+dob+ff\")" };
-    let wrong = |got: String| ParamError::WrongType { key: t.key, expected, got };
-    match &p.value {
-        Some(ParameterValue::Float64(x)) => Ok((t, ParamValue::Number(*x))),
-        Some(ParameterValue::Integer(i)) => Ok((t, ParamValue::Number(*i as f64))),
-        Some(ParameterValue::String(s)) if numeric => Ok((t, ParamValue::parse_cli(s))),
-        Some(ParameterValue::String(s)) => Ok((t, ParamValue::Text(s.clone()))),
-        Some(ParameterValue::Bool(b)) => Err(wrong(format!("the boolean {b}"))),
-        Some(ParameterValue::Array(_)) => Err(wrong("an array".to_owned())),
-        Some(ParameterValue::Dict(_)) => Err(wrong("an object".to_owned())),
-        None => Err(wrong("no value".to_owned())),
     }
 }
 
@@ -131,12 +171,12 @@ impl ParameterHandler for Handler {
         let values = self.values.lock().unwrap_or_else(|e| e.into_inner()).clone();
         let mut out = Vec::new();
         if names.is_empty() {
-            out.extend((0..TUNABLE.len()).map(|i| values.parameter(i)));
+            out.extend((0..values.len()).map(|i| values.parameter(i)));
         }
         for n in &names {
-            match TUNABLE.iter().position(|t| t.key == n) {
+            match values.position(n) {
                 Some(i) => out.push(values.parameter(i)),
-                None => client.send_warning(ParamError::UnknownKey(n.clone()).to_string()),
+                None => client.send_warning(values.unknown(n).to_string()),
             }
         }
         responder.respond(out);
@@ -155,11 +195,8 @@ impl ParameterHandler for Handler {
             Err(TrySendError::Full(job)) | Err(TrySendError::Disconnected(job)) => {
                 client.send_error("parameter change refused: the server is busy with earlier changes; nothing changed");
                 let values = self.values.lock().unwrap_or_else(|e| e.into_inner()).clone();
-                let unchanged = job
-                    .items
-                    .iter()
-                    .filter_map(|p| TUNABLE.iter().position(|t| t.key == p.name).map(|i| values.parameter(i)))
-                    .collect();
+                let unchanged =
+                    job.items.iter().filter_map(|p| values.position(&p.name).map(|i| values.parameter(i))).collect();
                 job.responder.respond(unchanged);
             }
         }
@@ -204,18 +241,18 @@ impl ParamBridge {
     /// A new parameter state from the controller: returns the parameters whose value changed (to
     /// publish to the subscribed clients).
     pub fn on_state(&mut self, s: &ParameterState) -> Vec<Parameter> {
-        let new = Values::from_state(s);
         let changed: Vec<Parameter> = {
             let mut v = self.values.lock().unwrap_or_else(|e| e.into_inner());
-            let changed = (0..TUNABLE.len()).filter(|&i| v.0[i] != new.0[i]).map(|i| new.parameter(i)).collect();
-            *v = new.clone();
+            let new = v.with_state(s);
+            let changed = (0..new.len()).filter(|&i| v.values[i] != new.values[i]).map(|i| new.parameter(i)).collect();
+            *v = new;
             changed
         };
         self.last_state = Some(*s);
         if let Some((_, Some(Wait::State { request_id, tunable, .. }))) = &self.current
             && s.request_id == *request_id
         {
-            let p = new.parameter(*tunable);
+            let p = self.values().parameter(*tunable);
             self.item_done(p);
         }
         changed
@@ -261,6 +298,7 @@ impl ParamBridge {
                 let job = self.jobs.try_recv().ok()?;
                 self.current = Some((job, None));
             }
+            let values = self.values();
             let (job, wait) = self.current.as_mut().expect("set above");
             match *wait {
                 Some(Wait::Reply { tunable, since_ns, .. }) => {
@@ -270,7 +308,7 @@ impl ParamBridge {
                     self.counts.refused += 1;
                     job.client().send_error(format!(
                         "parameter change of `{}`: no answer from the controller within {} s (is it running?)",
-                        TUNABLE[tunable].key,
+                        self.values().keys[tunable],
                         REPLY_TIMEOUT_NS / 1_000_000_000
                     ));
                     let p = self.values().parameter(tunable);
@@ -292,21 +330,19 @@ impl ParamBridge {
                 job.responder.respond(job.answered);
                 continue;
             };
-            match from_protocol(&item) {
+            match values.request_of(&item) {
                 Err(e) => {
                     self.counts.refused += 1;
                     job.client().send_error(format!("parameter change refused: {e}"));
-                    if let Some(i) = TUNABLE.iter().position(|t| t.key == item.name) {
-                        let p = self.values().parameter(i);
-                        self.item_done(p);
+                    if let Some(i) = values.position(&item.name) {
+                        self.item_done(values.parameter(i));
                     }
                 }
-                Ok((t, value)) => {
-                    let tunable = TUNABLE.iter().position(|x| x.key == t.key).expect("a tunable");
+                Ok((tunable, value)) => {
                     let request_id = self.next_id;
                     self.next_id += 1;
                     *wait = Some(Wait::Reply { request_id, tunable, since_ns: now });
-                    return Some(ParameterRequest::new(request_id, t.key, &value));
+                    return Some(ParameterRequest::new(request_id, &values.keys[tunable].to_string(), &value));
                 }
             }
         }
@@ -332,12 +368,14 @@ mod tests {
         let kp = v.parameter(0);
         assert_eq!(kp.name, "controller.kp");
         assert_eq!((kp.r#type, kp.value), (Some(ParameterType::Float64), Some(ParameterValue::Float64(1.0))));
-        let mode = TUNABLE.iter().position(|t| t.key == "controller.mode").unwrap();
+        let mode = v.position("controller.mode").unwrap();
         assert_eq!(v.parameter(mode).value, Some(ParameterValue::String("pd+dob".into())));
     }
 
     #[test]
     fn what_no_request_can_carry_is_refused_naming_the_key() {
+        let v = Values::from_config(&Config::default());
+        let from_protocol = |p: &Parameter| v.request_of(p);
         assert_eq!(
             from_protocol(&p("controller.kp", Some(ParameterValue::Integer(3)))).unwrap().1,
             ParamValue::Number(3.0)
@@ -359,6 +397,7 @@ mod tests {
             p("controller.kp", Some(ParameterValue::Bool(true))),
             p("controller.kd_s", Some(ParameterValue::Array(vec![]))),
             p("controller.gain", Some(ParameterValue::Float64(1.0))),
+            p("arm.joint[1].kp", Some(ParameterValue::Float64(1.0))),
         ] {
             let e = from_protocol(&bad).unwrap_err().to_string();
             assert!(e.contains(&format!("`{}`", bad.name)), "{e}");
@@ -366,17 +405,21 @@ mod tests {
     }
 
     #[test]
+    fn an_arm_has_its_joints_gains_as_parameters() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/two-link.toml");
+        let v = Values::from_config(&Config::from_file(&path).unwrap());
+        assert_eq!(v.len(), 5 + 3 * 2);
+        let i = v.position("arm.joint[2].kp").expect("joint 2's kp");
+        assert_eq!(v.parameter(i).value, Some(ParameterValue::Float64(0.2)));
+        let e = v.request_of(&p("arm.joint[3].kp", Some(ParameterValue::Float64(1.0)))).unwrap_err().to_string();
+        assert!(e.contains("`arm.joint[3].kp`") && e.contains("the arm has 2 joints"), "{e}");
+    }
+
+    #[test]
     fn a_state_reports_only_the_values_it_changed() {
         let cfg = Config::default();
         let (mut b, _h) = ParamBridge::new(Values::from_config(&cfg));
-        let mut s = ParameterState {
-            kp: cfg.controller.kp,
-            kd_s: cfg.controller.kd_s,
-            mode: flexjoint_common::samples::control_mode::MODE_PD_DOB,
-            q_filter_time_constant_s: cfg.controller.q_filter_time_constant_s,
-            step_nm: cfg.scenario.step_nm,
-            ..Default::default()
-        };
+        let mut s = params::state_of(&cfg);
         assert!(b.on_state(&s).is_empty(), "the config's values are in force at the start");
         s.kp = 3.0;
         let changed = b.on_state(&s);
@@ -385,7 +428,7 @@ mod tests {
             (changed[0].name.as_str(), &changed[0].value),
             ("controller.kp", &Some(ParameterValue::Float64(3.0)))
         );
-        assert_eq!(b.values().0[0], ParamValue::Number(3.0));
+        assert_eq!(b.values().values[0], ParamValue::Number(3.0));
         assert!(b.poll(0).is_none(), "no request without a client's set");
     }
 }

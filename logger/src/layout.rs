@@ -1,19 +1,20 @@
-//! Foxglove layouts: the one-joint stack's (`foxglove/flexjoint.json`, written by hand) and an
-//! arm's, made for its N joints from the config ([`arm_layout`]): one series per joint in each
-//! plot, labelled with the URDF joint's name, so a 2-link arm shows two lines and the Panda seven
-//! (never the unused slots of the arm samples' fixed capacity).
+//! Foxglove layouts, made for a run's joints from its config ([`layout`]): one series per joint in
+//! each plot, labelled with the joint's name, so the paper's joint shows its one line per
+//! quantity, a 2-link arm two and the Panda seven (never the unused slots of the samples' fixed
+//! capacity).
 //!
-//! Why generated: the panels are the same for every arm, only N and the names differ; a file per
-//! arm written by hand would drift from the samples. `flexjoint layout` writes it; the presets'
-//! layouts in `foxglove/` are this function's output (a test keeps them equal), and a test
-//! checks every path against the fields of a recorded run.
+//! Why generated: the panels are the same for every joint count, only N and the names differ; a
+//! file per config written by hand would drift from the samples. `flexjoint layout` writes it; the
+//! presets' layouts in `foxglove/` are this function's output (a test keeps them equal), and a
+//! test checks every path against the fields of a recorded run.
+//!
+//! One rule of presentation depends on N: the torque panel overlays desired and measured torque
+//! for one joint (the paper's Figs. 5-8), and shows each joint's error e = tau_d - tau for an arm
+//! (2N overlaid lines of gravity-sized torques would hide errors of a few mNm).
 
 use serde_json::{Value, json};
 
-/// The one-joint stack's layout (`foxglove/flexjoint.json`).
-pub const JOINT_LAYOUT: &str = include_str!("../../foxglove/flexjoint.json");
-
-/// Line colours, one per joint (Tableau 10, as the one-joint layout).
+/// Line colours, one per joint (Tableau 10).
 const COLORS: [&str; 10] =
     ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf"];
 
@@ -33,62 +34,136 @@ fn plot(title: &str, paths: Vec<Value>) -> Value {
     })
 }
 
-/// One series per joint of `topic.field[i]`.
-fn per_joint(topic: &str, field: &str, joints: &[String]) -> Vec<Value> {
-    joints
-        .iter()
-        .enumerate()
-        .map(|(i, name)| path(format!("{topic}.{field}[{i}]"), format!("{} {name}", i + 1), COLORS[i % COLORS.len()]))
-        .collect()
+/// For every joint, one series per (topic.field, what) of `series`: `topic.field[i]`, labelled
+/// `what` for one joint and `i name what` for an arm.
+fn per_joint(joints: &[String], series: &[(&str, &str)]) -> Vec<Value> {
+    let one = joints.len() == 1;
+    let mut paths = Vec::new();
+    for (i, name) in joints.iter().enumerate() {
+        for (s, (field, what)) in series.iter().enumerate() {
+            let label = if one { (*what).to_owned() } else { format!("{} {name} {what}", i + 1) };
+            let color = if one { COLORS[s % COLORS.len()] } else { COLORS[(i + 3 * s) % COLORS.len()] };
+            paths.push(path(format!("{field}[{i}]"), label, color));
+        }
+    }
+    paths
 }
 
-/// The layout of an arm whose joints are `joint_names` (URDF names, chain order): per-joint plots
-/// of the torque error, the measured torque, the DOB estimate, the coupling torque it rejects,
-/// the motor command and the link angle; the loop timing; `/log`; the timing summary.
-pub fn arm_layout(joint_names: &[String]) -> Value {
+/// The layout of a run whose joints are `joint_names` (the paper's joint: `["joint"]`; an arm: the
+/// URDF's names, chain order): the torques, each DOB's estimate against the disturbance it
+/// estimates (the plant's truth), the motor torque commanded and applied, the link angles, an
+/// arm's coupling torques, the loop timing, `/log`, the timing summary and the Parameters panel
+/// (live tuning).
+pub fn layout(joint_names: &[String]) -> Value {
     let j = joint_names;
+    let one = j.len() == 1;
+    let torque = if one {
+        plot(
+            "Joint torque: desired vs measured [Nm]",
+            per_joint(
+                j,
+                &[
+                    ("/controller/state.tau_d_nm", "tau_d (desired)"),
+                    ("/controller/state.tau_nm", "tau (torque sensor)"),
+                ],
+            ),
+        )
+    } else {
+        plot("Torque error e = tau_d - tau per joint [Nm]", per_joint(j, &[("/controller/state.e_nm", "e")]))
+    };
     let timing = plot(
         "Loop timing [ns]",
         vec![
-            path("/arm/controller/state.wake_latency_ns".into(), "wake-up latency".into(), "#e377c2"),
-            path("/arm/controller/state.exec_ns".into(), "execution time".into(), "#8c564b"),
-            path("/arm/plant/truth.loop_delay_ns".into(), "loop delay (plant)".into(), "#7f7f7f"),
+            path("/controller/state.wake_latency_ns".into(), "wake-up latency".into(), "#e377c2"),
+            path("/controller/state.exec_ns".into(), "execution time".into(), "#7f7f7f"),
+            path("/plant/truth.loop_delay_ns".into(), "loop delay (plant)".into(), "#9467bd"),
         ],
     );
+    let mut panels = serde_json::Map::new();
+    panels.insert("Plot!torque".into(), torque);
+    panels.insert(
+        "Plot!disturbance".into(),
+        plot(
+            "Disturbance: DOB estimate vs what it estimates (truth) [Nm]",
+            per_joint(
+                j,
+                &[("/controller/state.d_hat_nm", "d_hat (DOB)"), ("/plant/truth.disturbance_equiv_nm", "d (true)")],
+            ),
+        ),
+    );
+    panels.insert(
+        "Plot!motor".into(),
+        plot(
+            "Motor torque [Nm]",
+            per_joint(
+                j,
+                &[
+                    ("/controller/state.tau_m_nm", "tau_m commanded"),
+                    ("/plant/truth.tau_m_applied_nm", "tau_m applied"),
+                ],
+            ),
+        ),
+    );
+    panels.insert(
+        "Plot!link".into(),
+        plot(
+            "Link angle [rad]",
+            per_joint(j, &[("/plant/truth.q_rad", "q (link)"), ("/joint/sensor.link_angle_rad", "q (encoder)")]),
+        ),
+    );
+    panels.insert("Plot!timing".into(), timing);
+    panels.insert("Log!log".into(), json!({ "topicToRender": "/log", "minLogLevel": 1 }));
+    panels.insert(
+        "RawMessages!timing".into(),
+        json!({ "topicPath": "/controller/timing", "diffEnabled": false, "expansion": "all" }),
+    );
+    panels.insert("Parameters!tuning".into(), json!({ "title": "Parameters (live connection: edit to tune)" }));
+    let plots = if one {
+        json!({
+            "direction": "row",
+            "splitPercentage": 50,
+            "first": { "direction": "column", "first": "Plot!torque", "second": "Plot!disturbance", "splitPercentage": 50 },
+            "second": { "direction": "column", "first": "Plot!motor", "second": "Plot!link", "splitPercentage": 50 },
+        })
+    } else {
+        panels.insert(
+            "Plot!coupling".into(),
+            plot(
+                "Coupling torque from the other links (truth) [Nm]",
+                per_joint(j, &[("/plant/truth.coupling_nm", "coupling")]),
+            ),
+        );
+        json!({
+            "direction": "row",
+            "splitPercentage": 33,
+            "first": { "direction": "column", "first": "Plot!torque", "second": "Plot!coupling", "splitPercentage": 50 },
+            "second": {
+                "direction": "row",
+                "splitPercentage": 50,
+                "first": { "direction": "column", "first": "Plot!disturbance", "second": "Plot!motor", "splitPercentage": 50 },
+                "second": "Plot!link",
+            },
+        })
+    };
     json!({
-        "configById": {
-            "Plot!arm_error": plot("Torque error e = tau_d - tau per joint [Nm]", per_joint("/arm/controller/state", "e_nm", j)),
-            "Plot!arm_torque": plot("Joint torque (torque sensors) [Nm]", per_joint("/arm/sensor", "tau_nm", j)),
-            "Plot!arm_dhat": plot("DOB estimate d_hat per joint [Nm]", per_joint("/arm/controller/state", "d_hat_nm", j)),
-            "Plot!arm_coupling": plot("Coupling torque from the other links (truth) [Nm]", per_joint("/arm/plant/truth", "coupling_nm", j)),
-            "Plot!arm_command": plot("Motor torque commanded [Nm]", per_joint("/arm/command", "tau_m_nm", j)),
-            "Plot!arm_q": plot("Link angle q [rad]", per_joint("/arm/plant/truth", "q_rad", j)),
-            "Plot!timing": timing,
-            "Log!log": { "topicToRender": "/log", "minLogLevel": 1 },
-            "RawMessages!timing": { "topicPath": "/controller/timing", "diffEnabled": false, "expansion": "all" },
-        },
+        "configById": panels,
         "globalVariables": {},
         "userNodes": {},
         "playbackConfig": { "speed": 1 },
         "layout": {
             "direction": "column",
-            "splitPercentage": 70,
-            "first": {
-                "direction": "row",
-                "splitPercentage": 33,
-                "first": { "direction": "column", "first": "Plot!arm_error", "second": "Plot!arm_torque", "splitPercentage": 50 },
-                "second": {
-                    "direction": "row",
-                    "splitPercentage": 50,
-                    "first": { "direction": "column", "first": "Plot!arm_dhat", "second": "Plot!arm_coupling", "splitPercentage": 50 },
-                    "second": { "direction": "column", "first": "Plot!arm_command", "second": "Plot!arm_q", "splitPercentage": 50 },
-                },
-            },
+            "splitPercentage": 66,
+            "first": plots,
             "second": {
                 "direction": "row",
                 "splitPercentage": 50,
                 "first": "Plot!timing",
-                "second": { "direction": "row", "first": "Log!log", "second": "RawMessages!timing", "splitPercentage": 60 },
+                "second": {
+                    "direction": "row",
+                    "first": "Log!log",
+                    "second": { "direction": "column", "first": "RawMessages!timing", "second": "Parameters!tuning", "splitPercentage": 55 },
+                    "splitPercentage": 60,
+                },
             },
         },
     })
@@ -99,18 +174,25 @@ mod tests {
     use super::*;
 
     #[test]
-    fn an_arm_layout_has_one_series_per_joint_and_every_panel_placed() {
+    fn a_layout_has_its_series_per_joint_and_every_panel_placed() {
         let names: Vec<String> = ["shoulder", "elbow"].map(String::from).to_vec();
-        let l = arm_layout(&names);
-        let err = &l["configById"]["Plot!arm_error"]["paths"];
+        let l = layout(&names);
+        let err = &l["configById"]["Plot!torque"]["paths"];
         assert_eq!(err.as_array().unwrap().len(), 2);
-        assert_eq!(err[1]["value"], "/arm/controller/state.e_nm[1]");
-        assert_eq!(err[1]["label"], "2 elbow");
-        let tree = l["layout"].to_string();
-        for id in l["configById"].as_object().unwrap().keys() {
-            assert!(tree.contains(&format!("\"{id}\"")), "{id} is not placed in the layout tree");
+        assert_eq!(err[1]["value"], "/controller/state.e_nm[1]");
+        assert_eq!(err[1]["label"], "2 elbow e");
+        let one = layout(&["joint".to_owned()]);
+        let torque = &one["configById"]["Plot!torque"]["paths"];
+        assert_eq!(
+            (torque[0]["value"].as_str(), torque[1]["value"].as_str()),
+            (Some("/controller/state.tau_d_nm[0]"), Some("/controller/state.tau_nm[0]"))
+        );
+        assert_eq!(torque[0]["label"], "tau_d (desired)");
+        for l in [l, one] {
+            let tree = l["layout"].to_string();
+            for id in l["configById"].as_object().unwrap().keys() {
+                assert!(tree.contains(&format!("\"{id}\"")), "{id} is not placed in the layout tree");
+            }
         }
-        let one: Value = serde_json::from_str(JOINT_LAYOUT).unwrap();
-        assert!(one["configById"].get("Plot!torque").is_some());
     }
 }

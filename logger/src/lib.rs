@@ -5,8 +5,9 @@
 //!   own `foxglove.Log`, protobuf, schema and encoding from the SDK: [`foxglove_log`]).
 //! - [`recorder`]: the MCAP file: channels, record fields on one Unix epoch, per-topic counts and
 //!   sequence gaps, metadata and attachments, zstd chunks.
-//! - [`layout`]: Foxglove layouts, the one-joint stack's and one made for an arm's N joints.
-//! - [`reader`]: reading a recorded run back for `flexjoint report`.
+//! - [`layout`]: Foxglove layouts, made for a run's joints (one, or an arm's N).
+//! - [`reader`]: reading a recorded run back for `flexjoint report`, every joint's metrics and
+//!   per-sample trace.
 //! - [`foxglove_log`]: the `/log` channel's `foxglove.Log` schema and encoding, from the SDK
 //!   (its message types only: no WebSocket server, no tokio).
 //!

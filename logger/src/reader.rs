@@ -1,7 +1,7 @@
-//! Reading a recorded run back (`flexjoint report`): counts and sequence gaps per channel, the
-//! tracking metrics with the same definitions as `flexjoint simulate` (one
-//! [`TrackingAccumulator`] for both; an arm's per joint, as its controller counts them), and the
-//! timing figures the processes attached.
+//! Reading a recorded run back (`flexjoint report`): counts and sequence gaps per channel, every
+//! joint's tracking metrics with the same definitions as `flexjoint simulate` (one
+//! [`TrackingAccumulator`] per joint, fed as the controller feeds its own), and the timing figures
+//! the processes attached.
 //!
 //! Robustness: a file that is not MCAP, is cut short (a crashed logger) or has corrupt records
 //! gives a [`ReadError`] that says which, never a panic (`tests/report.rs` feeds it truncated,
@@ -9,13 +9,10 @@
 
 use crate::recorder::MCAP_FILE;
 use crate::recorder::Topic;
-use flexjoint_common::config::ArmScenario;
 use flexjoint_common::config::Config;
 use flexjoint_common::metrics::{TrackingAccumulator, TrackingMetrics};
 use flexjoint_common::report::{self, ControllerReport, PlantReport};
-use flexjoint_common::samples::{
-    ArmControllerState, ArmSensorSample, ControllerState, JointSensorSample, PlantTruth, command_flags,
-};
+use flexjoint_common::samples::{ControllerState, JointSensorSample, PerJoint, PlantTruth, command_flags};
 use serde::Serialize;
 use std::collections::{BTreeMap, VecDeque};
 use std::fs::File;
@@ -29,15 +26,14 @@ pub struct RunSummary {
     pub path: String,
     /// Per channel: messages, sequence range, gaps (by sequence number per channel).
     pub channels: BTreeMap<String, ChannelSummary>,
-    /// `joint` (the paper's one joint) or `arm` (`[arm]` in the run's config).
-    pub stack: &'static str,
-    /// Tracking metrics over the recorded controller states, with the run's own config; for an
-    /// arm, those of the joint its controller's summary follows (the step's joint, else joint 1),
-    /// as in the launch report.
+    /// Joints N of the run (1: the paper's joint).
+    pub joints: usize,
+    /// Tracking metrics over the recorded controller states, with the run's own config, of the
+    /// joint the controller's summary follows (an arm's stepped joint, else joint 1), as in the
+    /// launch report.
     pub metrics: TrackingMetrics,
-    /// An arm's tracking metrics per joint, joint 1 first, over the recorded
-    /// `/arm/controller/state` (empty for one joint and in scenario `free`).
-    #[serde(skip_serializing_if = "Vec::is_empty")]
+    /// Every joint's tracking metrics, joint 1 first (empty in an arm's scenario `free`: no
+    /// control law).
     pub joint_metrics: Vec<TrackingMetrics>,
     /// The controller's and the plant's reports, as attached to the file (timing percentiles,
     /// counters, real-time settings), if present.
@@ -63,43 +59,19 @@ pub struct ChannelSummary {
     pub gaps: u64,
 }
 
-/// One control sample of a recorded run, for figures (`flexjoint report --plot`).
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+/// One control sample of a recorded run, for figures (`flexjoint report --plot`): the
+/// controller's state of that cycle (every joint's tau_d, tau, d_hat, tau_m, ...) and what the
+/// plant's truth says each joint's DOB should estimate.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TraceRow {
     /// Scenario time: the sim time of the sensor sample the controller used [s].
     pub t_s: f64,
-    /// tau_d [Nm].
-    pub tau_d_nm: f64,
-    /// Measured tau [Nm].
-    pub tau_nm: f64,
-    /// DOB estimate d_hat [Nm].
-    pub d_hat_nm: f64,
-    /// The true disturbance as the DOB sees it (Fig. 2's Td, `PlantTruth.disturbance_equiv_nm`)
-    /// at that sensor sample [Nm]; NaN where the run has no plant truth (a real joint driver).
-    pub td_nm: f64,
-    /// Motor torque command [Nm].
-    pub tau_m_nm: f64,
-    /// Wake-up latency of the cycle [ns] (0 in lockstep).
-    pub wake_latency_ns: u64,
-}
-
-/// One control sample of a recorded arm run, for figures: the controller's state (every joint's
-/// tau_d, tau, d_hat, tau_m, ...) and the sim time of the sensor sample it used.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ArmTraceRow {
-    /// Scenario time: the sim time of the sensor sample the controller used [s].
-    pub t_s: f64,
-    /// The controller's state of that cycle (its first `joint_count` joints are the arm's).
-    pub state: ArmControllerState,
-}
-
-/// A run's per-sample trace: the one-joint stack's or an arm's.
-#[derive(Debug, Clone, PartialEq)]
-pub enum RunTrace {
-    /// One row per control sample of the one-joint stack.
-    Joint(Vec<TraceRow>),
-    /// One row per control sample of an arm (empty in scenario `free`: no control law).
-    Arm(Vec<ArmTraceRow>),
+    /// The controller's state of that cycle (its first `joint_count` joints are the run's).
+    pub state: ControllerState,
+    /// The input-equivalent disturbance of each joint at that sensor sample
+    /// (`PlantTruth.disturbance_equiv_nm`) [Nm]; NaN where the run has no plant truth (a real
+    /// joint driver).
+    pub d_nm: PerJoint,
 }
 
 /// Why a file cannot be reported on.
@@ -170,9 +142,9 @@ pub fn read_run(path: &Path) -> Result<RunSummary, ReadError> {
 }
 
 /// Read a run's summary and its per-sample trace (one row per control sample, in the
-/// controller's order; stale-sensor cycles, an arm's rejected inputs and samples whose sensor
-/// message is missing left out: the samples the metrics count).
-pub fn read_run_trace(path: &Path) -> Result<(RunSummary, RunTrace), ReadError> {
+/// controller's order; stale-sensor cycles, rejected inputs and samples whose sensor message is
+/// missing left out: the samples the metrics count).
+pub fn read_run_trace(path: &Path) -> Result<(RunSummary, Vec<TraceRow>), ReadError> {
     read(path, true)
 }
 
@@ -213,36 +185,20 @@ fn read_at(f: &mut File, size: u64, offset: u64, length: u64, name: &str) -> Res
 /// plant truth in the file: the logger's buffers hold 1 s; 10 s of margin at 1 kHz.
 const JOIN_WINDOW: u64 = 10_000;
 
-/// A controller state the [`Join`] pairs with the sensor sample it answered.
-trait JoinedState {
-    fn sensor_seq(&self) -> u64;
-}
-
-impl JoinedState for ControllerState {
-    fn sensor_seq(&self) -> u64 {
-        self.sensor_seq
-    }
-}
-
-impl JoinedState for ArmControllerState {
-    fn sensor_seq(&self) -> u64 {
-        self.sensor_seq
-    }
-}
-
-/// The join of controller states with the sim time (sensor) and the true disturbance (truth) of
-/// the sensor sample each used, in bounded memory: entries more than [`JOIN_WINDOW`] behind are
-/// dropped, states are emitted in the controller's order as soon as their partners are known.
-struct Join<S> {
+/// The join of controller states with the sim time (sensor) and the input-equivalent
+/// disturbances (truth) of the sensor sample each used, in bounded memory: entries more than
+/// [`JOIN_WINDOW`] behind are dropped, states are emitted in the controller's order as soon as
+/// their partners are known.
+struct Join {
     want_truth: bool,
     sensors: BTreeMap<u64, f64>,
-    truth: BTreeMap<u64, f64>,
+    truth: BTreeMap<u64, PerJoint>,
     newest_sensor: u64,
     newest_truth: u64,
-    pending: VecDeque<S>,
+    pending: VecDeque<ControllerState>,
 }
 
-impl<S: JoinedState> Join<S> {
+impl Join {
     fn new(want_truth: bool) -> Self {
         Self {
             want_truth,
@@ -259,9 +215,9 @@ impl<S: JoinedState> Join<S> {
         self.newest_sensor = self.newest_sensor.max(seq);
     }
 
-    fn truth(&mut self, seq: u64, td: f64) {
+    fn truth(&mut self, seq: u64, d: PerJoint) {
         if self.want_truth {
-            self.truth.insert(seq, td);
+            self.truth.insert(seq, d);
             self.newest_truth = self.newest_truth.max(seq);
         }
     }
@@ -269,9 +225,10 @@ impl<S: JoinedState> Join<S> {
     /// Hand every state whose partners are known (or will not come: `done`, or the window passed)
     /// to `joined` with its sensor sample's sim time and its truth (NaN when not wanted or not in
     /// the file).
-    fn emit(&mut self, done: bool, mut joined: impl FnMut(&S, f64, f64)) {
+    fn emit(&mut self, done: bool, mut joined: impl FnMut(&ControllerState, f64, &PerJoint)) {
+        const NO_TRUTH: PerJoint = [f64::NAN; flexjoint_common::samples::MAX_JOINTS];
         while let Some(s) = self.pending.front() {
-            let k = s.sensor_seq();
+            let k = s.sensor_seq;
             let gone = |newest: u64| done || newest > k.saturating_add(JOIN_WINDOW);
             let Some(&t) = self.sensors.get(&k) else {
                 if gone(self.newest_sensor) {
@@ -280,63 +237,41 @@ impl<S: JoinedState> Join<S> {
                 }
                 break;
             };
-            let td = match self.truth.get(&k) {
-                Some(&td) => td,
-                None if !self.want_truth || gone(self.newest_truth) => f64::NAN,
+            let d = match self.truth.get(&k) {
+                Some(d) => *d,
+                None if !self.want_truth || gone(self.newest_truth) => NO_TRUTH,
                 None => break,
             };
-            joined(s, t, td);
+            joined(s, t, &d);
             self.pending.pop_front();
         }
         if self.sensors.len() + self.truth.len() > 4 * JOIN_WINDOW as usize {
-            let low = self.pending.front().map_or(self.newest_sensor, |s| s.sensor_seq()).saturating_sub(JOIN_WINDOW);
+            let low = self.pending.front().map_or(self.newest_sensor, |s| s.sensor_seq).saturating_sub(JOIN_WINDOW);
             self.sensors = self.sensors.split_off(&low);
             self.truth = self.truth.split_off(&low);
         }
     }
 }
 
-/// The one-joint stack's use of a joined state: the metrics and, when wanted, the trace row.
-fn one_joint_sample(
-    want_trace: bool,
-    acc: &mut TrackingAccumulator,
-    trace: &mut Vec<TraceRow>,
-) -> impl FnMut(&ControllerState, f64, f64) {
-    move |s, t, td| {
-        acc.push(t, s.e_nm, s.tau_m_nm);
-        if want_trace {
-            trace.push(TraceRow {
-                t_s: t,
-                tau_d_nm: s.tau_d_nm,
-                tau_nm: s.tau_nm,
-                d_hat_nm: s.d_hat_nm,
-                td_nm: td,
-                tau_m_nm: s.tau_m_nm,
-                wake_latency_ns: s.wake_latency_ns,
-            });
-        }
-    }
-}
-
-/// An arm's use of a joined state: every joint's metrics and, when wanted, the trace row.
-fn arm_sample<'a>(
+/// A joined state's use: every joint's metrics and, when wanted, the trace row.
+fn sample_into<'a>(
     want_trace: bool,
     accs: &'a mut [TrackingAccumulator],
-    trace: &'a mut Vec<ArmTraceRow>,
-) -> impl FnMut(&ArmControllerState, f64, f64) + 'a {
-    move |s, t, _| {
+    trace: &'a mut Vec<TraceRow>,
+) -> impl FnMut(&ControllerState, f64, &PerJoint) + 'a {
+    move |s, t, d| {
         for (i, a) in accs.iter_mut().enumerate() {
             a.push(t, s.e_nm[i], s.tau_m_nm[i]);
         }
         if want_trace {
-            trace.push(ArmTraceRow { t_s: t, state: *s });
+            trace.push(TraceRow { t_s: t, state: *s, d_nm: *d });
         }
     }
 }
 
 /// Read a run: the summary (from the end of the file), metadata and attachments (by their
 /// indexes), then every message once, from the file in pieces — never the whole file in memory.
-fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, RunTrace), ReadError> {
+fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), ReadError> {
     let path = resolve(path);
     let name = path.display().to_string();
     let (mut f, size) = open_file(&path, &name)?;
@@ -393,20 +328,16 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, RunTrace), ReadErr
         attachments.push(a.name.clone());
     }
 
-    let mut acc = TrackingAccumulator::for_run(&cfg);
     // Every control sample, in the controller's order, joined with the sensor time (and truth) of
     // the sample it used: the logger drains topics one after the other, so a controller state can
-    // precede its sensor sample in the file.
-    let mut join = Join::<ControllerState>::new(want_trace);
+    // precede its sensor sample in the file. One accumulator per joint, fed as the controller
+    // feeds its own (none when no control law runs: an arm's scenario `free`).
+    let mut join = Join::new(want_trace);
     let mut trace = Vec::new();
-    // An arm: one accumulator per joint, fed as the arm controller feeds its own (no metrics in
-    // scenario `free`, whose controller runs no law).
-    let arm_joints = cfg.arm.as_ref().map_or(0, |a| a.joints.len());
-    let arm_metrics = arm_joints > 0 && cfg.scenario.arm_scenario != ArmScenario::Free;
-    let mut arm_join = Join::<ArmControllerState>::new(false);
-    let mut arm_trace = Vec::new();
-    let mut joint_accs: Vec<TrackingAccumulator> =
-        (0..if arm_metrics { arm_joints } else { 0 }).map(|_| TrackingAccumulator::for_run(&cfg)).collect();
+    let joints = cfg.joint_count();
+    let controlled = cfg.runs_control_law();
+    let mut accs: Vec<TrackingAccumulator> =
+        (0..if controlled { joints } else { 0 }).map(|_| TrackingAccumulator::for_run(&cfg)).collect();
     let mut channels: BTreeMap<String, ChannelSummary> = BTreeMap::new();
     // The bounded reader: record and chunk lengths are capped and every chunk's CRC is checked
     // before any record in it is parsed. With the default MessageStream, a corrupt length inside a
@@ -462,54 +393,37 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, RunTrace), ReadErr
         if topic == Topic::Sensor.channel() {
             let s: JointSensorSample = decode(data).map_err(err)?;
             join.sensor(s.seq, s.sim_time_s);
-        } else if topic == Topic::ControllerState.channel() {
+        } else if controlled && topic == Topic::ControllerState.channel() {
             let s: ControllerState = decode(data).map_err(err)?;
-            // Stale-sensor cycles (zero torque, no measurement) are not control samples.
-            if s.flags & command_flags::STALE_SENSOR == 0 {
+            // Neither stale-sensor cycles (zero torque, no measurement) nor rejected inputs (the
+            // last output held) are control samples.
+            if s.flags & (command_flags::STALE_SENSOR | command_flags::INPUT_REJECTED) == 0 {
                 join.pending.push_back(s);
             }
         } else if want_trace && topic == Topic::PlantTruth.channel() {
             let s: PlantTruth = decode(data).map_err(err)?;
             join.truth(s.seq, s.disturbance_equiv_nm);
-        } else if arm_metrics && topic == Topic::ArmSensor.channel() {
-            let s: ArmSensorSample = decode(data).map_err(err)?;
-            arm_join.sensor(s.seq, s.sim_time_s);
-        } else if arm_metrics && topic == Topic::ArmControllerState.channel() {
-            let s: ArmControllerState = decode(data).map_err(err)?;
-            // As the arm controller counts: neither stale-sensor cycles nor rejected inputs.
-            if s.flags & (command_flags::STALE_SENSOR | command_flags::INPUT_REJECTED) == 0 {
-                arm_join.pending.push_back(s);
-            }
         }
-        join.emit(false, one_joint_sample(want_trace, &mut acc, &mut trace));
-        arm_join.emit(false, arm_sample(want_trace, &mut joint_accs, &mut arm_trace));
+        join.emit(false, sample_into(want_trace, &mut accs, &mut trace));
     }
-    join.emit(true, one_joint_sample(want_trace, &mut acc, &mut trace));
-    arm_join.emit(true, arm_sample(want_trace, &mut joint_accs, &mut arm_trace));
+    join.emit(true, sample_into(want_trace, &mut accs, &mut trace));
     // The /log channel's sequence numbers are the logger's own count; gaps are meaningless there.
     if let Some(c) = channels.get_mut(Topic::Log.channel()) {
         c.gaps = 0;
     }
-    let joint_metrics: Vec<TrackingMetrics> = joint_accs.iter().map(TrackingAccumulator::finish).collect();
-    let metrics = if cfg.arm.is_some() {
-        // The joint the arm controller's own summary follows (nodes/src/arm/controller.rs).
-        let chosen = cfg.scenario.arm_step_joint.map_or(0, |j| j - 1);
-        joint_metrics.get(chosen).copied().unwrap_or_else(|| acc.finish())
-    } else {
-        acc.finish()
-    };
+    let joint_metrics: Vec<TrackingMetrics> = accs.iter().map(TrackingAccumulator::finish).collect();
     let run = RunSummary {
         path: name,
-        stack: if cfg.arm.is_some() { "arm" } else { "joint" },
+        joints,
         channels,
-        metrics,
+        // The joint the controller's own summary follows (`Config::summary_joint`).
+        metrics: joint_metrics.get(cfg.summary_joint()).copied().unwrap_or_default(),
         joint_metrics,
         controller_report,
         plant_report,
         attachments,
         metadata,
     };
-    let trace = if cfg.arm.is_some() { RunTrace::Arm(arm_trace) } else { RunTrace::Joint(trace) };
     Ok((run, trace))
 }
 
@@ -519,29 +433,29 @@ mod tests {
 
     #[test]
     fn the_join_pairs_states_with_later_sensor_samples_in_order_in_bounded_memory() {
-        let mut join = Join::<ControllerState>::new(true);
-        let mut acc = TrackingAccumulator::new(flexjoint_common::metrics::MetricsSpec {
+        let mut join = Join::new(true);
+        let mut accs = [TrackingAccumulator::new(flexjoint_common::metrics::MetricsSpec {
             tone_rad_s: 0.0,
             tracking_rad_s: 0.0,
             is_step: false,
             period_s: 1e-3,
-        });
+        })];
         let mut trace = Vec::new();
         let n = 200_000u64;
         for k in 0..n {
             // The state of sample k reaches the file before its sensor sample and truth.
-            join.pending.push_back(ControllerState { sensor_seq: k, e_nm: 1.0, ..Default::default() });
-            join.emit(false, one_joint_sample(true, &mut acc, &mut trace));
+            join.pending.push_back(ControllerState { sensor_seq: k, joint_count: 1, ..Default::default() });
+            join.emit(false, sample_into(true, &mut accs, &mut trace));
             join.sensor(k, k as f64 * 1e-3);
-            join.truth(k, -(k as f64));
-            join.emit(false, one_joint_sample(true, &mut acc, &mut trace));
+            join.truth(k, flexjoint_common::samples::per_joint(&[-(k as f64)]));
+            join.emit(false, sample_into(true, &mut accs, &mut trace));
             assert!(join.sensors.len() + join.truth.len() <= 4 * JOIN_WINDOW as usize + 2);
         }
         // A state whose sensor sample never comes is dropped once the window has passed.
         join.pending.push_back(ControllerState { sensor_seq: n + 5, ..Default::default() });
-        join.emit(true, one_joint_sample(true, &mut acc, &mut trace));
+        join.emit(true, sample_into(true, &mut accs, &mut trace));
         assert_eq!(trace.len() as u64, n);
-        assert!(trace.iter().enumerate().all(|(k, r)| r.t_s == k as f64 * 1e-3 && r.td_nm == -(k as f64)));
+        assert!(trace.iter().enumerate().all(|(k, r)| r.t_s == k as f64 * 1e-3 && r.d_nm[0] == -(k as f64)));
         assert!(join.pending.is_empty());
     }
 }

@@ -24,8 +24,7 @@ use flexjoint_common::clock::EpochMap;
 use flexjoint_common::config::{Compression, LoggerParams};
 use flexjoint_common::msg::ChannelSpec;
 use flexjoint_common::samples::{
-    ArmCommand, ArmControllerState, ArmPlantTruth, ArmSensorSample, ControllerState, JointSensorSample, LogEvent,
-    MotorCommand, ParameterState, PlantTruth, TimingSummary,
+    ControllerState, JointSensorSample, LogEvent, MotorCommand, ParameterState, PlantTruth, TimingSummary,
 };
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, WriteOptions, Writer};
@@ -39,7 +38,7 @@ use std::time::Instant;
 /// Name of the MCAP file inside the run directory.
 pub const MCAP_FILE: &str = "flexjoint.mcap";
 
-pub use flexjoint_common::topics::{Stack, TOPICS, Topic};
+pub use flexjoint_common::topics::{TOPICS, Topic};
 
 pub use flexjoint_common::report::TopicStats;
 
@@ -217,7 +216,6 @@ pub struct McapRecorder {
     writer: Writer<BufWriter<File>>,
     encoder: MessageEncoder,
     channels: [u16; TOPICS],
-    stack: Stack,
     stats: [TopicStats; TOPICS],
     write_ns: u64,
     writes: u64,
@@ -234,9 +232,10 @@ impl std::fmt::Debug for McapRecorder {
     }
 }
 
-/// Every channel of `stack`'s record with its schema and encodings, in channel order: what the
-/// file declares and the live view serves (one list, so the two cannot differ).
-pub fn channel_schemas(stack: Stack) -> Vec<(Topic, ChannelSpec)> {
+/// Every channel of a run's record with its schema and encodings, in channel order: what the
+/// file declares and the live view serves (one list, so the two cannot differ). The same for any
+/// number of joints (the samples carry them all).
+pub fn channel_schemas() -> Vec<(Topic, ChannelSpec)> {
     fn ros2<T: Message>(topic: Topic) -> (Topic, ChannelSpec) {
         let spec = ChannelSpec {
             topic: topic.channel().to_owned(),
@@ -248,21 +247,11 @@ pub fn channel_schemas(stack: Stack) -> Vec<(Topic, ChannelSpec)> {
         (topic, spec)
     }
     let log = log_schema();
-    let mut channels = match stack {
-        Stack::Joint => vec![
-            ros2::<JointSensorSample>(Topic::Sensor),
-            ros2::<MotorCommand>(Topic::Command),
-            ros2::<ControllerState>(Topic::ControllerState),
-            ros2::<PlantTruth>(Topic::PlantTruth),
-        ],
-        Stack::Arm => vec![
-            ros2::<ArmSensorSample>(Topic::ArmSensor),
-            ros2::<ArmCommand>(Topic::ArmCommand),
-            ros2::<ArmControllerState>(Topic::ArmControllerState),
-            ros2::<ArmPlantTruth>(Topic::ArmPlantTruth),
-        ],
-    };
-    channels.extend([
+    vec![
+        ros2::<JointSensorSample>(Topic::Sensor),
+        ros2::<MotorCommand>(Topic::Command),
+        ros2::<ControllerState>(Topic::ControllerState),
+        ros2::<PlantTruth>(Topic::PlantTruth),
         ros2::<TimingSummary>(Topic::Timing),
         ros2::<ParameterState>(Topic::Parameters),
         (
@@ -275,13 +264,12 @@ pub fn channel_schemas(stack: Stack) -> Vec<(Topic, ChannelSpec)> {
                 message_encoding: log_message_encoding(),
             },
         ),
-    ]);
-    channels
+    ]
 }
 
 impl McapRecorder {
-    /// Create the file and declare every channel of `stack` with its schema.
-    pub fn create(path: &Path, p: &LoggerParams, time: TimeBase, stack: Stack) -> Result<Self, RecorderError> {
+    /// Create the file and declare every channel with its schema.
+    pub fn create(path: &Path, p: &LoggerParams, time: TimeBase) -> Result<Self, RecorderError> {
         // Never two writers on one file, never a previous run's file overwritten: create_new.
         let file = File::options()
             .write(true)
@@ -305,7 +293,7 @@ impl McapRecorder {
             .library(concat!("flexjoint ", env!("CARGO_PKG_VERSION"), " (mcap 0.26)"))
             .create(BufWriter::with_capacity(1 << 20, file))?;
         let mut channels = [0u16; TOPICS];
-        for (topic, c) in channel_schemas(stack) {
+        for (topic, c) in channel_schemas() {
             let id = w.add_schema(&c.schema_name, &c.schema_encoding, &c.schema_data)?;
             channels[topic as usize] = w.add_channel(id, &c.topic, &c.message_encoding, &BTreeMap::new())?;
         }
@@ -313,7 +301,6 @@ impl McapRecorder {
             writer: w,
             encoder: MessageEncoder::new(time),
             channels,
-            stack,
             stats: [TopicStats::default(); TOPICS],
             write_ns: 0,
             writes: 0,
@@ -380,11 +367,6 @@ impl McapRecorder {
     /// Show every message written from now on to `mirror` too (after the file has it).
     pub fn mirror_to(&mut self, mirror: Mirror) {
         self.mirror = Some(mirror);
-    }
-
-    /// The stack whose channels the file declares.
-    pub fn stack(&self) -> Stack {
-        self.stack
     }
 
     /// Statistics per topic so far.

@@ -56,16 +56,18 @@ mod tests {
         assert!(lines[0].starts_with("std_msgs/Header header"));
         assert!(lines[1].starts_with("uint64 seq  # "));
         assert!(lines[2].starts_with("uint64 stamp_ns  # CLOCK_MONOTONIC"));
-        assert!(lines[4].starts_with("float64 tau_nm  # "), "{}", lines[4]);
-        assert!(lines[9].starts_with("uint64 status  # "));
-        assert!(lines[10].starts_with("uint64 WATCHDOG_SAFE_TORQUE=1  # "), "{}", lines[10]);
+        assert!(lines[4].starts_with("uint64 joint_count  # "), "{}", lines[4]);
+        assert!(lines[5].starts_with("uint64 status  # "));
+        assert!(lines[6].starts_with("float64[] tau_nm  # "), "{}", lines[6]);
+        assert!(lines[11].starts_with("uint64 WATCHDOG_SAFE_TORQUE=1  # "), "{}", lines[11]);
         assert!(s.contains("uint64 SHUTDOWN=8"));
         let cmd = ros2msg_schema::<MotorCommand>();
         assert!(cmd.contains("uint64 SATURATED=2") && cmd.contains("uint64 MODE_PD_DOB=1"), "{cmd}");
     }
 
     /// The body after the encapsulation: header (sec, nanosec, frame_id "" = length 1 + NUL),
-    /// padding to 8, then the struct's fields, 8 bytes each.
+    /// padding to 8, then the struct's fields: 8 bytes each, a per-joint field its length (4
+    /// bytes, padded to 8) and its `joint_count` values.
     fn roundtrip<T: Message + Default + serde::de::DeserializeOwned + PartialEq + std::fmt::Debug>(v: T) {
         let mut buf = Vec::new();
         let h = Header::at(1_765_000_000_000_000_123);
@@ -75,7 +77,9 @@ mod tests {
         assert_eq!(&buf[8..12], &123u32.to_le_bytes());
         assert_eq!(&buf[12..16], &1u32.to_le_bytes(), "frame_id length, NUL included");
         assert_eq!(buf[16], 0);
-        assert_eq!(buf.len(), 4 + 16 + 8 * T::FIELDS.len(), "header 13 bytes + 3 of padding + fields");
+        let per_joint = T::FIELDS.iter().filter(|f| f.per_joint).count();
+        let fields = 8 * (T::FIELDS.len() - per_joint) + per_joint * (8 + 8 * v.joints());
+        assert_eq!(buf.len(), 4 + 16 + fields, "header 13 bytes + 3 of padding + fields");
         let (back, _) = cdr_encoding::from_bytes::<T, byteorder::LittleEndian>(&buf[4 + 16..]).unwrap();
         assert_eq!(back, v);
         let (stamp, again) = decode_cdr::<T>(&buf).unwrap();
@@ -84,10 +88,29 @@ mod tests {
 
     #[test]
     fn cdr_round_trips_every_topic() {
-        roundtrip(JointSensorSample { seq: 3, stamp_ns: 7, tau_nm: -1.25, status: 2, ..Default::default() });
-        roundtrip(MotorCommand { seq: 1, tau_m_nm: 0.5, ..Default::default() });
-        roundtrip(ControllerState { d_hat_nm: 3.0, exec_ns: 1234, ..Default::default() });
-        roundtrip(PlantTruth { q_rad: 0.1, cmd_seq: u64::MAX, ..Default::default() });
+        use flexjoint_common::samples::per_joint;
+        let one = |v: f64| per_joint(&[v]);
+        roundtrip(JointSensorSample {
+            seq: 3,
+            stamp_ns: 7,
+            joint_count: 1,
+            tau_nm: one(-1.25),
+            status: 2,
+            ..Default::default()
+        });
+        roundtrip(MotorCommand { seq: 1, joint_count: 1, tau_m_nm: one(0.5), ..Default::default() });
+        roundtrip(ControllerState {
+            joint_count: 7,
+            d_hat_nm: per_joint(&[3.0; 7]),
+            exec_ns: 1234,
+            ..Default::default()
+        });
+        roundtrip(PlantTruth {
+            joint_count: 2,
+            q_rad: per_joint(&[0.1, -0.2]),
+            cmd_seq: u64::MAX,
+            ..Default::default()
+        });
         roundtrip(TimingSummary { wake_max_ns: 99, rms_e_nm: 0.5, ..Default::default() });
     }
 }

@@ -90,6 +90,14 @@ pub enum BridgeError {
     Encode(#[from] RecorderError),
 }
 
+/// How long the end of a run waits for the network side to publish what is queued (a stalled
+/// remote side holds Zenoh's blocking publication; `launch` gives the bridge 10 s to end).
+const DRAIN_BOUND: Duration = Duration::from_secs(3);
+
+/// How long the end of a run waits for the end message and the session's close (both bounds
+/// together stay inside the 10 s `launch` gives the bridge to end).
+const FINISH_BOUND: Duration = Duration::from_secs(4);
+
 /// One message on its way to the network.
 struct Outgoing {
     topic: Topic,
@@ -261,9 +269,9 @@ pub fn run(cfg: &Config, opts: &BridgeOptions) -> Result<BridgeReport, BridgeErr
         message: e.to_string(),
     };
 
-    let bridged_list = cfg.zenoh.bridged_topics(cfg.stack());
+    let bridged_list = cfg.zenoh.bridged_topics();
     let mut bridged = [false; TOPICS];
-    let schemas = channel_schemas(cfg.stack());
+    let schemas = channel_schemas();
     let mut publishers: Vec<Option<zenoh::pubsub::Publisher<'static>>> = (0..TOPICS).map(|_| None).collect();
     for (topic, spec) in &schemas {
         if !bridged_list.contains(topic) {
@@ -321,11 +329,16 @@ pub fn run(cfg: &Config, opts: &BridgeOptions) -> Result<BridgeReport, BridgeErr
 
     let (queue, from_queue) = sync_channel(cfg.zenoh.queue_messages);
     let published: Arc<[AtomicU64; TOPICS]> = Arc::new(std::array::from_fn(|_| AtomicU64::new(0)));
+    // The publishing thread says when it is done (its end of `drained` drops with it).
+    let (drained_tx, drained) = std::sync::mpsc::channel::<()>();
     let network = {
         let published = published.clone();
         std::thread::Builder::new()
             .name("zenoh-publish".into())
-            .spawn(move || publish_from(from_queue, publishers, published))
+            .spawn(move || {
+                let _done = drained_tx;
+                publish_from(from_queue, publishers, published)
+            })
             .expect("spawn the bridge's publishing thread")
     };
     // Watch the remote side on the sensor topic's publisher (every remote logger subscribes to all).
@@ -343,7 +356,7 @@ pub fn run(cfg: &Config, opts: &BridgeOptions) -> Result<BridgeReport, BridgeErr
             log.warn(&format!("no remote subscriber within {} s: the run starts without one", opts.wait_remote_s));
         }
     }
-    let subs: TopicSubscribers = TopicSubscribers::open::<BridgeError>(&node, cfg.stack())?;
+    let subs: TopicSubscribers = TopicSubscribers::open::<BridgeError>(&node)?;
     let mut out =
         Outbox { encoder: MessageEncoder::new(time), bridged, queue, received: [0; TOPICS], dropped: [0; TOPICS] };
     let start = monotonic_ns();
@@ -391,10 +404,20 @@ pub fn run(cfg: &Config, opts: &BridgeOptions) -> Result<BridgeReport, BridgeErr
     };
     std::thread::sleep(Duration::from_millis(20));
     subs.drain(&mut out, &mut shutdown_seen)?;
-    // Let the network side empty the queue (bounded: a stalled link is closed by Zenoh in 5 s).
+    // Let the network side empty the queue, for at most DRAIN_BOUND: a remote side that stopped
+    // reading (stalled, not gone) can hold Zenoh's blocking publication for as long as it keeps
+    // its link open, and the bridge must end when the run does.
     let Outbox { received, dropped, queue, .. } = out;
     drop(queue);
-    let _ = network.join();
+    let stalled = matches!(drained.recv_timeout(DRAIN_BOUND), Err(std::sync::mpsc::RecvTimeoutError::Timeout));
+    if stalled {
+        log.warn(&format!(
+            "the network side did not drain within {} s (the remote side stopped reading): not waiting for it; the run's end is not sent",
+            DRAIN_BOUND.as_secs()
+        ));
+    } else {
+        let _ = network.join();
+    }
 
     let mut topics = BTreeMap::new();
     for t in bridged_list.iter().copied() {
@@ -421,17 +444,36 @@ pub fn run(cfg: &Config, opts: &BridgeOptions) -> Result<BridgeReport, BridgeErr
             .collect(),
         dropped: topics.iter().map(|(k, v)| (k.clone(), v.dropped)).collect(),
     };
-    let end_sent = session
-        .put(keys.end(), wire::to_json(&run_end))
-        .encoding(Encoding::APPLICATION_JSON)
-        .congestion_control(CongestionControl::Block)
-        .wait()
-        .is_ok();
-    // Pub/sub has no acknowledgement: give the last messages time to leave before the session
-    // closes (loopback or a LAN delivers in milliseconds).
-    std::thread::sleep(Duration::from_millis(300));
-    drop(alive);
-    let _ = session.close().wait();
+    // The end of the run, then the session's close, on a thread of their own, waited for at most
+    // FINISH_BOUND: closing a link whose peer stopped reading lingers in close(2) for up to
+    // Zenoh's 10 s TCP linger, and the bridge must end when the run does.
+    let (finished_tx, finished) = std::sync::mpsc::channel::<bool>();
+    let end_key = keys.end();
+    let finisher = std::thread::Builder::new().name("zenoh-finish".into()).spawn(move || {
+        let sent = !stalled
+            && session
+                .put(end_key, wire::to_json(&run_end))
+                .encoding(Encoding::APPLICATION_JSON)
+                .congestion_control(CongestionControl::Block)
+                .wait()
+                .is_ok();
+        // Pub/sub has no acknowledgement: give the last messages time to leave before the session
+        // closes (loopback or a LAN delivers in milliseconds).
+        std::thread::sleep(Duration::from_millis(300));
+        drop(alive);
+        let _ = session.close().wait();
+        let _ = finished_tx.send(sent);
+    });
+    let end_sent = match finisher.map(|_| finished.recv_timeout(FINISH_BOUND)) {
+        Ok(Ok(sent)) => sent,
+        _ => {
+            log.warn(&format!(
+                "the network side did not close within {} s (a remote side that stopped reading): not waiting for it",
+                FINISH_BOUND.as_secs()
+            ));
+            false
+        }
+    };
     let report = BridgeReport {
         endpoints: opts.endpoints.to_string(),
         topics,

@@ -2,17 +2,20 @@
 //! runner (`flexjoint-rt`), the math of the crates below, a typed report at the end.
 //!
 //! - [`controller`]: the 1 kHz torque loop (real time, and lockstep) and its companion thread.
-//! - [`plant`]: the simulated joint behind the sensor and command topics.
+//! - [`plant`]: the simulated joints behind the sensor and command topics.
 //! - [`logger`]: every topic of an instance into one MCAP file.
-//! - [`arm`]: the same plant and controller processes for an N-joint arm (`[arm]` configs), on
-//!   the arm's topics; `plant::run` and `controller::run` hand an `[arm]` config to them.
+//! - [`bridge`]: every topic of an instance onto Zenoh.
 //!
-//! The math lives below, free of I/O: `flexjoint-controller` (PD, DOB, Q31), `flexjoint-plant-sim`
-//! (the joint, RK4, sensors), `flexjoint-logger` (the MCAP recorder). A node adds only what needs
-//! the operating system: ports, clock, scheduling, files.
+//! One stack for any number of joints: every process is written once and the paper's joint is
+//! the case N = 1. What differs with the config — the plant's physics, the controller's outer
+//! loop — is built by `flexjoint_sim::setup`; the processes never ask which.
+//!
+//! The math lives below, free of I/O: `flexjoint-controller` (PD, DOB, Q31, gravity compensation),
+//! `flexjoint-plant-sim` (the joint, RK4, sensors, the plant's rules), `flexjoint-sim` (an arm's
+//! physics, the set-up), `flexjoint-logger` (the MCAP recorder). A node adds only what needs the
+//! operating system: ports, clock, scheduling, files.
 #![warn(missing_docs)]
 
-pub mod arm;
 pub mod bridge;
 pub mod controller;
 pub mod logger;

@@ -18,7 +18,7 @@ use flexjoint_common::report::{self, Logged, RtSettings};
 use flexjoint_common::samples::{LogEvent, LogLevel};
 use flexjoint_common::signals::termination_requested;
 use flexjoint_ipc::services::{PortError, ServiceError};
-use flexjoint_logger::recorder::{McapRecorder, RecorderError, TimeBase};
+use flexjoint_logger::recorder::{McapRecorder, RecorderError, TimeBase, Topic};
 use flexjoint_remote::wire::MetadataRecord;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -85,12 +85,12 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
     let (node, mut log) = crate::topics::open_recording_node::<LoggerError>(cfg, "logger", opts.lockstep)?;
     // The live view first: an address in use ends the logger before the stack waits for it.
     let mut live = opts.live.map(|addr| live::LiveLink::start(&node, cfg, addr)).transpose()?;
-    let subs: TopicSubscribers = TopicSubscribers::open::<LoggerError>(&node, cfg.stack())?;
+    let subs: TopicSubscribers = TopicSubscribers::open::<LoggerError>(&node)?;
     std::fs::create_dir_all(&opts.dir)
         .map_err(|source| LoggerError::Dir { path: opts.dir.display().to_string(), source })?;
     let path = opts.dir.join(MCAP_FILE);
     let time = time_base(cfg, opts.lockstep, opts.epoch.unwrap_or_else(EpochMap::now));
-    let mut rec = McapRecorder::create(&path, &cfg.logger, time, cfg.stack())?;
+    let mut rec = McapRecorder::create(&path, &cfg.logger, time)?;
     if let Some(l) = &live {
         l.mirror(&mut rec);
     }
@@ -185,7 +185,7 @@ pub(crate) fn finish_record(
     mut warn: impl FnMut(&str),
 ) -> Result<LoggerReport, LoggerError> {
     let mut topics = BTreeMap::new();
-    for &t in rec.stack().topics() {
+    for t in Topic::ALL {
         topics.insert(t.channel(), rec.stats(t));
     }
     let duration_s = (stop - start) as f64 / 1e9;

@@ -1,41 +1,61 @@
-//! The `flexjoint plant-sim` process: the simulated joint behind the sensor and command topics.
+//! The `flexjoint plant-sim` process: the simulated joints behind the sensor and command topics,
+//! for any number of joints (the paper's joint, an arm: `flexjoint_sim::setup::plant`).
 //!
 //! # Real-time mode (default): behaves like hardware
 //! Physical time is wall time on CLOCK_MONOTONIC, on a grid t_k = t0 + k T. At each tick the plant
 //! integrates to t_k, publishes the sensor sample stamped t_k (and the ground truth), and notifies
 //! the sensor event. Between ticks it sleeps in `poll(2)` on an absolute `timerfd` and the command
-//! event: when a command arrives at t_a it integrates to t_a with the old torque and then switches
-//! (zero-order hold from the real arrival time). The loop delay the joint sees is the real one.
+//! event: when a command arrives at t_a it integrates to t_a with the old torques and then
+//! switches (zero-order hold from the real arrival time). The loop delay the joints see is the real
+//! one. Ticks it woke too late for are skipped and counted; the state is integrated through them.
 //!
 //! # Lockstep mode (`--lockstep`): no wall clock
 //! Publish sample k, wait for the command answering k, apply it over exactly one period, repeat.
 //! The sequence of operations is the one of `flexjoint simulate`, so the joint-torque trace is
 //! identical to the last bit.
 //!
+//! # The rules for commands, one for every joint count
+//! - *One actuator, one commander* ([`Commander`]): commands from a second publisher while the
+//!   accepted one is connected are rejected, counted and flagged.
+//! - A command from the commander flagged SHUTDOWN ends the run, whatever it carries.
+//! - Every other command is checked as it is received: implausible (non-finite, absurd) or for
+//!   another number of joints is rejected, counted and flagged `COMMAND_REJECTED`, the previous
+//!   torques kept; then, in real time, the newest acceptable command wins.
+//! - The command watchdog (`flexjoint_plant_sim::CommandWatchdog`) puts the plant in its safe state
+//!   `plant.command_watchdog_s` after the last command, in simulated time.
+//!
 //! # Start and end
 //! The plant waits until the controller (a command publisher) and `wait_subscribers` sensor
 //! subscribers are connected, then starts the scenario clock. It ends after `scenario.duration_s`,
 //! on SIGINT/SIGTERM, or when a command carries the SHUTDOWN flag; it then publishes one last
 //! sample flagged SHUTDOWN so its peers end too.
+//!
+//! The loops take their clock, the stop signal and their ports as arguments ([`PlantIo`]), so the
+//! timing rules (watchdog, skip-and-count, the peer wait) are unit tests on a mock clock below.
 
-use flexjoint_common::clock::{NS_PER_S, monotonic_ns};
+use flexjoint_common::clock::NS_PER_S;
 use flexjoint_common::config::Config;
 pub use flexjoint_common::report::{PlantEnd, PlantReport};
 use flexjoint_common::report::{PlantTiming, RtSettings, RunMode};
 use flexjoint_common::samples::{
-    JointSensorSample, LogLevel, MotorCommand, PlantTruth, SampleCheck, SeqGaps, command_flags, sensor_status,
+    JointSensorSample, LogLevel, MotorCommand, PlantTruth, SeqGaps, command_flags, sensor_status,
 };
 use flexjoint_common::signals::termination_requested;
 use flexjoint_common::timing::{Percentiles, new_histogram, percentile_table};
 use flexjoint_ipc::events::EventLog;
 use flexjoint_ipc::services::{self, Instance, PortError, ServiceError, port_qos};
-use flexjoint_plant_sim::plant::{CommandWatchdog, PlantSim};
-use flexjoint_rt::runner::Grid;
+use flexjoint_plant_sim::{CommandWatchdog, Plant, PlantModel};
+use flexjoint_rt::runner::{Clock, Grid, MonotonicClock};
 use flexjoint_rt::session::RtSession;
-use flexjoint_rt::wakeup::{PeriodicTimer, wait_tick_or_event};
+use flexjoint_rt::wakeup::{PeriodicTimer, Wakeup, wait_tick_or_event};
+use flexjoint_sim::SetupError;
 use hdrhistogram::Histogram;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use std::cell::Cell;
 use std::time::Duration;
 
 /// How the plant process runs.
@@ -100,6 +120,9 @@ pub enum PlantError {
     /// A port could not be created or connected.
     #[error(transparent)]
     Port(#[from] PortError),
+    /// The config's plant cannot be built (a check against its URDF failed; names the key).
+    #[error(transparent)]
+    Setup(#[from] SetupError),
     /// The peers did not connect in time.
     #[error("no controller connected within {0} s (is `flexjoint controller` running with the same instance?)")]
     ConnectTimeout(f64),
@@ -109,165 +132,215 @@ pub enum PlantError {
     /// The timer could not be created.
     #[error("timerfd: {0}")]
     Timer(std::io::Error),
-    /// The arm of an `[arm]` config could not be set up (the roles check it first, naming the key).
-    #[error("{0}")]
-    ArmSetup(String),
+}
+
+/// Time and the stop signal of a loop, injected: production passes [`MonotonicClock`] and the
+/// process's termination flag; the unit tests a mock clock and a scripted signal.
+pub struct Env<'a, C: Clock> {
+    /// The clock.
+    pub clock: &'a C,
+    /// Some(signal) once the process was asked to stop.
+    pub stop: &'a dyn Fn() -> Option<i32>,
+}
+
+/// What the plant's loops need from the world besides the clock: wake-ups, commands in, samples
+/// out, the events log. [`Ports`] in production; a scripted controller in the unit tests.
+pub trait PlantIo {
+    /// Start the ticks: the first at `t0_ns`, then every `period_ns` (absolute).
+    fn start_ticks(&mut self, t0_ns: u64, period_ns: u64) -> Result<(), PlantError>;
+    /// Block until the next tick or a command event (or a signal: then nothing is set).
+    fn wait(&mut self) -> Wakeup;
+    /// The next command received, with its publisher's id (clears the command event).
+    fn next_command(&mut self) -> Option<(u128, MotorCommand)>;
+    /// Whether the command publisher `id` is still connected.
+    fn commander_connected(&self, id: u128) -> bool;
+    /// Publish a sample and its truth, then wake the controller; refusals are counted.
+    fn publish(&mut self, s: &JointSensorSample, t: &PlantTruth);
+    /// Lockstep: sleep until a command event or `timeout`.
+    fn wait_for_command(&mut self, timeout: Duration);
+    /// Publish a `/log` line without printing it (allocation-free, for the loop).
+    fn log_quiet(&mut self, level: LogLevel, text: &str);
 }
 
 /// Run the plant process until the scenario ends. Prints a refusal of any real-time setting on
 /// stderr at once; the report carries them too.
 pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
-    if cfg.arm.is_some() {
-        return crate::arm::plant::run(cfg, opts);
-    }
     // Before the ports: their shared memory gets locked too.
     let mut rt = if opts.lockstep {
         RtSession::none()
     } else {
         RtSession::start(cfg.realtime.lock_memory, cfg.realtime.cpu_latency_request_us())
     };
+    let mut plant = flexjoint_sim::setup::plant(cfg)?;
     let instance = Instance::for_mode(&cfg.instance, opts.lockstep)?;
-    let node = instance.create_node("plant-sim")?;
-    let mut log = EventLog::open(&node, "plant-sim")?;
-    let sensor_svc = services::open_sensor(&node)?;
-    let truth_svc = services::open_plant_truth(&node)?;
-    let command_svc = services::open_command(&node)?;
-    let sensor_ev = services::open_sensor_event(&node)?;
-    let command_ev = services::open_command_event(&node)?;
-    let sensor_pub = services::publisher(&sensor_svc, "sensor publisher")?;
-    let truth_pub = services::publisher(&truth_svc, "truth publisher")?;
-    let command_sub = services::subscriber(&command_svc, "command subscriber", Some(port_qos::LOOP_INPUT))?;
-    let notifier = services::notifier(&sensor_ev, "sensor notifier")?;
-    let listener = services::listener(&command_ev, "command listener")?;
-
+    let mut ports = Ports::open(&instance)?;
     if !opts.lockstep {
         rt.enter_loop(cfg.realtime.plant_cpu, (cfg.realtime.plant_priority > 0).then_some(cfg.realtime.plant_priority));
         for r in &rt.report().refusals {
-            log.warn(&format!("{r}; timing figures of this run are not real-time figures"));
+            ports.log.warn(&format!("{r}; timing figures of this run are not real-time figures"));
         }
     }
-
-    wait_for_peers(opts, || services::subscriber_count(&sensor_svc), || services::publisher_count(&command_svc))?;
+    let stop = || termination_requested();
+    let env = Env { clock: &MonotonicClock, stop: &stop };
+    wait_for_peers(
+        opts,
+        &env,
+        || services::subscriber_count(&ports.sensor_svc),
+        || services::publisher_count(&ports.command_svc),
+    )?;
     // Let the new peers' connections be established before the first sample (else it is lost).
-    services::connect(&sensor_pub, "sensor publisher")?;
-    services::connect(&truth_pub, "truth publisher")?;
+    services::connect(&ports.sensor_pub, "sensor publisher")?;
+    services::connect(&ports.truth_pub, "truth publisher")?;
 
-    let mut hist = PlantHistograms { loop_delay: new_histogram(), tick_latency: new_histogram() };
-    let ctx = Ports {
-        sensor_pub: &sensor_pub,
-        truth_pub: &truth_pub,
-        command_sub: &command_sub,
-        command_svc: &command_svc,
-        notifier: &notifier,
-        failures: Default::default(),
-    };
-    let mut plant = PlantSim::new(cfg);
-    let mut stats = Stats::default();
-    log.info(&format!(
-        "scenario started: {} mode, {} s, {}",
+    let mut work = PlantWork::new(cfg, &plant);
+    ports.log.info(&format!(
+        "scenario started: {} joint{}, {} mode, {} s, {}",
+        plant.joints(),
+        if plant.joints() == 1 { "" } else { "s" },
         if opts.lockstep { "lockstep" } else { "real-time" },
         cfg.scenario.duration_s,
         if opts.lockstep { "no real-time settings".to_owned() } else { rt.report().to_string() }
     ));
     let end = if opts.lockstep {
-        run_lockstep(cfg, opts, &ctx, &listener, &mut plant, &mut stats)?
+        run_lockstep(cfg, opts, &env, &mut ports, &mut plant, &mut work)?
     } else {
-        RealtimePlant { cfg, ports: &ctx, listener: &listener, log: &mut log }.run(&mut plant, &mut stats, &mut hist)?
+        run_realtime(cfg, &env, &mut ports, &mut plant, &mut work)?
     };
     // The last sample tells the peers the run is over.
     plant.set_status(sensor_status::SHUTDOWN, true);
-    let stamp = monotonic_ns();
-    let last = plant.sense(stamp);
-    ctx.publish(&last, &plant.truth(stamp));
+    let stamp = env.clock.now_ns();
+    let (last, truth) = (plant.sense(stamp), plant.truth(stamp));
+    ports.publish(&last, &truth);
+    let report = finish(cfg, opts, &mut ports, &plant, &work, end, &rt);
+    Ok(PlantRun { report, loop_delay: work.hist.loop_delay, tick_latency: work.hist.tick_latency })
+}
 
-    if stats.watchdog_trips > 0 {
+/// The end of a run: its events and its report.
+fn finish<M: PlantModel>(
+    cfg: &Config,
+    opts: &PlantOptions,
+    ports: &mut Ports,
+    plant: &Plant<M>,
+    work: &PlantWork,
+    end: PlantEnd,
+    rt: &RtSession,
+) -> PlantReport {
+    let (log, s, wd) = (&mut ports.log, &work.stats, &work.watchdog);
+    if wd.trips() > 0 {
         log.warn(&format!(
-            "command watchdog tripped {} times: zero motor torque while no command came for {:.1} ms (see WATCHDOG_SAFE_TORQUE in the samples)",
-            stats.watchdog_trips,
+            "command watchdog tripped {} times: the safe state ({}) while no command came for {:.1} ms (see WATCHDOG_SAFE_TORQUE in the samples)",
+            wd.trips(),
+            plant.safe_state(),
             cfg.plant.command_watchdog_s * 1e3
         ));
     }
-    if ctx.failures.get() > 0 {
-        log.warn(&format!("{} loans/sends/notifications were refused by iceoryx2 during the run", ctx.failures.get()));
+    if ports.failures.get() > 0 {
+        log.warn(&format!(
+            "{} loans/sends/notifications were refused by iceoryx2 during the run",
+            ports.failures.get()
+        ));
     }
-    if stats.commander.foreign > 0 {
+    if s.commander.foreign > 0 {
         log.warn(&format!(
             "rejected {} commands from a second command publisher while the accepted controller was connected (one actuator, one commander)",
-            stats.commander.foreign
+            s.commander.foreign
         ));
     }
     match &end {
         PlantEnd::SafetyStop(reason) => log.error(&format!("safety stop: {reason}; zero motor torque")),
         other => log.info(&format!(
             "run ended ({other:?}): {} samples, {} commands applied, {} rejected, {} missed ticks",
-            stats.published,
-            stats.applied,
+            s.published,
+            s.applied,
             plant.rejected_commands(),
-            stats.missed_ticks
+            s.missed_ticks
         )),
     }
-    let report = PlantReport {
+    PlantReport {
         mode: RunMode::of(opts.lockstep),
         timing: PlantTiming {
-            samples_published: stats.published,
-            commands_applied: stats.applied,
+            samples_published: s.published,
+            commands_applied: s.applied,
             commands_rejected: plant.rejected_commands(),
-            publish_failures: ctx.failures.get(),
-            missed_ticks: stats.missed_ticks,
-            command_seq_gaps: stats.gaps.gaps(),
-            loop_delay: Percentiles::of(&hist.loop_delay),
+            publish_failures: ports.failures.get(),
+            missed_ticks: s.missed_ticks,
+            command_seq_gaps: s.gaps.gaps(),
+            loop_delay: Percentiles::of(&work.hist.loop_delay),
             end,
         },
-        commands_from_second_publisher: stats.commander.foreign,
-        watchdog_trips: stats.watchdog_trips,
-        longest_watchdog_safe_torque_ms: stats.longest_safe_torque_s * 1e3,
-        max_abs_applied_torque_nm: stats.max_abs_applied_nm,
-        tick_latency: Percentiles::of(&hist.tick_latency),
+        commands_from_second_publisher: s.commander.foreign,
+        watchdog_trips: wd.trips(),
+        longest_watchdog_safe_torque_ms: wd.longest_safe_state_s() * 1e3,
+        max_abs_applied_torque_nm: s.max_abs_applied_nm,
+        tick_latency: Percentiles::of(&work.hist.tick_latency),
         rt: if opts.lockstep { RtSettings::lockstep() } else { rt.report().settings() },
-    };
-    Ok(PlantRun { report, loop_delay: hist.loop_delay, tick_latency: hist.tick_latency })
+    }
 }
 
 /// Wait for the peers: a command publisher (the controller) and `opts.wait_subscribers` sensor
-/// subscribers, or a termination signal.
-pub(crate) fn wait_for_peers(
+/// subscribers, or a termination signal; at most `opts.connect_timeout_s` on `env`'s clock.
+pub fn wait_for_peers<C: Clock>(
     opts: &PlantOptions,
+    env: &Env<'_, C>,
     sensor_subscribers: impl Fn() -> usize,
     command_publishers: impl Fn() -> usize,
 ) -> Result<(), PlantError> {
-    let deadline = monotonic_ns() + (opts.connect_timeout_s * 1e9) as u64;
+    let deadline = env.clock.now_ns() + (opts.connect_timeout_s * 1e9) as u64;
     loop {
         if sensor_subscribers() >= opts.wait_subscribers && command_publishers() >= 1 {
             return Ok(());
         }
-        if termination_requested().is_some() {
+        if (env.stop)().is_some() {
             return Ok(());
         }
-        if monotonic_ns() > deadline {
+        if env.clock.now_ns() > deadline {
             return Err(PlantError::ConnectTimeout(opts.connect_timeout_s));
         }
-        std::thread::sleep(Duration::from_millis(1));
+        env.clock.sleep_until_ns(env.clock.now_ns() + 1_000_000);
     }
 }
 
-struct Ports<'a> {
-    sensor_pub: &'a iceoryx2::port::publisher::Publisher<ipc::Service, JointSensorSample, ()>,
-    truth_pub: &'a iceoryx2::port::publisher::Publisher<ipc::Service, PlantTruth, ()>,
-    command_sub: &'a iceoryx2::port::subscriber::Subscriber<ipc::Service, MotorCommand, ()>,
-    command_svc: &'a services::PubSub<MotorCommand>,
-    notifier: &'a iceoryx2::port::notifier::Notifier<ipc::Service>,
+/// The plant's ports, events log and refusal count.
+pub struct Ports {
+    sensor_pub: Publisher<ipc::Service, JointSensorSample, ()>,
+    truth_pub: Publisher<ipc::Service, PlantTruth, ()>,
+    command_sub: Subscriber<ipc::Service, MotorCommand, ()>,
+    notifier: Notifier<ipc::Service>,
+    listener: Listener<ipc::Service>,
+    timer: Option<PeriodicTimer>,
     /// Loans, sends and notifications refused so far (a `Cell`: single-threaded, no lock).
-    failures: std::cell::Cell<u64>,
+    failures: Cell<u64>,
+    log: EventLog,
+    sensor_svc: services::PubSub<JointSensorSample>,
+    command_svc: services::PubSub<MotorCommand>,
+    _services: (services::PubSub<PlantTruth>, services::EventService, services::EventService),
+    _node: services::StackNode,
 }
 
-impl Ports<'_> {
-    /// Publish a sensor sample and its ground truth in place (loan API), then wake the controller.
-    /// Every refused loan, send or notification is counted (reported as `publish_failures`).
-    fn publish(&self, s: &JointSensorSample, truth: &PlantTruth) {
-        let failed = u64::from(!send(self.sensor_pub, *s))
-            + u64::from(!send(self.truth_pub, *truth))
-            + u64::from(self.notifier.notify().is_err());
-        self.failures.set(self.failures.get() + failed);
+impl Ports {
+    /// The plant's node and every port it uses.
+    pub fn open(instance: &Instance) -> Result<Self, PlantError> {
+        let node = instance.create_node("plant-sim")?;
+        let log = EventLog::open(&node, "plant-sim")?;
+        let sensor_svc = services::open_sensor(&node)?;
+        let truth_svc = services::open_plant_truth(&node)?;
+        let command_svc = services::open_command(&node)?;
+        let sensor_ev = services::open_sensor_event(&node)?;
+        let command_ev = services::open_command_event(&node)?;
+        Ok(Self {
+            sensor_pub: services::publisher(&sensor_svc, "sensor publisher")?,
+            truth_pub: services::publisher(&truth_svc, "truth publisher")?,
+            command_sub: services::subscriber(&command_svc, "command subscriber", Some(port_qos::LOOP_INPUT))?,
+            notifier: services::notifier(&sensor_ev, "sensor notifier")?,
+            listener: services::listener(&command_ev, "command listener")?,
+            timer: None,
+            failures: Cell::new(0),
+            log,
+            sensor_svc,
+            command_svc,
+            _services: (truth_svc, sensor_ev, command_ev),
+            _node: node,
+        })
     }
 }
 
@@ -277,27 +350,65 @@ fn send<T: Copy + std::fmt::Debug + ZeroCopySend>(port: &Publisher<ipc::Service,
     port.loan_uninit().is_ok_and(|x| x.write_payload(value).send().is_ok())
 }
 
+impl PlantIo for Ports {
+    fn start_ticks(&mut self, t0_ns: u64, period_ns: u64) -> Result<(), PlantError> {
+        self.timer = Some(PeriodicTimer::new(t0_ns, period_ns).map_err(PlantError::Timer)?);
+        Ok(())
+    }
+    fn wait(&mut self) -> Wakeup {
+        // SAFETY: the listener lives as long as `self`; its descriptor never changes.
+        let event_fd = unsafe { self.listener.file_descriptor().native_handle() };
+        let w = match &self.timer {
+            Some(t) => wait_tick_or_event(t, event_fd),
+            None => Wakeup::default(),
+        };
+        if w.event {
+            let _ = self.listener.try_wait(|_| {});
+        }
+        w
+    }
+    #[inline]
+    fn next_command(&mut self) -> Option<(u128, MotorCommand)> {
+        let c = self.command_sub.receive().ok().flatten()?;
+        Some((c.header().publisher_id().value(), *c))
+    }
+    fn commander_connected(&self, id: u128) -> bool {
+        services::has_publisher(&self.command_svc, id)
+    }
+    /// Publish a sensor sample and its ground truth in place (loan API), then wake the controller.
+    /// Every refused loan, send or notification is counted (reported as `publish_failures`).
+    fn publish(&mut self, s: &JointSensorSample, truth: &PlantTruth) {
+        let failed = u64::from(!send(&self.sensor_pub, *s))
+            + u64::from(!send(&self.truth_pub, *truth))
+            + u64::from(self.notifier.notify().is_err());
+        self.failures.set(self.failures.get() + failed);
+    }
+    fn wait_for_command(&mut self, timeout: Duration) {
+        let _ = self.listener.timed_wait(|_| {}, timeout);
+    }
+    fn log_quiet(&mut self, level: LogLevel, text: &str) {
+        self.log.publish_quiet(level, text);
+    }
+}
+
 /// One actuator, one commander: the plant takes commands from the first publisher it hears and
 /// rejects those of any other while that one is connected. When the accepted publisher is gone (a
 /// controller restarted after a crash: its dead port is removed when the new node is created),
 /// the next publisher is accepted.
 #[derive(Debug, Default)]
-pub(crate) struct Commander {
+pub struct Commander {
     accepted: Option<u128>,
     /// Commands rejected from a second publisher.
-    pub(crate) foreign: u64,
+    pub foreign: u64,
 }
 
 impl Commander {
-    /// Whether a command of `publisher` on `svc` is taken (see the type's docs).
-    pub(crate) fn admits<T: std::fmt::Debug + ZeroCopySend>(
-        &mut self,
-        publisher: u128,
-        svc: &services::PubSub<T>,
-    ) -> bool {
+    /// Whether a command of `publisher` is taken; `connected` tells whether a publisher id is
+    /// still connected (see the type's docs).
+    pub fn admits(&mut self, publisher: u128, connected: impl Fn(u128) -> bool) -> bool {
         match self.accepted {
             Some(a) if a == publisher => true,
-            Some(a) if services::has_publisher(svc, a) => {
+            Some(a) if connected(a) => {
                 self.foreign += 1;
                 false
             }
@@ -309,221 +420,237 @@ impl Commander {
     }
 }
 
+/// The plant's counters.
 #[derive(Debug, Default)]
-struct Stats {
-    commander: Commander,
-    published: u64,
-    applied: u64,
-    missed_ticks: u64,
-    gaps: SeqGaps,
-    watchdog_trips: u64,
-    longest_safe_torque_s: f64,
-    max_abs_applied_nm: f64,
+pub struct Stats {
+    /// The one-commander rule and its rejections.
+    pub commander: Commander,
+    /// Samples published.
+    pub published: u64,
+    /// Commands applied.
+    pub applied: u64,
+    /// Ticks skipped.
+    pub missed_ticks: u64,
+    /// Gaps in the received commands' sequence numbers, per publisher.
+    pub gaps: SeqGaps,
+    /// Largest |applied motor torque| seen [Nm].
+    pub max_abs_applied_nm: f64,
+}
+
+/// The plant's histograms (ns).
+#[derive(Debug)]
+pub struct PlantHistograms {
+    /// Command arrival − stamp of the sample it answers.
+    pub loop_delay: Histogram<u64>,
+    /// Tick wake-up − tick deadline.
+    pub tick_latency: Histogram<u64>,
+}
+
+/// What the loops feed: counters, the watchdog, histograms, and the watchdog's `/log` line
+/// (formatted before the loop: no formatting on the SCHED_FIFO thread).
+pub struct PlantWork {
+    /// Counters.
+    pub stats: Stats,
+    /// The command watchdog.
+    pub watchdog: CommandWatchdog,
+    /// Histograms.
+    pub hist: PlantHistograms,
+    tripped_text: String,
+}
+
+impl PlantWork {
+    /// Empty counters and histograms, the watchdog of `cfg`, for `plant` (its safe state in the
+    /// watchdog's line).
+    pub fn new<M: PlantModel>(cfg: &Config, plant: &Plant<M>) -> Self {
+        Self {
+            stats: Stats::default(),
+            watchdog: CommandWatchdog::new(cfg.plant.command_watchdog_s),
+            hist: PlantHistograms { loop_delay: new_histogram(), tick_latency: new_histogram() },
+            tripped_text: format!(
+                "command watchdog: no command for {:.1} ms; the plant's safe state ({}) until commands resume",
+                cfg.plant.command_watchdog_s * 1e3,
+                plant.safe_state()
+            ),
+        }
+    }
 }
 
 /// Samples whose stamps are remembered for the loop delay (a command answering an older one is
 /// applied but not timed).
 pub(crate) const STAMP_RING: usize = 64;
 
-/// The plant's histograms (ns).
-#[derive(Debug)]
-struct PlantHistograms {
-    /// Command arrival − stamp of the sample it answers.
-    loop_delay: Histogram<u64>,
-    /// Tick wake-up − tick deadline.
-    tick_latency: Histogram<u64>,
+/// What one received command is, under the rules of the module docs.
+enum Received {
+    /// From a second publisher: rejected (counted by the caller).
+    Foreign,
+    /// The commander's SHUTDOWN.
+    Shutdown,
+    /// The commander's, and acceptable.
+    Good(MotorCommand),
+    /// The commander's, implausible or for another joint count: rejected (counted).
+    Rejected(MotorCommand),
 }
 
-/// The real-time loop's surroundings: config, ports, the command listener, the log.
-struct RealtimePlant<'a> {
-    cfg: &'a Config,
-    ports: &'a Ports<'a>,
-    listener: &'a iceoryx2::port::listener::Listener<ipc::Service>,
-    log: &'a mut EventLog,
+/// Take the next received command through the rules (gaps counted per publisher).
+#[inline]
+fn next_received<M: PlantModel>(io: &mut impl PlantIo, plant: &mut Plant<M>, stats: &mut Stats) -> Option<Received> {
+    let (publisher, c) = io.next_command()?;
+    stats.gaps.saw(publisher, c.seq);
+    Some(if !stats.commander.admits(publisher, |id| io.commander_connected(id)) {
+        plant.reject();
+        Received::Foreign
+    } else if c.flag_bits().has(command_flags::SHUTDOWN) {
+        Received::Shutdown
+    } else if plant.accepts(&c) {
+        Received::Good(c)
+    } else {
+        plant.reject();
+        Received::Rejected(c)
+    })
 }
 
-impl RealtimePlant<'_> {
-    fn run(
-        &mut self,
-        plant: &mut PlantSim,
-        stats: &mut Stats,
-        hist: &mut PlantHistograms,
-    ) -> Result<PlantEnd, PlantError> {
-        let mut grid = None;
-        let end = self.run_on_grid(plant, stats, hist, &mut grid);
-        stats.missed_ticks = grid.map_or(0, |g: Grid| g.missed());
-        end
-    }
-
-    fn run_on_grid(
-        &mut self,
-        plant: &mut PlantSim,
-        stats: &mut Stats,
-        hist: &mut PlantHistograms,
-        grid_out: &mut Option<Grid>,
-    ) -> Result<PlantEnd, PlantError> {
-        let (cfg, ports, listener) = (self.cfg, self.ports, self.listener);
-        let log = &mut *self.log;
-        let (loop_delay, tick_latency) = (&mut hist.loop_delay, &mut hist.tick_latency);
-        let period_ns = (cfg.timing.period_s * 1e9).round() as u64;
-        let tripped_text = format!(
-            "command watchdog: no command for {:.1} ms; zero motor torque until commands resume",
-            cfg.plant.command_watchdog_s * 1e3
-        );
-        // Armed by the first command; acts in simulated time whenever the plant integrates.
-        let mut watchdog = CommandWatchdog::new(cfg.plant.command_watchdog_s);
-        let cycles = cfg.cycles();
-        // SAFETY: the listener outlives this function; its descriptor never changes.
-        let event_fd = unsafe { listener.file_descriptor().native_handle() };
-        // t0 on a whole millisecond, 2 ms ahead: the first sample is published at t0.
-        let t0 = (monotonic_ns() / 1_000_000 + 2) * 1_000_000;
-        let timer = PeriodicTimer::new(t0, period_ns).map_err(PlantError::Timer)?;
-        let sim_s = |t_ns: u64| (t_ns - t0) as f64 / NS_PER_S as f64;
-        // The timer's grid: t_k = t0 + kT; the kernel counts its expirations, the grid serves the
-        // newest due tick and counts the ones skipped.
-        let grid = grid_out.insert(Grid::after(t0, 0, period_ns, t0 - 1));
-        // Stamps of the last samples, by seq, to compute the loop delay of the command answering one.
-        let mut stamps = [0u64; STAMP_RING];
-        loop {
-            let w = wait_tick_or_event(&timer, event_fd);
-            if let Some(sig) = termination_requested() {
-                return Ok(PlantEnd::Signal(sig));
-            }
-            if w.event {
-                let _ = listener.try_wait(|_| {});
-                let arrival = monotonic_ns();
-                // Newest command wins; every one is checked and counted.
-                let mut newest = None;
-                while let Ok(Some(c)) = ports.command_sub.receive() {
-                    let publisher = c.header().publisher_id().value();
-                    stats.gaps.saw(publisher, c.seq);
-                    if !stats.commander.admits(publisher, ports.command_svc) {
-                        plant.reject_foreign();
-                    } else if c.is_plausible() {
-                        newest = Some(*c);
-                    } else {
-                        plant.apply(&c, 0); // rejected and counted; the applied torque is unchanged
-                    }
-                }
-                if let Some(cmd) = newest {
-                    if cmd.flag_bits().has(command_flags::SHUTDOWN) {
-                        return Ok(PlantEnd::ControllerShutdown);
-                    }
-                    if grid.next_ns() > t0 {
-                        // Integrate to the arrival instant with the old torque, then switch. After a
-                        // stall of this process the watchdog has expired on the way: zero torque
-                        // from the last command + its bound, not the old torque through the stall.
-                        if watchdog.advance_to(plant, sim_s(arrival.max(grid.next_ns() - period_ns))) {
-                            watchdog_tripped(stats, log, &tripped_text);
-                        }
-                    }
-                    let answered_stamp = stamps[(cmd.sensor_seq % STAMP_RING as u64) as usize];
-                    let delay = arrival.saturating_sub(answered_stamp);
-                    if let Some(t) = watchdog.command(plant, plant.joint().time_s()) {
-                        stats.longest_safe_torque_s = stats.longest_safe_torque_s.max(plant.joint().time_s() - t);
-                        log.publish_quiet(LogLevel::Info, "commands resumed (watchdog cleared)");
-                    }
-                    plant.apply(&cmd, delay);
-                    if is_timed(&cmd, stats.published) {
-                        loop_delay.saturating_record(delay);
-                    }
-                    stats.applied += 1;
+/// The real-time loop: ticks on the timer's grid, commands at their arrival (module docs).
+pub fn run_realtime<C: Clock, M: PlantModel>(
+    cfg: &Config,
+    env: &Env<'_, C>,
+    io: &mut impl PlantIo,
+    plant: &mut Plant<M>,
+    work: &mut PlantWork,
+) -> Result<PlantEnd, PlantError> {
+    let clock = env.clock;
+    let period_ns = (cfg.timing.period_s * 1e9).round() as u64;
+    let cycles = cfg.cycles();
+    // t0 on a whole millisecond, 2 ms ahead: the first sample is published at t0.
+    let t0 = (clock.now_ns() / 1_000_000 + 2) * 1_000_000;
+    io.start_ticks(t0, period_ns)?;
+    let sim_s = |t_ns: u64| (t_ns - t0) as f64 / NS_PER_S as f64;
+    // The timer's grid: t_k = t0 + kT; the kernel counts its expirations, the grid serves the
+    // newest due tick and counts the ones skipped.
+    let mut grid = Grid::after(t0, 0, period_ns, t0 - 1);
+    // Stamps of the last samples, by seq, to compute the loop delay of the command answering one.
+    let mut stamps = [0u64; STAMP_RING];
+    let PlantWork { stats, watchdog, hist, tripped_text } = work;
+    let end = loop {
+        let w = io.wait();
+        if let Some(sig) = (env.stop)() {
+            break PlantEnd::Signal(sig);
+        }
+        if w.event {
+            let arrival = clock.now_ns();
+            // Newest acceptable command wins; every one is checked and counted.
+            let (mut newest, mut shutdown) = (None, false);
+            while let Some(r) = next_received(io, plant, stats) {
+                match r {
+                    Received::Good(c) => newest = Some(c),
+                    Received::Shutdown => shutdown = true,
+                    Received::Foreign | Received::Rejected(_) => {}
                 }
             }
-            if w.ticks > 0 {
-                let wake = monotonic_ns();
-                tick_latency.saturating_record(wake.saturating_sub(grid.next_ns()));
-                if grid.index_from(t0) + w.ticks > cycles {
-                    return Ok(PlantEnd::ScenarioComplete);
+            if shutdown {
+                break PlantEnd::ControllerShutdown;
+            }
+            if let Some(cmd) = newest {
+                if grid.next_ns() > t0 {
+                    // Integrate to the arrival instant with the old torques, then switch. After a
+                    // stall of this process the watchdog has expired on the way: the safe state
+                    // from the last command + its bound, not the old torques through the stall.
+                    if watchdog.advance_to(plant, sim_s(arrival.max(grid.next_ns() - period_ns))) {
+                        io.log_quiet(LogLevel::Warning, tripped_text);
+                    }
                 }
-                // Skip and count ticks we woke too late for: the state is still integrated through them.
-                let next_tick = grid.take(w.ticks);
-                // Command watchdog: with no command for `command_watchdog_s`, zero torque from exactly
-                // then (a hardware watchdog's timer), flagged in every sample until commands resume.
-                if watchdog.advance_to(plant, sim_s(next_tick)) {
-                    watchdog_tripped(stats, log, &tripped_text);
+                let delay = arrival.saturating_sub(stamps[(cmd.sensor_seq % STAMP_RING as u64) as usize]);
+                if watchdog.command(plant, plant.time_s()).is_some() {
+                    io.log_quiet(LogLevel::Info, "commands resumed (watchdog cleared)");
                 }
-                if let Some(stop) = plant.safety_stop() {
-                    return Ok(PlantEnd::SafetyStop(stop.to_string()));
+                plant.apply(&cmd, delay);
+                if answers_recent_sample(cmd.sensor_seq, cmd.flags, stats.published) {
+                    hist.loop_delay.saturating_record(delay);
                 }
-                stats.max_abs_applied_nm = stats.max_abs_applied_nm.max(plant.applied_torque().abs());
-                let s = plant.sense(next_tick);
-                stamps[(s.seq % STAMP_RING as u64) as usize] = s.stamp_ns;
-                ports.publish(&s, &plant.truth(next_tick));
-                stats.published += 1;
+                stats.applied += 1;
             }
         }
-    }
+        if w.ticks > 0 {
+            let wake = clock.now_ns();
+            hist.tick_latency.saturating_record(wake.saturating_sub(grid.next_ns()));
+            if grid.index_from(t0) + w.ticks > cycles {
+                break PlantEnd::ScenarioComplete;
+            }
+            // Skip and count ticks we woke too late for: the state is still integrated through them.
+            let next_tick = grid.take(w.ticks);
+            // Command watchdog: with no command for `command_watchdog_s`, the safe state from
+            // exactly then (a hardware watchdog's timer), flagged in every sample until commands
+            // resume.
+            if watchdog.advance_to(plant, sim_s(next_tick)) {
+                io.log_quiet(LogLevel::Warning, tripped_text);
+            }
+            if let Some(stop) = plant.safety_stop() {
+                break PlantEnd::SafetyStop(stop.to_string());
+            }
+            stats.max_abs_applied_nm = stats.max_abs_applied_nm.max(plant.max_abs_applied_nm());
+            let s = plant.sense(next_tick);
+            stamps[(s.seq % STAMP_RING as u64) as usize] = s.stamp_ns;
+            io.publish(&s, &plant.truth(next_tick));
+            stats.published += 1;
+        }
+    };
+    stats.missed_ticks = grid.missed();
+    Ok(end)
 }
 
 /// Whether a command's loop delay is measured: it must answer one of the last `STAMP_RING`
 /// samples published (a `sensor_seq` at or beyond the samples published is bogus), and have been
 /// computed from that sample (a stale-sensor zero command repeats the last seq it saw).
-fn is_timed(cmd: &MotorCommand, published: u64) -> bool {
-    answers_recent_sample(cmd.sensor_seq, cmd.flags, published)
-}
-
-/// [`is_timed`] on the fields every command type has (the arm's too).
 pub(crate) fn answers_recent_sample(sensor_seq: u64, flags: u64, published: u64) -> bool {
     sensor_seq < published
         && published - sensor_seq <= STAMP_RING as u64
         && !command_flags::Bits(flags).has(command_flags::STALE_SENSOR)
 }
 
-/// Count a watchdog trip and publish its `/log` line, formatted before the loop (no formatting,
-/// allocation or stderr write on the SCHED_FIFO thread; the count is printed at the end).
-fn watchdog_tripped(stats: &mut Stats, log: &mut EventLog, text: &str) {
-    stats.watchdog_trips += 1;
-    log.publish_quiet(LogLevel::Warning, text);
-}
-
-fn run_lockstep(
+/// Lockstep: publish sample k, wait for the command answering k, hold it one period.
+pub fn run_lockstep<C: Clock, M: PlantModel>(
     cfg: &Config,
     opts: &PlantOptions,
-    ports: &Ports<'_>,
-    listener: &iceoryx2::port::listener::Listener<ipc::Service>,
-    plant: &mut PlantSim,
-    stats: &mut Stats,
+    env: &Env<'_, C>,
+    io: &mut impl PlantIo,
+    plant: &mut Plant<M>,
+    work: &mut PlantWork,
 ) -> Result<PlantEnd, PlantError> {
     let period = cfg.timing.period_s;
+    let stats = &mut work.stats;
     for k in 0..cfg.cycles() {
-        let stamp = monotonic_ns();
+        let stamp = env.clock.now_ns();
         let s = plant.sense(stamp);
-        ports.publish(&s, &plant.truth(stamp));
+        io.publish(&s, &plant.truth(stamp));
         stats.published += 1;
         // Wait for the command that answers sample k.
-        let since = monotonic_ns();
-        let cmd = loop {
-            if let Some(sig) = termination_requested() {
+        let since = env.clock.now_ns();
+        let answer = loop {
+            if let Some(sig) = (env.stop)() {
                 return Ok(PlantEnd::Signal(sig));
             }
             let mut found = None;
-            while let Ok(Some(c)) = ports.command_sub.receive() {
-                let publisher = c.header().publisher_id().value();
-                stats.gaps.saw(publisher, c.seq);
-                if !stats.commander.admits(publisher, ports.command_svc) {
-                    plant.reject_foreign();
-                    continue;
-                }
-                if c.flag_bits().has(command_flags::SHUTDOWN) {
-                    return Ok(PlantEnd::ControllerShutdown);
-                }
-                if c.sensor_seq == k {
-                    found = Some(*c);
+            while let Some(r) = next_received(io, plant, stats) {
+                match r {
+                    Received::Shutdown => return Ok(PlantEnd::ControllerShutdown),
+                    Received::Good(c) | Received::Rejected(c) if c.sensor_seq == k => found = Some(r),
+                    _ => {}
                 }
             }
-            if let Some(c) = found {
-                break c;
+            if let Some(r) = found {
+                break r;
             }
-            if (monotonic_ns() - since) as f64 > opts.connect_timeout_s * 1e9 {
+            if (env.clock.now_ns() - since) as f64 > opts.connect_timeout_s * 1e9 {
                 return Err(PlantError::ControllerSilent(opts.connect_timeout_s));
             }
-            let _ = listener.timed_wait(|_| {}, Duration::from_millis(50));
+            io.wait_for_command(Duration::from_millis(50));
         };
-        if plant.apply(&cmd, 0) {
+        // An answer that was rejected (counted as it came) leaves the torques as they were.
+        if let Received::Good(c) = answer
+            && plant.apply(&c, 0)
+        {
             stats.applied += 1;
         }
-        stats.max_abs_applied_nm = stats.max_abs_applied_nm.max(plant.applied_torque().abs());
+        stats.max_abs_applied_nm = stats.max_abs_applied_nm.max(plant.max_abs_applied_nm());
         plant.advance(period);
         if let Some(stop) = plant.safety_stop() {
             return Ok(PlantEnd::SafetyStop(stop.to_string()));
@@ -532,18 +659,282 @@ fn run_lockstep(
     Ok(PlantEnd::ScenarioComplete)
 }
 
+/// The plant's timing rules on a mock clock with a scripted controller: no processes, no wall
+/// time, every instant exact. Each rule runs for the paper's joint (N = 1) and the 7-joint Panda.
 #[cfg(test)]
 mod tests {
     use super::*;
+    use flexjoint_common::samples::per_joint;
+    use flexjoint_rt::runner::MockClock;
+    use std::collections::VecDeque;
+    use std::path::Path;
+
+    const MS: u64 = 1_000_000;
+    /// How long after a sample's stamp the scripted controller's command arrives.
+    const ANSWER_NS: u64 = 200_000;
+
+    fn config(joints: usize) -> Config {
+        let mut cfg = match joints {
+            1 => Config::default(),
+            _ => Config::from_file(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/panda.toml")).unwrap(),
+        };
+        cfg.scenario.duration_s = 0.1;
+        cfg.scenario.arm_step_joint = None;
+        cfg
+    }
+
+    /// A scripted controller: answers sample k (holding torques) `ANSWER_NS` after its stamp,
+    /// except the samples whose stamp falls in `silent` (an outage); the clock stalls once at
+    /// `stall` for `stall_ns`.
+    struct Script<'a> {
+        clock: &'a MockClock,
+        n: usize,
+        hold: Vec<f64>,
+        ticks: Option<(u64, u64)>,
+        next_tick: u64,
+        commands: VecDeque<(u64, MotorCommand)>,
+        seq: u64,
+        silent: std::ops::Range<u64>,
+        stall: Option<(u64, u64)>,
+        published: Vec<(JointSensorSample, PlantTruth)>,
+        logs: Vec<String>,
+    }
+
+    impl<'a> Script<'a> {
+        fn new(clock: &'a MockClock, hold: Vec<f64>) -> Self {
+            Self {
+                clock,
+                n: hold.len(),
+                hold,
+                ticks: None,
+                next_tick: 0,
+                commands: VecDeque::new(),
+                seq: 0,
+                silent: 0..0,
+                stall: None,
+                published: Vec::new(),
+                logs: Vec::new(),
+            }
+        }
+    }
+
+    impl PlantIo for Script<'_> {
+        fn start_ticks(&mut self, t0_ns: u64, period_ns: u64) -> Result<(), PlantError> {
+            self.ticks = Some((t0_ns, period_ns));
+            self.next_tick = t0_ns;
+            Ok(())
+        }
+        fn wait(&mut self) -> Wakeup {
+            let (_, period) = self.ticks.expect("ticks started");
+            let command_at = self.commands.front().map_or(u64::MAX, |(at, _)| *at);
+            let at = command_at.min(self.next_tick);
+            self.clock.sleep_until_ns(at);
+            if let Some((from, ns)) = self.stall
+                && self.clock.now_ns() >= from
+            {
+                self.clock.advance(ns); // the process was stopped here
+                self.stall = None;
+            }
+            let now = self.clock.now_ns();
+            let mut ticks = 0;
+            while self.next_tick <= now {
+                ticks += 1;
+                self.next_tick += period;
+            }
+            Wakeup { ticks, event: self.commands.front().is_some_and(|(at, _)| *at <= now) }
+        }
+        fn next_command(&mut self) -> Option<(u128, MotorCommand)> {
+            if self.commands.front().is_some_and(|(at, _)| *at <= self.clock.now_ns()) {
+                return self.commands.pop_front().map(|(_, c)| (1, c));
+            }
+            None
+        }
+        fn commander_connected(&self, id: u128) -> bool {
+            id == 1
+        }
+        fn publish(&mut self, s: &JointSensorSample, t: &PlantTruth) {
+            self.published.push((*s, *t));
+            if !self.silent.contains(&s.stamp_ns) && !s.status_bits().has(sensor_status::SHUTDOWN) {
+                let c = MotorCommand {
+                    seq: self.seq,
+                    sensor_seq: s.seq,
+                    joint_count: self.n as u64,
+                    tau_m_nm: per_joint(&self.hold),
+                    ..Default::default()
+                };
+                self.seq += 1;
+                self.commands.push_back((s.stamp_ns + ANSWER_NS, c));
+            }
+        }
+        fn wait_for_command(&mut self, _timeout: Duration) {}
+        fn log_quiet(&mut self, _level: LogLevel, text: &str) {
+            self.logs.push(text.to_owned());
+        }
+    }
+
+    struct Outcome {
+        end: PlantEnd,
+        published: Vec<(JointSensorSample, PlantTruth)>,
+        work: PlantWork,
+        t0: u64,
+        logs: Vec<String>,
+    }
+
+    /// Run the real-time loop of `joints` joints with the controller silent over `silent` (ms
+    /// after t0) and a stall of `stall_ns` at `stall_at_ms`.
+    fn run_rt(joints: usize, silent_ms: std::ops::Range<u64>, stall: Option<(u64, u64)>) -> Outcome {
+        let cfg = config(joints);
+        let mut plant = flexjoint_sim::setup::plant(&cfg).unwrap();
+        // Hold the torques the plant starts with (an arm: gravity / n; the paper's joint: zero).
+        let hold: Vec<f64> = plant.truth(0).tau_m_applied_nm[..joints].to_vec();
+        let clock = MockClock::new(1_000 * MS + 300_000);
+        let t0 = (clock.now_ns() / MS + 2) * MS;
+        let mut io = Script::new(&clock, hold);
+        io.silent = t0 + silent_ms.start * MS..t0 + silent_ms.end * MS;
+        io.stall = stall.map(|(at_ms, ns)| (t0 + at_ms * MS, ns));
+        let mut work = PlantWork::new(&cfg, &plant);
+        let never = || None;
+        let env = Env { clock: &clock, stop: &never };
+        let end = run_realtime(&cfg, &env, &mut io, &mut plant, &mut work).unwrap();
+        Outcome { end, published: io.published, work, t0, logs: io.logs }
+    }
+
+    #[test]
+    fn the_watchdog_enters_the_safe_state_at_its_bound_in_simulated_time_and_commands_clear_it() {
+        for joints in [1, 7] {
+            // No command answers the samples of 20 ms <= t < 40 ms.
+            let out = run_rt(joints, 20..40, None);
+            assert_eq!(out.end, PlantEnd::ScenarioComplete, "N = {joints}");
+            let flagged: Vec<u64> = out
+                .published
+                .iter()
+                .filter(|(s, _)| s.status_bits().has(sensor_status::WATCHDOG_SAFE_TORQUE))
+                .map(|(s, _)| s.seq)
+                .collect();
+            // The last command answers sample 19 (at 19.2 ms): the bound runs out at 24.2 ms, so
+            // samples 25 ..= 40 are flagged; sample 40's command (40.2 ms) clears it.
+            assert_eq!(flagged, (25..=40).collect::<Vec<_>>(), "N = {joints}");
+            assert_eq!(out.work.watchdog.trips(), 1, "N = {joints}");
+            assert!(
+                (out.work.watchdog.longest_safe_state_s() - 0.016).abs() < 1e-9,
+                "N = {joints}: {}",
+                out.work.watchdog.longest_safe_state_s()
+            );
+            let (_, truth) = &out.published[30];
+            if joints == 1 {
+                assert_eq!(truth.tau_m_applied_nm[0], 0.0, "the paper's joint: zero torque");
+            } else {
+                assert!(truth.theta_m_rate_rad_s[..joints].iter().all(|&v| v == 0.0), "an arm: the motors braked");
+                assert!(truth.tau_m_applied_nm[..joints].iter().all(|&t| t == 0.0));
+            }
+            assert!(
+                out.logs.iter().any(|l| l.starts_with("command watchdog"))
+                    && out.logs.iter().any(|l| l.contains("cleared"))
+            );
+            let after = &out.published[45].1;
+            assert_eq!(
+                after.tau_m_applied_nm[..joints],
+                out.published[10].1.tau_m_applied_nm[..joints],
+                "N = {joints}: commands apply again"
+            );
+        }
+    }
+
+    #[test]
+    fn ticks_woken_too_late_for_are_skipped_counted_and_integrated_through() {
+        for joints in [1, 7] {
+            // The process stops for 3.5 ms as tick 10 comes: it wakes at 13.5 ms.
+            let out = run_rt(joints, 0..0, Some((10, 3_500_000)));
+            assert_eq!(out.end, PlantEnd::ScenarioComplete, "N = {joints}");
+            assert_eq!(out.work.stats.missed_ticks, 3, "N = {joints}");
+            let stamps: Vec<u64> = out.published.iter().map(|(s, _)| s.stamp_ns).collect();
+            let jump = stamps.windows(2).position(|w| w[1] - w[0] != MS).expect("a jump");
+            assert_eq!(
+                (stamps[jump] - out.t0, stamps[jump + 1] - out.t0),
+                (9 * MS, 13 * MS),
+                "N = {joints}: {stamps:?}"
+            );
+            // Plant time follows the grid through the stall: sample 13's sim time is 13 ms.
+            assert!((out.published[jump + 1].0.sim_time_s - 0.013).abs() < 1e-9);
+            assert_eq!(out.published.len() as u64, 100 - 3, "N = {joints}: every other tick published");
+            assert_eq!(out.work.watchdog.trips(), 0, "a 3.5 ms stall is inside the 5 ms bound");
+        }
+    }
+
+    #[test]
+    fn the_peer_wait_ends_when_both_peers_are_there_on_a_signal_or_at_the_timeout() {
+        for joints in [1, 7] {
+            let _ = joints; // the wait is the same for every plant; run for both as the rule says
+            let opts = PlantOptions { wait_subscribers: 2, connect_timeout_s: 0.5, ..Default::default() };
+            let clock = MockClock::new(0);
+            let never = || None;
+            let env = Env { clock: &clock, stop: &never };
+            // The subscribers come at 120 ms, the controller at 300 ms.
+            let subs = || if clock.now_ns() >= 120 * MS { 2 } else { 1 };
+            let pubs = || usize::from(clock.now_ns() >= 300 * MS);
+            wait_for_peers(&opts, &env, subs, pubs).unwrap();
+            assert!((300 * MS..302 * MS).contains(&clock.now_ns()), "{}", clock.now_ns());
+            // Never: the timeout, on the clock.
+            let clock = MockClock::new(0);
+            let env = Env { clock: &clock, stop: &never };
+            assert!(matches!(wait_for_peers(&opts, &env, || 2, || 0), Err(PlantError::ConnectTimeout(s)) if s == 0.5));
+            assert!(clock.now_ns() > 500 * MS && clock.now_ns() < 502 * MS);
+            // A signal ends the wait at once.
+            let clock = MockClock::new(0);
+            let sig = || Some(15);
+            let env = Env { clock: &clock, stop: &sig };
+            wait_for_peers(&opts, &env, || 0, || 0).unwrap();
+            assert_eq!(clock.now_ns(), 0);
+        }
+    }
+
+    #[test]
+    fn a_second_commander_and_an_implausible_command_are_rejected_counted_and_the_torques_kept() {
+        for joints in [1, 7] {
+            let cfg = config(joints);
+            let mut plant = flexjoint_sim::setup::plant(&cfg).unwrap();
+            let mut stats = Stats::default();
+            let clock = MockClock::new(0);
+            let mut io = Script::new(&clock, vec![0.0; joints]);
+            io.ticks = Some((0, MS));
+            let good = MotorCommand {
+                seq: 0,
+                joint_count: joints as u64,
+                tau_m_nm: per_joint(&vec![0.01; joints]),
+                ..Default::default()
+            };
+            io.commands.push_back((0, good));
+            let bad = MotorCommand { seq: 1, tau_m_nm: per_joint(&[f64::NAN]), ..good };
+            io.commands.push_back((0, bad));
+            let wrong_count = MotorCommand { seq: 2, joint_count: joints as u64 + 1, ..good };
+            io.commands.push_back((0, wrong_count));
+            let mut kinds = Vec::new();
+            while let Some(r) = next_received(&mut io, &mut plant, &mut stats) {
+                kinds.push(match r {
+                    Received::Good(_) => "good",
+                    Received::Rejected(_) => "rejected",
+                    Received::Foreign => "foreign",
+                    Received::Shutdown => "shutdown",
+                });
+            }
+            assert_eq!(kinds, ["good", "rejected", "rejected"], "N = {joints}");
+            assert_eq!(plant.rejected_commands(), 2);
+            // A second publisher while the first is connected.
+            let mut c = Commander::default();
+            assert!(c.admits(1, |_| true));
+            assert!(!c.admits(2, |id| id == 1));
+            assert!(c.admits(2, |_| false), "the first is gone: the next is accepted");
+            assert_eq!(c.foreign, 1);
+        }
+    }
 
     #[test]
     fn only_commands_answering_a_recent_published_sample_are_timed() {
-        let cmd = |sensor_seq, flags| MotorCommand { sensor_seq, flags, ..Default::default() };
-        assert!(is_timed(&cmd(99, 0), 100));
-        assert!(is_timed(&cmd(100 - STAMP_RING as u64, 0), 100));
-        assert!(!is_timed(&cmd(99 - STAMP_RING as u64, 0), 100), "too old: its stamp was overwritten");
-        assert!(!is_timed(&cmd(100, 0), 100), "answers a sample not published yet");
-        assert!(!is_timed(&cmd(u64::MAX, 0), 100));
-        assert!(!is_timed(&cmd(99, command_flags::STALE_SENSOR), 100), "a stale-sensor command");
+        assert!(answers_recent_sample(99, 0, 100));
+        assert!(answers_recent_sample(100 - STAMP_RING as u64, 0, 100));
+        assert!(!answers_recent_sample(99 - STAMP_RING as u64, 0, 100), "too old: its stamp was overwritten");
+        assert!(!answers_recent_sample(100, 0, 100), "answers a sample not published yet");
+        assert!(!answers_recent_sample(u64::MAX, 0, 100));
+        assert!(!answers_recent_sample(99, command_flags::STALE_SENSOR, 100), "a stale-sensor command");
     }
 }

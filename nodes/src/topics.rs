@@ -8,10 +8,10 @@
 
 use flexjoint_common::clock::monotonic_ns;
 use flexjoint_common::samples::{
-    ArmCommand, ArmControllerState, ArmPlantTruth, ArmSensorSample, ControllerState, JointSensorSample, LogEvent,
-    MotorCommand, ParameterState, PlantTruth, TimingSummary, sensor_status,
+    ControllerState, JointSensorSample, LogEvent, MotorCommand, ParameterState, PlantTruth, TimingSummary,
+    sensor_status,
 };
-use flexjoint_common::topics::{Stack, Topic};
+use flexjoint_common::topics::Topic;
 use flexjoint_ipc::services::{self, PortError, ServiceError, StackNode, port_qos};
 use flexjoint_logger::schema::Message;
 use iceoryx2::port::subscriber::Subscriber;
@@ -57,25 +57,12 @@ impl TopicSink for flexjoint_logger::recorder::McapRecorder {
     }
 }
 
-/// The data topics' subscribers of one stack.
-enum DataSubscribers {
-    Joint {
-        sensor: Subscriber<ipc::Service, JointSensorSample, ()>,
-        command: Subscriber<ipc::Service, MotorCommand, ()>,
-        state: Subscriber<ipc::Service, ControllerState, ()>,
-        truth: Subscriber<ipc::Service, PlantTruth, ()>,
-    },
-    Arm {
-        sensor: Subscriber<ipc::Service, ArmSensorSample, ()>,
-        command: Subscriber<ipc::Service, ArmCommand, ()>,
-        state: Subscriber<ipc::Service, ArmControllerState, ()>,
-        truth: Subscriber<ipc::Service, ArmPlantTruth, ()>,
-    },
-}
-
-/// One subscriber per recorded topic of a stack.
+/// One subscriber per recorded topic.
 pub struct TopicSubscribers {
-    data: DataSubscribers,
+    sensor: Subscriber<ipc::Service, JointSensorSample, ()>,
+    command: Subscriber<ipc::Service, MotorCommand, ()>,
+    state: Subscriber<ipc::Service, ControllerState, ()>,
+    truth: Subscriber<ipc::Service, PlantTruth, ()>,
     timing: Subscriber<ipc::Service, TimingSummary, ()>,
     params: Subscriber<ipc::Service, ParameterState, ()>,
     events: Subscriber<ipc::Service, LogEvent, ()>,
@@ -111,9 +98,9 @@ macro_rules! drain_sensor {
 }
 
 impl TopicSubscribers {
-    /// Subscribe to every topic of `stack` on `node`; the events and the parameters in force as
-    /// late joiners (their recent history too).
-    pub fn open<E: From<ServiceError> + From<PortError>>(node: &StackNode, stack: Stack) -> Result<Self, E> {
+    /// Subscribe to every topic on `node`; the events and the parameters in force as late
+    /// joiners (their recent history too).
+    pub fn open<E: From<ServiceError> + From<PortError>>(node: &StackNode) -> Result<Self, E> {
         let (timing, events, params) = (
             services::open_controller_timing(node)?,
             services::open_events(node)?,
@@ -123,55 +110,27 @@ impl TopicSubscribers {
         let timing = services::subscriber(&timing, "timing subscriber", Some(port_qos::TIMING))?;
         let params = services::late_joiner(&params, "parameter state subscriber", port_qos::PARAMETERS, 1)?;
         let q = Some(port_qos::LOGGED);
-        let data = match stack {
-            Stack::Joint => {
-                let (sensor, command, state, truth) = (
-                    services::open_sensor(node)?,
-                    services::open_command(node)?,
-                    services::open_controller_state(node)?,
-                    services::open_plant_truth(node)?,
-                );
-                let command = services::subscriber(&command, "command subscriber", q)?;
-                let state = services::subscriber(&state, "state subscriber", q)?;
-                let truth = services::subscriber(&truth, "truth subscriber", q)?;
-                // Last: see the module docs.
-                let sensor = services::subscriber(&sensor, "sensor subscriber", q)?;
-                DataSubscribers::Joint { sensor, command, state, truth }
-            }
-            Stack::Arm => {
-                let (sensor, command, state, truth) = (
-                    services::open_arm_sensor(node)?,
-                    services::open_arm_command(node)?,
-                    services::open_arm_controller_state(node)?,
-                    services::open_arm_plant_truth(node)?,
-                );
-                let command = services::subscriber(&command, "arm command subscriber", q)?;
-                let state = services::subscriber(&state, "arm state subscriber", q)?;
-                let truth = services::subscriber(&truth, "arm truth subscriber", q)?;
-                let sensor = services::subscriber(&sensor, "arm sensor subscriber", q)?;
-                DataSubscribers::Arm { sensor, command, state, truth }
-            }
-        };
-        Ok(Self { data, timing, params, events })
+        let (sensor, command, state, truth) = (
+            services::open_sensor(node)?,
+            services::open_command(node)?,
+            services::open_controller_state(node)?,
+            services::open_plant_truth(node)?,
+        );
+        let command = services::subscriber(&command, "command subscriber", q)?;
+        let state = services::subscriber(&state, "state subscriber", q)?;
+        let truth = services::subscriber(&truth, "truth subscriber", q)?;
+        // Last: see the module docs.
+        let sensor = services::subscriber(&sensor, "sensor subscriber", q)?;
+        Ok(Self { sensor, command, state, truth, timing, params, events })
     }
 
     /// Everything received so far into `sink`; `shutdown_seen` is set to the receive time of the
     /// first sensor sample flagged SHUTDOWN (the plant's last).
     pub fn drain<S: TopicSink>(&self, sink: &mut S, shutdown_seen: &mut Option<u64>) -> Result<(), S::Error> {
-        match &self.data {
-            DataSubscribers::Joint { sensor, command, state, truth } => {
-                drain_sensor!(sensor, sink, Topic::Sensor, shutdown_seen);
-                drain!(command, sink, Topic::Command);
-                drain!(state, sink, Topic::ControllerState);
-                drain!(truth, sink, Topic::PlantTruth);
-            }
-            DataSubscribers::Arm { sensor, command, state, truth } => {
-                drain_sensor!(sensor, sink, Topic::ArmSensor, shutdown_seen);
-                drain!(command, sink, Topic::ArmCommand);
-                drain!(state, sink, Topic::ArmControllerState);
-                drain!(truth, sink, Topic::ArmPlantTruth);
-            }
-        }
+        drain_sensor!(self.sensor, sink, Topic::Sensor, shutdown_seen);
+        drain!(self.command, sink, Topic::Command);
+        drain!(self.state, sink, Topic::ControllerState);
+        drain!(self.truth, sink, Topic::PlantTruth);
         drain!(self.timing, sink, Topic::Timing);
         drain!(self.params, sink, Topic::Parameters);
         while let Ok(Some(e)) = self.events.receive() {

@@ -45,11 +45,12 @@ pub fn torque_panel(title: &str, r: &RunTraces) -> Panel {
         .line(Line::new("measured τ", &r.t_s, &r.tau_nm, Stroke::Solid, 1))
 }
 
-/// d_hat against the true disturbance Td.
-pub fn disturbance_panel(title: &str, r: &RunTraces) -> Panel {
+/// d_hat against the true disturbance (`truth`: what the dashed line is, e.g. the paper's
+/// Td = −ρm, or the input-equivalent disturbance of the plant's truth).
+pub fn disturbance_panel(title: &str, truth: &str, r: &RunTraces) -> Panel {
     let mut p = Panel::new(title, "time [s]", "torque [Nm]");
     if r.td_nm.iter().any(|v| v.is_finite()) {
-        p = p.line(Line::new("true disturbance Td = −ρm", &r.t_s, &r.td_nm, Stroke::Dashed, 0));
+        p = p.line(Line::new(truth, &r.t_s, &r.td_nm, Stroke::Dashed, 0));
     }
     p.line(Line::new("DOB estimate d̂", &r.t_s, &r.d_hat_nm, Stroke::Solid, 2))
 }
@@ -89,6 +90,7 @@ pub fn run_figure(title: &str, r: &RunTraces) -> Figure {
             torque_panel(&format!("the same, first {ZOOM_S} s"), &z),
             disturbance_panel(
                 &format!("true disturbance Td (dashed) and DOB estimate d̂ (solid), first {ZOOM_S} s"),
+                "true disturbance Td = −ρm",
                 &z,
             ),
             motor_torque_panel(&format!("motor torque command, first {ZOOM_S} s"), &z),
@@ -198,8 +200,8 @@ mod tests {
         let mut r = RunTraces::default();
         r.push(0.0, 1.0, 1.0, 0.5, f64::NAN, 0.1);
         r.push(0.001, 1.0, 1.0, 0.5, f64::NAN, 0.1);
-        assert_eq!(disturbance_panel("d", &r).lines.len(), 1);
+        assert_eq!(disturbance_panel("d", "true", &r).lines.len(), 1);
         r.td_nm[0] = 0.3;
-        assert_eq!(disturbance_panel("d", &r).lines.len(), 2);
+        assert_eq!(disturbance_panel("d", "true", &r).lines.len(), 2);
     }
 }

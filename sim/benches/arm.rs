@@ -2,9 +2,9 @@
 //!
 //! - `plant_tick`: the arm plant's work per 1 ms tick in the `plant-sim` process: integrate one
 //!   period (10 RK4 steps of 0.1 ms, each four evaluations of the flexible-arm dynamics: RNEA,
-//!   CRBA, Cholesky), then read the sensors, the loads, the coupling torques and the energy for
-//!   the sample and the ground truth.
-//! - `controller_step`: one cycle of the arm controller: gravity g(q) by RNEA from the
+//!   CRBA, Cholesky), then read the ground truth: the loads, the coupling torques, the
+//!   input-equivalent disturbances and the energy.
+//! - `controller_step`: one cycle of the arm's control law: gravity g(q) by RNEA from the
 //!   controller's own model, then seven PD + DOB joint controllers.
 //! - `simulate_1s`: `flexjoint simulate` of the preset (1 s: 1000 periods, gravity-comp with a
 //!   step on joint 4); with `Throughput::Elements(1000)`, periods per second / 1000 = the real-time
@@ -14,8 +14,12 @@
 
 use criterion::{BatchSize, Criterion, Throughput, criterion_group, criterion_main};
 use flexjoint_common::config::Config;
-use flexjoint_controller::{ArmController, ArmInput};
-use flexjoint_sim::arm::{ArmPlant, load_arm, simulate_arm};
+use flexjoint_common::samples::PlantTruth;
+use flexjoint_controller::{ControlCycle, JointsInput};
+use flexjoint_plant_sim::PlantModel;
+use flexjoint_sim::arm::ArmPlant;
+use flexjoint_sim::setup::load_arm;
+use flexjoint_sim::simulate;
 use std::hint::black_box;
 
 fn panda() -> Config {
@@ -33,7 +37,7 @@ fn arm(c: &mut Criterion) {
     // carry it into a safety stop, after which `advance` does nothing.
     let plant = ArmPlant::new(&cfg, model.clone(), joints).expect("panda plant");
     let n = plant.dof();
-    let (mut tau, mut coupling, mut loads) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+    let mut truth = PlantTruth::default();
     let hold: Vec<f64> = plant.applied_torques().to_vec();
     g.bench_function("plant_tick", |b| {
         b.iter_batched_ref(
@@ -41,24 +45,22 @@ fn arm(c: &mut Criterion) {
             |p| {
                 p.apply(black_box(&hold));
                 p.advance(cfg.timing.period_s);
-                p.read_torques(&mut tau);
-                p.motor_loads(&mut loads);
-                let _ = p.coupling_torques(&mut coupling);
+                p.read_truth(&mut truth);
                 assert!(p.safety_stop().is_none());
-                black_box((p.energy_j(), &tau, &coupling, &loads));
+                black_box(&truth);
             },
             BatchSize::SmallInput,
         )
     });
 
-    let mut ctl = ArmController::new(&cfg, model);
+    let mut ctl = ControlCycle::arm(&cfg, model);
     let q: Vec<f64> = cfg.scenario.initial_link_angles_rad.clone();
     let (tau, zero) = (vec![1.0; n], vec![0.0; n]);
     let mut t = 0.0;
     g.bench_function("controller_step", |b| {
         b.iter(|| {
             t += 1e-3;
-            let out = ctl.step(black_box(&ArmInput {
+            let out = ctl.step(black_box(&JointsInput {
                 t_s: t,
                 tau_nm: &tau,
                 link_angle_rad: &q,
@@ -73,9 +75,9 @@ fn arm(c: &mut Criterion) {
     g.sample_size(10);
     g.bench_function("simulate_1s", |b| {
         b.iter(|| {
-            let r = simulate_arm(black_box(&cfg)).expect("simulate");
+            let r = simulate(black_box(&cfg)).expect("simulate");
             assert!(r.safety_stop.is_none(), "{:?}", r.safety_stop);
-            black_box(r.metrics)
+            black_box(r.joint_metrics)
         })
     });
     g.finish();

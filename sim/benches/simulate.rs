@@ -18,7 +18,7 @@ fn throughput(c: &mut Criterion) {
         g.throughput(Throughput::Elements(cfg.cycles()));
         g.bench_function(format!("10s_{}", mode.as_str()), |b| {
             b.iter(|| {
-                let r = simulate(black_box(&cfg));
+                let r = simulate(black_box(&cfg)).expect("simulate");
                 assert!(r.safety_stop.is_none());
                 black_box(r.metrics)
             })

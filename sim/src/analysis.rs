@@ -15,9 +15,10 @@
 //!   u = −(Kp Cτ + Kd Cτ') x; the DOB is its discrete 3-state filter; the feedforward acts on the
 //!   reference only and does not change the loop.
 //!
-//! An arm (`[arm]`) is analysed joint by joint ([`arm_joint_loops`]): each joint as this 1-DOF
-//! loop at the nominal pose, with its link inertia M_ii and its gravity slope, the coupling left to
-//! its DOB ([`ArmJointLoop`] says what is assumed).
+//! Every joint is analysed as this 1-DOF loop ([`joint_loops`]): the paper's joint as it is
+//! (hanging at q = 0, a fixed reference); an arm's joints at the nominal pose, each with its link
+//! inertia M_ii and its gravity slope, the coupling left to its DOB ([`ArmJointLoop`] says what is
+//! assumed).
 //!
 //! The closed loop is stable iff every eigenvalue of the augmented transition matrix has |λ| < 1.
 //! The delay margin is found by scanning d in steps of T/100 up to 10 T and bisecting the first
@@ -373,8 +374,8 @@ fn phase_margin(jl: &JointLoop, mode: ControlMode) -> (Option<f64>, Option<f64>)
     (pm, wc)
 }
 
-/// One joint of an `[arm]` as the paper's 1-DOF loop at the nominal pose
-/// (`Config::arm_nominal_pose_rad`), the other joints held there.
+/// One joint as the paper's 1-DOF loop: the paper's joint itself ([`joint_loops`]), or one joint
+/// of an `[arm]` at the nominal pose (`Config::nominal_pose_rad`), the other joints held there.
 ///
 /// The choices (docs/ARM.md §10):
 /// - link inertia: the plant's M_ii(q_nom), the inertia joint i moves with the others held; the
@@ -393,8 +394,11 @@ pub struct ArmJointLoop {
     /// controller's gains and Jn.
     pub cfg: Config,
     /// ∂g_i/∂q_i at the nominal pose [Nm/rad] (> 0: restoring), by a central difference of the
-    /// RNEA gravity torques (h = 1e-6 rad).
+    /// RNEA gravity torques (h = 1e-6 rad); the paper's joint: m g l, hanging at q = 0.
     pub gravity_stiffness_nm_per_rad: f64,
+    /// Whether the controller's gravity compensation feeds the same slope into the reference (an
+    /// arm; the paper's joint follows a fixed reference).
+    pub compensated: bool,
 }
 
 impl ArmJointLoop {
@@ -403,7 +407,7 @@ impl ArmJointLoop {
         JointLoop {
             cfg: &self.cfg,
             gravity_stiffness_nm_per_rad: self.gravity_stiffness_nm_per_rad,
-            reference_stiffness_nm_per_rad: self.gravity_stiffness_nm_per_rad,
+            reference_stiffness_nm_per_rad: if self.compensated { self.gravity_stiffness_nm_per_rad } else { 0.0 },
         }
     }
 
@@ -419,13 +423,13 @@ impl ArmJointLoop {
 }
 
 /// Every joint of `cfg`'s `[arm]` as its 1-DOF loop at the nominal pose, `model` being the arm's
-/// rigid-body model (`crate::arm::load_arm`, gravity set). Panics if `cfg` has no `[arm]` or
+/// rigid-body model (`crate::setup::load_arm`, gravity set). Panics if `cfg` has no `[arm]` or
 /// `model` another joint count (`load_arm` checks both).
 pub fn arm_joint_loops(cfg: &Config, model: &ArmModel) -> Vec<ArmJointLoop> {
     let arm = cfg.arm.as_ref().expect("arm_joint_loops needs a config with [arm]");
     let n = model.dof();
     assert_eq!(n, arm.joints.len(), "the model and [[arm.joint]] disagree on the joint count");
-    let q_nom = cfg.arm_nominal_pose_rad();
+    let q_nom = cfg.nominal_pose_rad();
     let mut ws = model.workspace();
     let m_nom = model.mass_matrix(&mut ws, &q_nom).clone();
     const H_RAD: f64 = 1e-6;
@@ -444,23 +448,35 @@ pub fn arm_joint_loops(cfg: &Config, model: &ArmModel) -> Vec<ArmJointLoop> {
                 name: model.joints()[i].name.clone(),
                 cfg: cfg.arm_joint_config(i, jl, jn),
                 gravity_stiffness_nm_per_rad: (g_plus[i] - g_minus[i]) / (2.0 * H_RAD),
+                compensated: true,
             }
         })
         .collect()
 }
 
-/// The stack's delay margin in its configured mode [s]: the one-joint loop's, or for an `[arm]`
-/// the smallest of its joints'. None when a loop is unstable without delay, keeps its stability
-/// over 10 periods, or cannot be analysed (a rate source the analysis does not model, an arm
-/// whose URDF does not load).
+/// Every joint of `cfg` as its 1-DOF loop: the paper's joint hanging at q = 0 with a fixed
+/// reference ([`JointLoop::one_joint`]), or each joint of an `[arm]` at the nominal pose
+/// ([`arm_joint_loops`]; its URDF is loaded here).
+pub fn joint_loops(cfg: &Config) -> Result<Vec<ArmJointLoop>, crate::SetupError> {
+    Ok(match &cfg.arm {
+        None => vec![ArmJointLoop {
+            name: "joint".to_owned(),
+            cfg: cfg.clone(),
+            gravity_stiffness_nm_per_rad: JointLoop::one_joint(cfg).gravity_stiffness_nm_per_rad,
+            compensated: false,
+        }],
+        Some(_) => arm_joint_loops(cfg, &crate::setup::load_arm(cfg)?.0),
+    })
+}
+
+/// The stack's delay margin in its configured mode [s]: the smallest of its joints' (the paper's
+/// joint: its own). None when a loop is unstable without delay, keeps its stability over 10
+/// periods, or cannot be analysed (a rate source the analysis does not model, an arm whose URDF
+/// does not load).
 pub fn stack_delay_margin_s(cfg: &Config) -> Option<f64> {
     let mode = cfg.controller.mode;
-    if cfg.arm.is_none() {
-        return analyze(cfg, mode).ok()?.delay_margin_s;
-    }
-    let (model, _) = crate::arm::load_arm(cfg).ok()?;
     let mut smallest: Option<f64> = None;
-    for l in arm_joint_loops(cfg, &model) {
+    for l in joint_loops(cfg).ok()? {
         let d = analyze_loop(&l.as_loop(), mode).ok()?.delay_margin_s?;
         smallest = Some(smallest.map_or(d, |s| s.min(d)));
     }

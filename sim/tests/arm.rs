@@ -4,7 +4,9 @@
 //! prints with `--nocapture`).
 
 use flexjoint_common::config::{ArmScenario, Config, ControlMode};
-use flexjoint_sim::arm::{ArmSetupError, StepResponse, load_arm, simulate_arm, step_response};
+use flexjoint_sim::arm::{StepResponse, step_response};
+use flexjoint_sim::setup::{SetupError, load_arm};
+use flexjoint_sim::simulate;
 use std::path::Path;
 
 fn preset(name: &str) -> Config {
@@ -24,7 +26,7 @@ fn two_link_gravity_comp_starts_in_the_hand_computed_equilibrium_and_holds_it() 
     let mut cfg = preset("two-link.toml");
     cfg.scenario.initial_link_angles_rad = q0.to_vec();
     cfg.controller.mode = ControlMode::PdDobFf;
-    let r = simulate_arm(&cfg).unwrap();
+    let r = simulate(&cfg).unwrap();
     assert!(r.safety_stop.is_none(), "{:?}", r.safety_stop);
     let tr = &r.trace;
     let g = two_link_gravity(q0);
@@ -43,7 +45,7 @@ fn two_link_gravity_comp_starts_in_the_hand_computed_equilibrium_and_holds_it() 
     );
     // It holds the pose: over 2 s every link stays within 1e-9 rad/s (measured: 0 to rounding;
     // the controller's model is the plant's, and the start is the exact equilibrium).
-    let max_dq = r.metrics.iter().map(|m| m.max_abs_dq).fold(0.0, f64::max);
+    let max_dq = r.joint_metrics.iter().map(|m| m.max_abs_dq).fold(0.0, f64::max);
     assert!(max_dq < 1e-9, "{max_dq}");
 }
 
@@ -59,9 +61,9 @@ fn two_link_gravity_comp_with_the_dob_holds_against_a_motor_load_that_pd_does_no
         for j in &mut cfg.arm.as_mut().unwrap().joints {
             j.disturbance_offset_nm = 2e-3;
         }
-        let r = simulate_arm(&cfg).unwrap();
+        let r = simulate(&cfg).unwrap();
         assert!(r.safety_stop.is_none(), "{mode}: {:?}", r.safety_stop);
-        r.metrics.iter().map(|m| m.max_abs_dq).fold(0.0, f64::max)
+        r.joint_metrics.iter().map(|m| m.max_abs_dq).fold(0.0, f64::max)
     };
     let (pd, ff) = (run(ControlMode::Pd), run(ControlMode::PdDobFf));
     println!("two-link, motor load 2e-3 Nm: max |q'| over 0.5..2 s: pd {pd:.4}, pd+dob+ff {ff:.5} rad/s");
@@ -80,11 +82,11 @@ fn the_free_swing_conserves_energy() {
     cfg.scenario.initial_link_angles_rad = vec![0.3, 0.6];
     cfg.scenario.duration_s = 1.0;
     cfg.plant.link_angle_limit_rad = 100.0;
-    let r = simulate_arm(&cfg).unwrap();
+    let r = simulate(&cfg).unwrap();
     assert!(r.safety_stop.is_none(), "{:?}", r.safety_stop);
     let tr = &r.trace;
     assert!(tr.tau_m_nm.iter().all(|&t| t == 0.0));
-    let (e0, peak_speed) = (tr.energy_j[0], r.metrics.iter().map(|m| m.max_abs_dq).fold(0.0, f64::max));
+    let (e0, peak_speed) = (tr.energy_j[0], r.joint_metrics.iter().map(|m| m.max_abs_dq).fold(0.0, f64::max));
     let drift = tr.energy_j.iter().map(|e| (e - e0).abs()).fold(0.0, f64::max);
     // Scale: the potential energy it swings through, m g (height range) ~ 3 kg g 1 m = 29 J.
     println!("free swing: E0 {e0:.6} J, max |E - E0| {drift:.3e} J, peak |q'| {peak_speed:.2} rad/s");
@@ -93,7 +95,7 @@ fn the_free_swing_conserves_energy() {
     assert!(drift < 1e-7, "{drift}");
     // With damping on one joint the energy can only fall.
     cfg.arm.as_mut().unwrap().joints[1].link_damping_nms_per_rad = 0.05;
-    let d = simulate_arm(&cfg).unwrap();
+    let d = simulate(&cfg).unwrap();
     let e = &d.trace.energy_j;
     assert!(
         e.windows(2).all(|w| w[1] <= w[0] + 1e-9) && e[e.len() - 1] < e[0] - 1e-3,
@@ -108,7 +110,7 @@ fn set_up_errors_name_the_key() {
     let mut cfg = preset("two-link.toml");
     cfg.arm.as_mut().unwrap().urdf.push_str(".missing");
     let e = load_arm(&cfg).unwrap_err();
-    assert!(matches!(e, ArmSetupError::Urdf { key: "arm.urdf", .. }) && e.to_string().contains("`arm.urdf`"), "{e}");
+    assert!(matches!(e, SetupError::Urdf { key: "arm.urdf", .. }) && e.to_string().contains("`arm.urdf`"), "{e}");
     let mut cfg = preset("two-link.toml");
     cfg.arm.as_mut().unwrap().tip_link = "link7".into();
     assert_eq!(load_arm(&cfg).unwrap_err().key(), "arm.tip_link");
@@ -140,9 +142,9 @@ fn panda_study(mode: ControlMode) -> (Vec<StepResponse>, f64, f64) {
     cfg.scenario.arm_step_joint = Some(4);
     cfg.scenario.arm_step_time_s = 0.1;
     cfg.scenario.duration_s = 0.4;
-    let with = simulate_arm(&cfg).unwrap();
+    let with = simulate(&cfg).unwrap();
     cfg.scenario.arm_step_joint = None;
-    let without = simulate_arm(&cfg).unwrap();
+    let without = simulate(&cfg).unwrap();
     assert!(with.safety_stop.is_none() && without.safety_stop.is_none(), "{mode}");
     // Without the step: how well the pose is held (static error of joint 4, drift).
     let tr = &without.trace;
@@ -167,7 +169,7 @@ fn predicted_gravity_changes_the_panda_study_by_a_small_fraction() {
             cfg.scenario.arm_step_joint = Some(4);
             cfg.scenario.arm_step_time_s = 0.1;
             cfg.scenario.duration_s = 0.4;
-            simulate_arm(&cfg).unwrap().trace
+            simulate(&cfg).unwrap().trace
         };
         let (p, x) = (run(true), run(false));
         // Gravity used: tau_d minus the step, per sample and joint.
@@ -293,11 +295,11 @@ fn the_urdf_effort_bounds_each_motor_at_effort_over_the_gear_ratio() {
 /// 0.75 s, the last command held, and the motor brakes engaged from `brake_after_ms` of silence
 /// on (the plant's command watchdog) if given. Returns joint 4's rms and peak |e| over t >= 0.5 s.
 fn panda_step_with_an_outage(hold_ms: usize, brake_after_ms: Option<usize>) -> (f64, f64) {
-    use flexjoint_controller::{ArmController, ArmInput};
+    use flexjoint_controller::{ControlCycle, JointsInput};
     use flexjoint_sim::arm::ArmPlant;
     let cfg = preset("panda.toml");
     let (model, joints) = load_arm(&cfg).unwrap();
-    let mut controller = ArmController::new(&cfg, model.clone());
+    let mut controller = ControlCycle::arm(&cfg, model.clone());
     let mut plant = ArmPlant::new(&cfg, model, joints).unwrap();
     let (mut tau, mut tau_m) = (vec![0.0; 7], vec![0.0; 7]);
     let (mut sum, mut count, mut peak) = (0.0, 0, 0.0f64);
@@ -307,7 +309,7 @@ fn panda_step_with_an_outage(hold_ms: usize, brake_after_ms: Option<usize>) -> (
         let silent_ms = k.checked_sub(750).filter(|&s| s < hold_ms);
         if silent_ms.is_none() {
             let x = plant.state();
-            let input = ArmInput {
+            let input = JointsInput {
                 t_s: t,
                 tau_nm: &tau,
                 link_angle_rad: &x.q_rad,
@@ -355,7 +357,9 @@ fn a_held_command_costs_the_panda_step_little_and_the_watchdogs_brakes_cost_tens
 /// tracking error is the noise's size, and the floating arm drifts (nothing holds its position).
 #[test]
 fn an_arms_sensors_add_the_configured_noise_and_counts_on_every_joint() {
-    use flexjoint_sim::arm::{ArmPlant, ArmReading};
+    use flexjoint_common::samples::JointSensorSample;
+    use flexjoint_plant_sim::PlantModel;
+    use flexjoint_sim::arm::ArmPlant;
     let (sigma, counts) = (0.02, 4096u32);
     let step = std::f64::consts::TAU / f64::from(counts);
     let mut cfg = preset("two-link.toml");
@@ -366,7 +370,7 @@ fn an_arms_sensors_add_the_configured_noise_and_counts_on_every_joint() {
     cfg.validate().unwrap();
     let (model, joints) = load_arm(&cfg).unwrap();
     let mut plant = ArmPlant::new(&cfg, model, joints).unwrap();
-    let (mut r, mut truth) = (ArmReading::zeros(2), [0.0; 2]);
+    let (mut r, mut truth) = (JointSensorSample::default(), [0.0; 2]);
     plant.read_torques(&mut truth);
     let x = plant.state().clone();
     let n = 20_000;
@@ -393,14 +397,14 @@ fn an_arms_sensors_add_the_configured_noise_and_counts_on_every_joint() {
     let corr = dev[0].iter().zip(&dev[1]).map(|(a, b)| a * b).sum::<f64>() / (n as f64 * sigma * sigma);
     assert!(corr.abs() < 0.05, "the two joints' noise correlates: {corr}");
 
-    let a = simulate_arm(&cfg).unwrap();
-    assert_eq!(a.trace.tau_nm, simulate_arm(&cfg).unwrap().trace.tau_nm, "same seed, same run");
+    let a = simulate(&cfg).unwrap();
+    assert_eq!(a.trace.tau_nm, simulate(&cfg).unwrap().trace.tau_nm, "same seed, same run");
     let mut other = cfg.clone();
     other.plant.noise_seed += 1;
-    assert_ne!(a.trace.tau_nm, simulate_arm(&other).unwrap().trace.tau_nm, "another seed, other noise");
+    assert_ne!(a.trace.tau_nm, simulate(&other).unwrap().trace.tau_nm, "another seed, other noise");
     assert!(a.safety_stop.is_none(), "{:?}", a.safety_stop);
-    let max_dq = a.metrics.iter().map(|m| m.max_abs_dq).fold(0.0, f64::max);
-    let rms_e: Vec<f64> = a.metrics.iter().map(|m| m.rms_e).collect();
+    let max_dq = a.joint_metrics.iter().map(|m| m.max_abs_dq).fold(0.0, f64::max);
+    let rms_e: Vec<f64> = a.joint_metrics.iter().map(|m| m.tracking.rms_e.unwrap()).collect();
     println!("two-link on noisy sensors (0.02 Nm, 4096 counts): rms e {rms_e:?} Nm, max |q'| {max_dq:.4} rad/s");
     // e = tau_d - tau as measured: the noise itself (sigma) plus what the loop lets through of it
     // and of the quantised gravity (measured: 0.0222, 0.0224 Nm).
@@ -430,7 +434,7 @@ fn each_joints_dob_estimates_q31_of_its_coupling_and_gravity_as_derived() {
     cfg.scenario.arm_step_joint = Some(4);
     cfg.scenario.arm_step_time_s = 0.1;
     cfg.scenario.duration_s = 0.4;
-    let r = simulate_arm(&cfg).unwrap();
+    let r = simulate(&cfg).unwrap();
     assert!(r.safety_stop.is_none(), "{:?}", r.safety_stop);
     let (model, _) = load_arm(&cfg).unwrap();
     let mut ws = model.workspace();
@@ -448,6 +452,15 @@ fn each_joints_dob_estimates_q31_of_its_coupling_and_gravity_as_derived() {
             let (nj, jm, jn) = (joints[i].gear_ratio, joints[i].motor_inertia_kgm2, r.nominal_link_inertias_kgm2[i]);
             let (tau, c, mii) = (tr.tau_nm[k * n + i], tr.coupling_nm[k * n + i], m[(i, i)]);
             d[i][k] = nj * jm * ((g[i] + c) / mii + tau * (1.0 / jn - 1.0 / mii));
+            // The plant's truth records the same d (`disturbance_equiv_nm`, what report --plot
+            // draws d_hat against).
+            let recorded = tr.d_nm[k * n + i];
+            assert!(
+                (recorded - d[i][k]).abs() <= 1e-9 * d[i][k].abs().max(1.0),
+                "joint {}, sample {k}: truth {recorded} vs {}",
+                i + 1,
+                d[i][k]
+            );
         }
     }
     // Continuous Q31 = (3 p^2 s + p^3) / (s + p)^3, p = 1/fc, started at its steady state, driven

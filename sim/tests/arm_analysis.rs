@@ -6,7 +6,8 @@
 
 use flexjoint_common::config::{Config, ControlMode};
 use flexjoint_sim::analysis::{JointLoop, analyze_loop, arm_joint_loops};
-use flexjoint_sim::arm::{load_arm, simulate_arm};
+use flexjoint_sim::setup::load_arm;
+use flexjoint_sim::simulate;
 use std::path::Path;
 
 fn preset(name: &str) -> Config {
@@ -90,7 +91,7 @@ fn the_fall_rate_the_analysis_predicts_is_the_upright_one_link_arm_s_in_simulate
         cfg.scenario.step_nm = 1e-3;
         cfg.scenario.arm_step_time_s = t_step;
         cfg.scenario.duration_s = t_step + tau2 + 0.01;
-        let run = simulate_arm(&cfg).unwrap();
+        let run = simulate(&cfg).unwrap();
         assert!(run.safety_stop.is_none(), "{mode}: {:?}", run.safety_stop);
         let tr = &run.trace;
         let at = |t: f64| tr.t_s.iter().position(|&s| s >= t - 1e-9).unwrap();
@@ -138,7 +139,7 @@ fn joint_2_s_gain_margin_separates_a_bounded_two_link_run_from_a_growing_one() {
         let j = &mut c.arm.as_mut().unwrap().joints[1];
         j.kp = Some(cfg.controller.kp * factor * margin);
         j.kd_s = Some(cfg.controller.kd_s * factor * margin);
-        let run = simulate_arm(&c).unwrap();
+        let run = simulate(&c).unwrap();
         let tr = &run.trace;
         let e: Vec<f64> = tr.joint(&tr.tau_d_nm, 1).zip(tr.joint(&tr.tau_nm, 1)).map(|(d, t)| d - t).collect();
         let end = tr.t_s[tr.len() - 1];

@@ -21,7 +21,7 @@ fn settling(mode: ControlMode) -> Config {
 }
 
 fn ss_err(c: &Config) -> f64 {
-    let r = simulate(c);
+    let r = simulate(c).unwrap();
     assert!(r.safety_stop.is_none(), "{:?}", r.safety_stop);
     r.metrics.ss_err.unwrap()
 }
@@ -70,8 +70,8 @@ fn feedforward_removes_the_pd_dob_offset() {
 fn dob_attenuates_the_10_hz_disturbance_as_1_over_abs_1_minus_q() {
     // Linear prediction: with P ~ Pn, the DOB multiplies the closed loop's disturbance response by
     // (1 - Q); so tone(PD) / tone(PD+DOB) = 1 / |1 - Q31(j w)| = 1.36 at 10 Hz, fc = 0.01 s.
-    let pd = simulate(&cfg(ControlMode::Pd)).metrics.tone_amp.unwrap();
-    let dob = simulate(&cfg(ControlMode::PdDob)).metrics.tone_amp.unwrap();
+    let pd = simulate(&cfg(ControlMode::Pd)).unwrap().metrics.tone_amp.unwrap();
+    let dob = simulate(&cfg(ControlMode::PdDob)).unwrap().metrics.tone_amp.unwrap();
     let c = Config::default();
     let q = QFilter::q31(c.controller.q_filter_time_constant_s).response(c.disturbance.frequency_rad_per_s);
     let predicted = 1.0 / (Complex64::new(1.0, 0.0) - q).norm();
@@ -81,10 +81,10 @@ fn dob_attenuates_the_10_hz_disturbance_as_1_over_abs_1_minus_q() {
 
 /// Growth factor of the link swing per 10 s, from the swing's peak in two 20 s windows.
 fn swing_growth_per_10s(c: &Config) -> f64 {
-    let r = simulate(c);
+    let r = simulate(c).unwrap();
     assert!(r.safety_stop.is_none(), "{:?}", r.safety_stop);
     let swing = |a: usize, b: usize| {
-        let q: Vec<f64> = r.rows[a..b].iter().map(|row| row.q).collect();
+        let q: Vec<f64> = r.trace.rows(0)[a..b].iter().map(|row| row.q).collect();
         let mean = q.iter().sum::<f64>() / q.len() as f64;
         q.iter().map(|x| (x - mean).abs()).fold(0.0, f64::max)
     };
@@ -111,8 +111,8 @@ fn link_swings_at_the_pendulum_frequency_under_torque_control() {
     let mut c = cfg(ControlMode::PdDob);
     c.disturbance.amplitude = 0.0;
     c.scenario.duration_s = 20.0;
-    let r = simulate(&c);
-    let q: Vec<f64> = r.rows[2_000..].iter().map(|row| row.q).collect();
+    let r = simulate(&c).unwrap();
+    let q: Vec<f64> = r.trace.rows(0)[2_000..].iter().map(|row| row.q).collect();
     let mean = q.iter().sum::<f64>() / q.len() as f64;
     let crossings: Vec<usize> = (1..q.len()).filter(|&i| (q[i - 1] - mean) * (q[i] - mean) < 0.0).collect();
     let span_s = (crossings[crossings.len() - 1] - crossings[0]) as f64 * c.timing.period_s;
@@ -128,10 +128,10 @@ fn kd_zero_is_unstable_at_1_khz_and_default_gains_are_stable() {
     let mut c = cfg(ControlMode::Pd);
     c.disturbance.amplitude = 0.0;
     c.scenario.duration_s = 3.0;
-    let stable = simulate(&c);
+    let stable = simulate(&c).unwrap();
     assert!(stable.safety_stop.is_none() && stable.metrics.max_abs_e.unwrap() < 2.5);
     c.controller.kd_s = 0.0;
-    let r = simulate(&c);
+    let r = simulate(&c).unwrap();
     let blew_up = r.safety_stop.is_some() || r.metrics.max_abs_e.unwrap() > 100.0;
     assert!(blew_up, "Kd = 0 stayed bounded: {:?}", r.metrics);
 }
@@ -143,7 +143,7 @@ fn one_full_period_of_delay_destabilises_the_default_gains() {
         c.disturbance.amplitude = 0.0;
         c.scenario.duration_s = 3.0;
         c.scenario.command_delay_s = c.timing.period_s;
-        let r = simulate(&c);
+        let r = simulate(&c).unwrap();
         let blew_up = r.safety_stop.is_some() || r.metrics.max_abs_e.unwrap() > 20.0;
         assert!(blew_up, "{mode}: one period of delay stayed bounded: {:?}", r.metrics);
     }
@@ -155,18 +155,18 @@ fn tracking_follows_eq_12_better_with_feedforward() {
     c.scenario.reference = Reference::Tracking;
     c.disturbance.amplitude = 0.0;
     c.joint.link_damping_nms_per_rad = 0.2;
-    let ff = simulate(&c).metrics.rms_e.unwrap();
+    let ff = simulate(&c).unwrap().metrics.rms_e.unwrap();
     c.controller.mode = ControlMode::PdDob;
-    let dob = simulate(&c).metrics.rms_e.unwrap();
+    let dob = simulate(&c).unwrap().metrics.rms_e.unwrap();
     assert!(ff < 0.05 * dob, "rms_e with ff {ff} vs without {dob}");
 }
 
 #[test]
 fn runs_are_deterministic() {
     let c = cfg(ControlMode::PdDob);
-    let a = simulate(&c);
-    let b = simulate(&c);
-    assert_eq!(a.rows, b.rows);
+    let a = simulate(&c).unwrap();
+    let b = simulate(&c).unwrap();
+    assert_eq!(a.trace, b.trace);
 }
 
 #[test]
@@ -180,14 +180,14 @@ fn analyzed_delay_margin_is_confirmed_by_simulate() {
         c.scenario.duration_s = 3.0;
         let dm = flexjoint_sim::analysis::analyze(&c, mode).unwrap().delay_margin_s.unwrap();
         c.scenario.command_delay_s = 0.8 * dm;
-        let below = simulate(&c);
+        let below = simulate(&c).unwrap();
         assert!(
             below.safety_stop.is_none() && below.metrics.max_abs_e.unwrap() < 2.5,
             "{mode}: 0.8 x {dm} s: {:?}",
             below.metrics
         );
         c.scenario.command_delay_s = 1.2 * dm;
-        let above = simulate(&c);
+        let above = simulate(&c).unwrap();
         let diverged = above.safety_stop.is_some() || above.metrics.max_abs_e.unwrap() > 20.0;
         assert!(diverged, "{mode}: 1.2 x {dm} s stayed bounded: {:?}", above.metrics);
     }

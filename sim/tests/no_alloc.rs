@@ -4,7 +4,7 @@
 use flexjoint_common::alloc_count::{CountingAllocator, allocations_on_this_thread};
 use flexjoint_common::config::{Config, ControlMode, Discretisation, TorqueRateSource};
 use flexjoint_controller::ControlCycle;
-use flexjoint_plant_sim::PlantSim;
+use flexjoint_plant_sim::{JointPlant, Plant};
 
 #[global_allocator]
 static GLOBAL: CountingAllocator = CountingAllocator;
@@ -36,8 +36,8 @@ fn plant_and_controller_cycles_allocate_nothing() {
         cfg.controller.torque_rate_source = rate;
         cfg.plant.torque_noise_std_nm = 0.01;
         cfg.plant.encoder_counts_per_rev = 1 << 16;
-        let mut plant = PlantSim::new(&cfg);
-        let mut cycle = ControlCycle::new(&cfg);
+        let mut plant = Plant::new(JointPlant::new(&cfg));
+        let mut cycle = ControlCycle::paper(&cfg);
         let n = allocations_during(|| {
             for k in 0..5_000u64 {
                 let s = plant.sense(k);

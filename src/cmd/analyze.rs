@@ -1,11 +1,12 @@
-//! `flexjoint analyze`: margins of the sampled-data torque loop (see `flexjoint_sim::analysis`);
-//! for an `[arm]`, of every joint's loop at the nominal pose.
+//! `flexjoint analyze`: margins of every joint's sampled-data torque loop (see
+//! `flexjoint_sim::analysis`): the paper's joint hanging at q = 0, an arm's joints at the nominal
+//! pose.
 
 use super::common_args::ScenarioArgs;
 use anyhow::Result;
 use clap::Args;
-use flexjoint_common::config::{ArmScenario, Config, ControlMode};
-use flexjoint_sim::analysis::{ArmJointLoop, LoopAnalysis, analyze, analyze_loop, arm_joint_loops};
+use flexjoint_common::config::{Config, ControlMode};
+use flexjoint_sim::analysis::{ArmJointLoop, LoopAnalysis, analyze_loop, joint_loops};
 use std::process::ExitCode;
 
 /// Arguments of `flexjoint analyze`.
@@ -46,10 +47,10 @@ fn json(a: &LoopAnalysis, period_s: f64) -> serde_json::Value {
 /// The modes to analyse: the one given with `--mode`, else pd and pd+dob (pd+dob+ff has the loop
 /// of pd+dob for a fixed reference; an arm's gravity compensation feeds it forward too, so an
 /// arm configured with pd+dob+ff gets that mode as well).
-fn modes(a: &AnalyzeArgs, cfg: &Config) -> Vec<ControlMode> {
+fn modes(a: &AnalyzeArgs, cfg: &Config, loops: &[ArmJointLoop]) -> Vec<ControlMode> {
     match a.scenario.mode {
         Some(_) => vec![cfg.controller.mode],
-        None if cfg.arm.is_some() && cfg.controller.mode == ControlMode::PdDobFf => {
+        None if loops.iter().any(|l| l.compensated) && cfg.controller.mode == ControlMode::PdDobFf => {
             vec![ControlMode::Pd, ControlMode::PdDob, ControlMode::PdDobFf]
         }
         None => vec![ControlMode::Pd, ControlMode::PdDob],
@@ -87,40 +88,13 @@ fn print_analysis(x: &LoopAnalysis, t: f64, indent: &str, grows: &str) {
     );
 }
 
-/// Run it: both modes with a DOB difference (pd, pd+dob), or the one given with `--mode`.
+/// Run it: both modes with a DOB difference (pd, pd+dob), or the one given with `--mode`, for
+/// every joint.
 pub fn run(a: AnalyzeArgs) -> Result<ExitCode> {
     let cfg = a.scenario.load_stack()?;
-    if cfg.arm.is_some() {
-        return run_arm(&a, &cfg);
-    }
+    let loops = joint_loops(&cfg)?;
     let t = cfg.timing.period_s;
-    let mut out = Vec::new();
-    for m in modes(&a, &cfg) {
-        out.push(analyze(&cfg, m)?);
-    }
-    if a.json {
-        outln!("{}", serde_json::to_string_pretty(&out.iter().map(|x| json(x, t)).collect::<Vec<_>>())?);
-        return Ok(ExitCode::SUCCESS);
-    }
-    outln!(
-        "sampled-data loop linearised at q = 0: Kp = {}, Kd = {} s, T = {} s, Jln = {} kg m^2 (pd+dob+ff has the loop of pd+dob)",
-        cfg.controller.kp,
-        cfg.controller.kd_s,
-        t,
-        cfg.controller.nominal_link_inertia_kgm2
-    );
-    for x in &out {
-        print_analysis(x, t, "", PENDULUM_GROWS);
-    }
-    Ok(ExitCode::SUCCESS)
-}
-
-/// Every joint of an arm at the nominal pose.
-fn run_arm(a: &AnalyzeArgs, cfg: &Config) -> Result<ExitCode> {
-    let (model, _) = flexjoint_sim::arm::load_arm(cfg)?;
-    let loops = arm_joint_loops(cfg, &model);
-    let t = cfg.timing.period_s;
-    let modes = modes(a, cfg);
+    let modes = modes(&a, &cfg, &loops);
     let mut results: Vec<(&ArmJointLoop, Vec<LoopAnalysis>)> = Vec::new();
     for l in &loops {
         let mut per_mode = Vec::new();
@@ -129,6 +103,7 @@ fn run_arm(a: &AnalyzeArgs, cfg: &Config) -> Result<ExitCode> {
         }
         results.push((l, per_mode));
     }
+    let pose = cfg.nominal_pose_rad();
     if a.json {
         let joints: Vec<_> = results
             .iter()
@@ -140,6 +115,7 @@ fn run_arm(a: &AnalyzeArgs, cfg: &Config) -> Result<ExitCode> {
                     "link_inertia_kgm2": l.link_inertia_kgm2(),
                     "nominal_link_inertia_kgm2": l.nominal_link_inertia_kgm2(),
                     "gravity_stiffness_nm_per_rad": l.gravity_stiffness_nm_per_rad,
+                    "gravity_compensated": l.compensated,
                     "kp": l.cfg.controller.kp,
                     "kd_s": l.cfg.controller.kd_s,
                     "modes": per_mode.iter().map(|x| json(x, t)).collect::<Vec<_>>(),
@@ -147,7 +123,7 @@ fn run_arm(a: &AnalyzeArgs, cfg: &Config) -> Result<ExitCode> {
             })
             .collect();
         let doc = serde_json::json!({
-            "nominal_pose_rad": cfg.arm_nominal_pose_rad(),
+            "nominal_pose_rad": pose,
             "period_s": t,
             "joints": joints,
         });
@@ -155,31 +131,29 @@ fn run_arm(a: &AnalyzeArgs, cfg: &Config) -> Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     outln!(
-        "{} joints, each the paper's sampled-data loop at the nominal pose q = {:?} rad (the other joints held; the coupling is each DOB's disturbance), T = {t} s",
+        "{} joint{}, each the paper's sampled-data loop linearised at the nominal pose q = {pose:?} rad (an arm's other joints held, the coupling left to each DOB), T = {t} s; pd+dob+ff has the loop of pd+dob but for a gravity compensation",
         loops.len(),
-        cfg.arm_nominal_pose_rad()
+        if loops.len() == 1 { "" } else { "s" },
     );
-    if cfg.scenario.arm_scenario == ArmScenario::Free {
+    if !cfg.runs_control_law() {
         outln!("note: scenario free runs no controller; these are the loops of gravity-comp with the configured gains");
     }
     for (i, (l, per_mode)) in results.iter().enumerate() {
         outln!(
-            "joint {} ({}): M_ii = {:.6} kg m^2, Jn = {:.6} kg m^2, dg/dq = {:.4} Nm/rad (compensated), Kp = {}, Kd = {} s",
+            "joint {} ({}): M_ii = {:.6} kg m^2, Jn = {:.6} kg m^2, dg/dq = {:.4} Nm/rad ({}), Kp = {}, Kd = {} s",
             i + 1,
             l.name,
             l.link_inertia_kgm2(),
             l.nominal_link_inertia_kgm2(),
             l.gravity_stiffness_nm_per_rad,
+            if l.compensated { "compensated" } else { "a fixed reference" },
             l.cfg.controller.kp,
             l.cfg.controller.kd_s
         );
         for x in per_mode {
-            print_analysis(
-                x,
-                t,
-                "  ",
-                if l.gravity_stiffness_nm_per_rad < 0.0 { ARM_LINK_GROWS } else { PENDULUM_GROWS },
-            );
+            let grows =
+                if l.compensated && l.gravity_stiffness_nm_per_rad < 0.0 { ARM_LINK_GROWS } else { PENDULUM_GROWS };
+            print_analysis(x, t, "  ", grows);
         }
     }
     Ok(ExitCode::SUCCESS)

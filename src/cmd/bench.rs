@@ -122,19 +122,12 @@ pub struct RunArgs {
 }
 
 impl RunArgs {
-    /// The config, with `--seconds` checked (both are usage errors before anything runs). An
-    /// `[arm]` config is checked against its URDF as `launch` checks it: `loop`, `compare` and
-    /// `floor` run it (the arm's stack, or just its controller's period and priority).
+    /// The config, with `--seconds` checked (both are usage errors before anything runs),
+    /// checked as `launch` checks it (an `[arm]` against its URDF): every benchmark runs any
+    /// config's stack (its joints' samples and control law, or just its controller's period and
+    /// priority).
     fn load(&self) -> Result<flexjoint_common::config::Config> {
         let cfg = self.scenario.load_stack()?;
-        self.check_seconds()?;
-        Ok(cfg)
-    }
-
-    /// [`Self::load`] for `ipc`, which times the one-joint stack's ports and payloads: an `[arm]`
-    /// config is refused (exit 2).
-    fn load_one_joint(&self) -> Result<flexjoint_common::config::Config> {
-        let cfg = self.scenario.load_one_joint()?;
         self.check_seconds()?;
         Ok(cfg)
     }
@@ -315,7 +308,7 @@ fn ipc_run(
 }
 
 fn run_ipc(a: IpcArgs) -> Result<ExitCode> {
-    let cfg = a.run.load_one_joint()?;
+    let cfg = a.run.load()?;
     if a.rounds == 0 {
         return Err(super::UsageError("--rounds must be >= 1".to_owned()).into());
     }

@@ -50,29 +50,13 @@ impl ScenarioArgs {
 }
 
 impl ScenarioArgs {
-    /// [`ScenarioArgs::load`] for `bench ipc`, which times the one-joint stack's ports only: an
-    /// `[arm]` config is refused (exit 2) rather than silently run as the paper's joint.
-    pub fn load_one_joint(&self) -> anyhow::Result<Config> {
-        let cfg = self.load()?;
-        if cfg.arm.is_some() {
-            return Err(super::UsageError(format!(
-                "{} describes an arm ([arm]): bench ipc times the one-joint stack's ports only so far; time the arm's loop with `flexjoint bench loop --config {0}` or `flexjoint bench compare --config {0}` (docs/ARM.md)",
-                self.config.as_deref().map_or("the config".to_owned(), |p| p.display().to_string())
-            ))
-            .into());
-        }
-        Ok(cfg)
-    }
-
-    /// [`ScenarioArgs::load`] for the processes of the stack (launch, the roles, the bridge): an
-    /// `[arm]` config is also checked against its URDF (readable, as many joints as
-    /// `[[arm.joint]]` tables, initial angles inside the joint limits), exit 2 naming the key.
+    /// [`ScenarioArgs::load`] for the processes of the stack (launch, the roles, the bridge, the
+    /// benchmarks): the plant and the controller are built once (an `[arm]` config checked against
+    /// its URDF: readable, as many joints as `[[arm.joint]]` tables, initial angles inside the
+    /// joint limits), exit 2 naming the key.
     pub fn load_stack(&self) -> anyhow::Result<Config> {
         let cfg = self.load()?;
-        if cfg.arm.is_some() {
-            let (model, joints) = flexjoint_sim::arm::load_arm(&cfg)?;
-            flexjoint_sim::arm::ArmPlant::new(&cfg, model, joints)?;
-        }
+        flexjoint_sim::setup::check(&cfg)?;
         Ok(cfg)
     }
 }

@@ -9,7 +9,7 @@
 use anyhow::{Result, anyhow};
 use clap::{Args, ValueEnum};
 use flexjoint_common::clock::monotonic_ns;
-use flexjoint_common::samples::{JointSensorSample, MotorCommand, command_flags, sensor_status};
+use flexjoint_common::samples::{JointSensorSample, MAX_JOINTS, MotorCommand, command_flags, sensor_status};
 use flexjoint_ipc::services::{self, Instance};
 use std::process::ExitCode;
 use std::time::Duration;
@@ -60,6 +60,10 @@ pub struct InjectArgs {
     /// Flag every sample SHUTDOWN (sensor status / command flag), as a plant's or controller's last.
     #[arg(long)]
     shutdown: bool,
+    /// Joints each sample carries (the instance's, to be taken as its own; another count is
+    /// refused by the receiver).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=flexjoint_common::samples::MAX_JOINTS as u64))]
+    joints: u64,
 }
 
 /// Run it.
@@ -77,17 +81,19 @@ pub fn run(a: InjectArgs) -> Result<ExitCode> {
         InjectTopic::Sensor => {
             let svc = services::open_sensor(&node)?;
             let p = services::publisher(&svc, "injector's sensor publisher")?;
+            let all = [v; MAX_JOINTS];
             for seq in 0..a.count {
                 let s = JointSensorSample {
                     seq,
                     stamp_ns: monotonic_ns(),
                     sim_time_s: v,
-                    tau_nm: v,
-                    motor_angle_rad: v,
-                    motor_velocity_rad_s: v,
-                    link_angle_rad: v,
-                    link_velocity_rad_s: v,
+                    joint_count: a.joints,
                     status: if a.shutdown { sensor_status::SHUTDOWN } else { 0 },
+                    tau_nm: all,
+                    motor_angle_rad: all,
+                    motor_velocity_rad_s: all,
+                    link_angle_rad: all,
+                    link_velocity_rad_s: all,
                 };
                 let l = p.loan_uninit().map_err(|e| anyhow!("loan: {e:?}"))?;
                 l.write_payload(s).send().map_err(|e| anyhow!("send: {e:?}"))?;
@@ -102,7 +108,15 @@ pub fn run(a: InjectArgs) -> Result<ExitCode> {
             let notifier = services::notifier(&ev, "injector's command notifier")?;
             for seq in 0..a.count {
                 let flags = if a.shutdown { command_flags::SHUTDOWN } else { 0 };
-                let c = MotorCommand { seq, sensor_seq: 0, stamp_ns: monotonic_ns(), tau_m_nm: v, mode: 0, flags };
+                let c = MotorCommand {
+                    seq,
+                    sensor_seq: 0,
+                    stamp_ns: monotonic_ns(),
+                    joint_count: a.joints,
+                    mode: 0,
+                    flags,
+                    tau_m_nm: [v; MAX_JOINTS],
+                };
                 let l = p.loan_uninit().map_err(|e| anyhow!("loan: {e:?}"))?;
                 l.write_payload(c).send().map_err(|e| anyhow!("send: {e:?}"))?;
                 let _ = notifier.notify();

@@ -192,7 +192,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     // mask, and the controller could then not be pinned to its own CPU.
 
     let node = instance.create_node("launch")?;
-    let sensor_svc = services::SensorService::open(&node, cfg.stack())?;
+    let sensor_svc = services::open_sensor(&node)?;
     let timing_svc = services::open_controller_timing(&node)?;
     let events_svc = services::open_events(&node)?;
     let timing_sub = services::subscriber(&timing_svc, "timing subscriber", Some(services::port_qos::TIMING))?;
@@ -222,7 +222,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         &dir,
     )?);
     let t = Instant::now();
-    while sensor_svc.subscribers() < 1 {
+    while services::subscriber_count(&sensor_svc) < 1 {
         if let Some(s) = children[0].poll() {
             failure =
                 Some(format!("logger ended before it was ready ({}); see {}/logger.log", describe(s), dir.display()));
@@ -257,7 +257,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         )?);
         let t = Instant::now();
         let bridge = children.last_mut().expect("just pushed");
-        while sensor_svc.subscribers() < 2 {
+        while services::subscriber_count(&sensor_svc) < 2 {
             if let Some(s) = bridge.poll() {
                 bridge_lost = Some(format!("failed to start ({}): see {}/bridge.log", describe(s), dir.display()));
                 break;

@@ -39,11 +39,11 @@ pub struct LaunchReport {
     pub controller_timing: Option<ControllerTiming>,
     /// Plant: loop_delay percentiles (ns), missed ticks, commands, end.
     pub plant_timing: Option<PlantTiming>,
-    /// Tracking metrics (the definitions of `flexjoint simulate`); for an arm, its chosen
-    /// joint's (`scenario.arm_step_joint`, else joint 1).
+    /// Tracking metrics (the definitions of `flexjoint simulate`) of the joint the summaries
+    /// follow: the paper's joint, an arm's stepped joint (`scenario.arm_step_joint`) or joint 1.
     pub metrics: Option<TrackingMetrics>,
-    /// An arm's tracking metrics per joint, joint 1 first (absent for the one-joint stack).
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    /// Every joint's tracking metrics, joint 1 first.
+    #[serde(default)]
     pub joint_metrics: Vec<TrackingMetrics>,
     /// Per MCAP channel: messages and sequence gaps; file size.
     pub logged: Option<Logged>,
@@ -138,11 +138,7 @@ pub fn collect(
         failure: failure.map(str::to_owned),
         mode: RunMode::of(lockstep),
         control_mode: cfg.controller.mode.to_string(),
-        scenario: if cfg.arm.is_some() {
-            cfg.scenario.arm_scenario.as_str().to_owned()
-        } else {
-            cfg.scenario.reference.as_str().to_owned()
-        },
+        scenario: cfg.scenario_name().to_owned(),
         instance: cfg.instance.to_string(),
         run_dir: dir.display().to_string(),
         mcap: mcap.exists().then(|| mcap.display().to_string()),
@@ -154,7 +150,7 @@ pub fn collect(
         logged: reports.logger.map(|l| l.logged),
         rt,
         hgrm_files,
-        // The one-joint loop's margin; an arm's smallest over its joints.
+        // The smallest over the joints' loops (the paper's joint: its own).
         delay_margin_us: flexjoint_sim::analysis::stack_delay_margin_s(cfg).map(|d| d * 1e6),
         logger_lost: None,
         bridge: reports.bridge,

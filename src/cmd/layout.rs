@@ -1,6 +1,6 @@
-//! `flexjoint layout`: the Foxglove layout for a config's stack (Foxglove: Layouts → Import from
-//! file). One joint: the hand-made `foxglove/flexjoint.json`; an arm: one made for its N joints,
-//! labelled with the URDF's joint names (`flexjoint_logger::layout`).
+//! `flexjoint layout`: the Foxglove layout for a config's joints (Foxglove: Layouts → Import from
+//! file), labelled with their names (an arm's URDF names; `flexjoint_logger::layout`). The
+//! presets' layouts in `foxglove/` are its output.
 
 use super::common_args::ScenarioArgs;
 use anyhow::{Context, Result};
@@ -21,13 +21,8 @@ pub struct LayoutArgs {
 /// Run it.
 pub fn run(a: LayoutArgs) -> Result<ExitCode> {
     let cfg = a.scenario.load_stack()?;
-    let text = if cfg.arm.is_some() {
-        let (model, _) = flexjoint_sim::arm::load_arm(&cfg)?;
-        let names: Vec<String> = model.joints().iter().map(|j| j.name.clone()).collect();
-        serde_json::to_string_pretty(&flexjoint_logger::layout::arm_layout(&names))? + "\n"
-    } else {
-        flexjoint_logger::layout::JOINT_LAYOUT.to_owned()
-    };
+    let names = flexjoint_sim::setup::joint_names(&cfg)?;
+    let text = serde_json::to_string_pretty(&flexjoint_logger::layout::layout(&names))? + "\n";
     match &a.out {
         Some(p) => std::fs::write(p, &text).with_context(|| format!("cannot write {}", p.display()))?,
         None => out!("{text}"),

@@ -7,7 +7,7 @@ use super::UsageError;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use flexjoint_common::config::DEFAULT_INSTANCE;
-use flexjoint_common::params::{self, ParamValue, TUNABLE};
+use flexjoint_common::params::{self, ParamKey, ParamValue, TUNABLE};
 use flexjoint_common::samples::{ParameterReply, ParameterRequest, ParameterState, param_status};
 use flexjoint_ipc::services::{self, Instance, ServiceError, StackNode};
 use std::process::ExitCode;
@@ -40,7 +40,8 @@ pub struct Target {
 /// Arguments of `flexjoint param get`.
 #[derive(Debug, Args)]
 pub struct GetArgs {
-    /// A config key (e.g. `controller.kp`); all tunables if omitted.
+    /// A config key (e.g. `controller.kp`, or an arm joint's `arm.joint[2].kp`); all tunables if
+    /// omitted (an arm's every joint too).
     key: Option<String>,
     #[command(flatten)]
     target: Target,
@@ -49,7 +50,9 @@ pub struct GetArgs {
 /// Arguments of `flexjoint param set`.
 #[derive(Debug, Args)]
 pub struct SetArgs {
-    /// The config key, e.g. `controller.kp`.
+    /// The config key, e.g. `controller.kp` (the paper's joint's gain; an arm's default for every
+    /// joint without its own), or one joint of an arm: `arm.joint[2].kp`, `arm.joint[2].kd_s`,
+    /// `arm.joint[2].q_filter_time_constant_s` (joints in `[[arm.joint]]` order, from 1).
     key: String,
     /// The new value: a number (negative ones too), or text for `controller.mode` (pd, pd+dob,
     /// pd+dob+ff).
@@ -104,26 +107,56 @@ fn current(t: &Target) -> Result<ParameterState> {
     })
 }
 
+/// The key `k` of a run of `joints` joints (a joint it does not have is refused, naming it).
+fn known(k: &str, joints: usize) -> Result<ParamKey> {
+    let key = params::parse(k).map_err(|e| UsageError(e.to_string()))?;
+    if let Some(i) = key.joint
+        && i >= joints
+    {
+        return Err(UsageError(format!(
+            "`{k}` names joint {}, but the running controller has {joints} joint{}",
+            i.wrapping_add(1),
+            if joints == 1 { "" } else { "s" }
+        ))
+        .into());
+    }
+    Ok(key)
+}
+
 /// Run it.
 pub fn run(c: ParamCommand) -> Result<ExitCode> {
     match c {
         ParamCommand::List => {
             for t in TUNABLE {
-                outln!("{:<40} [{}]", t.key, t.unit);
+                let key = if t.per_joint { format!("arm.joint[i].{}", t.key) } else { t.key.to_owned() };
+                let note = if t.per_joint { "  (each joint i of an arm)" } else { "" };
+                outln!("{key:<40} [{}]{note}", t.unit);
             }
         }
         ParamCommand::Get(a) => {
-            let keys: Vec<&params::Tunable> = match &a.key {
-                Some(k) => vec![params::tunable(k).map_err(|e| UsageError(e.to_string()))?],
-                None => TUNABLE.iter().collect(),
-            };
             let s = current(&a.target)?;
-            for t in keys {
-                outln!("{} = {}", t.key, t.in_state(&s));
+            let joints = (s.joint_count as usize).min(flexjoint_common::samples::MAX_JOINTS);
+            let keys: Vec<ParamKey> = match &a.key {
+                Some(k) => vec![known(k, joints)?],
+                None => {
+                    let mut keys: Vec<ParamKey> =
+                        TUNABLE.iter().filter(|t| !t.per_joint).map(|t| ParamKey { tunable: t, joint: None }).collect();
+                    // An arm's joints (the paper's joint's gains are the controller's keys).
+                    for i in (0..joints).filter(|_| joints > 1) {
+                        keys.extend(
+                            TUNABLE.iter().filter(|t| t.per_joint).map(|t| ParamKey { tunable: t, joint: Some(i) }),
+                        );
+                    }
+                    keys
+                }
+            };
+            for k in keys {
+                outln!("{k} = {}", k.in_state(&s));
             }
         }
         ParamCommand::Set(a) => {
-            params::tunable(&a.key).map_err(|e| UsageError(e.to_string()))?;
+            // The spelling here; whether the run has that joint, the controller says (naming it).
+            params::parse(&a.key).map_err(|e| UsageError(e.to_string()))?;
             let value = ParamValue::parse_cli(&a.value);
             let node = node(&a.target.instance)?;
             let requests = services::open_parameter_requests(&node)?;

@@ -4,7 +4,7 @@ use anyhow::Context;
 use anyhow::Result;
 use clap::Args;
 use flexjoint_common::report::RunMode;
-use flexjoint_logger::reader::{ArmTraceRow, RunTrace, TraceRow, read_run, read_run_trace};
+use flexjoint_logger::reader::{TraceRow, read_run, read_run_trace};
 use flexjoint_plots::Figure;
 use flexjoint_plots::figures::{
     RunTraces, ZOOM_S, disturbance_panel, latency_figure, motor_torque_panel, torque_panel, window,
@@ -21,9 +21,10 @@ pub struct ReportArgs {
     /// Print JSON instead of text.
     #[arg(long)]
     json: bool,
-    /// Also draw the run into DIR (created): tau_d_vs_tau.png, d_hat_vs_disturbance.png (an
-    /// arm's: d_hat.png), tau_m.png, a panel per joint for an arm, and, for a real-time run,
-    /// wake_latency.png (histogram and percentile spectrum).
+    /// Also draw the run into DIR (created): tau_d_vs_tau.png, d_hat_vs_disturbance.png (each
+    /// DOB's estimate against what it estimates, from the plant's truth), tau_m.png — a panel per
+    /// joint for an arm, the whole run and its first second for one joint — and, for a real-time
+    /// run, wake_latency.png (histogram and percentile spectrum).
     #[arg(long, value_name = "DIR")]
     plot: Option<PathBuf>,
 }
@@ -37,10 +38,7 @@ pub fn run(a: ReportArgs) -> Result<ExitCode> {
         None => read_run(&a.run)?,
         Some(dir) => {
             let (r, trace) = read_run_trace(&a.run)?;
-            let written = match &trace {
-                RunTrace::Joint(rows) => plot(dir, &r.path, rows)?,
-                RunTrace::Arm(rows) => plot_arm(dir, &r.path, rows)?,
-            };
+            let written = plot(dir, &r.path, r.joints, &trace)?;
             errln!("report: wrote {}", written.join(", "));
             r
         }
@@ -61,7 +59,7 @@ pub fn run(a: ReportArgs) -> Result<ExitCode> {
     }
     let m = &r.metrics;
     let f = |v: Option<f64>| v.map_or("-".to_owned(), |x| format!("{x:.4}"));
-    if !r.joint_metrics.is_empty() {
+    if r.joints > 1 && !r.joint_metrics.is_empty() {
         s += &format!("tracking per joint over 0.5 s <= t < end ({} samples each):\n", m.samples);
         for (i, j) in r.joint_metrics.iter().enumerate() {
             s += &format!(
@@ -74,10 +72,9 @@ pub fn run(a: ReportArgs) -> Result<ExitCode> {
                 f(j.max_abs_tau_m)
             );
         }
-    } else if r.stack == "arm" {
+    } else if r.joint_metrics.is_empty() {
         s += "tracking: none (scenario free: no control law)\n";
-    }
-    if r.stack == "joint" {
+    } else {
         s += &format!(
             "tracking over 0.5 s <= t < end ({} samples): rms_e {} Nm, max_abs_e {} Nm, ss_err {} Nm, tone_amp {} Nm, rms_tau_m {} Nm, max_abs_tau_m {} Nm\n",
             m.samples,
@@ -111,45 +108,89 @@ pub fn run(a: ReportArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Draw a run's figures into `dir`; returns the files written.
-fn plot(dir: &Path, name: &str, trace: &[TraceRow]) -> Result<Vec<String>> {
-    anyhow::ensure!(!trace.is_empty(), "{name} holds no control samples to plot");
+/// Draw a run's figures into `dir`, a panel per joint for an arm (the paper's joint: the whole
+/// run and its first second); returns the files written.
+fn plot(dir: &Path, name: &str, joints: usize, trace: &[TraceRow]) -> Result<Vec<String>> {
+    anyhow::ensure!(
+        !trace.is_empty(),
+        "{name} holds no control samples to plot (an arm's scenario free runs no control law: plot /plant/truth in Foxglove)"
+    );
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let mut r = RunTraces::default();
-    for row in trace {
-        r.push(row.t_s, row.tau_d_nm, row.tau_nm, row.d_hat_nm, row.td_nm, row.tau_m_nm);
+    let n = joints.min(flexjoint_common::samples::MAX_JOINTS);
+    let per_joint: Vec<RunTraces> = (0..n)
+        .map(|i| {
+            let mut r = RunTraces::default();
+            for row in trace {
+                let s = &row.state;
+                r.push(row.t_s, s.tau_d_nm[i], s.tau_nm[i], s.d_hat_nm[i], row.d_nm[i], s.tau_m_nm[i]);
+            }
+            r
+        })
+        .collect();
+    const TRUTH: &str = "what it estimates: d (plant truth)";
+    let figures = if n == 1 {
+        let r = &per_joint[0];
+        let z = window(r, r.t_s[0], r.t_s[0] + ZOOM_S);
+        let first = format!("first {ZOOM_S} s");
+        [
+            (
+                "tau_d_vs_tau.png",
+                Figure::new(
+                    &format!("{name}: joint torque"),
+                    vec![torque_panel("desired (dashed) and measured (solid)", r), torque_panel(&first, &z)],
+                ),
+            ),
+            (
+                "d_hat_vs_disturbance.png",
+                Figure::new(
+                    &format!("{name}: disturbance"),
+                    vec![
+                        disturbance_panel("d (dashed, from /plant/truth) and the DOB estimate d̂ (solid)", TRUTH, r),
+                        disturbance_panel(&first, TRUTH, &z),
+                    ],
+                ),
+            ),
+            (
+                "tau_m.png",
+                Figure::new(
+                    &format!("{name}: motor torque command"),
+                    vec![motor_torque_panel("τm", r), motor_torque_panel(&first, &z)],
+                ),
+            ),
+        ]
+    } else {
+        let label = |i: usize| format!("joint {}", i + 1);
+        [
+            (
+                "tau_d_vs_tau.png",
+                Figure::new(
+                    &format!("{name}: joint torques, desired (dashed) and measured (solid)"),
+                    per_joint.iter().enumerate().map(|(i, r)| torque_panel(&label(i), r)).collect(),
+                ),
+            ),
+            (
+                "d_hat_vs_disturbance.png",
+                Figure::new(
+                    &format!("{name}: DOB estimates d̂ (solid) and what each estimates, d (dashed, /plant/truth)"),
+                    per_joint.iter().enumerate().map(|(i, r)| disturbance_panel(&label(i), TRUTH, r)).collect(),
+                ),
+            ),
+            (
+                "tau_m.png",
+                Figure::new(
+                    &format!("{name}: motor torque commands"),
+                    per_joint.iter().enumerate().map(|(i, r)| motor_torque_panel(&label(i), r)).collect(),
+                ),
+            ),
+        ]
+    };
+    if n == 1 {
+        errln!("report: plotted {} control samples", trace.len());
+    } else {
+        errln!("report: plotted {} control samples of {n} joints", trace.len());
     }
-    let z = window(&r, r.t_s[0], r.t_s[0] + ZOOM_S);
-    let first = format!("first {ZOOM_S} s");
-    let figures = [
-        (
-            "tau_d_vs_tau.png",
-            Figure::new(
-                &format!("{name}: joint torque"),
-                vec![torque_panel("desired (dashed) and measured (solid)", &r), torque_panel(&first, &z)],
-            ),
-        ),
-        (
-            "d_hat_vs_disturbance.png",
-            Figure::new(
-                &format!("{name}: disturbance"),
-                vec![
-                    disturbance_panel("true Td (dashed, from /plant/truth) and DOB estimate d̂ (solid)", &r),
-                    disturbance_panel(&first, &z),
-                ],
-            ),
-        ),
-        (
-            "tau_m.png",
-            Figure::new(
-                &format!("{name}: motor torque command"),
-                vec![motor_torque_panel("τm", &r), motor_torque_panel(&first, &z)],
-            ),
-        ),
-    ];
-    errln!("report: plotted {} control samples", trace.len());
     let mut written = render(dir, figures)?;
-    let lat: Vec<f64> = trace.iter().map(|t| t.wake_latency_ns as f64 / 1e3).collect();
+    let lat: Vec<f64> = trace.iter().map(|t| t.state.wake_latency_ns as f64 / 1e3).collect();
     plot_latency(dir, name, &lat, &mut written)?;
     Ok(written)
 }
@@ -180,56 +221,4 @@ fn plot_latency(dir: &Path, name: &str, lat: &[f64], written: &mut Vec<String>) 
         errln!("report: no wake-up latencies in this run (lockstep): wake_latency.png not drawn");
     }
     Ok(())
-}
-
-/// Draw an arm run's figures into `dir`, a panel per joint (the one-joint figures' panels, fed
-/// joint by joint); returns the files written. The DOB's estimate stands alone: what it should
-/// estimate on an arm (docs/ARM.md §8's d_i) needs `/arm/plant/truth` and the model's g and M,
-/// which this figure does not join (Foxglove plots the truth's coupling, `flexjoint layout`).
-fn plot_arm(dir: &Path, name: &str, trace: &[ArmTraceRow]) -> Result<Vec<String>> {
-    anyhow::ensure!(
-        !trace.is_empty(),
-        "{name} holds no control samples to plot (scenario free runs no control law: plot /arm/plant/truth in Foxglove)"
-    );
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let n = (trace[0].state.joint_count as usize).min(flexjoint_common::samples::ARM_MAX_JOINTS);
-    let joints: Vec<RunTraces> = (0..n)
-        .map(|i| {
-            let mut r = RunTraces::default();
-            for row in trace {
-                let s = &row.state;
-                r.push(row.t_s, s.tau_d_nm[i], s.tau_nm[i], s.d_hat_nm[i], f64::NAN, s.tau_m_nm[i]);
-            }
-            r
-        })
-        .collect();
-    let label = |i: usize| format!("joint {}", i + 1);
-    let figures = [
-        (
-            "tau_d_vs_tau.png",
-            Figure::new(
-                &format!("{name}: joint torques, desired (dashed) and measured (solid)"),
-                joints.iter().enumerate().map(|(i, r)| torque_panel(&label(i), r)).collect(),
-            ),
-        ),
-        (
-            "d_hat.png",
-            Figure::new(
-                &format!("{name}: DOB estimates d̂ (coupling and loads lumped)"),
-                joints.iter().enumerate().map(|(i, r)| disturbance_panel(&label(i), r)).collect(),
-            ),
-        ),
-        (
-            "tau_m.png",
-            Figure::new(
-                &format!("{name}: motor torque commands"),
-                joints.iter().enumerate().map(|(i, r)| motor_torque_panel(&label(i), r)).collect(),
-            ),
-        ),
-    ];
-    errln!("report: plotted {} control samples of {n} joints", trace.len());
-    let mut written = render(dir, figures)?;
-    let lat: Vec<f64> = trace.iter().map(|t| t.state.wake_latency_ns as f64 / 1e3).collect();
-    plot_latency(dir, name, &lat, &mut written)?;
-    Ok(written)
 }

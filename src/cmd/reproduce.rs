@@ -80,7 +80,7 @@ const CASES: [Case; 6] = [
 /// The traces of a simulated run, for the figures.
 pub fn traces_of(r: &SimResult) -> RunTraces {
     let mut t = RunTraces::default();
-    for row in &r.rows {
+    for row in r.trace.rows(0) {
         // The DOB estimates Fig. 2's input disturbance Td = -rho_m (docs/PHYSICS.md §2).
         t.push(row.t_s, row.tau_d, row.tau, row.d_hat, -row.rho_m, row.tau_m);
     }
@@ -156,7 +156,7 @@ pub fn run(a: ReproduceArgs) -> Result<ExitCode> {
             let mut cfg = base.clone();
             cfg.scenario.reference = case.reference;
             cfg.controller.mode = case.mode;
-            let result = simulate(&cfg);
+            let result = simulate(&cfg)?;
             let png = dir.join(format!("{}.png", case.file));
             let title = format!("{name}: {}", case.caption);
             run_figure(&title, &traces_of(&result)).render_png(&png)?;

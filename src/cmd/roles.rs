@@ -65,8 +65,9 @@ pub struct PlantArgs {
 pub struct ControllerArgs {
     #[command(flatten)]
     pub role: RoleArgs,
-    /// Write every cycle's controller state as CSV to FILE at exit (seq, sensor_seq, tau_d, tau_d',
-    /// tau, tau', e, u, d_hat, tau_m, wake latency, exec, flags).
+    /// Write every cycle's controller state as CSV to FILE at exit (seq, sensor_seq, per joint
+    /// tau_d, tau_d', tau, tau', e, u, d_hat, tau_m, then wake latency, exec, flags; the paper's
+    /// joint's columns named `tau_nm`, ..., an arm's `tau2_nm`, ... as in `simulate --csv`).
     #[arg(long, value_name = "FILE")]
     pub trace: Option<PathBuf>,
 }
@@ -78,44 +79,46 @@ fn write_out(dir: &Path, name: &str, contents: &str) -> Result<()> {
     super::write_atomic(&path, contents.as_bytes()).with_context(|| format!("cannot write {}", path.display()))
 }
 
-/// One line of the controller's per-cycle trace CSV (`--trace`): the [`ControllerState`] of the
-/// cycle without its stamp. The torque columns are named as in `simulate --csv`, so the lockstep
-/// test compares the two files column by column.
-#[derive(Debug, Default, serde::Serialize)]
-struct TraceRow {
-    seq: u64,
-    sensor_seq: u64,
-    tau_d_nm: f64,
-    tau_d_rate_nm_s: f64,
-    tau_nm: f64,
-    tau_rate_nm_s: f64,
-    e_nm: f64,
-    u_nm: f64,
-    d_hat_nm: f64,
-    tau_m_nm: f64,
-    wake_latency_ns: u64,
-    exec_ns: u64,
-    flags: u64,
+/// One cell of the controller's per-cycle trace CSV: a counter or a value (each written as
+/// `simulate --csv` writes its values, so the lockstep test compares the files column by column).
+#[derive(serde::Serialize)]
+#[serde(untagged)]
+enum Cell {
+    Count(u64),
+    Value(f64),
 }
 
-impl From<&ControllerState> for TraceRow {
-    fn from(s: &ControllerState) -> Self {
-        Self {
-            seq: s.seq,
-            sensor_seq: s.sensor_seq,
-            tau_d_nm: s.tau_d_nm,
-            tau_d_rate_nm_s: s.tau_d_rate_nm_s,
-            tau_nm: s.tau_nm,
-            tau_rate_nm_s: s.tau_rate_nm_s,
-            e_nm: s.e_nm,
-            u_nm: s.u_nm,
-            d_hat_nm: s.d_hat_nm,
-            tau_m_nm: s.tau_m_nm,
-            wake_latency_ns: s.wake_latency_ns,
-            exec_ns: s.exec_ns,
-            flags: s.flags,
-        }
+/// The controller's per-cycle trace CSV (`--trace`): the [`ControllerState`] of every cycle
+/// without its stamp; per joint the torque columns named as in `simulate --csv` (`tau_nm` for
+/// the paper's joint, `tau2_nm` for an arm's joint 2).
+fn trace_csv(trace: &[ControllerState], joints: usize) -> Result<Vec<u8>> {
+    type Field = (&'static str, &'static str, fn(&ControllerState) -> &[f64; flexjoint_common::samples::MAX_JOINTS]);
+    const FIELDS: [Field; 8] = [
+        ("tau_d", "_nm", |s| &s.tau_d_nm),
+        ("tau_d_rate", "_nm_s", |s| &s.tau_d_rate_nm_s),
+        ("tau", "_nm", |s| &s.tau_nm),
+        ("tau_rate", "_nm_s", |s| &s.tau_rate_nm_s),
+        ("e", "_nm", |s| &s.e_nm),
+        ("u", "_nm", |s| &s.u_nm),
+        ("d_hat", "_nm", |s| &s.d_hat_nm),
+        ("tau_m", "_nm", |s| &s.tau_m_nm),
+    ];
+    let mut w = csv::Writer::from_writer(Vec::new());
+    let mut header = vec!["seq".to_owned(), "sensor_seq".to_owned()];
+    for i in 0..joints {
+        header.extend(FIELDS.iter().map(|(base, unit, _)| flexjoint_sim::joint_column(base, unit, i, joints)));
     }
+    header.extend(["wake_latency_ns", "exec_ns", "flags"].map(String::from));
+    w.write_record(&header)?;
+    for s in trace {
+        let mut row = vec![Cell::Count(s.seq), Cell::Count(s.sensor_seq)];
+        for i in 0..joints {
+            row.extend(FIELDS.iter().map(|(_, _, f)| Cell::Value(f(s)[i])));
+        }
+        row.extend([Cell::Count(s.wake_latency_ns), Cell::Count(s.exec_ns), Cell::Count(s.flags)]);
+        w.serialize(row)?;
+    }
+    Ok(w.into_inner().map_err(|e| e.into_error())?)
 }
 
 /// The last process of an instance to exit removes its iceoryx2 files (nothing happens while any
@@ -172,12 +175,6 @@ pub fn run_plant(a: PlantArgs) -> Result<ExitCode> {
 /// `flexjoint controller`.
 pub fn run_controller(a: ControllerArgs) -> Result<ExitCode> {
     let cfg = a.role.load()?;
-    if a.trace.is_some() && cfg.arm.is_some() {
-        return Err(UsageError(
-            "--trace writes the one-joint controller's states; an arm run's every cycle is in the MCAP (/arm/controller/state)".to_owned(),
-        )
-        .into());
-    }
     signals::install_termination_handler();
     let opts = ControllerOptions {
         lockstep: a.role.lockstep,
@@ -206,7 +203,8 @@ pub fn run_controller(a: ControllerArgs) -> Result<ExitCode> {
         }
     }
     if let Some(path) = &a.trace {
-        super::write_csv(path, &run.trace.iter().map(TraceRow::from).collect::<Vec<_>>())?;
+        let bytes = trace_csv(&run.trace, cfg.joint_count())?;
+        super::write_atomic(path, &bytes).with_context(|| format!("cannot write {}", path.display()))?;
     }
     if let ctrl::ControllerEnd::PlantSilent(secs) = run.report.end {
         bail!("plant silent for {secs} s: sensor samples stopped without a SHUTDOWN sample (plant dead or hung)");

@@ -1,11 +1,11 @@
-//! `flexjoint simulate`: the in-process lockstep run.
+//! `flexjoint simulate`: the in-process lockstep run, for any number of joints.
 
 use super::common_args::ScenarioArgs;
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Args;
-use flexjoint_common::config::{ControlMode, Reference};
+use flexjoint_common::config::ControlMode;
 use flexjoint_common::metrics::TrackingMetrics;
-use flexjoint_sim::simulate;
+use flexjoint_sim::{JointMetrics, simulate};
 use serde::Serialize;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -19,8 +19,10 @@ pub struct SimulateArgs {
     /// Extra delay of each command [s] (0 ..= 10 periods); overrides `scenario.command_delay_s`.
     #[arg(long, value_name = "S", allow_hyphen_values = true)]
     delay: Option<f64>,
-    /// Write one row per control sample to FILE (t, tau_d, tau_d', tau, tau', e, u, d_hat, tau_m,
-    /// q, theta_m/n, rho_m).
+    /// Write one row per control sample to FILE: t_s, then for each joint tau_d, tau_d', tau,
+    /// tau', e, u, d_hat, tau_m, q, theta_m/n, rho_m, q', theta_m, theta_m', d (what the DOB
+    /// estimates), coupling. The paper's joint's columns are named `tau_nm`, ...; an arm's carry
+    /// the joint's number, `tau2_nm`.
     #[arg(long, value_name = "FILE")]
     csv: Option<PathBuf>,
     /// Print the metrics as JSON instead of a table.
@@ -31,13 +33,25 @@ pub struct SimulateArgs {
 /// What `simulate --json` prints: one JSON object on one line.
 #[derive(Debug, Serialize)]
 struct SimulateSummary<'a> {
-    scenario: Reference,
+    /// The scenario: the paper's reference (`step`, `tracking`), an arm's (`gravity-comp`, `free`).
+    scenario: &'a str,
     mode: ControlMode,
     /// Simulated time [s].
     duration_s: f64,
-    /// `samples`, `rms_e`, ... at the top level (null where a metric does not apply).
+    /// The joints' names (`joint` for the paper's joint; an arm's URDF names).
+    joints: &'a [String],
+    /// `samples`, `rms_e`, ... of the joint the summaries follow (the paper's joint, an arm's
+    /// stepped joint or joint 1), at the top level (null where a metric does not apply).
     #[serde(flatten)]
     metrics: &'a TrackingMetrics,
+    /// Every joint's metrics, over 0.5 s <= t < end.
+    joint_metrics: &'a [JointMetrics],
+    /// Nominal link inertias of an arm's DOBs [kg m^2].
+    #[serde(skip_serializing_if = "<[f64]>::is_empty")]
+    nominal_link_inertias_kgm2: &'a [f64],
+    /// Total energy at the first and the last sample [J].
+    energy_first_j: Option<f64>,
+    energy_last_j: Option<f64>,
     /// Why the plant stopped itself, or null.
     safety_stop: Option<&'a str>,
     /// Wall-clock time of the run [s].
@@ -51,36 +65,47 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
         cfg.scenario.command_delay_s = d;
         cfg.validate()?;
     }
-    if cfg.arm.is_some() {
-        return run_arm(&cfg, &a);
-    }
     let t0 = Instant::now();
-    let result = simulate(&cfg);
+    let result = simulate(&cfg)?;
     let wall_s = t0.elapsed().as_secs_f64();
+    let tr = &result.trace;
     if let Some(path) = &a.csv {
-        super::write_csv(path, &result.rows)?;
+        let mut w = csv::Writer::from_writer(Vec::new());
+        w.write_record(tr.csv_header())?;
+        for k in 0..tr.len() {
+            w.serialize(tr.csv_row(k))?;
+        }
+        let bytes = w.into_inner().map_err(|e| e.into_error())?;
+        super::write_atomic(path, &bytes).with_context(|| format!("cannot write {}", path.display()))?;
     }
-    let sim_s = result.rows.len() as f64 * cfg.timing.period_s;
+    let sim_s = tr.len() as f64 * cfg.timing.period_s;
     if a.json {
         let summary = SimulateSummary {
-            scenario: cfg.scenario.reference,
+            scenario: result.scenario,
             mode: cfg.controller.mode,
             duration_s: sim_s,
+            joints: &result.joint_names,
             metrics: &result.metrics,
+            joint_metrics: &result.joint_metrics,
+            nominal_link_inertias_kgm2: &result.nominal_link_inertias_kgm2,
+            energy_first_j: tr.energy_j.first().copied(),
+            energy_last_j: tr.energy_j.last().copied(),
             safety_stop: result.safety_stop.as_deref(),
             wall_s,
         };
         outln!("{}", serde_json::to_string(&summary)?);
     } else {
+        let joints = if tr.n == 1 { String::new() } else { format!("{} joints, ", tr.n) };
+        let what = format!("{joints}{} / {}", result.scenario, cfg.controller.mode);
         outln!(
-            "simulate: {} / {}, {:.3} s simulated in {:.3} s ({:.0}x real time)",
-            cfg.scenario.reference.as_str(),
-            cfg.controller.mode,
-            sim_s,
-            wall_s,
+            "simulate: {what}, {sim_s:.3} s simulated in {wall_s:.3} s ({:.0}x real time)",
             sim_s / wall_s.max(1e-9)
         );
-        print_metrics(&result.metrics);
+        if tr.n == 1 {
+            print_metrics(&result.metrics);
+        } else {
+            print_joint_metrics(&result.joint_metrics);
+        }
         if let Some(s) = &result.safety_stop {
             outln!("SAFETY STOP: {s}");
         }
@@ -99,85 +124,22 @@ fn print_metrics(m: &TrackingMetrics) {
     outln!("  max_abs_tau_m  {} Nm", f(m.max_abs_tau_m));
 }
 
-/// What `simulate --json` prints for an arm: one JSON object on one line, metrics per joint.
-#[derive(Debug, Serialize)]
-struct ArmSimulateSummary<'a> {
-    arm_scenario: &'static str,
-    mode: ControlMode,
-    /// Simulated time [s].
-    duration_s: f64,
-    /// Joint names of the URDF, chain order.
-    joints: &'a [String],
-    /// Nominal link inertias of the DOBs [kg m^2] (empty in `free`).
-    nominal_link_inertias_kgm2: &'a [f64],
-    /// Per joint, over 0.5 s <= t < end.
-    metrics: &'a [flexjoint_sim::arm::ArmJointMetrics],
-    /// Total energy at the first and the last sample [J].
-    energy_first_j: Option<f64>,
-    energy_last_j: Option<f64>,
-    safety_stop: Option<&'a str>,
-    wall_s: f64,
-}
-
-/// The arm (`[arm]` in the config): N joints, columns per joint.
-fn run_arm(cfg: &flexjoint_common::config::Config, a: &SimulateArgs) -> Result<ExitCode> {
-    let t0 = Instant::now();
-    let result = flexjoint_sim::arm::simulate_arm(cfg)?;
-    let wall_s = t0.elapsed().as_secs_f64();
-    let tr = &result.trace;
-    if let Some(path) = &a.csv {
-        use anyhow::Context;
-        let mut w = csv::Writer::from_writer(Vec::new());
-        w.write_record(tr.csv_header())?;
-        for k in 0..tr.len() {
-            w.write_record(tr.csv_row(k).iter().map(|v| v.to_string()))?;
-        }
-        let bytes = w.into_inner().map_err(|e| e.into_error())?;
-        super::write_atomic(path, &bytes).with_context(|| format!("cannot write {}", path.display()))?;
-    }
-    let sim_s = tr.len() as f64 * cfg.timing.period_s;
-    if a.json {
-        let summary = ArmSimulateSummary {
-            arm_scenario: result.scenario.as_str(),
-            mode: result.mode,
-            duration_s: sim_s,
-            joints: &result.joint_names,
-            nominal_link_inertias_kgm2: &result.nominal_link_inertias_kgm2,
-            metrics: &result.metrics,
-            energy_first_j: tr.energy_j.first().copied(),
-            energy_last_j: tr.energy_j.last().copied(),
-            safety_stop: result.safety_stop.as_deref(),
-            wall_s,
-        };
-        outln!("{}", serde_json::to_string(&summary)?);
-    } else {
+fn print_joint_metrics(joints: &[JointMetrics]) {
+    let f = |v: Option<f64>| v.map_or("-".to_owned(), |x| format!("{x:.5}"));
+    outln!("metrics over 0.5 s <= t < end, per joint [Nm, rad/s]:");
+    outln!("  joint  rms_e      max_abs_e  rms_coupl  max_coupl  rms_tau_m  max_tau_m  max_abs_dq");
+    for m in joints {
+        let t = &m.tracking;
         outln!(
-            "simulate: arm of {} joints, {} / {}, {:.3} s simulated in {:.3} s ({:.0}x real time)",
-            tr.n,
-            result.scenario.as_str(),
-            result.mode,
-            sim_s,
-            wall_s,
-            sim_s / wall_s.max(1e-9)
+            "  {:<5}  {:<9}  {:<9}  {:<9.5}  {:<9.5}  {:<9}  {:<9}  {:.5}",
+            m.joint,
+            f(t.rms_e),
+            f(t.max_abs_e),
+            m.rms_coupling,
+            m.max_abs_coupling,
+            f(t.rms_tau_m),
+            f(t.max_abs_tau_m),
+            m.max_abs_dq
         );
-        outln!("metrics over 0.5 s <= t < end, per joint [Nm, rad/s]:");
-        outln!("  joint  rms_e      max_abs_e  rms_coupl  max_coupl  rms_tau_m  max_tau_m  max_abs_dq");
-        for m in &result.metrics {
-            outln!(
-                "  {:<5}  {:<9.5}  {:<9.5}  {:<9.5}  {:<9.5}  {:<9.5}  {:<9.5}  {:.5}",
-                m.joint,
-                m.rms_e,
-                m.max_abs_e,
-                m.rms_coupling,
-                m.max_abs_coupling,
-                m.rms_tau_m,
-                m.max_abs_tau_m,
-                m.max_abs_dq
-            );
-        }
-        if let Some(s) = &result.safety_stop {
-            outln!("SAFETY STOP: {s}");
-        }
     }
-    Ok(if result.safety_stop.is_some() { ExitCode::from(1) } else { ExitCode::SUCCESS })
 }

@@ -9,8 +9,8 @@
 //! matrix exponential. So the loop only pushes small records ([`ToCompanion`]) into a wait-free
 //! single-producer single-consumer ring (`rtrb`: no lock, no allocation, no system call), and the
 //! companion, pinned to the logger's CPU, hands back finished results ([`ToLoop`]) through a
-//! second ring: a summary to publish, a fully built [`TorqueController`] to swap in at the next
-//! cycle boundary, a reply, a parameter state and a `/log` line to publish. The loop publishes
+//! second ring: a summary to publish, fully built [`TorqueController`]s to stage joint by joint and
+//! swap in together at a cycle boundary, a reply, a parameter state and a `/log` line to publish. The loop publishes
 //! them (one loan each); iceoryx2's ports stay in the loop's thread. A full ring drops the record
 //! and counts it ([`CompanionLink::dropped`]): the loop never waits for the companion.
 //!
@@ -19,17 +19,19 @@
 //!
 //! Parameter changes ([`flexjoint_common::params`]): a request is checked against the newest
 //! accepted config with the one value replaced, exactly as a config file is; a refusal is replied
-//! with the reason (naming the key) and logged as a warning; an accepted change is applied by the
-//! loop at a cycle boundary, then replied, published as the new [`ParameterState`] and logged as
-//! an INFO line naming the key, the old and new value and the cycle it took effect.
+//! with the reason (naming the key) and logged as a warning; an accepted change rebuilds the
+//! joints it touches (one joint for `arm.joint[i].kp`, every joint for a `[controller]` key), is
+//! applied by the loop at a cycle boundary, then replied, published as the new [`ParameterState`]
+//! and logged as an INFO line naming the key, the old and new value and the cycle it took effect.
 
 use flexjoint_common::clock::{monotonic_ns, sleep_until_ns};
 use flexjoint_common::config::Config;
-use flexjoint_common::params::{self, ParamValue};
+use flexjoint_common::params::{self, ParamKey, ParamValue};
 use flexjoint_common::samples::{
     LogEvent, LogLevel, ParameterReply, ParameterRequest, ParameterState, TimingSummary, param_key, param_status,
 };
 use flexjoint_common::timing::{Percentiles, new_histogram};
+use flexjoint_controller::JointSpecs;
 use flexjoint_controller::torque::TorqueController;
 use flexjoint_rt::session::{RtReport, pin_current_thread};
 use rtrb::{Consumer, Producer, RingBuffer};
@@ -67,18 +69,28 @@ pub enum ToCompanion {
     },
 }
 
-/// The companion → the loop: things to publish or to swap in.
+/// The companion → the loop: things to publish or to swap in. Every variant is held inline, not
+/// boxed (the loop must not free memory), so the enum is as large as a parameter state of 32 joints
+/// (880 bytes); the ring holds 64 of them.
 #[derive(Debug, Clone)]
+#[allow(clippy::large_enum_variant)]
 pub enum ToLoop {
     /// Publish on `/controller/timing`.
     Summary(TimingSummary),
-    /// Swap this controller in at the next cycle boundary (bumplessly), then say `Applied`.
+    /// Stage this controller for joint `joint`; with `last`, swap every staged one in at this
+    /// cycle boundary (bumplessly), set the outer loop's step to `step_nm`, then say `Applied`.
     /// Held inline, not boxed: the loop must not free memory either.
     Retune {
         /// The request.
         request_id: u64,
+        /// The joint (0-based).
+        joint: usize,
+        /// The last joint of this change.
+        last: bool,
         /// Built from the accepted config.
         controller: TorqueController,
+        /// `scenario.step_nm` of the accepted config (an arm's outer loop holds the step).
+        step_nm: f64,
     },
     /// Publish to the requester.
     Reply(ParameterReply),
@@ -139,9 +151,14 @@ impl Companion {
 }
 
 /// Start the companion on `cpu`, summarising every `interval_ns`, with the run's config (the base
-/// of parameter changes). The results are handed to the loop, the first being the initial
-/// [`ParameterState`].
-pub fn spawn(cfg: &Config, cpu: usize, interval_ns: u64) -> std::io::Result<(CompanionLink, Companion)> {
+/// of parameter changes) and how its joints' controllers are built (`specs`, the loop's own). The
+/// results are handed to the loop, the first being the initial [`ParameterState`].
+pub fn spawn(
+    cfg: &Config,
+    specs: JointSpecs,
+    cpu: usize,
+    interval_ns: u64,
+) -> std::io::Result<(CompanionLink, Companion)> {
     let (to_tx, to_rx) = RingBuffer::new(RECORD_RING);
     let (from_tx, from_rx) = RingBuffer::new(64);
     let (rt_tx, rt_rx) = std::sync::mpsc::channel();
@@ -150,7 +167,7 @@ pub fn spawn(cfg: &Config, cpu: usize, interval_ns: u64) -> std::io::Result<(Com
         let mut rt = RtReport::default();
         pin_current_thread(cpu, &mut rt);
         let _ = rt_tx.send(rt);
-        Worker::new(cfg, to_rx, from_tx, interval_ns).run();
+        Worker::new(cfg, specs, to_rx, from_tx, interval_ns).run();
     })?;
     let rt = rt_rx.recv().unwrap_or_default();
     Ok((
@@ -163,24 +180,26 @@ pub fn spawn(cfg: &Config, cpu: usize, interval_ns: u64) -> std::io::Result<(Com
 struct Pending {
     request_id: u64,
     candidate: Config,
-    tunable: &'static params::Tunable,
+    key: ParamKey,
     old: ParamValue,
 }
 
 struct Worker {
     cfg: Config,
+    specs: JointSpecs,
     pending: Vec<Pending>,
     rx: Consumer<ToCompanion>,
     tx: Producer<ToLoop>,
     interval_ns: u64,
     state_seq: u64,
-    /// The last change applied: (request id, key code, cycle).
-    last_change: (u64, u64, u64),
+    /// The last change applied: (request id, key code, joint, cycle).
+    last_change: (u64, u64, u64, u64),
 }
 
 impl Worker {
-    fn new(cfg: Config, rx: Consumer<ToCompanion>, tx: Producer<ToLoop>, interval_ns: u64) -> Self {
-        Self { cfg, pending: Vec::new(), rx, tx, interval_ns, state_seq: 0, last_change: (0, param_key::KEY_NONE, 0) }
+    fn new(cfg: Config, specs: JointSpecs, rx: Consumer<ToCompanion>, tx: Producer<ToLoop>, interval_ns: u64) -> Self {
+        let last_change = (0, param_key::KEY_NONE, 0, 0);
+        Self { cfg, specs, pending: Vec::new(), rx, tx, interval_ns, state_seq: 0, last_change }
     }
 
     /// Hand a result to the loop. Its ring holds 64; if the loop has not taken them (it takes
@@ -195,8 +214,7 @@ impl Worker {
         }
     }
 
-    fn state(&mut self, request_id: u64, status: u64, key: u64, applied_cycle: u64) -> ParameterState {
-        let c = &self.cfg;
+    fn state(&mut self, request_id: u64, status: u64, (key, joint): (u64, u64), applied_cycle: u64) -> ParameterState {
         self.state_seq += 1;
         ParameterState {
             seq: self.state_seq - 1,
@@ -204,12 +222,9 @@ impl Worker {
             request_id,
             status,
             key,
+            joint,
             applied_cycle,
-            kp: c.controller.kp,
-            kd_s: c.controller.kd_s,
-            mode: c.controller.mode.code(),
-            q_filter_time_constant_s: c.controller.q_filter_time_constant_s,
-            step_nm: c.scenario.step_nm,
+            ..params::state_of(&self.cfg)
         }
     }
 
@@ -225,11 +240,22 @@ impl Worker {
         let key = r.key_str().to_owned();
         let value = r.value();
         match params::with_change(base, &key, &value) {
-            Ok((candidate, tunable)) => {
-                let old = tunable.get(base);
-                let controller = TorqueController::new(&candidate);
-                self.pending.push(Pending { request_id: r.request_id, candidate, tunable, old });
-                self.send(ToLoop::Retune { request_id: r.request_id, controller });
+            Ok((candidate, k)) => {
+                let old = k.get(base);
+                // The joints the change touches: its own for a joint's key, every one else.
+                let joints: Vec<usize> = match k.joint {
+                    Some(i) => vec![i],
+                    None => (0..self.specs.joints()).collect(),
+                };
+                let built: Vec<(usize, TorqueController)> =
+                    joints.iter().map(|&i| (i, self.specs.build(&candidate, i))).collect();
+                let step_nm = candidate.scenario.step_nm;
+                self.pending.push(Pending { request_id: r.request_id, candidate, key: k, old });
+                let count = built.len();
+                for (m, (joint, controller)) in built.into_iter().enumerate() {
+                    let last = m + 1 == count;
+                    self.send(ToLoop::Retune { request_id: r.request_id, joint, last, controller, step_nm });
+                }
             }
             Err(e) => {
                 let text = format!("parameter change refused: {e}");
@@ -242,20 +268,21 @@ impl Worker {
     fn applied(&mut self, request_id: u64, cycle: u64) {
         let Some(i) = self.pending.iter().position(|p| p.request_id == request_id) else { return };
         let p = self.pending.remove(i);
-        let new = p.tunable.get(&p.candidate);
+        let new = p.key.get(&p.candidate);
         self.cfg = p.candidate;
-        self.last_change = (request_id, p.tunable.code, cycle);
-        let text = format!("parameter {}: {} -> {} from cycle {cycle}", p.tunable.key, p.old, new);
+        let key = (p.key.tunable.code, p.key.state_joint());
+        self.last_change = (request_id, key.0, key.1, cycle);
+        let text = format!("parameter {}: {} -> {} from cycle {cycle}", p.key, p.old, new);
         self.send(ToLoop::Reply(ParameterReply::new(request_id, param_status::STATUS_APPLIED, cycle, &text)));
-        let state = self.state(request_id, param_status::STATUS_APPLIED, p.tunable.code, cycle);
+        let state = self.state(request_id, param_status::STATUS_APPLIED, key, cycle);
         self.send(ToLoop::State(state));
         self.log(LogLevel::Info, &text);
     }
 
     /// The values in force, with the last change applied.
     fn in_force(&mut self) -> ToLoop {
-        let (request_id, key, cycle) = self.last_change;
-        ToLoop::State(self.state(request_id, param_status::STATUS_IN_FORCE, key, cycle))
+        let (request_id, key, joint, cycle) = self.last_change;
+        ToLoop::State(self.state(request_id, param_status::STATUS_IN_FORCE, (key, joint), cycle))
     }
 
     fn run(mut self) {
@@ -338,7 +365,7 @@ mod tests {
 
     #[test]
     fn summary_of_known_records() {
-        let (mut link, companion) = spawn(&Config::default(), 0, 50_000_000).unwrap();
+        let (mut link, companion) = spawn(&Config::default(), JointSpecs::Paper, 0, 50_000_000).unwrap();
         // 100 cycles: wake latency 1..=100 us, exec 2 us on even cycles, e = +-3 Nm.
         for i in 1..=100u64 {
             link.push(ToCompanion::Cycle(CycleRecord {
@@ -379,19 +406,19 @@ mod tests {
     #[test]
     fn a_change_is_validated_built_applied_then_replied_published_and_logged() {
         let cfg = Config::default();
-        let (mut link, companion) = spawn(&cfg, 0, 3_600_000_000_000).unwrap();
+        let (mut link, companion) = spawn(&cfg, JointSpecs::Paper, 0, 3_600_000_000_000).unwrap();
         let ToLoop::State(initial) = next(&mut link, "initial state", |m| matches!(m, ToLoop::State(_))) else {
             unreachable!()
         };
         assert_eq!((initial.status, initial.kp), (param_status::STATUS_IN_FORCE, cfg.controller.kp));
 
         link.push(ToCompanion::Request(ParameterRequest::new(7, "controller.kp", &ParamValue::Number(3.0))));
-        let ToLoop::Retune { request_id, controller } =
+        let ToLoop::Retune { request_id, joint, last, controller, .. } =
             next(&mut link, "retune", |m| matches!(m, ToLoop::Retune { .. }))
         else {
             unreachable!()
         };
-        assert_eq!(request_id, 7);
+        assert_eq!((request_id, joint, last), (7, 0, true));
         assert_eq!(controller.mode(), cfg.controller.mode);
         link.push(ToCompanion::Applied { request_id: 7, cycle: 1234 });
         let ToLoop::Reply(r) = next(&mut link, "reply", |m| matches!(m, ToLoop::Reply(_))) else { unreachable!() };
@@ -410,6 +437,49 @@ mod tests {
         let ToLoop::Log(e) = next(&mut link, "warning", |m| matches!(m, ToLoop::Log(_))) else { unreachable!() };
         assert_eq!(e.level(), Some(LogLevel::Warning));
         assert!(link.ready().is_none(), "a refused change builds nothing");
+        drop(link);
+        companion.join();
+    }
+
+    /// An arm: a joint's own key rebuilds that joint only; a `[controller]` key every joint, all
+    /// swapped in at one boundary (the last one says so); a joint the arm lacks is refused.
+    #[test]
+    fn an_arm_change_rebuilds_the_joints_it_touches() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/two-link.toml");
+        let cfg = Config::from_file(&path).unwrap();
+        let specs = JointSpecs::Arm(vec![(0.5, 0.2), (0.08, 0.2)]);
+        let (mut link, companion) = spawn(&cfg, specs, 0, 3_600_000_000_000).unwrap();
+        next(&mut link, "initial state", |m| matches!(m, ToLoop::State(_)));
+        let retunes = |link: &mut CompanionLink| {
+            let mut got = Vec::new();
+            loop {
+                let ToLoop::Retune { joint, last, .. } = next(link, "retune", |m| matches!(m, ToLoop::Retune { .. }))
+                else {
+                    unreachable!()
+                };
+                got.push(joint);
+                if last {
+                    return got;
+                }
+            }
+        };
+        link.push(ToCompanion::Request(ParameterRequest::new(1, "arm.joint[2].kp", &ParamValue::Number(0.4))));
+        assert_eq!(retunes(&mut link), [1], "joint 2 only");
+        link.push(ToCompanion::Applied { request_id: 1, cycle: 10 });
+        let ToLoop::State(s) = next(&mut link, "state", |m| matches!(m, ToLoop::State(_))) else { unreachable!() };
+        assert_eq!((s.key, s.joint, s.joint_kp[1], s.joint_kp[0]), (param_key::KEY_JOINT_KP, 2, 0.4, 0.2));
+        link.push(ToCompanion::Request(ParameterRequest::new(2, "controller.kd_s", &ParamValue::Number(0.02))));
+        assert_eq!(retunes(&mut link), [0, 1], "every joint");
+        link.push(ToCompanion::Request(ParameterRequest::new(3, "arm.joint[3].kp", &ParamValue::Number(0.4))));
+        let ToLoop::Reply(r) = next(&mut link, "refusal", |m| matches!(m, ToLoop::Reply(r) if r.request_id == 3))
+        else {
+            unreachable!()
+        };
+        assert!(
+            r.status == param_status::STATUS_REJECTED && r.message_str().contains("arm.joint[3].kp"),
+            "{}",
+            r.message_str()
+        );
         drop(link);
         companion.join();
     }

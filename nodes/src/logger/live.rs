@@ -19,7 +19,7 @@ use flexjoint_common::samples::{ParameterReply, ParameterRequest, ParameterState
 use flexjoint_ipc::services::{self, PubSub, StackNode, port_qos};
 use flexjoint_live::params::Values;
 use flexjoint_live::{Feeder, LiveOptions, LiveServer, LiveStats};
-use flexjoint_logger::recorder::{McapRecorder, Stack, TOPICS, Topic, channel_schemas};
+use flexjoint_logger::recorder::{McapRecorder, TOPICS, Topic, channel_schemas};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -27,8 +27,8 @@ use std::net::SocketAddr;
 
 /// The channels the live view serves (the file's, in its order) and each [`Topic`]'s index
 /// among them.
-pub(crate) fn served_channels(stack: Stack) -> (Vec<flexjoint_common::msg::ChannelSpec>, [usize; TOPICS]) {
-    let schemas = channel_schemas(stack);
+pub(crate) fn served_channels() -> (Vec<flexjoint_common::msg::ChannelSpec>, [usize; TOPICS]) {
+    let schemas = channel_schemas();
     let mut index = [0usize; TOPICS];
     for (i, (topic, _)) in schemas.iter().enumerate() {
         index[*topic as usize] = i;
@@ -75,7 +75,7 @@ impl LiveLink {
         let states =
             services::late_joiner(&state_svc, "live view's parameter state subscriber", port_qos::PARAMETERS, 1)?;
 
-        let (specs, index) = served_channels(cfg.stack());
+        let (specs, index) = served_channels();
         let (server, feeder) = LiveServer::start(&LiveOptions::at(addr), &specs, Values::from_config(cfg))?;
         Ok(Self { server, feeder, index, requests, replies, states, request_svc, _services: (reply_svc, state_svc) })
     }

@@ -25,7 +25,7 @@ use flexjoint_common::signals::termination_requested;
 use flexjoint_common::topics::{TOPICS, Topic};
 use flexjoint_live::params::Values;
 use flexjoint_live::{Feeder, LiveOptions, LiveServer};
-use flexjoint_logger::recorder::{Encoded, MCAP_FILE, McapRecorder, Stack, TimeBase, channel_schemas};
+use flexjoint_logger::recorder::{Encoded, MCAP_FILE, McapRecorder, TimeBase, channel_schemas};
 use flexjoint_logger::schema::decode_cdr;
 use flexjoint_remote::keys::{Key, Keys};
 use flexjoint_remote::wire::{self, ParamChange, ParamOutcome, RunEnd, RunInfo, SampleMeta};
@@ -110,7 +110,7 @@ fn wait_for_run(session: &zenoh::Session, keys: &Keys, opts: &RemoteOptions) -> 
 }
 
 /// A bridge of another version or with other schemas would make a file that is not the stack's.
-fn check_compatible(info: &RunInfo, stack: Stack) -> Result<(), LoggerError> {
+fn check_compatible(info: &RunInfo) -> Result<(), LoggerError> {
     if info.wire_version != wire::WIRE_VERSION {
         return Err(LoggerError::Incompatible(format!(
             "the bridge speaks wire version {} (flexjoint {}), this logger {} (flexjoint {})",
@@ -120,7 +120,7 @@ fn check_compatible(info: &RunInfo, stack: Stack) -> Result<(), LoggerError> {
             env!("CARGO_PKG_VERSION")
         )));
     }
-    let ours: Vec<_> = channel_schemas(stack).into_iter().map(|(_, s)| s).collect();
+    let ours: Vec<_> = channel_schemas().into_iter().map(|(_, s)| s).collect();
     if info.channels != ours {
         return Err(LoggerError::Incompatible(format!(
             "the bridge's channel schemas differ from this logger's (bridge: flexjoint {}, here: {}): record with the same flexjoint version",
@@ -141,7 +141,7 @@ struct RemoteLive {
 
 impl RemoteLive {
     fn start(addr: SocketAddr, stack: &Config) -> Result<Self, LoggerError> {
-        let (specs, index) = super::live::served_channels(stack.stack());
+        let (specs, index) = super::live::served_channels();
         let (server, feeder) = LiveServer::start(&LiveOptions::at(addr), &specs, Values::from_config(stack))?;
         Ok(Self { server, feeder, index, in_flight: None })
     }
@@ -225,14 +225,14 @@ pub fn run_remote(cfg: &Config, opts: &RemoteOptions) -> Result<RemoteRun, Logge
     let info = wait_for_run(&session, &keys, opts)?;
     let stack = Config::from_toml_str(&info.config_toml, "the stack's config (from the bridge)")
         .map_err(|e| LoggerError::Incompatible(e.to_string()))?;
-    check_compatible(&info, stack.stack())?;
+    check_compatible(&info)?;
 
     std::fs::create_dir_all(&opts.dir)
         .map_err(|source| LoggerError::Dir { path: opts.dir.display().to_string(), source })?;
     let path = opts.dir.join(MCAP_FILE);
     // This host's clock for log_time; the stamps are the stack's, as the bridge sent them.
     let epoch = EpochMap::now();
-    let mut rec = McapRecorder::create(&path, &cfg.logger, TimeBase::RealTime(epoch), stack.stack())?;
+    let mut rec = McapRecorder::create(&path, &cfg.logger, TimeBase::RealTime(epoch))?;
     let mut live = opts.live.map(|addr| RemoteLive::start(addr, &stack)).transpose()?;
     if let Some(l) = &live {
         super::live::mirror_into(&l.feeder, l.index, &mut rec);

@@ -6,6 +6,9 @@
 //! for every process, including a future real joint driver. Change a layout ⇒ bump the `_vN` in
 //! its type name; the layout tests in this module pin size, alignment and name.
 //!
+//! One message set for any number of joints: the paper's joint is N = 1, an arm N joints; every
+//! per-joint field is an array of [`MAX_JOINTS`] of which `joint_count` are in use.
+//!
 //! All fields are 8 bytes wide (u64/f64) so there is no padding to leak or misread.
 //! Times: `*_stamp_ns` are CLOCK_MONOTONIC nanoseconds (see [`crate::clock`]); `sim_time_s` is
 //! the plant's own time since the start of the scenario.
@@ -19,7 +22,8 @@ use iceoryx2::prelude::ZeroCopySend;
 crate::flag_bits! {
     /// Bits of [`JointSensorSample::status`].
     pub mod sensor_status {
-        /// The plant's command watchdog fired: it applies zero motor torque.
+        /// The plant's command watchdog fired: the plant is in its safe state (zero motor torque;
+        /// an arm's motors braked, docs/FAULTS.md) until commands resume.
         WATCHDOG_SAFE_TORQUE = 1 << 0;
         /// The plant left a safety limit and stopped (zero torque, state frozen).
         SAFETY_STOP = 1 << 1;
@@ -37,8 +41,9 @@ crate::flag_bits! {
         INPUT_REJECTED = 1 << 0;
         /// The command was clamped by the controller's torque limit.
         SATURATED = 1 << 1;
-        /// The sensor sample was older than the stale bound: zero torque commanded (an arm's
-        /// plant takes it as the request for its safe state: the motor brakes).
+        /// The sensor sample was older than the stale bound: zero torque commanded; the plant takes
+        /// it as the request for its safe state (the paper's joint: zero torque; an arm: the motor
+        /// brakes).
         STALE_SENSOR = 1 << 2;
         /// This is the last command: the controller is shutting down.
         SHUTDOWN = 1 << 3;
@@ -57,10 +62,31 @@ crate::flag_bits! {
     }
 }
 
+/// Joints a sample has room for: every per-joint field is a fixed array of this length (the
+/// zero-copy layout cannot vary), of which the first `joint_count` entries are in use and the rest
+/// are zero. The paper's joint is N = 1; a 7-axis arm N = 7. Thirty-two: serde's largest array,
+/// and far beyond any serial arm's joint count; configs with more joints are refused when the
+/// config is validated. What the capacity costs (a loan of 0.3 to 2.4 KB instead of 48 to 112
+/// bytes for one joint) is measured in BENCHMARKS.md ("One message set for N joints"); the record
+/// holds only the joints in use (`crate::msg`).
+pub const MAX_JOINTS: usize = 32;
+
+/// One value per joint, joint 1 first (entries from `joint_count` on are zero).
+pub type PerJoint = [f64; MAX_JOINTS];
+
+/// A [`PerJoint`] array holding `values` (joint 1 first), the rest zero. Panics beyond
+/// [`MAX_JOINTS`] values.
+pub fn per_joint(values: &[f64]) -> PerJoint {
+    let mut a = [0.0; MAX_JOINTS];
+    a[..values.len()].copy_from_slice(values);
+    a
+}
+
 crate::wire_message! {
-    /// Sensor sample from the joint (plant → controller, logger), published once per period.
-    #[type_name("flexjoint::JointSensorSample_v1")]
-    #[ros(name = "flexjoint_msgs/msg/JointSensorSample", stamp = stamp_ns, tick = seq, constants = [sensor_status])]
+    /// Sensor sample of the joints (plant or driver → controller, logger), once per period: every
+    /// joint's torque sensor and both encoders at one instant.
+    #[type_name("flexjoint::JointSensorSample_v2")]
+    #[ros(name = "flexjoint_msgs/msg/JointSensorSample", stamp = stamp_ns, tick = seq, joints = joint_count, constants = [sensor_status])]
     pub struct JointSensorSample {
         /// Sequence number, 0 for the first sample of a run, +1 per sample.
         pub seq: u64,
@@ -68,25 +94,28 @@ crate::wire_message! {
         pub stamp_ns: u64,
         /// Plant time of the sample since the scenario start [s].
         pub sim_time_s: f64,
-        /// Joint torque from the torque sensor, tau = ks (theta_m/n - q) (eq. 3) [Nm].
-        pub tau_nm: f64,
-        /// Motor encoder angle theta_m (motor side, before the gear) [rad].
-        pub motor_angle_rad: f64,
-        /// Motor encoder velocity theta_m' [rad/s].
-        pub motor_velocity_rad_s: f64,
-        /// Link encoder angle q (0 = hanging down) [rad].
-        pub link_angle_rad: f64,
-        /// Link encoder velocity q' [rad/s].
-        pub link_velocity_rad_s: f64,
-        /// [`sensor_status`] bits.
+        /// Joints N in use (entries 0..N of every per-joint field).
+        pub joint_count: u64,
+        /// [`sensor_status`] bits (for the whole plant).
         pub status: u64,
+        /// Joint torques from the torque sensors, tau_i = K_i (theta_i/n_i - q_i) (eq. 3) [Nm].
+        pub tau_nm: PerJoint,
+        /// Motor encoder angles theta_i (motor side, before the gear) [rad].
+        pub motor_angle_rad: PerJoint,
+        /// Motor encoder velocities theta_i' [rad/s].
+        pub motor_velocity_rad_s: PerJoint,
+        /// Link encoder angles q_i (the paper's joint: 0 = hanging down; an arm: the URDF's joint
+        /// angles) [rad].
+        pub link_angle_rad: PerJoint,
+        /// Link encoder velocities q_i' [rad/s].
+        pub link_velocity_rad_s: PerJoint,
     }
 }
 
 crate::wire_message! {
-    /// Motor torque command (controller → plant, logger).
-    #[type_name("flexjoint::MotorCommand_v1")]
-    #[ros(name = "flexjoint_msgs/msg/MotorCommand", stamp = stamp_ns, tick = sensor_seq, constants = [command_flags, control_mode])]
+    /// Motor torque commands (controller → plant, logger).
+    #[type_name("flexjoint::MotorCommand_v2")]
+    #[ros(name = "flexjoint_msgs/msg/MotorCommand", stamp = stamp_ns, tick = sensor_seq, joints = joint_count, constants = [command_flags, control_mode])]
     pub struct MotorCommand {
         /// Sequence number of the command, +1 per command.
         pub seq: u64,
@@ -94,19 +123,21 @@ crate::wire_message! {
         pub sensor_seq: u64,
         /// CLOCK_MONOTONIC time of publication [ns].
         pub stamp_ns: u64,
-        /// Commanded motor torque tau_m [Nm].
-        pub tau_m_nm: f64,
-        /// The control mode: 0 = pd, 1 = pd+dob, 2 = pd+dob+ff.
+        /// Joints N in use.
+        pub joint_count: u64,
+        /// The control mode of every joint: 0 = pd, 1 = pd+dob, 2 = pd+dob+ff.
         pub mode: u64,
-        /// [`command_flags`] bits.
+        /// [`command_flags`] bits, any joint's (SATURATED: at least one joint was clamped).
         pub flags: u64,
+        /// Commanded motor torques tau_m,i [Nm].
+        pub tau_m_nm: PerJoint,
     }
 }
 
 crate::wire_message! {
     /// The controller's internals for logging (controller → logger), once per cycle.
-    #[type_name("flexjoint::ControllerState_v1")]
-    #[ros(name = "flexjoint_msgs/msg/ControllerState", stamp = stamp_ns, tick = sensor_seq, constants = [command_flags])]
+    #[type_name("flexjoint::ControllerState_v2")]
+    #[ros(name = "flexjoint_msgs/msg/ControllerState", stamp = stamp_ns, tick = sensor_seq, joints = joint_count, constants = [command_flags])]
     pub struct ControllerState {
         /// Equal to the [`MotorCommand::seq`] published in the same cycle.
         pub seq: u64,
@@ -114,28 +145,34 @@ crate::wire_message! {
         pub sensor_seq: u64,
         /// CLOCK_MONOTONIC time of publication [ns].
         pub stamp_ns: u64,
-        /// Desired joint torque tau_d [Nm].
-        pub tau_d_nm: f64,
-        /// Desired joint torque rate tau_d' [Nm/s].
-        pub tau_d_rate_nm_s: f64,
-        /// Measured joint torque tau [Nm].
-        pub tau_nm: f64,
-        /// Joint torque rate tau' used by the D term [Nm/s].
-        pub tau_rate_nm_s: f64,
-        /// Tracking error e = tau_d - tau [Nm].
-        pub e_nm: f64,
-        /// PD (+ feedforward) output u [Nm].
-        pub u_nm: f64,
-        /// Disturbance estimate d_hat (0 without DOB) [Nm].
-        pub d_hat_nm: f64,
-        /// Commanded motor torque tau_m = u - d_hat, after saturation [Nm].
-        pub tau_m_nm: f64,
+        /// Joints N in use.
+        pub joint_count: u64,
         /// Wake-up latency of this cycle (actual wake - deadline) [ns]; 0 in lockstep.
         pub wake_latency_ns: u64,
         /// Execution time of this cycle (wake - command published) [ns]; 0 in lockstep.
         pub exec_ns: u64,
-        /// [`command_flags`] bits.
+        /// [`command_flags`] bits, any joint's.
         pub flags: u64,
+        /// Desired joint torques tau_d,i [Nm]: the paper's reference, or an arm's gravity g_i(q)
+        /// (+ the step on the chosen joint).
+        pub tau_d_nm: PerJoint,
+        /// Desired joint torque rates tau_d,i' [Nm/s].
+        pub tau_d_rate_nm_s: PerJoint,
+        /// Measured joint torques tau_i [Nm].
+        pub tau_nm: PerJoint,
+        /// Joint torque rates tau_i' used by the D term [Nm/s].
+        pub tau_rate_nm_s: PerJoint,
+        /// Tracking errors e_i = tau_d,i - tau_i [Nm].
+        pub e_nm: PerJoint,
+        /// PD (+ feedforward) outputs u_i [Nm].
+        pub u_nm: PerJoint,
+        /// Disturbance estimates d_hat_i (0 without DOB) [Nm].
+        pub d_hat_nm: PerJoint,
+        /// The gravity compensation this cycle used (0 without an arm model): g_i(q + T q')
+        /// predicted from the previous sample, or g_i(q) of this one (`arm.predict_gravity`) [Nm].
+        pub gravity_nm: PerJoint,
+        /// Commanded motor torques tau_m,i = u_i - d_hat_i, after saturation [Nm].
+        pub tau_m_nm: PerJoint,
     }
 }
 
@@ -143,8 +180,8 @@ crate::wire_message! {
     /// Ground truth of the simulated plant for logging (plant → logger), once per period.
     ///
     /// A real joint driver does not publish this topic; everything else it must publish.
-    #[type_name("flexjoint::PlantTruth_v1")]
-    #[ros(name = "flexjoint_msgs/msg/PlantTruth", stamp = stamp_ns, tick = seq, constants = [sensor_status])]
+    #[type_name("flexjoint::PlantTruth_v2")]
+    #[ros(name = "flexjoint_msgs/msg/PlantTruth", stamp = stamp_ns, tick = seq, joints = joint_count, constants = [sensor_status])]
     pub struct PlantTruth {
         /// Equal to the [`JointSensorSample::seq`] published at the same tick.
         pub seq: u64,
@@ -152,37 +189,46 @@ crate::wire_message! {
         pub stamp_ns: u64,
         /// Plant time since the scenario start [s].
         pub sim_time_s: f64,
-        /// Link angle q [rad].
-        pub q_rad: f64,
-        /// Link velocity q' [rad/s].
-        pub q_rate_rad_s: f64,
-        /// Motor angle theta_m [rad].
-        pub theta_m_rad: f64,
-        /// Motor velocity theta_m' [rad/s].
-        pub theta_m_rate_rad_s: f64,
-        /// True joint torque (before sensor noise) [Nm].
-        pub tau_true_nm: f64,
-        /// Disturbance applied at this instant, rho_m(t) (unit per placement).
-        pub disturbance: f64,
-        /// The disturbance as the DOB sees it: Fig. 2's input disturbance Td [Nm], i.e. -rho_m for
-        /// `motor` placement and -d/b for `lumped` (the plant sees tau_m + Td). Plot it against d_hat:
-        /// the DOB estimates Td plus the model error (gravity, the Jl error, bm).
-        pub disturbance_equiv_nm: f64,
-        /// Motor torque being applied (after the plant's clamp) [Nm].
-        pub tau_m_applied_nm: f64,
+        /// Joints N in use.
+        pub joint_count: u64,
+        /// [`sensor_status`] bits.
+        pub status: u64,
         /// `seq` of the command being applied (u64::MAX before the first one).
         pub cmd_seq: u64,
         /// Loop delay of that command: its arrival - the stamp of the sensor sample it answers [ns].
         pub loop_delay_ns: u64,
-        /// [`sensor_status`] bits.
-        pub status: u64,
+        /// Total energy: links (kinetic + gravity), motors, springs [J].
+        pub energy_j: f64,
+        /// Link angles q_i [rad].
+        pub q_rad: PerJoint,
+        /// Link velocities q_i' [rad/s].
+        pub q_rate_rad_s: PerJoint,
+        /// Motor angles theta_i (motor side) [rad].
+        pub theta_m_rad: PerJoint,
+        /// Motor velocities theta_i' [rad/s].
+        pub theta_m_rate_rad_s: PerJoint,
+        /// True joint torques K_i (theta_i/n_i - q_i), before sensor noise [Nm].
+        pub tau_true_nm: PerJoint,
+        /// Motor torques being applied (after the plant's clamp) [Nm].
+        pub tau_m_applied_nm: PerJoint,
+        /// Load torque on each motor shaft now, rho_m,i(t) (for the paper's `lumped` placement its
+        /// motor-torque equivalent) [Nm].
+        pub disturbance_nm: PerJoint,
+        /// What each joint's DOB estimates: the input-equivalent disturbance d_i of the joint's
+        /// nominal plant, tau'' = b (tau_m + d) - a_n tau (docs/PHYSICS.md §5, docs/ARM.md §8):
+        /// the load, the motor friction, gravity, the coupling and the inertia error, lumped
+        /// [Nm]. Plot d_hat against it.
+        pub disturbance_equiv_nm: PerJoint,
+        /// Coupling torques on each joint from the other links' motion: sum over k != i of
+        /// M_ik(q) q_k'' + (C(q, q') q')_i [Nm] (0 for one joint).
+        pub coupling_nm: PerJoint,
     }
 }
 
 crate::wire_message! {
     /// Once-per-second timing summary of a real-time process (→ logger, launch's live view).
     #[type_name("flexjoint::TimingSummary_v1")]
-    #[ros(name = "flexjoint_msgs/msg/TimingSummary", stamp = stamp_ns, tick = none, constants = [])]
+    #[ros(name = "flexjoint_msgs/msg/TimingSummary", stamp = stamp_ns, tick = none, joints = none, constants = [])]
     pub struct TimingSummary {
         /// +1 per summary.
         pub seq: u64,
@@ -208,7 +254,7 @@ crate::wire_message! {
 }
 
 crate::flag_bits! {
-    /// Values of [`ParameterState::key`]: which tunable a change was about (`crate::params`).
+    /// Values of [`ParameterState::key`]: which tunable a change was about (`flexjoint_common::params`).
     pub mod param_key {
         /// None (the state published at start).
         KEY_NONE = 0;
@@ -222,6 +268,12 @@ crate::flag_bits! {
         KEY_Q_FILTER_TIME_CONSTANT_S = 4;
         /// `scenario.step_nm`.
         KEY_STEP_NM = 5;
+        /// `arm.joint[i].kp` (joint i in [`ParameterState::joint`](super::ParameterState::joint)).
+        KEY_JOINT_KP = 6;
+        /// `arm.joint[i].kd_s`.
+        KEY_JOINT_KD_S = 7;
+        /// `arm.joint[i].q_filter_time_constant_s`.
+        KEY_JOINT_Q_FILTER_TIME_CONSTANT_S = 8;
     }
 }
 
@@ -241,9 +293,10 @@ crate::flag_bits! {
 crate::wire_message! {
     /// The controller's tunable parameters in force (controller → logger, tools), published at the
     /// start of a real-time run, after every applied change, and once per second (so a tool that
-    /// joins late reads them within a second) (`/controller/parameters`).
-    #[type_name("flexjoint::ParameterState_v1")]
-    #[ros(name = "flexjoint_msgs/msg/ParameterState", stamp = stamp_ns, tick = none, constants = [param_key, param_status])]
+    /// joins late reads them within a second) (`/controller/parameters`). The `[controller]` values
+    /// (an arm's defaults for the joints without their own), then what each joint runs with.
+    #[type_name("flexjoint::ParameterState_v2")]
+    #[ros(name = "flexjoint_msgs/msg/ParameterState", stamp = stamp_ns, tick = none, joints = joint_count, constants = [param_key, param_status])]
     pub struct ParameterState {
         /// +1 per state published.
         pub seq: u64,
@@ -255,6 +308,8 @@ crate::wire_message! {
         pub status: u64,
         /// [`param_key`] of the parameter it changed.
         pub key: u64,
+        /// The joint of a per-joint key, 1 ..= N (0: a key of the whole controller).
+        pub joint: u64,
         /// The first control cycle that ran with these values: the `seq` of the first
         /// [`MotorCommand`] (and [`ControllerState`]) computed with them.
         pub applied_cycle: u64,
@@ -268,6 +323,42 @@ crate::wire_message! {
         pub q_filter_time_constant_s: f64,
         /// `scenario.step_nm` [Nm].
         pub step_nm: f64,
+        /// Joints N in use.
+        pub joint_count: u64,
+        /// Kp each joint runs with (`arm.joint[i].kp`, or `controller.kp`).
+        pub joint_kp: PerJoint,
+        /// Kd each joint runs with [s].
+        pub joint_kd_s: PerJoint,
+        /// fc of each joint's Q31 filter [s].
+        pub joint_q_filter_time_constant_s: PerJoint,
+    }
+}
+
+/// A parameter value as a tool sends it: a number, or text for the enumerations.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ParamValue {
+    /// A number.
+    Number(f64),
+    /// Text (`controller.mode`).
+    Text(String),
+}
+
+impl std::fmt::Display for ParamValue {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ParamValue::Number(v) => write!(f, "{v}"),
+            ParamValue::Text(t) => write!(f, "{t:?}"),
+        }
+    }
+}
+
+impl ParamValue {
+    /// From the command line: a number if it parses as one, else text.
+    pub fn parse_cli(s: &str) -> Self {
+        match s.trim().parse::<f64>() {
+            Ok(v) => ParamValue::Number(v),
+            Err(_) => ParamValue::Text(s.to_owned()),
+        }
     }
 }
 
@@ -299,12 +390,12 @@ pub struct ParameterRequest {
 impl ParameterRequest {
     /// A request; a key or text too long for its field is refused later as unknown or invalid
     /// (it is truncated here at a character boundary).
-    pub fn new(request_id: u64, key: &str, value: &crate::params::ParamValue) -> Self {
+    pub fn new(request_id: u64, key: &str, value: &ParamValue) -> Self {
         let mut r = Self { request_id, is_number: 0, number: 0.0, key: [0; PARAM_KEY_LEN], text: [0; PARAM_TEXT_LEN] };
         copy_truncated(&mut r.key, key);
         match value {
-            crate::params::ParamValue::Number(v) => (r.is_number, r.number) = (1, *v),
-            crate::params::ParamValue::Text(t) => copy_truncated(&mut r.text, t),
+            ParamValue::Number(v) => (r.is_number, r.number) = (1, *v),
+            ParamValue::Text(t) => copy_truncated(&mut r.text, t),
         }
         r
     }
@@ -313,11 +404,11 @@ impl ParameterRequest {
         padded_str(&self.key)
     }
     /// The value.
-    pub fn value(&self) -> crate::params::ParamValue {
+    pub fn value(&self) -> ParamValue {
         if self.is_number == 1 {
-            crate::params::ParamValue::Number(self.number)
+            ParamValue::Number(self.number)
         } else {
-            crate::params::ParamValue::Text(padded_str(&self.text).to_owned())
+            ParamValue::Text(padded_str(&self.text).to_owned())
         }
     }
 }
@@ -525,186 +616,6 @@ impl SeqGaps {
     }
 }
 
-/// Joints an arm sample has room for: every per-joint field is a fixed array of this length (the
-/// zero-copy layout cannot vary), of which the first `joint_count` entries are used and the rest
-/// are zero. Eight: a 7-axis arm (the Franka Panda) plus one; `[arm]` configs with more joints are
-/// refused when the config is validated.
-pub const ARM_MAX_JOINTS: usize = 8;
-
-/// One value per joint, joint 1 first (entries from `joint_count` on are zero).
-pub type PerJoint = [f64; ARM_MAX_JOINTS];
-
-crate::wire_message! {
-    /// Sensor sample of an N-joint arm (arm plant or driver → arm controller, logger), once per
-    /// period: every joint's torque sensor and both encoders at one instant.
-    #[type_name("flexjoint::ArmSensorSample_v1")]
-    #[ros(name = "flexjoint_msgs/msg/ArmSensorSample", stamp = stamp_ns, tick = seq, constants = [sensor_status])]
-    pub struct ArmSensorSample {
-        /// Sequence number, 0 for the first sample of a run, +1 per sample.
-        pub seq: u64,
-        /// CLOCK_MONOTONIC time the state was sampled [ns].
-        pub stamp_ns: u64,
-        /// Plant time of the sample since the scenario start [s].
-        pub sim_time_s: f64,
-        /// Joints N in use (entries 0..N of every array).
-        pub joint_count: u64,
-        /// [`sensor_status`] bits (for the whole arm).
-        pub status: u64,
-        /// Joint torques tau_i = K_i (theta_i/n_i - q_i) [Nm].
-        pub tau_nm: PerJoint,
-        /// Motor encoder angles theta_i (motor side, before the gear) [rad].
-        pub motor_angle_rad: PerJoint,
-        /// Motor encoder velocities theta_i' [rad/s].
-        pub motor_velocity_rad_s: PerJoint,
-        /// Link encoder angles q_i (the URDF's joint angles) [rad].
-        pub link_angle_rad: PerJoint,
-        /// Link encoder velocities q_i' [rad/s].
-        pub link_velocity_rad_s: PerJoint,
-    }
-}
-
-crate::wire_message! {
-    /// Motor torque commands of an N-joint arm (arm controller → arm plant, logger).
-    #[type_name("flexjoint::ArmCommand_v1")]
-    #[ros(name = "flexjoint_msgs/msg/ArmCommand", stamp = stamp_ns, tick = sensor_seq, constants = [command_flags, control_mode])]
-    pub struct ArmCommand {
-        /// Sequence number of the command, +1 per command.
-        pub seq: u64,
-        /// `seq` of the sensor sample this command answers.
-        pub sensor_seq: u64,
-        /// CLOCK_MONOTONIC time of publication [ns].
-        pub stamp_ns: u64,
-        /// Joints N in use.
-        pub joint_count: u64,
-        /// The control mode of every joint: 0 = pd, 1 = pd+dob, 2 = pd+dob+ff.
-        pub mode: u64,
-        /// [`command_flags`] bits, any joint's (SATURATED: at least one joint was clamped).
-        pub flags: u64,
-        /// Commanded motor torques tau_m,i [Nm].
-        pub tau_m_nm: PerJoint,
-    }
-}
-
-crate::wire_message! {
-    /// The arm controller's internals for logging (arm controller → logger), once per cycle.
-    #[type_name("flexjoint::ArmControllerState_v1")]
-    #[ros(name = "flexjoint_msgs/msg/ArmControllerState", stamp = stamp_ns, tick = sensor_seq, constants = [command_flags])]
-    pub struct ArmControllerState {
-        /// Equal to the [`ArmCommand::seq`] published in the same cycle.
-        pub seq: u64,
-        /// `seq` of the sensor sample used.
-        pub sensor_seq: u64,
-        /// CLOCK_MONOTONIC time of publication [ns].
-        pub stamp_ns: u64,
-        /// Joints N in use.
-        pub joint_count: u64,
-        /// Wake-up latency of this cycle (actual wake - deadline) [ns]; 0 in lockstep.
-        pub wake_latency_ns: u64,
-        /// Execution time of this cycle (wake - command published) [ns]; 0 in lockstep.
-        pub exec_ns: u64,
-        /// [`command_flags`] bits, any joint's.
-        pub flags: u64,
-        /// Desired joint torques tau_d,i = g_i(q) (+ the step on the chosen joint) [Nm].
-        pub tau_d_nm: PerJoint,
-        /// Measured joint torques tau_i [Nm].
-        pub tau_nm: PerJoint,
-        /// Tracking errors e_i = tau_d,i - tau_i [Nm].
-        pub e_nm: PerJoint,
-        /// PD (+ feedforward) outputs u_i [Nm].
-        pub u_nm: PerJoint,
-        /// Disturbance estimates d_hat_i (0 without DOB) [Nm].
-        pub d_hat_nm: PerJoint,
-        /// The gravity compensation this cycle used, g_i(q + T q') predicted from the previous sample
-        /// (or g_i(q) of this one: `arm.predict_gravity`), from the controller's own model [Nm].
-        pub gravity_nm: PerJoint,
-        /// Commanded motor torques tau_m,i = u_i - d_hat_i, after saturation [Nm].
-        pub tau_m_nm: PerJoint,
-    }
-}
-
-crate::wire_message! {
-    /// Ground truth of the simulated arm for logging (arm plant → logger), once per period. A real
-    /// arm driver does not publish this topic.
-    #[type_name("flexjoint::ArmPlantTruth_v1")]
-    #[ros(name = "flexjoint_msgs/msg/ArmPlantTruth", stamp = stamp_ns, tick = seq, constants = [sensor_status])]
-    pub struct ArmPlantTruth {
-        /// Equal to the [`ArmSensorSample::seq`] published at the same tick.
-        pub seq: u64,
-        /// CLOCK_MONOTONIC time of the state [ns].
-        pub stamp_ns: u64,
-        /// Plant time since the scenario start [s].
-        pub sim_time_s: f64,
-        /// Joints N in use.
-        pub joint_count: u64,
-        /// [`sensor_status`] bits.
-        pub status: u64,
-        /// `seq` of the command being applied (u64::MAX before the first one).
-        pub cmd_seq: u64,
-        /// Loop delay of that command: its arrival - the stamp of the sensor sample it answers [ns].
-        pub loop_delay_ns: u64,
-        /// Total energy: links (kinetic + gravity), motors, springs [J].
-        pub energy_j: f64,
-        /// Link angles q_i [rad].
-        pub q_rad: PerJoint,
-        /// Link velocities q_i' [rad/s].
-        pub q_rate_rad_s: PerJoint,
-        /// Motor angles theta_i (motor side) [rad].
-        pub theta_rad: PerJoint,
-        /// Motor velocities theta_i' [rad/s].
-        pub theta_rate_rad_s: PerJoint,
-        /// True joint torques K_i (theta_i/n_i - q_i) [Nm].
-        pub tau_true_nm: PerJoint,
-        /// Motor torques being applied (after the plant's clamp) [Nm].
-        pub tau_m_applied_nm: PerJoint,
-        /// Motor-side load torques rho_m,i(t) applied now (the joints' disturbances) [Nm].
-        pub disturbance_nm: PerJoint,
-        /// Coupling torques on each joint from the other links' motion: sum over k != i of
-        /// M_ik(q) q_k'' + (C(q, q') q')_i [Nm] (what each joint's DOB sees as disturbance).
-        pub coupling_nm: PerJoint,
-    }
-}
-
-impl ArmSensorSample {
-    /// [`Self::status`] as typed bits.
-    pub const fn status_bits(&self) -> sensor_status::Bits {
-        sensor_status::Bits(self.status)
-    }
-    /// Joints in use, clamped to the arrays' length (a corrupt count never indexes out of bounds).
-    pub fn joints(&self) -> usize {
-        (self.joint_count as usize).min(ARM_MAX_JOINTS)
-    }
-}
-
-impl ArmCommand {
-    /// [`Self::flags`] as typed bits.
-    pub const fn flag_bits(&self) -> command_flags::Bits {
-        command_flags::Bits(self.flags)
-    }
-}
-
-impl SampleCheck for ArmSensorSample {
-    fn is_plausible(&self) -> bool {
-        use plausible::*;
-        let n = self.joints();
-        let within = |v: &PerJoint, bound: f64| v[..n].iter().all(|x| x.abs() <= bound);
-        self.joint_count as usize <= ARM_MAX_JOINTS
-            && self.joint_count > 0
-            && self.sim_time_s.is_finite()
-            && within(&self.tau_nm, TORQUE_NM)
-            && within(&self.motor_angle_rad, ANGLE_RAD)
-            && within(&self.link_angle_rad, ANGLE_RAD)
-            && within(&self.motor_velocity_rad_s, VELOCITY_RAD_S)
-            && within(&self.link_velocity_rad_s, VELOCITY_RAD_S)
-    }
-}
-
-impl SampleCheck for ArmCommand {
-    fn is_plausible(&self) -> bool {
-        let n = self.joint_count as usize;
-        (1..=ARM_MAX_JOINTS).contains(&n) && self.tau_m_nm[..n].iter().all(|t| t.abs() <= plausible::TORQUE_NM)
-    }
-}
-
 /// Validation of values that cross a process boundary: a receiver never acts on a sample that
 /// fails it (NaN, infinities, or physically absurd magnitudes).
 pub trait SampleCheck {
@@ -727,12 +638,20 @@ impl JointSensorSample {
     pub const fn status_bits(&self) -> sensor_status::Bits {
         sensor_status::Bits(self.status)
     }
+    /// Joints in use, capped at the arrays' length (a corrupt count never indexes out of bounds).
+    pub fn joints(&self) -> usize {
+        (self.joint_count as usize).min(MAX_JOINTS)
+    }
 }
 
 impl PlantTruth {
     /// [`Self::status`] as typed bits.
     pub const fn status_bits(&self) -> sensor_status::Bits {
         sensor_status::Bits(self.status)
+    }
+    /// Joints in use, capped at the arrays' length.
+    pub fn joints(&self) -> usize {
+        (self.joint_count as usize).min(MAX_JOINTS)
     }
 }
 
@@ -741,6 +660,10 @@ impl MotorCommand {
     pub const fn flag_bits(&self) -> command_flags::Bits {
         command_flags::Bits(self.flags)
     }
+    /// Joints in use, capped at the arrays' length.
+    pub fn joints(&self) -> usize {
+        (self.joint_count as usize).min(MAX_JOINTS)
+    }
 }
 
 impl ControllerState {
@@ -748,24 +671,35 @@ impl ControllerState {
     pub const fn flag_bits(&self) -> command_flags::Bits {
         command_flags::Bits(self.flags)
     }
+    /// Joints in use, capped at the arrays' length.
+    pub fn joints(&self) -> usize {
+        (self.joint_count as usize).min(MAX_JOINTS)
+    }
+}
+
+/// Every value of the joints in use within `bound` (false for NaN: `abs() <= x` is false).
+fn within(v: &PerJoint, n: usize, bound: f64) -> bool {
+    v[..n].iter().all(|x| x.abs() <= bound)
 }
 
 impl SampleCheck for JointSensorSample {
     fn is_plausible(&self) -> bool {
         use plausible::*;
-        self.sim_time_s.is_finite()
-            && self.tau_nm.abs() <= TORQUE_NM
-            && self.motor_angle_rad.abs() <= ANGLE_RAD
-            && self.link_angle_rad.abs() <= ANGLE_RAD
-            && self.motor_velocity_rad_s.abs() <= VELOCITY_RAD_S
-            && self.link_velocity_rad_s.abs() <= VELOCITY_RAD_S
+        let n = self.joints();
+        (1..=MAX_JOINTS as u64).contains(&self.joint_count)
+            && self.sim_time_s.is_finite()
+            && within(&self.tau_nm, n, TORQUE_NM)
+            && within(&self.motor_angle_rad, n, ANGLE_RAD)
+            && within(&self.link_angle_rad, n, ANGLE_RAD)
+            && within(&self.motor_velocity_rad_s, n, VELOCITY_RAD_S)
+            && within(&self.link_velocity_rad_s, n, VELOCITY_RAD_S)
     }
 }
 
 impl SampleCheck for MotorCommand {
     fn is_plausible(&self) -> bool {
-        // `abs() <= x` is false for NaN.
-        self.tau_m_nm.abs() <= plausible::TORQUE_NM
+        (1..=MAX_JOINTS as u64).contains(&self.joint_count)
+            && within(&self.tau_m_nm, self.joints(), plausible::TORQUE_NM)
     }
 }
 
@@ -776,39 +710,40 @@ mod tests {
 
     #[test]
     fn layouts_are_pinned() {
-        assert_eq!((size_of::<JointSensorSample>(), align_of::<JointSensorSample>()), (72, 8));
-        assert_eq!((size_of::<MotorCommand>(), align_of::<MotorCommand>()), (48, 8));
-        assert_eq!((size_of::<ControllerState>(), align_of::<ControllerState>()), (112, 8));
-        assert_eq!((size_of::<PlantTruth>(), align_of::<PlantTruth>()), (112, 8));
+        const J: usize = 8 * MAX_JOINTS;
+        assert_eq!((size_of::<JointSensorSample>(), align_of::<JointSensorSample>()), (40 + 5 * J, 8));
+        assert_eq!((size_of::<MotorCommand>(), align_of::<MotorCommand>()), (48 + J, 8));
+        assert_eq!((size_of::<ControllerState>(), align_of::<ControllerState>()), (56 + 9 * J, 8));
+        assert_eq!((size_of::<PlantTruth>(), align_of::<PlantTruth>()), (64 + 9 * J, 8));
         assert_eq!((size_of::<TimingSummary>(), align_of::<TimingSummary>()), (80, 8));
-        assert_eq!((size_of::<ArmSensorSample>(), align_of::<ArmSensorSample>()), (40 + 5 * 64, 8));
-        assert_eq!((size_of::<ArmCommand>(), align_of::<ArmCommand>()), (48 + 64, 8));
-        assert_eq!((size_of::<ArmControllerState>(), align_of::<ArmControllerState>()), (56 + 7 * 64, 8));
-        assert_eq!((size_of::<ArmPlantTruth>(), align_of::<ArmPlantTruth>()), (64 + 8 * 64, 8));
+        assert_eq!((size_of::<ParameterState>(), align_of::<ParameterState>()), (104 + 3 * J, 8));
     }
 
     #[test]
-    fn arm_samples_check_only_the_joints_in_use() {
-        let mut s = ArmSensorSample { joint_count: 2, ..Default::default() };
+    fn samples_check_only_the_joints_in_use() {
+        let mut s = JointSensorSample { joint_count: 2, ..Default::default() };
         s.tau_nm[5] = f64::NAN; // beyond joint_count: not looked at
         assert!(s.is_plausible());
         s.tau_nm[1] = f64::NAN;
         assert!(!s.is_plausible());
-        let bad_count = ArmSensorSample { joint_count: ARM_MAX_JOINTS as u64 + 1, ..Default::default() };
-        assert!(!bad_count.is_plausible() && bad_count.joints() == ARM_MAX_JOINTS);
-        assert!(!ArmSensorSample::default().is_plausible(), "no joints");
-        let mut c = ArmCommand { joint_count: 7, ..Default::default() };
+        let bad_count = JointSensorSample { joint_count: MAX_JOINTS as u64 + 1, ..Default::default() };
+        assert!(!bad_count.is_plausible() && bad_count.joints() == MAX_JOINTS);
+        assert!(!JointSensorSample::default().is_plausible(), "no joints");
+        let mut c = MotorCommand { joint_count: 7, ..Default::default() };
         assert!(c.is_plausible());
         c.tau_m_nm[6] = f64::INFINITY;
         assert!(!c.is_plausible());
+        assert!(!MotorCommand::default().is_plausible(), "no joints");
     }
 
     #[test]
     fn field_offsets_match_the_documented_order() {
-        assert_eq!(std::mem::offset_of!(JointSensorSample, tau_nm), 24);
-        assert_eq!(std::mem::offset_of!(JointSensorSample, status), 64);
-        assert_eq!(std::mem::offset_of!(MotorCommand, tau_m_nm), 24);
-        assert_eq!(std::mem::offset_of!(ControllerState, tau_m_nm), 80);
+        const J: usize = 8 * MAX_JOINTS;
+        assert_eq!(std::mem::offset_of!(JointSensorSample, status), 32);
+        assert_eq!(std::mem::offset_of!(JointSensorSample, tau_nm), 40);
+        assert_eq!(std::mem::offset_of!(JointSensorSample, link_velocity_rad_s), 40 + 4 * J);
+        assert_eq!(std::mem::offset_of!(MotorCommand, tau_m_nm), 48);
+        assert_eq!(std::mem::offset_of!(ControllerState, tau_m_nm), 56 + 8 * J);
     }
 
     #[test]
@@ -863,18 +798,19 @@ mod tests {
 
     #[test]
     fn implausible_samples_are_rejected() {
-        let ok = JointSensorSample::default();
+        let ok = JointSensorSample { joint_count: 1, ..Default::default() };
         assert!(ok.is_plausible());
         for bad in [
-            JointSensorSample { tau_nm: f64::NAN, ..ok },
-            JointSensorSample { link_angle_rad: f64::INFINITY, ..ok },
-            JointSensorSample { motor_velocity_rad_s: -1e9, ..ok },
+            JointSensorSample { tau_nm: per_joint(&[f64::NAN]), ..ok },
+            JointSensorSample { link_angle_rad: per_joint(&[f64::INFINITY]), ..ok },
+            JointSensorSample { motor_velocity_rad_s: per_joint(&[-1e9]), ..ok },
             JointSensorSample { sim_time_s: f64::NAN, ..ok },
         ] {
             assert!(!bad.is_plausible(), "{bad:?}");
         }
-        assert!(MotorCommand::default().is_plausible());
-        assert!(!MotorCommand { tau_m_nm: f64::NAN, ..Default::default() }.is_plausible());
-        assert!(!MotorCommand { tau_m_nm: f64::NEG_INFINITY, ..Default::default() }.is_plausible());
+        let cmd = |t: f64| MotorCommand { joint_count: 1, tau_m_nm: per_joint(&[t]), ..Default::default() };
+        assert!(cmd(0.5).is_plausible());
+        assert!(!cmd(f64::NAN).is_plausible());
+        assert!(!cmd(f64::NEG_INFINITY).is_plausible());
     }
 }

@@ -1,13 +1,23 @@
 //! One declaration per logged message: the shared-memory layout, its ROS 2 `.msg` schema (field
-//! types, units and docs as comments, flag constants) and what a recorder needs to stamp it.
+//! types, units and docs as comments, flag constants), its CDR form and what a recorder needs to
+//! stamp it.
 //!
 //! Why a macro: the struct that crosses iceoryx2 and the schema text that Foxglove and the MCAP
 //! readers decode its CDR bytes with must never drift apart. [`wire_message!`] declares the
-//! struct and, from the same tokens, its [`Message`] description; each field's ROS type comes
-//! from its Rust type through [`RosField`], so a field of a type that has no ROS equivalent does
-//! not compile, and an `i64` or `bool` field is declared as `int64`/`bool`, never guessed.
-//! [`flag_bits!`] declares a module of bit constants together with their descriptions, which the
-//! schema lists as constants (`uint64 SATURATED=2`), so Raw Messages and plots can name them.
+//! struct and, from the same tokens, its [`Message`] description and its serde form; each field's
+//! ROS type comes from its Rust type through [`WireField`], so a field of a type that has no ROS
+//! equivalent does not compile, and an `i64` or `bool` field is declared as `int64`/`bool`, never
+//! guessed. [`flag_bits!`] declares a module of bit constants together with their descriptions,
+//! which the schema lists as constants (`uint64 SATURATED=2`), so Raw Messages and plots can name
+//! them.
+//!
+//! **Per-joint fields.** In shared memory every per-joint field is a fixed array of
+//! [`MAX_JOINTS`](crate::samples::MAX_JOINTS) entries (a loan is one fixed-size block, the cycle
+//! allocation-free, a C or Python driver a plain struct); the message says how many are in use
+//! (`joints = joint_count`). The record holds only those: the schema declares such a field as a
+//! sequence (`float64[] tau_nm`), and the serde form writes the first `joint_count` entries (CDR:
+//! a length, then the values). A one-joint run's file is as small as before the arm existed, and
+//! Foxglove plots `/joint/sensor.tau_nm[0]`.
 //!
 //! The schema text ([`ros2msg_schema`]) starts every message with a `std_msgs/Header` (the sample's
 //! own time on the Unix epoch: Foxglove's "header stamp"), and embeds the definitions it depends
@@ -15,34 +25,78 @@
 
 use std::fmt::Write as _;
 
-/// A Rust type that has a ROS 2 equivalent: a primitive, or a fixed-size array of one.
-pub trait RosField {
+/// A Rust type a wire message may hold: a primitive (a ROS 2 scalar) or a fixed array of one (a
+/// per-joint field: in the record, a sequence of the message's joint count).
+pub trait WireField: Copy {
     /// Its ROS 2 `.msg` element type name.
     const ROS_TYPE: &'static str;
-    /// `Some(N)` for a fixed-size array `T[N]` (CDR: N elements, no length prefix, as serde
-    /// writes a Rust array); None for a scalar.
-    const ARRAY_LEN: Option<usize> = None;
+    /// True for a per-joint array (`float64[]` in the schema).
+    const PER_JOINT: bool = false;
+    /// What the record holds, as serde decodes it.
+    type Decoded: for<'de> serde::Deserialize<'de>;
+    /// Write the field as the record holds it: a scalar as it is, an array's first `joints`
+    /// entries as a sequence.
+    fn serialize_wire<S: serde::Serializer>(&self, joints: usize, s: S) -> Result<S::Ok, S::Error>;
+    /// The field from what the record holds (an array longer than the capacity is refused).
+    fn from_decoded(d: Self::Decoded) -> Result<Self, String>;
 }
 
-impl<T: RosField, const N: usize> RosField for [T; N] {
+impl<T: WireField + Default + serde::Serialize + for<'de> serde::Deserialize<'de>, const N: usize> WireField for [T; N]
+where
+    [T; N]: Default,
+{
     const ROS_TYPE: &'static str = T::ROS_TYPE;
-    const ARRAY_LEN: Option<usize> = Some(N);
+    const PER_JOINT: bool = true;
+    type Decoded = Vec<T>;
+    fn serialize_wire<S: serde::Serializer>(&self, joints: usize, s: S) -> Result<S::Ok, S::Error> {
+        serde::Serialize::serialize(&self[..joints.min(N)], s)
+    }
+    fn from_decoded(d: Vec<T>) -> Result<Self, String> {
+        if d.len() > N {
+            return Err(format!("{} entries, more than the {N} a sample holds", d.len()));
+        }
+        let mut a = <[T; N]>::default();
+        a[..d.len()].copy_from_slice(&d);
+        Ok(a)
+    }
 }
 
-macro_rules! ros_primitive {
-    ($($t:ty => $name:literal),* $(,)?) => { $(impl RosField for $t { const ROS_TYPE: &'static str = $name; })* };
+macro_rules! wire_primitive {
+    ($($t:ty => $name:literal),* $(,)?) => { $(
+        impl WireField for $t {
+            const ROS_TYPE: &'static str = $name;
+            type Decoded = $t;
+            fn serialize_wire<S: serde::Serializer>(&self, _joints: usize, s: S) -> Result<S::Ok, S::Error> {
+                serde::Serialize::serialize(self, s)
+            }
+            fn from_decoded(d: $t) -> Result<Self, String> {
+                Ok(d)
+            }
+        }
+    )* };
 }
-ros_primitive!(u64 => "uint64", i64 => "int64", u32 => "uint32", i32 => "int32", u8 => "uint8", f64 => "float64", f32 => "float32", bool => "bool");
+wire_primitive!(u64 => "uint64", i64 => "int64", u32 => "uint32", i32 => "int32", u8 => "uint8", f64 => "float64", f32 => "float32", bool => "bool");
+
+/// A field with the joint count of its message, for [`WireField::serialize_wire`] (used by the
+/// serde impls [`wire_message!`] writes).
+#[derive(Debug)]
+pub struct Wire<'a, T>(pub &'a T, pub usize);
+
+impl<T: WireField> serde::Serialize for Wire<'_, T> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        self.0.serialize_wire(self.1, s)
+    }
+}
 
 /// One field of a message.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct FieldDef {
     /// Field name (snake_case, as in the struct).
     pub name: &'static str,
-    /// ROS 2 type (the element type of an array).
+    /// ROS 2 type (the element type of a per-joint field).
     pub ros_type: &'static str,
-    /// `Some(N)` for a fixed-size array field (`float64[N]`).
-    pub array_len: Option<usize>,
+    /// A per-joint field: a sequence of the message's joint count in the record (`float64[]`).
+    pub per_joint: bool,
     /// The field's doc comment, line by line (units in brackets).
     pub doc: &'static [&'static str],
 }
@@ -75,6 +129,8 @@ pub trait Message: serde::Serialize {
     /// The plant tick (sample index) it belongs to: its header stamp in lockstep is the run's start
     /// plus this many periods. None for messages not tied to a tick.
     fn tick(&self) -> Option<u64>;
+    /// Joints whose entries of the per-joint fields are in use (0 for a message without them).
+    fn joints(&self) -> usize;
 }
 
 /// One channel as the MCAP file declares it, and the live view serves it: topic, schema, encodings.
@@ -126,25 +182,27 @@ macro_rules! flag_bits {
     };
 }
 
-/// Declare a logged sample: the `#[repr(C)]` zero-copy struct with its iceoryx2 type name, and its
-/// [`Message`] description, from one list of fields.
+/// Declare a logged sample: the `#[repr(C)]` zero-copy struct with its iceoryx2 type name, its
+/// [`Message`] description and its serde form (per-joint fields: the first `joints` entries), from
+/// one list of fields.
 ///
 /// `tick = field` names the field holding the plant tick (`seq` of the sensor sample); `tick = none`
-/// for messages not tied to one. `constants = [module, ...]` names [`flag_bits!`] modules in scope.
-/// With the `iceoryx2` feature, iceoryx2's `ZeroCopySend` is derived (with `type_name`) and must
-/// be in scope (its derive refers to the trait unqualified).
+/// for messages not tied to one. `joints = field` names the joint count of the per-joint fields
+/// (`joints = none`: a message without them). `constants = [module, ...]` names [`flag_bits!`]
+/// modules in scope. With the `iceoryx2` feature, iceoryx2's `ZeroCopySend` is derived (with
+/// `type_name`) and must be in scope (its derive refers to the trait unqualified).
 #[macro_export]
 macro_rules! wire_message {
     (
         $(#[doc = $doc:literal])*
         #[type_name($type_name:literal)]
-        #[ros(name = $ros:literal, stamp = $stamp:ident, tick = $tick:ident, constants = [$($consts:ident),* $(,)?])]
+        #[ros(name = $ros:literal, stamp = $stamp:ident, tick = $tick:ident, joints = $joints:ident, constants = [$($consts:ident),* $(,)?])]
         pub struct $name:ident {
             $( $(#[doc = $fdoc:literal])* pub $field:ident : $ty:ty ),* $(,)?
         }
     ) => {
         $(#[doc = $doc])*
-        #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+        #[derive(Debug, Clone, Copy, Default, PartialEq)]
         #[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend), type_name($type_name))]
         #[repr(C)]
         pub struct $name {
@@ -157,8 +215,8 @@ macro_rules! wire_message {
             const FIELDS: &'static [$crate::msg::FieldDef] = &[
                 $( $crate::msg::FieldDef {
                     name: stringify!($field),
-                    ros_type: <$ty as $crate::msg::RosField>::ROS_TYPE,
-                    array_len: <$ty as $crate::msg::RosField>::ARRAY_LEN,
+                    ros_type: <$ty as $crate::msg::WireField>::ROS_TYPE,
+                    per_joint: <$ty as $crate::msg::WireField>::PER_JOINT,
                     doc: &[$($fdoc),*],
                 } ),*
             ];
@@ -172,10 +230,39 @@ macro_rules! wire_message {
             fn tick(&self) -> Option<u64> {
                 $crate::wire_message!(@tick self, $tick)
             }
+            fn joints(&self) -> usize {
+                $crate::wire_message!(@joints self, $joints)
+            }
+        }
+
+        impl serde::Serialize for $name {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                use serde::ser::SerializeStruct as _;
+                let joints = <Self as $crate::msg::Message>::joints(self);
+                let mut st = s.serialize_struct(stringify!($name), [$(stringify!($field)),*].len())?;
+                $( st.serialize_field(stringify!($field), &$crate::msg::Wire(&self.$field, joints))?; )*
+                st.end()
+            }
+        }
+
+        impl<'de> serde::Deserialize<'de> for $name {
+            fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+                #[derive(serde::Deserialize)]
+                struct Decoded {
+                    $( $field: <$ty as $crate::msg::WireField>::Decoded ),*
+                }
+                let w = <Decoded as serde::Deserialize>::deserialize(d)?;
+                Ok(Self {
+                    $( $field: <$ty as $crate::msg::WireField>::from_decoded(w.$field)
+                        .map_err(|e| <D::Error as serde::de::Error>::custom(format!("{}: {e}", stringify!($field))))? ),*
+                })
+            }
         }
     };
     (@tick $self:ident, none) => { None };
     (@tick $self:ident, $field:ident) => { Some($self.$field) };
+    (@joints $self:ident, none) => { 0 };
+    (@joints $self:ident, $field:ident) => { ($self.$field as usize) };
 }
 
 /// The `std_msgs/Header` every message starts with, and its dependency, as embedded definitions.
@@ -206,10 +293,7 @@ pub fn ros2msg_schema<M: Message>() -> String {
         "std_msgs/Header header  # stamp: the sample's own time on the Unix epoch of the run (lockstep: start + simulated time)"
     );
     for f in M::FIELDS {
-        let ty = match f.array_len {
-            Some(n) => format!("{}[{n}]", f.ros_type),
-            None => f.ros_type.to_owned(),
-        };
+        let ty = if f.per_joint { format!("{}[]", f.ros_type) } else { f.ros_type.to_owned() };
         let _ = writeln!(s, "{ty} {}  # {}", f.name, comment(f.doc));
     }
     for c in M::CONSTANTS.iter().flat_map(|defs| defs.iter()) {
@@ -266,10 +350,12 @@ mod tests {
     crate::wire_message! {
         /// A test message.
         #[type_name("flexjoint::TestMessage_v1")]
-        #[ros(name = "flexjoint_msgs/msg/Test", stamp = stamp_ns, tick = none, constants = [test_bits])]
+        #[ros(name = "flexjoint_msgs/msg/Test", stamp = stamp_ns, tick = none, joints = count, constants = [test_bits])]
         pub struct TestMessage {
             /// Sequence.
             pub seq: u64,
+            /// Joints in use.
+            pub count: u64,
             /// Time [ns].
             pub stamp_ns: u64,
             /// A signed count.
@@ -290,16 +376,37 @@ mod tests {
         assert_eq!(lines[0], "# flexjoint_msgs/msg/Test: A test message.");
         assert!(lines[1].starts_with("std_msgs/Header header  # "));
         assert_eq!(lines[2], "uint64 seq  # Sequence.");
-        assert_eq!(lines[4], "int64 delta  # A signed count.");
-        assert_eq!(lines[5], "bool on  # A switch.");
-        assert_eq!(lines[6], "float64 tau_nm  # A value [Nm].");
-        assert_eq!(lines[7], "float64[3] joints_nm  # Per joint [Nm].");
-        assert_eq!(lines[8], "uint64 A=1  # The first.");
-        assert_eq!(lines[9], "uint64 B=8  # The second (two lines).");
+        assert_eq!(lines[5], "int64 delta  # A signed count.");
+        assert_eq!(lines[6], "bool on  # A switch.");
+        assert_eq!(lines[7], "float64 tau_nm  # A value [Nm].");
+        assert_eq!(lines[8], "float64[] joints_nm  # Per joint [Nm].");
+        assert_eq!(lines[9], "uint64 A=1  # The first.");
+        assert_eq!(lines[10], "uint64 B=8  # The second (two lines).");
         assert!(s.contains("MSG: std_msgs/Header\n") && s.contains("MSG: builtin_interfaces/Time\n"), "{s}");
         assert_eq!((test_bits::A, test_bits::B), (1, 8));
-        let m = TestMessage { seq: 4, stamp_ns: 9, ..Default::default() };
-        assert_eq!((m.seq(), m.stamp_ns(), m.tick()), (4, 9, None));
+        let m = TestMessage { seq: 4, stamp_ns: 9, count: 2, ..Default::default() };
+        assert_eq!((m.seq(), m.stamp_ns(), m.tick(), m.joints()), (4, 9, None, 2));
+    }
+
+    /// The record holds the joints in use only: CDR writes a length and that many values, and
+    /// reads them back into the fixed array (the rest zero); a count beyond the capacity is capped.
+    #[test]
+    fn per_joint_fields_are_sequences_of_the_joint_count() {
+        let m = TestMessage { seq: 1, count: 2, joints_nm: [1.5, -2.0, 7.0], ..Default::default() };
+        let mut buf = Vec::new();
+        cdr_encoding::to_writer::<_, byteorder::LittleEndian, _>(&mut buf, &m).unwrap();
+        // seq, count, stamp_ns, delta (8 bytes each), on (1 byte, 7 of padding), tau_nm; then the
+        // sequence: its u32 length, 4 bytes of padding, the two f64.
+        let (back, _) = cdr_encoding::from_bytes::<TestMessage, byteorder::LittleEndian>(&buf).unwrap();
+        assert_eq!(back, TestMessage { joints_nm: [1.5, -2.0, 0.0], ..m });
+        let tail = &buf[buf.len() - 24..];
+        assert_eq!(&tail[..4], &2u32.to_le_bytes(), "sequence length = joint count");
+        assert_eq!(&tail[8..16], &1.5f64.to_le_bytes());
+        let wide = TestMessage { count: 99, ..m };
+        let mut buf = Vec::new();
+        cdr_encoding::to_writer::<_, byteorder::LittleEndian, _>(&mut buf, &wide).unwrap();
+        let (back, _) = cdr_encoding::from_bytes::<TestMessage, byteorder::LittleEndian>(&buf).unwrap();
+        assert_eq!(back.joints_nm, [1.5, -2.0, 7.0], "capped at the capacity");
     }
 
     #[test]
