@@ -89,7 +89,9 @@ enum Command {
     Bridge(cmd::bridge::BridgeArgs),
     /// Read or change the running controller's tunable parameters (`controller.kp`,
     /// `controller.kd_s`, `controller.mode`, `controller.q_filter_time_constant_s`,
-    /// `scenario.step_nm`), checked as in a config file, applied at a cycle boundary.
+    /// `scenario.step_nm`; an arm's joints one by one: `arm.joint[i].kp`, `arm.joint[i].kd_s`,
+    /// `arm.joint[i].q_filter_time_constant_s`, i from 1), checked as in a config file, applied at
+    /// a cycle boundary.
     #[command(subcommand)]
     Param(cmd::param::ParamCommand),
     /// Publish bad samples (NaN, inf, absurd) into a running instance: fault injection for tests.

@@ -7,9 +7,11 @@
 
 mod support;
 use serde_json::Value;
+use std::sync::Mutex;
 use support::*;
 
-const ARM_TOPICS: [&str; 4] = ["/joint/sensor", "/plant/truth", "/motor/command", "/controller/state"];
+/// The real-time tests pin their processes to the same CPUs: one at a time.
+static REALTIME: Mutex<()> = Mutex::new(());
 
 fn config(name: &str) -> String {
     format!("{}/config/{name}", env!("CARGO_MANIFEST_DIR"))
@@ -47,9 +49,8 @@ fn lockstep_two_link_launch_equals_simulate_bit_for_bit_on_every_joint() {
     let report = launch(&inst, &cfg, &["--lockstep", "--duration", "1"]);
     assert_eq!(report["ok"], true, "{report:#}");
     let run = inst.path("run");
-    let (check, samples) = assert_mcap_holds_every_sample_of(
+    let (check, samples) = assert_mcap_holds_every_sample_with(
         &run,
-        ARM_TOPICS,
         &["--series", "/joint/sensor.tau_nm,/joint/sensor.joint_count,/plant/truth.tau_true_nm"],
     );
     assert_eq!(samples, 1001, "1 s at 1 kHz plus the SHUTDOWN sample");
@@ -131,6 +132,7 @@ fn a_config_named_by_a_relative_path_finds_its_urdf_in_every_process() {
 
 #[test]
 fn realtime_panda_launch_holds_the_arm_and_records_all_seven_joints() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     // The preset without its step: gravity-comp alone must keep the floating arm where it is.
     let inst = TestInstance::new("arm_rt");
     let cfg = edited_preset(&inst, "panda", ("arm_step_joint = 4", "# no step"));
@@ -138,9 +140,8 @@ fn realtime_panda_launch_holds_the_arm_and_records_all_seven_joints() {
     assert_eq!(report["ok"], true, "{report:#}");
     assert_eq!(report["scenario"], "gravity-comp");
     let run = inst.path("run");
-    let (check, samples) = assert_mcap_holds_every_sample_of(
+    let (check, samples) = assert_mcap_holds_every_sample_with(
         &run,
-        ARM_TOPICS,
         &["--series", "/controller/state.e_nm,/plant/truth.q_rad,/controller/state.exec_ns"],
     );
     assert!(samples >= 2900, "{samples} samples in 3 s");
@@ -283,5 +284,103 @@ fn the_arm_layouts_are_generated_and_plot_fields_that_exist() {
         }
     }
     assert!(checked >= 12, "{checked} plot paths checked");
+    inst.assert_clean_after_run();
+}
+
+/// Live tuning of one joint of a running real-time Panda (`flexjoint param set arm.joint[4].kp`):
+/// only joint 4's output follows the new gain, from exactly the cycle the controller reports; the
+/// other six keep theirs; the MCAP records the change (`/controller/parameters.joint_kp`); a joint
+/// the arm does not have is refused with a message naming the key, and nothing changes.
+#[test]
+fn param_set_of_one_panda_joint_changes_only_that_joint_and_is_recorded() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("arm_tune");
+    let cfg = edited_preset(&inst, "panda", ("arm_step_joint = 4", "# no step"));
+    // Noisy torque sensors, so that every joint's torque error, and with it the gain, shows in u.
+    let text = std::fs::read_to_string(&cfg).unwrap().replace("[plant]\n", "[plant]\ntorque_noise_std_nm = 0.01\n");
+    std::fs::write(&cfg, text).unwrap();
+    let out = inst.path("run");
+    let launch = Proc::spawn(
+        "launch",
+        &["launch", "--config", &cfg, "--instance", &inst.name, "--out", &out, "--duration", "4"],
+    );
+    let param = |args: &[&str]| flexjoint(&[&["param"][..], args, &["--instance", &inst.name]].concat());
+
+    // Every joint's gains as the running controller has them.
+    let t = std::time::Instant::now();
+    let all = loop {
+        let o = param(&["get", "--timeout", "0.5"]);
+        if o.status.success() {
+            break String::from_utf8_lossy(&o.stdout).into_owned();
+        }
+        assert!(t.elapsed().as_secs() < 30, "no parameters: {}", String::from_utf8_lossy(&o.stderr));
+    };
+    let value = |key: &str| -> f64 {
+        let line = all.lines().find(|l| l.starts_with(&format!("{key} = "))).unwrap_or_else(|| panic!("{key}: {all}"));
+        line.rsplit(' ').next().unwrap().parse().unwrap()
+    };
+    let kp: Vec<f64> = (1..=7).map(|i| value(&format!("arm.joint[{i}].kp"))).collect();
+    let kd: Vec<f64> = (1..=7).map(|i| value(&format!("arm.joint[{i}].kd_s"))).collect();
+    assert_eq!(kp[3], 0.0924948, "config/panda.toml's joint 4: {all}");
+
+    // A joint the Panda does not have: refused by `param` itself, naming the key and the range.
+    for key in ["arm.joint[8].kp", "arm.joint[0].kp"] {
+        let o = param(&["set", key, "0.1"]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{key}: {err}");
+        assert!(err.contains(key) && err.contains("7 joints"), "{key}: {err}");
+    }
+    let new_kp = 0.15;
+    let o = param(&["set", "arm.joint[4].kp", &new_kp.to_string()]);
+    ok(&o, "param set arm.joint[4].kp");
+    let said = String::from_utf8_lossy(&o.stdout).trim().to_owned();
+    assert!(said.starts_with("parameter arm.joint[4].kp: 0.0924948 -> 0.15 from cycle "), "{said}");
+    let applied: u64 = said.rsplit(' ').next().unwrap().parse().unwrap();
+    ok(&launch.wait(std::time::Duration::from_secs(40)), "launch");
+
+    // u_i = kp_i e_i + kd_i (tau_d_i' - tau_i') + c_i tau_d_i on every control sample (pd+dob+ff:
+    // the static feedforward an_i tau_d_i / b_i, a constant c_i per joint), joint 4 with its new kp
+    // from `applied` on, every other joint with its own all along. c_i is fitted to joint i's
+    // samples before the change; a kp off by the change (0.0575 Nm/Nm on errors of ~0.01 Nm, the
+    // sensor noise) would leave residuals of ~1e-3 Nm, the test allows 1e-9.
+    let c = mcap_check(
+        &format!("{out}/flexjoint.mcap"),
+        &[
+            "--series",
+            "/controller/state.seq,/controller/state.flags,/controller/state.u_nm,/controller/state.e_nm,/controller/state.tau_d_nm,/controller/state.tau_d_rate_nm_s,/controller/state.tau_rate_nm_s,/controller/parameters.joint_kp,/controller/parameters.applied_cycle",
+        ],
+    );
+    let series = |k: &str| c["series"][k].as_array().unwrap_or_else(|| panic!("no {k}")).clone();
+    let row = |v: &Value, j: usize| v.as_array().unwrap()[j].as_f64().unwrap();
+    let (seq, flags) = (series("/controller/state.seq"), series("/controller/state.flags"));
+    let (u, e, td) =
+        (series("/controller/state.u_nm"), series("/controller/state.e_nm"), series("/controller/state.tau_d_nm"));
+    let (rd, r) = (series("/controller/state.tau_d_rate_nm_s"), series("/controller/state.tau_rate_nm_s"));
+    // Control samples only: not a held output (INPUT_REJECTED), a stale-sensor or SHUTDOWN cycle.
+    let control: Vec<usize> = (0..seq.len()).filter(|&k| flags[k].as_u64().unwrap() & (1 | 4 | 8) == 0).collect();
+    let late = |k: usize| seq[k].as_u64().unwrap() >= applied;
+    let pd = |k: usize, j: usize, kp_j: f64| kp_j * row(&e[k], j) + kd[j] * (row(&rd[k], j) - row(&r[k], j));
+    for (j, &kp_j) in kp.iter().enumerate() {
+        let kp_at = |k: usize| if j == 3 && late(k) { new_kp } else { kp_j };
+        let (num, den) = control.iter().filter(|&&k| !late(k)).fold((0.0, 0.0), |(n, d), &k| {
+            let t = row(&td[k], j);
+            (n + (row(&u[k], j) - pd(k, j, kp_j)) * t, d + t * t)
+        });
+        let c_j = if den > 0.0 { num / den } else { 0.0 };
+        for &k in &control {
+            let expected = pd(k, j, kp_at(k)) + c_j * row(&td[k], j);
+            let got = row(&u[k], j);
+            assert!((got - expected).abs() < 1e-9, "seq {}, joint {}: u {got} vs {expected}", seq[k], j + 1);
+        }
+    }
+    let after = control.iter().filter(|&&k| late(k)).count();
+    assert!(after > 1000 && after < control.len(), "{} control samples, {after} after the change", control.len());
+    // The parameter state: joint 4's kp from the reported cycle on, the others unchanged.
+    let (jkp, cycle) = (series("/controller/parameters.joint_kp"), series("/controller/parameters.applied_cycle"));
+    let first_new = jkp.iter().position(|v| row(v, 3) == new_kp).expect("joint 4's new kp recorded");
+    assert!(first_new > 0 && jkp[..first_new].iter().all(|v| row(v, 3) == kp[3]), "{jkp:?}");
+    assert!(jkp[first_new..].iter().all(|v| row(v, 3) == new_kp), "{jkp:?}");
+    assert!(jkp.iter().all(|v| (0..7).filter(|&j| j != 3).all(|j| row(v, j) == kp[j])), "other joints: {jkp:?}");
+    assert_eq!(cycle[first_new].as_u64(), Some(applied));
     inst.assert_clean_after_run();
 }

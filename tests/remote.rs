@@ -359,11 +359,7 @@ fn a_remote_logger_records_an_arm_run_equal_to_the_local_file() {
     assert!(status.success(), "remote logger: {status}\n{stdout}\n{stderr}");
 
     let run = inst.path("run");
-    let (local_check, samples) = assert_mcap_holds_every_sample_of(
-        &run,
-        ["/joint/sensor", "/plant/truth", "/motor/command", "/controller/state"],
-        &[],
-    );
+    let (local_check, samples) = assert_mcap_holds_every_sample_with(&run, &[]);
     assert!(samples > 1900, "a 2 s run at 1 kHz: {samples}");
     let remote_mcap = format!("{out}/flexjoint.mcap");
     let remote_check = mcap_check(&remote_mcap, &[]);

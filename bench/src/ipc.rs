@@ -33,7 +33,7 @@ use flexjoint_common::samples::{JointSensorSample, MotorCommand};
 use flexjoint_common::signals::termination_requested;
 use flexjoint_common::timing::new_histogram;
 use flexjoint_controller::cycle::ControlCycle;
-use flexjoint_ipc::services::{self, Instance, ServiceError};
+use flexjoint_ipc::services::{self, Instance, IpcError};
 use flexjoint_nodes::controller::ControllerIo;
 use flexjoint_nodes::controller::Ports;
 use flexjoint_rt::runner::{Clock, Grid, MonotonicClock, run_periodic};
@@ -100,16 +100,13 @@ const PEER_TIMEOUT_NS: u64 = 5_000_000_000;
 pub enum IpcBenchError {
     /// iceoryx2 set-up failed.
     #[error(transparent)]
-    Service(#[from] ServiceError),
+    Ipc(#[from] IpcError),
     /// The controller's own ports could not be opened (stack variant).
     #[error(transparent)]
     Controller(#[from] flexjoint_nodes::controller::ControllerError),
     /// A port or service of the bare iceoryx2 variant could not be created.
     #[error("iceoryx2 port error: {0}")]
     Port(String),
-    /// A port of the stack's openers could not be created.
-    #[error(transparent)]
-    StackPort(#[from] services::PortError),
     /// The config's controller cannot be built (a check against its URDF failed).
     #[error(transparent)]
     Setup(Box<flexjoint_sim::SetupError>),

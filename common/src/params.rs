@@ -162,13 +162,13 @@ macro_rules! per_joint {
             unit: $unit,
             per_joint: true,
             in_state: |s, i| ParamValue::Number(s.$state_field[i.min(crate::samples::MAX_JOINTS - 1)]),
-            get: |c, i| match c.arm.as_ref().and_then(|a| a.joints.get(i)) {
+            get: |c, i| match c.arm_joints().get(i) {
                 Some(j) => ParamValue::Number(j.$field.unwrap_or(c.controller.$field)),
                 None => ParamValue::Number(c.controller.$field),
             },
             set: |c, i, v| {
                 let x = number(concat!("arm.joint[i].", $key), v)?;
-                if let Some(j) = c.arm.as_mut().and_then(|a| a.joints.get_mut(i)) {
+                if let Some(j) = c.arm_joints_mut().get_mut(i) {
                     j.$field = Some(x);
                 }
                 Ok(())
@@ -227,8 +227,7 @@ pub const TUNABLE: &[Tunable] = &[
 pub fn tunables(cfg: &Config) -> Vec<ParamKey> {
     let mut keys: Vec<ParamKey> =
         TUNABLE.iter().filter(|t| !t.per_joint).map(|t| ParamKey { tunable: t, joint: None }).collect();
-    let joints = cfg.arm.as_ref().map_or(0, |a| a.joints.len());
-    for i in 0..joints {
+    for i in 0..cfg.arm_joints().len() {
         keys.extend(TUNABLE.iter().filter(|t| t.per_joint).map(|t| ParamKey { tunable: t, joint: Some(i) }));
     }
     keys
@@ -256,7 +255,7 @@ pub fn tunable(cfg: &Config, key: &str) -> Result<ParamKey, ParamError> {
     let k = parse(key)?;
     if let Some(i) = k.joint {
         let (joint, field) = (i.wrapping_add(1), k.tunable.key);
-        let n = cfg.arm.as_ref().map_or(0, |a| a.joints.len());
+        let n = cfg.arm_joints().len();
         if n == 0 {
             return Err(ParamError::NoSuchJoint {
                 key: key.to_owned(),

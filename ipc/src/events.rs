@@ -4,7 +4,7 @@
 //! Never called inside a real-time cycle: formatting allocates and publishing is not needed there
 //! (counters are reported at the end instead).
 
-use crate::services::{self, ServiceError, StackNode};
+use crate::services::{self, IpcError, StackNode};
 use flexjoint_msgs::clock::monotonic_ns;
 use flexjoint_msgs::samples::{LogEvent, LogLevel};
 use iceoryx2::port::publisher::Publisher;
@@ -27,7 +27,7 @@ impl std::fmt::Debug for EventLog {
 
 impl EventLog {
     /// Events of `source` (the process role) on this node's instance.
-    pub fn open(node: &StackNode, source: &'static str) -> Result<Self, ServiceError> {
+    pub fn open(node: &StackNode, source: &'static str) -> Result<Self, IpcError> {
         let service = services::open_events(node)?;
         let publisher = service.publisher_builder().create().ok();
         Ok(Self { source, seq: 0, publisher, _service: Some(service) })

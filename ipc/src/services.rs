@@ -103,9 +103,10 @@ pub const LOGGED_TOPIC_BUFFER: usize = 1000;
 /// test-only injector, and a restarted process whose dead predecessor is not cleaned yet.
 const MAX_NODES: usize = 6;
 
-/// What went wrong setting up iceoryx2 for an instance.
+/// What went wrong setting up iceoryx2 for an instance: its runtime directory, node, services or
+/// ports. The one error every process returns for its shared-memory set-up.
 #[derive(Debug, thiserror::Error)]
-pub enum ServiceError {
+pub enum IpcError {
     /// The instance name is not usable as a file-name prefix.
     #[error(transparent)]
     InstanceName(#[from] InstanceNameError),
@@ -160,12 +161,7 @@ pub enum ServiceError {
         /// iceoryx2's error.
         source: EventOpenOrCreateError,
     },
-}
-
-/// A port that iceoryx2 refused to create, with its reason (iceoryx2's own error type).
-#[derive(Debug, thiserror::Error)]
-pub enum PortError {
-    /// A publisher.
+    /// A publisher could not be created.
     #[error("cannot create the {port}: {source}")]
     Publisher {
         /// Which port (`command publisher`).
@@ -174,7 +170,7 @@ pub enum PortError {
         #[source]
         source: PublisherCreateError,
     },
-    /// A subscriber.
+    /// A subscriber could not be created.
     #[error("cannot create the {port}: {source}")]
     Subscriber {
         /// Which port.
@@ -183,7 +179,7 @@ pub enum PortError {
         #[source]
         source: SubscriberCreateError,
     },
-    /// A notifier.
+    /// A notifier could not be created.
     #[error("cannot create the {port}: {source}")]
     Notifier {
         /// Which port.
@@ -192,7 +188,7 @@ pub enum PortError {
         #[source]
         source: NotifierCreateError,
     },
-    /// A listener.
+    /// A listener could not be created.
     #[error("cannot create the {port}: {source}")]
     Listener {
         /// Which port.
@@ -217,9 +213,9 @@ pub enum PortError {
 pub fn connect<T: Debug + ZeroCopySend>(
     publisher: &Publisher<ipc::Service, T, ()>,
     port: &'static str,
-) -> Result<(), PortError> {
+) -> Result<(), IpcError> {
     use iceoryx2::port::update_connections::UpdateConnections;
-    publisher.update_connections().map_err(|source| PortError::Connections { port, source })
+    publisher.update_connections().map_err(|source| IpcError::Connections { port, source })
 }
 
 /// The ports' QoS, next to the services' (`TopicQos`): every buffer and loan limit of the stack.
@@ -245,11 +241,11 @@ pub mod port_qos {
 pub fn publisher<T: Debug + ZeroCopySend>(
     svc: &PubSub<T>,
     port: &'static str,
-) -> Result<Publisher<ipc::Service, T, ()>, PortError> {
+) -> Result<Publisher<ipc::Service, T, ()>, IpcError> {
     svc.publisher_builder()
         .max_loaned_samples(port_qos::LOANS)
         .create()
-        .map_err(|source| PortError::Publisher { port, source })
+        .map_err(|source| IpcError::Publisher { port, source })
 }
 
 /// A subscriber holding `buffer` samples (a [`port_qos`] constant; None = the service's maximum).
@@ -257,13 +253,13 @@ pub fn subscriber<T: Debug + ZeroCopySend>(
     svc: &PubSub<T>,
     port: &'static str,
     buffer: Option<usize>,
-) -> Result<Subscriber<ipc::Service, T, ()>, PortError> {
+) -> Result<Subscriber<ipc::Service, T, ()>, IpcError> {
     let b = svc.subscriber_builder();
     let b = match buffer {
         Some(n) => b.buffer_size(n),
         None => b,
     };
-    b.create().map_err(|source| PortError::Subscriber { port, source })
+    b.create().map_err(|source| IpcError::Subscriber { port, source })
 }
 
 /// A subscriber that also asks for the last `history` samples published before it joined (the
@@ -273,22 +269,22 @@ pub fn late_joiner<T: Debug + ZeroCopySend>(
     port: &'static str,
     buffer: usize,
     history: usize,
-) -> Result<Subscriber<ipc::Service, T, ()>, PortError> {
+) -> Result<Subscriber<ipc::Service, T, ()>, IpcError> {
     svc.subscriber_builder()
         .buffer_size(buffer)
         .history_request(history)
         .create()
-        .map_err(|source| PortError::Subscriber { port, source })
+        .map_err(|source| IpcError::Subscriber { port, source })
 }
 
 /// A notifier of an event service.
-pub fn notifier(svc: &EventService, port: &'static str) -> Result<Notifier<ipc::Service>, PortError> {
-    svc.notifier_builder().create().map_err(|source| PortError::Notifier { port, source })
+pub fn notifier(svc: &EventService, port: &'static str) -> Result<Notifier<ipc::Service>, IpcError> {
+    svc.notifier_builder().create().map_err(|source| IpcError::Notifier { port, source })
 }
 
 /// A listener of an event service.
-pub fn listener(svc: &EventService, port: &'static str) -> Result<Listener<ipc::Service>, PortError> {
-    svc.listener_builder().create().map_err(|source| PortError::Listener { port, source })
+pub fn listener(svc: &EventService, port: &'static str) -> Result<Listener<ipc::Service>, IpcError> {
+    svc.listener_builder().create().map_err(|source| IpcError::Listener { port, source })
 }
 
 /// The iceoryx2 namespace of one run.
@@ -301,18 +297,18 @@ pub struct Instance {
 
 impl Instance {
     /// The namespace of the instance `name` (real-time delivery).
-    pub fn of(name: &InstanceName) -> Result<Self, ServiceError> {
+    pub fn of(name: &InstanceName) -> Result<Self, IpcError> {
         let root = runtime_dir::base_path()?.join(name.as_str());
         Ok(Self { name: name.to_string(), root, delivery: Delivery::Lossy })
     }
 
     /// The namespace of an instance named by text (checked as [`InstanceName::new`] checks it).
-    pub fn new(name: &str) -> Result<Self, ServiceError> {
+    pub fn new(name: &str) -> Result<Self, IpcError> {
         Self::of(&InstanceName::new(name)?)
     }
 
     /// The instance of a run in lockstep (`true`: lossless delivery) or real-time mode.
-    pub fn for_mode(name: &InstanceName, lockstep: bool) -> Result<Self, ServiceError> {
+    pub fn for_mode(name: &InstanceName, lockstep: bool) -> Result<Self, IpcError> {
         let mut i = Self::of(name)?;
         i.delivery = if lockstep { Delivery::Lossless } else { Delivery::Lossy };
         Ok(i)
@@ -336,7 +332,7 @@ impl Instance {
     }
 
     /// The iceoryx2 config of this instance, built in code (never from a file in the CWD).
-    pub fn iceoryx_config(&self) -> Result<iceoryx2::config::Config, ServiceError> {
+    pub fn iceoryx_config(&self) -> Result<iceoryx2::config::Config, IpcError> {
         let mut cfg = iceoryx2::config::Config::default();
         let root = self.root_path().display().to_string();
         let path = Path::new(root.as_bytes()).map_err(|e| name_err(&root, e))?;
@@ -354,7 +350,7 @@ impl Instance {
     /// First the runtime directory is created or checked ([`runtime_dir::secure`]) and every
     /// `/dev/shm` file of the instance must be ours; afterwards the instance's management
     /// segment, which iceoryx2 makes world-writable, is made owner-only (docs/FAULTS.md).
-    pub fn create_node(&self, role: &str) -> Result<StackNode, ServiceError> {
+    pub fn create_node(&self, role: &str) -> Result<StackNode, IpcError> {
         runtime_dir::secure()?;
         self.check_shm_owners()?;
         let cfg = self.iceoryx_config()?;
@@ -364,13 +360,13 @@ impl Instance {
             .config(&cfg)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
-            .map_err(|source| ServiceError::Node { role: role.to_owned(), instance: self.name.clone(), source })?;
+            .map_err(|source| IpcError::Node { role: role.to_owned(), instance: self.name.clone(), source })?;
         self.restrict_global_mgmt();
         Ok(StackNode { node, delivery: self.delivery })
     }
 
     /// Every `/dev/shm` file of this instance must belong to us (`lstat`: a link is judged itself).
-    fn check_shm_owners(&self) -> Result<(), ServiceError> {
+    fn check_shm_owners(&self) -> Result<(), IpcError> {
         use std::os::unix::fs::MetadataExt;
         // SAFETY: geteuid has no preconditions.
         let me = unsafe { libc::geteuid() };
@@ -379,7 +375,7 @@ impl Instance {
             if let Ok(m) = std::fs::symlink_metadata(&path)
                 && m.uid() != me
             {
-                return Err(ServiceError::ForeignFile { path, owner: m.uid(), me, instance: self.name.clone() });
+                return Err(IpcError::ForeignFile { path, owner: m.uid(), me, instance: self.name.clone() });
             }
         }
         Ok(())
@@ -402,15 +398,40 @@ impl Instance {
     }
 }
 
+/// Roles of the short-lived inspector nodes a running stack is asked through (`flexjoint param`):
+/// they publish nothing a stack runs on, so they do not make an instance "in use".
+pub const INSPECTOR_ROLES: [&str; 1] = ["param"];
+
 impl Instance {
     /// Nodes of this instance whose process is alive.
-    pub fn alive_nodes(&self) -> Result<usize, ServiceError> {
+    pub fn alive_nodes(&self) -> Result<usize, IpcError> {
         Ok(self.node_census()?.0)
+    }
+
+    /// Nodes of this instance whose process is alive, apart from [`INSPECTOR_ROLES`]: the
+    /// processes of a stack (or a stray peer) that a new launch would run next to. A
+    /// `flexjoint param get` polling an instance that is still starting must not keep it from
+    /// starting.
+    pub fn alive_stack_nodes(&self) -> Result<usize, IpcError> {
+        use iceoryx2::node::NodeView;
+        let cfg = self.iceoryx_config()?;
+        let mut alive = 0;
+        Node::<ipc::Service>::list(&cfg, |state| {
+            if let NodeState::Alive(view) = state {
+                let inspector = view.details().as_ref().is_some_and(|d| INSPECTOR_ROLES.contains(&d.name().as_str()));
+                if !inspector {
+                    alive += 1;
+                }
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| name_err(&self.name, e))?;
+        Ok(alive)
     }
 
     /// (alive, dead) nodes of this instance: a dead node is one whose process died without
     /// removing its resources (a crash) and that nobody has cleaned yet.
-    pub fn node_census(&self) -> Result<(usize, usize), ServiceError> {
+    pub fn node_census(&self) -> Result<(usize, usize), IpcError> {
         let cfg = self.iceoryx_config()?;
         let (mut alive, mut dead) = (0, 0);
         Node::<ipc::Service>::list(&cfg, |state| {
@@ -429,7 +450,7 @@ impl Instance {
     /// dead nodes (a crash), the registry directory, and the small version-tagged management
     /// segment iceoryx2 keeps in `/dev/shm` after a clean exit. Does nothing and returns `false`
     /// while any node of the instance is alive (never pull shared memory from under a process).
-    pub fn remove_leftovers(&self) -> Result<bool, ServiceError> {
+    pub fn remove_leftovers(&self) -> Result<bool, IpcError> {
         use std::os::unix::fs::MetadataExt;
         let cfg = self.iceoryx_config()?;
         let mut alive = 0;
@@ -483,8 +504,8 @@ impl Instance {
     }
 }
 
-fn name_err(name: &str, e: impl Debug) -> ServiceError {
-    ServiceError::Name { name: name.to_owned(), detail: format!("{e:?}") }
+fn name_err(name: &str, e: impl Debug) -> IpcError {
+    IpcError::Name { name: name.to_owned(), detail: format!("{e:?}") }
 }
 
 /// QoS of one publish-subscribe topic.
@@ -499,7 +520,7 @@ fn open_pubsub<T: Debug + ZeroCopySend>(
     node: &StackNode,
     service: &'static str,
     qos: TopicQos,
-) -> Result<PubSub<T>, ServiceError> {
+) -> Result<PubSub<T>, IpcError> {
     let name = ServiceName::new(service).map_err(|e| name_err(service, e))?;
     node.service_builder(&name)
         .publish_subscribe::<T>()
@@ -511,10 +532,10 @@ fn open_pubsub<T: Debug + ZeroCopySend>(
         .subscriber_max_borrowed_samples(2)
         .enable_safe_overflow(node.delivery == Delivery::Lossy)
         .open_or_create()
-        .map_err(|source| ServiceError::PubSub { service, source })
+        .map_err(|source| IpcError::PubSub { service, source })
 }
 
-fn open_event(node: &StackNode, service: &'static str) -> Result<EventService, ServiceError> {
+fn open_event(node: &StackNode, service: &'static str) -> Result<EventService, IpcError> {
     let name = ServiceName::new(service).map_err(|e| name_err(service, e))?;
     node.service_builder(&name)
         .event()
@@ -522,7 +543,7 @@ fn open_event(node: &StackNode, service: &'static str) -> Result<EventService, S
         .max_listeners(2)
         .max_nodes(MAX_NODES)
         .open_or_create()
-        .map_err(|source| ServiceError::Event { service, source })
+        .map_err(|source| IpcError::Event { service, source })
 }
 
 // Two publishers on the sensor and command topics: the real one plus a test-only injector of bad
@@ -578,27 +599,27 @@ pub fn has_publisher<T: Debug + ZeroCopySend>(svc: &PubSub<T>, publisher_id: u12
 }
 
 /// The sensor topic.
-pub fn open_sensor(node: &StackNode) -> Result<PubSub<JointSensorSample>, ServiceError> {
+pub fn open_sensor(node: &StackNode) -> Result<PubSub<JointSensorSample>, IpcError> {
     open_pubsub(node, names::SENSOR, LOGGED)
 }
 
 /// The motor command topic.
-pub fn open_command(node: &StackNode) -> Result<PubSub<MotorCommand>, ServiceError> {
+pub fn open_command(node: &StackNode) -> Result<PubSub<MotorCommand>, IpcError> {
     open_pubsub(node, names::COMMAND, LOGGED)
 }
 
 /// The controller state topic.
-pub fn open_controller_state(node: &StackNode) -> Result<PubSub<ControllerState>, ServiceError> {
+pub fn open_controller_state(node: &StackNode) -> Result<PubSub<ControllerState>, IpcError> {
     open_pubsub(node, names::CONTROLLER_STATE, LOGGED)
 }
 
 /// The plant ground-truth topic.
-pub fn open_plant_truth(node: &StackNode) -> Result<PubSub<PlantTruth>, ServiceError> {
+pub fn open_plant_truth(node: &StackNode) -> Result<PubSub<PlantTruth>, IpcError> {
     open_pubsub(node, names::PLANT_TRUTH, LOGGED)
 }
 
 /// The once-per-second timing summary topic.
-pub fn open_controller_timing(node: &StackNode) -> Result<PubSub<TimingSummary>, ServiceError> {
+pub fn open_controller_timing(node: &StackNode) -> Result<PubSub<TimingSummary>, IpcError> {
     open_pubsub(
         node,
         names::CONTROLLER_TIMING,
@@ -608,12 +629,12 @@ pub fn open_controller_timing(node: &StackNode) -> Result<PubSub<TimingSummary>,
 
 /// The text-event topic. Every process may publish (plant, controller, logger, launcher, tools);
 /// a subscriber that joins late gets the last 16 events (history).
-pub fn open_events(node: &StackNode) -> Result<PubSub<LogEvent>, ServiceError> {
+pub fn open_events(node: &StackNode) -> Result<PubSub<LogEvent>, IpcError> {
     open_pubsub(node, names::EVENTS, TopicQos { max_publishers: 6, max_subscribers: 4, buffer: 64, history: 16 })
 }
 
 /// Parameter change requests: several tools may publish; the controller drains them every cycle.
-pub fn open_parameter_requests(node: &StackNode) -> Result<PubSub<ParameterRequest>, ServiceError> {
+pub fn open_parameter_requests(node: &StackNode) -> Result<PubSub<ParameterRequest>, IpcError> {
     open_pubsub(
         node,
         names::PARAMETER_REQUEST,
@@ -622,7 +643,7 @@ pub fn open_parameter_requests(node: &StackNode) -> Result<PubSub<ParameterReque
 }
 
 /// Replies to parameter requests (each tool picks its own request id).
-pub fn open_parameter_replies(node: &StackNode) -> Result<PubSub<ParameterReply>, ServiceError> {
+pub fn open_parameter_replies(node: &StackNode) -> Result<PubSub<ParameterReply>, IpcError> {
     open_pubsub(
         node,
         names::PARAMETER_REPLY,
@@ -631,7 +652,7 @@ pub fn open_parameter_replies(node: &StackNode) -> Result<PubSub<ParameterReply>
 }
 
 /// The parameters in force; a subscriber that joins late gets the newest state (history 1).
-pub fn open_parameter_state(node: &StackNode) -> Result<PubSub<ParameterState>, ServiceError> {
+pub fn open_parameter_state(node: &StackNode) -> Result<PubSub<ParameterState>, IpcError> {
     open_pubsub(
         node,
         names::PARAMETER_STATE,
@@ -640,12 +661,12 @@ pub fn open_parameter_state(node: &StackNode) -> Result<PubSub<ParameterState>, 
 }
 
 /// The "sensor sample published" event.
-pub fn open_sensor_event(node: &StackNode) -> Result<EventService, ServiceError> {
+pub fn open_sensor_event(node: &StackNode) -> Result<EventService, IpcError> {
     open_event(node, names::SENSOR_EVENT)
 }
 
 /// The "command published" event.
-pub fn open_command_event(node: &StackNode) -> Result<EventService, ServiceError> {
+pub fn open_command_event(node: &StackNode) -> Result<EventService, IpcError> {
     open_event(node, names::COMMAND_EVENT)
 }
 

@@ -215,7 +215,7 @@ crate::wire_message! {
         /// motor-torque equivalent) [Nm].
         pub disturbance_nm: PerJoint,
         /// What each joint's DOB estimates: the input-equivalent disturbance d_i of the joint's
-        /// nominal plant, tau'' = b (tau_m + d) - a_n tau (docs/PHYSICS.md §5, docs/ARM.md §8):
+        /// nominal plant, tau'' = b (tau_m + d) - a_n tau (docs/PHYSICS.md §4, docs/ARM.md §8):
         /// the load, the motor friction, gravity, the coupling and the inertia error, lumped
         /// [Nm]. Plot d_hat against it.
         pub disturbance_equiv_nm: PerJoint,

@@ -35,7 +35,7 @@ use flexjoint_common::report::{BridgeReport, BridgedTopic};
 use flexjoint_common::samples::{LogEvent, ParameterReply, ParameterRequest, param_status};
 use flexjoint_common::signals::termination_requested;
 use flexjoint_common::topics::{TOPICS, Topic};
-use flexjoint_ipc::services::{self, PortError, PubSub, ServiceError};
+use flexjoint_ipc::services::{self, IpcError, PubSub};
 use flexjoint_logger::recorder::{Encoded, MessageEncoder, RecorderError, channel_schemas};
 use flexjoint_logger::schema::Message;
 use flexjoint_remote::keys::Keys;
@@ -78,10 +78,7 @@ pub struct BridgeOptions {
 pub enum BridgeError {
     /// iceoryx2 set-up failed.
     #[error(transparent)]
-    Service(#[from] ServiceError),
-    /// A port could not be created.
-    #[error(transparent)]
-    Port(#[from] PortError),
+    Ipc(#[from] IpcError),
     /// Zenoh refused.
     #[error(transparent)]
     Remote(#[from] RemoteError),

@@ -17,7 +17,7 @@ use flexjoint_common::config::Config;
 use flexjoint_common::report::{self, Logged, RtSettings};
 use flexjoint_common::samples::{LogEvent, LogLevel};
 use flexjoint_common::signals::termination_requested;
-use flexjoint_ipc::services::{PortError, ServiceError};
+use flexjoint_ipc::services::IpcError;
 use flexjoint_logger::recorder::{McapRecorder, RecorderError, TimeBase, Topic};
 use flexjoint_remote::wire::MetadataRecord;
 use std::collections::BTreeMap;
@@ -51,10 +51,7 @@ pub mod remote;
 pub enum LoggerError {
     /// iceoryx2 set-up failed.
     #[error(transparent)]
-    Service(#[from] ServiceError),
-    /// A port could not be created.
-    #[error(transparent)]
-    Port(#[from] PortError),
+    Ipc(#[from] IpcError),
     /// The run directory could not be created.
     #[error("cannot create {path}: {source}")]
     Dir {

@@ -43,7 +43,7 @@ use flexjoint_common::samples::{
 use flexjoint_common::signals::termination_requested;
 use flexjoint_common::timing::{Percentiles, new_histogram, percentile_table};
 use flexjoint_ipc::events::EventLog;
-use flexjoint_ipc::services::{self, Instance, PortError, ServiceError, port_qos};
+use flexjoint_ipc::services::{self, Instance, IpcError, port_qos};
 use flexjoint_plant_sim::{CommandWatchdog, Plant, PlantModel};
 use flexjoint_rt::runner::{Clock, Grid, MonotonicClock};
 use flexjoint_rt::session::RtSession;
@@ -116,10 +116,7 @@ impl PlantRun {
 pub enum PlantError {
     /// iceoryx2 set-up failed.
     #[error(transparent)]
-    Service(#[from] ServiceError),
-    /// A port could not be created or connected.
-    #[error(transparent)]
-    Port(#[from] PortError),
+    Ipc(#[from] IpcError),
     /// The config's plant cannot be built (a check against its URDF failed; names the key).
     #[error(transparent)]
     Setup(#[from] SetupError),

@@ -12,7 +12,7 @@ use flexjoint_common::samples::{
     sensor_status,
 };
 use flexjoint_common::topics::Topic;
-use flexjoint_ipc::services::{self, PortError, ServiceError, StackNode, port_qos};
+use flexjoint_ipc::services::{self, IpcError, StackNode, port_qos};
 use flexjoint_logger::schema::Message;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -20,7 +20,7 @@ use iceoryx2::prelude::*;
 /// The node of a process that takes every topic at normal priority (logger, bridge): pinned to
 /// `realtime.logger_cpu` first (threads it starts later inherit that CPU, never the
 /// controller's), its node created, its events log opened; a refused pinning is said there.
-pub fn open_recording_node<E: From<ServiceError>>(
+pub fn open_recording_node<E: From<IpcError>>(
     cfg: &flexjoint_common::config::Config,
     role: &'static str,
     lockstep: bool,
@@ -100,7 +100,7 @@ macro_rules! drain_sensor {
 impl TopicSubscribers {
     /// Subscribe to every topic on `node`; the events and the parameters in force as late
     /// joiners (their recent history too).
-    pub fn open<E: From<ServiceError> + From<PortError>>(node: &StackNode) -> Result<Self, E> {
+    pub fn open<E: From<IpcError>>(node: &StackNode) -> Result<Self, E> {
         let (timing, events, params) = (
             services::open_controller_timing(node)?,
             services::open_events(node)?,

@@ -298,7 +298,7 @@ pub struct JointPlant {
     angle_limit_rad: f64,
     velocity_limit_rad_s: f64,
     /// The DOB's nominal link inertia Jn (`controller.nominal_link_inertia_kgm2`): what the
-    /// input-equivalent disturbance is defined against (docs/PHYSICS.md §5).
+    /// input-equivalent disturbance is defined against (docs/PHYSICS.md §4).
     nominal_link_inertia_kgm2: f64,
     tau_m_applied: f64,
     stop: Option<SafetyStop>,
@@ -330,7 +330,7 @@ impl JointPlant {
         self.tau_m_applied
     }
 
-    /// The input-equivalent disturbance of the DOB's nominal plant now (docs/PHYSICS.md §5):
+    /// The input-equivalent disturbance of the DOB's nominal plant now (docs/PHYSICS.md §4):
     /// with tau'' = b (tau_m + d) - a_n tau and a_n = ks (1/(n^2 Jm) + 1/Jn),
     /// d = -rho_m - bm theta_m' + n Jm [(m g l sin q + bl q')/Jl + tau (1/Jn - 1/Jl)] [Nm].
     pub fn input_disturbance_nm(&self) -> f64 {
@@ -599,7 +599,7 @@ mod tests {
         assert!((wd.longest_safe_state_s() - 0.595).abs() < 1e-12);
     }
 
-    /// docs/PHYSICS.md §5: the input-equivalent disturbance d is what the DOB's nominal plant
+    /// docs/PHYSICS.md §4: the input-equivalent disturbance d is what the DOB's nominal plant
     /// tau'' = b (tau_m + d) - a_n tau needs to produce the joint's real tau''. Checked on a moving
     /// joint (gravity, both dampings, a load on the motor shaft, Jn != Jl) against tau'' taken by
     /// central differences of the simulated torque, and at rest against a_n tau / b - tau_m.

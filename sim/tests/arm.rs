@@ -266,6 +266,35 @@ fn braked_motors_keep_the_panda_up_where_zero_torque_lets_it_fall() {
     assert!(unbraked.safety_stop().is_some(), "with zero torque the floating arm falls onto a limit");
 }
 
+/// The one plant's rule for a controller that lost its sensor, on an arm: a command flagged
+/// `STALE_SENSOR` engages the motor brakes (the arm's safe state), whatever torques it carries; the
+/// next plain command releases them and is applied.
+#[test]
+fn a_stale_sensor_command_brakes_the_arm_and_the_next_command_releases_it() {
+    use flexjoint_common::samples::{MotorCommand, command_flags, per_joint};
+    use flexjoint_plant_sim::Plant;
+    use flexjoint_sim::arm::ArmPlant;
+    let cfg = preset("panda.toml");
+    let (model, joints) = load_arm(&cfg).unwrap();
+    let mut p = Plant::new(ArmPlant::new(&cfg, model, joints).unwrap());
+    let hold: Vec<f64> = p.model().applied_torques().to_vec();
+    let command = |seq: u64, flags: u64, tau: &[f64]| MotorCommand {
+        seq,
+        flags,
+        joint_count: 7,
+        tau_m_nm: per_joint(tau),
+        ..MotorCommand::default()
+    };
+    assert!(p.apply(&command(0, 0, &hold), 0));
+    assert!(p.apply(&command(1, command_flags::STALE_SENSOR, &[3.0; 7]), 0));
+    assert!(p.model().brakes_engaged(), "a stale-sensor command is the request for the safe state");
+    assert!(p.model().applied_torques().iter().all(|&t| t == 0.0), "not the 3 Nm it carries");
+    assert!(p.safe_state().starts_with("motor brakes"), "{}", p.safe_state());
+    assert!(p.apply(&command(2, 0, &hold), 0));
+    assert!(!p.model().brakes_engaged());
+    assert_eq!(p.model().applied_torques(), &hold[..]);
+}
+
 /// The URDF's effort bounds each motor at effort / n (Panda: 87 Nm on joints 1-4, 12 Nm on 5-7,
 /// n = 100), in the plant and in the controller; with the URDF limits off, only
 /// `plant.motor_torque_limit_nm` does.

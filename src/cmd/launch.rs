@@ -178,9 +178,10 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     let dir = a.out.clone().unwrap_or_else(|| default_run_dir(&cfg));
     let config_path = claim_run_dir(&dir, &cfg.to_toml_string())?;
 
-    // A stack of this instance must not be running; a crashed one's leftovers are removed.
+    // A stack of this instance must not be running (a `flexjoint param` asking it is not one); a
+    // crashed one's leftovers are removed.
     let instance = Instance::for_mode(&cfg.instance, a.lockstep)?;
-    let alive = instance.alive_nodes()?;
+    let alive = instance.alive_stack_nodes()?;
     if alive > 0 {
         bail!(
             "instance {:?} is in use: {alive} live process(es) of it are running; stop them or choose another --instance",

@@ -9,7 +9,7 @@ use clap::{Args, Subcommand};
 use flexjoint_common::config::DEFAULT_INSTANCE;
 use flexjoint_common::params::{self, ParamKey, ParamValue, TUNABLE};
 use flexjoint_common::samples::{ParameterReply, ParameterRequest, ParameterState, param_status};
-use flexjoint_ipc::services::{self, Instance, ServiceError, StackNode};
+use flexjoint_ipc::services::{self, Instance, IpcError, StackNode};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
@@ -65,9 +65,9 @@ pub struct SetArgs {
 /// The instance's node, in whichever delivery mode the stack runs (a port must match it: opening a
 /// service with the other overflow policy fails).
 fn node(name: &flexjoint_common::config::InstanceName) -> Result<StackNode> {
-    let mut first: Option<ServiceError> = None;
+    let mut first: Option<IpcError> = None;
     for lockstep in [false, true] {
-        let node = Instance::for_mode(name, lockstep)?.create_node("param")?;
+        let node = Instance::for_mode(name, lockstep)?.create_node(services::INSPECTOR_ROLES[0])?;
         match services::open_parameter_state(&node) {
             Ok(_) => return Ok(node),
             Err(e) => first = first.or(Some(e)),

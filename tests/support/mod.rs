@@ -295,27 +295,24 @@ pub fn assert_no_processes_left(instance: &str, timeout: Duration) {
 /// Every sample the processes of a run say they published is in its MCAP file, in order, without
 /// gaps (read by the official Python reader). Returns the reader's JSON and the sample count.
 pub fn assert_mcap_holds_every_published_sample(run_dir: &str) -> (serde_json::Value, u64) {
-    assert_mcap_holds_every_sample_of(
-        run_dir,
-        ["/joint/sensor", "/plant/truth", "/motor/command", "/controller/state"],
-        &[],
-    )
+    assert_mcap_holds_every_sample_with(run_dir, &[])
 }
 
-/// [`assert_mcap_holds_every_published_sample`] for a stack's data topics (sensor, truth,
-/// command, state: the arm's are `/arm/...`), with `extra` arguments for mcap_check.py.
-pub fn assert_mcap_holds_every_sample_of(
-    run_dir: &str,
-    [sensor, truth, command, state]: [&str; 4],
-    extra: &[&str],
-) -> (serde_json::Value, u64) {
+/// [`assert_mcap_holds_every_published_sample`] with `extra` arguments for mcap_check.py (e.g.
+/// `--series`), whose answers the returned JSON holds too.
+pub fn assert_mcap_holds_every_sample_with(run_dir: &str, extra: &[&str]) -> (serde_json::Value, u64) {
     let check = mcap_check(&format!("{run_dir}/flexjoint.mcap"), extra);
     let ch = &check["channels"];
     let plant = read_json(&format!("{run_dir}/plant_report.json"));
     let ctrl = read_json(&format!("{run_dir}/controller_report.json"));
     let samples = plant["samples_published"].as_u64().unwrap() + 1; // + the final SHUTDOWN sample
     let commands = ctrl["commands"].as_u64().unwrap();
-    for (topic, expected) in [(sensor, samples), (truth, samples), (command, commands), (state, commands)] {
+    for (topic, expected) in [
+        ("/joint/sensor", samples),
+        ("/plant/truth", samples),
+        ("/motor/command", commands),
+        ("/controller/state", commands),
+    ] {
         let c = &ch[topic];
         assert_eq!(c["messages"].as_u64(), Some(expected), "{topic}: {c:#}");
         assert_eq!(c["gaps"].as_u64(), Some(0), "{topic}: {c:#}");

@@ -1,0 +1,298 @@
+//! The one TOML config of the whole stack.
+//!
+//! Why one file: the plant simulator, the controller, the logger and the launcher must agree on
+//! the joint's parameters, the period and the instance name. Each process reads the same file and
+//! takes its own sections; nothing is passed on the command line that the file could disagree with
+//! (the CLI's `--scenario`, `--mode`, `--duration` flags are applied to the parsed config, once,
+//! before anything starts).
+//!
+//! Defaults are the paper's Table 1 (`Config::default()`, made of each section's `Default`, is the
+//! only place they are written; `config/paper.toml` is checked against it by a test). Unknown keys
+//! are rejected and every value is validated: a [`ConfigError`] names the key, the value and the
+//! allowed range.
+//!
+//! Resolutions of the paper's gaps live here as documented defaults:
+//! - Kp and Kd are not given in the paper: `kp = 1.0`, `kd_s = 0.005` (about 50 deg phase margin and
+//!   12 dB gain margin at 1 kHz without delay, see docs/PHYSICS.md).
+//! - Where the disturbance enters is ambiguous: `placement = "motor"` (a load torque on the motor in
+//!   eq. 2') by default, `"lumped"` adds it to rho of eq. (7) instead.
+//!
+//! The code follows the file: one module per section, each with its types, its defaults and the
+//! checks that concern it alone (`joint`; `plant` with `[disturbance]`; `controller`; `scenario`;
+//! `arm`; `timing` with `[realtime]`; `logger`; `zenoh`). [`Config::validate`] runs them in that
+//! order and then the checks that need two sections (the arm-only `[scenario]` keys against
+//! `[arm]`); bounds counted in control periods take `timing.period_s`, validated first.
+//! [`Config::check_host`] asks what only this machine can answer. Every type is re-exported here,
+//! at `flexjoint_common::config::*`.
+
+mod accessors;
+mod arm;
+mod check;
+mod controller;
+mod error;
+mod joint;
+mod logger;
+mod plant;
+mod scenario;
+mod timing;
+mod zenoh;
+
+use check::{cpu, invalid, non_negative};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+pub use arm::{ArmJointParams, ArmParams};
+pub use controller::{ControlMode, ControllerParams, Discretisation, TorqueRateSource};
+pub use error::ConfigError;
+pub use flexjoint_msgs::instance::{DEFAULT_INSTANCE, InstanceName, InstanceNameError};
+pub use joint::JointParams;
+pub use logger::{Compression, LoggerParams};
+pub use plant::{DisturbanceParams, DisturbancePlacement, PlantParams};
+pub use scenario::{ArmScenario, DEFAULT_ARM_STEP_TIME_S, Reference, ScenarioParams};
+pub use timing::{RealtimeParams, TimingParams};
+pub use zenoh::{ZenohMode, ZenohParams, check_zenoh_endpoint};
+
+/// The whole stack's configuration (every default is the paper's Table 1 or a documented choice).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Instance name: prefix of this run's iceoryx2 resources, so two stacks (or two parallel
+    /// tests) on one machine never see each other. `[A-Za-z0-9_-]`, 1..=32 characters.
+    pub instance: InstanceName,
+    /// The flexible joint's physical parameters (paper Table 1).
+    pub joint: JointParams,
+    /// Settings of the simulated plant only (integration, sensor model, safety limits).
+    pub plant: PlantParams,
+    /// The disturbance rho_m(t) = offset + amplitude sin(frequency t).
+    pub disturbance: DisturbanceParams,
+    /// The torque controller: gains, mode, DOB settings.
+    pub controller: ControllerParams,
+    /// The reference to follow and the run length.
+    pub scenario: ScenarioParams,
+    /// The control period and the controller's phase in it.
+    pub timing: TimingParams,
+    /// CPU placement, scheduling priority and memory locking.
+    pub realtime: RealtimeParams,
+    /// The MCAP logger.
+    pub logger: LoggerParams,
+    /// The Zenoh bridge: recording and watching the run from another host (docs/REMOTE.md).
+    pub zenoh: ZenohParams,
+    /// An N-joint arm from a URDF instead of the one joint of `[joint]` (docs/ARM.md). Absent (the
+    /// default): the 1-DOF stack, unchanged.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub arm: Option<ArmParams>,
+}
+
+impl Config {
+    /// Parse and validate a TOML document.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            origin: origin.to_owned(),
+            message: e.to_string().trim_end().to_owned(),
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Read, parse and validate a TOML file.
+    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ConfigError::Read { path: path.display().to_string(), source })?;
+        let mut cfg = Self::from_toml_str(&text, &path.display().to_string())?;
+        // Paths in the file are relative to it, and become absolute here: the effective config,
+        // copied into a run directory and read by processes started elsewhere, then still names
+        // the same file (`--config config/panda.toml` from the repository's root included).
+        let base = std::path::absolute(path)
+            .ok()
+            .and_then(|p| p.parent().map(Path::to_path_buf))
+            .unwrap_or_else(|| PathBuf::from("."));
+        let z = &mut cfg.zenoh.config_file;
+        if !z.is_empty() && Path::new(z.as_str()).is_relative() {
+            *z = base.join(z.as_str()).display().to_string();
+        }
+        if let Some(arm) = &mut cfg.arm
+            && Path::new(arm.urdf.as_str()).is_relative()
+        {
+            arm.urdf = base.join(arm.urdf.as_str()).display().to_string();
+        }
+        Ok(cfg)
+    }
+
+    /// The file if given, else the defaults (validated either way).
+    pub fn load(path: Option<&Path>) -> Result<Self, ConfigError> {
+        match path {
+            Some(p) => Self::from_file(p),
+            None => {
+                let cfg = Self::default();
+                cfg.validate()?;
+                Ok(cfg)
+            }
+        }
+    }
+
+    /// The effective config as TOML.
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string_pretty(self).expect("config serialises to TOML")
+    }
+
+    /// Check every value; the first bad one is reported.
+    ///
+    /// Section by section, in file order, then across sections: which error a config with several
+    /// bad values gets is part of the behaviour (the tests pin it).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.joint.validate()?;
+        self.timing.validate()?;
+        // Every bound counted in periods below uses the period just validated.
+        let period_s = self.timing.period_s;
+        self.plant.validate(period_s)?;
+        self.disturbance.validate()?;
+        self.controller.validate(period_s)?;
+        self.scenario.validate(period_s)?;
+        self.realtime.validate()?;
+        self.logger.validate()?;
+        self.zenoh.validate()?;
+        if let Some(arm) = &self.arm {
+            arm.validate(period_s)?;
+        }
+        self.validate_arm_scenario()
+    }
+
+    /// The arm-only `[scenario]` keys against `[arm]` (what can be checked without the URDF):
+    /// without `[arm]` they must be absent; with it they must fit its joints, and what the arm's
+    /// simulation does not model is refused.
+    fn validate_arm_scenario(&self) -> Result<(), ConfigError> {
+        let s = &self.scenario;
+        let Some(arm) = &self.arm else {
+            let only = "only with an [arm] table";
+            if !s.initial_link_angles_rad.is_empty() {
+                return Err(invalid(
+                    "scenario.initial_link_angles_rad",
+                    format!("{:?}", s.initial_link_angles_rad),
+                    only,
+                ));
+            }
+            if s.arm_scenario != ArmScenario::default() {
+                return Err(invalid("scenario.arm_scenario", s.arm_scenario.as_str(), only));
+            }
+            if let Some(j) = s.arm_step_joint {
+                return Err(invalid("scenario.arm_step_joint", j, only));
+            }
+            if s.arm_step_time_s != DEFAULT_ARM_STEP_TIME_S {
+                return Err(invalid("scenario.arm_step_time_s", s.arm_step_time_s, only));
+            }
+            return Ok(());
+        };
+        let n = arm.joints.len();
+        let q0 = &s.initial_link_angles_rad;
+        if !(q0.is_empty() || q0.len() == n) || q0.iter().any(|q| !q.is_finite()) {
+            return Err(invalid(
+                "scenario.initial_link_angles_rad",
+                format!("{q0:?}"),
+                &format!("{n} finite angles (one per [[arm.joint]]), or [] for all zero"),
+            ));
+        }
+        if let Some(j) = s.arm_step_joint
+            && !(1..=n).contains(&j)
+        {
+            return Err(invalid("scenario.arm_step_joint", j, &format!("1 ..= {n} (a [[arm.joint]] in file order)")));
+        }
+        if s.arm_step_joint.is_some() && s.arm_scenario == ArmScenario::Free {
+            return Err(invalid(
+                "scenario.arm_step_joint",
+                s.arm_step_joint.unwrap_or(0),
+                "absent with arm_scenario = \"free\" (no controller)",
+            ));
+        }
+        non_negative("scenario.arm_step_time_s", s.arm_step_time_s)?;
+        // What the arm's simulation does not model yet: refused rather than silently ignored.
+        if s.command_delay_s != 0.0 {
+            return Err(invalid(
+                "scenario.command_delay_s",
+                s.command_delay_s,
+                "0 with [arm] (not modelled for the arm yet)",
+            ));
+        }
+        // The paper's references drive its one joint; an arm's desired torques come from
+        // `scenario.arm_scenario`. A tracking reference (or `--scenario tracking`) would be ignored.
+        if s.reference != Reference::Step {
+            return Err(invalid(
+                "scenario.reference",
+                s.reference.as_str(),
+                "\"step\" with [arm] (--scenario/scenario.reference drive the paper's joint; an arm follows scenario.arm_scenario and scenario.arm_step_joint)",
+            ));
+        }
+        Ok(())
+    }
+
+    /// What only this machine can answer, checked when the stack starts (`launch` and the roles),
+    /// not at load: the CPUs of `[realtime]` must be online here.
+    pub fn check_host(&self) -> Result<(), ConfigError> {
+        let (r, cpus) = (&self.realtime, online_cpus());
+        cpu("realtime.controller_cpu", r.controller_cpu, cpus)?;
+        cpu("realtime.plant_cpu", r.plant_cpu, cpus)?;
+        cpu("realtime.logger_cpu", r.logger_cpu, cpus)?;
+        let z = &self.zenoh.config_file;
+        if !z.is_empty() && !Path::new(z).is_file() {
+            return Err(invalid("zenoh.config_file", format!("{z:?}"), "an existing Zenoh JSON5 config file, or \"\""));
+        }
+        Ok(())
+    }
+
+    /// Settings that validate but cannot work as meant (physically implausible or unreachable), in
+    /// words: printed as warnings when a config is loaded (`flexjoint` does not refuse them: a
+    /// study may want one).
+    pub fn warnings(&self) -> Vec<String> {
+        let mut w = Vec::new();
+        let (j, h, t) = (&self.joint, self.plant.integration_step_s, self.timing.period_s);
+        // The joint's torque resonance, eq. (7): omega^2 = a = ks (1/(n^2 Jm) + 1/Jl).
+        let a = j.stiffness_nm_per_rad
+            * (1.0 / (j.gear_ratio * j.gear_ratio * j.motor_inertia_kgm2) + 1.0 / j.link_inertia_kgm2);
+        let omega = a.sqrt();
+        let hz = |rad_s: f64| rad_s / std::f64::consts::TAU;
+        if h * omega > 2.0 {
+            w.push(format!(
+                "plant.integration_step_s = {h} s is too long for the joint's torque resonance at {:.3e} Hz (joint.stiffness_nm_per_rad = {}): RK4 is stable only for a step below {:.3e} s — expect a safety stop (or a non-finite state) at once",
+                hz(omega),
+                j.stiffness_nm_per_rad,
+                2.0 / omega
+            ));
+        }
+        if t * omega > std::f64::consts::PI {
+            w.push(format!(
+                "the joint's torque resonance at {:.3e} Hz is above the Nyquist frequency of the control rate ({:.0} Hz, timing.period_s = {t} s): the sampled torque loop cannot control it",
+                hz(omega),
+                0.5 / t
+            ));
+        }
+        if t < FASTEST_PRACTICAL_PERIOD_S {
+            w.push(format!(
+                "timing.period_s = {t} s ({:.0} kHz) is faster than a real-time loop can keep on ordinary hardware (wake-up latencies of tens of microseconds): expect most periods missed — a real-time launch that misses more than 10 % of its periods fails",
+                1e-3 / t
+            ));
+        }
+        w
+    }
+}
+
+/// Fastest control period a real-time run is expected to keep on ordinary hardware [s] (wake-up
+/// latencies of tens of microseconds, docs/REALTIME.md).
+const FASTEST_PRACTICAL_PERIOD_S: f64 = 1e-4;
+
+/// Number of CPUs the kernel has online.
+pub fn online_cpus() -> usize {
+    // SAFETY: sysconf has no preconditions.
+    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+    if n < 1 { 1 } else { n as usize }
+}
+
+#[cfg(test)]
+mod tests;
+
+#[cfg(test)]
+mod shipped_files;
+
+#[cfg(test)]
+mod fuzz;
+
+#[cfg(test)]
+mod every_field;

@@ -1,0 +1,100 @@
+//! What one control period costs as the joint count grows: the paper's joint (N = 1,
+//! `config/paper.toml`), the Panda (N = 7, `config/panda.toml`) and the generated 20-joint chain
+//! (N = 20, `config/chain20.toml`), through the one stack's types — the code the processes run.
+//!
+//! - `N/plant_tick`: the plant process's work per 1 ms tick, as `nodes::plant` does it: apply the
+//!   command, integrate one period (10 RK4 steps of 0.1 ms; for an arm each of the 40 evaluations
+//!   is RNEA + CRBA + Cholesky), then the sensor sample and the ground truth (for an arm: loads,
+//!   coupling torques, the input-equivalent disturbances — one more RNEA with the acceleration —
+//!   and the energy). Every iteration starts from the initial state (a fresh clone, not timed):
+//!   millions of periods of the holding command in a row would carry a floating arm into a safety
+//!   stop, after which `advance` does nothing.
+//! - `N/controller_cycle`: `ControlCycle::run` on a sensor sample (every joint's PD + DOB and, for
+//!   an arm, the desired torques from the gravity predicted last cycle) then `prepare_next` (the
+//!   arm's next RNEA), the controller process's whole cycle without iceoryx2.
+//! - `N/simulate_1s`: `flexjoint simulate` of the preset for 1 s (1000 periods); with
+//!   `Throughput::Elements(1000)`, periods per second / 1000 = the real-time factor.
+//!
+//! Results and method: BENCHMARKS.md ("One stack for N joints").
+
+use criterion::measurement::WallTime;
+use criterion::{BatchSize, BenchmarkGroup, Criterion, Throughput, criterion_group, criterion_main};
+use flexjoint_common::config::Config;
+use flexjoint_common::samples::MotorCommand;
+use flexjoint_plant_sim::{JointPlant, Plant, PlantModel};
+use flexjoint_sim::arm::ArmPlant;
+use flexjoint_sim::{setup, simulate};
+use std::hint::black_box;
+
+fn preset(name: &str) -> Config {
+    let path = format!("{}/../config/{name}", env!("CARGO_MANIFEST_DIR"));
+    let mut cfg = Config::load(Some(std::path::Path::new(&path))).unwrap_or_else(|e| panic!("{path}: {e}"));
+    cfg.scenario.duration_s = 1.0;
+    cfg
+}
+
+fn joints(c: &mut Criterion) {
+    for name in ["paper.toml", "panda.toml", "chain20.toml"] {
+        let mut cfg = preset(name);
+        let mut g = c.benchmark_group(format!("N{}", cfg.joint_count()));
+        // The typed models (the process steps them boxed, `setup::plant`): a clone per iteration.
+        if cfg.arm.is_some() {
+            // The Panda's step lets the floating arm reach a limit within 1 s; hold it instead.
+            cfg.scenario.arm_step_joint = None;
+            let (model, joints) = setup::load_arm(&cfg).expect("the preset's URDF");
+            bench(&mut g, &cfg, Plant::new(ArmPlant::new(&cfg, model, joints).expect("the preset's arm")));
+        } else {
+            bench(&mut g, &cfg, Plant::new(JointPlant::new(&cfg)));
+        }
+        g.finish();
+    }
+}
+
+fn bench<M: PlantModel + Clone>(g: &mut BenchmarkGroup<WallTime>, cfg: &Config, plant: Plant<M>) {
+    let n = cfg.joint_count();
+    // The command that holds the initial state (zero for the paper's joint, g/n for an arm).
+    let hold = MotorCommand {
+        joint_count: n as u64,
+        tau_m_nm: plant.clone().truth(0).tau_m_applied_nm,
+        ..MotorCommand::default()
+    };
+    let period_s = cfg.timing.period_s;
+    g.bench_function("plant_tick", |b| {
+        b.iter_batched_ref(
+            || plant.clone(),
+            |p| {
+                p.apply(black_box(&hold), 0);
+                p.advance(period_s);
+                let s = p.sense(1);
+                let t = p.truth(1);
+                assert!(p.safety_stop().is_none());
+                black_box((&s, &t));
+            },
+            BatchSize::SmallInput,
+        )
+    });
+
+    let mut cycle = setup::control_cycle(cfg).expect("the preset's controller");
+    let mut sample = plant.clone().sense(0);
+    g.bench_function("controller_cycle", |b| {
+        b.iter(|| {
+            sample.sim_time_s += period_s;
+            let (cmd, state) = cycle.run(black_box(&sample), 0);
+            cycle.prepare_next();
+            black_box((cmd.tau_m_nm[0], state.u_nm[0]))
+        })
+    });
+
+    g.throughput(Throughput::Elements(cfg.cycles()));
+    g.sample_size(10);
+    g.bench_function("simulate_1s", |b| {
+        b.iter(|| {
+            let r = simulate(black_box(cfg)).expect("simulate");
+            assert!(r.safety_stop.is_none(), "{:?}", r.safety_stop);
+            black_box(r.joint_metrics)
+        })
+    });
+}
+
+criterion_group!(benches, joints);
+criterion_main!(benches);
