@@ -217,7 +217,7 @@ impl Side for StackResponder {
         // The controller's own cycle and publication: command + state, then the notification.
         if let Some(s) = self.last {
             let (cmd, state) = self.cycle.run(&s, monotonic_ns());
-            self.ports.publish(&cmd, &state);
+            self.ports.publish(cmd, state);
         }
     }
     fn take(&mut self) -> Option<u64> {

@@ -139,6 +139,10 @@ pub struct ControlCycle {
     seq: u64,
     rejected_samples: u64,
     started: bool,
+    /// The last answer, written in place: only the header and the first N joints change from
+    /// cycle to cycle, the rest of the samples' 32 slots stays zero (no 2.7 KB memset per cycle).
+    command: MotorCommand,
+    state: ControllerState,
 }
 
 impl ControlCycle {
@@ -178,6 +182,8 @@ impl ControlCycle {
             seq: 0,
             rejected_samples: 0,
             started: false,
+            command: MotorCommand::default(),
+            state: ControllerState::default(),
         }
     }
 
@@ -350,10 +356,11 @@ impl ControlCycle {
         }
     }
 
-    /// Compute the answer to one sensor sample (module docs for the rules). The scenario time is
-    /// the sample's `sim_time_s`. Allocation-free.
+    /// Compute the answer to one sensor sample (module docs for the rules): the motor command and
+    /// the controller state, held by the cycle until the next call. The scenario time is the
+    /// sample's `sim_time_s`. Allocation-free.
     #[inline]
-    pub fn run(&mut self, s: &JointSensorSample, stamp_ns: u64) -> (MotorCommand, ControllerState) {
+    pub fn run(&mut self, s: &JointSensorSample, stamp_ns: u64) -> (&MotorCommand, &ControllerState) {
         let n = self.joints.len();
         if s.joint_count == n as u64 && s.is_plausible() {
             self.step(&JointsInput::of(s, n));
@@ -363,18 +370,14 @@ impl ControlCycle {
         }
         let seq = self.seq;
         self.seq += 1;
-        let mut cmd = MotorCommand {
-            seq,
-            sensor_seq: s.seq,
-            stamp_ns,
-            joint_count: n as u64,
-            mode: self.mode().code(),
-            ..Default::default()
-        };
-        let mut st = ControllerState { seq, sensor_seq: s.seq, stamp_ns, joint_count: n as u64, ..Default::default() };
+        let mode = self.mode().code();
+        let (cmd, st) = (&mut self.command, &mut self.state);
+        (cmd.seq, cmd.sensor_seq, cmd.stamp_ns, cmd.joint_count, cmd.mode) = (seq, s.seq, stamp_ns, n as u64, mode);
+        (st.seq, st.sensor_seq, st.stamp_ns, st.joint_count) = (seq, s.seq, stamp_ns, n as u64);
+        let mut flags = 0;
         for (i, o) in self.out.iter().enumerate() {
             cmd.tau_m_nm[i] = o.tau_m;
-            cmd.flags |= o.flags;
+            flags |= o.flags;
             st.tau_d_nm[i] = o.tau_d;
             st.tau_d_rate_nm_s[i] = o.tau_d_rate;
             st.tau_nm[i] = o.tau;
@@ -384,21 +387,34 @@ impl ControlCycle {
             st.d_hat_nm[i] = o.d_hat;
             st.tau_m_nm[i] = o.tau_m;
         }
-        let g = self.gravity_nm();
-        st.gravity_nm[..g.len()].copy_from_slice(g);
-        st.flags = cmd.flags;
-        (cmd, st)
+        (cmd.flags, st.flags) = (flags, flags);
+        match &self.outer {
+            OuterLoop::Gravity(g) => st.gravity_nm[..n].copy_from_slice(g.gravity_nm()),
+            OuterLoop::Reference | OuterLoop::Free => st.gravity_nm[..n].fill(0.0),
+        }
+        (&self.command, &self.state)
+    }
+
+    /// The last answer ([`Self::run`] or [`Self::stale_command`]), until the next call.
+    pub fn last(&self) -> (&MotorCommand, &ControllerState) {
+        (&self.command, &self.state)
+    }
+
+    /// Record the last answer's wake-up latency and execution time in its state (the process
+    /// knows them only once the cycle has run).
+    pub fn set_timing(&mut self, wake_latency_ns: u64, exec_ns: u64) {
+        (self.state.wake_latency_ns, self.state.exec_ns) = (wake_latency_ns, exec_ns);
     }
 
     /// The safe command while the sensor is stale: zero motor torque on every joint, flagged
     /// `STALE_SENSOR` (the plant's request for its safe state), and the matching controller state
-    /// (so the state stream has one entry per command).
+    /// (so the state stream has one entry per command), every joint's values zero.
     #[inline]
-    pub fn stale_command(&mut self, last_sensor_seq: u64, stamp_ns: u64) -> (MotorCommand, ControllerState) {
+    pub fn stale_command(&mut self, last_sensor_seq: u64, stamp_ns: u64) -> (&MotorCommand, &ControllerState) {
         let seq = self.seq;
         self.seq += 1;
         let (flags, n) = (command_flags::STALE_SENSOR, self.joints.len().min(MAX_JOINTS) as u64);
-        let cmd = MotorCommand {
+        self.command = MotorCommand {
             seq,
             sensor_seq: last_sensor_seq,
             stamp_ns,
@@ -407,9 +423,9 @@ impl ControlCycle {
             flags,
             ..Default::default()
         };
-        let state =
+        self.state =
             ControllerState { seq, sensor_seq: last_sensor_seq, stamp_ns, joint_count: n, flags, ..Default::default() };
-        (cmd, state)
+        (&self.command, &self.state)
     }
 }
 
@@ -418,6 +434,12 @@ mod tests {
     use super::*;
     use flexjoint_common::samples::per_joint;
 
+    /// One cycle's answer, copied out of the cycle (which holds it until its next call).
+    fn answer(c: &mut ControlCycle, s: &JointSensorSample, stamp_ns: u64) -> (MotorCommand, ControllerState) {
+        let (cmd, st) = c.run(s, stamp_ns);
+        (*cmd, *st)
+    }
+
     fn sample(seq: u64, tau: f64) -> JointSensorSample {
         JointSensorSample { seq, joint_count: 1, tau_nm: per_joint(&[tau]), ..Default::default() }
     }
@@ -425,13 +447,13 @@ mod tests {
     #[test]
     fn implausible_sample_repeats_the_last_command_flagged() {
         let mut c = ControlCycle::paper(&Config::default());
-        let (good, _) = c.run(&sample(0, 0.2), 1);
-        let (bad, st) = c.run(&sample(1, f64::INFINITY), 2);
+        let (good, _) = answer(&mut c, &sample(0, 0.2), 1);
+        let (bad, st) = answer(&mut c, &sample(1, f64::INFINITY), 2);
         assert_eq!(bad.tau_m_nm, good.tau_m_nm);
         assert!(bad.flag_bits().has(command_flags::INPUT_REJECTED) && st.flags == bad.flags);
         assert_eq!((bad.seq, bad.sensor_seq, c.rejected_samples()), (1, 1, 1));
         // A sample of another number of joints: the same.
-        let (two, _) = c.run(&JointSensorSample { joint_count: 2, ..sample(2, 0.2) }, 3);
+        let (two, _) = answer(&mut c, &JointSensorSample { joint_count: 2, ..sample(2, 0.2) }, 3);
         assert!(two.flag_bits().has(command_flags::INPUT_REJECTED) && two.tau_m_nm == good.tau_m_nm);
         assert_eq!((two.joint_count, c.rejected_samples()), (1, 2));
     }
@@ -440,17 +462,17 @@ mod tests {
     fn a_staged_retune_waits_for_the_boundary() {
         let cfg = Config::default();
         let mut c = ControlCycle::paper(&cfg);
-        c.run(&sample(0, 0.2), 1);
+        answer(&mut c, &sample(0, 0.2), 1);
         let mut faster = cfg.clone();
         faster.controller.kp = 3.0;
         c.stage(0, c.specs().build(&faster, 0));
-        let (before, _) = c.run(&sample(1, 0.2), 2);
+        let (before, _) = answer(&mut c, &sample(1, 0.2), 2);
         let mut reference = ControlCycle::paper(&cfg);
-        reference.run(&sample(0, 0.2), 1);
-        assert_eq!(before, reference.run(&sample(1, 0.2), 2).0, "staged only: nothing changed yet");
+        answer(&mut reference, &sample(0, 0.2), 1);
+        assert_eq!(before, answer(&mut reference, &sample(1, 0.2), 2).0, "staged only: nothing changed yet");
         c.apply_staged();
-        let (after, st) = c.run(&sample(2, 0.2), 3);
-        let (old, old_st) = reference.run(&sample(2, 0.2), 3);
+        let (after, st) = answer(&mut c, &sample(2, 0.2), 3);
+        let (old, old_st) = answer(&mut reference, &sample(2, 0.2), 3);
         assert!((st.u_nm[0] - old_st.u_nm[0] - 2.0 * old_st.e_nm[0]).abs() < 1e-12, "kp 3 from this cycle on");
         assert_ne!(after.tau_m_nm, old.tau_m_nm);
     }

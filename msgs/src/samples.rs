@@ -67,7 +67,7 @@ crate::flag_bits! {
 /// are zero. The paper's joint is N = 1; a 7-axis arm N = 7. Thirty-two: serde's largest array,
 /// and far beyond any serial arm's joint count; configs with more joints are refused when the
 /// config is validated. What the capacity costs (a loan of 0.3 to 2.4 KB instead of 48 to 112
-/// bytes for one joint) is measured in BENCHMARKS.md ("One message set for N joints"); the record
+/// bytes for one joint) is measured in BENCHMARKS.md ("One stack for N joints"); the record
 /// holds only the joints in use (`crate::msg`).
 pub const MAX_JOINTS: usize = 32;
 

@@ -120,7 +120,8 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
     let stop = monotonic_ns();
 
     let metadata = RunMetadata { start: start_metadata(cfg, &time), end: end_metadata(&opts.dir) };
-    let mut report = finish_record(rec, &path, start, stop, metadata, attachments(&opts.dir), end, |t| log.warn(t))?;
+    let run = RecordEnd { start_ns: start, stop_ns: stop, metadata, attachments: attachments(&opts.dir), reason: end };
+    let mut report = finish_record(rec, &path, run, |t| log.warn(t))?;
     report.logged.live = live.take().map(live::LiveLink::finish);
     log.info(&format!("finished {} ({} bytes, {:.1} s)", report.path, report.logged.file_bytes, report.duration_s));
     Ok(report)
@@ -167,20 +168,31 @@ pub(crate) fn end_metadata(dir: &Path) -> Vec<MetadataRecord> {
     vec![("rt_settings".to_owned(), rt_settings(dir))]
 }
 
+/// What a record is finished with: the span it covers, its metadata and attachments, and why the
+/// run ended.
+pub(crate) struct RecordEnd {
+    /// CLOCK_MONOTONIC when recording started [ns].
+    pub start_ns: u64,
+    /// CLOCK_MONOTONIC when it stopped [ns].
+    pub stop_ns: u64,
+    /// The run's metadata records.
+    pub metadata: RunMetadata,
+    /// (name, media type, bytes) of each attachment.
+    pub attachments: Vec<(String, String, Vec<u8>)>,
+    /// Why the run ended, for the report.
+    pub reason: String,
+}
+
 /// Finish a record: loss warnings (to `warn` and into the file's `/log`), the metadata with the
 /// recorder's statistics (`logger_stats`), the attachments, the summary; the report (no live
 /// statistics: the caller adds its own).
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn finish_record(
     mut rec: McapRecorder,
     path: &Path,
-    start: u64,
-    stop: u64,
-    metadata: RunMetadata,
-    attachments: Vec<(String, String, Vec<u8>)>,
-    end: String,
+    run: RecordEnd,
     mut warn: impl FnMut(&str),
 ) -> Result<LoggerReport, LoggerError> {
+    let RecordEnd { start_ns: start, stop_ns: stop, metadata, attachments, reason: end } = run;
     let mut topics = BTreeMap::new();
     for t in Topic::ALL {
         topics.insert(t.channel(), rec.stats(t));

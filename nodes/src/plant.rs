@@ -206,8 +206,8 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
     // The last sample tells the peers the run is over.
     plant.set_status(sensor_status::SHUTDOWN, true);
     let stamp = env.clock.now_ns();
-    let (last, truth) = (plant.sense(stamp), plant.truth(stamp));
-    ports.publish(&last, &truth);
+    let (last, truth) = plant.observe(stamp);
+    ports.publish(last, truth);
     let report = finish(cfg, opts, &mut ports, &plant, &work, end, &rt);
     Ok(PlantRun { report, loop_delay: work.hist.loop_delay, tick_latency: work.hist.tick_latency })
 }
@@ -584,9 +584,9 @@ pub fn run_realtime<C: Clock, M: PlantModel>(
                 break PlantEnd::SafetyStop(stop.to_string());
             }
             stats.max_abs_applied_nm = stats.max_abs_applied_nm.max(plant.max_abs_applied_nm());
-            let s = plant.sense(next_tick);
+            let (s, truth) = plant.observe(next_tick);
             stamps[(s.seq % STAMP_RING as u64) as usize] = s.stamp_ns;
-            io.publish(&s, &plant.truth(next_tick));
+            io.publish(s, truth);
             stats.published += 1;
         }
     };
@@ -616,8 +616,8 @@ pub fn run_lockstep<C: Clock, M: PlantModel>(
     let stats = &mut work.stats;
     for k in 0..cfg.cycles() {
         let stamp = env.clock.now_ns();
-        let s = plant.sense(stamp);
-        io.publish(&s, &plant.truth(stamp));
+        let (s, truth) = plant.observe(stamp);
+        io.publish(s, truth);
         stats.published += 1;
         // Wait for the command that answers sample k.
         let since = env.clock.now_ns();

@@ -35,17 +35,16 @@ fn plant(c: &mut Criterion) {
     g.bench_function("tick_sense_apply_advance", |b| {
         b.iter(|| {
             seq += 1;
-            let s = plant.sense(seq);
+            let sensor_seq = black_box(plant.sense(seq)).seq;
             let cmd = MotorCommand {
                 seq,
-                sensor_seq: s.seq,
+                sensor_seq,
                 joint_count: 1,
                 tau_m_nm: black_box([0.0; 32]),
                 ..MotorCommand::default()
             };
             plant.apply(&cmd, 0);
             plant.advance(period);
-            black_box(s)
         })
     });
     assert!(plant.safety_stop().is_none(), "the benchmarked plant stopped: {:?}", plant.safety_stop());

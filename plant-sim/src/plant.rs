@@ -150,13 +150,27 @@ pub struct Plant<M> {
     loop_delay_ns: u64,
     status: u64,
     rejected_commands: u64,
+    /// The last sensor sample and truth, written in place: a model writes its N joints, the rest of
+    /// the samples' 32 slots stays zero (no 3.7 KB memset per period).
+    sample: JointSensorSample,
+    truth: PlantTruth,
 }
 
 impl<M: PlantModel> Plant<M> {
     /// The plant of `model`, before its first sample.
     pub fn new(model: M) -> Self {
         let n = model.joints().min(MAX_JOINTS);
-        Self { model, n, seq: 0, cmd_seq: u64::MAX, loop_delay_ns: 0, status: 0, rejected_commands: 0 }
+        Self {
+            model,
+            n,
+            seq: 0,
+            cmd_seq: u64::MAX,
+            loop_delay_ns: 0,
+            status: 0,
+            rejected_commands: 0,
+            sample: JointSensorSample::default(),
+            truth: PlantTruth::default(),
+        }
     }
 
     /// The physics.
@@ -199,37 +213,35 @@ impl<M: PlantModel> Plant<M> {
         self.set_status(sensor_status::SAFETY_STOP, stopped);
     }
 
-    /// Read the sensors now and build the next sensor sample (stamped `stamp_ns`).
-    pub fn sense(&mut self, stamp_ns: u64) -> JointSensorSample {
+    /// Read the sensors now into the next sensor sample (stamped `stamp_ns`), held by the plant
+    /// until the next call.
+    pub fn sense(&mut self, stamp_ns: u64) -> &JointSensorSample {
         self.refresh_stop_bit();
-        let mut s = JointSensorSample {
-            seq: self.seq,
-            stamp_ns,
-            sim_time_s: self.model.time_s(),
-            joint_count: self.n as u64,
-            status: self.status,
-            ..Default::default()
-        };
-        self.model.read_sensors(&mut s);
+        let s = &mut self.sample;
+        (s.seq, s.stamp_ns, s.sim_time_s) = (self.seq, stamp_ns, self.model.time_s());
+        (s.joint_count, s.status) = (self.n as u64, self.status);
+        self.model.read_sensors(s);
         self.seq += 1;
-        s
+        &self.sample
     }
 
-    /// Ground truth now, labelled with the seq of the last sensor sample.
-    pub fn truth(&mut self, stamp_ns: u64) -> PlantTruth {
+    /// Ground truth now, labelled with the seq of the last sensor sample, held by the plant until
+    /// the next call.
+    pub fn truth(&mut self, stamp_ns: u64) -> &PlantTruth {
         self.refresh_stop_bit();
-        let mut t = PlantTruth {
-            seq: self.seq.wrapping_sub(1),
-            stamp_ns,
-            sim_time_s: self.model.time_s(),
-            joint_count: self.n as u64,
-            status: self.status,
-            cmd_seq: self.cmd_seq,
-            loop_delay_ns: self.loop_delay_ns,
-            ..Default::default()
-        };
-        self.model.read_truth(&mut t);
-        t
+        let t = &mut self.truth;
+        (t.seq, t.stamp_ns, t.sim_time_s) = (self.seq.wrapping_sub(1), stamp_ns, self.model.time_s());
+        (t.joint_count, t.status, t.cmd_seq, t.loop_delay_ns) =
+            (self.n as u64, self.status, self.cmd_seq, self.loop_delay_ns);
+        self.model.read_truth(t);
+        &self.truth
+    }
+
+    /// [`Self::sense`] and then [`Self::truth`], both stamped `stamp_ns`.
+    pub fn observe(&mut self, stamp_ns: u64) -> (&JointSensorSample, &PlantTruth) {
+        self.sense(stamp_ns);
+        self.truth(stamp_ns);
+        (&self.sample, &self.truth)
     }
 
     /// Whether `cmd` may reach the actuators: plausible (finite, in range) and for this plant's
@@ -624,7 +636,7 @@ mod tests {
         let h = 1e-5;
         let tau0 = p.truth(0).tau_true_nm[0];
         p.advance(h);
-        let t1 = p.truth(0);
+        let t1 = *p.truth(0);
         p.advance(h);
         let tau2 = p.truth(0).tau_true_nm[0];
         let (tau1, d) = (t1.tau_true_nm[0], t1.disturbance_equiv_nm[0]);

@@ -65,23 +65,21 @@ fn bench<M: PlantModel + Clone>(g: &mut BenchmarkGroup<WallTime>, cfg: &Config, 
             |p| {
                 p.apply(black_box(&hold), 0);
                 p.advance(period_s);
-                let s = p.sense(1);
-                let t = p.truth(1);
+                black_box(p.observe(1));
                 assert!(p.safety_stop().is_none());
-                black_box((&s, &t));
             },
             BatchSize::SmallInput,
         )
     });
 
     let mut cycle = setup::control_cycle(cfg).expect("the preset's controller");
-    let mut sample = plant.clone().sense(0);
+    let mut sample = *plant.clone().sense(0);
     g.bench_function("controller_cycle", |b| {
         b.iter(|| {
             sample.sim_time_s += period_s;
             let (cmd, state) = cycle.run(black_box(&sample), 0);
+            black_box((cmd.tau_m_nm[0], state.u_nm[0]));
             cycle.prepare_next();
-            black_box((cmd.tau_m_nm[0], state.u_nm[0]))
         })
     });
 

@@ -273,8 +273,20 @@ pub fn simulate(cfg: &Config) -> Result<SimResult, SetupError> {
     let mut tr = Trace::with_capacity(n, gear_ratio, cycles);
     let mut safety_stop = None;
     for k in 0..cycles {
+        // The sample and the answer live in the plant and the cycle until their next call: record
+        // them before the plant moves on.
         let sample = plant.sense(0);
-        let (cmd, st) = cycle.run(&sample, 0);
+        let (cmd, st) = cycle.run(sample, 0);
+        tr.t_s.push(sample.sim_time_s);
+        tr.tau_nm.extend_from_slice(&sample.tau_nm[..n]);
+        tr.tau_d_nm.extend_from_slice(&st.tau_d_nm[..n]);
+        tr.tau_d_rate_nm_s.extend_from_slice(&st.tau_d_rate_nm_s[..n]);
+        tr.tau_rate_nm_s.extend_from_slice(&st.tau_rate_nm_s[..n]);
+        tr.e_nm.extend_from_slice(&st.e_nm[..n]);
+        tr.u_nm.extend_from_slice(&st.u_nm[..n]);
+        tr.d_hat_nm.extend_from_slice(&st.d_hat_nm[..n]);
+        tr.tau_m_nm.extend_from_slice(&st.tau_m_nm[..n]);
+        let cmd = *cmd;
         // As the controller process does once its command is out.
         cycle.prepare_next();
         let len = history.len();
@@ -289,19 +301,10 @@ pub fn simulate(cfg: &Config) -> Result<SimResult, SetupError> {
             plant.apply(&cmd, 0);
         }
         let truth = plant.truth(0);
-        tr.t_s.push(sample.sim_time_s);
         tr.q_rad.extend_from_slice(&truth.q_rad[..n]);
         tr.dq_rad_s.extend_from_slice(&truth.q_rate_rad_s[..n]);
         tr.theta_rad.extend_from_slice(&truth.theta_m_rad[..n]);
         tr.dtheta_rad_s.extend_from_slice(&truth.theta_m_rate_rad_s[..n]);
-        tr.tau_nm.extend_from_slice(&sample.tau_nm[..n]);
-        tr.tau_d_nm.extend_from_slice(&st.tau_d_nm[..n]);
-        tr.tau_d_rate_nm_s.extend_from_slice(&st.tau_d_rate_nm_s[..n]);
-        tr.tau_rate_nm_s.extend_from_slice(&st.tau_rate_nm_s[..n]);
-        tr.e_nm.extend_from_slice(&st.e_nm[..n]);
-        tr.u_nm.extend_from_slice(&st.u_nm[..n]);
-        tr.d_hat_nm.extend_from_slice(&st.d_hat_nm[..n]);
-        tr.tau_m_nm.extend_from_slice(&st.tau_m_nm[..n]);
         tr.rho_m_nm.extend_from_slice(&truth.disturbance_nm[..n]);
         tr.d_nm.extend_from_slice(&truth.disturbance_equiv_nm[..n]);
         tr.coupling_nm.extend_from_slice(&truth.coupling_nm[..n]);

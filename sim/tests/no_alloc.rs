@@ -41,9 +41,9 @@ fn plant_and_controller_cycles_allocate_nothing() {
         let n = allocations_during(|| {
             for k in 0..5_000u64 {
                 let s = plant.sense(k);
-                let (cmd, state) = cycle.run(&s, k);
+                let (cmd, state) = cycle.run(s, k);
                 std::hint::black_box(&state);
-                plant.apply(&cmd, 0);
+                plant.apply(cmd, 0);
                 plant.advance(cfg.timing.period_s);
                 std::hint::black_box(plant.truth(k));
             }

@@ -141,22 +141,20 @@ pub(crate) struct CycleWork<'a, Pr: CycleProbe> {
 }
 
 impl<Pr: CycleProbe> CycleWork<'_, Pr> {
-    /// Publish what the cycle computed, with its wake-up latency and execution time (0 in
-    /// lockstep); then, the command being out, the next sample's preparation and the metrics and
-    /// trace. The loans taken and the tracking error the live summary follows [Nm].
+    /// Publish what the cycle just computed, with its wake-up latency and execution time (0 in
+    /// lockstep); then, the command being out, the metrics and trace and the next sample's
+    /// preparation. The loans taken and the tracking error the live summary follows [Nm].
     #[inline]
     fn publish(
         &mut self,
         io: &impl ControllerIo,
-        (cmd, mut state): (MotorCommand, ControllerState),
         s: &JointSensorSample,
         wake_latency_ns: u64,
         exec_ns: u64,
     ) -> (u64, f64) {
-        state.wake_latency_ns = wake_latency_ns;
-        state.exec_ns = exec_ns;
-        let loans = io.publish(&cmd, &state);
-        self.cycle.prepare_next();
+        self.cycle.set_timing(wake_latency_ns, exec_ns);
+        let (cmd, state) = self.cycle.last();
+        let loans = io.publish(cmd, state);
         // A rejected input (the last output held) is not a control sample.
         if state.flags & command_flags::INPUT_REJECTED == 0 {
             for (i, m) in self.metrics.iter_mut().enumerate() {
@@ -164,18 +162,20 @@ impl<Pr: CycleProbe> CycleWork<'_, Pr> {
             }
         }
         if self.trace.len() < self.trace.capacity() {
-            self.trace.push(state);
+            self.trace.push(*state);
         }
-        (loans, state.e_nm[self.summary_joint])
+        let e = state.e_nm[self.summary_joint];
+        self.cycle.prepare_next();
+        (loans, e)
     }
 
     /// The sensor is stale: zero torque, flagged, answering `last_seq`, and a bumpless restart
     /// when samples return; the loans taken.
     fn stale(&mut self, io: &impl ControllerIo, last_seq: u64, now_ns: u64) -> u64 {
         let (cmd, state) = self.cycle.stale_command(last_seq, now_ns);
-        let loans = io.publish(&cmd, &state);
+        let loans = io.publish(cmd, state);
         if self.trace.len() < self.trace.capacity() {
-            self.trace.push(state);
+            self.trace.push(*state);
         }
         self.cycle.restart();
         loans
@@ -293,12 +293,12 @@ impl<C: Clock, P: ControllerIo> RealtimeLoop<'_, C, P> {
                 }
                 Some(s) => {
                     silent_cycles = 0;
-                    let out = w.cycle.run(&s, clock.now_ns());
+                    w.cycle.run(&s, clock.now_ns());
                     let published = clock.now_ns();
                     // Execution: wake -> command computed, minus any wait for a late sample. An
                     // overrun is judged on the whole, wait included.
                     let exec = (published - wake_ns).saturating_sub(waited);
-                    let (l, e) = w.publish(io, out, &s, wake_latency, exec);
+                    let (l, e) = w.publish(io, &s, wake_latency, exec);
                     loans += l;
                     hist.exec.saturating_record(exec);
                     hist.sensor_age.saturating_record(published.saturating_sub(s.stamp_ns));
@@ -373,8 +373,8 @@ pub(crate) fn run_lockstep<C: Clock>(
                 connected = true;
             }
             w.probe.begin();
-            let out = w.cycle.run(&s, clock.now_ns());
-            let (loans, _) = w.publish(io, out, &s, 0, 0);
+            w.cycle.run(&s, clock.now_ns());
+            let (loans, _) = w.publish(io, &s, 0, 0);
             w.st.cycles += 1;
             w.probe.end(loans);
             if opts.max_cycles.is_some_and(|m| w.st.cycles >= m) {

@@ -16,7 +16,7 @@
 //! - With `--live` it serves the Foxglove view on this host; parameter changes made there go to
 //!   the bridge's `bridge/param` queryable and on to the controller, which validates them as always.
 
-use super::{LoggerError, RunMetadata, finish_record};
+use super::{LoggerError, RecordEnd, RunMetadata, finish_record};
 use flexjoint_common::clock::{EpochMap, monotonic_ns};
 use flexjoint_common::config::Config;
 use flexjoint_common::report::LoggerReport;
@@ -346,8 +346,8 @@ pub fn run_remote(cfg: &Config, opts: &RemoteOptions) -> Result<RemoteRun, Logge
         }
     }
     let metadata = RunMetadata { start: info.metadata.clone(), end: end_metadata };
-    let mut report =
-        finish_record(rec, &path, start, stop, metadata, attachments, reason, |t| say(&format!("WARNING: {t}")))?;
+    let run = RecordEnd { start_ns: start, stop_ns: stop, metadata, attachments, reason };
+    let mut report = finish_record(rec, &path, run, |t| say(&format!("WARNING: {t}")))?;
     report.logged.live = live.map(|l| {
         drop(l.feeder);
         l.server.stop()
