@@ -218,27 +218,6 @@ fn realtime_panda_launch_holds_the_arm_and_records_all_seven_joints() {
     }
 }
 
-/// The longest time, in ms, that the plant published no sample or the controller sent no
-/// command, from `from_s` after the first sample on (the official reader's stamps).
-fn longest_stall_ms(run_dir: &str, from_s: f64) -> f64 {
-    let check = mcap_check(
-        &format!("{run_dir}/flexjoint.mcap"),
-        &["--series", "/joint/sensor.stamp_ns,/motor/command.stamp_ns"],
-    );
-    let stamps = |name: &str| -> Vec<u64> {
-        check["series"][name].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect()
-    };
-    let (sensor, command) = (stamps("/joint/sensor.stamp_ns"), stamps("/motor/command.stamp_ns"));
-    let from = sensor[0] + (from_s * 1e9) as u64;
-    // The last sensor sample is the SHUTDOWN one, sent when the run ends: not a period.
-    [&sensor[..sensor.len() - 1], &command[..]]
-        .iter()
-        .flat_map(|s| s.windows(2).filter(|w| w[0] >= from).map(|w| w[1].saturating_sub(w[0])))
-        .max()
-        .unwrap_or(0) as f64
-        / 1e6
-}
-
 /// The committed layouts are `flexjoint layout`'s output for the presets (the paper's joint's
 /// too); every path of the two-link arm's names a field of a recorded run, at an index below its
 /// joint count.

@@ -9,7 +9,12 @@
 
 mod support;
 use flexjoint_arm::{ArmModel, Chain};
+use std::sync::Mutex;
 use support::*;
+
+/// The tests that launch the processes run one at a time: a lockstep run beside the real-time one
+/// would take its CPUs.
+static LAUNCH: Mutex<()> = Mutex::new(());
 
 /// Joints in the chain.
 const JOINTS: usize = 20;
@@ -223,6 +228,7 @@ fn the_chain_model_meets_its_mechanics_by_hand() {
 /// bit on every joint, read back from the MCAP by the official reader.
 #[test]
 fn twenty_joints_run_simulate_and_a_lockstep_launch_bit_for_bit() {
+    let _launch = LAUNCH.lock().unwrap_or_else(|e| e.into_inner());
     let cfg = root(&format!("config/chain{JOINTS}.toml"));
     let inst = TestInstance::new("chain");
     let sim = flexjoint(&["simulate", "--config", &cfg, "--json"]);
@@ -265,4 +271,81 @@ fn twenty_joints_run_simulate_and_a_lockstep_launch_bit_for_bit() {
     }
     assert_eq!(report["joint_metrics"].as_array().unwrap().len(), JOINTS);
     inst.assert_clean_after_run();
+}
+
+/// The chain in real time: the simulated plant integrates 20 joints (~0.25 ms per period) after
+/// each command, not at the tick, so the samples leave on time and the loop delay stays inside
+/// joint 20's delay margin (before, the chain ended in a safety stop within 40 ms). For 2 s the
+/// processes hold it as `simulate` does (which applies every command with zero delay): each link's
+/// largest excursion from the initial pose and each joint's rms torque error close to
+/// `simulate`'s. A stall of the machine longer than the plant's command watchdog (5 ms) brakes the
+/// motors, the defined fault behaviour, not the loop's: such a run (seen in the MCAP's stamps) is
+/// run again, at most three times.
+#[test]
+fn twenty_joints_hold_in_real_time_as_in_simulate() {
+    let _launch = LAUNCH.lock().unwrap_or_else(|e| e.into_inner());
+    let cfg = root(&format!("config/chain{JOINTS}.toml"));
+    let inst = TestInstance::new("chain_sim2");
+    let csv = inst.path("sim.csv");
+    let sim = flexjoint(&["simulate", "--config", &cfg, "--duration", "2", "--json", "--csv", &csv]);
+    ok(&sim, "simulate");
+    let sim_report: serde_json::Value = serde_json::from_slice(&sim.stdout).unwrap();
+    let excursion = |q: &mut dyn Iterator<Item = f64>| q.map(|v| (v - CURL_RAD).abs()).fold(0.0, f64::max);
+    let sim_excursion: Vec<f64> = (1..=JOINTS)
+        .map(|j| excursion(&mut csv_column(&csv, &format!("q{j}_rad")).iter().map(|v| v.parse().unwrap())))
+        .collect();
+    for attempt in 1..=3 {
+        let inst = TestInstance::new("chain_rt");
+        let out = inst.path("run");
+        let o = flexjoint(&[
+            "launch",
+            "--config",
+            &cfg,
+            "--instance",
+            &inst.name,
+            "--out",
+            &out,
+            "--duration",
+            "2",
+            "--json",
+        ]);
+        let report: serde_json::Value = serde_json::from_slice(&o.stdout)
+            .unwrap_or_else(|e| panic!("launch --json is not JSON ({e}):\n{}", String::from_utf8_lossy(&o.stderr)));
+        let stall_ms = longest_stall_ms(&out, 0.0);
+        inst.assert_clean_after_run();
+        if stall_ms > 3.0 && attempt < 3 {
+            println!("attempt {attempt}: the stack stood still {stall_ms:.1} ms (ok: {}): again", report["ok"]);
+            continue;
+        }
+        assert_eq!(report["ok"], true, "{report:#}");
+        assert_eq!(report["plant_timing"]["end"], "scenario_complete", "{report:#}");
+        let (check, samples) = assert_mcap_holds_every_sample_with(&out, &["--series", "/plant/truth.q_rad"]);
+        assert!(samples >= 1900, "{samples} samples in 2 s");
+        let q = check["series"]["/plant/truth.q_rad"].as_array().unwrap();
+        assert!(q.iter().all(|row| row.as_array().unwrap().len() == JOINTS));
+        for j in 0..JOINTS {
+            let rt = excursion(&mut q.iter().map(|row| row[j].as_f64().unwrap()));
+            let (rt_e, sim_e) = (
+                report["joint_metrics"][j]["rms_e"].as_f64().unwrap(),
+                sim_report["joint_metrics"][j]["rms_e"].as_f64().unwrap(),
+            );
+            println!(
+                "joint {}: excursion {rt:.4} rad (simulate {:.4}), rms_e {rt_e:.4} Nm (simulate {sim_e:.4})",
+                j + 1,
+                sim_excursion[j]
+            );
+            assert!(
+                rt < 1.5 * sim_excursion[j] + 0.005,
+                "joint {}: excursion {rt} rad vs simulate's {}",
+                j + 1,
+                sim_excursion[j]
+            );
+            assert!(rt_e > 0.5 * sim_e && rt_e < 2.0 * sim_e, "joint {}: rms_e {rt_e} vs simulate's {sim_e} Nm", j + 1);
+        }
+        let margin_us = report["delay_margin_us"].as_f64().unwrap();
+        let p50_us = report["plant_timing"]["loop_delay"]["p50_ns"].as_f64().unwrap() / 1e3;
+        println!("loop delay p50 {p50_us:.0} us, delay margin {margin_us:.0} us");
+        assert!(p50_us < margin_us, "loop delay p50 {p50_us} us beyond the delay margin {margin_us} us");
+        return;
+    }
 }

@@ -5,9 +5,11 @@
 //! Physical time is wall time on CLOCK_MONOTONIC, on a grid t_k = t0 + k T. At each tick the plant
 //! integrates to t_k, publishes the sensor sample stamped t_k (and the ground truth), and notifies
 //! the sensor event. Between ticks it sleeps in `poll(2)` on an absolute `timerfd` and the command
-//! event: when a command arrives at t_a it integrates to t_a with the old torques and then
-//! switches (zero-order hold from the real arrival time). The loop delay the joints see is the real
-//! one. Ticks it woke too late for are skipped and counted; the state is integrated through them.
+//! event: when a command arrives at t_a it integrates to t_a with the old torques, switches (zero-order
+//! hold from the real arrival time), and integrates ahead to the next tick with the new torques, so
+//! that the tick itself only reads the sensors however long the model takes to integrate. The loop
+//! delay the joints see is the real one. Ticks it woke too late for are skipped and counted; the
+//! state is integrated through them.
 //!
 //! # Lockstep mode (`--lockstep`): no wall clock
 //! Publish sample k, wait for the command answering k, apply it over exactly one period, repeat.
@@ -564,6 +566,14 @@ pub fn run_realtime<C: Clock, M: PlantModel>(
                     hist.loop_delay.saturating_record(delay);
                 }
                 stats.applied += 1;
+                // Integrate ahead to the next tick now, with the command just applied, so that the
+                // tick only reads the sensors: otherwise a model that takes a while to integrate
+                // (0.25 ms per period for 20 joints) delays every sample, and with it the loop,
+                // by that much. Exact unless a second command arrives before the tick (one
+                // commander sends one per sample); that one then takes effect at the tick.
+                if grid.next_ns() > t0 && watchdog.advance_to(plant, sim_s(grid.next_ns())) {
+                    io.log_quiet(LogLevel::Warning, tripped_text);
+                }
             }
         }
         if w.ticks > 0 {
@@ -694,6 +704,8 @@ mod tests {
         silent: std::ops::Range<u64>,
         stall: Option<(u64, u64)>,
         published: Vec<(JointSensorSample, PlantTruth)>,
+        /// How long after its stamp each sample was published [ns].
+        publish_lag_ns: Vec<u64>,
         logs: Vec<String>,
     }
 
@@ -710,6 +722,7 @@ mod tests {
                 silent: 0..0,
                 stall: None,
                 published: Vec::new(),
+                publish_lag_ns: Vec::new(),
                 logs: Vec::new(),
             }
         }
@@ -751,6 +764,7 @@ mod tests {
         }
         fn publish(&mut self, s: &JointSensorSample, t: &PlantTruth) {
             self.published.push((*s, *t));
+            self.publish_lag_ns.push(self.clock.now_ns() - s.stamp_ns);
             if !self.silent.contains(&s.stamp_ns) && !s.status_bits().has(sensor_status::SHUTDOWN) {
                 let c = MotorCommand {
                     seq: self.seq,
@@ -933,5 +947,77 @@ mod tests {
         assert!(!answers_recent_sample(100, 0, 100), "answers a sample not published yet");
         assert!(!answers_recent_sample(u64::MAX, 0, 100));
         assert!(!answers_recent_sample(99, command_flags::STALE_SENSOR, 100), "a stale-sensor command");
+    }
+
+    /// A model that takes `cost` of wall time per simulated second to integrate (a 20-joint arm
+    /// takes ~0.25 ms per 1 ms period): the mock clock runs on while it computes.
+    struct Slow<'a, M> {
+        model: M,
+        clock: &'a MockClock,
+        cost: f64,
+    }
+
+    impl<M: PlantModel> PlantModel for Slow<'_, M> {
+        fn joints(&self) -> usize {
+            self.model.joints()
+        }
+        fn time_s(&self) -> f64 {
+            self.model.time_s()
+        }
+        fn read_sensors(&mut self, s: &mut JointSensorSample) {
+            self.model.read_sensors(s)
+        }
+        fn read_truth(&mut self, t: &mut PlantTruth) {
+            self.model.read_truth(t)
+        }
+        fn apply(&mut self, tau_m_nm: &[f64]) {
+            self.model.apply(tau_m_nm)
+        }
+        fn engage_safe_state(&mut self) {
+            self.model.engage_safe_state()
+        }
+        fn safe_state(&self) -> &'static str {
+            self.model.safe_state()
+        }
+        fn advance(&mut self, dt_s: f64) {
+            self.clock.advance((dt_s * self.cost * 1e9).round() as u64);
+            self.model.advance(dt_s)
+        }
+        fn safety_stop(&self) -> Option<flexjoint_plant_sim::SafetyStop> {
+            self.model.safety_stop()
+        }
+        fn max_abs_applied_nm(&self) -> f64 {
+            self.model.max_abs_applied_nm()
+        }
+    }
+
+    #[test]
+    fn a_slow_model_integrates_after_the_command_so_samples_leave_on_their_tick() {
+        for joints in [1, 7] {
+            let cfg = config(joints);
+            let clock = MockClock::new(1_000 * MS + 300_000);
+            let hold: Vec<f64> =
+                flexjoint_sim::setup::plant(&cfg).unwrap().truth(0).tau_m_applied_nm[..joints].to_vec();
+            let inner = flexjoint_sim::setup::plant_model(&cfg).unwrap();
+            // 0.3 ms of computation per simulated ms: the 0.8 ms from a command (at 0.2 ms) to the
+            // next tick costs 0.24 ms, done before that tick comes.
+            let mut plant = Plant::new(Slow { model: inner, clock: &clock, cost: 0.3 });
+            let mut io = Script::new(&clock, hold);
+            let mut work = PlantWork::new(&cfg, &plant);
+            let never = || None;
+            let env = Env { clock: &clock, stop: &never };
+            let end = run_realtime(&cfg, &env, &mut io, &mut plant, &mut work).unwrap();
+            assert_eq!(end, PlantEnd::ScenarioComplete, "N = {joints}");
+            assert_eq!(io.published.len(), 100, "N = {joints}");
+            assert_eq!(work.stats.missed_ticks, 0);
+            // Every sample is published at its tick: the tick reads the sensors, it integrates
+            // nothing (before, each sample left 0.24 ms late, and the loop delay grew by that).
+            assert!(io.publish_lag_ns.iter().all(|&l| l == 0), "N = {joints}: {:?}", &io.publish_lag_ns[..5]);
+            // ... and the plant's time at each sample is still the sample's grid time.
+            for (k, (s, _)) in io.published.iter().enumerate() {
+                assert!((s.sim_time_s - k as f64 * 1e-3).abs() < 1e-12, "N = {joints}: sample {k} at {}", s.sim_time_s);
+            }
+            assert_eq!(work.watchdog.trips(), 0);
+        }
     }
 }

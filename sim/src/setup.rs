@@ -133,14 +133,18 @@ pub fn load_arm(cfg: &Config) -> Result<(ArmModel, Vec<FlexJointParams>), SetupE
 /// The simulated plant of `cfg`: the paper's joint, or the arm of its `[arm]` (from the URDF), in
 /// the scenario's initial state.
 pub fn plant(cfg: &Config) -> Result<AnyPlant, SetupError> {
-    let model: Box<dyn PlantModel + Send> = match &cfg.arm {
+    Ok(Plant::new(plant_model(cfg)?))
+}
+
+/// The model [`plant`] steps, on its own (to wrap it, e.g. in a test that charges its cost).
+pub fn plant_model(cfg: &Config) -> Result<Box<dyn PlantModel + Send>, SetupError> {
+    Ok(match &cfg.arm {
         None => Box::new(JointPlant::new(cfg)),
         Some(_) => {
             let (model, joints) = load_arm(cfg)?;
             Box::new(ArmPlant::new(cfg, model, joints)?)
         }
-    };
-    Ok(Plant::new(model))
+    })
 }
 
 /// The controller of `cfg`: the paper's PD (+ DOB) on its joint, or on every joint of its arm with

@@ -349,3 +349,24 @@ pub fn number_after(text: &str, prefix: &str) -> u64 {
         .parse()
         .unwrap_or_else(|_| panic!("no number after {prefix:?} in:\n{text}"))
 }
+
+/// The longest time, in ms, that the plant published no sample or the controller sent no
+/// command, from `from_s` after the first sample on (the official reader's stamps).
+pub fn longest_stall_ms(run_dir: &str, from_s: f64) -> f64 {
+    let check = mcap_check(
+        &format!("{run_dir}/flexjoint.mcap"),
+        &["--series", "/joint/sensor.stamp_ns,/motor/command.stamp_ns"],
+    );
+    let stamps = |name: &str| -> Vec<u64> {
+        check["series"][name].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect()
+    };
+    let (sensor, command) = (stamps("/joint/sensor.stamp_ns"), stamps("/motor/command.stamp_ns"));
+    let from = sensor[0] + (from_s * 1e9) as u64;
+    // The last sensor sample is the SHUTDOWN one, sent when the run ends: not a period.
+    [&sensor[..sensor.len() - 1], &command[..]]
+        .iter()
+        .flat_map(|s| s.windows(2).filter(|w| w[0] >= from).map(|w| w[1].saturating_sub(w[0])))
+        .max()
+        .unwrap_or(0) as f64
+        / 1e6
+}
