@@ -10,7 +10,9 @@ use serde_json::Value;
 use std::sync::Mutex;
 use support::*;
 
-/// The real-time tests pin their processes to the same CPUs: one at a time.
+/// The tests that start processes run one at a time: the real-time ones pin theirs to the same
+/// CPUs, and a lockstep run (both cores at full speed) beside a real-time one would stall it into
+/// its watchdog (seen: three trips and a safety stop of the Panda).
 static REALTIME: Mutex<()> = Mutex::new(());
 
 fn config(name: &str) -> String {
@@ -39,6 +41,7 @@ fn launch(inst: &TestInstance, cfg: &str, extra: &[&str]) -> Value {
 
 #[test]
 fn lockstep_two_link_launch_equals_simulate_bit_for_bit_on_every_joint() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     let inst = TestInstance::new("arm_ls");
     // On noisy, quantised sensors: the plant process draws each joint's noise as `simulate` does.
     let cfg = edited_preset(
@@ -110,6 +113,7 @@ fn lockstep_two_link_launch_equals_simulate_bit_for_bit_on_every_joint() {
 /// from the run directory (a relative path once resolved against it and failed there).
 #[test]
 fn a_config_named_by_a_relative_path_finds_its_urdf_in_every_process() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     let inst = TestInstance::new("arm_rel");
     let out = inst.path("run");
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_flexjoint"))
@@ -223,6 +227,7 @@ fn realtime_panda_launch_holds_the_arm_and_records_all_seven_joints() {
 /// joint count.
 #[test]
 fn the_arm_layouts_are_generated_and_plot_fields_that_exist() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     for (preset, layout) in
         [("panda.toml", "panda.json"), ("two-link.toml", "two-link.json"), ("paper.toml", "flexjoint.json")]
     {
@@ -309,18 +314,20 @@ fn param_set_of_one_panda_joint_changes_only_that_joint_and_is_recorded() {
         assert_eq!(o.status.code(), Some(2), "{key}: {err}");
         assert!(err.contains(key) && err.contains("7 joints"), "{key}: {err}");
     }
-    let new_kp = 0.15;
+    // Lowered, so the stability rule passes it whatever loop delay the run has measured (a raise
+    // to 0.15 leaves joint 4 a 411 us margin, which a loaded host's p99.9 can exceed).
+    let new_kp = 0.05;
     let o = param(&["set", "arm.joint[4].kp", &new_kp.to_string()]);
     ok(&o, "param set arm.joint[4].kp");
     let said = String::from_utf8_lossy(&o.stdout).trim().to_owned();
-    assert!(said.starts_with("parameter arm.joint[4].kp: 0.0924948 -> 0.15 from cycle "), "{said}");
+    assert!(said.starts_with("parameter arm.joint[4].kp: 0.0924948 -> 0.05 from cycle "), "{said}");
     let applied: u64 = said.rsplit(' ').next().unwrap().parse().unwrap();
     ok(&launch.wait(std::time::Duration::from_secs(40)), "launch");
 
     // u_i = kp_i e_i + kd_i (tau_d_i' - tau_i') + c_i tau_d_i on every control sample (pd+dob+ff:
     // the static feedforward an_i tau_d_i / b_i, a constant c_i per joint), joint 4 with its new kp
     // from `applied` on, every other joint with its own all along. c_i is fitted to joint i's
-    // samples before the change; a kp off by the change (0.0575 Nm/Nm on errors of ~0.01 Nm, the
+    // samples before the change; a kp off by the change (0.0425 Nm/Nm on errors of ~0.01 Nm, the
     // sensor noise) would leave residuals of ~1e-3 Nm, the test allows 1e-9.
     let c = mcap_check(
         &format!("{out}/flexjoint.mcap"),

@@ -278,9 +278,10 @@ fn twenty_joints_run_simulate_and_a_lockstep_launch_bit_for_bit() {
 /// joint 20's delay margin (before, the chain ended in a safety stop within 40 ms). For 2 s the
 /// processes hold it as `simulate` does (which applies every command with zero delay): each link's
 /// largest excursion from the initial pose and each joint's rms torque error close to
-/// `simulate`'s. A stall of the machine longer than the plant's command watchdog (5 ms) brakes the
-/// motors, the defined fault behaviour, not the loop's: such a run (seen in the MCAP's stamps) is
-/// run again, at most three times.
+/// `simulate`'s. A stall of the machine (a period missed by either process, or 3 ms without a
+/// sample) disturbs the light links, and one longer than the plant's command watchdog (5 ms)
+/// brakes the motors, the defined fault behaviour, not the loop's: such a run is run again, at
+/// most three times, and the last one is judged.
 #[test]
 fn twenty_joints_hold_in_real_time_as_in_simulate() {
     let _launch = LAUNCH.lock().unwrap_or_else(|e| e.into_inner());
@@ -313,8 +314,13 @@ fn twenty_joints_hold_in_real_time_as_in_simulate() {
             .unwrap_or_else(|e| panic!("launch --json is not JSON ({e}):\n{}", String::from_utf8_lossy(&o.stderr)));
         let stall_ms = longest_stall_ms(&out, 0.0);
         inst.assert_clean_after_run();
-        if stall_ms > 3.0 && attempt < 3 {
-            println!("attempt {attempt}: the stack stood still {stall_ms:.1} ms (ok: {}): again", report["ok"]);
+        let missed = report["plant_timing"]["missed_ticks"].as_u64().unwrap_or(0)
+            + report["controller_timing"]["missed_periods"].as_u64().unwrap_or(0);
+        if (stall_ms > 3.0 || missed > 0) && attempt < 3 {
+            println!(
+                "attempt {attempt}: the host held the stack up ({stall_ms:.1} ms without a sample, {missed} periods missed; ok: {}): again",
+                report["ok"]
+            );
             continue;
         }
         assert_eq!(report["ok"], true, "{report:#}");

@@ -91,6 +91,10 @@ fn config_check_rejects_bad_values_with_exit_2_naming_the_key() {
         ("unknown.toml", "[controller]\nkpp = 1.0\n", "kpp"),
         ("prio.toml", "[realtime]\ncontroller_priority = 120\n", "realtime.controller_priority"),
         ("syntax.toml", "[joint\n", "joint"),
+        // Values of the type but of no physical sense (issue #25 item 9).
+        ("gear.toml", "[joint]\ngear_ratio = 1e9\n", "joint.gear_ratio"),
+        ("angle.toml", "[plant]\nlink_angle_limit_rad = 1e300\n", "plant.link_angle_limit_rad"),
+        ("speed.toml", "[plant]\nlink_velocity_limit_rad_per_s = 1e12\n", "plant.link_velocity_limit_rad_per_s"),
     ] {
         let f = temp_file(name, body);
         let o = flexjoint(&["config", "check", f.to_str().unwrap()]);
@@ -104,10 +108,102 @@ fn config_check_rejects_bad_values_with_exit_2_naming_the_key() {
 
 #[test]
 fn shipped_configs_are_valid() {
-    for f in ["config/paper.toml", "config/sea.toml", "config/two-link.toml", "config/panda.toml"] {
+    for f in
+        ["config/paper.toml", "config/sea.toml", "config/two-link.toml", "config/panda.toml", "config/chain20.toml"]
+    {
         let o = flexjoint(&["config", "check", &repo(f)]);
         assert!(o.status.success(), "{f}: {}", text(&o).1);
     }
+}
+
+/// `flexjoint ARGS`, killed (and the test failed) if it has not ended within `secs`.
+fn flexjoint_within(args: &[&str], secs: u64) -> Output {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_flexjoint"))
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("run flexjoint");
+    let t = std::time::Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if t.elapsed() > std::time::Duration::from_secs(secs) {
+            let _ = child.kill();
+            let o = child.wait_with_output().unwrap();
+            panic!("flexjoint {args:?} still running after {secs} s (hangs): {}", String::from_utf8_lossy(&o.stderr));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.wait_with_output().unwrap()
+}
+
+/// Issue #25 item 8: a FIFO or a device where the stack expects a file (the config, the URDF, a
+/// recording) used to hang (a FIFO's open waits for a writer) or read without end (`/dev/zero`:
+/// 2.2 GB in 5 s). Every file is opened as a regular file with a size bound: refused at once,
+/// naming the file and what it is.
+#[test]
+fn a_fifo_or_a_device_where_a_file_is_expected_is_refused_at_once() {
+    let fifo = std::env::temp_dir().join(format!("flexjoint-cli-{}-fifo", std::process::id()));
+    let _ = std::fs::remove_file(&fifo);
+    let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+    // SAFETY: mkfifo on a path of our own.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+    let fifo_s = fifo.to_str().unwrap();
+    let two_link = std::fs::read_to_string(repo("config/two-link.toml")).unwrap();
+    let zero_urdf =
+        temp_file("zero_urdf.toml", &two_link.replace("urdf = \"urdf/two-link.urdf\"", "urdf = \"/dev/zero\""));
+    let fifo_urdf =
+        temp_file("fifo_urdf.toml", &two_link.replace("urdf = \"urdf/two-link.urdf\"", &format!("urdf = {fifo_s:?}")));
+    let big = temp_file("big.toml", &"# padding\n".repeat(200_000));
+    for (args, expect) in [
+        (vec!["config", "check", fifo_s], "is a FIFO, not a regular file"),
+        (vec!["simulate", "--config", fifo_s], "is a FIFO, not a regular file"),
+        (vec!["simulate", "--config", "/dev/zero"], "is a character device, not a regular file"),
+        (vec!["config", "check", big.to_str().unwrap()], "larger than 1048576 bytes"),
+        (vec!["simulate", "--config", zero_urdf.to_str().unwrap()], "/dev/zero is a character device"),
+        (vec!["config", "check", fifo_urdf.to_str().unwrap()], "is a FIFO, not a regular file"),
+        (vec!["report", fifo_s], "is not a regular file"),
+        (vec!["report", "/dev/zero"], "is not a regular file"),
+    ] {
+        let o = flexjoint_within(&args, 10);
+        let (_, err) = text(&o);
+        assert!(!o.status.success(), "{args:?}: {err}");
+        assert!(err.contains(expect), "{args:?}: {err}");
+    }
+    std::fs::remove_file(&fifo).unwrap();
+}
+
+/// Issue #25 item 2: gains that pass the type check (kp finite, kd ≥ 0) but leave the torque loop
+/// unstable, or with less delay margin than `controller.min_delay_margin_s`, are refused before
+/// anything starts by everything that would command the joints and by `config check`, with the
+/// figures; `simulate` (which moves nothing) warns and runs.
+#[test]
+fn unsafe_gains_are_refused_at_start_by_launch_controller_and_config_check() {
+    for (name, body, expect) in [
+        ("kp.toml", "[controller]\nkp = 1e308\n", "is unstable under pd+dob"),
+        ("kd.toml", "[controller]\nkd_s = 0.0\n", "is unstable under pd+dob"),
+        ("floor.toml", "[controller]\nmin_delay_margin_s = 0.002\n", "below the 2000 us required"),
+    ] {
+        let f = temp_file(name, body);
+        let path = f.to_str().unwrap();
+        for args in [
+            vec!["config", "check", path],
+            vec!["launch", "--config", path, "--duration", "0.2", "--instance", "unsafe_gains"],
+            vec!["controller", "--config", path, "--duration", "0.2", "--instance", "unsafe_gains"],
+        ] {
+            let o = flexjoint(&args);
+            let (_, err) = text(&o);
+            assert_eq!(o.status.code(), Some(2), "{name}, {}: {err}", args[0]);
+            assert!(
+                err.contains("unsafe gains: joint: the torque loop") && err.contains(expect),
+                "{name}, {}: {err}",
+                args[0]
+            );
+        }
+    }
+    let f = temp_file("kd_sim.toml", "[controller]\nkd_s = 0.0\n");
+    let o = flexjoint(&["simulate", "--config", f.to_str().unwrap(), "--duration", "0.05"]);
+    let (_, err) = text(&o);
+    assert!(err.contains("WARNING: unsafe gains") && err.contains("simulated anyway"), "{err}");
 }
 
 #[test]
@@ -182,8 +278,18 @@ fn a_bad_arm_config_exits_2_naming_the_key() {
     let two_link = std::fs::read_to_string(repo("config/two-link.toml")).unwrap();
     let abs =
         two_link.replace("urdf = \"urdf/two-link.urdf\"", &format!("urdf = \"{}\"", repo("config/urdf/two-link.urdf")));
+    // A URDF that parses but rates a joint with effort 0, or gives a link an inertia no body has.
+    let urdf = std::fs::read_to_string(repo("config/urdf/two-link.urdf")).unwrap();
+    let unrated = temp_file("unrated.urdf", &urdf.replacen("effort=\"20\"", "effort=\"0\"", 1));
+    assert!(std::fs::read_to_string(&unrated.0).unwrap().contains("effort=\"0\""));
     let cases = [
         ("missing.toml", abs.replace("urdf/two-link.urdf", "urdf/missing.urdf"), "`arm.urdf`"),
+        (
+            "effort.toml",
+            abs.replace(&repo("config/urdf/two-link.urdf"), unrated.to_str().unwrap()),
+            "effort 0 Nm and velocity 5 rad/s must both be finite and > 0",
+        ),
+        ("gear_arm.toml", abs.replacen("gear_ratio = 100.0", "gear_ratio = 1e9", 1), "`arm.joint[1].gear_ratio`"),
         ("tip.toml", abs.replace("[arm]\n", "[arm]\ntip_link = \"no_such_link\"\n"), "`arm.tip_link`"),
         (
             "count.toml",
@@ -205,10 +311,13 @@ fn a_bad_arm_config_exits_2_naming_the_key() {
     ];
     for (name, text_, key) in cases {
         let f = temp_file(name, &text_);
-        let o = flexjoint(&["simulate", "--config", f.to_str().unwrap()]);
-        let (_, err) = text(&o);
-        assert_eq!(o.status.code(), Some(2), "{name}: {err}");
-        assert!(err.contains(key), "{name}: {err}");
+        // `config check` refuses what `simulate` refuses (it builds the same plant and controller).
+        for cmd in [&["simulate", "--config"][..], &["config", "check"][..]] {
+            let o = flexjoint(&[cmd, &[f.to_str().unwrap()]].concat());
+            let (_, err) = text(&o);
+            assert_eq!(o.status.code(), Some(2), "{name}, {cmd:?}: {err}");
+            assert!(err.contains(key), "{name}, {cmd:?}: {err}");
+        }
     }
 }
 

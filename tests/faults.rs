@@ -239,6 +239,67 @@ fn a_stalled_plant_applies_zero_torque_from_its_last_command_plus_the_watchdog_b
     inst.assert_clean_after_run();
 }
 
+/// Issue #25 item 1: a second `plant-sim` started on a running instance used to take the
+/// controller over (it followed the new sensor stream; the launched plant ran open loop on commands
+/// computed for the other). The controller refuses the second source, counts it, says so in the
+/// record, and ends the run: its plant is told to shut down and the launch fails. For the paper's
+/// joint (the second plant from the run's own config.toml, as the issue did it) and the Panda.
+#[test]
+fn a_second_plant_on_the_instance_is_refused_and_ends_the_run_safely() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    for arm in [false, true] {
+        let inst = TestInstance::new(if arm { "twoplant_arm" } else { "twoplant" });
+        let out = inst.path("run");
+        let mut args = vec!["launch", "--instance", &inst.name, "--out", &out, "--duration", "5", "--json"];
+        let panda;
+        if arm {
+            // The Panda without its step (held in gravity-comp), its URDF named by absolute path.
+            let root = env!("CARGO_MANIFEST_DIR");
+            let text = std::fs::read_to_string(format!("{root}/config/panda.toml")).unwrap();
+            let text = text
+                .replace("arm_step_joint = 4", "# no step")
+                .replace("\"urdf/panda.urdf\"", &format!("{:?}", format!("{root}/config/urdf/panda.urdf")));
+            panda = inst.path("panda.toml");
+            std::fs::write(&panda, text).unwrap();
+            args.extend(["--config", &panda]);
+        }
+        let launch = Watched::spawn("launch", &args);
+        let first_plant = wait_for_role(&inst.name, "plant-sim");
+        std::thread::sleep(Duration::from_millis(2000));
+        let config = format!("{out}/config.toml");
+        let second = Watched::spawn(
+            "plant-sim",
+            &["plant-sim", "--config", &config, "--instance", &inst.name, "--duration", "3", "--connect-timeout", "5"],
+        );
+        let (status, stdout, stderr) = launch.wait(Duration::from_secs(60));
+        let _ = second.wait(Duration::from_secs(30));
+        assert_eq!(status.code(), Some(1), "arm {arm}:\n{stdout}\n{stderr}");
+        assert!(stderr.contains("a second sensor source"), "arm {arm}: {stderr}");
+        let report: Value = serde_json::from_str(&stdout).unwrap();
+        assert_eq!(report["ok"], false, "{report:#}");
+        let c = read_json(&format!("{out}/controller_report.json"));
+        assert_eq!(c["end"], "second_sensor_source", "arm {arm}: {c:#}");
+        assert!(c["sensor_samples_from_second_publisher"].as_u64().unwrap() >= 1, "{c:#}");
+        assert_eq!(c["sensor_seq_gaps"], 0, "arm {arm}: the second numbering is not a gap of the first: {c:#}");
+        // The launched plant was told to stop, at once, not left on foreign commands for 3 s.
+        let p = read_json(&format!("{out}/plant_report.json"));
+        assert_eq!(p["end"], "controller_shutdown", "arm {arm}: {p:#}");
+        let published = p["samples_published"].as_u64().unwrap();
+        assert!((1900..2600).contains(&published), "arm {arm}: the plant ran on {published} samples: {p:#}");
+        assert!(first_plant > 0);
+        // Recorded: the refusal, with who publishes, in the run's /log.
+        let check = mcap_check(&format!("{out}/flexjoint.mcap"), &["--series", "/log.message"]);
+        let log: Vec<&str> =
+            check["series"]["/log.message"].as_array().unwrap().iter().filter_map(|m| m.as_str()).collect();
+        assert!(
+            log.iter().any(|m| m.contains("a second sensor source") && m.contains("plant-sim (pid")),
+            "arm {arm}: {log:?}"
+        );
+        assert_no_processes_left(&inst.name, Duration::from_secs(5));
+        inst.assert_clean_after_run();
+    }
+}
+
 fn inject(inst: &TestInstance, args: &[&str]) {
     ok(&flexjoint(&[&["inject", "--instance", &inst.name][..], args].concat()), "inject");
 }
@@ -287,19 +348,27 @@ fn the_plant_rejects_plausible_commands_of_a_second_publisher() {
 
 /// Issue #17 item 3: the last sample of a non-finite safety stop carries SHUTDOWN but NaN values;
 /// the real-time controller used to drop it as implausible before looking at the flag (and ran on
-/// until "plant silent"). It ends at once, cleanly.
+/// until "plant silent"); from its own plant it ends the run at once (the mock-clock test
+/// `a_shutdown_sample_with_non_finite_values_ends_the_run_without_a_cycle_on_it`). From another
+/// publisher (issue #25: one plant per controller) such a sample is not the plant's last: it is a
+/// second sensor source, which ends the run at once too, as a failure, and tells the plant.
 #[test]
-fn a_shutdown_sample_with_non_finite_values_ends_the_realtime_controller_at_once() {
+fn a_shutdown_sample_from_a_second_publisher_ends_the_realtime_run_at_once_as_a_second_source() {
     let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     let inst = TestInstance::new("nanshut");
     let (dir, controller, plant) = start_pair(&inst, "5");
     std::thread::sleep(Duration::from_millis(500));
     inject(&inst, &["--topic", "sensor", "--kind", "nan", "--shutdown", "--count", "1"]);
-    finished(controller, "controller");
+    let (status, _, err) = controller.wait(Duration::from_secs(30));
+    assert_eq!(status.code(), Some(1), "{err}");
+    assert!(err.contains("a second sensor source"), "{err}");
     let c = read_json(&format!("{dir}/controller_report.json"));
-    assert_eq!(c["end"], "plant_shutdown", "{c:#}");
-    assert!(c["cycles"].as_u64().unwrap() < 3000, "ran on after the SHUTDOWN sample: {c:#}");
+    assert_eq!(c["end"], "second_sensor_source", "{c:#}");
+    assert_eq!(c["sensor_samples_from_second_publisher"], 1, "{c:#}");
+    assert!(c["cycles"].as_u64().unwrap() < 3000, "ran on after the foreign sample: {c:#}");
     finished(plant, "plant-sim");
+    let p = read_json(&format!("{dir}/plant_report.json"));
+    assert_eq!(p["end"], "controller_shutdown", "{p:#}");
     assert_no_processes_left(&inst.name, Duration::from_secs(5));
     inst.assert_clean_after_run();
 }
@@ -332,15 +401,18 @@ fn bad_samples_are_rejected_counted_and_never_reach_the_actuator() {
     let inst = TestInstance::new("bad");
     let (dir, controller, plant) = start_pair(&inst, "3");
     std::thread::sleep(Duration::from_millis(300));
-    for (topic, kind) in [("command", "nan"), ("command", "inf"), ("sensor", "nan"), ("sensor", "huge")] {
-        inject(&inst, &["--topic", topic, "--kind", kind, "--count", "20", "--interval-ms", "5"]);
+    // Commands only: a sensor sample of a second publisher ends the run (one plant per
+    // controller, `a_second_plant_on_the_instance_is_refused_and_ends_the_run_safely`); the
+    // controller's rejection of an implausible sample of its own plant is a unit test (loops.rs).
+    for kind in ["nan", "inf", "huge"] {
+        inject(&inst, &["--topic", "command", "--kind", kind, "--count", "20", "--interval-ms", "5"]);
     }
     finished(plant, "plant-sim");
     finished(controller, "controller");
     let p = read_json(&format!("{dir}/plant_report.json"));
     let c = read_json(&format!("{dir}/controller_report.json"));
-    assert_eq!(p["commands_rejected"], 40, "{p:#}");
-    assert_eq!(c["rejected_samples"], 40, "{c:#}");
+    assert_eq!(p["commands_rejected"], 60, "{p:#}");
+    assert_eq!(c["rejected_samples"], 0, "{c:#}");
     let max_applied = p["max_abs_applied_torque_nm"].as_f64().expect("a finite number");
     assert!(max_applied.is_finite() && max_applied <= 200.0, "{max_applied}");
     assert!(c["metrics"]["max_abs_tau_m"].as_f64().unwrap() < 200.0);

@@ -155,17 +155,6 @@ fn wait_for_scenario(run_dir: &str) {
     }
 }
 
-fn wait_for_role(instance: &str, role: &str) -> i32 {
-    let t = std::time::Instant::now();
-    loop {
-        if let Some(line) = processes_of(instance).into_iter().find(|l| l.contains(&format!("flexjoint {role} "))) {
-            return line.split(':').next().unwrap().parse().unwrap();
-        }
-        assert!(t.elapsed() < Duration::from_secs(20), "no {role} process appeared: {:?}", processes_of(instance));
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
 #[test]
 fn two_instances_run_side_by_side_without_interfering() {
     let (a, b) = (TestInstance::new("twoA"), TestInstance::new("twoB"));

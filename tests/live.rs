@@ -137,7 +137,8 @@ fn a_foxglove_client_watches_every_topic_tunes_kp_and_the_mcap_records_the_chang
     for key in flexjoint_common::params::tunables(&Config::default()).iter().map(|k| k.to_string()) {
         assert!(all.contains(&key.as_str()), "{key} not served: {all:?}");
     }
-    let new_kp = 3.0;
+    // Lowered: it raises the delay margin, so the stability rule passes it on any host.
+    let new_kp = 0.5;
     assert_eq!(number(&seen["set_kp"]), Some(new_kp), "the set answers with the value in force");
     assert_eq!(number(&seen["kp_after"]), Some(new_kp));
     for r in seen["refusals"].as_array().unwrap() {

@@ -170,7 +170,9 @@ out.all = await get([]);
 out.kp_before = await get(["controller.kp"]);
 client.subscribeParameterUpdates(["controller.kp", "controller.mode"]);
 await sleep(50);
-out.set_kp = await set([{ name: "controller.kp", value: 3, type: "float64" }]);
+// Down from 1 to 0.5: a change that raises the loop's delay margin, which the stability rule lets
+// through whatever loop delay the run has measured (a raise could be refused on a loaded host).
+out.set_kp = await set([{ name: "controller.kp", value: 0.5, type: "float64" }]);
 out.kp_after = await get(["controller.kp"]);
 // A bare null (what JSON.stringify makes of NaN) is refused by the server before any handler:
 // an error status, no answer, nothing changed.
@@ -181,7 +183,7 @@ out.kp_after = await get(["controller.kp"]);
   out.null_refusal = out.status.slice(before);
 }
 // Refused with a message naming the key: NaN as a client types it (JSON has no NaN), out of
-// range, wrong type, unknown mode, unknown key.
+// range, wrong type, unknown mode, unknown key, a gain that destabilises the loop.
 out.refusals = [];
 for (const p of [
   { name: "controller.kp", value: "NaN" },
@@ -192,6 +194,8 @@ for (const p of [
   { name: "controller.mode", value: "pid" },
   { name: "controller.q_filter_time_constant_s", value: 0, type: "float64" },
   { name: "controller.gain", value: 1, type: "float64" },
+  // A valid float whose loop is unstable: refused by the stability rule (issue #25).
+  { name: "controller.kp", value: 1e308, type: "float64" },
 ]) {
   const before = out.status.length;
   const answer = await set([p]);

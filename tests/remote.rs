@@ -217,8 +217,8 @@ fn a_parameter_changed_in_the_remote_live_view_goes_through_the_controllers_vali
     assert!(status.success());
 
     let kp = |p: &Value| p.as_array().and_then(|a| a.first()).and_then(|v| v["value"].as_f64());
-    assert_eq!(kp(&seen["set_kp"]), Some(3.0), "{:#}", seen["set_kp"]);
-    assert_eq!(kp(&seen["kp_after"]), Some(3.0));
+    assert_eq!(kp(&seen["set_kp"]), Some(0.5), "{:#}", seen["set_kp"]);
+    assert_eq!(kp(&seen["kp_after"]), Some(0.5));
     // Every bad value refused with an error naming its key (the controller's validation).
     let refusals = seen["refusals"].as_array().unwrap();
     assert!(refusals.len() >= 5, "{refusals:#?}");
@@ -228,7 +228,17 @@ fn a_parameter_changed_in_the_remote_live_view_goes_through_the_controllers_vali
             r["status"].as_array().unwrap().iter().any(|s| s["message"].as_str().is_some_and(|m| m.contains(key)));
         assert!(named, "no error naming {key}: {r:#}");
     }
-    assert_eq!(kp(&seen["kp_end"]), Some(3.0), "the refusals left kp alone");
+    // The stability rule holds through this door too: kp = 1e308 is a float, and refused.
+    let unstable = refusals.iter().find(|r| r["sent"]["value"] == "1e+308").expect("kp = 1e308 sent");
+    assert!(
+        unstable["status"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|s| s["message"].as_str().is_some_and(|m| m.contains("is unstable"))),
+        "{unstable:#}"
+    );
+    assert_eq!(kp(&seen["kp_end"]), Some(0.5), "the refusals left kp alone");
     // The controller applied it: the stack's own record says so.
     let params = Command::new(mcap_python())
         .args([
@@ -242,7 +252,7 @@ fn a_parameter_changed_in_the_remote_live_view_goes_through_the_controllers_vali
         .unwrap();
     assert_eq!(
         String::from_utf8_lossy(&params.stdout).trim(),
-        "[1.0, 3.0]",
+        "[0.5, 1.0]",
         "{}",
         String::from_utf8_lossy(&params.stderr)
     );

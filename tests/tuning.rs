@@ -28,13 +28,15 @@ fn param_set_changes_the_running_controller_and_is_recorded() {
     };
     assert_eq!(first.trim(), "controller.kp = 1");
 
-    let o = param(&inst.name, &["set", "controller.kp", "3"]);
-    ok(&o, "param set controller.kp 3");
+    // Lowered (a raise of the delay margin): the stability rule passes it whatever loop delay the
+    // run has measured; a raise of kp could be refused on a loaded host (and is, below, at 1e308).
+    let o = param(&inst.name, &["set", "controller.kp", "0.5"]);
+    ok(&o, "param set controller.kp 0.5");
     let said = String::from_utf8_lossy(&o.stdout).trim().to_owned();
-    assert!(said.starts_with("parameter controller.kp: 1 -> 3 from cycle "), "{said}");
+    assert!(said.starts_with("parameter controller.kp: 1 -> 0.5 from cycle "), "{said}");
     let applied: u64 = said.rsplit(' ').next().unwrap().parse().unwrap();
 
-    // Refused, each naming the key; the controller keeps kp = 3.
+    // Refused, each naming the key; the controller keeps kp = 0.5.
     for (key, value) in [
         ("controller.kp", "nan"),
         ("controller.kp", "-1"),
@@ -43,14 +45,20 @@ fn param_set_changes_the_running_controller_and_is_recorded() {
         ("controller.mode", "pid"),
         ("controller.q_filter_time_constant_s", "0"),
         ("controller.gain", "1"),
+        // Valid values of the type, but the loop would be unstable (issue #25 item 2).
+        ("controller.kp", "1e308"),
+        ("controller.kd_s", "0"),
     ] {
         let o = param(&inst.name, &["set", key, value]);
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{key} = {value}: {err}");
         assert!(err.contains(key), "{key} = {value}: the refusal must name the key: {err}");
+        if value == "1e308" || (key == "controller.kd_s" && value == "0") {
+            assert!(err.contains("the torque loop is unstable under pd+dob"), "{key} = {value}: {err}");
+        }
     }
     let o = param(&inst.name, &["get", "controller.kp"]);
-    assert_eq!(String::from_utf8_lossy(&o.stdout).trim(), "controller.kp = 3");
+    assert_eq!(String::from_utf8_lossy(&o.stdout).trim(), "controller.kp = 0.5");
     ok(&param(&inst.name, &["set", "controller.mode", "pd"]), "param set controller.mode pd");
     let o = param(&inst.name, &["get"]);
     let all = String::from_utf8_lossy(&o.stdout);
@@ -82,21 +90,21 @@ fn param_set_changes_the_running_controller_and_is_recorded() {
         if e[i] == 0.0 && u[i] == 0.0 {
             continue; // a stale or shutdown cycle: no control law ran
         }
-        let kp = if (seq[i] as u64) < applied { 1.0 } else { 3.0 };
+        let kp = if (seq[i] as u64) < applied { 1.0 } else { 0.5 };
         let expected = kp * e[i] + 0.005 * (rd[i] - r[i]);
         assert!((u[i] - expected).abs() < 1e-9, "seq {}: u {} vs kp {kp}: {expected}", seq[i], u[i]);
         if kp == 1.0 { before += 1 } else { after += 1 }
     }
     assert!(before > 0 && after > 1000, "{before} cycles before the change, {after} after");
     // /controller/parameters (in force at the start and once per second, and at each change):
-    // kp 1, then 3 from `applied` on.
+    // kp 1, then 0.5 from `applied` on.
     let (kp, cycle) = (s("/controller/parameters.kp"), s("/controller/parameters.applied_cycle"));
-    let first_3 = kp.iter().position(|&k| k == 3.0).expect("kp = 3 recorded");
+    let first_new = kp.iter().position(|&k| k == 0.5).expect("kp = 0.5 recorded");
     assert!(
-        first_3 > 0 && kp[..first_3].iter().all(|&k| k == 1.0) && kp[first_3..].iter().all(|&k| k == 3.0),
+        first_new > 0 && kp[..first_new].iter().all(|&k| k == 1.0) && kp[first_new..].iter().all(|&k| k == 0.5),
         "{kp:?}"
     );
-    assert_eq!(cycle[first_3], applied as f64);
+    assert_eq!(cycle[first_new], applied as f64);
     let log: Vec<&str> = c["series"]["/log.message"].as_array().unwrap().iter().filter_map(|v| v.as_str()).collect();
     assert!(log.contains(&said.as_str()), "the applied change is a /log line: {log:?}");
     // A refusal by the controller is a /log warning too (an unknown key is refused by `param`

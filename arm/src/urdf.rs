@@ -134,6 +134,19 @@ pub enum LoadError {
         /// What is wrong.
         reason: String,
     },
+    /// A revolute joint whose `<limit>` effort or velocity is not a finite number > 0 (the URDF
+    /// requires both; 0 would silently mean "no limit" or "no authority").
+    #[error(
+        "joint {joint:?}: <limit> effort {effort_nm} Nm and velocity {velocity_rad_per_s} rad/s must both be finite and > 0 (a revolute joint's rating)"
+    )]
+    InvalidRating {
+        /// The joint.
+        joint: String,
+        /// Its effort (Nm).
+        effort_nm: f64,
+        /// Its velocity (rad/s).
+        velocity_rad_per_s: f64,
+    },
     /// A degree of freedom moves nothing with mass (M(q) would be singular).
     #[error(
         "joint {joint:?} moves a body without mass or with a singular inertia (mass {mass_kg} kg): M(q) would be singular"
@@ -175,8 +188,9 @@ impl ArmModel {
     /// the root link; change it with [`ArmModel::with_gravity_magnitude`]).
     pub fn from_urdf_file(path: impl AsRef<Path>, chain: &Chain) -> Result<ArmModel, LoadError> {
         let path = path.as_ref();
-        let text =
-            std::fs::read_to_string(path).map_err(|source| LoadError::Read { path: path.to_path_buf(), source })?;
+        // A regular file within a bound (a FIFO or /dev/zero named as the URDF is refused).
+        let text = flexjoint_files::read_bounded_to_string(path, flexjoint_files::MAX_URDF_BYTES)
+            .map_err(|source| LoadError::Read { path: path.to_path_buf(), source })?;
         Self::from_urdf_str(&text, chain)
     }
 
@@ -235,6 +249,19 @@ fn link_inertia(link: &urdf_rs::Link) -> Result<SpatialInertia, LoadError> {
             reason: format!(
                 "inertia (ixx {}, ixy {}, ixz {}, iyy {}, iyz {}, izz {}) kg m^2 is not positive definite",
                 t.ixx, t.ixy, t.ixz, t.iyy, t.iyz, t.izz
+            ),
+        });
+    }
+    // A rigid body's principal moments obey the triangle inequality (I1 <= I2 + I3, each way:
+    // I1 + I2 - I3 = 2 ∫ z² dm >= 0); a tensor that breaks it is positive definite but no body's.
+    let mut p = i.symmetric_eigenvalues();
+    p.as_mut_slice().sort_by(f64::total_cmp);
+    if p[2] > (p[0] + p[1]) * (1.0 + 1e-9) {
+        return Err(LoadError::InvalidInertia {
+            link: link.name.clone(),
+            reason: format!(
+                "inertia (ixx {}, iyy {}, izz {}; principal {:.4e}, {:.4e}, {:.4e}) kg m^2 breaks the triangle inequality ({:.4e} > {:.4e} + {:.4e}): no rigid body has it",
+                t.ixx, t.iyy, t.izz, p[0], p[1], p[2], p[2], p[0], p[1]
             ),
         });
     }
@@ -391,6 +418,14 @@ fn build(robot: &urdf_rs::Robot, chain: &Chain) -> Result<ArmModel, LoadError> {
                                 joint: joint.name.clone(),
                                 lower_rad: lim.lower,
                                 upper_rad: lim.upper,
+                            });
+                        }
+                        let rated = |v: f64| v.is_finite() && v > 0.0;
+                        if !(rated(lim.effort) && rated(lim.velocity)) {
+                            return Err(LoadError::InvalidRating {
+                                joint: joint.name.clone(),
+                                effort_nm: lim.effort,
+                                velocity_rad_per_s: lim.velocity,
                             });
                         }
                         JointLimits {

@@ -175,6 +175,17 @@ fn physically_invalid_inertials() {
     let massless_with_inertia =
         r#"<inertial><mass value="0"/><inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/></inertial>"#;
     assert!(matches!(err(&one_joint(GOOD_JOINT, massless_with_inertia)), LoadError::InvalidInertia { .. }));
+    // Positive definite, but no rigid body's (issue #25): ixx 10 > iyy + izz = 0.1.
+    let triangle =
+        r#"<inertial><mass value="1"/><inertia ixx="10" ixy="0" ixz="0" iyy="0.05" iyz="0" izz="0.05"/></inertial>"#;
+    let e = err(&one_joint(GOOD_JOINT, triangle));
+    assert!(matches!(&e, LoadError::InvalidInertia { link, .. } if link == "l"), "{e}");
+    assert!(e.to_string().contains("breaks the triangle inequality"), "{e}");
+    // On the edge (a thin rod about its axis: I1 = I2 + I3 with I3 -> 0, here a flat plate,
+    // izz = ixx + iyy exactly) it is a body.
+    let plate =
+        r#"<inertial><mass value="1"/><inertia ixx="0.04" ixy="0" ixz="0" iyy="0.06" iyz="0" izz="0.1"/></inertial>"#;
+    ArmModel::from_urdf_str(&one_joint(GOOD_JOINT, plate), &Chain::Auto).unwrap();
     // A joint that moves only a massless frame: M would be singular.
     let e = err(&one_joint(GOOD_JOINT, ""));
     assert!(matches!(&e, LoadError::MasslessBody { joint, mass_kg } if joint == "j" && *mass_kg == 0.0), "{e}");
@@ -189,6 +200,14 @@ fn malformed_joints() {
         err(&one_joint(swapped, GOOD_INERTIAL)),
         LoadError::InvalidLimits { lower_rad: 1.0, upper_rad: -1.0, .. }
     ));
+    // A revolute joint's rating must be given (issue #25: effort = 0 passed, silently "no limit").
+    for (effort, velocity) in [("0", "1"), ("1", "0"), ("-5", "1"), ("NaN", "1")] {
+        let unrated = format!(
+            r#"type="revolute"><axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="{effort}" velocity="{velocity}"/"#
+        );
+        let e = err(&one_joint(&unrated, GOOD_INERTIAL));
+        assert!(matches!(&e, LoadError::InvalidRating { joint, .. } if joint == "j"), "{effort}/{velocity}: {e}");
+    }
     let nan_origin = r#"type="revolute"><origin xyz="NaN 0 0"/><axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="1" velocity="1"/"#;
     let e = err(&one_joint(nan_origin, GOOD_INERTIAL));
     assert!(matches!(&e, LoadError::NonFinite { element } if element.contains("\"j\"")), "{e}");

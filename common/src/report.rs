@@ -108,6 +108,11 @@ pub enum ControllerEnd {
     /// The plant stopped publishing mid-run without a SHUTDOWN sample, for this many seconds
     /// (it died or hangs); the controller commanded zero torque meanwhile. A failed run.
     PlantSilent(f64),
+    /// Samples of a second sensor publisher (a second plant, a driver started twice) arrived while
+    /// the plant the controller follows was connected: refused, never used, and the run ended with
+    /// a SHUTDOWN command (one plant per controller; the controller cannot tell which stream is
+    /// the joint's). A failed run.
+    SecondSensorSource,
 }
 
 /// The controller's loop counters and histograms (also `controller_timing` of `launch --json`).
@@ -130,6 +135,10 @@ pub struct ControllerTiming {
     pub sensor_seq_gaps: u64,
     /// Sensor samples rejected as implausible.
     pub rejected_samples: u64,
+    /// Sensor samples refused from a second publisher (one plant per controller; the first ends
+    /// the run, [`ControllerEnd::SecondSensorSource`]).
+    #[serde(default)]
+    pub sensor_samples_from_second_publisher: u64,
     /// Loans, sends or notifications that iceoryx2 refused inside the loop (0 in a healthy run).
     pub publish_failures: u64,
     /// Wake-up latency: actual wake − deadline [ns].
@@ -394,7 +403,8 @@ pub enum ReportError {
 /// Read one report file back as its struct.
 pub fn read<T: serde::de::DeserializeOwned>(path: &std::path::Path) -> Result<T, ReportError> {
     let p = || path.display().to_string();
-    let text = std::fs::read(path).map_err(|source| ReportError::Read { path: p(), source })?;
+    let text = flexjoint_files::read_bounded(path, flexjoint_files::MAX_REPORT_BYTES)
+        .map_err(|source| ReportError::Read { path: p(), source })?;
     serde_json::from_slice(&text).map_err(|source| ReportError::Parse { path: p(), source })
 }
 

@@ -152,11 +152,13 @@ pub fn read_run_trace(path: &Path) -> Result<(RunSummary, Vec<TraceRow>), ReadEr
 fn open_file(path: &Path, name: &str) -> Result<(File, u64), ReadError> {
     use std::os::unix::io::AsRawFd;
     let io = |source| ReadError::Io { path: name.to_owned(), source };
-    let f = File::open(path).map_err(io)?;
-    let m = f.metadata().map_err(io)?;
-    if !m.is_file() {
-        return Err(ReadError::NotAFile(name.to_owned()));
-    }
+    // Opened without blocking (a FIFO's open would wait for a writer), then checked on the
+    // descriptor itself.
+    let (f, m) = match flexjoint_files::open_regular(path) {
+        Ok(x) => x,
+        Err(e) if e.kind() == std::io::ErrorKind::InvalidInput => return Err(ReadError::NotAFile(name.to_owned())),
+        Err(e) => return Err(io(e)),
+    };
     // SAFETY: flock on the descriptor of a file we opened; released when it is closed.
     if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_SH | libc::LOCK_NB) } != 0 {
         return Err(ReadError::BeingWritten(name.to_owned()));

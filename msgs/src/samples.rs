@@ -346,6 +346,10 @@ pub enum ParamValue {
 impl std::fmt::Display for ParamValue {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
+            // Out-of-scale magnitudes in exponent form (1e308, not 309 digits).
+            ParamValue::Number(v) if *v != 0.0 && v.is_finite() && !(1e-5..1e15).contains(&v.abs()) => {
+                write!(f, "{v:e}")
+            }
             ParamValue::Number(v) => write!(f, "{v}"),
             ParamValue::Text(t) => write!(f, "{t:?}"),
         }
@@ -613,6 +617,38 @@ impl SeqGaps {
     /// Samples lost so far.
     pub fn gaps(&self) -> u64 {
         self.gaps
+    }
+}
+
+/// One source per input: a receiver takes the samples of the first publisher it hears and refuses
+/// those of any other while that one is connected (the plant: one commander per actuator; the
+/// controller: one plant per controller). When the accepted publisher is gone (a process restarted
+/// after a crash: its dead port is removed when the new node is created), the next publisher is
+/// accepted. No allocation; `connected` is asked only about the accepted publisher, and only when
+/// a sample of another one arrives.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SolePublisher {
+    accepted: Option<u128>,
+    /// Samples refused from a second publisher.
+    pub foreign: u64,
+}
+
+impl SolePublisher {
+    /// Whether a sample of `publisher` is taken; `connected` tells whether a publisher id is
+    /// still connected (see the type's docs).
+    #[inline]
+    pub fn admits(&mut self, publisher: u128, connected: impl Fn(u128) -> bool) -> bool {
+        match self.accepted {
+            Some(a) if a == publisher => true,
+            Some(a) if connected(a) => {
+                self.foreign += 1;
+                false
+            }
+            _ => {
+                self.accepted = Some(publisher);
+                true
+            }
+        }
     }
 }
 

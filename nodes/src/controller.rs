@@ -245,6 +245,17 @@ impl Ports {
         send_counted(port, value, &self.failures)
     }
 
+    /// Whether the sensor publisher `id` is still connected.
+    fn sensor_publisher_connected(&self, id: u128) -> bool {
+        services::has_publisher(&self._services._data.0, id)
+    }
+
+    /// Who publishes sensor samples now (`plant-sim (pid N)`, ...), for the message that names a
+    /// second source.
+    pub fn sensor_publishers(&self) -> String {
+        services::publisher_owners(&self._node, &self._services._data.0).join(", ")
+    }
+
     /// Loans, sends and notifications refused so far.
     pub fn failures(&self) -> u64 {
         self.failures.get()
@@ -282,7 +293,7 @@ impl ControllerIo for Ports {
     fn newest_sensor(&self, st: &mut LoopState) -> Option<JointSensorSample> {
         let mut newest = None;
         while let Ok(Some(s)) = self.sensor_sub.receive() {
-            st.offer(s.header().publisher_id().value(), &s, &mut newest);
+            st.offer(s.header().publisher_id().value(), |id| self.sensor_publisher_connected(id), &s, &mut newest);
         }
         newest
     }
@@ -314,9 +325,14 @@ impl ControllerIo for Ports {
     }
     #[inline]
     fn next_sensor(&self, st: &mut LoopState) -> Option<JointSensorSample> {
-        let sample = self.sensor_sub.receive().ok().flatten()?;
-        st.saw(sample.header().publisher_id().value(), sample.seq);
-        Some(*sample)
+        loop {
+            let sample = self.sensor_sub.receive().ok().flatten()?;
+            let publisher = sample.header().publisher_id().value();
+            if st.admit(publisher, |id| self.sensor_publisher_connected(id)) {
+                st.saw(publisher, sample.seq);
+                return Some(*sample);
+            }
+        }
     }
     fn refuse_requests(&self, why: &str) -> u64 {
         let mut loans = 0;
@@ -381,7 +397,12 @@ pub fn run(
     let mut companion = None;
     if !opts.lockstep {
         // Spawned before the loop thread is pinned and raised: the companion keeps normal priority.
-        match companion::spawn(cfg, cycle.specs().clone(), cfg.realtime.logger_cpu, 1_000_000_000) {
+        // The arm's model for the stability rule on live changes, read once here, not per change.
+        let arm = match &cfg.arm {
+            Some(_) => Some(flexjoint_sim::setup::load_arm(cfg)?.0),
+            None => None,
+        };
+        match companion::spawn(cfg, cycle.specs().clone(), arm, cfg.realtime.logger_cpu, 1_000_000_000) {
             Ok((link, thread)) => {
                 for r in &thread.rt.refusals {
                     log.warn(&format!("companion thread: {r}"));
@@ -425,7 +446,18 @@ pub fn run(
     if let ControllerEnd::PlantSilent(secs) = end {
         log.error(&format!("plant silent for {secs} s: sensor samples stopped without a SHUTDOWN sample"));
     }
-    if let ControllerEnd::Signal(_) | ControllerEnd::CycleLimit | ControllerEnd::PlantSilent(_) = end {
+    if end == ControllerEnd::SecondSensorSource {
+        log.error(&format!(
+            "a second sensor source on this instance ({} samples refused; publishers now: {}): one plant per controller, so the run is ended and the plant told to shut down",
+            st.source.foreign,
+            ports.sensor_publishers()
+        ));
+    }
+    if let ControllerEnd::Signal(_)
+    | ControllerEnd::CycleLimit
+    | ControllerEnd::PlantSilent(_)
+    | ControllerEnd::SecondSensorSource = end
+    {
         // Tell the plant: a command flagged SHUTDOWN with zero torque.
         let cmd = MotorCommand {
             seq: cycle.commands_issued(),
@@ -467,6 +499,7 @@ pub fn run(
             cycles_without_new_sample: st.no_new_sample,
             sensor_seq_gaps: st.gaps.gaps(),
             rejected_samples: cycle.rejected_samples() + st.rejected,
+            sensor_samples_from_second_publisher: st.source.foreign,
             publish_failures: ports.failures(),
             wake_latency: Percentiles::of(&hist.wake_latency),
             period: Percentiles::of(&hist.period),

@@ -289,7 +289,9 @@ pub(crate) fn attachments(dir: &Path) -> Vec<(String, String, Vec<u8>)> {
                 Some("json") => "application/json",
                 _ => continue,
             };
-            if let (Some(name), Ok(data)) = (p.file_name().and_then(|n| n.to_str()), std::fs::read(&p)) {
+            // Regular files within a bound only: a FIFO or device under a report's name is skipped.
+            let data = flexjoint_files::read_bounded(&p, flexjoint_files::MAX_REPORT_BYTES);
+            if let (Some(name), Ok(data)) = (p.file_name().and_then(|n| n.to_str()), data) {
                 out.push((name.to_owned(), media.to_owned(), data));
             }
         }

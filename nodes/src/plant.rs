@@ -17,7 +17,7 @@
 //! identical to the last bit.
 //!
 //! # The rules for commands, one for every joint count
-//! - *One actuator, one commander* ([`Commander`]): commands from a second publisher while the
+//! - *One actuator, one commander* ([`SolePublisher`]): commands from a second publisher while the
 //!   accepted one is connected are rejected, counted and flagged.
 //! - A command from the commander flagged SHUTDOWN ends the run, whatever it carries.
 //! - Every other command is checked as it is received: implausible (non-finite, absurd) or for
@@ -40,7 +40,7 @@ use flexjoint_common::config::Config;
 pub use flexjoint_common::report::{PlantEnd, PlantReport};
 use flexjoint_common::report::{PlantTiming, RtSettings, RunMode};
 use flexjoint_common::samples::{
-    JointSensorSample, LogLevel, MotorCommand, PlantTruth, SeqGaps, command_flags, sensor_status,
+    JointSensorSample, LogLevel, MotorCommand, PlantTruth, SeqGaps, SolePublisher, command_flags, sensor_status,
 };
 use flexjoint_common::signals::termination_requested;
 use flexjoint_common::timing::{Percentiles, new_histogram, percentile_table};
@@ -390,40 +390,11 @@ impl PlantIo for Ports {
     }
 }
 
-/// One actuator, one commander: the plant takes commands from the first publisher it hears and
-/// rejects those of any other while that one is connected. When the accepted publisher is gone (a
-/// controller restarted after a crash: its dead port is removed when the new node is created),
-/// the next publisher is accepted.
-#[derive(Debug, Default)]
-pub struct Commander {
-    accepted: Option<u128>,
-    /// Commands rejected from a second publisher.
-    pub foreign: u64,
-}
-
-impl Commander {
-    /// Whether a command of `publisher` is taken; `connected` tells whether a publisher id is
-    /// still connected (see the type's docs).
-    pub fn admits(&mut self, publisher: u128, connected: impl Fn(u128) -> bool) -> bool {
-        match self.accepted {
-            Some(a) if a == publisher => true,
-            Some(a) if connected(a) => {
-                self.foreign += 1;
-                false
-            }
-            _ => {
-                self.accepted = Some(publisher);
-                true
-            }
-        }
-    }
-}
-
 /// The plant's counters.
 #[derive(Debug, Default)]
 pub struct Stats {
     /// The one-commander rule and its rejections.
-    pub commander: Commander,
+    pub commander: SolePublisher,
     /// Samples published.
     pub published: u64,
     /// Commands applied.
@@ -931,7 +902,7 @@ mod tests {
             assert_eq!(kinds, ["good", "rejected", "rejected"], "N = {joints}");
             assert_eq!(plant.rejected_commands(), 2);
             // A second publisher while the first is connected.
-            let mut c = Commander::default();
+            let mut c = SolePublisher::default();
             assert!(c.admits(1, |_| true));
             assert!(!c.admits(2, |id| id == 1));
             assert!(c.admits(2, |_| false), "the first is gone: the next is accepted");

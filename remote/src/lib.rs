@@ -115,6 +115,9 @@ pub fn zenoh_config(p: &ZenohParams, at: &Endpoints) -> Result<zenoh::Config, Re
     let mut c = if p.config_file.is_empty() {
         zenoh::Config::default()
     } else {
+        // Zenoh reads the file itself: hand it only a regular file within the bound.
+        flexjoint_files::read_bounded(std::path::Path::new(&p.config_file), flexjoint_files::MAX_CONFIG_BYTES)
+            .map_err(|e| RemoteError::ConfigFile { path: p.config_file.clone(), message: e.to_string() })?;
         zenoh::Config::from_file(&p.config_file)
             .map_err(|e| RemoteError::ConfigFile { path: p.config_file.clone(), message: e.to_string() })?
     };

@@ -14,6 +14,10 @@
 //!   arm's next RNEA), the controller process's whole cycle without iceoryx2.
 //! - `N/simulate_1s`: `flexjoint simulate` of the preset for 1 s (1000 periods); with
 //!   `Throughput::Elements(1000)`, periods per second / 1000 = the real-time factor.
+//! - `N/stability_rule`: what the controller's companion thread does for a live parameter change
+//!   before it accepts it (issue #25): every joint's loop linearised at the nominal pose
+//!   (`analysis::joint_loops_of`, the arm's model already loaded) and checked stable for every
+//!   loop delay up to the preset's `controller.min_delay_margin_s` (`analysis::check_loops`).
 //!
 //! Results and method: BENCHMARKS.md ("One stack for N joints").
 
@@ -23,7 +27,7 @@ use flexjoint_common::config::Config;
 use flexjoint_common::samples::MotorCommand;
 use flexjoint_plant_sim::{JointPlant, Plant, PlantModel};
 use flexjoint_sim::arm::ArmPlant;
-use flexjoint_sim::{setup, simulate};
+use flexjoint_sim::{analysis, setup, simulate};
 use std::hint::black_box;
 
 fn preset(name: &str) -> Config {
@@ -46,6 +50,15 @@ fn joints(c: &mut Criterion) {
         } else {
             bench(&mut g, &cfg, Plant::new(JointPlant::new(&cfg)));
         }
+        let model = cfg.arm.as_ref().map(|_| setup::load_arm(&cfg).expect("the preset's URDF").0);
+        g.throughput(Throughput::Elements(1));
+        g.bench_function("stability_rule", |b| {
+            b.iter(|| {
+                let loops = analysis::joint_loops_of(black_box(&cfg), model.as_ref());
+                analysis::check_loops(&loops, cfg.controller.mode, cfg.controller.min_delay_margin_s, "bench")
+                    .expect("the preset's gains pass")
+            })
+        });
         g.finish();
     }
 }

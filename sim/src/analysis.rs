@@ -237,9 +237,23 @@ fn radii(jl: &JointLoop, mode: ControlMode, delay_s: f64) -> (f64, Option<f64>, 
     radii_with_gain(jl, mode, delay_s, 1.0)
 }
 
+/// Bound on the Schur decomposition's iterations (a well-scaled loop needs a few dozen).
+const SCHUR_MAX_ITERATIONS: usize = 10_000;
+
 fn radii_with_gain(jl: &JointLoop, mode: ControlMode, delay_s: f64, gain: f64) -> (f64, Option<f64>, Vec<Complex64>) {
     let t = jl.cfg.timing.period_s;
-    let poles: Vec<Complex64> = closed_loop(jl, mode, delay_s, gain).complex_eigenvalues().iter().copied().collect();
+    let m = closed_loop(jl, mode, delay_s, gain);
+    // Gains far out of scale (kp = 1e308) make the matrix non-finite or its Schur iteration never
+    // converge (nalgebra's default iterates without bound): such a loop is not shown stable.
+    let schur = if m.iter().all(|v| v.is_finite()) {
+        nalgebra::linalg::Schur::try_new(m, f64::EPSILON, SCHUR_MAX_ITERATIONS)
+    } else {
+        None
+    };
+    let Some(schur) = schur else {
+        return (f64::INFINITY, None, Vec::new());
+    };
+    let poles: Vec<Complex64> = schur.complex_eigenvalues().iter().copied().collect();
     let torque = poles.iter().filter(|p| !is_pendulum(p, t)).map(|p| p.norm()).fold(0.0, f64::max);
     let pendulum = poles.iter().filter(|p| is_pendulum(p, t)).map(|p| p.norm()).reduce(f64::max);
     (torque, pendulum, poles)
@@ -459,14 +473,25 @@ pub fn arm_joint_loops(cfg: &Config, model: &ArmModel) -> Vec<ArmJointLoop> {
 /// ([`arm_joint_loops`]; its URDF is loaded here).
 pub fn joint_loops(cfg: &Config) -> Result<Vec<ArmJointLoop>, crate::SetupError> {
     Ok(match &cfg.arm {
-        None => vec![ArmJointLoop {
+        None => joint_loops_of(cfg, None),
+        Some(_) => arm_joint_loops(cfg, &crate::setup::load_arm(cfg)?.0),
+    })
+}
+
+/// [`joint_loops`] with the arm's model already loaded (`None` for the paper's joint): what a
+/// controller checks a live change with, without reading its URDF again. Panics if `cfg` has an
+/// `[arm]` and `arm` is `None` or of another joint count.
+pub fn joint_loops_of(cfg: &Config, arm: Option<&ArmModel>) -> Vec<ArmJointLoop> {
+    match arm {
+        None if cfg.arm.is_none() => vec![ArmJointLoop {
             name: "joint".to_owned(),
             cfg: cfg.clone(),
             gravity_stiffness_nm_per_rad: JointLoop::one_joint(cfg).gravity_stiffness_nm_per_rad,
             compensated: false,
         }],
-        Some(_) => arm_joint_loops(cfg, &crate::setup::load_arm(cfg)?.0),
-    })
+        None => panic!("joint_loops_of: an [arm] config needs its model"),
+        Some(model) => arm_joint_loops(cfg, model),
+    }
 }
 
 /// The stack's delay margin in its configured mode [s]: the smallest of its joints' (the paper's
@@ -481,6 +506,101 @@ pub fn stack_delay_margin_s(cfg: &Config) -> Option<f64> {
         smallest = Some(smallest.map_or(d, |s| s.min(d)));
     }
     smallest
+}
+
+/// Why gains may not move the joints (issue #25): the rule every controller's gains must meet
+/// before they are used — at the start of a controller (the config file) and for every live change
+/// (`flexjoint param`, the live view, Zenoh), which all go through the controller's companion.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum UnsafeLoop {
+    /// The linearised torque loop is unstable with no delay at all.
+    #[error("{joint}: the torque loop is unstable under {mode} (largest |pole| {radius:.3} >= 1 at zero loop delay)")]
+    Unstable {
+        /// The joint's name (`joint` for the paper's one).
+        joint: String,
+        /// The control mode.
+        mode: ControlMode,
+        /// Largest |λ| of the torque-loop poles.
+        radius: f64,
+    },
+    /// Stable, but the delay margin is below what the loop must tolerate.
+    #[error(
+        "{joint}: the torque loop under {mode} is stable only up to {margin_us:.0} us of loop delay, below the {required_us:.0} us required ({why})"
+    )]
+    MarginTooSmall {
+        /// The joint's name.
+        joint: String,
+        /// The control mode.
+        mode: ControlMode,
+        /// Its delay margin [µs].
+        margin_us: f64,
+        /// The delay it must tolerate [µs].
+        required_us: f64,
+        /// Where that requirement comes from (the configured floor, the measured loop delay).
+        why: String,
+    },
+    /// The analysis does not model this config, so the rule cannot be shown to hold.
+    #[error("the loop cannot be checked for stability: {0}")]
+    NotAnalysable(String),
+}
+
+/// Check the stability rule on every joint loop `loops` of a config run in `mode`: each torque
+/// loop stable, and stable for every loop delay up to `required_delay_s` (scanned from 0 in steps
+/// of T/100, or of a 200th of the requirement if that is coarser, so a loop that loses stability
+/// below it is found; the margin reported is bisected). `why` says where the requirement comes from, for the message. Cost: one eigenvalue
+/// problem per step and joint (BENCHMARKS.md); the controller runs it off its real-time thread.
+pub fn check_loops(
+    loops: &[ArmJointLoop],
+    mode: ControlMode,
+    required_delay_s: f64,
+    why: &str,
+) -> Result<(), UnsafeLoop> {
+    for l in loops {
+        let jl = l.as_loop();
+        if jl.cfg.controller.torque_rate_source != TorqueRateSource::Encoders {
+            return Err(UnsafeLoop::NotAnalysable(AnalysisError::UnsupportedRateSource.to_string()));
+        }
+        let (r0, _, _) = radii(&jl, mode, 0.0);
+        // (NaN counts as unstable)
+        let stable = |r: f64| r < 1.0;
+        if !stable(r0) {
+            return Err(UnsafeLoop::Unstable { joint: l.name.clone(), mode, radius: r0 });
+        }
+        // T/100 as `analyze` scans, at most 200 steps (a requirement of many periods, a fast loop).
+        let step = (jl.cfg.timing.period_s / 100.0).max(required_delay_s / 200.0);
+        let (mut lo, mut d) = (0.0, step.min(required_delay_s));
+        while lo < required_delay_s {
+            if !stable(radii(&jl, mode, d).0) {
+                let (mut a, mut b) = (lo, d);
+                for _ in 0..40 {
+                    let mid = 0.5 * (a + b);
+                    if radii(&jl, mode, mid).0 < 1.0 { a = mid } else { b = mid }
+                }
+                return Err(UnsafeLoop::MarginTooSmall {
+                    joint: l.name.clone(),
+                    mode,
+                    margin_us: a * 1e6,
+                    required_us: required_delay_s * 1e6,
+                    why: why.to_owned(),
+                });
+            }
+            lo = d;
+            d = (d + step).min(required_delay_s);
+        }
+    }
+    Ok(())
+}
+
+/// The stability rule for `cfg` as a config file gives it: every joint's loop stable with a delay
+/// margin of at least `controller.min_delay_margin_s`. Nothing to check when no control law runs
+/// (an arm's `free` scenario).
+pub fn check_config_stability(cfg: &Config) -> Result<(), crate::SetupError> {
+    if !cfg.runs_control_law() {
+        return Ok(());
+    }
+    let loops = joint_loops(cfg)?;
+    let floor = cfg.controller.min_delay_margin_s;
+    check_loops(&loops, cfg.controller.mode, floor, "controller.min_delay_margin_s").map_err(Into::into)
 }
 
 #[cfg(test)]
@@ -525,5 +645,65 @@ mod tests {
         damped.joint.link_damping_nms_per_rad = 0.02;
         let r2 = analyze(&damped, ControlMode::PdDob).unwrap().pendulum_radius.unwrap();
         assert!(r2 < 1.0, "bl = 0.02 damps it: {r2}");
+    }
+
+    #[test]
+    fn the_stability_rule_passes_the_shipped_gains_and_refuses_unstable_ones() {
+        let c = Config::default();
+        check_config_stability(&c).unwrap();
+        for (what, edit) in [
+            ("kp = 1e308", (|c: &mut Config| c.controller.kp = 1e308) as fn(&mut Config)),
+            ("kd = 0", |c: &mut Config| c.controller.kd_s = 0.0),
+        ] {
+            let mut bad = Config::default();
+            edit(&mut bad);
+            match check_config_stability(&bad) {
+                Err(crate::SetupError::UnsafeLoop(UnsafeLoop::Unstable { joint, radius, .. })) => {
+                    assert_eq!(joint, "joint");
+                    assert!(radius >= 1.0, "{what}: {radius}");
+                }
+                other => panic!("{what}: {other:?}"),
+            }
+        }
+        let mut filtered = Config::default();
+        filtered.controller.torque_rate_source = TorqueRateSource::FilteredDifference;
+        assert!(matches!(
+            check_config_stability(&filtered),
+            Err(crate::SetupError::UnsafeLoop(UnsafeLoop::NotAnalysable(_)))
+        ));
+    }
+
+    /// The rule's margin is the analysis's: asked for more delay than the loop tolerates, it names
+    /// the delay margin `analyze` finds (bisected the same way) and the requirement; asked for a
+    /// little less, it passes.
+    #[test]
+    fn the_stability_rule_refuses_a_margin_below_the_requirement_with_the_figures() {
+        for mode in [ControlMode::Pd, ControlMode::PdDob] {
+            let c = cfg(mode);
+            let margin_s = analyze(&c, mode).unwrap().delay_margin_s.unwrap();
+            let loops = joint_loops(&c).unwrap();
+            check_loops(&loops, mode, 0.99 * margin_s, "test").unwrap();
+            match check_loops(&loops, mode, 1.01 * margin_s, "test") {
+                Err(UnsafeLoop::MarginTooSmall { margin_us, required_us, why, .. }) => {
+                    assert!((margin_us - margin_s * 1e6).abs() < 0.01, "{mode}: {margin_us} vs {}", margin_s * 1e6);
+                    assert!((required_us - 1.01 * margin_s * 1e6).abs() < 1e-6);
+                    assert_eq!(why, "test");
+                }
+                other => panic!("{mode}: {other:?}"),
+            }
+        }
+    }
+
+    /// An arm's joints are checked with the model read once ([`joint_loops_of`]) exactly as
+    /// [`joint_loops`] reads it; the shipped presets pass.
+    #[test]
+    fn the_stability_rule_checks_every_joint_of_the_shipped_arms() {
+        for preset in ["panda", "two-link", "chain20"] {
+            let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../config/{preset}.toml"));
+            let c = Config::from_file(&path).unwrap();
+            let model = crate::setup::load_arm(&c).unwrap().0;
+            assert_eq!(joint_loops_of(&c, Some(&model)), joint_loops(&c).unwrap(), "{preset}");
+            check_config_stability(&c).unwrap_or_else(|e| panic!("{preset}: {e}"));
+        }
     }
 }

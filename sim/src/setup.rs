@@ -53,6 +53,9 @@ pub enum SetupError {
         /// The URDF joints' names, in chain order.
         names: String,
     },
+    /// The controller's gains fail the stability rule (docs/FAULTS.md, "Who may move the joints").
+    #[error("unsafe gains: {0}")]
+    UnsafeLoop(#[from] crate::analysis::UnsafeLoop),
     /// An initial link angle outside its joint's URDF position limits.
     #[error(
         "invalid value for `scenario.initial_link_angles_rad`: joint {joint} ({name}) at {q_rad} rad is outside its URDF limits [{lower_rad}, {upper_rad}] rad"
@@ -93,6 +96,7 @@ impl SetupError {
                 format!("arm.joint[{}].{key}", joint + 1)
             }
             SetupError::Params(FlexParamsError::JointCount { .. }) => "arm.joint".to_owned(),
+            SetupError::UnsafeLoop(_) => "controller".to_owned(),
         }
     }
 }

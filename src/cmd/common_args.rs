@@ -67,3 +67,21 @@ pub fn warn_about(cfg: &Config) {
         errln!("flexjoint: WARNING: {w}");
     }
 }
+
+/// The stability rule on the gains (docs/FAULTS.md, "Who may move the joints"): every joint's
+/// linearised torque loop stable with a delay margin of at least `controller.min_delay_margin_s`.
+/// For what commands the joints (launch, the controller) a refusal is a bad config (exit 2); a
+/// config the analysis cannot model (`torque_rate_source = "filtered_difference"`) is warned about
+/// loudly and runs unchecked.
+pub fn check_gains(cfg: &Config) -> Result<(), flexjoint_sim::SetupError> {
+    use flexjoint_sim::{SetupError, analysis::UnsafeLoop};
+    match flexjoint_sim::analysis::check_config_stability(cfg) {
+        Err(SetupError::UnsafeLoop(UnsafeLoop::NotAnalysable(why))) => {
+            errln!(
+                "flexjoint: WARNING: the gains are not checked for stability ({why}): they may destabilise the joints"
+            );
+            Ok(())
+        }
+        r => r,
+    }
+}

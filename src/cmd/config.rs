@@ -32,6 +32,10 @@ pub fn run(c: ConfigCommand) -> Result<ExitCode> {
         ConfigCommand::Check { file } => {
             let cfg = Config::from_file(&file)?;
             super::common_args::warn_about(&cfg);
+            // What the processes build (an arm against its URDF) and the gains' stability rule:
+            // `config check` refuses what `launch` would.
+            flexjoint_sim::setup::check(&cfg)?;
+            super::common_args::check_gains(&cfg)?;
             outln!("{}: valid", file.display());
         }
     }

@@ -2,9 +2,11 @@
 //!
 //! It opens the same service as the real publisher (a second publisher is allowed on the sensor
 //! and command topics for exactly this) and sends bad samples: NaN, infinity, or absurdly large
-//! values. The receivers must reject and count them; none may reach the actuator. Also, for the
-//! one-commander and shutdown tests: plausible commands from this second publisher (`rogue`), and
-//! samples flagged SHUTDOWN (`--shutdown`).
+//! values. The receivers must refuse and count them; none may reach the actuator. Being a second
+//! publisher, it meets the one-source rules first: the plant rejects its commands as a second
+//! commander's (whatever they carry), and the controller takes its first sensor sample as a
+//! second sensor source and ends the run (docs/FAULTS.md). Also, for those tests: plausible
+//! commands from this second publisher (`rogue`), and samples flagged SHUTDOWN (`--shutdown`).
 
 use anyhow::{Result, anyhow};
 use clap::{Args, ValueEnum};

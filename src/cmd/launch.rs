@@ -157,6 +157,7 @@ fn spawn(role: &'static str, args: &[String], dir: &Path) -> Result<Supervised> 
 pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     let cfg = with_instance(a.scenario.load_stack()?, a.instance.as_ref())?;
     cfg.check_host()?;
+    super::common_args::check_gains(&cfg)?;
     if a.keep_running_without_logger && a.lockstep {
         return Err(super::UsageError(
             "--keep-running-without-logger is for real-time runs: in lockstep every sample is delivered losslessly, so a dead logger would block the stack".to_owned(),

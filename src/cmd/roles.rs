@@ -175,6 +175,7 @@ pub fn run_plant(a: PlantArgs) -> Result<ExitCode> {
 /// `flexjoint controller`.
 pub fn run_controller(a: ControllerArgs) -> Result<ExitCode> {
     let cfg = a.role.load()?;
+    super::common_args::check_gains(&cfg)?;
     signals::install_termination_handler();
     let opts = ControllerOptions {
         lockstep: a.role.lockstep,
@@ -208,6 +209,13 @@ pub fn run_controller(a: ControllerArgs) -> Result<ExitCode> {
     }
     if let ctrl::ControllerEnd::PlantSilent(secs) = run.report.end {
         bail!("plant silent for {secs} s: sensor samples stopped without a SHUTDOWN sample (plant dead or hung)");
+    }
+    if run.report.end == ctrl::ControllerEnd::SecondSensorSource {
+        bail!(
+            "a second sensor source on instance {:?} ({} samples refused): one plant per controller; the run was ended and the plant told to shut down (is a second plant-sim or driver running on this instance?)",
+            cfg.instance,
+            run.report.timing.sensor_samples_from_second_publisher
+        );
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -65,6 +65,10 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
         cfg.scenario.command_delay_s = d;
         cfg.validate()?;
     }
+    // An offline study moves no joint: gains the stack would refuse are simulated, said loudly.
+    if let Err(e) = flexjoint_sim::analysis::check_config_stability(&cfg) {
+        errln!("flexjoint: WARNING: {e}: launch and the controller refuse these gains; simulated anyway");
+    }
     let t0 = Instant::now();
     let result = simulate(&cfg)?;
     let wall_s = t0.elapsed().as_secs_f64();

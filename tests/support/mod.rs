@@ -370,3 +370,15 @@ pub fn longest_stall_ms(run_dir: &str, from_s: f64) -> f64 {
         .unwrap_or(0) as f64
         / 1e6
 }
+
+/// The pid of the instance's `role` process, once it runs (at most 20 s).
+pub fn wait_for_role(instance: &str, role: &str) -> i32 {
+    let t = std::time::Instant::now();
+    loop {
+        if let Some(line) = processes_of(instance).into_iter().find(|l| l.contains(&format!("flexjoint {role} "))) {
+            return line.split(':').next().unwrap().parse().unwrap();
+        }
+        assert!(t.elapsed() < Duration::from_secs(20), "no {role} process appeared: {:?}", processes_of(instance));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}

@@ -146,11 +146,17 @@ impl ArmJointParams {
         };
         let pos = "a finite number > 0";
         let nonneg = "a finite number >= 0";
-        for (field, v) in [
-            ("gear_ratio", self.gear_ratio),
-            ("stiffness_nm_per_rad", self.stiffness_nm_per_rad),
-            ("motor_inertia_kgm2", self.motor_inertia_kgm2),
-        ] {
+        let (lo, hi) = super::check::GEAR_RATIO_RANGE;
+        if !(self.gear_ratio.is_finite() && (lo..=hi).contains(&self.gear_ratio)) {
+            return Err(bad(
+                "gear_ratio",
+                self.gear_ratio,
+                &format!("{lo} ..= {hi} (direct drive to the largest gearboxes)"),
+            ));
+        }
+        for (field, v) in
+            [("stiffness_nm_per_rad", self.stiffness_nm_per_rad), ("motor_inertia_kgm2", self.motor_inertia_kgm2)]
+        {
             if !(v.is_finite() && v > 0.0) {
                 return Err(bad(field, v, pos));
             }

@@ -31,6 +31,17 @@ pub(super) fn range(key: &'static str, v: f64, lo: f64, hi: f64, allowed: &str) 
     if v.is_finite() && v >= lo && v <= hi { Ok(()) } else { Err(invalid(key, v, allowed)) }
 }
 
+/// Gear ratios of physical sense: a direct drive (1) up to ten times the largest harmonic drives
+/// and gearheads in use (~1000); beyond it a typo (issue #25: `gear_ratio = 1e9` passed).
+pub(super) const GEAR_RATIO_RANGE: (f64, f64) = (1.0, 1e4);
+/// The largest safety limit on a link angle [rad] (~16 turns): a limit that never trips is no
+/// limit (issue #25: `link_angle_limit_rad = 1e300` ran with no safety stop at all).
+pub(super) const MAX_LINK_ANGLE_LIMIT_RAD: f64 = 100.0;
+/// The largest safety limit on a link velocity [rad/s] (~10 000 rpm).
+pub(super) const MAX_LINK_VELOCITY_LIMIT_RAD_S: f64 = 1000.0;
+/// The largest motor torque limit [Nm].
+pub(super) const MAX_MOTOR_TORQUE_NM: f64 = 1e5;
+
 /// CPU indices a Linux affinity mask can hold.
 pub(super) const CPU_SETSIZE: usize = 1024;
 

@@ -115,7 +115,18 @@ pub struct ControllerParams {
     /// Stale-sensor bound [s]: in real-time mode, with no new sensor sample for this long the
     /// controller commands zero torque (flagged) every cycle; after 1 s it ends with an error.
     pub sensor_timeout_s: f64,
+    /// The smallest delay margin gains may leave the torque loop [s]: a controller refuses to
+    /// start with gains whose linearised loop (`flexjoint analyze`) is unstable or loses stability
+    /// below this loop delay, and refuses a live change that would (against this floor or the loop
+    /// delay measured so far, whichever is larger). 0 ..= 100 periods; 0 checks stability alone.
+    pub min_delay_margin_s: f64,
 }
+
+/// Default of `controller.min_delay_margin_s` [s]: above the loop delay a 1 kHz loop of this stack
+/// has by design at the median (the controller's 0.125 ms phase, its cycle and the hand-off:
+/// 0.15-0.18 ms, BENCHMARKS.md), below the thinnest shipped loop (the Panda's wrist, joint 7: a
+/// 239 µs margin, docs/ARM.md §10). The tail of the measured delay is what a live change is held to.
+pub const DEFAULT_MIN_DELAY_MARGIN_S: f64 = 0.2e-3;
 
 impl Default for ControllerParams {
     fn default() -> Self {
@@ -130,6 +141,7 @@ impl Default for ControllerParams {
             torque_rate_filter_hz: 150.0,
             motor_torque_limit_nm: 200.0,
             sensor_timeout_s: 0.005,
+            min_delay_margin_s: DEFAULT_MIN_DELAY_MARGIN_S,
         }
     }
 }
@@ -159,12 +171,22 @@ impl ControllerParams {
             &format!("0.1 Hz ..= Nyquist ({} Hz)", 0.5 / period_s),
         )?;
         positive("controller.motor_torque_limit_nm", self.motor_torque_limit_nm)?;
+        let hi = super::check::MAX_MOTOR_TORQUE_NM;
+        range("controller.motor_torque_limit_nm", self.motor_torque_limit_nm, 0.0, hi, &format!("> 0 ..= {hi}"))?;
         range(
             "controller.sensor_timeout_s",
             self.sensor_timeout_s,
             2.0 * period_s,
             1.0,
             &format!("2 periods ({} s) ..= 1 s", 2.0 * period_s),
+        )?;
+        // The stability rule scans loop delays up to it, one state per period of delay.
+        range(
+            "controller.min_delay_margin_s",
+            self.min_delay_margin_s,
+            0.0,
+            100.0 * period_s,
+            &format!("0 ..= 100 periods ({} s)", 100.0 * period_s),
         )
     }
 }

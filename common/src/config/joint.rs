@@ -5,7 +5,7 @@
 //! `[[arm.joint]]` table per joint instead (`arm.rs`).
 
 use super::ConfigError;
-use super::check::{non_negative, positive};
+use super::check::{non_negative, positive, range};
 use serde::{Deserialize, Serialize};
 
 /// Physical parameters of the one-degree-of-freedom flexible joint, paper Table 1.
@@ -60,7 +60,14 @@ impl JointParams {
     pub(super) fn validate(&self) -> Result<(), ConfigError> {
         positive("joint.stiffness_nm_per_rad", self.stiffness_nm_per_rad)?;
         positive("joint.link_mass_kg", self.link_mass_kg)?;
-        positive("joint.gear_ratio", self.gear_ratio)?;
+        let (lo, hi) = super::check::GEAR_RATIO_RANGE;
+        range(
+            "joint.gear_ratio",
+            self.gear_ratio,
+            lo,
+            hi,
+            &format!("{lo} ..= {hi} (direct drive to the largest gearboxes)"),
+        )?;
         positive("joint.link_length_m", self.link_length_m)?;
         positive("joint.link_inertia_kgm2", self.link_inertia_kgm2)?;
         positive("joint.motor_inertia_kgm2", self.motor_inertia_kgm2)?;

@@ -96,7 +96,8 @@ impl Config {
 
     /// Read, parse and validate a TOML file.
     pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path)
+        // A regular file within a bound: a FIFO or a device named as the config is refused.
+        let text = flexjoint_files::read_bounded_to_string(path, flexjoint_files::MAX_CONFIG_BYTES)
             .map_err(|source| ConfigError::Read { path: path.display().to_string(), source })?;
         let mut cfg = Self::from_toml_str(&text, &path.display().to_string())?;
         // Paths in the file are relative to it, and become absolute here: the effective config,

@@ -107,9 +107,16 @@ impl PlantParams {
             });
         }
         non_negative("plant.torque_noise_std_nm", self.torque_noise_std_nm)?;
-        positive("plant.link_angle_limit_rad", self.link_angle_limit_rad)?;
-        positive("plant.link_velocity_limit_rad_per_s", self.link_velocity_limit_rad_per_s)?;
-        positive("plant.motor_torque_limit_nm", self.motor_torque_limit_nm)?;
+        use super::check::{MAX_LINK_ANGLE_LIMIT_RAD, MAX_LINK_VELOCITY_LIMIT_RAD_S, MAX_MOTOR_TORQUE_NM};
+        // Safety limits that can trip: finite, positive, and of the scale of a joint.
+        for (key, v, hi) in [
+            ("plant.link_angle_limit_rad", self.link_angle_limit_rad, MAX_LINK_ANGLE_LIMIT_RAD),
+            ("plant.link_velocity_limit_rad_per_s", self.link_velocity_limit_rad_per_s, MAX_LINK_VELOCITY_LIMIT_RAD_S),
+            ("plant.motor_torque_limit_nm", self.motor_torque_limit_nm, MAX_MOTOR_TORQUE_NM),
+        ] {
+            positive(key, v)?;
+            range(key, v, 0.0, hi, &format!("> 0 ..= {hi} (a safety limit must be able to trip)"))?;
+        }
         range(
             "plant.command_watchdog_s",
             self.command_watchdog_s,

@@ -228,7 +228,7 @@ fn rejects_unknown_keys_naming_them() {
 #[test]
 fn error_message_names_key_value_and_range() {
     let e = Config::from_toml_str("[joint]\ngear_ratio = -3.0", "t").unwrap_err().to_string();
-    assert!(e.contains("joint.gear_ratio") && e.contains("-3") && e.contains("> 0"), "{e}");
+    assert!(e.contains("joint.gear_ratio") && e.contains("-3") && e.contains("1 ..= 10000"), "{e}");
 }
 
 #[test]

@@ -24,6 +24,7 @@
 //! applied by the loop at a cycle boundary, then replied, published as the new [`ParameterState`]
 //! and logged as an INFO line naming the key, the old and new value and the cycle it took effect.
 
+use flexjoint_arm::ArmModel;
 use flexjoint_common::clock::{monotonic_ns, sleep_until_ns};
 use flexjoint_common::config::Config;
 use flexjoint_common::params::{self, ParamKey, ParamValue};
@@ -34,6 +35,7 @@ use flexjoint_common::timing::{Percentiles, new_histogram};
 use flexjoint_controller::JointSpecs;
 use flexjoint_controller::torque::TorqueController;
 use flexjoint_rt::session::{RtReport, pin_current_thread};
+use flexjoint_sim::analysis::{self, UnsafeLoop};
 use rtrb::{Consumer, Producer, RingBuffer};
 use std::io::Write as _;
 use std::thread::JoinHandle;
@@ -47,6 +49,9 @@ pub struct CycleRecord {
     pub exec_ns: Option<u64>,
     /// Tracking error of the cycle [Nm]; None when there was none.
     pub e_nm: Option<f64>,
+    /// Sensor age of the command: published − the sample's stamp [ns] (the controller's measure of
+    /// the loop delay; the plant sees it a hand-off later); None when no command was computed.
+    pub sensor_age_ns: Option<u64>,
     /// Cycles run so far (this one included).
     pub cycles: u64,
     /// Periods skipped so far.
@@ -100,6 +105,14 @@ pub enum ToLoop {
     Log(LogEvent),
 }
 
+/// The loop delay a live change is held to is measured from this cycle on: the first cycles of a
+/// run touch cold shared memory and pages (their sensor age is up to ~1 ms on this machine), a
+/// start-up cost, not the loop's delay.
+const START_CYCLES: u64 = 100;
+/// Cycles measured before their p99.9 counts (below 1000 a p99.9 is just the sample's maximum);
+/// until then a change is held to `controller.min_delay_margin_s` alone.
+const MIN_DELAY_SAMPLES: u64 = 1000;
+
 /// Records the companion may lag behind by (4 s at 1 kHz) before the loop drops one.
 const RECORD_RING: usize = 4096;
 
@@ -151,11 +164,13 @@ impl Companion {
 }
 
 /// Start the companion on `cpu`, summarising every `interval_ns`, with the run's config (the base
-/// of parameter changes) and how its joints' controllers are built (`specs`, the loop's own). The
-/// results are handed to the loop, the first being the initial [`ParameterState`].
+/// of parameter changes), how its joints' controllers are built (`specs`, the loop's own) and, for
+/// an arm, its rigid-body model (the stability rule linearises each joint with it). The results
+/// are handed to the loop, the first being the initial [`ParameterState`].
 pub fn spawn(
     cfg: &Config,
     specs: JointSpecs,
+    arm: Option<ArmModel>,
     cpu: usize,
     interval_ns: u64,
 ) -> std::io::Result<(CompanionLink, Companion)> {
@@ -167,7 +182,7 @@ pub fn spawn(
         let mut rt = RtReport::default();
         pin_current_thread(cpu, &mut rt);
         let _ = rt_tx.send(rt);
-        Worker::new(cfg, specs, to_rx, from_tx, interval_ns).run();
+        Worker::new(cfg, specs, arm, to_rx, from_tx, interval_ns).run();
     })?;
     let rt = rt_rx.recv().unwrap_or_default();
     Ok((
@@ -187,6 +202,10 @@ struct Pending {
 struct Worker {
     cfg: Config,
     specs: JointSpecs,
+    /// The arm's model, for the stability rule (None: the paper's joint).
+    arm: Option<ArmModel>,
+    /// Sensor age of every command so far [ns]: the loop delay a change must tolerate.
+    loop_delay: hdrhistogram::Histogram<u64>,
     pending: Vec<Pending>,
     rx: Consumer<ToCompanion>,
     tx: Producer<ToLoop>,
@@ -197,9 +216,52 @@ struct Worker {
 }
 
 impl Worker {
-    fn new(cfg: Config, specs: JointSpecs, rx: Consumer<ToCompanion>, tx: Producer<ToLoop>, interval_ns: u64) -> Self {
+    fn new(
+        cfg: Config,
+        specs: JointSpecs,
+        arm: Option<ArmModel>,
+        rx: Consumer<ToCompanion>,
+        tx: Producer<ToLoop>,
+        interval_ns: u64,
+    ) -> Self {
         let last_change = (0, param_key::KEY_NONE, 0, 0);
-        Self { cfg, specs, pending: Vec::new(), rx, tx, interval_ns, state_seq: 0, last_change }
+        let loop_delay = new_histogram();
+        Self { cfg, specs, arm, loop_delay, pending: Vec::new(), rx, tx, interval_ns, state_seq: 0, last_change }
+    }
+
+    /// The stability rule on a change from `base` to `candidate` touching `joints` (docs/FAULTS.md):
+    /// each touched joint's torque loop stable, and stable for every loop delay up to
+    /// `controller.min_delay_margin_s` or the p99.9 of the sensor age measured so far (from
+    /// [`START_CYCLES`] on, once [`MIN_DELAY_SAMPLES`] are in), whichever is larger — unless its delay margin was already below that and the change does not lower it (a
+    /// retune that makes a thin loop safer is let through). A config the analysis cannot model is
+    /// refused (a live change must be shown safe).
+    fn check_stability(&self, base: &Config, candidate: &Config, joints: &[usize]) -> Result<(), UnsafeLoop> {
+        if !candidate.runs_control_law() {
+            return Ok(());
+        }
+        let floor_s = candidate.controller.min_delay_margin_s;
+        let measured_s =
+            (self.loop_delay.len() >= MIN_DELAY_SAMPLES).then(|| self.loop_delay.value_at_quantile(0.999) as f64 / 1e9);
+        let (required_s, why) = match measured_s {
+            Some(m) if m > floor_s => (m, format!("measured loop delay p99.9, {} cycles", self.loop_delay.len())),
+            _ => (floor_s, "controller.min_delay_margin_s".to_owned()),
+        };
+        let (new, old) =
+            (analysis::joint_loops_of(candidate, self.arm.as_ref()), analysis::joint_loops_of(base, self.arm.as_ref()));
+        for &i in joints {
+            let verdict = analysis::check_loops(&new[i..=i], candidate.controller.mode, required_s, &why);
+            let Err(UnsafeLoop::MarginTooSmall { margin_us, .. }) = &verdict else {
+                verdict?;
+                continue;
+            };
+            // Below the requirement: allowed only if the loop had less margin before (or none).
+            match analysis::check_loops(&old[i..=i], base.controller.mode, required_s, &why) {
+                Err(UnsafeLoop::MarginTooSmall { margin_us: before_us, .. }) if *margin_us >= before_us => {}
+                Err(UnsafeLoop::Unstable { .. }) => {}
+                _ => return verdict,
+            }
+        }
+        Ok(())
     }
 
     /// Hand a result to the loop. Its ring holds 64; if the loop has not taken them (it takes
@@ -239,14 +301,22 @@ impl Worker {
         let base = self.pending.last().map_or(&self.cfg, |p| &p.candidate);
         let key = r.key_str().to_owned();
         let value = r.value();
-        match params::with_change(base, &key, &value) {
+        // The joints a change touches: its own for a joint's key, every one else.
+        let touched = |k: &ParamKey| -> Vec<usize> {
+            match k.joint {
+                Some(i) => vec![i],
+                None => (0..self.specs.joints()).collect(),
+            }
+        };
+        let checked = params::with_change(base, &key, &value).and_then(|(candidate, k)| {
+            self.check_stability(base, &candidate, &touched(&k))
+                .map(|()| (candidate, k))
+                .map_err(|e| params::ParamError::Invalid(format!("`{key}` = {value}: {e}")))
+        });
+        match checked {
             Ok((candidate, k)) => {
                 let old = k.get(base);
-                // The joints the change touches: its own for a joint's key, every one else.
-                let joints: Vec<usize> = match k.joint {
-                    Some(i) => vec![i],
-                    None => (0..self.specs.joints()).collect(),
-                };
+                let joints = touched(&k);
                 let built: Vec<(usize, TorqueController)> =
                     joints.iter().map(|&i| (i, self.specs.build(&candidate, i))).collect();
                 let step_nm = candidate.scenario.step_nm;
@@ -308,6 +378,11 @@ impl Worker {
                         if let Some(x) = r.exec_ns {
                             exec.saturating_record(x);
                         }
+                        if let Some(d) = r.sensor_age_ns
+                            && r.cycles > START_CYCLES
+                        {
+                            self.loop_delay.saturating_record(d);
+                        }
                         if let Some(e) = r.e_nm {
                             sum_e2 += e * e;
                             n_e += 1;
@@ -365,13 +440,14 @@ mod tests {
 
     #[test]
     fn summary_of_known_records() {
-        let (mut link, companion) = spawn(&Config::default(), JointSpecs::Paper, 0, 50_000_000).unwrap();
+        let (mut link, companion) = spawn(&Config::default(), JointSpecs::Paper, None, 0, 50_000_000).unwrap();
         // 100 cycles: wake latency 1..=100 us, exec 2 us on even cycles, e = +-3 Nm.
         for i in 1..=100u64 {
             link.push(ToCompanion::Cycle(CycleRecord {
                 wake_latency_ns: i * 1000,
                 exec_ns: (i % 2 == 0).then_some(2000),
                 e_nm: Some(if i % 2 == 0 { 3.0 } else { -3.0 }),
+                sensor_age_ns: None,
                 cycles: i,
                 missed_periods: i / 10,
             }));
@@ -396,7 +472,14 @@ mod tests {
         let (to_companion, _rx) = RingBuffer::new(RECORD_RING);
         let (_tx, from_companion) = RingBuffer::new(4);
         let mut link = CompanionLink { to_companion, from_companion, dropped: 0 };
-        let r = CycleRecord { wake_latency_ns: 1, exec_ns: None, e_nm: None, cycles: 1, missed_periods: 0 };
+        let r = CycleRecord {
+            wake_latency_ns: 1,
+            exec_ns: None,
+            e_nm: None,
+            sensor_age_ns: None,
+            cycles: 1,
+            missed_periods: 0,
+        };
         for _ in 0..RECORD_RING + 10 {
             link.push(ToCompanion::Cycle(r));
         }
@@ -406,7 +489,7 @@ mod tests {
     #[test]
     fn a_change_is_validated_built_applied_then_replied_published_and_logged() {
         let cfg = Config::default();
-        let (mut link, companion) = spawn(&cfg, JointSpecs::Paper, 0, 3_600_000_000_000).unwrap();
+        let (mut link, companion) = spawn(&cfg, JointSpecs::Paper, None, 0, 3_600_000_000_000).unwrap();
         let ToLoop::State(initial) = next(&mut link, "initial state", |m| matches!(m, ToLoop::State(_))) else {
             unreachable!()
         };
@@ -441,6 +524,64 @@ mod tests {
         companion.join();
     }
 
+    /// The stability rule (issue #25): a finite gain that makes the loop unstable is refused with
+    /// the figures, whatever door it came through (they all send this request); once the run has
+    /// measured a loop delay above a joint's margin, a change that lowers the margin further is
+    /// refused against the measurement, and one that raises it is let through.
+    #[test]
+    fn a_change_that_would_destabilise_the_loop_is_refused_with_the_figures() {
+        let cfg = Config::default();
+        let (mut link, companion) = spawn(&cfg, JointSpecs::Paper, None, 0, 3_600_000_000_000).unwrap();
+        next(&mut link, "initial state", |m| matches!(m, ToLoop::State(_)));
+        let refused = |link: &mut CompanionLink, id: u64| {
+            let ToLoop::Reply(r) = next(link, "reply", |m| matches!(m, ToLoop::Reply(r) if r.request_id == id)) else {
+                unreachable!()
+            };
+            assert_eq!(r.status, param_status::STATUS_REJECTED, "{}", r.message_str());
+            r.message_str().to_owned()
+        };
+        link.push(ToCompanion::Request(ParameterRequest::new(1, "controller.kp", &ParamValue::Number(1e308))));
+        let m = refused(&mut link, 1);
+        assert!(
+            m.contains("`controller.kp` = 1e308") && m.contains("joint: the torque loop is unstable under pd+dob"),
+            "{m}"
+        );
+        link.push(ToCompanion::Request(ParameterRequest::new(2, "controller.kd_s", &ParamValue::Number(0.0))));
+        assert!(refused(&mut link, 2).contains("is unstable"));
+
+        // The run measures a loop delay of 0.95 ms, beyond the default gains' 858 us margin.
+        let margin_us = |kp: f64| {
+            let mut c = cfg.clone();
+            c.controller.kp = kp;
+            analysis::analyze(&c, c.controller.mode).unwrap().delay_margin_s.unwrap() * 1e6
+        };
+        assert!(margin_us(1.0) < 950.0 && margin_us(1.5) < margin_us(1.0) && margin_us(0.5) > margin_us(1.0));
+        // (the first START_CYCLES are not counted: 1000 measured)
+        for i in 1..=1000 + START_CYCLES {
+            link.push(ToCompanion::Cycle(CycleRecord {
+                wake_latency_ns: 10_000,
+                exec_ns: Some(2_000),
+                e_nm: Some(0.0),
+                sensor_age_ns: Some(950_000),
+                cycles: i,
+                missed_periods: 0,
+            }));
+        }
+        link.push(ToCompanion::Request(ParameterRequest::new(3, "controller.kp", &ParamValue::Number(1.5))));
+        let m = refused(&mut link, 3);
+        assert!(m.contains("below the 950 us required (measured loop delay p99.9, 1000 cycles)"), "{m}");
+        assert!(m.len() < flexjoint_common::samples::PARAM_MESSAGE_LEN, "the reply holds it whole: {m}");
+        // A lower kp raises the margin: let through although still below the measurement.
+        link.push(ToCompanion::Request(ParameterRequest::new(4, "controller.kp", &ParamValue::Number(0.5))));
+        let ToLoop::Retune { request_id, .. } = next(&mut link, "retune", |m| matches!(m, ToLoop::Retune { .. }))
+        else {
+            unreachable!()
+        };
+        assert_eq!(request_id, 4);
+        drop(link);
+        companion.join();
+    }
+
     /// An arm: a joint's own key rebuilds that joint only; a `[controller]` key every joint, all
     /// swapped in at one boundary (the last one says so); a joint the arm lacks is refused.
     #[test]
@@ -448,7 +589,8 @@ mod tests {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/two-link.toml");
         let cfg = Config::from_file(&path).unwrap();
         let specs = JointSpecs::Arm(vec![(0.5, 0.2), (0.08, 0.2)]);
-        let (mut link, companion) = spawn(&cfg, specs, 0, 3_600_000_000_000).unwrap();
+        let arm = flexjoint_sim::setup::load_arm(&cfg).unwrap().0;
+        let (mut link, companion) = spawn(&cfg, specs, Some(arm), 0, 3_600_000_000_000).unwrap();
         next(&mut link, "initial state", |m| matches!(m, ToLoop::State(_)));
         let retunes = |link: &mut CompanionLink| {
             let mut got = Vec::new();
@@ -468,7 +610,7 @@ mod tests {
         link.push(ToCompanion::Applied { request_id: 1, cycle: 10 });
         let ToLoop::State(s) = next(&mut link, "state", |m| matches!(m, ToLoop::State(_))) else { unreachable!() };
         assert_eq!((s.key, s.joint, s.joint_kp[1], s.joint_kp[0]), (param_key::KEY_JOINT_KP, 2, 0.4, 0.2));
-        link.push(ToCompanion::Request(ParameterRequest::new(2, "controller.kd_s", &ParamValue::Number(0.02))));
+        link.push(ToCompanion::Request(ParameterRequest::new(2, "controller.kd_s", &ParamValue::Number(6e-4))));
         assert_eq!(retunes(&mut link), [0, 1], "every joint");
         link.push(ToCompanion::Request(ParameterRequest::new(3, "arm.joint[3].kp", &ParamValue::Number(0.4))));
         let ToLoop::Reply(r) = next(&mut link, "refusal", |m| matches!(m, ToLoop::Reply(r) if r.request_id == 3))

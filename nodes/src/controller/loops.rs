@@ -15,7 +15,7 @@ use flexjoint_common::config::Config;
 use flexjoint_common::metrics::TrackingAccumulator;
 use flexjoint_common::report::ControllerEnd;
 use flexjoint_common::samples::{
-    ControllerState, JointSensorSample, MotorCommand, SampleCheck, SeqGaps, command_flags, sensor_status,
+    ControllerState, JointSensorSample, MotorCommand, SampleCheck, SeqGaps, SolePublisher, command_flags, sensor_status,
 };
 use flexjoint_controller::ControlCycle;
 use flexjoint_ipc::events::EventLog;
@@ -42,19 +42,45 @@ pub struct LoopState {
     pub(crate) gaps: SeqGaps,
     pub(crate) last_seq: Option<u64>,
     pub(crate) rejected: u64,
+    /// One plant per controller: the sensor publisher followed, and the samples refused from
+    /// any other.
+    pub(crate) source: SolePublisher,
 }
 
 impl LoopState {
-    /// Note one received sensor sample.
+    /// Whether a sample of `publisher` comes from the plant this controller follows (the first
+    /// it heard, while connected: `connected` asks); a sample of any other is counted, never used.
+    #[inline]
+    pub(crate) fn admit(&mut self, publisher: u128, connected: impl Fn(u128) -> bool) -> bool {
+        self.source.admits(publisher, connected)
+    }
+
+    /// A second sensor source has been heard: the run must end ([`ControllerEnd::SecondSensorSource`]).
+    #[inline]
+    pub(crate) fn second_source(&self) -> bool {
+        self.source.foreign > 0
+    }
+
+    /// Note one received sensor sample of the accepted publisher.
     #[inline]
     pub(crate) fn saw(&mut self, publisher: u128, seq: u64) {
         self.gaps.saw(publisher, seq);
         self.last_seq = Some(seq);
     }
 
-    /// One received sample of `publisher`: counted, checked, and kept in `newest` if usable.
+    /// One received sample of `publisher`: refused if it is a second source, else counted,
+    /// checked, and kept in `newest` if usable.
     #[inline]
-    pub fn offer(&mut self, publisher: u128, s: &JointSensorSample, newest: &mut Option<JointSensorSample>) {
+    pub fn offer(
+        &mut self,
+        publisher: u128,
+        connected: impl Fn(u128) -> bool,
+        s: &JointSensorSample,
+        newest: &mut Option<JointSensorSample>,
+    ) {
+        if !self.admit(publisher, connected) {
+            return;
+        }
         self.saw(publisher, s.seq);
         // A SHUTDOWN sample ends the run whatever its values (the last sample of a non-finite
         // safety stop is sensed from the NaN state); the caller never runs a cycle on it.
@@ -235,7 +261,11 @@ impl<C: Clock, P: ControllerIo> RealtimeLoop<'_, C, P> {
             if let Some(sig) = (self.stop)() {
                 return Ok(ControllerEnd::Signal(sig));
             }
-            if let Some(s) = io.newest_sensor(w.st) {
+            let newest = io.newest_sensor(w.st);
+            if w.st.second_source() {
+                return Ok(ControllerEnd::SecondSensorSource);
+            }
+            if let Some(s) = newest {
                 break s;
             }
             if clock.now_ns() > give_up {
@@ -284,8 +314,18 @@ impl<C: Clock, P: ControllerIo> RealtimeLoop<'_, C, P> {
                 }
                 waited = clock.now_ns() - wait_start;
             }
-            let mut record =
-                CycleRecord { wake_latency_ns: wake_latency, exec_ns: None, e_nm: None, cycles: 0, missed_periods: 0 };
+            if w.st.second_source() {
+                w.probe.end(loans);
+                return ControlFlow::Break(ControllerEnd::SecondSensorSource);
+            }
+            let mut record = CycleRecord {
+                wake_latency_ns: wake_latency,
+                exec_ns: None,
+                e_nm: None,
+                sensor_age_ns: None,
+                cycles: 0,
+                missed_periods: 0,
+            };
             match newest {
                 Some(s) if is_shutdown(&s) => {
                     w.probe.end(loans);
@@ -301,11 +341,12 @@ impl<C: Clock, P: ControllerIo> RealtimeLoop<'_, C, P> {
                     let (l, e) = w.publish(io, &s, wake_latency, exec);
                     loans += l;
                     hist.exec.saturating_record(exec);
-                    hist.sensor_age.saturating_record(published.saturating_sub(s.stamp_ns));
+                    let sensor_age = published.saturating_sub(s.stamp_ns);
+                    hist.sensor_age.saturating_record(sensor_age);
                     if published - wake_ns > rules.period_ns {
                         w.st.overruns += 1;
                     }
-                    (record.exec_ns, record.e_nm) = (Some(exec), Some(e));
+                    (record.exec_ns, record.e_nm, record.sensor_age_ns) = (Some(exec), Some(e), Some(sensor_age));
                 }
                 None => {
                     w.st.no_new_sample += 1;
@@ -365,6 +406,9 @@ pub(crate) fn run_lockstep<C: Clock>(
         let mut got_any = false;
         while let Some(s) = io.next_sensor(w.st) {
             got_any = true;
+            if w.st.second_source() {
+                return Ok(ControllerEnd::SecondSensorSource);
+            }
             if is_shutdown(&s) {
                 return Ok(ControllerEnd::PlantShutdown);
             }
@@ -380,6 +424,9 @@ pub(crate) fn run_lockstep<C: Clock>(
             if opts.max_cycles.is_some_and(|m| w.st.cycles >= m) {
                 return Ok(ControllerEnd::CycleLimit);
             }
+        }
+        if w.st.second_source() {
+            return Ok(ControllerEnd::SecondSensorSource);
         }
         // Live tuning needs the companion of a real-time run; a lockstep run refuses, saying so.
         io.refuse_requests(LOCKSTEP_NO_TUNING);
@@ -430,7 +477,8 @@ mod tests {
     struct FakePlant<'a> {
         clock: &'a MockClock,
         n: usize,
-        pending: RefCell<VecDeque<(u64, JointSensorSample)>>,
+        /// (arrival, publisher, sample); publisher 1 is the plant, connected throughout.
+        pending: RefCell<VecDeque<(u64, u128, JointSensorSample)>>,
         published: RefCell<Vec<(MotorCommand, ControllerState)>>,
     }
 
@@ -443,7 +491,10 @@ mod tests {
             self.push(k, self.sample(k), extra_delay_ns);
         }
         fn push(&self, k: u64, s: JointSensorSample, extra_delay_ns: u64) {
-            self.pending.borrow_mut().push_back((T0 + k * T + TRANSIT + extra_delay_ns, s));
+            self.push_from(1, k, s, extra_delay_ns);
+        }
+        fn push_from(&self, publisher: u128, k: u64, s: JointSensorSample, extra_delay_ns: u64) {
+            self.pending.borrow_mut().push_back((T0 + k * T + TRANSIT + extra_delay_ns, publisher, s));
         }
         fn ticks(&self, ks: impl IntoIterator<Item = u64>) {
             for k in ks {
@@ -473,9 +524,9 @@ mod tests {
         fn newest_sensor(&self, st: &mut LoopState) -> Option<JointSensorSample> {
             let mut newest = None;
             let mut q = self.pending.borrow_mut();
-            while q.front().is_some_and(|(at, _)| *at <= self.clock.now_ns()) {
-                let (_, s) = q.pop_front().unwrap();
-                st.offer(1, &s, &mut newest);
+            while q.front().is_some_and(|(at, _, _)| *at <= self.clock.now_ns()) {
+                let (_, publisher, s) = q.pop_front().unwrap();
+                st.offer(publisher, |id| id == 1, &s, &mut newest);
             }
             newest
         }
@@ -679,6 +730,55 @@ mod tests {
             let out = run_on(&clock, &plant, &ControllerOptions { connect_timeout_s: 0.5, ..opts() });
             assert!(matches!(out.end, Err(ControllerError::NoPlant(s)) if s == 0.5));
             assert!(clock.now_ns() >= T0 + 500_000_000, "it waited the whole timeout");
+        }
+    }
+
+    #[test]
+    fn a_second_sensor_source_is_refused_counted_and_ends_the_run() {
+        for n in JOINT_COUNTS {
+            let clock = MockClock::new(T0);
+            let plant = FakePlant::new(&clock, n);
+            // A second plant starts at tick 10: its own numbering from 0, plausible values, each
+            // sample 10 us after the plant's (the queue is in arrival order).
+            for k in 0..30 {
+                plant.tick(k, 0);
+                if k >= 10 {
+                    let mut s = plant.sample(k - 10);
+                    s.stamp_ns = T0 + k * T;
+                    s.tau_nm = per_joint(&vec![50.0; n]);
+                    plant.push_from(2, k, s, 10_000);
+                }
+            }
+            let out = run_on(&clock, &plant, &opts());
+            assert_eq!(out.end.unwrap(), ControllerEnd::SecondSensorSource, "N = {n}");
+            assert_eq!(out.st.source.foreign, 1, "N = {n}: the run ends on the first refused sample");
+            // No command answers the second source: the cycle that received the refused sample
+            // (beside the plant's sample 10) ran no control law; every command answers 1..10
+            // (sample 0 fixed the grid).
+            let seqs: Vec<u64> = out.published.iter().map(|(c, _)| c.sensor_seq).collect();
+            assert_eq!(seqs, (1..10).collect::<Vec<_>>(), "N = {n}");
+            assert!(out.published.iter().all(|(_, s)| s.tau_nm[0] == 0.5));
+            assert_eq!(out.st.gaps.gaps(), 0, "N = {n}: the second numbering is not taken as a gap");
+        }
+    }
+
+    #[test]
+    fn an_implausible_sample_of_the_plant_is_rejected_counted_and_never_used() {
+        for n in JOINT_COUNTS {
+            let clock = MockClock::new(T0);
+            let plant = FakePlant::new(&clock, n);
+            plant.ticks(0..5);
+            let mut bad = plant.sample(5);
+            bad.tau_nm[n - 1] = f64::NAN;
+            plant.push(5, bad, 0);
+            plant.ticks(6..10);
+            plant.shutdown_at(10);
+            let out = run_on(&clock, &plant, &opts());
+            assert_eq!(out.end.unwrap(), ControllerEnd::PlantShutdown, "N = {n}");
+            assert_eq!(out.st.rejected, 1, "N = {n}");
+            assert_eq!(out.st.no_new_sample, 1, "N = {n}: its cycle had no usable sample");
+            let seqs: Vec<u64> = out.published.iter().map(|(c, _)| c.sensor_seq).collect();
+            assert_eq!(seqs, [1, 2, 3, 4, 6, 7, 8, 9], "N = {n}: (sample 0 fixed the grid)");
         }
     }
 }
