@@ -186,6 +186,14 @@ fn killing_the_launcher_leaves_no_child_running() {
     let _ = launch.wait(Duration::from_secs(5));
     // PR_SET_PDEATHSIG delivers SIGTERM to each child: they end their runs cleanly.
     assert_no_processes_left(&inst.name, Duration::from_secs(10));
+    // The last of them removed the instance's files, the killed launcher's lock file too (issue
+    // #25 item 10: it was left behind), before any clean-up of the test's.
+    let lock = flexjoint_ipc::runtime_dir::lock_path(&inst.name).unwrap();
+    let t = std::time::Instant::now();
+    while lock.exists() && t.elapsed() < Duration::from_secs(5) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(!lock.exists(), "the killed launcher's lock file {} is left", lock.display());
     let check = mcap_check(&format!("{out}/flexjoint.mcap"), &[]);
     assert!(check["channels"]["/joint/sensor"]["messages"].as_u64().unwrap() > 0);
     assert_clean(&inst);

@@ -25,11 +25,11 @@ fn client(mode: &str, url: &str, extra: &[&str]) -> Value {
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("live_client.mjs printed no JSON ({e}):\n{text}"))
 }
 
-fn launch_live(inst: &TestInstance, port: u16, duration: &str) -> Proc {
+fn launch_live(inst: &TestInstance, port: u16, duration: &str, extra: &[&str]) -> Proc {
     let live = format!("127.0.0.1:{port}");
     let out = inst.path("run");
     let args = ["launch", "--instance", &inst.name, "--out", &out, "--duration", duration, "--json", "--live", &live];
-    Proc::spawn("launch", &args)
+    Proc::spawn("launch", &[&args[..], extra].concat())
 }
 
 fn launch_report(launch: Proc) -> Value {
@@ -76,7 +76,7 @@ fn a_foxglove_client_watches_every_topic_tunes_kp_and_the_mcap_records_the_chang
     let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     let inst = TestInstance::new("live");
     let port = free_port();
-    let launch = launch_live(&inst, port, "6");
+    let launch = launch_live(&inst, port, "6", &["--live-tuning"]);
     let seen = client("tune", &format!("ws://127.0.0.1:{port}"), &[]);
     let report = launch_report(launch);
     assert_eq!(seen["errors"].as_array().unwrap().len(), 0, "{:#}", seen["errors"]);
@@ -233,7 +233,7 @@ fn a_client_that_stalls_then_vanishes_costs_the_record_nothing() {
     let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     let inst = TestInstance::new("lstall");
     let port = free_port();
-    let launch = launch_live(&inst, port, "5");
+    let launch = launch_live(&inst, port, "5", &[]);
     let seen = client("stall", &format!("ws://127.0.0.1:{port}"), &["3"]);
     assert_eq!(seen["stalled_s"], 3);
     let report = launch_report(launch);
@@ -278,4 +278,31 @@ fn the_layout_shows_the_parameters_in_a_live_connection() {
         node.as_str() == Some(id) || ["first", "second"].iter().any(|k| node.get(*k).is_some_and(|n| placed(n, id)))
     }
     assert!(placed(&layout["layout"], ids[0]), "{} is not in the layout tree", ids[0]);
+}
+
+/// Issue #25 item 5: any local user could tune root's controller through the live view (a
+/// WebSocket on 127.0.0.1; the protocol carries no identity), while the same user's `param set`
+/// was refused. Live tuning is off unless launch (or the logger) is given `--live-tuning`: every
+/// change is refused saying so, and nothing reaches the controller.
+#[test]
+fn without_live_tuning_the_live_view_refuses_every_change_saying_why() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("lnotune");
+    let port = free_port();
+    let launch = launch_live(&inst, port, "4", &[]);
+    let seen = client("tune", &format!("ws://127.0.0.1:{port}"), &[]);
+    let report = launch_report(launch);
+    let d = Config::default().controller;
+    assert_eq!(number(&seen["set_kp"]), Some(d.kp), "answered with the value in force: {:#}", seen["set_kp"]);
+    assert_eq!(number(&seen["kp_end"]), Some(d.kp));
+    let said_off = seen["status"].as_array().unwrap().iter().any(|s| {
+        s["message"].as_str().is_some_and(|m| m.contains("live tuning is off") && m.contains("--live-tuning"))
+    });
+    assert!(said_off, "{:#}", seen["status"]);
+    assert_eq!(report["logged"]["live"]["tuning"]["applied"].as_u64(), Some(0), "{:#}", report["logged"]["live"]);
+    // Nothing reached the controller: no change in the record.
+    let c = mcap_check(&inst.path("run/flexjoint.mcap"), &["--series", "/controller/parameters.kp"]);
+    let kp = c["series"]["/controller/parameters.kp"].as_array().unwrap();
+    assert!(kp.iter().all(|k| k.as_f64() == Some(d.kp)), "{kp:?}");
+    inst.assert_clean_after_run();
 }

@@ -11,6 +11,11 @@ fn dev_full() -> Stdio {
     Stdio::from(std::fs::OpenOptions::new().write(true).open("/dev/full").expect("/dev/full"))
 }
 
+/// `flexjoint ARGS > /dev/full`, stderr captured.
+fn into_dev_full(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_flexjoint")).args(args).stdout(dev_full()).stderr(Stdio::piped()).output().unwrap()
+}
+
 #[test]
 fn launch_runs_to_its_end_when_its_output_pipe_is_closed() {
     let inst = TestInstance::new("epipe");
@@ -29,15 +34,35 @@ fn launch_runs_to_its_end_when_its_output_pipe_is_closed() {
     assert_mcap_holds_every_published_sample(&out);
 
     // `report` into a full device: exit 1 saying so, not an abort.
-    let o = Command::new(env!("CARGO_BIN_EXE_flexjoint"))
-        .args(["report", "--json", &out])
-        .stdout(dev_full())
-        .stderr(Stdio::piped())
-        .output()
-        .unwrap();
+    let o = into_dev_full(&["report", "--json", &out]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{err}");
     assert!(err.contains("cannot write the result to stdout"), "{err}");
+    assert_no_processes_left(&inst.name, Duration::from_secs(5));
+    inst.assert_clean_after_run();
+
+    // Issue #25 item 10: `launch --json > /dev/full` exited 0 with its report lost. The run goes
+    // to its end (its files are there), and launch says the result was not delivered: exit 1.
+    let inst = TestInstance::new("jsonfull");
+    let out = inst.path("run");
+    let o = into_dev_full(&[
+        "launch",
+        "--lockstep",
+        "--duration",
+        "0.3",
+        "--json",
+        "--instance",
+        &inst.name,
+        "--out",
+        &out,
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("the report is lost") && err.contains("FAILED: the --json report could not be written"),
+        "{err}"
+    );
+    assert_mcap_holds_every_published_sample(&out);
     assert_no_processes_left(&inst.name, Duration::from_secs(5));
     inst.assert_clean_after_run();
 }

@@ -196,17 +196,15 @@ fn a_remote_logger_started_after_the_stack_records_from_where_it_joined_with_the
     let _ = std::fs::remove_dir_all(&out);
 }
 
-#[test]
-fn a_parameter_changed_in_the_remote_live_view_goes_through_the_controllers_validation() {
-    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
-    let inst = TestInstance::new("zlive");
+/// A remote live view on this host (`logger --zenoh-connect … --live ADDR --live-tuning`) over a
+/// real-time run launched with `launch_args`, tuned by Foxglove's own client (`live_client.mjs
+/// tune`); what the client saw and the launch report, once both loggers ended.
+fn tune_remotely(inst: &TestInstance, out: &str, duration: &str, launch_args: &[&str]) -> (Value, Value) {
     let (port, live_port) = (free_port(), free_port());
-    let out = remote_dir(&inst);
     let live = format!("127.0.0.1:{live_port}");
-    let remote = remote_logger(&inst, port, &out, &["--live", &live]);
-    let stack = launch(&inst, port, "6", &["--wait-remote", "30"]);
+    let remote = remote_logger(inst, port, out, &["--live", &live, "--live-tuning"]);
+    let stack = launch(inst, port, duration, &[&["--wait-remote", "30"][..], launch_args].concat());
     remote.wait_for_line("live view on", Duration::from_secs(40));
-    // Foxglove's own client, on the workstation's live view.
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/live_client.mjs");
     let o = Command::new(live_node()).arg(script).args(["tune", &format!("ws://{live}")]).output().unwrap();
     let text = String::from_utf8_lossy(&o.stdout);
@@ -215,6 +213,17 @@ fn a_parameter_changed_in_the_remote_live_view_goes_through_the_controllers_vali
     let report = launch_report(stack, 90);
     let (status, ..) = remote.wait(Duration::from_secs(30));
     assert!(status.success());
+    (seen, report)
+}
+
+#[test]
+fn a_parameter_changed_in_the_remote_live_view_goes_through_the_controllers_validation() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("zlive");
+    let out = remote_dir(&inst);
+    // Tuning from the workstation needs both sides to allow it: the remote live view
+    // (`--live-tuning`) and the robot's bridge (`--remote-tuning`).
+    let (seen, report) = tune_remotely(&inst, &out, "6", &["--remote-tuning"]);
 
     let kp = |p: &Value| p.as_array().and_then(|a| a.first()).and_then(|v| v["value"].as_f64());
     assert_eq!(kp(&seen["set_kp"]), Some(0.5), "{:#}", seen["set_kp"]);
@@ -257,6 +266,27 @@ fn a_parameter_changed_in_the_remote_live_view_goes_through_the_controllers_vali
         String::from_utf8_lossy(&params.stderr)
     );
     assert!(report["bridge"]["param_requests"].as_u64().unwrap() >= 1, "{:#}", report["bridge"]);
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// Issue #25 item 3 (the part built): remote tuning is off unless the robot's side enables it.
+/// A workstation's live view with `--live-tuning`, against a robot launched without
+/// `--remote-tuning`: every change is refused by the bridge, saying so, and nothing changes.
+#[test]
+fn without_remote_tuning_on_the_robot_a_remote_change_is_refused_saying_so() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("znotune");
+    let out = remote_dir(&inst);
+    let (seen, report) = tune_remotely(&inst, &out, "5", &[]);
+    let kp = |p: &Value| p.as_array().and_then(|a| a.first()).and_then(|v| v["value"].as_f64());
+    assert_eq!(kp(&seen["set_kp"]), Some(1.0), "{:#}", seen["set_kp"]);
+    let said = seen["status"].as_array().unwrap().iter().any(|s| {
+        s["message"]
+            .as_str()
+            .is_some_and(|m| m.contains("remote tuning is off on the robot") && m.contains("--remote-tuning"))
+    });
+    assert!(said, "{:#}", seen["status"]);
+    assert_eq!(report["bridge"]["param_requests"].as_u64(), Some(0), "{:#}", report["bridge"]);
     let _ = std::fs::remove_dir_all(&out);
 }
 

@@ -57,8 +57,9 @@ fn a_link_planted_in_the_old_tmp_root_is_never_followed() {
     inst.assert_clean_after_run();
 }
 
-/// A runtime directory that is a link, writable by others, or someone else's is refused before
-/// anything starts, naming it; nothing is created in or removed from the link's target.
+/// A runtime directory that is a link, writable by others, or someone else's — or that lies under
+/// someone else's directory or link (issue #25 item 7) — is refused before anything starts, naming
+/// it; nothing is created in or removed from the link's target.
 #[test]
 fn a_hostile_runtime_directory_is_refused_naming_it() {
     let inst = TestInstance::new("hostile");
@@ -78,6 +79,17 @@ fn a_hostile_runtime_directory_is_refused_naming_it() {
         std::fs::set_permissions(&foreign, std::fs::Permissions::from_mode(0o700)).unwrap();
         std::os::unix::fs::chown(&foreign, Some(65534), Some(65534)).unwrap();
         cases.push((foreign, "belongs to uid 65534"));
+        // Issue #25 item 7: a base *under* another user's directory, or through their link to
+        // a directory of ours: they could swap either for their own at any time.
+        let theirs = inst.dir.join("theirs");
+        std::fs::create_dir_all(&theirs).unwrap();
+        std::fs::set_permissions(&theirs, std::fs::Permissions::from_mode(0o755)).unwrap();
+        std::os::unix::fs::chown(&theirs, Some(65534), Some(65534)).unwrap();
+        cases.push((theirs.join("rt"), "its ancestor"));
+        let their_link = inst.dir.join("their_link");
+        std::os::unix::fs::symlink(&target, &their_link).unwrap();
+        std::os::unix::fs::lchown(&their_link, Some(65534), Some(65534)).unwrap();
+        cases.push((their_link.join("rt"), "its symbolic link"));
     }
     let out = inst.path("run");
     for (dir, why) in &cases {
@@ -211,4 +223,26 @@ fn a_shared_memory_file_of_the_instance_planted_by_another_user_is_refused() {
     assert_eq!(o.status.code(), Some(1), "{err}");
     assert!(err.contains(&planted) && err.contains("belongs to uid 65534"), "{err}");
     assert_no_processes_left(&inst.name, Duration::from_secs(5));
+}
+
+/// Issue #25 item 10: `param` and `inject` on an instance that runs nothing created its iceoryx2
+/// registry directory and management file and left them. They remove what they created once their
+/// node is gone (only when no node of the instance is alive).
+#[test]
+fn param_and_inject_on_an_absent_instance_leave_nothing_behind() {
+    let inst = TestInstance::new("absent");
+    let instance = Instance::new(&inst.name).unwrap();
+    for args in [
+        &["param", "get", "--instance", &inst.name, "--timeout", "0.2"][..],
+        &["param", "set", "controller.kp", "0.5", "--instance", &inst.name, "--timeout", "0.2"][..],
+    ] {
+        let o = flexjoint(args);
+        assert!(!o.status.success(), "{args:?}: nothing runs there");
+        assert!(!instance.root_path().exists(), "{args:?} left {}", instance.root_path().display());
+        assert!(instance.shm_files().is_empty(), "{args:?} left {:?}", instance.shm_files());
+    }
+    let o = flexjoint(&["inject", "--instance", &inst.name, "--topic", "sensor", "--count", "1", "--interval-ms", "0"]);
+    ok(&o, "inject");
+    assert!(!instance.root_path().exists(), "inject left {}", instance.root_path().display());
+    assert!(instance.shm_files().is_empty(), "inject left {:?}", instance.shm_files());
 }

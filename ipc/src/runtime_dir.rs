@@ -12,10 +12,14 @@
 //! | a user with `XDG_RUNTIME_DIR` (an absolute path) | `$XDG_RUNTIME_DIR/flexjoint` |
 //! | a user without it | `/tmp/flexjoint-<uid>` (others can pre-create it: then it is refused) |
 //!
-//! Before anything is created in it or removed from it, [`secure`] checks the base: created
-//! `rwx------` if missing, then opened with `O_NOFOLLOW | O_DIRECTORY` (a symbolic link is refused,
-//! never followed), owned by the effective user, writable by nobody else, and its parent writable
-//! by nobody else unless sticky (so it cannot be renamed away and replaced).
+//! Before anything is created in it or removed from it, [`secure`] checks the base, whichever
+//! way it was chosen (`FLEXJOINT_RUNTIME_DIR` included): every directory above it, as given and as
+//! resolved through any symbolic link, owned by root or the effective user and writable by nobody
+//! else unless sticky (as `/tmp`), and every symbolic link on the way owned by root or the
+//! effective user — so no other user can rename a component away and put their own in its place;
+//! then the base itself created `rwx------` if missing and opened with `O_NOFOLLOW | O_DIRECTORY`
+//! (a symbolic link is refused, never followed), owned by the effective user, writable by nobody
+//! else.
 
 use std::ffi::CString;
 use std::os::unix::ffi::OsStrExt;
@@ -107,8 +111,54 @@ pub fn secure() -> Result<PathBuf, RuntimeDirError> {
     Ok(path)
 }
 
-/// Create `path` (`rwx------`) if missing, then check it without following a link.
+/// Every directory and link above `path`, as given and as resolved, must be out of other users'
+/// reach (module doc): checked before anything is created under them.
+fn check_ancestors(path: &Path) -> Result<(), RuntimeDirError> {
+    use std::os::unix::fs::MetadataExt;
+    let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) else { return Ok(()) };
+    let resolved = std::fs::canonicalize(parent).map_err(|source| RuntimeDirError::Io {
+        path: parent.to_owned(),
+        what: "cannot resolve the parent",
+        source,
+    })?;
+    let me = euid();
+    for dir in parent.ancestors().chain(resolved.ancestors()).filter(|d| !d.as_os_str().is_empty()) {
+        let m = std::fs::symlink_metadata(dir).map_err(|source| RuntimeDirError::Io {
+            path: dir.to_owned(),
+            what: "cannot stat an ancestor",
+            source,
+        })?;
+        let what = if m.file_type().is_symlink() { "symbolic link" } else { "ancestor" };
+        if m.uid() != 0 && m.uid() != me {
+            return Err(unsafe_dir(
+                path,
+                format!(
+                    "its {what} {} belongs to uid {}, who could put another directory in its place",
+                    dir.display(),
+                    m.uid()
+                ),
+            ));
+        }
+        let sticky = m.mode() & 0o1000 != 0;
+        if m.file_type().is_dir() && m.mode() & 0o022 != 0 && !sticky {
+            let rel = if dir == parent { "parent" } else { "ancestor" };
+            return Err(unsafe_dir(
+                path,
+                format!(
+                    "its {rel} {} is writable by others without the sticky bit (mode {:o}): it could be replaced",
+                    dir.display(),
+                    m.mode() & 0o7777
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Check the directories above `path`, create `path` (`rwx------`) if missing, then check it
+/// without following a link.
 pub fn check_dir(path: &Path) -> Result<(), RuntimeDirError> {
+    check_ancestors(path)?;
     let c = c_path(path)?;
     // SAFETY: c is a NUL-terminated path.
     if unsafe { libc::mkdir(c.as_ptr(), 0o700) } != 0 {
@@ -143,25 +193,6 @@ pub fn check_dir(path: &Path) -> Result<(), RuntimeDirError> {
     }
     if st.st_mode & 0o022 != 0 {
         return Err(unsafe_dir(path, format!("others can write it (mode {:o})", st.st_mode & 0o7777)));
-    }
-    if let Some(parent) = path.parent() {
-        let m = std::fs::metadata(parent).map_err(|source| RuntimeDirError::Io {
-            path: parent.to_owned(),
-            what: "cannot stat the parent",
-            source,
-        })?;
-        use std::os::unix::fs::MetadataExt;
-        let sticky = m.mode() & 0o1000 != 0;
-        if m.mode() & 0o022 != 0 && !sticky {
-            return Err(unsafe_dir(
-                path,
-                format!(
-                    "its parent {} is writable by others without the sticky bit (mode {:o}): it could be replaced",
-                    parent.display(),
-                    m.mode() & 0o7777
-                ),
-            ));
-        }
     }
     Ok(())
 }
@@ -248,6 +279,38 @@ impl InstanceLock {
     }
 }
 
+/// The path of `instance`'s launch lock (nothing checked or created).
+pub fn lock_path(instance: &str) -> Result<PathBuf, RuntimeDirError> {
+    Ok(base_path()?.join(format!("{instance}.lock")))
+}
+
+/// Remove `instance`'s lock file if no process holds it (a launch killed by SIGKILL leaves the
+/// file; the kernel released its lock). Taken first, then unlinked while held, so a launch that
+/// opens the old file meanwhile sees the path change and retries ([`InstanceLock::claim`]).
+/// Returns whether a stale file was removed.
+pub fn remove_stale_lock(instance: &str) -> Result<bool, RuntimeDirError> {
+    use std::os::unix::fs::{MetadataExt, OpenOptionsExt};
+    use std::os::unix::io::AsRawFd;
+    let base = secure()?;
+    let path = base.join(format!("{instance}.lock"));
+    let Ok(file) = std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NOFOLLOW | libc::O_CLOEXEC | libc::O_NONBLOCK)
+        .open(&path)
+    else {
+        return Ok(false);
+    };
+    // SAFETY: flock on a descriptor we own.
+    if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+        return Ok(false); // held: a launch runs
+    }
+    let same = match (file.metadata(), std::fs::symlink_metadata(&path)) {
+        (Ok(a), Ok(b)) => a.ino() == b.ino() && a.dev() == b.dev() && a.is_file(),
+        _ => false,
+    };
+    Ok(same && std::fs::remove_file(&path).is_ok())
+}
+
 impl Drop for InstanceLock {
     fn drop(&mut self) {
         // Still locked while it is removed: a waiting claimant sees the path change and retries.
@@ -307,6 +370,45 @@ mod tests {
         std::fs::set_permissions(&loose, std::fs::Permissions::from_mode(0o777)).unwrap();
         let e = check_dir(&loose.join("base")).unwrap_err().to_string();
         assert!(e.contains("without the sticky bit"), "{e}");
+        // Deeper: a loose ancestor two levels up is as bad as a loose parent.
+        std::fs::create_dir(loose.join("mid")).unwrap();
+        let e = check_dir(&loose.join("mid").join("base")).unwrap_err().to_string();
+        assert!(e.contains("its ancestor") && e.contains("without the sticky bit"), "{e}");
+        assert!(!loose.join("mid").join("base").exists(), "nothing created under a loose ancestor");
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    /// Issue #25 item 7: `FLEXJOINT_RUNTIME_DIR` under another user's directory, or through their
+    /// symbolic link, was accepted by root, who then deleted `<target>/rt/<inst>` through the link.
+    /// Every ancestor, as given and as resolved, is held to the defaults' rules; nothing is created.
+    #[test]
+    fn a_base_under_another_users_directory_or_link_is_refused_before_anything_is_created() {
+        if euid() != 0 {
+            return; // needs a second owner: chown is root's (CI and this machine run as root)
+        }
+        let d = scratch("foreign_ancestor");
+        // Another user's home-like directory (0755, theirs), and a base inside it.
+        let theirs = d.join("theirs");
+        std::fs::create_dir(&theirs).unwrap();
+        std::fs::set_permissions(&theirs, std::fs::Permissions::from_mode(0o755)).unwrap();
+        std::os::unix::fs::chown(&theirs, Some(65534), Some(65534)).unwrap();
+        let e = check_dir(&theirs.join("rt")).unwrap_err().to_string();
+        assert!(e.contains(&format!("its ancestor {} belongs to uid 65534", theirs.display())), "{e}");
+        assert!(!theirs.join("rt").exists());
+        // Their symbolic link (in a directory of ours) to a directory of ours: refused too, as the
+        // link could point elsewhere by the time we use it.
+        let ours = d.join("ours");
+        std::fs::create_dir(&ours).unwrap();
+        let link = d.join("their_link");
+        std::os::unix::fs::symlink(&ours, &link).unwrap();
+        std::os::unix::fs::lchown(&link, Some(65534), Some(65534)).unwrap();
+        let e = check_dir(&link.join("rt")).unwrap_err().to_string();
+        assert!(e.contains("its symbolic link") && e.contains("belongs to uid 65534"), "{e}");
+        assert!(!ours.join("rt").exists());
+        // Our own link to our own directory: fine.
+        let mine = d.join("my_link");
+        std::os::unix::fs::symlink(&ours, &mine).unwrap();
+        check_dir(&mine.join("rt")).unwrap();
         std::fs::remove_dir_all(&d).unwrap();
     }
 

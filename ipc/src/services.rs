@@ -472,6 +472,8 @@ impl Instance {
         // root itself, if one, is unlinked; the old trailing '/' made the kernel follow it).
         runtime_dir::secure()?;
         let _ = std::fs::remove_dir_all(self.root_path());
+        // A launch killed by SIGKILL leaves its (released) lock file.
+        let _ = runtime_dir::remove_stale_lock(&self.name);
         let prefix = self.prefix();
         // SAFETY: geteuid has no preconditions.
         let me = unsafe { libc::geteuid() };

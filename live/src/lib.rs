@@ -82,6 +82,9 @@ pub struct LiveOptions {
     pub client_backlog_messages: usize,
     /// Server name shown by Foxglove.
     pub name: String,
+    /// Accept parameter changes from clients (off by default: a WebSocket on 127.0.0.1 is open to
+    /// every local user, and the protocol carries no identity; see the module docs of `params`).
+    pub tuning: bool,
 }
 
 impl LiveOptions {
@@ -92,6 +95,7 @@ impl LiveOptions {
             queue_messages: DEFAULT_QUEUE_MESSAGES,
             client_backlog_messages: DEFAULT_CLIENT_BACKLOG_MESSAGES,
             name: "flexjoint".to_owned(),
+            tuning: false,
         }
     }
 }
@@ -206,7 +210,7 @@ impl LiveServer {
             dropped: AtomicU64::new(0),
             connections: AtomicU64::new(0),
         });
-        let (bridge, handler) = ParamBridge::new(initial);
+        let (bridge, handler) = ParamBridge::new(initial, opts.tuning);
         let server = WebSocketServer::new()
             .name(opts.name.clone())
             .bind(opts.addr.ip().to_string(), opts.addr.port())

@@ -14,6 +14,13 @@
 //! controller refuses them as it refuses them from a terminal. (A bare JSON `null` never reaches
 //! us: the SDK refuses the whole message with an "Invalid message" error status.)
 //!
+//! Tuning is **off unless the logger was started with `--live-tuning`**: then `set` is refused
+//! with that reason and nothing is sent. Why: the server listens on 127.0.0.1, where every local
+//! user can connect, and the Foxglove protocol carries no user identity, so the live view cannot
+//! limit tuning to the stack's own user the way `flexjoint param` is limited (iceoryx2's files
+//! are owner-only). With `--live-tuning` any local process that reaches the port can tune, and
+//! `--help` and docs/LOGGING.md say so.
+//!
 //! Threads: the SDK calls [`Handler`] on its tokio threads; `get` answers from the values in force
 //! (a short mutex), `set` queues the request (bounded) and returns. The logger's thread drives
 //! [`ParamBridge`] in its loop: it sends one request at a time, matches the controller's reply
@@ -158,7 +165,12 @@ pub use flexjoint_common::report::TuningCounts;
 pub struct Handler {
     values: Arc<Mutex<Values>>,
     jobs: SyncSender<SetJob>,
+    /// Whether parameter changes are accepted (`--live-tuning`).
+    tuning: bool,
 }
+
+/// What a client is told when tuning is off.
+pub const TUNING_OFF: &str = "parameter change refused: live tuning is off (start the logger with --live-tuning, or `flexjoint launch --live --live-tuning`; any local user can reach the live view, docs/LOGGING.md); nothing changed";
 
 impl ParameterHandler for Handler {
     fn get(
@@ -189,6 +201,14 @@ impl ParameterHandler for Handler {
         _request_id: Option<String>,
         responder: SetParametersResponder,
     ) {
+        if !self.tuning {
+            client.send_error(TUNING_OFF.to_owned());
+            let values = self.values.lock().unwrap_or_else(|e| e.into_inner()).clone();
+            let unchanged =
+                parameters.iter().filter_map(|p| values.position(&p.name).map(|i| values.parameter(i))).collect();
+            responder.respond(unchanged);
+            return;
+        }
         let job = SetJob { items: parameters.into(), answered: Vec::new(), responder };
         match self.jobs.try_send(job) {
             Ok(()) => {}
@@ -215,11 +235,12 @@ pub struct ParamBridge {
 }
 
 impl ParamBridge {
-    /// A bridge starting from `initial` (the run's config), and the handler to give the server.
-    pub fn new(initial: Values) -> (Self, Arc<Handler>) {
+    /// A bridge starting from `initial` (the run's config), and the handler to give the server;
+    /// `tuning`: whether clients may change parameters (else every set is refused, saying why).
+    pub fn new(initial: Values, tuning: bool) -> (Self, Arc<Handler>) {
         let values = Arc::new(Mutex::new(initial));
         let (tx, rx) = std::sync::mpsc::sync_channel(SET_QUEUE);
-        let handler = Arc::new(Handler { values: values.clone(), jobs: tx });
+        let handler = Arc::new(Handler { values: values.clone(), jobs: tx, tuning });
         // Request ids: this process's id in the high bits, like `flexjoint param`'s, so two tools'
         // ids never meet.
         let next_id = (u64::from(std::process::id()) << 32) | 1;
@@ -418,7 +439,7 @@ mod tests {
     #[test]
     fn a_state_reports_only_the_values_it_changed() {
         let cfg = Config::default();
-        let (mut b, _h) = ParamBridge::new(Values::from_config(&cfg));
+        let (mut b, _h) = ParamBridge::new(Values::from_config(&cfg), true);
         let mut s = params::state_of(&cfg);
         assert!(b.on_state(&s).is_empty(), "the config's values are in force at the start");
         s.kp = 3.0;

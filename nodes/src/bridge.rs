@@ -71,6 +71,9 @@ pub struct BridgeOptions {
     /// scenario clock waits for the bridge's subscription), so a remote logger started first gets
     /// the run from its first sample [s]; 0: do not wait.
     pub wait_remote_s: f64,
+    /// Forward `bridge/param` queries to the controller (`--remote-tuning`); off by default, when
+    /// every query is refused saying so: the robot's side decides whether it can be tuned remotely.
+    pub remote_tuning: bool,
 }
 
 /// A failure of the bridge.
@@ -184,7 +187,12 @@ struct ParamForwarder {
     pending: Option<PendingChange>,
     next_id: u64,
     forwarded: u64,
+    /// `--remote-tuning`: whether queries are forwarded at all.
+    enabled: bool,
 }
+
+/// The answer to a parameter query when the robot's side has not enabled remote tuning.
+pub const REMOTE_TUNING_OFF: &str = "parameter change refused: remote tuning is off on the robot (its `flexjoint launch` or `bridge` runs without --remote-tuning, docs/REMOTE.md); nothing changed";
 
 impl ParamForwarder {
     fn reply(query: &Query, outcome: &ParamOutcome) {
@@ -215,6 +223,9 @@ impl ParamForwarder {
             return;
         }
         let Ok(Some(query)) = self.queryable.try_recv() else { return };
+        if !self.enabled {
+            return Self::refuse(&query, REMOTE_TUNING_OFF.to_owned());
+        }
         let change = match query.payload().map(|p| wire::from_json::<ParamChange>("parameter change", &p.to_bytes())) {
             Some(Ok(c)) => c,
             Some(Err(e)) => return Self::refuse(&query, e.to_string()),
@@ -322,6 +333,7 @@ pub fn run(cfg: &Config, opts: &BridgeOptions) -> Result<BridgeReport, BridgeErr
         pending: None,
         next_id: 0,
         forwarded: 0,
+        enabled: opts.remote_tuning,
     };
 
     let (queue, from_queue) = sync_channel(cfg.zenoh.queue_messages);

@@ -37,6 +37,8 @@ pub struct LoggerOptions {
     pub lockstep: bool,
     /// Serve the live view (Foxglove WebSocket protocol) on this address (`crate::live`).
     pub live: Option<std::net::SocketAddr>,
+    /// Let the live view's clients change parameters (`--live-tuning`; off by default).
+    pub live_tuning: bool,
     /// The run's epoch (launch hands the same one to the Zenoh bridge) [default: taken at start].
     pub epoch: Option<EpochMap>,
 }
@@ -81,7 +83,7 @@ pub enum LoggerError {
 pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerError> {
     let (node, mut log) = crate::topics::open_recording_node::<LoggerError>(cfg, "logger", opts.lockstep)?;
     // The live view first: an address in use ends the logger before the stack waits for it.
-    let mut live = opts.live.map(|addr| live::LiveLink::start(&node, cfg, addr)).transpose()?;
+    let mut live = opts.live.map(|addr| live::LiveLink::start(&node, cfg, addr, opts.live_tuning)).transpose()?;
     let subs: TopicSubscribers = TopicSubscribers::open::<LoggerError>(&node)?;
     std::fs::create_dir_all(&opts.dir)
         .map_err(|source| LoggerError::Dir { path: opts.dir.display().to_string(), source })?;

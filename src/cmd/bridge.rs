@@ -40,6 +40,11 @@ pub struct BridgeArgs {
     /// The run's epoch MONO_NS:UNIX_NS (launch passes the logger's, so both files share it).
     #[arg(long, value_name = "MONO_NS:UNIX_NS", hide = true)]
     pub epoch: Option<EpochMap>,
+    /// Forward parameter changes asked over Zenoh (`bridge/param`: a remote live view or tool) to
+    /// the controller. Off by default: every remote change is refused, saying so. Zenoh carries no
+    /// credentials here; with it on, anyone who reaches the endpoint can tune (docs/REMOTE.md).
+    #[arg(long)]
+    pub remote_tuning: bool,
 }
 
 /// `flexjoint bridge`.
@@ -64,6 +69,7 @@ pub fn run(a: BridgeArgs) -> Result<ExitCode> {
         dir: a.out.clone(),
         exit_on_plant_shutdown: !a.until_signal,
         epoch: a.epoch,
+        remote_tuning: a.remote_tuning,
     };
     errln!("bridge: instance {:?} to Zenoh ({})", cfg.instance, opts.endpoints);
     let report = bridge::run(&cfg, &opts)?;

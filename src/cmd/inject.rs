@@ -70,6 +70,13 @@ pub struct InjectArgs {
 
 /// Run it.
 pub fn run(a: InjectArgs) -> Result<ExitCode> {
+    let r = inject(&a);
+    // Its node gone: what it created for an instance with no live node is removed (issue #25).
+    super::remove_leftovers_if_none_alive(&a.instance);
+    r
+}
+
+fn inject(a: &InjectArgs) -> Result<ExitCode> {
     let v = match a.kind {
         BadValue::Nan => f64::NAN,
         BadValue::Inf => f64::INFINITY,

@@ -68,6 +68,16 @@ pub struct LaunchArgs {
     /// remote logger started first) is there, so it records the run from its first sample.
     #[arg(long, value_name = "S", default_value_t = 0.0)]
     pub wait_remote: f64,
+    /// With --live: let the live view's clients change parameters (Foxglove's Parameters panel).
+    /// Off by default: the live view listens on 127.0.0.1, open to every local user, and the
+    /// protocol carries no identity, so with it on any local process that reaches the port can
+    /// tune the controller (`flexjoint param` is limited to this user by iceoryx2's owner-only files).
+    #[arg(long, requires = "live")]
+    pub live_tuning: bool,
+    /// With a bridge: forward parameter changes asked over Zenoh to the controller (off by
+    /// default: refused, saying so; docs/REMOTE.md).
+    #[arg(long)]
+    pub remote_tuning: bool,
 }
 
 /// A supervised child process.
@@ -216,7 +226,10 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     let mut logger_lost: Option<String> = None;
 
     // 1. The logger, and wait until it subscribed (so it records from the first sample).
-    let live: Vec<String> = a.live.map(|addr| vec!["--live".to_owned(), addr.to_string()]).unwrap_or_default();
+    let mut live: Vec<String> = a.live.map(|addr| vec!["--live".to_owned(), addr.to_string()]).unwrap_or_default();
+    if a.live_tuning {
+        live.push("--live-tuning".to_owned());
+    }
     children.push(spawn(
         "logger",
         &[common.clone(), out_args.clone(), lockstep.clone(), live, epoch.clone(), vec!["--until-signal".to_owned()]]
@@ -253,6 +266,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
                 a.zenoh.to_args(),
                 epoch,
                 vec!["--until-signal".to_owned(), "--wait-remote".to_owned(), a.wait_remote.to_string()],
+                if a.remote_tuning { vec!["--remote-tuning".to_owned()] } else { vec![] },
             ]
             .concat(),
             &dir,
@@ -456,6 +470,9 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
                 super::error_chain(&e),
                 dir.display()
             );
+            // The JSON report is what `--json` was asked for: a script must not read success
+            // from a run whose result it never got (issue #25: `> /dev/full` exited 0).
+            failure.get_or_insert_with(|| "the --json report could not be written to stdout".to_owned());
         }
     } else {
         super::launch_report::print(&report);

@@ -71,6 +71,15 @@ mod error_chain_tests {
     }
 }
 
+/// Remove the iceoryx2 files of instance `name` if none of its nodes is alive (a tool that
+/// opened a node on an absent instance, or the last process of a run); silent: nothing to report
+/// if there is nothing, or if another process still uses the instance.
+pub fn remove_leftovers_if_none_alive(name: &flexjoint_common::config::InstanceName) {
+    if let Ok(instance) = flexjoint_ipc::services::Instance::new(name) {
+        let _ = instance.remove_leftovers();
+    }
+}
+
 /// Write a command's result to stdout (flushed): unlike [`outln!`], a failure (`> /dev/full`, a
 /// closed pipe) is returned, so the command exits 1 saying so instead of aborting.
 pub fn write_stdout(text: &str) -> anyhow::Result<()> {

@@ -123,8 +123,22 @@ fn known(k: &str, joints: usize) -> Result<ParamKey> {
     Ok(key)
 }
 
-/// Run it.
+/// Run it; then, its node gone, remove what it created for an instance that has no live node
+/// (a `param` on an absent instance left its registry directory and management file, issue #25).
 pub fn run(c: ParamCommand) -> Result<ExitCode> {
+    let instance = match &c {
+        ParamCommand::Get(a) => Some(a.target.instance.clone()),
+        ParamCommand::Set(a) => Some(a.target.instance.clone()),
+        ParamCommand::List => None,
+    };
+    let r = run_command(c);
+    if let Some(name) = instance {
+        super::remove_leftovers_if_none_alive(&name);
+    }
+    r
+}
+
+fn run_command(c: ParamCommand) -> Result<ExitCode> {
     match c {
         ParamCommand::List => {
             for t in TUNABLE {

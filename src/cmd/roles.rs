@@ -124,9 +124,7 @@ fn trace_csv(trace: &[ControllerState], joints: usize) -> Result<Vec<u8>> {
 /// The last process of an instance to exit removes its iceoryx2 files (nothing happens while any
 /// other process of the instance is alive).
 fn remove_leftovers_if_last(cfg: &Config) {
-    if let Ok(instance) = flexjoint_ipc::services::Instance::new(&cfg.instance) {
-        let _ = instance.remove_leftovers();
-    }
+    super::remove_leftovers_if_none_alive(&cfg.instance);
 }
 
 /// `flexjoint plant-sim`.
@@ -243,6 +241,11 @@ pub struct LoggerArgs {
           value_parser = super::live_addr::parse_live_addr, help = super::live_addr::LIVE_SHORT_HELP,
           long_help = super::live_addr::LIVE_HELP)]
     pub live: Option<std::net::SocketAddr>,
+    /// With --live: let the live view's clients change parameters (off by default: any local user
+    /// can reach the live view, and the protocol carries no identity; docs/LOGGING.md). For a
+    /// remote run the robot's bridge must allow it too (`launch --remote-tuning`).
+    #[arg(long, requires = "live")]
+    pub live_tuning: bool,
     /// Record a remote run: with --zenoh-connect (or --zenoh-listen) the logger records the
     /// instance from its Zenoh bridge (`launch --zenoh-listen` on the robot) instead of iceoryx2,
     /// never touching this host's shared memory, and ends by itself when the run ends.
@@ -278,6 +281,7 @@ fn run_remote_logger(a: LoggerArgs, cfg: Config) -> Result<ExitCode> {
         dir: dir.clone(),
         connect_timeout_s: a.connect_timeout,
         live: a.live,
+        live_tuning: a.live_tuning,
     };
     let run = remote::run_remote(&cfg, &opts)?;
     print_logger_report(&run.report);
@@ -311,6 +315,7 @@ pub fn run_logger(a: LoggerArgs) -> Result<ExitCode> {
         exit_on_plant_shutdown: !a.until_signal,
         lockstep: a.lockstep,
         live: a.live,
+        live_tuning: a.live_tuning,
         epoch: a.epoch,
     };
     let report = flexjoint_nodes::logger::run(&cfg, &opts);

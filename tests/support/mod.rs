@@ -35,6 +35,8 @@ impl TestInstance {
         assert!(inst.remove_leftovers().unwrap(), "a node of {} is still alive", self.name);
         assert!(inst.shm_files().is_empty(), "left in /dev/shm: {:?}", inst.shm_files());
         assert!(!inst.root_path().exists());
+        let lock = flexjoint_ipc::runtime_dir::lock_path(&self.name).unwrap();
+        assert!(!lock.exists(), "the launch lock {} is left", lock.display());
     }
 }
 

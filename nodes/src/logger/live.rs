@@ -66,7 +66,8 @@ impl std::fmt::Debug for LiveLink {
 impl LiveLink {
     /// Start serving on `addr` (the channels are declared at once; messages come once
     /// [`LiveLink::mirror`] attached the recorder).
-    pub fn start(node: &StackNode, cfg: &Config, addr: SocketAddr) -> Result<Self, LoggerError> {
+    /// With `tuning`, clients may change parameters (else they are refused, saying why).
+    pub fn start(node: &StackNode, cfg: &Config, addr: SocketAddr, tuning: bool) -> Result<Self, LoggerError> {
         let request_svc = services::open_parameter_requests(node)?;
         let reply_svc = services::open_parameter_replies(node)?;
         let state_svc = services::open_parameter_state(node)?;
@@ -76,7 +77,8 @@ impl LiveLink {
             services::late_joiner(&state_svc, "live view's parameter state subscriber", port_qos::PARAMETERS, 1)?;
 
         let (specs, index) = served_channels();
-        let (server, feeder) = LiveServer::start(&LiveOptions::at(addr), &specs, Values::from_config(cfg))?;
+        let opts = LiveOptions { tuning, ..LiveOptions::at(addr) };
+        let (server, feeder) = LiveServer::start(&opts, &specs, Values::from_config(cfg))?;
         Ok(Self { server, feeder, index, requests, replies, states, request_svc, _services: (reply_svc, state_svc) })
     }
 

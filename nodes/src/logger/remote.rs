@@ -49,6 +49,9 @@ pub struct RemoteOptions {
     pub connect_timeout_s: f64,
     /// Serve the live view (Foxglove WebSocket protocol) on this address.
     pub live: Option<SocketAddr>,
+    /// Let the live view's clients change parameters (through the bridge, which must allow it
+    /// too: `launch --remote-tuning` on the robot).
+    pub live_tuning: bool,
 }
 
 /// How a remote recording ended.
@@ -140,9 +143,10 @@ struct RemoteLive {
 }
 
 impl RemoteLive {
-    fn start(addr: SocketAddr, stack: &Config) -> Result<Self, LoggerError> {
+    fn start(addr: SocketAddr, stack: &Config, live_tuning: bool) -> Result<Self, LoggerError> {
         let (specs, index) = super::live::served_channels();
-        let (server, feeder) = LiveServer::start(&LiveOptions::at(addr), &specs, Values::from_config(stack))?;
+        let opts = LiveOptions { tuning: live_tuning, ..LiveOptions::at(addr) };
+        let (server, feeder) = LiveServer::start(&opts, &specs, Values::from_config(stack))?;
         Ok(Self { server, feeder, index, in_flight: None })
     }
 
@@ -233,7 +237,7 @@ pub fn run_remote(cfg: &Config, opts: &RemoteOptions) -> Result<RemoteRun, Logge
     // This host's clock for log_time; the stamps are the stack's, as the bridge sent them.
     let epoch = EpochMap::now();
     let mut rec = McapRecorder::create(&path, &cfg.logger, TimeBase::RealTime(epoch))?;
-    let mut live = opts.live.map(|addr| RemoteLive::start(addr, &stack)).transpose()?;
+    let mut live = opts.live.map(|addr| RemoteLive::start(addr, &stack, opts.live_tuning)).transpose()?;
     if let Some(l) = &live {
         super::live::mirror_into(&l.feeder, l.index, &mut rec);
         say(&format!("live view on ws://{} (Foxglove: Open connection -> Foxglove WebSocket)", l.server.addr()));
