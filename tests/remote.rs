@@ -5,6 +5,10 @@
 //! the only way between the two is TCP over loopback. Both files are read by the official Python
 //! mcap reader (tests/mcap_compare.py compares them record by record). Real-time runs are
 //! serialised (a lock) so they do not measure each other.
+//!
+//! Authentication is on in every test that runs a bridge (issue #25): the robot's config has a
+//! Zenoh user dictionary (`zenoh.users_file`: alice, mallory) and names alice its only tuning
+//! user; the remote logger connects as alice unless a test says otherwise.
 
 mod support;
 use serde_json::Value;
@@ -26,6 +30,74 @@ fn remote_dir(inst: &TestInstance) -> String {
 /// `flexjoint logger --zenoh-connect tcp/127.0.0.1:PORT ...` as if on another host: in a new mount
 /// namespace whose /dev/shm, /tmp and /run are empty tmpfs. It first lists /dev/shm there (on
 /// stderr), so the test can see that it saw none of the stack's shared memory.
+/// The Zenoh credentials of a test, in a directory both sides see (not /tmp, which the remote
+/// side's namespace replaces): `users.txt` (alice, mallory), each user's password file, and the
+/// robot's and each user's config.
+struct Auth {
+    dir: String,
+}
+
+impl Auth {
+    /// The credentials of `inst`, made on first use.
+    fn of_existing(inst: &TestInstance) -> Self {
+        let dir = format!("/var/tmp/flexjoint-auth-{}", inst.name);
+        if std::path::Path::new(&format!("{dir}/users.txt")).exists() { Self { dir } } else { Self::of(inst) }
+    }
+
+    fn of(inst: &TestInstance) -> Self {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = format!("/var/tmp/flexjoint-auth-{}", inst.name);
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let secret = |name: &str, text: &str| {
+            let f = format!("{dir}/{name}");
+            std::fs::write(&f, text).unwrap();
+            std::fs::set_permissions(&f, std::fs::Permissions::from_mode(0o600)).unwrap();
+        };
+        secret("users.txt", "alice:alice-secret-1\nmallory:mallory-secret-2\n");
+        secret("alice.pw", "alice-secret-1\n");
+        secret("mallory.pw", "mallory-secret-2\n");
+        secret("wrong.pw", "not-alice's\n");
+        // alice, listening too: her logger accepts the peers of the same dictionary.
+        std::fs::write(
+            format!("{dir}/alice-listening.toml"),
+            "[zenoh]\nuser = \"alice\"\npassword_file = \"alice.pw\"\nusers_file = \"users.txt\"\n",
+        )
+        .unwrap();
+        for (user, pw) in [("alice", "alice.pw"), ("mallory", "mallory.pw"), ("wrong", "wrong.pw")] {
+            let name = if user == "wrong" { "alice" } else { user };
+            std::fs::write(
+                format!("{dir}/{user}.toml"),
+                format!("[zenoh]\nuser = \"{name}\"\npassword_file = \"{pw}\"\n"),
+            )
+            .unwrap();
+        }
+        Self { dir }
+    }
+
+    /// A config for `user` (`alice`, `mallory`, or `wrong`: alice with a wrong password).
+    fn user(&self, user: &str) -> String {
+        format!("{}/{user}.toml", self.dir)
+    }
+
+    /// The robot's config: `base` (a config file of the repository, or none) with its relative
+    /// URDF made absolute, and `extra` in `[zenoh]` after the users file and the tuning user.
+    fn robot(&self, base: Option<&str>, extra: &str) -> String {
+        let mut text = String::new();
+        if let Some(b) = base {
+            let dir = std::path::Path::new(b).parent().unwrap().display().to_string();
+            text = std::fs::read_to_string(b).unwrap().replace("urdf = \"urdf/", &format!("urdf = \"{dir}/urdf/"));
+        }
+        text.push_str(&format!("\n[zenoh]\nusers_file = \"users.txt\"\ntuning_users = [\"alice\"]\n{extra}\n"));
+        use std::hash::{Hash, Hasher};
+        let mut h = std::collections::hash_map::DefaultHasher::new();
+        text.hash(&mut h);
+        let f = format!("{}/robot-{:016x}.toml", self.dir, h.finish());
+        std::fs::write(&f, text).unwrap();
+        f
+    }
+}
+
 fn remote_logger(inst: &TestInstance, port: u16, out: &str, extra: &[&str]) -> Watched {
     let exe = env!("CARGO_BIN_EXE_flexjoint");
     let endpoint = format!("tcp/127.0.0.1:{port}");
@@ -39,7 +111,15 @@ mount -t tmpfs tmpfs /run
 echo "isolated /dev/shm: [$(ls -A /dev/shm)]" >&2
 exec /proc/self/fd/3 "$@""#;
     let mut args = vec!["--mount", "--propagation", "private", "sh", "-c", script, "sh", exe, "logger"];
-    args.extend(["--zenoh-connect", &endpoint, "--instance", &inst.name, "--out", out, "--connect-timeout", "60"]);
+    args.extend(["--zenoh-connect", &endpoint, "--instance", &inst.name, "--out", out]);
+    if !extra.contains(&"--connect-timeout") {
+        args.extend(["--connect-timeout", "60"]);
+    }
+    // As alice unless the test gives a config of its own.
+    let alice = Auth::of_existing(inst).user("alice");
+    if !extra.contains(&"--config") {
+        args.extend(["--config", &alice]);
+    }
     args.extend(extra);
     let w = Watched::spawn_program("unshare", &args);
     let line = w.wait_for_line("isolated /dev/shm", Duration::from_secs(10));
@@ -47,11 +127,17 @@ exec /proc/self/fd/3 "$@""#;
     w
 }
 
+/// `launch` with a bridge listening on 127.0.0.1:`port`, with authentication on (the robot's
+/// config of [`Auth`], unless `extra` gives a `--config`).
 fn launch(inst: &TestInstance, port: u16, duration: &str, extra: &[&str]) -> Proc {
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let out = inst.path("run");
     let mut args = vec!["launch", "--instance", &inst.name, "--out", &out, "--duration", duration, "--json"];
     args.extend(["--zenoh-listen", &endpoint]);
+    let robot = Auth::of_existing(inst).robot(None, "");
+    if !extra.contains(&"--config") {
+        args.extend(["--config", &robot]);
+    }
     args.extend(extra);
     Proc::spawn("launch", &args)
 }
@@ -357,8 +443,7 @@ fn a_stalled_remote_side_costs_the_bridge_counted_drops_and_the_run_nothing() {
     let port = free_port();
     let out = remote_dir(&inst);
     // A small queue (a quarter of a second of traffic), so the stall shows as drops at once.
-    let cfg = inst.path("stall.toml");
-    std::fs::write(&cfg, "[zenoh]\nqueue_messages = 1024\n").unwrap();
+    let cfg = Auth::of_existing(&inst).robot(None, "queue_messages = 1024");
     let remote = remote_logger(&inst, port, &out, &[]);
     let stack = launch(&inst, port, "12", &["--wait-remote", "30", "--config", &cfg]);
     remote.wait_for_line("recording instance", Duration::from_secs(40));
@@ -391,7 +476,7 @@ fn a_remote_logger_records_an_arm_run_equal_to_the_local_file() {
     let port = free_port();
     let out = remote_dir(&inst);
     let remote = remote_logger(&inst, port, &out, &[]);
-    let cfg = format!("{}/config/two-link.toml", env!("CARGO_MANIFEST_DIR"));
+    let cfg = Auth::of_existing(&inst).robot(Some(concat!(env!("CARGO_MANIFEST_DIR"), "/config/two-link.toml")), "");
     let stack = launch(&inst, port, "2", &["--config", &cfg, "--wait-remote", "30"]);
     remote.wait_for_line("recording instance", Duration::from_secs(40));
     let report = launch_report(stack, 60);
@@ -412,4 +497,191 @@ fn a_remote_logger_records_an_arm_run_equal_to_the_local_file() {
     compare(&format!("{run}/flexjoint.mcap"), &remote_mcap, &[]);
     assert!(report["bridge_lost"].is_null(), "{report:#}");
     let _ = std::fs::remove_dir_all(&out);
+}
+
+/// A Zenoh session of the test process, as `user` (a config of [`Auth`]; `None`: no
+/// credentials), connected to `endpoint`.
+fn zenoh_peer(auth: &Auth, user: Option<&str>, endpoint: &str) -> flexjoint_remote::zenoh::Session {
+    let p = match user {
+        Some(u) => flexjoint_common::config::Config::from_file(std::path::Path::new(&auth.user(u))).unwrap().zenoh,
+        None => Default::default(),
+    };
+    let at = flexjoint_remote::Endpoints { listen: vec![], connect: vec![endpoint.to_owned()] };
+    flexjoint_remote::open(&p, &at, flexjoint_remote::security::Role::Client).unwrap()
+}
+
+/// Whether `s` has a Zenoh session open with anyone after up to `wait`.
+fn connected(s: &flexjoint_remote::zenoh::Session, wait: Duration) -> bool {
+    use flexjoint_remote::zenoh::Wait as _;
+    let t = std::time::Instant::now();
+    loop {
+        if s.info().peers_zid().wait().next().is_some() {
+            return true;
+        }
+        if t.elapsed() > wait {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Puts a well-formed sample (the 33-byte attachment the bridge sends) and an end of run on the
+/// instance's keys, as a forger would.
+fn forge(s: &flexjoint_remote::zenoh::Session, inst: &TestInstance) {
+    use flexjoint_remote::zenoh::Wait as _;
+    let keys = flexjoint_remote::keys::Keys::of(&flexjoint_common::config::InstanceName::new(&inst.name).unwrap());
+    let meta = flexjoint_remote::wire::SampleMeta { sequence: 7, publish_time: 1, publisher: Some(42) };
+    for n in 0..50u64 {
+        for t in [flexjoint_common::topics::Topic::Sensor, flexjoint_common::topics::Topic::Command] {
+            let m = flexjoint_remote::wire::SampleMeta { sequence: n, ..meta };
+            s.put(keys.topic(t), b"forged, not CDR".to_vec())
+                .attachment(m.to_bytes().to_vec())
+                .congestion_control(flexjoint_remote::zenoh::qos::CongestionControl::Block)
+                .wait()
+                .unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    s.put(keys.end(), b"{}".to_vec())
+        .congestion_control(flexjoint_remote::zenoh::qos::CongestionControl::Block)
+        .wait()
+        .unwrap();
+}
+
+/// A parameter change asked on `key` (the instance's `bridge/param`, or a wildcard): the replies'
+/// payloads that arrived within 3 s.
+fn ask_param(s: &flexjoint_remote::zenoh::Session, key: &str, value: f64) -> Vec<String> {
+    use flexjoint_remote::zenoh::Wait as _;
+    let change = serde_json::json!({ "key": "controller.kp", "value": value }).to_string();
+    let replies = s.get(key).payload(change).timeout(Duration::from_secs(3)).wait().unwrap();
+    let mut got = Vec::new();
+    while let Ok(r) = replies.recv() {
+        if let Ok(sample) = r.result() {
+            got.push(String::from_utf8_lossy(&sample.payload().to_bytes()).into_owned());
+        }
+    }
+    got
+}
+
+/// Issue #25 items 3 and 4, as the red team did them, with authentication on: a peer without
+/// credentials gets no session with the bridge; an authenticated user who is not a tuning user
+/// (mallory) has her parameter change and her forged samples refused by the bridge's access
+/// control, and the wildcard `flexjoint/*/bridge/param` reaches no bridge; forged samples sent
+/// straight to a remote logger that listens are counted and refused by it (their Zenoh source is
+/// not the run's bridge), and a forged end of run does not end it. The remote file still equals
+/// the local one; only alice's change was applied.
+#[test]
+fn forged_samples_and_changes_from_peers_that_may_not_tune_are_refused() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("zforge");
+    let auth = Auth::of(&inst);
+    let (port, logger_port) = (free_port(), free_port());
+    let out = remote_dir(&inst);
+    let logger_listen = format!("tcp/127.0.0.1:{logger_port}");
+    let remote = remote_logger(
+        &inst,
+        port,
+        &out,
+        &["--zenoh-listen", &logger_listen, "--config", &auth.user("alice-listening")],
+    );
+    let stack = launch(&inst, port, "15", &["--wait-remote", "30", "--remote-tuning"]);
+    remote.wait_for_line("recording instance", Duration::from_secs(40));
+    let bridge = format!("tcp/127.0.0.1:{port}");
+    let keys = flexjoint_remote::keys::Keys::of(&flexjoint_common::config::InstanceName::new(&inst.name).unwrap());
+
+    // No credentials: Zenoh opens no session with the bridge.
+    let nobody = zenoh_peer(&auth, None, &bridge);
+    assert!(!connected(&nobody, Duration::from_secs(2)), "a peer without credentials got a session with the bridge");
+    drop(nobody);
+    // Mallory may connect (she is in the dictionary) but not tune, nor publish under the run's keys.
+    let mallory = zenoh_peer(&auth, Some("mallory"), &bridge);
+    assert!(connected(&mallory, Duration::from_secs(5)), "mallory's credentials are valid");
+    assert_eq!(ask_param(&mallory, &keys.param(), 0.7), Vec::<String>::new(), "mallory's change must get no answer");
+    forge(&mallory, &inst);
+    // Alice may tune, but not through a wildcard that would reach every bridge of the network.
+    let alice = zenoh_peer(&auth, Some("alice"), &bridge);
+    assert!(connected(&alice, Duration::from_secs(5)));
+    assert_eq!(ask_param(&alice, "flexjoint/*/bridge/param", 0.6), Vec::<String>::new());
+    let applied = ask_param(&alice, &keys.param(), 0.5);
+    assert!(applied.len() == 1 && applied[0].contains("\"status\":1"), "{applied:?}");
+    // Forged samples straight to the remote logger, which listens here, from an authenticated
+    // peer (mallory again: its dictionary is the robot's); one without credentials is refused.
+    let nobody = zenoh_peer(&auth, None, &logger_listen);
+    assert!(!connected(&nobody, Duration::from_secs(2)), "a peer without credentials got a session with the logger");
+    drop(nobody);
+    let stray = zenoh_peer(&auth, Some("mallory"), &logger_listen);
+    assert!(connected(&stray, Duration::from_secs(5)));
+    forge(&stray, &inst);
+
+    let report = launch_report(stack, 90);
+    let (status, stdout, stderr) = remote.wait(Duration::from_secs(30));
+    assert!(status.success(), "remote logger: {status}\n{stdout}\n{stderr}");
+    assert!(stdout.contains("ended by run ended"), "the forged end of run did not end it: {stdout}");
+    assert!(stderr.contains("not from the run's bridge") && stderr.contains("refused"), "{stderr}");
+    let receipt: Value =
+        serde_json::from_str(&std::fs::read_to_string(format!("{out}/logger_report.json")).unwrap()).unwrap();
+    // The stray's 100 samples and its end of run, counted (and mallory's too, if Zenoh's gossip
+    // connected her session to the logger's endpoint as well): none of them in the file.
+    assert!(receipt["remote"]["foreign"].as_u64() >= Some(101), "{receipt:#}");
+    compare(&inst.path("run/flexjoint.mcap"), &format!("{out}/flexjoint.mcap"), &[]);
+    assert_eq!(report["bridge"]["param_requests"].as_u64(), Some(1), "only alice's: {:#}", report["bridge"]);
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// Issue #25: a remote logger with the wrong credentials (or none) records nothing and says why;
+/// with the right ones it records (every other test of this file).
+#[test]
+fn a_remote_logger_with_wrong_or_no_credentials_records_nothing_and_says_why() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("zcreds");
+    let auth = Auth::of(&inst);
+    let port = free_port();
+    let stack = launch(&inst, port, "15", &[]);
+    let none = format!("{}/none.toml", auth.dir);
+    std::fs::write(&none, "").unwrap();
+    for (who, cfg) in [("a wrong password", auth.user("wrong")), ("no credentials", none)] {
+        let out = remote_dir(&inst);
+        let w = remote_logger(&inst, port, &out, &["--config", &cfg, "--connect-timeout", "4"]);
+        let (status, stdout, stderr) = w.wait(Duration::from_secs(30));
+        assert_eq!(status.code(), Some(1), "{who}: {stdout}\n{stderr}");
+        assert!(stderr.contains("refused this logger's credentials"), "{who}: {stderr}");
+        assert!(!std::path::Path::new(&format!("{out}/flexjoint.mcap")).exists(), "{who}: recorded something");
+        let _ = std::fs::remove_dir_all(&out);
+    }
+    let report = launch_report(stack, 60);
+    assert_eq!(report["bridge"]["remote_joined"].as_u64(), Some(0), "{:#}", report["bridge"]);
+}
+
+/// Remote tuning needs authentication, and secrets must be safe: refused before anything starts,
+/// naming the key.
+#[test]
+fn remote_tuning_without_authentication_and_unsafe_secrets_are_refused_naming_the_key() {
+    use std::os::unix::fs::PermissionsExt;
+    let inst = TestInstance::new("zsecret");
+    let auth = Auth::of(&inst);
+    let open_pw = format!("{}/open.pw", auth.dir);
+    std::fs::write(&open_pw, "x\n").unwrap();
+    std::fs::set_permissions(&open_pw, std::fs::Permissions::from_mode(0o644)).unwrap();
+    let cfg = |name: &str, text: &str| {
+        let f = format!("{}/{name}.toml", auth.dir);
+        std::fs::write(&f, text).unwrap();
+        f
+    };
+    let open = cfg("open", "[zenoh]\nuser = \"alice\"\npassword_file = \"open.pw\"\n");
+    let tuners_only = cfg("tuners", "[zenoh]\ntuning_users = [\"alice\"]\n");
+    let half = cfg("half", "[zenoh]\nuser = \"alice\"\n");
+    let robot = auth.robot(None, "");
+    for (args, says) in [
+        (vec!["launch", "--zenoh-listen", "tcp/127.0.0.1:1", "--remote-tuning"], "needs Zenoh authentication"),
+        (vec!["bridge", "--zenoh-listen", "tcp/127.0.0.1:1", "--remote-tuning"], "needs Zenoh authentication"),
+        (vec!["launch", "--remote-tuning", "--config", &robot], "needs a bridge"),
+        (vec!["logger", "--zenoh-connect", "tcp/127.0.0.1:1", "--config", &open], "chmod 600"),
+        (vec!["config", "check", &tuners_only], "zenoh.tuning_users"),
+        (vec!["config", "check", &half], "zenoh.password_file"),
+    ] {
+        let o = flexjoint(&args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(says), "{args:?}: {err}");
+    }
 }

@@ -165,3 +165,58 @@ fn mutated_files_never_panic_the_reader() {
     assert!(rejected > 250, "ok {ok}, rejected {rejected}");
     inst.assert_clean_after_run();
 }
+
+/// Issue #25 item 4: a file with one message that does not decode (a forged sample recorded by an
+/// older remote logger, rewritten here with the official Python mcap writer: every record of a
+/// real run copied, one `/joint/sensor` payload replaced) is read, and the report names that
+/// message instead of refusing the whole file.
+#[test]
+fn a_file_with_one_undecodable_message_is_read_and_the_message_named() {
+    let inst = TestInstance::new("undec");
+    let mcap = lockstep_run(&inst, "pd", "step");
+    let bad = inst.path("one-bad.mcap");
+    let script = r#"
+import sys
+from mcap.reader import make_reader
+from mcap.writer import Writer
+src, dst = sys.argv[1], sys.argv[2]
+r = make_reader(open(src, "rb"))
+w = Writer(open(dst, "wb"))
+w.start(profile=r.get_header().profile, library="test")
+schemas, channels, n = {}, {}, 0
+for schema, channel, m in r.iter_messages(log_time_order=False):
+    if schema.id not in schemas:
+        schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+    if channel.id not in channels:
+        channels[channel.id] = w.register_channel(channel.topic, channel.message_encoding, schemas[schema.id], channel.metadata)
+    data = m.data
+    if channel.topic == "/joint/sensor":
+        if n == 100:
+            data = b"forged, not CDR"
+        n += 1
+    w.add_message(channels[channel.id], m.log_time, data, m.publish_time, m.sequence)
+for md in r.iter_metadata():
+    w.add_metadata(md.name, md.metadata)
+for a in r.iter_attachments():
+    w.add_attachment(a.log_time, a.create_time, a.name, a.media_type, a.data)
+w.finish()
+"#;
+    let o = std::process::Command::new(mcap_python()).args(["-c", script, &mcap, &bad]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = flexjoint(&["report", &bad, "--json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(r["channels"]["/joint/sensor"]["undecodable"], 1, "{:#}", r["channels"]);
+    let o = flexjoint(&["report", &mcap, "--json"]);
+    let original: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(r["channels"]["/joint/sensor"]["messages"], original["channels"]["/joint/sensor"]["messages"]);
+    assert_eq!(original["channels"]["/joint/sensor"]["undecodable"], 0);
+    let u = &r["undecodable"][0];
+    assert_eq!((u["topic"].as_str(), u["index"].as_u64()), (Some("/joint/sensor"), Some(100)), "{u:#}");
+    // The rest of the run is read: the controller's states are all there.
+    assert_eq!(r["channels"]["/controller/state"]["messages"], 2000);
+    let text = flexjoint(&["report", &bad]);
+    let out = String::from_utf8_lossy(&text.stdout);
+    assert!(out.contains("1 message(s) do not decode") && out.contains("/joint/sensor message 100"), "{out}");
+    inst.assert_clean_after_run();
+}

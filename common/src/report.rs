@@ -334,6 +334,19 @@ pub struct LoggerReport {
     pub duration_s: f64,
     /// Why it ended.
     pub end: String,
+    /// A remote logger's account of what it refused (absent for a local logger).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub remote: Option<RemoteReceipt>,
+}
+
+/// What a remote logger received under the run's keys but did not record.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct RemoteReceipt {
+    /// Messages whose attachment or payload was not understood (skipped).
+    pub malformed: u64,
+    /// Messages not sent by the bridge the run's description came from (by Zenoh's source info):
+    /// refused, never in the file.
+    pub foreign: u64,
 }
 
 /// One channel through the Zenoh bridge.

@@ -94,6 +94,45 @@ pub fn read_bounded_to_string(path: &Path, max_bytes: u64) -> io::Result<String>
         .map_err(|e| io::Error::new(io::ErrorKind::InvalidData, format!("{} is not UTF-8 text: {e}", path.display())))
 }
 
+/// Bound for a file holding a secret (a password, Zenoh's user/password dictionary) [bytes].
+pub const MAX_SECRET_BYTES: u64 = 64 << 10;
+
+/// The text of a file that holds a secret: a regular file within [`MAX_SECRET_BYTES`], owned by
+/// this process's effective user, which no one else may read or write (no group or other bits in
+/// its mode, as ssh asks of a private key). Anything else is refused saying what is wrong and how
+/// to fix it: a secret others can read is no longer one.
+pub fn read_secret(path: &Path) -> io::Result<String> {
+    use std::os::unix::fs::MetadataExt;
+    let (f, m) = open_regular(path)?;
+    // SAFETY: geteuid has no preconditions.
+    let euid = unsafe { libc::geteuid() };
+    let refuse = |why: String| io::Error::new(io::ErrorKind::PermissionDenied, why);
+    if m.uid() != euid {
+        return Err(refuse(format!(
+            "{} holds a secret but is owned by uid {}, not by this user (uid {euid}): refused",
+            path.display(),
+            m.uid()
+        )));
+    }
+    if m.mode() & 0o077 != 0 {
+        return Err(refuse(format!(
+            "{} holds a secret but its mode {:o} lets others read or write it: refused (chmod 600 it)",
+            path.display(),
+            m.mode() & 0o777
+        )));
+    }
+    if m.len() > MAX_SECRET_BYTES {
+        return Err(too_large(path, MAX_SECRET_BYTES));
+    }
+    let mut bytes = Vec::new();
+    f.take(MAX_SECRET_BYTES + 1).read_to_end(&mut bytes)?;
+    if bytes.len() as u64 > MAX_SECRET_BYTES {
+        return Err(too_large(path, MAX_SECRET_BYTES));
+    }
+    String::from_utf8(bytes)
+        .map_err(|e| io::Error::new(io::ErrorKind::InvalidData, format!("{} is not UTF-8 text: {e}", path.display())))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -133,5 +172,31 @@ mod tests {
         let e = read_bounded(Path::new("/nonexistent/x.toml"), MAX_CONFIG_BYTES).unwrap_err();
         assert_eq!(e.kind(), io::ErrorKind::NotFound);
         std::fs::remove_file(&fifo).unwrap();
+    }
+
+    #[test]
+    fn a_secret_is_read_only_from_an_owner_only_file() {
+        use std::os::unix::fs::PermissionsExt;
+        let p = dir().join("password");
+        std::fs::write(&p, "s3cret\n").unwrap();
+        std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o600)).unwrap();
+        assert_eq!(read_secret(&p).unwrap(), "s3cret\n");
+        for mode in [0o640, 0o604, 0o660, 0o620] {
+            std::fs::set_permissions(&p, std::fs::Permissions::from_mode(mode)).unwrap();
+            let e = read_secret(&p).unwrap_err();
+            assert_eq!(e.kind(), io::ErrorKind::PermissionDenied, "{mode:o}");
+            assert!(e.to_string().contains(&format!("mode {mode:o}")) && e.to_string().contains("chmod 600"), "{e}");
+        }
+        assert!(read_secret(Path::new("/dev/zero")).unwrap_err().to_string().contains("character device"));
+        // Owned by someone else (/etc/passwd is root's and world-readable; as root, a file we
+        // chown to nobody).
+        // SAFETY: geteuid has no preconditions.
+        if unsafe { libc::geteuid() } == 0 {
+            std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o600)).unwrap();
+            std::os::unix::fs::chown(&p, Some(65534), None).unwrap();
+            let e = read_secret(&p).unwrap_err();
+            assert!(e.to_string().contains("owned by uid 65534"), "{e}");
+        }
+        std::fs::remove_file(&p).unwrap();
     }
 }

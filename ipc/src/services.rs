@@ -115,7 +115,7 @@ pub enum IpcError {
     RuntimeDir(#[from] RuntimeDirError),
     /// A shared-memory file of this instance belongs to another user (planted before we started).
     #[error(
-        "{path} belongs to uid {owner}, not to uid {me}: another user created a shared-memory file of instance {instance:?}; refusing to use it (choose another --instance, or have it removed)"
+        "{path} belongs to uid {owner}, not to this user (uid {me}): instance {instance:?} is another user's, and a stack is reached and tuned only by its own user; refusing to use it (run as uid {owner}, or choose another --instance; if no stack of it runs, its owner can remove the file)"
     )]
     ForeignFile {
         /// The file.
@@ -126,6 +126,14 @@ pub enum IpcError {
         me: u32,
         /// The instance.
         instance: String,
+    },
+    /// The instance's management segment could not be created owner-only.
+    #[error("cannot create the management segment of instance {instance:?} owner-only: {message}")]
+    GlobalMgmt {
+        /// The instance.
+        instance: String,
+        /// iceoryx2's error.
+        message: String,
     },
     /// iceoryx2 rejected a path or a name built from the instance name.
     #[error("iceoryx2 rejected the name {name:?}: {detail}")]
@@ -287,6 +295,24 @@ pub fn listener(svc: &EventService, port: &'static str) -> Result<Listener<ipc::
     svc.listener_builder().create().map_err(|source| IpcError::Listener { port, source })
 }
 
+/// The layout of iceoryx2 0.10's global management segment (`State` of its
+/// `node/global_management_segment.rs`: one node counter), which [`Instance::create_node`] creates
+/// owner-only before iceoryx2 would create it world-writable.
+#[derive(Debug)]
+#[repr(C)]
+struct GlobalMgmt {
+    node_counter: std::sync::atomic::AtomicU32,
+}
+
+// SAFETY: one atomic, no pointers: valid in any process that maps it.
+unsafe impl ZeroCopySend for GlobalMgmt {}
+
+/// The name iceoryx2 0.10 gives its global management segment (before prefix and suffix).
+const GLOBAL_MGMT_NAME: &[u8] = b"node";
+
+/// The type name iceoryx2 0.10's segment is created under (`core::any::type_name` of its `State`).
+const ICEORYX2_GLOBAL_MGMT_TYPE: &str = "iceoryx2::node::global_management_segment::State";
+
 /// The iceoryx2 namespace of one run.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Instance {
@@ -348,12 +374,16 @@ impl Instance {
     /// `cleanup_dead_nodes_on_creation`), which is how a restart after `kill -9` starts clean.
     ///
     /// First the runtime directory is created or checked ([`runtime_dir::secure`]) and every
-    /// `/dev/shm` file of the instance must be ours; afterwards the instance's management
-    /// segment, which iceoryx2 makes world-writable, is made owner-only (docs/FAULTS.md).
+    /// `/dev/shm` file of the instance must be ours; then the instance's management segment,
+    /// which iceoryx2 would create world-writable, is created owner-only if missing
+    /// ([`Self::create_global_mgmt_owner_only`]) and made owner-only if an older one is wider
+    /// (docs/FAULTS.md).
     pub fn create_node(&self, role: &str) -> Result<StackNode, IpcError> {
         runtime_dir::secure()?;
         self.check_shm_owners()?;
         let cfg = self.iceoryx_config()?;
+        self.create_global_mgmt_owner_only(&cfg)?;
+        self.restrict_global_mgmt();
         let node_name = NodeName::new(role).map_err(|e| name_err(role, e))?;
         let node = NodeBuilder::new()
             .name(&node_name)
@@ -361,7 +391,6 @@ impl Instance {
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|source| IpcError::Node { role: role.to_owned(), instance: self.name.clone(), source })?;
-        self.restrict_global_mgmt();
         Ok(StackNode { node, delivery: self.delivery })
     }
 
@@ -379,6 +408,51 @@ impl Instance {
             }
         }
         Ok(())
+    }
+
+    /// iceoryx2 0.10 creates the instance's global management segment (one `u32`, the node
+    /// counter every new node increments) with global access: `-w-------` while it is initialised,
+    /// then `rw-rw-rw-`, so any local user polling `/dev/shm` can open it in that instant and keep
+    /// it, and then make every new node of the instance fail (`UnableToGenerateUniqueNodeId`,
+    /// issue #25 item 6). Creating it first ourselves — with iceoryx2's own storage builder, the
+    /// same name, layout and version stamp, but owner-only — closes that window: iceoryx2 then
+    /// opens the existing segment and never widens it. An existing one is left to
+    /// [`Self::restrict_global_mgmt`].
+    fn create_global_mgmt_owner_only(&self, cfg: &iceoryx2::config::Config) -> Result<(), IpcError> {
+        use iceoryx2_cal::dynamic_storage::posix_shared_memory::Storage;
+        use iceoryx2_cal::dynamic_storage::{DynamicStorage, DynamicStorageBuilder};
+        use iceoryx2_cal::named_concept::{NamedConceptBuilder, NamedConceptConfiguration, NamedConceptMgmt};
+        let v = iceoryx2_bb_elementary::package_version::PackageVersion::get();
+        let mut suffix = cfg.global.node.global_mgmt_suffix;
+        let stamp = format!(".{}_{}_{}", v.major(), v.minor(), v.patch());
+        suffix.insert_bytes(0, stamp.as_bytes()).map_err(|e| name_err(&stamp, e))?;
+        let mut config = <Storage<GlobalMgmt> as NamedConceptMgmt>::Configuration::default()
+            .prefix(&cfg.global.prefix)
+            .suffix(&suffix)
+            .path_hint(cfg.global.root_path());
+        // iceoryx2 names the segment after its type's name too (a hash of it in the file name):
+        // ours is its layout under its name. The unit test `the_management_segment_is_owner_only`
+        // fails if iceoryx2 ever made a second segment beside ours.
+        // SAFETY: `GlobalMgmt` has the layout of the type named (one `AtomicU32`, `repr(C)`).
+        unsafe {
+            <Storage<GlobalMgmt> as DynamicStorage<GlobalMgmt>>::__internal_set_type_name_in_config(
+                &mut config,
+                ICEORYX2_GLOBAL_MGMT_TYPE,
+            );
+        }
+        let name = FileName::new(GLOBAL_MGMT_NAME).map_err(|e| name_err("node", e))?;
+        <Storage<GlobalMgmt> as DynamicStorage<GlobalMgmt>>::Builder::new(&name)
+            .config(&config)
+            .has_ownership(false)
+            .enable_global_access(false)
+            .timeout(cfg.global.creation_timeout)
+            .initializer(|value, _| {
+                value.write(GlobalMgmt { node_counter: std::sync::atomic::AtomicU32::new(0) });
+                true
+            })
+            .open_or_create()
+            .map(drop)
+            .map_err(|e| IpcError::GlobalMgmt { instance: self.name.clone(), message: format!("{e:?}") })
     }
 
     /// iceoryx2 0.10 creates `*.global_mgmt` `rw-rw-rw-` (its node counter: 16 bytes of 0xff
@@ -714,6 +788,74 @@ mod tests {
         assert!(long.root_path().exists());
         drop((_svc, node));
         assert!(long.remove_leftovers().unwrap());
+    }
+
+    /// Issue #25 item 6 as the red team did it: another user polls for the management segment
+    /// while a node of the instance is created (three times); it never opens it, because the
+    /// segment is owner-only from its creation. As root only (a second user is needed).
+    #[test]
+    fn another_user_polling_for_the_management_segment_never_opens_it() {
+        // SAFETY: geteuid has no preconditions.
+        if unsafe { libc::geteuid() } != 0 {
+            eprintln!("skipped: running a second user needs root");
+            return;
+        }
+        let inst = Instance::new(&format!("unit_race_{}", std::process::id())).unwrap();
+        let segment = || inst.shm_files().into_iter().find(|n| n.ends_with(".global_mgmt"));
+        let name = {
+            let _node = inst.create_node("unit").unwrap();
+            segment().expect("a management segment")
+        };
+        let path = std::ffi::CString::new(format!("/dev/shm/{name}")).unwrap();
+        for attempt in 0..3 {
+            assert!(inst.remove_leftovers().unwrap());
+            assert!(segment().is_none(), "attempt {attempt}: the segment was not removed");
+            let mut fds = [0i32; 2];
+            // SAFETY: pipe, fork; the child makes only async-signal-safe calls, then _exit.
+            assert_eq!(unsafe { libc::pipe(fds.as_mut_ptr()) }, 0);
+            let pid = unsafe { libc::fork() };
+            assert!(pid >= 0);
+            if pid == 0 {
+                unsafe {
+                    let mut opened: u32 = 0;
+                    if libc::setgid(65534) != 0 || libc::setuid(65534) != 0 {
+                        opened = u32::MAX;
+                    } else {
+                        let now = || {
+                            let mut t = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+                            libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut t);
+                            t.tv_sec * 1_000_000_000 + t.tv_nsec
+                        };
+                        let end = now() + 1_500_000_000;
+                        while now() < end {
+                            for flags in [libc::O_RDWR, libc::O_RDONLY] {
+                                let fd = libc::open(path.as_ptr(), flags | libc::O_CLOEXEC);
+                                if fd >= 0 {
+                                    opened += 1;
+                                    libc::close(fd);
+                                }
+                            }
+                        }
+                    }
+                    libc::write(fds[1], (&opened as *const u32).cast(), 4);
+                    libc::_exit(0);
+                }
+            }
+            std::thread::sleep(std::time::Duration::from_millis(100));
+            let node = inst.create_node("unit").unwrap();
+            let mut opened: u32 = 0;
+            // SAFETY: reading 4 bytes into a u32; waiting for our child.
+            unsafe {
+                assert_eq!(libc::read(fds[0], (&mut opened as *mut u32).cast(), 4), 4);
+                libc::waitpid(pid, std::ptr::null_mut(), 0);
+                libc::close(fds[0]);
+                libc::close(fds[1]);
+            }
+            assert_ne!(opened, u32::MAX, "the child could not become uid 65534");
+            assert_eq!(opened, 0, "attempt {attempt}: another user opened the management segment {opened} times");
+            drop(node);
+        }
+        assert!(inst.remove_leftovers().unwrap());
     }
 
     #[test]

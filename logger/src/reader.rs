@@ -44,7 +44,30 @@ pub struct RunSummary {
     pub attachments: Vec<String>,
     /// The metadata records by name.
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    /// Messages of a flexjoint channel that do not decode as its schema: counted per channel
+    /// (`ChannelSummary::undecodable`), left out of the metrics, and the first
+    /// [`MAX_UNDECODABLE_LISTED`] named here. One bad message does not make the rest of a run
+    /// unreadable (issue #25 item 4).
+    pub undecodable: Vec<UndecodableMessage>,
 }
+
+/// A message that does not decode as its channel's schema.
+#[derive(Debug, Clone, Serialize)]
+pub struct UndecodableMessage {
+    /// Channel.
+    pub topic: String,
+    /// Message number on that channel (0 = its first).
+    pub index: u64,
+    /// Its MCAP sequence number.
+    pub sequence: u32,
+    /// Its MCAP log time [ns].
+    pub log_time_ns: u64,
+    /// The decoder's message.
+    pub detail: String,
+}
+
+/// How many undecodable messages a summary names (all are counted).
+pub const MAX_UNDECODABLE_LISTED: usize = 20;
 
 /// One channel of a recorded run.
 #[derive(Debug, Clone, Copy, Default, Serialize)]
@@ -57,6 +80,8 @@ pub struct ChannelSummary {
     pub last_seq: Option<u32>,
     /// Missing sequence numbers between consecutive messages.
     pub gaps: u64,
+    /// Messages that do not decode as the channel's schema (skipped; see `RunSummary::undecodable`).
+    pub undecodable: u64,
 }
 
 /// One control sample of a recorded run, for figures (`flexjoint report --plot`): the
@@ -105,18 +130,6 @@ pub enum ReadError {
         /// The file.
         path: String,
         /// What the MCAP reader said.
-        detail: String,
-    },
-    /// A message of a flexjoint channel does not decode.
-    #[error("{path}: message {index} on {topic} does not decode as its schema: {detail}")]
-    Decode {
-        /// The file.
-        path: String,
-        /// Channel.
-        topic: String,
-        /// Message number on that channel.
-        index: u64,
-        /// The decoder's message.
         detail: String,
     },
     /// The file holds no flexjoint run (no `run_config` metadata).
@@ -341,6 +354,7 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), Re
     let mut accs: Vec<TrackingAccumulator> =
         (0..if controlled { joints } else { 0 }).map(|_| TrackingAccumulator::for_run(&cfg)).collect();
     let mut channels: BTreeMap<String, ChannelSummary> = BTreeMap::new();
+    let mut undecodable = Vec::new();
     // The bounded reader: record and chunk lengths are capped and every chunk's CRC is checked
     // before any record in it is parsed. With the default MessageStream, a corrupt length inside a
     // chunk made the decompressor reserve an absurd buffer and abort the process (found by the
@@ -391,20 +405,43 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), Re
         c.last_seq = Some(sequence);
         c.messages += 1;
         let index = c.messages - 1;
-        let err = |detail: String| ReadError::Decode { path: name.clone(), topic: topic.clone(), index, detail };
-        if topic == Topic::Sensor.channel() {
-            let s: JointSensorSample = decode(data).map_err(err)?;
-            join.sensor(s.seq, s.sim_time_s);
-        } else if controlled && topic == Topic::ControllerState.channel() {
-            let s: ControllerState = decode(data).map_err(err)?;
-            // Neither stale-sensor cycles (zero torque, no measurement) nor rejected inputs (the
-            // last output held) are control samples.
-            if s.flags & (command_flags::STALE_SENSOR | command_flags::INPUT_REJECTED) == 0 {
-                join.pending.push_back(s);
+        let mut bad = |detail: String| {
+            c.undecodable += 1;
+            if undecodable.len() < MAX_UNDECODABLE_LISTED {
+                undecodable.push(UndecodableMessage {
+                    topic: topic.clone(),
+                    index,
+                    sequence,
+                    log_time_ns: header.log_time,
+                    detail,
+                });
             }
-        } else if want_trace && topic == Topic::PlantTruth.channel() {
-            let s: PlantTruth = decode(data).map_err(err)?;
-            join.truth(s.seq, s.disturbance_equiv_nm);
+        };
+        if topic == Topic::Sensor.channel() {
+            match decode::<JointSensorSample>(data) {
+                Ok(s) => join.sensor(s.seq, s.sim_time_s),
+                Err(e) => bad(e),
+            }
+        } else if topic == Topic::ControllerState.channel() {
+            match decode::<ControllerState>(data) {
+                // Neither stale-sensor cycles (zero torque, no measurement) nor rejected inputs
+                // (the last output held) are control samples.
+                Ok(s) if controlled && s.flags & (command_flags::STALE_SENSOR | command_flags::INPUT_REJECTED) == 0 => {
+                    join.pending.push_back(s)
+                }
+                Ok(_) => {}
+                Err(e) => bad(e),
+            }
+        } else if topic == Topic::PlantTruth.channel() {
+            match decode::<PlantTruth>(data) {
+                Ok(s) if want_trace => join.truth(s.seq, s.disturbance_equiv_nm),
+                Ok(_) => {}
+                Err(e) => bad(e),
+            }
+        } else if topic == Topic::Command.channel()
+            && let Err(e) = decode::<flexjoint_common::samples::MotorCommand>(data)
+        {
+            bad(e);
         }
         join.emit(false, sample_into(want_trace, &mut accs, &mut trace));
     }
@@ -425,6 +462,7 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), Re
         plant_report,
         attachments,
         metadata,
+        undecodable,
     };
     Ok((run, trace))
 }

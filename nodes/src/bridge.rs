@@ -43,6 +43,7 @@ use flexjoint_remote::wire::{self, ParamChange, ParamOutcome, RunAttachment, Run
 use flexjoint_remote::zenoh::bytes::Encoding;
 use flexjoint_remote::zenoh::qos::CongestionControl;
 use flexjoint_remote::zenoh::query::Query;
+use flexjoint_remote::zenoh::sample::SourceInfo;
 use flexjoint_remote::zenoh::{self, Wait};
 use flexjoint_remote::{Endpoints, RemoteError};
 use iceoryx2::prelude::*;
@@ -156,9 +157,14 @@ fn publish_from(
     publishers: Vec<Option<zenoh::pubsub::Publisher<'static>>>,
     published: Arc<[AtomicU64; TOPICS]>,
 ) {
+    let mut sn = [0u32; TOPICS];
     for o in queue {
         let Some(p) = &publishers[o.topic as usize] else { continue };
-        if p.put(o.data).attachment(o.meta.to_bytes().to_vec()).wait().is_ok() {
+        // The source info names this session (and the publisher): a remote logger records only
+        // what the bridge it took the run's description from sent.
+        sn[o.topic as usize] = sn[o.topic as usize].wrapping_add(1);
+        let source = SourceInfo::new(p.id(), sn[o.topic as usize]);
+        if p.put(o.data).attachment(o.meta.to_bytes().to_vec()).source_info(source).wait().is_ok() {
             published[o.topic as usize].fetch_add(1, Ordering::Relaxed);
         }
     }
@@ -264,7 +270,8 @@ pub fn run(cfg: &Config, opts: &BridgeOptions) -> Result<BridgeReport, BridgeErr
     // Pinned first (in there): Zenoh's and iceoryx2's threads inherit the non-real-time CPU.
     let (node, mut log) = crate::topics::open_recording_node::<BridgeError>(cfg, "bridge", opts.lockstep)?;
     let keys = Keys::of(&cfg.instance);
-    let session = match flexjoint_remote::open(&cfg.zenoh, &opts.endpoints) {
+    let role = flexjoint_remote::security::Role::Bridge { keys: &keys, remote_tuning: opts.remote_tuning };
+    let session = match flexjoint_remote::open(&cfg.zenoh, &opts.endpoints, role) {
         Ok(s) => s,
         Err(e) => {
             log.error(&format!("{e}: the run goes on without remote access"));
@@ -462,6 +469,7 @@ pub fn run(cfg: &Config, opts: &BridgeOptions) -> Result<BridgeReport, BridgeErr
         let sent = !stalled
             && session
                 .put(end_key, wire::to_json(&run_end))
+                .source_info(SourceInfo::new(session.id(), 0))
                 .encoding(Encoding::APPLICATION_JSON)
                 .congestion_control(CongestionControl::Block)
                 .wait()

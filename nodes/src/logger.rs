@@ -245,6 +245,7 @@ pub(crate) fn finish_record(
         },
         duration_s,
         end,
+        remote: None,
     })
 }
 

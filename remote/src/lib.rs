@@ -10,6 +10,7 @@
 //!   (CDR behind a `std_msgs/Header`, or `foxglove.Log` protobuf), its sequence number and stamps in
 //!   a fixed 33-byte attachment ([`wire::SampleMeta`]), the run's description for late joiners
 //!   ([`wire::RunInfo`]), the end of the run ([`wire::RunEnd`]), and remote parameter changes;
+//! - [`security`]: Zenoh's authentication and access control, from `[zenoh]`;
 //! - [`open`]: a Zenoh session from the `[zenoh]` config section and the command line.
 //!
 //! Nothing here touches iceoryx2 or a real-time thread: only the bridge and the logger link it.
@@ -17,6 +18,7 @@
 #![warn(missing_docs)]
 
 pub mod keys;
+pub mod security;
 pub mod wire;
 
 use flexjoint_common::config::{ZenohMode, ZenohParams};
@@ -43,6 +45,14 @@ pub enum RemoteError {
         /// The value.
         value: String,
         /// Zenoh's message.
+        message: String,
+    },
+    /// A file holding a secret (password, user dictionary) is unsafe or malformed.
+    #[error("{key}: {message}")]
+    Secret {
+        /// The config key that names the file.
+        key: &'static str,
+        /// What is wrong.
         message: String,
     },
     /// The session did not open (an endpoint to listen on is in use, ...).
@@ -107,11 +117,12 @@ impl std::fmt::Display for Endpoints {
 }
 
 /// The Zenoh config of a session: the config file's (if any), then our settings on top —
-/// mode, multicast scouting off (nothing connects unless told where), the endpoints.
+/// mode, multicast scouting off (nothing connects unless told where), the endpoints, and the
+/// authentication and access control of [`security`] for `role`.
 ///
 /// A peer retries its `connect` endpoints in the background (Zenoh's default for peers), so one
 /// started before the other side, or whose link dropped, connects when the other side is there.
-pub fn zenoh_config(p: &ZenohParams, at: &Endpoints) -> Result<zenoh::Config, RemoteError> {
+pub fn zenoh_config(p: &ZenohParams, at: &Endpoints, role: security::Role<'_>) -> Result<zenoh::Config, RemoteError> {
     let mut c = if p.config_file.is_empty() {
         zenoh::Config::default()
     } else {
@@ -139,12 +150,13 @@ pub fn zenoh_config(p: &ZenohParams, at: &Endpoints) -> Result<zenoh::Config, Re
         }
         c.insert_json5(key, &value).map_err(|e| RemoteError::Setting { key, value, message: e.to_string() })?;
     }
+    security::apply(&mut c, p, role)?;
     Ok(c)
 }
 
 /// Open a session (see [`zenoh_config`]).
-pub fn open(p: &ZenohParams, at: &Endpoints) -> Result<zenoh::Session, RemoteError> {
-    let c = zenoh_config(p, at)?;
+pub fn open(p: &ZenohParams, at: &Endpoints, role: security::Role<'_>) -> Result<zenoh::Session, RemoteError> {
+    let c = zenoh_config(p, at, role)?;
     zenoh::open(c).wait().map_err(|e| RemoteError::Open { endpoints: at.to_string(), message: e.to_string() })
 }
 
@@ -168,13 +180,18 @@ mod tests {
         let f = d.join("z.json5");
         std::fs::write(&f, "{ mode: \"client\", scouting: { multicast: { enabled: true } }, transport: { link: { tx: { lease: 3000 } } } }").unwrap();
         let p = ZenohParams { config_file: f.display().to_string(), ..Default::default() };
-        let c = zenoh_config(&p, &Endpoints { listen: vec!["tcp/127.0.0.1:0".into()], connect: vec![] }).unwrap();
+        let c = zenoh_config(
+            &p,
+            &Endpoints { listen: vec!["tcp/127.0.0.1:0".into()], connect: vec![] },
+            security::Role::Client,
+        )
+        .unwrap();
         assert_eq!(c.get_json("mode").unwrap(), "\"peer\"");
         assert_eq!(c.get_json("scouting/multicast/enabled").unwrap(), "false");
         assert_eq!(c.get_json("transport/link/tx/lease").unwrap(), "3000", "the file's other settings stay");
         assert!(c.get_json("listen/endpoints").unwrap().contains("tcp/127.0.0.1:0"));
         std::fs::write(&f, "{ mode: ").unwrap();
-        let e = zenoh_config(&p, &Endpoints::default()).unwrap_err().to_string();
+        let e = zenoh_config(&p, &Endpoints::default(), security::Role::Client).unwrap_err().to_string();
         assert!(e.contains("z.json5"), "{e}");
         std::fs::remove_dir_all(&d).unwrap();
     }

@@ -41,8 +41,9 @@ pub struct BridgeArgs {
     #[arg(long, value_name = "MONO_NS:UNIX_NS", hide = true)]
     pub epoch: Option<EpochMap>,
     /// Forward parameter changes asked over Zenoh (`bridge/param`: a remote live view or tool) to
-    /// the controller. Off by default: every remote change is refused, saying so. Zenoh carries no
-    /// credentials here; with it on, anyone who reaches the endpoint can tune (docs/REMOTE.md).
+    /// the controller. Off by default: every remote change is refused, saying so. Needs Zenoh
+    /// authentication in the config (`zenoh.users_file`, `zenoh.tuning_users`): only those users'
+    /// changes are taken, by Zenoh's access control (docs/REMOTE.md).
     #[arg(long)]
     pub remote_tuning: bool,
 }
@@ -60,6 +61,11 @@ pub fn run(a: BridgeArgs) -> Result<ExitCode> {
     }
     if !(a.wait_remote >= 0.0 && a.wait_remote <= 3600.0) {
         return Err(UsageError(format!("--wait-remote must be 0 ..= 3600 s, not {}", a.wait_remote)).into());
+    }
+    if a.remote_tuning
+        && let Some(why) = cfg.zenoh.remote_tuning_refusal()
+    {
+        return Err(UsageError(why).into());
     }
     signals::install_termination_handler();
     let opts = BridgeOptions {

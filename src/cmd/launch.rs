@@ -75,7 +75,8 @@ pub struct LaunchArgs {
     #[arg(long, requires = "live")]
     pub live_tuning: bool,
     /// With a bridge: forward parameter changes asked over Zenoh to the controller (off by
-    /// default: refused, saying so; docs/REMOTE.md).
+    /// default: refused, saying so). Needs Zenoh authentication in the config
+    /// (`zenoh.users_file`, `zenoh.tuning_users`; docs/REMOTE.md).
     #[arg(long)]
     pub remote_tuning: bool,
 }
@@ -181,6 +182,17 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         return Err(
             super::UsageError("--wait-remote needs a bridge: --zenoh-listen or --zenoh-connect".to_owned()).into()
         );
+    }
+    if a.remote_tuning {
+        if a.zenoh.endpoints(&cfg).is_empty() {
+            return Err(super::UsageError(
+                "--remote-tuning needs a bridge: --zenoh-listen or --zenoh-connect".to_owned(),
+            )
+            .into());
+        }
+        if let Some(why) = cfg.zenoh.remote_tuning_refusal() {
+            return Err(super::UsageError(why).into());
+        }
     }
     signals::install_termination_handler();
     // Claim the instance before anything else (atomic: two launches started in the same instant

@@ -50,12 +50,30 @@ pub fn run(a: ReportArgs) -> Result<ExitCode> {
     let mut s = format!("== {}\n", r.path);
     for (topic, c) in &r.channels {
         s += &format!(
-            "{topic:<20} {:>8} messages, {} lost, seq {}..{}\n",
+            "{topic:<20} {:>8} messages, {} lost, seq {}..{}{}\n",
             c.messages,
             c.gaps,
             c.first_seq.map_or("-".to_owned(), |v| v.to_string()),
-            c.last_seq.map_or("-".to_owned(), |v| v.to_string())
+            c.last_seq.map_or("-".to_owned(), |v| v.to_string()),
+            if c.undecodable > 0 { format!(", {} undecodable", c.undecodable) } else { String::new() }
         );
+    }
+    let bad: u64 = r.channels.values().map(|c| c.undecodable).sum();
+    if bad > 0 {
+        s += &format!(
+            "WARNING: {bad} message(s) do not decode as their channel's schema: left out of everything below{}\n",
+            if bad as usize > r.undecodable.len() {
+                format!(" (the first {} named)", r.undecodable.len())
+            } else {
+                String::new()
+            }
+        );
+        for u in &r.undecodable {
+            s += &format!(
+                "  {} message {} (seq {}, log time {} ns): {}\n",
+                u.topic, u.index, u.sequence, u.log_time_ns, u.detail
+            );
+        }
     }
     let m = &r.metrics;
     let f = |v: Option<f64>| v.map_or("-".to_owned(), |x| format!("{x:.4}"));

@@ -288,6 +288,12 @@ fn run_remote_logger(a: LoggerArgs, cfg: Config) -> Result<ExitCode> {
     if run.malformed > 0 {
         errln!("logger: WARNING: {} messages from the bridge were not understood and skipped", run.malformed);
     }
+    if run.foreign > 0 {
+        errln!(
+            "logger: WARNING: {} messages under the run's keys did not come from the run's bridge: refused, not in the file",
+            run.foreign
+        );
+    }
     write_out(&dir, report::LOGGER_REPORT, &serde_json::to_string_pretty(&run.report)?)?;
     match run.end {
         RemoteEnd::RunEnded | RemoteEnd::Signal(_) => Ok(ExitCode::SUCCESS),

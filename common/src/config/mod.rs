@@ -107,9 +107,11 @@ impl Config {
             .ok()
             .and_then(|p| p.parent().map(Path::to_path_buf))
             .unwrap_or_else(|| PathBuf::from("."));
-        let z = &mut cfg.zenoh.config_file;
-        if !z.is_empty() && Path::new(z.as_str()).is_relative() {
-            *z = base.join(z.as_str()).display().to_string();
+        let z = &mut cfg.zenoh;
+        for f in [&mut z.config_file, &mut z.password_file, &mut z.users_file] {
+            if !f.is_empty() && Path::new(f.as_str()).is_relative() {
+                *f = base.join(f.as_str()).display().to_string();
+            }
         }
         if let Some(arm) = &mut cfg.arm
             && Path::new(arm.urdf.as_str()).is_relative()
@@ -235,6 +237,10 @@ impl Config {
         let z = &self.zenoh.config_file;
         if !z.is_empty() && !Path::new(z).is_file() {
             return Err(invalid("zenoh.config_file", format!("{z:?}"), "an existing Zenoh JSON5 config file, or \"\""));
+        }
+        for (key, f) in self.zenoh.secret_files() {
+            flexjoint_files::read_secret(Path::new(f))
+                .map_err(|e| invalid(key, format!("{f:?}"), &format!("a file only its owner can read ({e})")))?;
         }
         Ok(())
     }

@@ -51,6 +51,20 @@ pub struct ZenohParams {
     /// Messages the bridge holds for the network before it drops (and counts) new ones: what a
     /// stalled or vanished remote side can cost, never the control loop.
     pub queue_messages: usize,
+    /// The Zenoh user this process presents when it connects (Zenoh's user/password
+    /// authentication); "" = none. Needs `password_file`.
+    pub user: String,
+    /// A file holding `user`'s password (one line; owner-only, relative to this config file). The
+    /// password itself never goes into the config, which every run records. "" = none.
+    pub password_file: String,
+    /// Zenoh's user/password dictionary (`user:password` per line; owner-only, relative to this
+    /// config file): a process that *listens* accepts only peers that present a user and password
+    /// in it, and the bridge then enforces Zenoh access control (docs/REMOTE.md). "" = anyone.
+    pub users_file: String,
+    /// The users (of `users_file`) whose `bridge/param` queries the bridge accepts when remote
+    /// tuning is on (`--remote-tuning`, which needs this list): Zenoh's access control refuses
+    /// everyone else's.
+    pub tuning_users: Vec<String>,
 }
 
 impl Default for ZenohParams {
@@ -63,6 +77,10 @@ impl Default for ZenohParams {
             config_file: String::new(),
             // Two seconds of every 1 kHz topic.
             queue_messages: 8192,
+            user: String::new(),
+            password_file: String::new(),
+            users_file: String::new(),
+            tuning_users: Vec::new(),
         }
     }
 }
@@ -96,8 +114,68 @@ impl ZenohParams {
         if !(16..=1_048_576).contains(&self.queue_messages) {
             return Err(invalid("zenoh.queue_messages", self.queue_messages, "16 ..= 1048576"));
         }
+        if self.user.is_empty() != self.password_file.is_empty() {
+            let (key, value) = if self.user.is_empty() {
+                ("zenoh.user", "\"\"".to_owned())
+            } else {
+                ("zenoh.password_file", "\"\"".to_owned())
+            };
+            return Err(invalid(key, value, "zenoh.user and zenoh.password_file are set together (or neither)"));
+        }
+        if !self.user.is_empty() && !is_zenoh_user(&self.user) {
+            return Err(invalid("zenoh.user", format!("{:?}", self.user), USER_NAMES));
+        }
+        for u in &self.tuning_users {
+            if !is_zenoh_user(u) {
+                return Err(invalid("zenoh.tuning_users", format!("{u:?}"), USER_NAMES));
+            }
+        }
+        if !self.tuning_users.is_empty() && self.users_file.is_empty() {
+            return Err(invalid(
+                "zenoh.tuning_users",
+                format!("{:?}", self.tuning_users),
+                "a list only with zenoh.users_file set: tuning users are authenticated users",
+            ));
+        }
         Ok(())
     }
+
+    /// Why remote tuning (`--remote-tuning`) cannot be on with this section, if it cannot: a
+    /// change that moves the motors is taken only from an authenticated, named user, so it needs
+    /// `users_file` (who may connect) and `tuning_users` (who of them may tune).
+    pub fn remote_tuning_refusal(&self) -> Option<String> {
+        if self.authenticates_peers() && !self.tuning_users.is_empty() {
+            return None;
+        }
+        Some(
+            "--remote-tuning needs Zenoh authentication: set zenoh.users_file (the users who may connect) and \
+             zenoh.tuning_users (those of them who may tune) in the config (docs/REMOTE.md); without them no \
+             remote change is taken"
+                .to_owned(),
+        )
+    }
+
+    /// Whether this process authenticates the peers that connect to it (`users_file` set).
+    pub fn authenticates_peers(&self) -> bool {
+        !self.users_file.is_empty()
+    }
+
+    /// The files of this section that hold secrets, with their keys: each must be a regular file
+    /// only its owner can read or write (`Config::check_host`).
+    pub fn secret_files(&self) -> Vec<(&'static str, &str)> {
+        [("zenoh.password_file", self.password_file.as_str()), ("zenoh.users_file", self.users_file.as_str())]
+            .into_iter()
+            .filter(|(_, f)| !f.is_empty())
+            .collect()
+    }
+}
+
+/// What a Zenoh user name may be here: it goes into Zenoh's dictionary (`user:password`) and into
+/// its access-control subjects, so no ':' and no white space.
+const USER_NAMES: &str = "1 to 64 characters of A-Z a-z 0-9 _ - . @";
+
+fn is_zenoh_user(u: &str) -> bool {
+    (1..=64).contains(&u.len()) && u.chars().all(|c| c.is_ascii_alphanumeric() || "_-.@".contains(c))
 }
 
 /// Check a Zenoh endpoint as this build can use it: `tcp/<host>:<port>` (only Zenoh's TCP transport

@@ -13,6 +13,10 @@
 //! - It ends by itself when the run's end arrives, finishes its file on SIGINT/SIGTERM, and, when
 //!   the bridge vanishes (its liveliness token is gone) and does not come back within
 //!   `--connect-timeout`, finishes the file and says so (exit 1).
+//! - It records only what the bridge it took the run's description from sent: a message under
+//!   the run's keys whose Zenoh source info names another Zenoh session (a stray or forged
+//!   publisher; the bridge itself refuses puts from the network, `flexjoint_remote::security`) is
+//!   counted, warned about and never written; an end of run from anyone else does not end it.
 //! - With `--live` it serves the Foxglove view on this host; parameter changes made there go to
 //!   the bridge's `bridge/param` queryable and on to the controller, which validates them as always.
 
@@ -32,6 +36,7 @@ use flexjoint_remote::wire::{self, ParamChange, ParamOutcome, RunEnd, RunInfo, S
 use flexjoint_remote::zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use flexjoint_remote::zenoh::query::Reply;
 use flexjoint_remote::zenoh::sample::SampleKind;
+use flexjoint_remote::zenoh::session::ZenohId;
 use flexjoint_remote::zenoh::{self, Wait};
 use flexjoint_remote::{Endpoints, RemoteError};
 use std::net::SocketAddr;
@@ -74,14 +79,21 @@ pub struct RemoteRun {
     pub end: RemoteEnd,
     /// Messages whose attachment or key was not understood (skipped).
     pub malformed: u64,
+    /// Messages not from the run's bridge (refused, not in the file).
+    pub foreign: u64,
 }
 
 /// Messages a remote logger holds between its drains before Zenoh's reception waits (and, through
 /// TCP, the bridge's queue fills): several seconds of every 1 kHz topic.
 const RECEIVE_QUEUE: usize = 32_768;
 
-/// Ask for the run's description until the bridge answers (or the deadline passes).
-fn wait_for_run(session: &zenoh::Session, keys: &Keys, opts: &RemoteOptions) -> Result<RunInfo, LoggerError> {
+/// Ask for the run's description until the bridge answers (or the deadline passes): the
+/// description and the Zenoh id of the session that answered (the bridge).
+fn wait_for_run(
+    session: &zenoh::Session,
+    keys: &Keys,
+    opts: &RemoteOptions,
+) -> Result<(RunInfo, ZenohId), LoggerError> {
     let deadline = monotonic_ns() + (opts.connect_timeout_s * 1e9) as u64;
     loop {
         let replies = session
@@ -93,7 +105,12 @@ fn wait_for_run(session: &zenoh::Session, keys: &Keys, opts: &RemoteOptions) -> 
             if let Ok(sample) = reply.result() {
                 let info: RunInfo = wire::from_json("run description", &sample.payload().to_bytes())
                     .map_err(|e| LoggerError::Incompatible(e.to_string()))?;
-                return Ok(info);
+                let Some(bridge) = reply.replier_id() else {
+                    return Err(LoggerError::Incompatible(
+                        "the run's description came without the Zenoh id of the session that sent it".to_owned(),
+                    ));
+                };
+                return Ok((info, bridge.zid()));
             }
         }
         if termination_requested().is_some() {
@@ -101,14 +118,37 @@ fn wait_for_run(session: &zenoh::Session, keys: &Keys, opts: &RemoteOptions) -> 
         }
         if monotonic_ns() > deadline {
             return Err(LoggerError::NoBridge(format!(
-                "no flexjoint bridge of instance {:?} answered on {} within {} s ({}): is the stack running with --zenoh-listen, and the endpoint reachable?",
+                "no flexjoint bridge of instance {:?} answered on {} within {} s ({}): {}",
                 keys.info(),
                 opts.endpoints,
                 opts.connect_timeout_s,
-                "--connect-timeout"
+                "--connect-timeout",
+                why_no_bridge(session, &opts.endpoints)
             )));
         }
         std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+/// Why no bridge answered, as far as this side can tell: no Zenoh session is open to anyone,
+/// though an endpoint accepts TCP (Zenoh refused the session: authentication), or nothing
+/// answers at all.
+fn why_no_bridge(session: &zenoh::Session, at: &Endpoints) -> String {
+    if session.info().peers_zid().wait().next().is_some() || session.info().routers_zid().wait().next().is_some() {
+        return "a Zenoh session is open, but no bridge of this instance answers on it: is the stack running with --zenoh-listen or --zenoh-connect, under this --instance?".to_owned();
+    }
+    let tcp_answers = at.connect.iter().filter_map(|e| e.strip_prefix("tcp/")).any(|addr| {
+        use std::net::ToSocketAddrs as _;
+        addr.to_socket_addrs()
+            .into_iter()
+            .flatten()
+            .any(|a| std::net::TcpStream::connect_timeout(&a, Duration::from_millis(500)).is_ok())
+    });
+    if tcp_answers {
+        "the endpoint accepts TCP but Zenoh opened no session with it: it refused this logger's credentials (zenoh.user and zenoh.password_file of this config: missing, or not in the bridge's zenoh.users_file), or it is not a Zenoh endpoint".to_owned()
+    } else {
+        "nothing accepts a connection there: is the stack running with --zenoh-listen, and the endpoint reachable?"
+            .to_owned()
     }
 }
 
@@ -159,7 +199,9 @@ impl RemoteLive {
                     Err(e) => refused(format!("the bridge answered with an error: {:?}", e.payload().to_bytes())),
                 }),
                 Ok(None) if monotonic_ns() < asked + 5_000_000_000 => None,
-                _ => Some(refused("no answer from the bridge within 5 s".to_owned())),
+                _ => Some(refused(
+                    "no answer from the bridge within 5 s: the bridge's Zenoh access control drops changes from users that are not its zenoh.tuning_users (is this logger's zenoh.user one of them?), or the bridge is gone".to_owned(),
+                )),
             };
             if let Some(o) = outcome {
                 let reply = ParameterReply::new(request.request_id, o.status, o.applied_cycle, &o.message);
@@ -210,7 +252,7 @@ pub fn run_remote(cfg: &Config, opts: &RemoteOptions) -> Result<RemoteRun, Logge
         let _ = writeln!(std::io::stderr(), "logger: {t}");
     };
     let keys = Keys::of(&cfg.instance);
-    let session = flexjoint_remote::open(&cfg.zenoh, &opts.endpoints)?;
+    let session = flexjoint_remote::open(&cfg.zenoh, &opts.endpoints, flexjoint_remote::security::Role::Client)?;
     let declare =
         |what: &'static str, key: String, e: zenoh::Error| RemoteError::Declare { what, key, message: e.to_string() };
     // Subscribed before asking for the run's description: nothing published in between is missed.
@@ -226,7 +268,7 @@ pub fn run_remote(cfg: &Config, opts: &RemoteOptions) -> Result<RemoteRun, Logge
         .wait()
         .map_err(|e| declare("liveliness subscriber", keys.alive(), e))?;
     say(&format!("waiting for the bridge of instance {:?} ({})", cfg.instance.to_string(), opts.endpoints));
-    let info = wait_for_run(&session, &keys, opts)?;
+    let (info, bridge) = wait_for_run(&session, &keys, opts)?;
     let stack = Config::from_toml_str(&info.config_toml, "the stack's config (from the bridge)")
         .map_err(|e| LoggerError::Incompatible(e.to_string()))?;
     check_compatible(&info)?;
@@ -248,7 +290,7 @@ pub fn run_remote(cfg: &Config, opts: &RemoteOptions) -> Result<RemoteRun, Logge
     }
     let start = monotonic_ns();
     let (mut present, mut lost_since) = (true, None::<u64>);
-    let mut malformed = 0u64;
+    let (mut malformed, mut foreign) = (0u64, 0u64);
     let mut run_end: Option<RunEnd> = None;
     let end = 'run: loop {
         let sig = termination_requested();
@@ -256,7 +298,22 @@ pub fn run_remote(cfg: &Config, opts: &RemoteOptions) -> Result<RemoteRun, Logge
         // when it arrives, not at the next tick of a polling period.
         let first = samples.recv_timeout(Duration::from_millis(2)).ok().flatten();
         for s in first.into_iter().chain(std::iter::from_fn(|| samples.try_recv().ok().flatten())) {
-            match keys.classify(s.key_expr().as_str()) {
+            let key = keys.classify(s.key_expr().as_str());
+            if key != Key::Other && s.source_info().map(|i| i.source_id().zid()) != Some(bridge) {
+                foreign += 1;
+                if foreign.is_power_of_two() {
+                    say(&format!(
+                        "WARNING: {foreign} message(s) under the run's keys (latest: {}) not from the run's bridge (Zenoh session {bridge}) but from {}: refused, not recorded",
+                        s.key_expr(),
+                        s.source_info().map_or("an unnamed source".to_owned(), |i| format!(
+                            "Zenoh session {}",
+                            i.source_id().zid()
+                        ))
+                    ));
+                }
+                continue;
+            }
+            match key {
                 Key::Topic(topic) => {
                     let Some(meta) = s.attachment().and_then(|a| SampleMeta::from_bytes(&a.to_bytes()).ok()) else {
                         malformed += 1;
@@ -352,6 +409,7 @@ pub fn run_remote(cfg: &Config, opts: &RemoteOptions) -> Result<RemoteRun, Logge
     let metadata = RunMetadata { start: info.metadata.clone(), end: end_metadata };
     let run = RecordEnd { start_ns: start, stop_ns: stop, metadata, attachments, reason };
     let mut report = finish_record(rec, &path, run, |t| say(&format!("WARNING: {t}")))?;
+    report.remote = Some(flexjoint_common::report::RemoteReceipt { malformed, foreign });
     report.logged.live = live.map(|l| {
         drop(l.feeder);
         l.server.stop()
@@ -360,5 +418,5 @@ pub fn run_remote(cfg: &Config, opts: &RemoteOptions) -> Result<RemoteRun, Logge
     drop(alive);
     let _ = session.close().wait();
     say(&format!("finished {} ({} bytes, {:.1} s)", report.path, report.logged.file_bytes, report.duration_s));
-    Ok(RemoteRun { report, end, malformed })
+    Ok(RemoteRun { report, end, malformed, foreign })
 }
