@@ -306,3 +306,62 @@ fn without_live_tuning_the_live_view_refuses_every_change_saying_why() {
     assert!(kp.iter().all(|k| k.as_f64() == Some(d.kp)), "{kp:?}");
     inst.assert_clean_after_run();
 }
+
+/// Issue #25 item 5: with tuning on, the live view takes a change only from the stack's own user.
+/// The protocol carries no identity, so the rule is the kernel's socket table: while a client of
+/// another local user (uid 65534, a WebSocket handshake done by Python under `setpriv`) is
+/// connected, every change is refused naming that uid; once it is gone, the same change by the
+/// stack's user is applied. As root only (a second user is needed).
+#[test]
+fn with_live_tuning_another_local_users_client_blocks_every_change_naming_that_user() {
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("skipped: a second local user needs root");
+        return;
+    }
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("lforeign");
+    let port = free_port();
+    let launch = launch_live(&inst, port, "12", &["--live-tuning"]);
+    let url = format!("ws://127.0.0.1:{port}");
+    // Wait until the live view listens.
+    let t = std::time::Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(t.elapsed() < Duration::from_secs(30), "the live view never listened");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let handshake = format!(
+        "import socket, sys, time\n\
+         s = socket.create_connection(('127.0.0.1', {port}))\n\
+         s.sendall(b'GET / HTTP/1.1\\r\\nHost: 127.0.0.1\\r\\nUpgrade: websocket\\r\\nConnection: Upgrade\\r\\n'\n\
+                   b'Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\\r\\nSec-WebSocket-Version: 13\\r\\n'\n\
+                   b'Sec-WebSocket-Protocol: foxglove.sdk.v1\\r\\n\\r\\n')\n\
+         print(s.recv(12).decode(), flush=True)\n\
+         time.sleep(60)\n"
+    );
+    let mut other = Command::new("setpriv")
+        // The system's Python (a per-user one, e.g. pyenv's under /root, is not the other user's).
+        .args(["--reuid=65534", "--regid=65534", "--clear-groups", "/usr/bin/python3", "-c", &handshake])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = [0u8; 12];
+    std::io::Read::read_exact(other.stdout.as_mut().unwrap(), &mut first).unwrap();
+    assert_eq!(&first, b"HTTP/1.1 101", "the other user's client is connected");
+    let seen = client("tune", &url, &[]);
+    let d = Config::default().controller;
+    assert_eq!(number(&seen["set_kp"]), Some(d.kp), "refused: {:#}", seen["status"]);
+    let named = seen["status"].as_array().unwrap().iter().any(|s| {
+        s["message"]
+            .as_str()
+            .is_some_and(|m| m.contains("another local user (uid 65534)") && m.contains("nothing changed"))
+    });
+    assert!(named, "{:#}", seen["status"]);
+    other.kill().unwrap();
+    other.wait().unwrap();
+    let seen = client("tune", &url, &[]);
+    assert_eq!(number(&seen["set_kp"]), Some(0.5), "applied once the other user is gone: {:#}", seen["status"]);
+    let report = launch_report(launch);
+    assert!(report["logged"]["live"]["tuning"]["applied"].as_u64() >= Some(1), "{:#}", report["logged"]["live"]);
+    inst.assert_clean_after_run();
+}

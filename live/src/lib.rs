@@ -28,6 +28,7 @@
 #![warn(missing_docs)]
 
 pub mod params;
+pub mod peers;
 
 use foxglove::websocket::{Capability, ServerListener};
 use foxglove::{ChannelBuilder, Context, PartialMetadata, RawChannel, Schema, WebSocketServer, WebSocketServerHandle};
@@ -210,7 +211,8 @@ impl LiveServer {
             dropped: AtomicU64::new(0),
             connections: AtomicU64::new(0),
         });
-        let (bridge, handler) = ParamBridge::new(initial, opts.tuning);
+        let served = Arc::new(std::sync::OnceLock::new());
+        let (bridge, handler) = ParamBridge::new(initial, opts.tuning, served.clone());
         let server = WebSocketServer::new()
             .name(opts.name.clone())
             .bind(opts.addr.ip().to_string(), opts.addr.port())
@@ -222,6 +224,7 @@ impl LiveServer {
             .start_blocking()
             .map_err(|e| LiveError::Start { addr: opts.addr, detail: e.to_string() })?;
         let addr = SocketAddr::new(opts.addr.ip(), server.port());
+        let _ = served.set(addr);
         let channels = Arc::new(raw);
         let (tx, rx) = std::sync::mpsc::sync_channel(opts.queue_messages.max(1));
         let feed = {

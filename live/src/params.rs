@@ -167,6 +167,23 @@ pub struct Handler {
     jobs: SyncSender<SetJob>,
     /// Whether parameter changes are accepted (`--live-tuning`).
     tuning: bool,
+    /// The address the live view serves (set once it listens): its local clients' users are
+    /// checked before a change is taken ([`crate::peers`]).
+    served: Arc<std::sync::OnceLock<std::net::SocketAddr>>,
+}
+
+/// Why a change is refused while another local user's client is connected, if one is.
+fn other_users_refusal(served: Option<&std::net::SocketAddr>) -> Option<String> {
+    // SAFETY: geteuid has no preconditions.
+    let me = unsafe { libc::geteuid() };
+    let others = crate::peers::other_users_connected(*served?, me);
+    (!others.is_empty()).then(|| {
+        let uids: Vec<String> = others.iter().map(u32::to_string).collect();
+        format!(
+            "parameter change refused: a client of another local user (uid {}) is connected to the live view, and tuning is limited to the stack's own user (uid {me}) — the protocol does not say who asked, so no change is taken while another user's client is connected (docs/LOGGING.md); nothing changed",
+            uids.join(", ")
+        )
+    })
 }
 
 /// What a client is told when tuning is off.
@@ -201,8 +218,9 @@ impl ParameterHandler for Handler {
         _request_id: Option<String>,
         responder: SetParametersResponder,
     ) {
-        if !self.tuning {
-            client.send_error(TUNING_OFF.to_owned());
+        let refusal = if self.tuning { other_users_refusal(self.served.get()) } else { Some(TUNING_OFF.to_owned()) };
+        if let Some(why) = refusal {
+            client.send_error(why);
             let values = self.values.lock().unwrap_or_else(|e| e.into_inner()).clone();
             let unchanged =
                 parameters.iter().filter_map(|p| values.position(&p.name).map(|i| values.parameter(i))).collect();
@@ -237,10 +255,14 @@ pub struct ParamBridge {
 impl ParamBridge {
     /// A bridge starting from `initial` (the run's config), and the handler to give the server;
     /// `tuning`: whether clients may change parameters (else every set is refused, saying why).
-    pub fn new(initial: Values, tuning: bool) -> (Self, Arc<Handler>) {
+    pub fn new(
+        initial: Values,
+        tuning: bool,
+        served: Arc<std::sync::OnceLock<std::net::SocketAddr>>,
+    ) -> (Self, Arc<Handler>) {
         let values = Arc::new(Mutex::new(initial));
         let (tx, rx) = std::sync::mpsc::sync_channel(SET_QUEUE);
-        let handler = Arc::new(Handler { values: values.clone(), jobs: tx, tuning });
+        let handler = Arc::new(Handler { values: values.clone(), jobs: tx, tuning, served });
         // Request ids: this process's id in the high bits, like `flexjoint param`'s, so two tools'
         // ids never meet.
         let next_id = (u64::from(std::process::id()) << 32) | 1;
@@ -439,7 +461,7 @@ mod tests {
     #[test]
     fn a_state_reports_only_the_values_it_changed() {
         let cfg = Config::default();
-        let (mut b, _h) = ParamBridge::new(Values::from_config(&cfg), true);
+        let (mut b, _h) = ParamBridge::new(Values::from_config(&cfg), true, Default::default());
         let mut s = params::state_of(&cfg);
         assert!(b.on_state(&s).is_empty(), "the config's values are in force at the start");
         s.kp = 3.0;

@@ -70,8 +70,10 @@ pub struct LaunchArgs {
     pub wait_remote: f64,
     /// With --live: let the live view's clients change parameters (Foxglove's Parameters panel).
     /// Off by default: the live view listens on 127.0.0.1, open to every local user, and the
-    /// protocol carries no identity, so with it on any local process that reaches the port can
-    /// tune the controller (`flexjoint param` is limited to this user by iceoryx2's owner-only files).
+    /// protocol carries no identity. With it on, changes are taken only while every local client
+    /// of the live view is this user's (by the kernel's socket table), as `flexjoint param` is
+    /// limited to this user by iceoryx2's owner-only files; clients from other hosts cannot be
+    /// told apart (docs/LOGGING.md).
     #[arg(long, requires = "live")]
     pub live_tuning: bool,
     /// With a bridge: forward parameter changes asked over Zenoh to the controller (off by
