@@ -324,12 +324,7 @@ fn with_live_tuning_another_local_users_client_blocks_every_change_naming_that_u
     let port = free_port();
     let launch = launch_live(&inst, port, "12", &["--live-tuning"]);
     let url = format!("ws://127.0.0.1:{port}");
-    // Wait until the live view listens.
-    let t = std::time::Instant::now();
-    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(t.elapsed() < Duration::from_secs(30), "the live view never listened");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    wait_listening(port);
     let handshake = format!(
         "import socket, sys, time\n\
          s = socket.create_connection(('127.0.0.1', {port}))\n\
@@ -363,5 +358,110 @@ fn with_live_tuning_another_local_users_client_blocks_every_change_naming_that_u
     assert_eq!(number(&seen["set_kp"]), Some(0.5), "applied once the other user is gone: {:#}", seen["status"]);
     let report = launch_report(launch);
     assert!(report["logged"]["live"]["tuning"]["applied"].as_u64() >= Some(1), "{:#}", report["logged"]["live"]);
+    inst.assert_clean_after_run();
+}
+
+/// Wait (at most 30 s) until the live view listens on 127.0.0.1:`port`.
+fn wait_listening(port: u16) {
+    let t = std::time::Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(t.elapsed() < Duration::from_secs(30), "the live view never listened");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// The pid of the logger process of instance `name` (launch's child).
+fn logger_pid(name: &str) -> u32 {
+    let t = std::time::Instant::now();
+    loop {
+        for e in std::fs::read_dir("/proc").unwrap().flatten() {
+            let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else { continue };
+            let Ok(cmd) = std::fs::read(format!("/proc/{pid}/cmdline")) else { continue };
+            let args: Vec<&[u8]> = cmd.split(|b| *b == 0).collect();
+            let has = |s: &str| args.contains(&s.as_bytes());
+            if args.get(1) == Some(&&b"logger"[..]) && has(name) {
+                return pid;
+            }
+        }
+        assert!(t.elapsed() < Duration::from_secs(20), "no logger of instance {name}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Issue #25 item 10 (the part built): a local process can open any number of live-view
+/// connections. The SDK accepts every one and offers no way to refuse one, so the live view shuts
+/// down (never closes: the descriptors are the SDK's) the newest beyond its limit of 16 within
+/// milliseconds. A local process opens 1000 WebSocket connections and holds them: the server ends
+/// all but the limit, counts them, and the run and its record are unharmed. The logger's resident
+/// memory is printed, not bounded: the SDK's per-connection memory is taken at the handshake,
+/// before the limit can act, and returns to its allocator only (issue #25 notes).
+#[test]
+fn a_thousand_live_connections_are_cut_to_the_limit_and_the_run_is_unharmed() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("lflood");
+    let port = free_port();
+    let launch = launch_live(&inst, port, "10", &[]);
+    wait_listening(port);
+    let pid = logger_pid(&inst.name);
+    let flood = r#"
+import json, resource, socket, sys, time
+port, pid, n = int(sys.argv[1]), sys.argv[2], int(sys.argv[3])
+soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+resource.setrlimit(resource.RLIMIT_NOFILE, (min(hard, n + 256), hard))
+def rss():
+    for line in open(f"/proc/{pid}/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+req = (b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+       b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
+       b"Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n")
+before, peak, socks, upgraded = rss(), 0, [], 0
+for i in range(n):
+    s = socket.create_connection(("127.0.0.1", port))
+    s.sendall(req)
+    socks.append(s)
+    time.sleep(0.002)  # paced: what holding 1000 costs, not a burst's transient high-water mark
+    if i % 50 == 0:
+        peak = max(peak, rss())
+for s in socks:
+    s.settimeout(5)
+    try:
+        if s.recv(12).startswith(b"HTTP/1.1 101"):
+            upgraded += 1
+    except OSError:
+        pass
+end = time.time() + 2
+while time.time() < end:
+    peak = max(peak, rss())
+    time.sleep(0.1)
+# Ended by the server: reading gives EOF (after whatever the server had sent).
+ended = 0
+for s in socks:
+    s.settimeout(0.5)
+    try:
+        while True:
+            b = s.recv(65536)
+            if not b:
+                ended += 1
+                break
+    except OSError:
+        pass
+print(json.dumps({"before_kb": before, "peak_kb": peak, "upgraded": upgraded, "ended": ended}))
+"#;
+    let o =
+        Command::new(mcap_python()).args(["-c", flood, &port.to_string(), &pid.to_string(), "1000"]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let seen: Value = serde_json::from_slice(&o.stdout).unwrap();
+    eprintln!("1000 live connections: {seen}");
+    let kept = 1000 - seen["ended"].as_u64().unwrap();
+    assert!(kept <= 16, "the live view kept {kept} of 1000 connections: {seen}");
+    let report = launch_report(launch);
+    let live = &report["logged"]["live"];
+    eprintln!("live view: {live}");
+    let grown_mb = (seen["peak_kb"].as_f64().unwrap() - seen["before_kb"].as_f64().unwrap()) / 1024.0;
+    eprintln!("the logger's resident memory grew {grown_mb:.1} MB under the flood (not bounded here)");
+    assert!(live["closed_over_limit"].as_u64() >= Some(984), "{live:#}");
+    assert_eq!(live["max_clients"].as_u64(), Some(16), "{live:#}");
+    assert_mcap_holds_every_published_sample(&inst.path("run"));
     inst.assert_clean_after_run();
 }

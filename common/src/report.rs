@@ -302,6 +302,13 @@ pub struct LiveStats {
     pub dropped: u64,
     /// Client connections accepted.
     pub connections: u64,
+    /// Connections closed at once because the live view already kept its limit of them
+    /// (`flexjoint_live::DEFAULT_MAX_CLIENTS`).
+    #[serde(default)]
+    pub closed_over_limit: u64,
+    /// That limit: connections kept at once.
+    #[serde(default)]
+    pub max_clients: u64,
     /// Parameter changes applied and refused through the live view.
     pub tuning: TuningCounts,
 }

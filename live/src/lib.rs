@@ -45,6 +45,14 @@ use std::time::Duration;
 pub const DEFAULT_QUEUE_MESSAGES: usize = 4096;
 /// Messages the SDK buffers per client before it drops that client's oldest (0.5 s of 4 kHz).
 pub const DEFAULT_CLIENT_BACKLOG_MESSAGES: usize = 2048;
+/// Connections the live view keeps at once: the newest beyond are closed within milliseconds
+/// of their handshake (each costs the SDK about 114 KB; issue #25 item 10). Sixteen Foxglove windows
+/// on one run is more than anyone watches.
+pub const DEFAULT_MAX_CLIENTS: usize = 16;
+/// How often the connections are counted against the limit when none is new.
+pub const GATE_PERIOD: Duration = Duration::from_millis(200);
+/// How often the gate looks whether a connection is new (an atomic read).
+const GATE_POLL: Duration = Duration::from_millis(5);
 
 /// A failure of the live view.
 #[derive(Debug, thiserror::Error)]
@@ -86,6 +94,8 @@ pub struct LiveOptions {
     /// Accept parameter changes from clients (off by default: a WebSocket on 127.0.0.1 is open to
     /// every local user, and the protocol carries no identity; see the module docs of `params`).
     pub tuning: bool,
+    /// Connections kept at once; the newest beyond are closed ([`peers::shut_down_beyond`]).
+    pub max_clients: usize,
 }
 
 impl LiveOptions {
@@ -97,6 +107,7 @@ impl LiveOptions {
             client_backlog_messages: DEFAULT_CLIENT_BACKLOG_MESSAGES,
             name: "flexjoint".to_owned(),
             tuning: false,
+            max_clients: DEFAULT_MAX_CLIENTS,
         }
     }
 }
@@ -108,6 +119,7 @@ struct Counters {
     sent: AtomicU64,
     dropped: AtomicU64,
     connections: AtomicU64,
+    closed: AtomicU64,
 }
 
 /// Counts connections (the SDK's listener).
@@ -161,6 +173,8 @@ pub struct LiveServer {
     addr: SocketAddr,
     feeder: Option<Feeder>,
     feed: Option<JoinHandle<()>>,
+    gate: Option<JoinHandle<()>>,
+    max_clients: usize,
     counters: Arc<Counters>,
     bridge: ParamBridge,
 }
@@ -210,6 +224,7 @@ impl LiveServer {
             sent: AtomicU64::new(0),
             dropped: AtomicU64::new(0),
             connections: AtomicU64::new(0),
+            closed: AtomicU64::new(0),
         });
         let served = Arc::new(std::sync::OnceLock::new());
         let (bridge, handler) = ParamBridge::new(initial, opts.tuning, served.clone());
@@ -234,6 +249,27 @@ impl LiveServer {
                 .spawn(move || feed(channels, rx, counters))
                 .map_err(LiveError::Thread)?
         };
+        let gate = {
+            let (counters, max) = (counters.clone(), opts.max_clients.max(1));
+            std::thread::Builder::new()
+                .name("live-gate".to_owned())
+                .spawn(move || {
+                    // Counted at once after a new connection (the SDK's listener counts them; a
+                    // flood is cut while it comes), and every GATE_PERIOD anyway.
+                    let (mut seen, mut last_scan) = (0u64, std::time::Instant::now());
+                    while !counters.stopping.load(Ordering::Relaxed) {
+                        std::thread::sleep(GATE_POLL);
+                        let now = counters.connections.load(Ordering::Relaxed);
+                        if now == seen && last_scan.elapsed() < GATE_PERIOD {
+                            continue;
+                        }
+                        (seen, last_scan) = (now, std::time::Instant::now());
+                        let n = peers::shut_down_beyond(addr, max);
+                        counters.closed.fetch_add(n as u64, Ordering::Relaxed);
+                    }
+                })
+                .map_err(LiveError::Thread)?
+        };
         let feeder = Feeder { channels, tx, counters: counters.clone() };
         let live = Self {
             _context: ctx,
@@ -241,6 +277,8 @@ impl LiveServer {
             addr,
             feeder: Some(feeder.clone()),
             feed: Some(feed),
+            gate: Some(gate),
+            max_clients: opts.max_clients.max(1),
             counters,
             bridge,
         };
@@ -279,6 +317,8 @@ impl LiveServer {
             sent: self.counters.sent.load(Ordering::Relaxed),
             dropped: self.counters.dropped.load(Ordering::Relaxed),
             connections: self.counters.connections.load(Ordering::Relaxed),
+            closed_over_limit: self.counters.closed.load(Ordering::Relaxed),
+            max_clients: self.max_clients as u64,
             tuning: self.bridge.counts(),
         }
     }
@@ -290,6 +330,9 @@ impl LiveServer {
         self.counters.stopping.store(true, Ordering::Relaxed);
         if let Some(f) = self.feed.take() {
             let _ = f.join();
+        }
+        if let Some(g) = self.gate.take() {
+            let _ = g.join();
         }
         if let Some(s) = self.server.take() {
             s.stop().wait_blocking();

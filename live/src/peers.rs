@@ -10,6 +10,9 @@
 //! refused, naming the other user, while any other user's client is connected
 //! (`params::Handler`). Clients from other hosts cannot be told apart here: the live view listens
 //! on 127.0.0.1 unless told otherwise (docs/LOGGING.md).
+//!
+//! The same table bounds the live view's connections ([`shut_down_beyond`]): the SDK accepts
+//! every one and offers no way to refuse one.
 
 use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr};
 
@@ -36,26 +39,98 @@ fn parse_addr(text: &str) -> Option<SocketAddr> {
     Some(SocketAddr::new(ip, port))
 }
 
-/// The owners (uids) of the established sockets of `table` (the text of `/proc/net/tcp` or
-/// `tcp6`) whose remote end is `server`: the local clients of a server listening there.
-pub fn client_uids(table: &str, server: SocketAddr) -> Vec<u32> {
-    let same = |a: SocketAddr| {
-        let ip = |ip: IpAddr| match ip {
-            IpAddr::V6(v6) => v6.to_ipv4_mapped().map_or(IpAddr::V6(v6), IpAddr::V4),
-            v4 => v4,
-        };
-        a.port() == server.port() && (ip(a.ip()) == ip(server.ip()) || server.ip().is_unspecified())
+/// Whether the address `a` of a socket table is the server's (an IPv4-mapped IPv6 address as
+/// its IPv4 one; a server on 0.0.0.0 or :: serves every address of its port).
+fn is_served_by(a: SocketAddr, server: SocketAddr) -> bool {
+    let ip = |ip: IpAddr| match ip {
+        IpAddr::V6(v6) => v6.to_ipv4_mapped().map_or(IpAddr::V6(v6), IpAddr::V4),
+        v4 => v4,
     };
-    table
-        .lines()
-        .skip(1)
-        .filter_map(|line| {
-            let f: Vec<&str> = line.split_whitespace().collect();
-            // sl local_address rem_address st tx:rx tr:when retrnsmt uid ...
-            let (remote, state, uid) = (parse_addr(f.get(2)?)?, *f.get(3)?, f.get(7)?.parse().ok()?);
-            (state == ESTABLISHED && same(remote)).then_some(uid)
+    a.port() == server.port() && (ip(a.ip()) == ip(server.ip()) || server.ip().is_unspecified())
+}
+
+/// One established socket of a socket table: its local and remote addresses, owner, inode.
+struct Established {
+    local: SocketAddr,
+    remote: SocketAddr,
+    uid: u32,
+    inode: u64,
+}
+
+/// The established sockets of `table` (the text of `/proc/net/tcp` or `tcp6`).
+fn established(table: &str) -> impl Iterator<Item = Established> + '_ {
+    table.lines().skip(1).filter_map(|line| {
+        let f: Vec<&str> = line.split_whitespace().collect();
+        // sl local_address rem_address st tx:rx tr:when retrnsmt uid timeout inode ...
+        if *f.get(3)? != ESTABLISHED {
+            return None;
+        }
+        Some(Established {
+            local: parse_addr(f.get(1)?)?,
+            remote: parse_addr(f.get(2)?)?,
+            uid: f.get(7)?.parse().ok()?,
+            inode: f.get(9)?.parse().ok()?,
         })
-        .collect()
+    })
+}
+
+/// The owners (uids) of the established sockets of `table` whose remote end is `server`: the
+/// local clients of a server listening there.
+pub fn client_uids(table: &str, server: SocketAddr) -> Vec<u32> {
+    established(table).filter(|s| is_served_by(s.remote, server)).map(|s| s.uid).collect()
+}
+
+/// The socket inodes of the established sockets of `table` whose *local* end is `server`: the
+/// connections a server listening there accepted.
+pub fn accepted_inodes(table: &str, server: SocketAddr) -> Vec<u64> {
+    established(table).filter(|s| is_served_by(s.local, server)).map(|s| s.inode).collect()
+}
+
+/// The connections this process accepted as the server at `server`: (socket inode, descriptor),
+/// oldest first (socket inodes are numbered as sockets are made).
+fn accepted_connections(server: SocketAddr) -> Vec<(u64, i32)> {
+    let inodes: std::collections::HashSet<u64> = ["/proc/net/tcp", "/proc/net/tcp6"]
+        .iter()
+        .filter_map(|p| std::fs::read_to_string(p).ok())
+        .flat_map(|t| accepted_inodes(&t, server))
+        .collect();
+    let Ok(fds) = std::fs::read_dir("/proc/self/fd") else { return Vec::new() };
+    let mut found: Vec<(u64, i32)> = fds
+        .filter_map(|e| {
+            let e = e.ok()?;
+            let fd: i32 = e.file_name().to_str()?.parse().ok()?;
+            let link = std::fs::read_link(e.path()).ok()?;
+            let inode: u64 = link.to_str()?.strip_prefix("socket:[")?.strip_suffix(']')?.parse().ok()?;
+            inodes.contains(&inode).then_some((inode, fd))
+        })
+        .collect();
+    found.sort_unstable();
+    found
+}
+
+/// Shut down this process's accepted connections of `server` beyond the oldest `max`; how many.
+///
+/// Why: the SDK accepts every connection and gives no way to refuse or close one, and each costs
+/// it about 114 KB (issue #25 item 10: 1000 connections, +114 MB). The descriptors are the SDK's:
+/// each is checked to still be that socket (`fstat`'s inode) just before, and only shut down,
+/// never closed — the SDK then sees its connection end and drops the client itself.
+pub fn shut_down_beyond(server: SocketAddr, max: usize) -> usize {
+    let mut n = 0;
+    for (inode, fd) in accepted_connections(server).into_iter().skip(max) {
+        // SAFETY: fstat and shutdown on a descriptor number of this process: at worst EBADF or
+        // ENOTSOCK if it was closed meanwhile; a reused number is caught by the inode check.
+        unsafe {
+            let mut st: libc::stat = std::mem::zeroed();
+            if libc::fstat(fd, &mut st) == 0
+                && st.st_mode & libc::S_IFMT == libc::S_IFSOCK
+                && st.st_ino == inode
+                && libc::shutdown(fd, libc::SHUT_RDWR) == 0
+            {
+                n += 1;
+            }
+        }
+    }
+    n
 }
 
 /// The uids other than `me` that own a local client of the server at `server`, each once.
@@ -100,6 +175,38 @@ mod tests {
 ";
         assert_eq!(client_uids(v6, server), vec![1000]);
         assert_eq!(parse_addr("garbage"), None);
+    }
+
+    #[test]
+    fn the_connections_a_server_accepted_are_its_sockets_whose_local_end_it_is() {
+        let server: SocketAddr = "127.0.0.1:8765".parse().unwrap();
+        assert_eq!(accepted_inodes(TABLE, server), vec![1002]);
+    }
+
+    #[test]
+    fn connections_beyond_the_limit_are_shut_down_newest_first_and_the_rest_kept() {
+        use std::io::{Read, Write};
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let server = listener.local_addr().unwrap();
+        let mut clients = Vec::new();
+        let mut accepted = Vec::new();
+        for _ in 0..5 {
+            clients.push(std::net::TcpStream::connect(server).unwrap());
+            accepted.push(listener.accept().unwrap().0);
+        }
+        assert_eq!(accepted_connections(server).len(), 5);
+        assert_eq!(shut_down_beyond(server, 2), 3);
+        for (i, c) in clients.iter_mut().enumerate() {
+            c.set_read_timeout(Some(std::time::Duration::from_millis(200))).unwrap();
+            let mut b = [0u8; 1];
+            let ended = matches!(c.read(&mut b), Ok(0));
+            assert_eq!(ended, i >= 2, "client {i}: the oldest two stay, the newest three end");
+        }
+        // The two kept still carry data.
+        accepted[0].write_all(b"x").unwrap();
+        let mut b = [0u8; 1];
+        clients[0].read_exact(&mut b).unwrap();
+        assert_eq!(shut_down_beyond(server, 2), 0, "nothing more to do");
     }
 
     #[test]

@@ -249,8 +249,8 @@ pub fn print(r: &LaunchReport) {
     }
     if let Some(l) = r.logged.as_ref().and_then(|l| l.live.as_ref()) {
         s += &format!(
-            "live view ws://{}: {} connections, {} messages sent, {} dropped (queue full; the file has them all)\n",
-            l.address, l.connections, l.sent, l.dropped
+            "live view ws://{}: {} connections ({} closed over its limit of {}), {} messages sent, {} dropped (queue full; the file has them all)\n",
+            l.address, l.connections, l.closed_over_limit, l.max_clients, l.sent, l.dropped
         );
     }
     if let Some(b) = &r.bridge {

@@ -347,9 +347,11 @@ fn print_logger_report(report: &flexjoint_common::report::LoggerReport) {
     );
     if let Some(l) = &report.logged.live {
         outln!(
-            "logger: live view ws://{}: {} connections, {} messages sent, {} dropped (queue full), {} parameter changes applied, {} refused",
+            "logger: live view ws://{}: {} connections ({} closed over its limit of {}), {} messages sent, {} dropped (queue full), {} parameter changes applied, {} refused",
             l.address,
             l.connections,
+            l.closed_over_limit,
+            l.max_clients,
             l.sent,
             l.dropped,
             l.tuning.applied,
