@@ -246,3 +246,40 @@ fn param_and_inject_on_an_absent_instance_leave_nothing_behind() {
     assert!(!instance.root_path().exists(), "inject left {}", instance.root_path().display());
     assert!(instance.shm_files().is_empty(), "inject left {:?}", instance.shm_files());
 }
+
+/// Issue #25 item 10 (last part) and item 5's "two doors": another local user's `param set` on a
+/// running stack of root's is refused, and told the truth — the instance is another user's and
+/// is reached only by its own user — not that "another user created" a file. The controller's
+/// kp is unchanged (the run's record).
+#[test]
+fn another_users_param_set_on_a_running_stack_is_refused_saying_whose_it_is() {
+    if !is_root() {
+        eprintln!("skipped: needs root to run a second user");
+        return;
+    }
+    let inst = TestInstance::new("theirs");
+    let out = inst.path("run");
+    let launch = Proc::spawn("launch", &["launch", "--instance", &inst.name, "--out", &out, "--duration", "4"]);
+    // Until the stack runs (a param of root's own answers).
+    let t = std::time::Instant::now();
+    while !flexjoint(&["param", "get", "controller.kp", "--instance", &inst.name]).status.success() {
+        assert!(t.elapsed() < Duration::from_secs(30), "the stack never answered");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let o = Command::new("setpriv")
+        .args(["--reuid=65534", "--regid=65534", "--clear-groups", "env", "-u", runtime_dir::ENV_VAR, "-u"])
+        .args(["XDG_RUNTIME_DIR", env!("CARGO_BIN_EXE_flexjoint"), "param", "set", "controller.kp", "1.3"])
+        .args(["--instance", &inst.name])
+        .output()
+        .unwrap();
+    let err = stderr(&o);
+    assert!(!o.status.success(), "another user's param set must fail: {err}");
+    assert!(err.contains("is another user's") && err.contains("only by its own user"), "{err}");
+    assert!(!err.contains("another user created"), "{err}");
+    let o = launch.wait(Duration::from_secs(60));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let c = mcap_check(&format!("{out}/flexjoint.mcap"), &["--series", "/controller/parameters.kp"]);
+    let kp = c["series"]["/controller/parameters.kp"].as_array().unwrap();
+    assert!(kp.iter().all(|k| k.as_f64() == Some(1.0)), "kp changed: {kp:?}");
+    let _ = std::fs::remove_dir_all("/tmp/flexjoint-65534");
+}
