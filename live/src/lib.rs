@@ -51,8 +51,6 @@ pub const DEFAULT_CLIENT_BACKLOG_MESSAGES: usize = 2048;
 pub const DEFAULT_MAX_CLIENTS: usize = 16;
 /// How often the connections are counted against the limit when none is new.
 pub const GATE_PERIOD: Duration = Duration::from_millis(200);
-/// How often the gate looks whether a connection is new (an atomic read).
-const GATE_POLL: Duration = Duration::from_millis(5);
 
 /// A failure of the live view.
 #[derive(Debug, thiserror::Error)]
@@ -122,12 +120,14 @@ struct Counters {
     closed: AtomicU64,
 }
 
-/// Counts connections (the SDK's listener).
-struct Listener(Arc<Counters>);
+/// Counts connections and wakes the gate thread (the SDK's listener).
+struct Listener(Arc<Counters>, SyncSender<()>);
 
 impl ServerListener for Listener {
     fn on_client_connect(&self) {
         self.0.connections.fetch_add(1, Ordering::Relaxed);
+        // One pending wake-up is enough: the gate counts every connection when it runs.
+        let _ = self.1.try_send(());
     }
 }
 
@@ -227,6 +227,7 @@ impl LiveServer {
             closed: AtomicU64::new(0),
         });
         let served = Arc::new(std::sync::OnceLock::new());
+        let (wake_tx, wake) = std::sync::mpsc::sync_channel::<()>(1);
         let (bridge, handler) = ParamBridge::new(initial, opts.tuning, served.clone());
         let server = WebSocketServer::new()
             .name(opts.name.clone())
@@ -234,7 +235,7 @@ impl LiveServer {
             .context(&ctx)
             .capabilities([Capability::Parameters])
             .parameter_handler(handler)
-            .listener(Arc::new(Listener(counters.clone())))
+            .listener(Arc::new(Listener(counters.clone(), wake_tx)))
             .message_backlog_size(opts.client_backlog_messages)
             .start_blocking()
             .map_err(|e| LiveError::Start { addr: opts.addr, detail: e.to_string() })?;
@@ -254,16 +255,12 @@ impl LiveServer {
             std::thread::Builder::new()
                 .name("live-gate".to_owned())
                 .spawn(move || {
-                    // Counted at once after a new connection (the SDK's listener counts them; a
-                    // flood is cut while it comes), and every GATE_PERIOD anyway.
-                    let (mut seen, mut last_scan) = (0u64, std::time::Instant::now());
+                    // Woken by each new connection (a flood is cut while it comes), and every
+                    // GATE_PERIOD anyway; ends with the server (its listener, the sender, dropped).
                     while !counters.stopping.load(Ordering::Relaxed) {
-                        std::thread::sleep(GATE_POLL);
-                        let now = counters.connections.load(Ordering::Relaxed);
-                        if now == seen && last_scan.elapsed() < GATE_PERIOD {
-                            continue;
+                        if let Err(std::sync::mpsc::RecvTimeoutError::Disconnected) = wake.recv_timeout(GATE_PERIOD) {
+                            return;
                         }
-                        (seen, last_scan) = (now, std::time::Instant::now());
                         let n = peers::shut_down_beyond(addr, max);
                         counters.closed.fetch_add(n as u64, Ordering::Relaxed);
                     }
@@ -331,11 +328,12 @@ impl LiveServer {
         if let Some(f) = self.feed.take() {
             let _ = f.join();
         }
-        if let Some(g) = self.gate.take() {
-            let _ = g.join();
-        }
         if let Some(s) = self.server.take() {
             s.stop().wait_blocking();
+        }
+        // After the server: it wakes within GATE_PERIOD (or at once, its listener dropped).
+        if let Some(g) = self.gate.take() {
+            let _ = g.join();
         }
         self.stats()
     }

@@ -285,13 +285,14 @@ fn run_remote_logger(a: LoggerArgs, cfg: Config) -> Result<ExitCode> {
     };
     let run = remote::run_remote(&cfg, &opts)?;
     print_logger_report(&run.report);
-    if run.malformed > 0 {
-        errln!("logger: WARNING: {} messages from the bridge were not understood and skipped", run.malformed);
+    let receipt = run.report.remote.unwrap_or_default();
+    if receipt.malformed > 0 {
+        errln!("logger: WARNING: {} messages from the bridge were not understood and skipped", receipt.malformed);
     }
-    if run.foreign > 0 {
+    if receipt.foreign > 0 {
         errln!(
             "logger: WARNING: {} messages under the run's keys did not come from the run's bridge: refused, not in the file",
-            run.foreign
+            receipt.foreign
         );
     }
     write_out(&dir, report::LOGGER_REPORT, &serde_json::to_string_pretty(&run.report)?)?;

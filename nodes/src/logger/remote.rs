@@ -70,17 +70,13 @@ pub enum RemoteEnd {
     BridgeLost,
 }
 
-/// A remote recording.
+/// A remote recording (what it refused: `report.remote`).
 #[derive(Debug, Clone)]
 pub struct RemoteRun {
     /// The report (the same as a local logger's).
     pub report: LoggerReport,
     /// How it ended.
     pub end: RemoteEnd,
-    /// Messages whose attachment or key was not understood (skipped).
-    pub malformed: u64,
-    /// Messages not from the run's bridge (refused, not in the file).
-    pub foreign: u64,
 }
 
 /// Messages a remote logger holds between its drains before Zenoh's reception waits (and, through
@@ -418,5 +414,5 @@ pub fn run_remote(cfg: &Config, opts: &RemoteOptions) -> Result<RemoteRun, Logge
     drop(alive);
     let _ = session.close().wait();
     say(&format!("finished {} ({} bytes, {:.1} s)", report.path, report.logged.file_bytes, report.duration_s));
-    Ok(RemoteRun { report, end, malformed, foreign })
+    Ok(RemoteRun { report, end })
 }
