@@ -437,7 +437,7 @@ while time.time() < end:
 # Ended by the server: reading gives EOF (after whatever the server had sent).
 ended = 0
 for s in socks:
-    s.settimeout(0.5)
+    s.settimeout(0.1)  # the ended ones have their EOF long since; the kept ones wait this out
     try:
         while True:
             b = s.recv(65536)
@@ -446,7 +446,12 @@ for s in socks:
                 break
     except OSError:
         pass
-print(json.dumps({"before_kb": before, "peak_kb": peak, "upgraded": upgraded, "ended": ended}))
+# Gone: what the logger holds once the flood is over (its freed buffers handed back).
+for s in socks:
+    s.close()
+time.sleep(1.5)
+after = rss()
+print(json.dumps({"before_kb": before, "peak_kb": peak, "after_kb": after, "upgraded": upgraded, "ended": ended}))
 "#;
     let o =
         Command::new(mcap_python()).args(["-c", flood, &port.to_string(), &pid.to_string(), "1000"]).output().unwrap();
@@ -458,8 +463,15 @@ print(json.dumps({"before_kb": before, "peak_kb": peak, "upgraded": upgraded, "e
     let report = launch_report(launch);
     let live = &report["logged"]["live"];
     eprintln!("live view: {live}");
-    let grown_mb = (seen["peak_kb"].as_f64().unwrap() - seen["before_kb"].as_f64().unwrap()) / 1024.0;
-    eprintln!("the logger's resident memory grew {grown_mb:.1} MB under the flood (not bounded here)");
+    let mb = |k: &str| seen[k].as_f64().unwrap() / 1024.0;
+    let (peak_mb, kept_mb) = (mb("peak_kb") - mb("before_kb"), mb("after_kb") - mb("before_kb"));
+    eprintln!("the logger's resident memory: +{peak_mb:.1} MB at the flood's height, +{kept_mb:.1} MB after it");
+    // Each connection costs the SDK ~150 KB until it is cut. When the gate read the kernel's
+    // socket table (20 ms a scan, over 1 s under the flood) it fell behind: +150 MB at the
+    // height, and glibc kept the freed buffers: +150 MB after (release), +22 MB (this profile).
+    // Now the cut keeps up and the gate trims: a few MB at the height, the heap's live pages after.
+    assert!(peak_mb < 32.0, "the logger grew +{peak_mb:.1} MB under the flood: {seen}");
+    assert!(kept_mb < 8.0, "the logger kept +{kept_mb:.1} MB after the flood ended: {seen}");
     assert!(live["closed_over_limit"].as_u64() >= Some(984), "{live:#}");
     assert_eq!(live["max_clients"].as_u64(), Some(16), "{live:#}");
     assert_mcap_holds_every_published_sample(&inst.path("run"));

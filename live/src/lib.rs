@@ -46,8 +46,8 @@ pub const DEFAULT_QUEUE_MESSAGES: usize = 4096;
 /// Messages the SDK buffers per client before it drops that client's oldest (0.5 s of 4 kHz).
 pub const DEFAULT_CLIENT_BACKLOG_MESSAGES: usize = 2048;
 /// Connections the live view keeps at once: the newest beyond are closed within milliseconds
-/// of their handshake (each costs the SDK about 114 KB; issue #25 item 10). Sixteen Foxglove windows
-/// on one run is more than anyone watches.
+/// of their handshake (each costs the SDK about 150 KB while it lasts; issue #25 item 10).
+/// Sixteen Foxglove windows on one run is more than anyone watches.
 pub const DEFAULT_MAX_CLIENTS: usize = 16;
 /// How often the connections are counted against the limit when none is new.
 pub const GATE_PERIOD: Duration = Duration::from_millis(200);
@@ -117,6 +117,7 @@ struct Counters {
     sent: AtomicU64,
     dropped: AtomicU64,
     connections: AtomicU64,
+    disconnections: AtomicU64,
     closed: AtomicU64,
 }
 
@@ -129,9 +130,32 @@ impl ServerListener for Listener {
         // One pending wake-up is enough: the gate counts every connection when it runs.
         let _ = self.1.try_send(());
     }
+
+    fn on_client_disconnect(&self) {
+        self.0.disconnections.fetch_add(1, Ordering::Relaxed);
+        // The client's buffers are free now: the gate hands them back to the system.
+        let _ = self.1.try_send(());
+    }
 }
 
 type Queued = (usize, u64, Vec<u8>);
+
+/// Hand the heap's free pages back to the system, after clients left.
+///
+/// Why: each connection costs the SDK about 150 KB, most of it tungstenite's 128 KiB read buffer
+/// allocated at the handshake, before any hook of ours can refuse the connection. glibc keeps
+/// what the SDK's threads free in their arenas, so without this a flood of 1000 connections,
+/// each cut within milliseconds, left the logger 150 MB larger for the rest of the run (measured
+/// on the release binary; docs/LOGGING.md). `malloc_trim(0)` releases the free pages of every
+/// arena; it runs on the gate thread, never on the logger's write path, and only after a
+/// disconnection.
+fn return_free_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only releases memory the allocator holds free; no pointer is touched.
+    unsafe {
+        libc::malloc_trim(0);
+    }
+}
 
 /// Hands messages to the live view without ever blocking (see the crate docs). Cheap to clone.
 #[derive(Clone)]
@@ -224,6 +248,7 @@ impl LiveServer {
             sent: AtomicU64::new(0),
             dropped: AtomicU64::new(0),
             connections: AtomicU64::new(0),
+            disconnections: AtomicU64::new(0),
             closed: AtomicU64::new(0),
         });
         let served = Arc::new(std::sync::OnceLock::new());
@@ -255,14 +280,21 @@ impl LiveServer {
             std::thread::Builder::new()
                 .name("live-gate".to_owned())
                 .spawn(move || {
-                    // Woken by each new connection (a flood is cut while it comes), and every
-                    // GATE_PERIOD anyway; ends with the server (its listener, the sender, dropped).
+                    // Woken by each new connection (a flood is cut while it comes) and each ended
+                    // one, and every GATE_PERIOD anyway; ends with the server (its listener, the
+                    // sender, dropped).
+                    let mut trimmed_at = 0;
                     while !counters.stopping.load(Ordering::Relaxed) {
                         if let Err(std::sync::mpsc::RecvTimeoutError::Disconnected) = wake.recv_timeout(GATE_PERIOD) {
                             return;
                         }
                         let n = peers::shut_down_beyond(addr, max);
                         counters.closed.fetch_add(n as u64, Ordering::Relaxed);
+                        let gone = counters.disconnections.load(Ordering::Relaxed);
+                        if gone != trimmed_at {
+                            trimmed_at = gone;
+                            return_free_memory();
+                        }
                     }
                 })
                 .map_err(LiveError::Thread)?

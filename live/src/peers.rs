@@ -11,13 +11,14 @@
 //! (`params::Handler`). Clients from other hosts cannot be told apart here: the live view listens
 //! on 127.0.0.1 unless told otherwise (docs/LOGGING.md).
 //!
-//! The same table bounds the live view's connections ([`shut_down_beyond`]): the SDK accepts
-//! every one and offers no way to refuse one.
+//! The live view's connections are bounded from this process's own descriptors instead
+//! ([`shut_down_beyond`]): the SDK accepts every one and offers no way to refuse one.
 
 use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr};
 
-/// The kernel's socket state "established".
+/// The kernel's socket state "established", as `/proc/net/tcp` prints it and as `TCP_INFO` gives it.
 const ESTABLISHED: &str = "01";
+const TCP_ESTABLISHED: u8 = 1;
 
 /// An address of `/proc/net/tcp` (`0100007F:1F90`: the IPv4 address as a native-endian u32 in
 /// hex, the port in hex) or `/proc/net/tcp6` (four native-endian u32 words).
@@ -49,12 +50,10 @@ fn is_served_by(a: SocketAddr, server: SocketAddr) -> bool {
     a.port() == server.port() && (ip(a.ip()) == ip(server.ip()) || server.ip().is_unspecified())
 }
 
-/// One established socket of a socket table: its local and remote addresses, owner, inode.
+/// One established socket of a socket table: its remote address and owner.
 struct Established {
-    local: SocketAddr,
     remote: SocketAddr,
     uid: u32,
-    inode: u64,
 }
 
 /// The established sockets of `table` (the text of `/proc/net/tcp` or `tcp6`).
@@ -65,12 +64,7 @@ fn established(table: &str) -> impl Iterator<Item = Established> + '_ {
         if *f.get(3)? != ESTABLISHED {
             return None;
         }
-        Some(Established {
-            local: parse_addr(f.get(1)?)?,
-            remote: parse_addr(f.get(2)?)?,
-            uid: f.get(7)?.parse().ok()?,
-            inode: f.get(9)?.parse().ok()?,
-        })
+        Some(Established { remote: parse_addr(f.get(2)?)?, uid: f.get(7)?.parse().ok()? })
     })
 }
 
@@ -80,28 +74,64 @@ pub fn client_uids(table: &str, server: SocketAddr) -> Vec<u32> {
     established(table).filter(|s| is_served_by(s.remote, server)).map(|s| s.uid).collect()
 }
 
-/// The socket inodes of the established sockets of `table` whose *local* end is `server`: the
-/// connections a server listening there accepted.
-pub fn accepted_inodes(table: &str, server: SocketAddr) -> Vec<u64> {
-    established(table).filter(|s| is_served_by(s.local, server)).map(|s| s.inode).collect()
+/// A socket address from the kernel (`getsockname`, `getpeername`): IPv4 or IPv6, else none.
+fn socket_addr(ss: &libc::sockaddr_storage) -> Option<SocketAddr> {
+    match libc::c_int::from(ss.ss_family) {
+        libc::AF_INET => {
+            // SAFETY: the family says the storage holds a sockaddr_in, which it is large enough for.
+            let a = unsafe { &*(ss as *const libc::sockaddr_storage).cast::<libc::sockaddr_in>() };
+            Some(SocketAddr::new(IpAddr::V4(Ipv4Addr::from(a.sin_addr.s_addr.to_ne_bytes())), u16::from_be(a.sin_port)))
+        }
+        libc::AF_INET6 => {
+            // SAFETY: as above, for sockaddr_in6.
+            let a = unsafe { &*(ss as *const libc::sockaddr_storage).cast::<libc::sockaddr_in6>() };
+            Some(SocketAddr::new(IpAddr::V6(Ipv6Addr::from(a.sin6_addr.s6_addr)), u16::from_be(a.sin6_port)))
+        }
+        _ => None,
+    }
+}
+
+/// The local address of descriptor `fd` if it is an established TCP socket (not a listening
+/// one, not one already shut down and ending).
+fn established_local_addr(fd: i32) -> Option<SocketAddr> {
+    // SAFETY: getsockopt/getsockname write at most `len` bytes into the zeroed structures; on a
+    // descriptor that is not a TCP socket (or was closed meanwhile) they fail and nothing is read.
+    unsafe {
+        let mut info: libc::tcp_info = std::mem::zeroed();
+        let mut len = std::mem::size_of::<libc::tcp_info>() as libc::socklen_t;
+        let info_ptr = (&mut info as *mut libc::tcp_info).cast();
+        if libc::getsockopt(fd, libc::IPPROTO_TCP, libc::TCP_INFO, info_ptr, &mut len) != 0
+            || info.tcpi_state != TCP_ESTABLISHED
+        {
+            return None;
+        }
+        let mut ss: libc::sockaddr_storage = std::mem::zeroed();
+        let mut len = std::mem::size_of::<libc::sockaddr_storage>() as libc::socklen_t;
+        if libc::getsockname(fd, (&mut ss as *mut libc::sockaddr_storage).cast(), &mut len) != 0 {
+            return None;
+        }
+        socket_addr(&ss)
+    }
 }
 
 /// The connections this process accepted as the server at `server`: (socket inode, descriptor),
 /// oldest first (socket inodes are numbered as sockets are made).
+///
+/// From this process's own descriptors (`/proc/self/fd`, `fstat`, `TCP_INFO`, `getsockname`),
+/// not the kernel's socket table: reading `/proc/net/tcp` walks every TCP socket
+/// of the host, 20 ms a scan on this VM even when idle (measured: the gate thread's scans), and
+/// over a second during a flood, while a flood is what the gate must keep up with.
 fn accepted_connections(server: SocketAddr) -> Vec<(u64, i32)> {
-    let inodes: std::collections::HashSet<u64> = ["/proc/net/tcp", "/proc/net/tcp6"]
-        .iter()
-        .filter_map(|p| std::fs::read_to_string(p).ok())
-        .flat_map(|t| accepted_inodes(&t, server))
-        .collect();
     let Ok(fds) = std::fs::read_dir("/proc/self/fd") else { return Vec::new() };
     let mut found: Vec<(u64, i32)> = fds
         .filter_map(|e| {
-            let e = e.ok()?;
-            let fd: i32 = e.file_name().to_str()?.parse().ok()?;
-            let link = std::fs::read_link(e.path()).ok()?;
-            let inode: u64 = link.to_str()?.strip_prefix("socket:[")?.strip_suffix(']')?.parse().ok()?;
-            inodes.contains(&inode).then_some((inode, fd))
+            let fd: i32 = e.ok()?.file_name().to_str()?.parse().ok()?;
+            // SAFETY: fstat on a descriptor number of this process: at worst EBADF.
+            let inode = unsafe {
+                let mut st: libc::stat = std::mem::zeroed();
+                (libc::fstat(fd, &mut st) == 0 && st.st_mode & libc::S_IFMT == libc::S_IFSOCK).then_some(st.st_ino)?
+            };
+            is_served_by(established_local_addr(fd)?, server).then_some((inode, fd))
         })
         .collect();
     found.sort_unstable();
@@ -111,7 +141,7 @@ fn accepted_connections(server: SocketAddr) -> Vec<(u64, i32)> {
 /// Shut down this process's accepted connections of `server` beyond the oldest `max`; how many.
 ///
 /// Why: the SDK accepts every connection and gives no way to refuse or close one, and each costs
-/// it about 114 KB (issue #25 item 10: 1000 connections, +114 MB). The descriptors are the SDK's:
+/// it about 150 KB while it lasts (issue #25 item 10). The descriptors are the SDK's:
 /// each is checked to still be that socket (`fstat`'s inode) just before, and only shut down,
 /// never closed — the SDK then sees its connection end and drops the client itself.
 pub fn shut_down_beyond(server: SocketAddr, max: usize) -> usize {
@@ -175,12 +205,6 @@ mod tests {
 ";
         assert_eq!(client_uids(v6, server), vec![1000]);
         assert_eq!(parse_addr("garbage"), None);
-    }
-
-    #[test]
-    fn the_connections_a_server_accepted_are_its_sockets_whose_local_end_it_is() {
-        let server: SocketAddr = "127.0.0.1:8765".parse().unwrap();
-        assert_eq!(accepted_inodes(TABLE, server), vec![1002]);
     }
 
     #[test]
