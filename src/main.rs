@@ -70,6 +70,10 @@ enum Command {
     /// Margins of the sampled-data torque loop: poles, gain and phase margins, and the delay
     /// margin in microseconds (how late the controller may be before the loop goes unstable).
     Analyze(cmd::analyze::AnalyzeArgs),
+    /// Check this host for what would hurt the loop's worst case (PREEMPT_RT, isolated CPU,
+    /// interrupts, frequency, idle states, limits, a hypervisor), each with its fix; exit 0 only
+    /// when nothing would.
+    Doctor(cmd::doctor::DoctorArgs),
     /// Print the Foxglove layout for a config's stack: the one-joint layout, or one made for an
     /// arm's N joints (Foxglove: Layouts -> Import from file).
     Layout(cmd::layout::LayoutArgs),
@@ -107,6 +111,7 @@ fn main() -> ExitCode {
         Command::Bode(a) => cmd::bode::run(a),
         Command::Layout(a) => cmd::layout::run(a),
         Command::Analyze(a) => cmd::analyze::run(a),
+        Command::Doctor(a) => cmd::doctor::run(a),
         Command::Reproduce(a) => cmd::reproduce::run(a),
         Command::Report(a) => cmd::report::run(a),
         Command::Bench(c) => cmd::bench::run(c),

@@ -35,7 +35,7 @@ fn launch(inst: &TestInstance, cfg: &str, extra: &[&str]) -> Value {
     let out = inst.path("run");
     let args = [&["launch", "--config", cfg, "--instance", &inst.name, "--out", &out, "--json"][..], extra].concat();
     let o = flexjoint(&args);
-    assert!(o.status.success(), "launch failed:\n{}", String::from_utf8_lossy(&o.stderr));
+    ran(&o, "launch");
     serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("launch --json is not JSON ({e})"))
 }
 
@@ -122,7 +122,7 @@ fn a_config_named_by_a_relative_path_finds_its_urdf_in_every_process() {
         .args(["--lockstep", "--duration", "0.05", "--json"])
         .output()
         .unwrap();
-    ok(&o, "launch with a relative config path");
+    ran(&o, "launch with a relative config path");
     let effective = std::fs::read_to_string(format!("{out}/config.toml")).unwrap();
     let line = effective.lines().find(|l| l.starts_with("urdf = ")).expect("an urdf line");
     let urdf = std::path::PathBuf::from(line["urdf = ".len()..].trim_matches('"'));
@@ -322,7 +322,7 @@ fn param_set_of_one_panda_joint_changes_only_that_joint_and_is_recorded() {
     let said = String::from_utf8_lossy(&o.stdout).trim().to_owned();
     assert!(said.starts_with("parameter arm.joint[4].kp: 0.0924948 -> 0.05 from cycle "), "{said}");
     let applied: u64 = said.rsplit(' ').next().unwrap().parse().unwrap();
-    ok(&launch.wait(std::time::Duration::from_secs(40)), "launch");
+    ran(&launch.wait(std::time::Duration::from_secs(40)), "launch");
 
     // u_i = kp_i e_i + kd_i (tau_d_i' - tau_i') + c_i tau_d_i on every control sample (pd+dob+ff:
     // the static feedforward an_i tau_d_i / b_i, a constant c_i per joint), joint 4 with its new kp

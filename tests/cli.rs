@@ -533,3 +533,58 @@ fn analyze_takes_an_arm_joint_by_joint_bench_ipc_times_its_ports_and_the_process
         assert!(err.contains("scenario.initial_link_angles_rad") && err.contains("panda_joint4"), "{role}: {err}");
     }
 }
+
+/// Issue #26: `flexjoint doctor` on this host (a VM without PREEMPT_RT: exit 1, each hurting
+/// finding named with its fix), and on a fake /proc + /sys tree of a host set up for the loop
+/// (exit 0), with `--json`.
+#[test]
+fn doctor_examines_this_host_and_passes_a_host_set_up_for_the_loop() {
+    let o = flexjoint(&["doctor", "--json"]);
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let findings = j["findings"].as_array().unwrap();
+    assert_eq!(findings.len(), 12, "{j:#}");
+    let hurts: Vec<&serde_json::Value> = findings.iter().filter(|f| f["status"] == "hurts").collect();
+    assert_eq!(o.status.code(), Some(if hurts.is_empty() { 0 } else { 1 }), "{j:#}");
+    assert_eq!(j["passes"], hurts.is_empty());
+    assert!(hurts.iter().all(|f| f["fix"].is_string()), "every hurting finding says how to change it: {j:#}");
+    let version = std::fs::read_to_string("/proc/sys/kernel/version").unwrap();
+    if !version.contains("PREEMPT_RT") && std::fs::read_to_string("/sys/kernel/realtime").is_err() {
+        let preempt = &findings[0];
+        assert_eq!((preempt["check"].as_str(), preempt["status"].as_str()), (Some("kernel preemption"), Some("hurts")));
+    }
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap();
+    let vm = cpuinfo.lines().any(|l| l.starts_with("flags") && l.split_whitespace().any(|f| f == "hypervisor"));
+    let hv = findings.iter().find(|f| f["check"] == "hypervisor").unwrap();
+    assert_eq!(hv["status"] == "hurts", vm, "{hv:#}");
+    let (out, _) = text(&flexjoint(&["doctor"]));
+    assert!(out.contains("[HURTS]") != hurts.is_empty() && out.contains("fix: "), "{out}");
+
+    let root = std::env::temp_dir().join(format!("flexjoint-doctor-cli-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    for (path, text) in [
+        ("proc/sys/kernel/version", "#1 SMP PREEMPT_RT Thu Jan 1 00:00:00 UTC 2026"),
+        ("sys/devices/system/cpu/isolated", "1"),
+        ("sys/devices/system/cpu/nohz_full", "1"),
+        ("proc/irq/30/smp_affinity_list", "0"),
+        ("sys/devices/system/cpu/cpu1/cpufreq/scaling_governor", "performance"),
+        ("proc/sys/kernel/sched_rt_runtime_us", "-1"),
+        ("proc/sys/kernel/timer_migration", "0"),
+        ("proc/swaps", "Filename Type Size Used Priority"),
+        ("proc/cpuinfo", "flags\t\t: fpu sse2"),
+    ] {
+        let p = root.join(path);
+        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+        std::fs::write(p, text).unwrap();
+    }
+    let o = flexjoint(&["doctor", "--root", root.to_str().unwrap()]);
+    let (out, err) = text(&o);
+    // The limits are this process's: as root (CI) nothing else can hurt.
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } == 0 {
+        assert_eq!(o.status.code(), Some(0), "{out}{err}");
+        assert!(out.ends_with("doctor: nothing on this host would hurt the loop\n"), "{out}");
+    }
+    let o = flexjoint(&["doctor", "--root", "/nonexistent-root"]);
+    assert_eq!(o.status.code(), Some(2), "{:?}", text(&o));
+    let _ = std::fs::remove_dir_all(&root);
+}

@@ -465,6 +465,14 @@ fn divergence_ends_in_a_safe_stop_with_a_reason_not_nan() {
     assert!(err.contains("plant-sim failed: exit code 1"), "{err}");
     let log = std::fs::read_to_string(format!("{out}/plant-sim.log")).unwrap();
     assert!(log.contains("safety stop: joint 1 link angle"), "{log}");
+    // Issue #30: the file's verdict, recomputed by `report`, is FAILED by the safety stop.
+    let o = flexjoint(&["report", &out, "--json"]);
+    ok(&o, "report");
+    let file: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(file["verdict"]["verdict"], "FAILED", "{:#}", file["verdict"]);
+    let first = &file["verdict"]["findings"][0];
+    assert_eq!(first["rule"], "safety_stop", "{:#}", file["verdict"]);
+    assert!(first["reason"].as_str().unwrap().contains("link angle"), "{first:#}");
     let check =
         mcap_check(&format!("{out}/flexjoint.mcap"), &["--series", "/plant/truth.status,/plant/truth.q_rad[0]"]);
     let status = series(&check, "/plant/truth.status");

@@ -67,7 +67,7 @@ fn realtime_launch_runs_logs_and_reports() {
     let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     let inst = TestInstance::new("lrt");
     let (o, report) = launch_json(&inst, &["--duration", "2"]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    ran(&o, "launch");
     assert_nothing_lost(&inst, &report);
     let t = &report["controller_timing"];
     assert!(t["cycles"].as_u64().unwrap() >= 1900, "{t:#}");
@@ -87,9 +87,14 @@ fn the_json_report_has_its_documented_keys() {
     let (o, report) = launch_json(&inst, &["--lockstep", "--duration", "1"]);
     assert!(o.status.success());
     for key in [
+        "verdict",
         "ok",
         "failure",
         "mode",
+        "period_s",
+        "worst_wake",
+        "longest_stall",
+        "host_cpu",
         "control_mode",
         "scenario",
         "instance",
@@ -106,6 +111,9 @@ fn the_json_report_has_its_documented_keys() {
         "logger_lost",
     ] {
         assert!(report.get(key).is_some(), "key {key} missing from {report:#}");
+    }
+    for key in ["verdict", "findings", "cause"] {
+        assert!(report["verdict"].get(key).is_some(), "verdict.{key}");
     }
     for key in ["rms_e", "max_abs_e", "ss_err", "tone_amp", "rms_tau_m", "max_abs_tau_m", "samples"] {
         assert!(report["metrics"].get(key).is_some(), "metrics.{key}");
@@ -383,7 +391,8 @@ fn a_logger_that_falls_behind_fails_the_launch_and_says_so_in_its_log() {
 }
 
 /// Issue #17 item 13: a 100 kHz period validates, but a real-time run of it said "result: OK" with
-/// 74 % of its periods missed. It is warned about at load and the run fails saying why.
+/// 74 % of its periods missed. It is warned about at load, and (issue #30) the verdict names the
+/// missed periods, and the samples the logger could not keep at 100 kHz: FAILED, the worst first.
 #[test]
 fn a_run_that_misses_most_of_its_periods_is_not_ok_and_was_warned_about() {
     let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
@@ -393,11 +402,151 @@ fn a_run_that_misses_most_of_its_periods_is_not_ok_and_was_warned_about() {
     let o = flexjoint(&["config", "check", &cfg]);
     assert!(o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("WARNING: timing.period_s = 0.00001 s (100 kHz)"));
-    let (o, report) = launch_json(&inst, &["--config", &cfg, "--duration", "1"]);
+    // At 100 kHz on a loaded 2-vCPU machine the stack may not even start (the plant times out
+    // waiting for the controller: a `process` finding and no loop to judge): then again, at
+    // most three times; a run that ran is judged.
+    let mut attempt = 0;
+    let (o, report) = loop {
+        attempt += 1;
+        let _ = std::fs::remove_dir_all(inst.path("run"));
+        let (o, report) = launch_json(&inst, &["--config", &cfg, "--duration", "1"]);
+        if finding(&report["verdict"], "process").is_none() || attempt == 3 {
+            break (o, report);
+        }
+        eprintln!("attempt {attempt}: the 100 kHz stack did not run: {:#}", report["verdict"]);
+    };
     let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(1), "{err}");
     assert!(err.contains("WARNING: timing.period_s"), "{err}");
-    let failure = report["failure"].as_str().unwrap_or_default();
-    assert!(failure.contains("missed") && failure.contains("not a real-time run"), "{report:#}");
+    let v = &report["verdict"];
+    let missed = finding(v, "missed_periods").unwrap_or_else(|| panic!("{v:#}"));
+    assert!(missed["reason"].as_str().unwrap().contains("more than 1.0 %"), "{missed:#}");
+    assert_eq!(missed["verdict"], "DEGRADED");
+    // The logger keeps 100 kHz only on a fast machine: with samples lost the run is FAILED.
+    let code = if finding(v, "record").is_some() { 1 } else { DEGRADED };
+    assert_eq!(o.status.code(), Some(code), "{err}\n{v:#}");
+    assert!(err.contains(&format!("flexjoint launch: {}: ", v["verdict"].as_str().unwrap())), "{err}");
+    assert_clean(&inst);
+}
+
+/// The finding of `rule` in a judgement, if the rule was broken.
+fn finding<'a>(verdict: &'a Value, rule: &str) -> Option<&'a Value> {
+    verdict["findings"].as_array().unwrap().iter().find(|f| f["rule"] == rule)
+}
+
+/// The rules a judgement names, in its order.
+fn rules(verdict: &Value) -> Vec<String> {
+    verdict["findings"].as_array().unwrap().iter().map(|f| f["rule"].as_str().unwrap().to_owned()).collect()
+}
+
+/// `flexjoint report RUN --json` of a run directory.
+fn report_json(dir: &str) -> Value {
+    let o = flexjoint(&["report", dir, "--json"]);
+    ok(&o, "report");
+    serde_json::from_slice(&o.stdout).unwrap()
+}
+
+/// Issue #30: a clean lockstep run is OK (exit 0, no finding), the file records that verdict, and
+/// `report` recomputes it from the file alone.
+#[test]
+fn a_clean_lockstep_run_is_ok_in_the_launch_report_the_file_and_report() {
+    let inst = TestInstance::new("vok");
+    let (o, report) = launch_json(&inst, &["--lockstep", "--duration", "2"]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(report["verdict"]["verdict"], "OK", "{report:#}");
+    assert!(rules(&report["verdict"]).is_empty(), "{report:#}");
+    let file = report_json(&inst.path("run"));
+    assert_eq!(file["verdict"]["verdict"], "OK", "{:#}", file["verdict"]);
+    assert_eq!(file["recorded_verdict"], "OK");
+    let o = flexjoint(&["report", &inst.path("run")]);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("result: OK\n"));
+    assert_clean(&inst);
+}
+
+/// Issue #30: a motor at its torque limit for more than 1 % of the commands makes even a lockstep
+/// run DEGRADED (the loop was not the linear one the analysis and the gains assume).
+#[test]
+fn a_run_saturating_its_motor_is_degraded_by_the_saturation_rule() {
+    let inst = TestInstance::new("vsat");
+    let cfg = inst.path("weak.toml");
+    // The 2 Nm step on the paper's joint needs about 35 Nm rms of motor torque (rms_tau_m).
+    std::fs::write(&cfg, "[controller]\nmotor_torque_limit_nm = 20.0\n").unwrap();
+    let (o, report) = launch_json(&inst, &["--lockstep", "--duration", "2", "--config", &cfg]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(DEGRADED), "{err}\n{report:#}");
+    assert!(rules(&report["verdict"]).contains(&"saturation".to_owned()), "{report:#}");
+    assert!(err.contains("DEGRADED: ") && err.contains("saturation: a motor was at its torque limit"), "{err}");
+    let file = report_json(&inst.path("run"));
+    assert_eq!(file["verdict"]["verdict"], "DEGRADED");
+    assert_eq!(rules(&file["verdict"]), rules(&report["verdict"]));
+    assert_clean(&inst);
+}
+
+/// A 2 s real-time launch whose `role` process is stopped (SIGSTOP) for `ms` milliseconds 1.2 s
+/// in (into the run: the loop runs), then let go on: its output and `--json` report.
+fn stalled_run(inst: &TestInstance, role: &str, ms: u64) -> (std::process::Output, Value) {
+    let out = inst.path("run");
+    let launch =
+        Proc::spawn("launch", &["launch", "--instance", &inst.name, "--out", &out, "--duration", "2", "--json"]);
+    let pid = wait_for_role(&inst.name, role);
+    std::thread::sleep(Duration::from_millis(1200));
+    // SAFETY: signals to a child process of this test's launch.
+    unsafe { libc::kill(pid, libc::SIGSTOP) };
+    std::thread::sleep(Duration::from_millis(ms));
+    unsafe { libc::kill(pid, libc::SIGCONT) };
+    let o = launch.wait(Duration::from_secs(60));
+    let report: Value = serde_json::from_slice(&o.stdout).unwrap();
+    (o, report)
+}
+
+/// Issue #30: the controller stopped for 60 ms in a 2 s real-time run (what a hypervisor does to a
+/// vCPU) is DEGRADED by the missed-periods, stall and watchdog rules, each naming its figures; the
+/// cause names the host's figures (read from the real /proc/stat) and the worst wake-up; the file
+/// and `report` say the same.
+#[test]
+fn a_stalled_controller_degrades_the_run_naming_each_rule_and_the_cause() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("vstall");
+    let out = inst.path("run");
+    let (o, report) = stalled_run(&inst, "controller", 60);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(DEGRADED), "{err}\n{:#}", report["verdict"]);
+    let v = &report["verdict"];
+    for rule in ["missed_periods", "stall", "watchdog"] {
+        assert!(finding(v, rule).is_some(), "{rule} not broken: {v:#}");
+    }
+    let stall = finding(v, "stall").unwrap()["reason"].as_str().unwrap();
+    assert!(stall.contains("the loop stood still") && stall.contains("command watchdog (5.0 ms)"), "{stall}");
+    let cause = v["cause"].as_str().expect("a cause for the timing rules");
+    assert!(cause.contains("worst wake-up") && cause.contains("CPU"), "{cause}");
+    // The stall's size and time, and the host's CPUs, from the real /proc/stat.
+    let longest = &report["longest_stall"];
+    assert!(longest["size"].as_u64().unwrap() >= 50, "{longest:#}");
+    let at = longest["at_s"].as_f64().unwrap();
+    assert!((0.5..1.9).contains(&at), "the stall began at t = {at} s: {longest:#}");
+    let host = report["host_cpu"].as_array().unwrap();
+    assert!(!host.is_empty(), "{report:#}");
+    for c in host {
+        let (steal, idle) = (c["steal_pct"].as_f64().unwrap(), c["idle_pct"].as_f64().unwrap());
+        assert!((0.0..=100.0).contains(&steal) && (0.0..=100.0).contains(&idle) && steal + idle <= 100.0, "{c:#}");
+    }
+    let file = report_json(&out);
+    assert_eq!(file["verdict"]["verdict"], "DEGRADED");
+    assert_eq!(rules(&file["verdict"]), rules(v), "report recomputes the launch's verdict");
+    assert_eq!(file["recorded_verdict"], "DEGRADED");
+    let text = String::from_utf8_lossy(&flexjoint(&["report", &out]).stdout).into_owned();
+    assert!(text.contains("result: DEGRADED") && text.contains("longest stall: "), "{text}");
+    assert_clean(&inst);
+}
+
+/// Issue #30: the plant stopped for 40 ms: the controller's sensor goes stale (5 ms) and it
+/// commands zero torque: DEGRADED by the stale-sensor rule.
+#[test]
+fn a_stalled_plant_degrades_the_run_by_the_stale_sensor_rule() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("vstale");
+    let (o, report) = stalled_run(&inst, "plant-sim", 40);
+    assert_eq!(o.status.code(), Some(DEGRADED), "{}\n{:#}", String::from_utf8_lossy(&o.stderr), report["verdict"]);
+    let stale = finding(&report["verdict"], "stale_sensor").unwrap_or_else(|| panic!("{:#}", report["verdict"]));
+    assert!(stale["reason"].as_str().unwrap().contains("commanded zero torque on a stale sensor"), "{stale:#}");
     assert_clean(&inst);
 }

@@ -37,7 +37,7 @@ fn launch_report(launch: Proc) -> Value {
     let report: Value = serde_json::from_slice(&o.stdout).unwrap_or_else(|e| {
         panic!("launch --json is not JSON ({e}):\n{}", String::from_utf8_lossy(&o.stderr));
     });
-    assert!(o.status.success(), "{report:#}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(ran_to_end(&o.status, &o.stderr), "{report:#}\n{}", String::from_utf8_lossy(&o.stderr));
     report
 }
 
@@ -257,7 +257,7 @@ fn a_live_address_in_use_fails_the_launch_naming_it() {
     let o = flexjoint(&["launch", "--instance", &inst.name, "--out", &out, "--duration", "1", "--live", &live]);
     assert_eq!(o.status.code(), Some(1));
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("FAILED: logger"), "the failure names the logger: {err}");
+    assert!(err.contains("FAILED: process: logger"), "the failure names the logger: {err}");
     let log = std::fs::read_to_string(format!("{out}/logger.log")).unwrap();
     assert!(log.contains(&format!("cannot serve on {live}")), "{log}");
     // A bad address is a usage error (exit 2), nothing started.

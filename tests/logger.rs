@@ -21,7 +21,7 @@ fn sixty_seconds_at_1_khz_keep_every_sample() {
     let out = inst.path("run");
     let o = flexjoint(&["launch", "--instance", &inst.name, "--out", &out, "--duration", "60", "--json"]);
     let report: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON report");
-    assert!(o.status.success(), "{report:#}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(ran_to_end(&o.status, &o.stderr), "{report:#}\n{}", String::from_utf8_lossy(&o.stderr));
     let (check, samples) = assert_mcap_holds_every_published_sample(&out);
     assert!(samples > 59_000, "a 60 s run at 1 kHz: {samples} samples");
     assert!(
@@ -143,7 +143,7 @@ fn header_stamps_and_record_times_follow_the_samples_own_time() {
 
     let rt = inst.path("realtime");
     let o = flexjoint(&["launch", "--instance", &inst.name, "--out", &rt, "--duration", "2"]);
-    ok(&o, "real-time launch");
+    ran(&o, "real-time launch");
     let c = mcap_check(&format!("{rt}/flexjoint.mcap"), &[]);
     let ch = &c["channels"];
     for topic in ["/joint/sensor", "/plant/truth"] {

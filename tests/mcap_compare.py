@@ -8,7 +8,8 @@ same sequence number, publish_time (= header stamp) and bytes, in the same order
 be the local ones from that point on, without a hole. Channels and schemas must be the same, and
 so must the metadata records: every record of the local file by name, with equal maps, except
 `logger_stats` (each recorder's own: only the per-channel counts of the 1 kHz topics are
-compared, and only without --joined-late).
+compared, and only without --joined-late) and, with --joined-late, `verdict` (each file's own:
+the late file's `record` finding for the samples it never had is allowed, nothing else).
 Prints JSON {"channels": {topic: {"local": n, "remote": n, "first_remote_seq": s}}, "problems": [...]}
 and exits 1 if there is any problem.
 Usage: mcap_compare.py LOCAL.mcap REMOTE.mcap [--joined-late]
@@ -87,6 +88,13 @@ def main(local_path, remote_path, joined_late):
                 for t in FAST:
                     if local_map.get(t) != rmeta[name].get(t):
                         problems.append(f"logger_stats {t}: local {local_map.get(t)!r} remote {rmeta[name].get(t)!r}")
+        elif name == "verdict" and joined_late:
+            # Each file's verdict judges that file: one that joined late lacks the samples before
+            # it joined (its `record` finding); every other finding must be the local one's.
+            lj, rj = json.loads(local_map["json"]), json.loads(rmeta[name]["json"])
+            strip = lambda j: [f for f in j["findings"] if f["rule"] != "record"]
+            if strip(lj) != strip(rj) or lj["cause"] != rj["cause"]:
+                problems.append(f"metadata 'verdict' differs beyond the late join's record: {lj} vs {rj}")
         elif local_map != rmeta[name]:
             keys = sorted(k for k in set(local_map) | set(rmeta[name]) if local_map.get(k) != rmeta[name].get(k))
             problems.append(f"metadata {name!r} differs in {keys}")

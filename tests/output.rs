@@ -30,7 +30,7 @@ fn launch_runs_to_its_end_when_its_output_pipe_is_closed() {
     // `| head -c 60` that has already exited: every write of launch gets EPIPE.
     drop((child.stdout.take(), child.stderr.take()));
     let status = Proc { child: Some(child), name: "launch" }.wait(Duration::from_secs(120)).status;
-    assert!(status.success(), "launch with a closed stdout/stderr: {status:?}");
+    assert!(ran_to_end(&status, b""), "launch with a closed stdout/stderr: {status:?}");
     assert_mcap_holds_every_published_sample(&out);
 
     // `report` into a full device: exit 1 saying so, not an abort.

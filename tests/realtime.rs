@@ -176,7 +176,11 @@ fn refused_cpu_latency_request_is_reported_everywhere_and_the_run_goes_on() {
     );
     let o = std::process::Command::new("unshare").args(["--mount", "sh", "-c", &script]).output().expect("unshare");
     let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "launch with a refused PM QoS request must still run: {:?}\n{stderr}", o.status);
+    assert!(
+        ran_to_end(&o.status, &o.stderr),
+        "launch with a refused PM QoS request must still run: {:?}\n{stderr}",
+        o.status
+    );
     let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(report["ok"], true, "{report:#}");
     for role in ["controller", "plant-sim"] {

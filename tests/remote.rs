@@ -147,7 +147,7 @@ fn launch_report(launch: Proc, timeout_s: u64) -> Value {
     let report: Value = serde_json::from_slice(&o.stdout).unwrap_or_else(|e| {
         panic!("launch --json is not JSON ({e}):\n{}", String::from_utf8_lossy(&o.stderr));
     });
-    assert!(o.status.success(), "{report:#}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(ran_to_end(&o.status, &o.stderr), "{report:#}\n{}", String::from_utf8_lossy(&o.stderr));
     report
 }
 
@@ -190,7 +190,10 @@ fn a_remote_logger_on_another_host_records_every_sample_and_the_same_metadata_as
         assert_eq!(r["schema"], l["schema"], "{topic}");
     }
     let cmp = compare(&format!("{run}/flexjoint.mcap"), &remote_mcap, &[]);
-    assert_eq!(cmp["metadata"], serde_json::json!(["host", "logger_stats", "rt_settings", "run_config", "time_base"]));
+    assert_eq!(
+        cmp["metadata"],
+        serde_json::json!(["host", "logger_stats", "rt_settings", "run_config", "time_base", "verdict"])
+    );
     // The end of the run brought the stack's histograms and reports along.
     let att = remote_check["attachments"].as_array().unwrap();
     for name in ["controller_report.json", "plant_report.json", "wake_latency.hgrm"] {
@@ -429,7 +432,7 @@ fn a_bridge_that_cannot_listen_is_reported_and_the_run_goes_on_without_it() {
     let o = stack.wait(Duration::from_secs(60));
     let report: Value = serde_json::from_slice(&o.stdout).unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "{report:#}\n{err}");
+    assert!(ran_to_end(&o.status, &o.stderr), "{report:#}\n{err}");
     assert!(report["bridge_lost"].as_str().is_some_and(|l| l.contains("failed to start")), "{report:#}");
     assert!(err.contains("WITHOUT REMOTE ACCESS"), "{err}");
     assert_mcap_holds_every_published_sample(&inst.path("run"));

@@ -44,7 +44,7 @@ fn ten_minutes_keep_every_sample_and_flat_memory() {
     let late: Vec<u64> = pids.iter().map(|&p| rss_kb(p)).collect();
     let (status, stdout, stderr) = launch.wait(Duration::from_secs_f64(minutes * 60.0 + 120.0));
     println!("{stdout}");
-    assert!(status.success(), "{stderr}");
+    assert!(ran_to_end(&status, stderr.as_bytes()), "{stderr}");
     for (i, role) in roles.iter().enumerate() {
         println!("soak: {role} VmRSS {} kB at 10 % -> {} kB at 90 %", early[i], late[i]);
         // The controller and the plant allocate nothing after start; the logger keeps its chunk index.

@@ -65,7 +65,7 @@ fn param_set_changes_the_running_controller_and_is_recorded() {
     assert!(all.contains("controller.mode = \"pd\"") && all.contains("controller.kd_s = 0.005"), "{all}");
 
     let status = launch.wait(Duration::from_secs(40));
-    ok(&status, "launch");
+    ran(&status, "launch");
 
     // The output follows the gain from exactly the reported cycle: u = kp e + kd (tau_d' - tau').
     let c = mcap_check(

@@ -180,6 +180,31 @@ pub struct ControllerReport {
     pub rt: RtSettings,
     /// Linux thread id of the loop.
     pub tid: i64,
+    /// The latest wake-up of the run and when (real time; absent from older reports).
+    #[serde(default)]
+    pub worst_wake: TimingEvent,
+    /// The longest run of consecutive missed periods and when it began (real time).
+    #[serde(default)]
+    pub longest_stall: TimingEvent,
+    /// Commands with a joint at its motor torque limit (`SATURATED`).
+    #[serde(default)]
+    pub saturated_commands: u64,
+    /// Live retunes applied (a retuned run is not its config's run: its tracking is not compared).
+    #[serde(default)]
+    pub retunes: u64,
+    /// What the host did with each CPU over the controller's run (`/proc/stat`, read before and
+    /// after the loop): the hypervisor's steal and the idle time.
+    #[serde(default)]
+    pub host_cpu: Vec<crate::cpu_time::CpuShare>,
+}
+
+/// One moment of a run's timing: how large and when.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct TimingEvent {
+    /// How large: a wake-up latency [ns], or a stall's missed periods.
+    pub size: u64,
+    /// When, from the plant's first sample [s] (None if it never happened).
+    pub at_s: Option<f64>,
 }
 
 /// Why the plant's run ended.

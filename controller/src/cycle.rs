@@ -138,6 +138,8 @@ pub struct ControlCycle {
     staged: Vec<Option<TorqueController>>,
     seq: u64,
     rejected_samples: u64,
+    saturated_commands: u64,
+    retunes: u64,
     started: bool,
     /// The last answer, written in place: only the header and the first N joints change from
     /// cycle to cycle, the rest of the samples' 32 slots stays zero (no 2.7 KB memset per cycle).
@@ -181,6 +183,8 @@ impl ControlCycle {
             staged: vec![None; n],
             seq: 0,
             rejected_samples: 0,
+            saturated_commands: 0,
+            retunes: 0,
             started: false,
             command: MotorCommand::default(),
             state: ControllerState::default(),
@@ -243,6 +247,11 @@ impl ControlCycle {
         self.rejected_samples
     }
 
+    /// Commands issued so far with a joint at its motor torque limit (`SATURATED`).
+    pub fn saturated_commands(&self) -> u64 {
+        self.saturated_commands
+    }
+
     /// Commands issued so far.
     pub fn commands_issued(&self) -> u64 {
         self.seq
@@ -265,6 +274,13 @@ impl ControlCycle {
                 j.retune(c);
             }
         }
+        self.retunes += 1;
+    }
+
+    /// Retunes applied so far ([`Self::apply_staged`] calls): a run retuned live is not the
+    /// config's run.
+    pub fn retunes(&self) -> u64 {
+        self.retunes
     }
 
     /// The height of the torque step (`scenario.step_nm`, tuned live) where the outer loop holds
@@ -388,6 +404,7 @@ impl ControlCycle {
             st.tau_m_nm[i] = o.tau_m;
         }
         (cmd.flags, st.flags) = (flags, flags);
+        self.saturated_commands += u64::from(flags & command_flags::SATURATED != 0);
         match &self.outer {
             OuterLoop::Gravity(g) => st.gravity_nm[..n].copy_from_slice(g.gravity_nm()),
             OuterLoop::Reference | OuterLoop::Free => st.gravity_nm[..n].fill(0.0),

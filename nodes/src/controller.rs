@@ -35,7 +35,7 @@ use flexjoint_common::clock::monotonic_ns;
 use flexjoint_common::config::Config;
 use flexjoint_common::metrics::TrackingAccumulator;
 pub use flexjoint_common::report::{ControllerEnd, ControllerReport};
-use flexjoint_common::report::{ControllerTiming, RtSettings, RunMode};
+use flexjoint_common::report::{ControllerTiming, RtSettings, RunMode, TimingEvent};
 use flexjoint_common::samples::{
     ControllerState, JointSensorSample, MotorCommand, ParameterReply, ParameterRequest, ParameterState, TimingSummary,
     command_flags, param_status,
@@ -425,6 +425,8 @@ pub fn run(
     let work =
         CycleWork { cycle: &mut cycle, metrics: &mut metrics, summary_joint, trace: &mut trace, st: &mut st, probe };
     let stop = || termination_requested();
+    // The host's CPU counters around the loop (never inside it): the verdict's cause.
+    let cpu_before = flexjoint_common::cpu_time::now();
     let end = if opts.lockstep {
         loops::run_lockstep(opts, &MonotonicClock, &stop, &ports, work)?
     } else {
@@ -438,6 +440,7 @@ pub fn run(
         };
         lp.run(work)?
     };
+    let host_cpu = flexjoint_common::cpu_time::shares(&cpu_before, &flexjoint_common::cpu_time::now());
     let summary_records_dropped = companion.as_ref().map_or(0, |c| c.0.dropped());
     if let Some((link, thread)) = companion {
         drop(link);
@@ -512,6 +515,18 @@ pub fn run(
         joints,
         rt: if opts.lockstep { RtSettings::lockstep() } else { rt.report().settings() },
         tid,
+        worst_wake: TimingEvent {
+            size: st.worst_wake.0,
+            at_s: (st.worst_wake.0 > 0).then(|| st.worst_wake.1.saturating_sub(st.first_stamp_ns) as f64 / 1e9),
+        },
+        longest_stall: TimingEvent {
+            size: st.longest_stall.periods,
+            at_s: (st.longest_stall.periods > 0)
+                .then(|| st.longest_stall.from_ns.saturating_sub(st.first_stamp_ns) as f64 / 1e9),
+        },
+        saturated_commands: cycle.saturated_commands(),
+        retunes: cycle.retunes(),
+        host_cpu,
     };
     Ok(ControllerRun { report, histograms: hist, trace })
 }

@@ -121,7 +121,14 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
     subs.drain(&mut rec, &mut shutdown_seen)?;
     let stop = monotonic_ns();
 
-    let metadata = RunMetadata { start: start_metadata(cfg, &time), end: end_metadata(&opts.dir) };
+    let mut end_records = end_metadata(&opts.dir);
+    let lost: Vec<(String, u64)> =
+        Topic::ALL.iter().map(|&t| (t.channel().to_owned(), rec.stats(t).lost)).filter(|(_, n)| *n > 0).collect();
+    let controller = report::read_in::<report::ControllerReport>(&opts.dir, report::CONTROLLER_REPORT).ok().flatten();
+    let plant = report::read_in::<report::PlantReport>(&opts.dir, report::PLANT_REPORT).ok().flatten();
+    let mode = Some(report::RunMode::of(opts.lockstep));
+    end_records.push(verdict_metadata(cfg, mode, controller.as_ref(), plant.as_ref(), lost));
+    let metadata = RunMetadata { start: start_metadata(cfg, &time), end: end_records };
     let run = RecordEnd { start_ns: start, stop_ns: stop, metadata, attachments: attachments(&opts.dir), reason: end };
     let mut report = finish_record(rec, &path, run, |t| log.warn(t))?;
     report.logged.live = live.take().map(live::LiveLink::finish);
@@ -168,6 +175,35 @@ pub(crate) fn start_metadata(cfg: &Config, time: &TimeBase) -> Vec<MetadataRecor
 /// The metadata known when a run has ended, from its run directory.
 pub(crate) fn end_metadata(dir: &Path) -> Vec<MetadataRecord> {
     vec![("rt_settings".to_owned(), rt_settings(dir))]
+}
+
+/// The run's verdict as a logger has it when it finishes its file (metadata `verdict`:
+/// `verdict`, `summary`, and the whole judgement as `json`), from the controller's and the plant's
+/// reports (the local logger's run directory; a remote logger's attachments) and the samples this
+/// record lost, under the run's config. What only `launch` knows (a process that failed) is not in
+/// it; `report RUN` recomputes it from the file (docs/LAUNCH.md).
+pub(crate) fn verdict_metadata(
+    cfg: &Config,
+    mode: Option<report::RunMode>,
+    controller: Option<&report::ControllerReport>,
+    plant: Option<&report::PlantReport>,
+    lost: Vec<(String, u64)>,
+) -> MetadataRecord {
+    let j = flexjoint_common::verdict::judge(&flexjoint_common::verdict::Evidence {
+        mode,
+        controller,
+        plant,
+        lost,
+        ..flexjoint_sim::verdict::evidence(cfg)
+    });
+    (
+        "verdict".to_owned(),
+        BTreeMap::from([
+            ("verdict".to_owned(), j.verdict.to_string()),
+            ("summary".to_owned(), j.summary()),
+            ("json".to_owned(), serde_json::to_string(&j).unwrap_or_default()),
+        ]),
+    )
 }
 
 /// What a record is finished with: the span it covers, its metadata and attachments, and why the

@@ -9,9 +9,12 @@
 //! - [`wakeup`]: wait for the next tick (absolute timerfd) or an event descriptor, whichever is
 //!   first.
 //!
+//! - [`doctor`]: the host checked for what would hurt the loop (`flexjoint doctor`).
+//!
 //! No iceoryx2 here: the loops' ports are the nodes' business (`flexjoint-nodes`).
 #![warn(missing_docs)]
 
+pub mod doctor;
 pub mod runner;
 pub mod session;
 pub mod wakeup;

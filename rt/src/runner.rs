@@ -100,6 +100,16 @@ pub struct Grid {
     next_ns: u64,
     period_ns: u64,
     missed: u64,
+    longest: Stall,
+}
+
+/// The longest run of consecutive deadlines a [`Grid`] skipped, and where it began.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Stall {
+    /// Deadlines skipped in a row (0: none ever).
+    pub periods: u64,
+    /// The first skipped deadline [ns, the grid's clock].
+    pub from_ns: u64,
 }
 
 impl Grid {
@@ -111,7 +121,7 @@ impl Grid {
         if next_ns <= now_ns {
             next_ns += ((now_ns - next_ns) / period_ns + 1) * period_ns;
         }
-        Self { next_ns, period_ns, missed: 0 }
+        Self { next_ns, period_ns, missed: 0, longest: Stall::default() }
     }
 
     /// The deadline the loop sleeps to next.
@@ -129,6 +139,19 @@ impl Grid {
         self.missed
     }
 
+    /// The longest run of deadlines skipped at once so far (a stall of the loop or the host).
+    pub fn longest_stall(&self) -> Stall {
+        self.longest
+    }
+
+    #[inline]
+    fn skipped(&mut self, from_ns: u64, skipped: u64) {
+        self.missed += skipped;
+        if skipped > self.longest.periods {
+            self.longest = Stall { periods: skipped, from_ns };
+        }
+    }
+
     /// Sleep to the next deadline; the wake-up as it happened.
     #[inline]
     pub fn wait(&self, clock: &impl Clock) -> Wake {
@@ -142,8 +165,8 @@ impl Grid {
     pub fn advance(&mut self, now_ns: u64) -> u64 {
         self.next_ns += self.period_ns;
         let skipped = if self.next_ns <= now_ns { (now_ns - self.next_ns) / self.period_ns + 1 } else { 0 };
+        self.skipped(self.next_ns, skipped);
         self.next_ns += skipped * self.period_ns;
-        self.missed += skipped;
         skipped
     }
 
@@ -153,8 +176,8 @@ impl Grid {
     pub fn take(&mut self, due: u64) -> u64 {
         let skipped = due.saturating_sub(1);
         let served = self.next_ns + skipped * self.period_ns;
+        self.skipped(self.next_ns, skipped);
         self.next_ns = served + self.period_ns;
-        self.missed += skipped;
         served
     }
 
@@ -226,6 +249,14 @@ mod tests {
         assert_eq!(grid.advance(clock.now_ns()), 3);
         assert_eq!(grid.next_ns(), 5 * T);
         assert_eq!(grid.missed(), 3);
+        assert_eq!(grid.longest_stall(), Stall { periods: 3, from_ns: 2 * T });
+        // A shorter stall later adds to the count but is not the longest.
+        assert_eq!(grid.advance(7 * T), 2);
+        assert_eq!(grid.missed(), 5);
+        assert_eq!(grid.longest_stall(), Stall { periods: 3, from_ns: 2 * T });
+        // A longer one is.
+        assert_eq!(grid.advance(20 * T + 1), 12);
+        assert_eq!(grid.longest_stall(), Stall { periods: 12, from_ns: 9 * T });
     }
 
     #[test]

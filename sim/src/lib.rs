@@ -22,6 +22,7 @@
 pub mod analysis;
 pub mod arm;
 pub mod setup;
+pub mod verdict;
 
 use flexjoint_common::config::{Config, ControlMode};
 use flexjoint_common::metrics::{TrackingAccumulator, TrackingMetrics, WINDOW_START_S, WINDOW_TOLERANCE_S};

@@ -23,6 +23,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use flexjoint_common::samples::LogLevel;
 use flexjoint_common::signals;
+use flexjoint_common::verdict::Verdict;
 use flexjoint_ipc::runtime_dir::InstanceLock;
 use flexjoint_ipc::services::{self, Instance};
 use std::io::{IsTerminal, Write};
@@ -454,26 +455,6 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     if let Some(sig) = interrupted {
         failure.get_or_insert(format!("interrupted by signal {sig}"));
     }
-    // A record with lost samples is not a complete run (unless the logger's loss was accepted
-    // with --keep-running-without-logger, and is reported as such).
-    // A real-time run that missed most of its periods did not run in real time. (Not a tenth: on
-    // a VM one hypervisor stall of 50 ms is a tenth of a 0.5 s run, and the run was real time.)
-    if let (None, false, Some((missed, periods))) = (&failure, a.lockstep, super::launch_report::missed_periods(&dir))
-        && missed * 2 > periods
-    {
-        failure = Some(format!(
-            "the controller missed {missed} of {periods} periods ({:.0} %): not a real-time run (timing.period_s = {} s too short for this machine?)",
-            100.0 * missed as f64 / periods as f64,
-            cfg.timing.period_s
-        ));
-    }
-    if failure.is_none() && logger_lost.is_none() {
-        let lost = super::launch_report::samples_lost(&dir);
-        if !lost.is_empty() {
-            let list: Vec<String> = lost.iter().map(|(t, n)| format!("{t} {n}")).collect();
-            failure = Some(format!("the logger lost samples ({}): the record is incomplete", list.join(", ")));
-        }
-    }
     let mut report = super::launch_report::collect(&dir, &cfg, a.lockstep, &outcome, failure.as_deref());
     report.logger_lost = logger_lost;
     report.bridge_lost = bridge_lost;
@@ -486,16 +467,20 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
             );
             // The JSON report is what `--json` was asked for: a script must not read success
             // from a run whose result it never got (issue #25: `> /dev/full` exited 0).
-            failure.get_or_insert_with(|| "the --json report could not be written to stdout".to_owned());
+            errln!(
+                "flexjoint launch: FAILED: the --json report could not be written to stdout (the run was {})",
+                report.verdict.verdict
+            );
+            return Ok(ExitCode::from(Verdict::Failed.exit_code()));
         }
     } else {
         super::launch_report::print(&report);
     }
-    if let Some(f) = failure {
-        errln!("flexjoint launch: FAILED: {f}");
-        return Ok(ExitCode::from(1));
+    let v = &report.verdict;
+    if v.verdict != Verdict::Ok {
+        errln!("flexjoint launch: {}", v.summary());
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(ExitCode::from(v.verdict.exit_code()))
 }
 
 /// A run directory holds one run: one that is not empty is refused (a previous run's MCAP would be

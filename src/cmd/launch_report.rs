@@ -4,12 +4,15 @@
 //! `tests/launch.rs`; `bench loop` reads it back as this same struct.
 
 use flexjoint_common::config::Config;
+use flexjoint_common::cpu_time::CpuShare;
 use flexjoint_common::metrics::TrackingMetrics;
+use flexjoint_common::report::TimingEvent;
 use flexjoint_common::report::{
     self, BridgeReport, ControllerReport, ControllerTiming, Logged, LoggerReport, PlantReport, PlantTiming, RtSettings,
     RunMode,
 };
 use flexjoint_common::timing::percentile_rows;
+use flexjoint_common::verdict::{Evidence, Judgement, Verdict, judge};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -17,12 +20,18 @@ use std::path::Path;
 /// The whole run, for people and scripts.
 #[derive(Debug, Serialize, Deserialize)]
 pub struct LaunchReport {
-    /// True only if every process ended cleanly and the run completed.
+    /// The run's verdict (OK, DEGRADED, FAILED), every rule it broke and the cause of its timing
+    /// findings (docs/LAUNCH.md, `flexjoint_common::verdict`).
+    pub verdict: Judgement,
+    /// False only when the verdict is FAILED (a DEGRADED run ran to its end, its record whole).
     pub ok: bool,
-    /// Why not, naming the process.
+    /// Why it failed: the process, or the first FAILED rule's reason.
     pub failure: Option<String>,
     /// Real time or lockstep.
     pub mode: RunMode,
+    /// The control period `timing.period_s` [s].
+    #[serde(default)]
+    pub period_s: f64,
     /// Control mode.
     pub control_mode: String,
     /// Scenario reference.
@@ -37,6 +46,15 @@ pub struct LaunchReport {
     pub processes: BTreeMap<String, String>,
     /// Controller timing: wake_latency, period, exec, sensor_age (percentiles in ns) and counters.
     pub controller_timing: Option<ControllerTiming>,
+    /// The latest wake-up (ns) and when (s from the plant's first sample).
+    #[serde(default)]
+    pub worst_wake: Option<TimingEvent>,
+    /// The longest run of missed periods and when it began.
+    #[serde(default)]
+    pub longest_stall: Option<TimingEvent>,
+    /// Per CPU over the controller's run: the hypervisor's steal and the idle time [%].
+    #[serde(default)]
+    pub host_cpu: Vec<CpuShare>,
     /// Plant: loop_delay percentiles (ns), missed ticks, commands, end.
     pub plant_timing: Option<PlantTiming>,
     /// Tracking metrics (the definitions of `flexjoint simulate`) of the joint the summaries
@@ -93,17 +111,20 @@ impl Reports {
     }
 }
 
-/// The channels of the run's record with lost samples (the logger's `lost`), from its report;
-/// empty if nothing was lost or there is no report.
-pub fn samples_lost(dir: &Path) -> Vec<(String, u64)> {
-    Reports::read(dir).logger.map(|l| l.logged.lost()).unwrap_or_default()
-}
-
-/// (missed periods, periods) of the controller's run, from its report: periods = cycles run +
-/// periods missed.
-pub fn missed_periods(dir: &Path) -> Option<(u64, u64)> {
-    let t = Reports::read(dir).controller?.timing;
-    Some((t.missed_periods, t.cycles + t.missed_periods))
+/// The verdict of a run from the processes' reports, with what only the caller knows
+/// (`failure`: a process the supervisor saw fail). The logger's lost samples count when it wrote
+/// its report (a logger that died is `launch`'s failure, or, with
+/// `--keep-running-without-logger`, its warning).
+fn judge_reports(r: &Reports, cfg: &Config, lockstep: bool, failure: Option<&str>) -> Judgement {
+    judge(&Evidence {
+        mode: Some(RunMode::of(lockstep)),
+        controller: r.controller.as_ref(),
+        plant: r.plant.as_ref(),
+        plant_expected: true,
+        lost: r.logger.as_ref().map(|l| l.logged.lost()).unwrap_or_default(),
+        failure: failure.map(str::to_owned),
+        ..flexjoint_sim::verdict::evidence(cfg)
+    })
 }
 
 /// Assemble the report.
@@ -115,6 +136,9 @@ pub fn collect(
     failure: Option<&str>,
 ) -> LaunchReport {
     let reports = Reports::read(dir);
+    let verdict = judge_reports(&reports, cfg, lockstep, failure);
+    let failed = verdict.findings.iter().find(|f| f.verdict == Verdict::Failed);
+    let failure = failure.map(str::to_owned).or_else(|| failed.map(|f| f.reason.clone()));
     let mut rt = BTreeMap::new();
     if let Some(c) = &reports.controller {
         rt.insert("controller".to_owned(), c.rt.clone());
@@ -134,9 +158,11 @@ pub fn collect(
     hgrm_files.sort();
     let mcap = dir.join(flexjoint_nodes::logger::MCAP_FILE);
     LaunchReport {
-        ok: failure.is_none(),
-        failure: failure.map(str::to_owned),
+        ok: verdict.verdict != Verdict::Failed,
+        verdict,
+        failure,
         mode: RunMode::of(lockstep),
+        period_s: cfg.timing.period_s,
         control_mode: cfg.controller.mode.to_string(),
         scenario: cfg.scenario_name().to_owned(),
         instance: cfg.instance.to_string(),
@@ -144,6 +170,9 @@ pub fn collect(
         mcap: mcap.exists().then(|| mcap.display().to_string()),
         processes: outcome.iter().map(|(k, v)| ((*k).to_owned(), v.clone())).collect(),
         controller_timing: reports.controller.as_ref().map(|c| c.timing.clone()),
+        worst_wake: reports.controller.as_ref().filter(|c| c.mode == RunMode::RealTime).map(|c| c.worst_wake),
+        longest_stall: reports.controller.as_ref().filter(|c| c.mode == RunMode::RealTime).map(|c| c.longest_stall),
+        host_cpu: reports.controller.as_ref().map_or(Vec::new(), |c| c.host_cpu.clone()),
         plant_timing: reports.plant.as_ref().map(|p| p.timing.clone()),
         metrics: reports.controller.as_ref().map(|c| c.metrics),
         joint_metrics: reports.controller.as_ref().map_or(Vec::new(), |c| c.joints.clone()),
@@ -190,6 +219,46 @@ pub fn print_timing(report: &LaunchReport) {
     out!("{s}");
 }
 
+/// The host's share of each CPU and the loop's worst moments, one line each (real time).
+pub fn host_text(host: &[CpuShare], worst: Option<&TimingEvent>, stall: Option<&TimingEvent>, period_s: f64) -> String {
+    let mut s = String::new();
+    if !host.is_empty() {
+        let cpus: Vec<String> = host
+            .iter()
+            .map(|c| format!("CPU {} stolen {:.1} %, idle {:.1} %", c.cpu, c.steal_pct, c.idle_pct))
+            .collect();
+        s += &format!("host over the run: {}\n", cpus.join("; "));
+    }
+    let when = |t: Option<f64>| t.map_or(String::new(), |t| format!(" at t = {t:.3} s"));
+    if let Some(w) = worst.filter(|w| w.size > 0) {
+        s += &format!("worst wake-up: {:.1} us late{}", w.size as f64 / 1e3, when(w.at_s));
+        match stall.filter(|st| st.size > 0) {
+            Some(st) => {
+                s += &format!(
+                    "; longest stall: {} periods missed in a row ({:.1} ms){}\n",
+                    st.size,
+                    st.size as f64 * period_s * 1e3,
+                    when(st.at_s)
+                )
+            }
+            None => s += "; no period missed\n",
+        }
+    }
+    s
+}
+
+/// The verdict for people: `result: OK`, or the verdict, then each broken rule and the cause.
+pub fn verdict_text(v: &Judgement) -> String {
+    let mut s = format!("result: {}\n", v.verdict);
+    for f in &v.findings {
+        s += &format!("  {} {}: {}\n", f.verdict, f.rule, f.reason);
+    }
+    if let Some(c) = &v.cause {
+        s += &format!("  cause: {c}\n");
+    }
+    s
+}
+
 /// Print the report for people.
 pub fn print(r: &LaunchReport) {
     let mut s = String::new();
@@ -220,6 +289,9 @@ pub fn print(r: &LaunchReport) {
                 }
             );
         }
+    }
+    if r.mode == RunMode::RealTime {
+        s += &host_text(&r.host_cpu, r.worst_wake.as_ref(), r.longest_stall.as_ref(), r.period_s);
     }
     if let Some(m) = &r.metrics {
         let f = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.4}"));
@@ -291,6 +363,6 @@ pub fn print(r: &LaunchReport) {
     if let Some(l) = &r.logger_lost {
         s += &format!("WARNING: {l}; the run went on without a log (--keep-running-without-logger)\n");
     }
-    s += if r.ok { "result: OK\n" } else { "result: FAILED\n" };
+    s += &verdict_text(&r.verdict);
     out!("{s}");
 }

@@ -4,7 +4,8 @@ use anyhow::Context;
 use anyhow::Result;
 use clap::Args;
 use flexjoint_common::report::RunMode;
-use flexjoint_logger::reader::{TraceRow, read_run, read_run_trace};
+use flexjoint_common::verdict::{Evidence, Judgement, judge};
+use flexjoint_logger::reader::{RunSummary, TraceRow, read_run, read_run_trace};
 use flexjoint_plots::Figure;
 use flexjoint_plots::figures::{
     RunTraces, ZOOM_S, disturbance_panel, latency_figure, motor_torque_panel, torque_panel, window,
@@ -43,8 +44,13 @@ pub fn run(a: ReportArgs) -> Result<ExitCode> {
             r
         }
     };
+    let verdict = judge_file(&r)?;
+    let recorded = r.metadata.get("verdict").and_then(|m| m.get("verdict")).cloned();
     if a.json {
-        super::write_stdout(&format!("{}\n", serde_json::to_string_pretty(&r)?))?;
+        let mut v = serde_json::to_value(&r)?;
+        v["verdict"] = serde_json::to_value(&verdict)?;
+        v["recorded_verdict"] = serde_json::to_value(&recorded)?;
+        super::write_stdout(&format!("{}\n", serde_json::to_string_pretty(&v)?))?;
         return Ok(ExitCode::SUCCESS);
     }
     let mut s = format!("== {}\n", r.path);
@@ -113,6 +119,10 @@ pub fn run(a: ReportArgs) -> Result<ExitCode> {
             c.timing.cycles, c.timing.missed_periods, c.timing.overruns, c.rt.rt
         );
     }
+    if let Some(c) = r.controller_report.as_ref().filter(|c| c.mode == RunMode::RealTime) {
+        let period_s = run_config(&r)?.timing.period_s;
+        s += &super::launch_report::host_text(&c.host_cpu, Some(&c.worst_wake), Some(&c.longest_stall), period_s);
+    }
     if let Some(rt) = r.metadata.get("host") {
         s += &format!(
             "host: {} ({}), kernel {}\n",
@@ -122,8 +132,43 @@ pub fn run(a: ReportArgs) -> Result<ExitCode> {
         );
     }
     s += &format!("attachments: {}\n", r.attachments.join(", "));
+    s += &super::launch_report::verdict_text(&verdict);
+    match recorded {
+        Some(v) if v != verdict.verdict.as_str() => {
+            s += &format!(
+                "  (the logger recorded {v}: it judged before the processes' last reports, or by older rules)\n"
+            )
+        }
+        None => s += "  (recomputed: the file carries no verdict, recorded before verdicts existed)\n",
+        Some(_) => {}
+    }
     super::write_stdout(&s)?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// The run's config, from its `run_config` metadata (the reader checked it is there).
+fn run_config(r: &RunSummary) -> Result<flexjoint_common::config::Config> {
+    let toml =
+        r.metadata.get("run_config").and_then(|m| m.get("toml")).context("the file has no run_config metadata")?;
+    Ok(flexjoint_common::config::Config::from_toml_str(toml, "run_config metadata")?)
+}
+
+/// The verdict of a recorded run from the file alone: the controller's and the plant's reports
+/// attached to it, its sequence gaps and undecodable messages, and its own config's analysis and
+/// simulation (docs/LAUNCH.md). A run recorded before the verdicts gets one from what its reports
+/// hold (no stall or host figures: those rules see nothing).
+fn judge_file(r: &RunSummary) -> Result<Judgement> {
+    let cfg = run_config(r)?;
+    let lost: Vec<(String, u64)> =
+        r.channels.iter().filter(|(_, c)| c.gaps > 0).map(|(t, c)| (t.clone(), c.gaps)).collect();
+    Ok(judge(&Evidence {
+        mode: r.controller_report.as_ref().map(|c| c.mode),
+        controller: r.controller_report.as_ref(),
+        plant: r.plant_report.as_ref(),
+        lost,
+        undecodable: r.channels.values().map(|c| c.undecodable).sum(),
+        ..flexjoint_sim::verdict::evidence(&cfg)
+    }))
 }
 
 /// Draw a run's figures into `dir`, a panel per joint for an arm (the paper's joint: the whole

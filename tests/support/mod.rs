@@ -122,6 +122,36 @@ pub fn ok(out: &Output, what: &str) {
     );
 }
 
+/// `launch`'s exit code for a DEGRADED run (docs/LAUNCH.md: OK 0, FAILED 1, usage 2, DEGRADED 3).
+pub const DEGRADED: i32 = 3;
+
+/// Whether a `launch` ran to its end with its record whole: OK (0) or DEGRADED (3).
+///
+/// For the tests whose subject is not the loop's timing. On CI's shared 2-vCPU VM a hypervisor
+/// stall of tens of milliseconds, or a loop delay beyond the delay margin in 0.1 % of a short
+/// run's cycles, breaks a timing rule (`missed_periods`, `stall`, `loop_delay`, `watchdog`,
+/// `stale_sensor`) without being what these tests check; FAILED (a process failed, samples lost,
+/// a safety stop) still fails them. The verdict's line is printed so a log says why.
+pub fn ran_to_end(status: &std::process::ExitStatus, stderr: &[u8]) -> bool {
+    if status.code() == Some(DEGRADED) {
+        let err = String::from_utf8_lossy(stderr);
+        let line = err.lines().find(|l| l.contains("DEGRADED")).unwrap_or("DEGRADED (no reason on stderr)");
+        eprintln!("accepted a DEGRADED run (not this test's subject): {line}");
+    }
+    matches!(status.code(), Some(0) | Some(DEGRADED))
+}
+
+/// [`ok`] for a real-time `launch`: OK or DEGRADED (see [`ran_to_end`]).
+pub fn ran(out: &Output, what: &str) {
+    assert!(
+        ran_to_end(&out.status, &out.stderr),
+        "{what} failed ({:?})\nstdout:\n{}\nstderr:\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 pub fn flexjoint(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_flexjoint")).args(args).output().expect("run flexjoint")
 }

@@ -273,7 +273,7 @@ impl Config {
         }
         if t < FASTEST_PRACTICAL_PERIOD_S {
             w.push(format!(
-                "timing.period_s = {t} s ({:.0} kHz) is faster than a real-time loop can keep on ordinary hardware (wake-up latencies of tens of microseconds): expect most periods missed — a real-time launch that misses more than 10 % of its periods fails",
+                "timing.period_s = {t} s ({:.0} kHz) is faster than a real-time loop can keep on ordinary hardware (wake-up latencies of tens of microseconds): expect most periods missed — a real-time launch that misses more than 1 % of its periods is DEGRADED (docs/LAUNCH.md)",
                 1e-3 / t
             ));
         }

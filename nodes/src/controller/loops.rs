@@ -42,6 +42,11 @@ pub struct LoopState {
     pub(crate) gaps: SeqGaps,
     pub(crate) last_seq: Option<u64>,
     pub(crate) rejected: u64,
+    /// The latest wake-up [ns] and its actual time [ns, CLOCK_MONOTONIC].
+    pub(crate) worst_wake: (u64, u64),
+    /// The longest stall of the grid, and the plant's first sample stamp [ns] (the run's t = 0).
+    pub(crate) longest_stall: flexjoint_rt::runner::Stall,
+    pub(crate) first_stamp_ns: u64,
     /// One plant per controller: the sensor publisher followed, and the samples refused from
     /// any other.
     pub(crate) source: SolePublisher,
@@ -288,6 +293,9 @@ impl<C: Clock, P: ControllerIo> RealtimeLoop<'_, C, P> {
             let mut loans = 0;
             let (wake_ns, wake_latency) = (wake.at_ns, wake.latency_ns());
             hist.wake_latency.saturating_record(wake_latency);
+            if wake_latency > w.st.worst_wake.0 {
+                w.st.worst_wake = (wake_latency, wake_ns);
+            }
             if prev_wake != 0 {
                 hist.period.saturating_record(wake_ns - prev_wake);
             }
@@ -377,7 +385,7 @@ impl<C: Clock, P: ControllerIo> RealtimeLoop<'_, C, P> {
             }
             ControlFlow::Continue(())
         });
-        w.st.missed = grid.missed();
+        (w.st.missed, w.st.longest_stall, w.st.first_stamp_ns) = (grid.missed(), grid.longest_stall(), first.stamp_ns);
         Ok(end)
     }
 }
