@@ -70,6 +70,10 @@ enum Command {
     /// Margins of the sampled-data torque loop: poles, gain and phase margins, and the delay
     /// margin in microseconds (how late the controller may be before the loop goes unstable).
     Analyze(cmd::analyze::AnalyzeArgs),
+    /// Print the driver contract of an instance: the iceoryx2 config, every service a joint driver
+    /// opens with its QoS, the payloads' type names, sizes and field offsets, the timing duties
+    /// (`--json` for a driver in any language to configure itself from).
+    Contract(cmd::contract::ContractArgs),
     /// Check this host for what would hurt the loop's worst case (PREEMPT_RT, isolated CPU,
     /// interrupts, frequency, idle states, limits, a hypervisor), each with its fix; exit 0 only
     /// when nothing would.
@@ -112,6 +116,7 @@ fn main() -> ExitCode {
         Command::Layout(a) => cmd::layout::run(a),
         Command::Analyze(a) => cmd::analyze::run(a),
         Command::Doctor(a) => cmd::doctor::run(a),
+        Command::Contract(a) => cmd::contract::run(a),
         Command::Reproduce(a) => cmd::reproduce::run(a),
         Command::Report(a) => cmd::report::run(a),
         Command::Bench(c) => cmd::bench::run(c),

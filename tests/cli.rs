@@ -588,3 +588,86 @@ fn doctor_examines_this_host_and_passes_a_host_set_up_for_the_loop() {
     assert_eq!(o.status.code(), Some(2), "{:?}", text(&o));
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// Issue #26: `flexjoint contract --json` prints what a driver must match, from the definitions
+/// the stack runs on: the instance's iceoryx2 root and prefix, each service's QoS, and payload
+/// layouts equal to the Rust structs' (size, alignment, every field's offset in order, without
+/// overlap) — the layout test a generated binding is checked against.
+#[test]
+fn the_driver_contract_matches_the_rust_layouts_and_the_instance() {
+    use flexjoint_common::samples::{JointSensorSample, MotorCommand, PlantTruth};
+    use std::mem::{align_of, offset_of, size_of};
+    let o = flexjoint(&["contract", "--json", "--instance", "drv"]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    let c: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let inst = flexjoint_ipc::services::Instance::new("drv").unwrap();
+    assert_eq!(c["iceoryx2"]["root_path"], inst.root_path().display().to_string());
+    assert_eq!(c["iceoryx2"]["prefix"], "fj_drv.");
+    let svc = |name: &str| {
+        c["services"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|s| s["service"] == name)
+            .unwrap_or_else(|| panic!("{name}: {c:#}"))
+    };
+    let layout = |name: &str, size: usize, align: usize, known: &[(&str, usize)]| {
+        let p = &svc(name)["payload"];
+        assert_eq!((p["size"].as_u64(), p["alignment"].as_u64()), (Some(size as u64), Some(align as u64)), "{name}");
+        let fields = p["fields"].as_array().unwrap();
+        let mut end = 0;
+        for f in fields {
+            let (off, len) = (f["offset"].as_u64().unwrap() as usize, f["size"].as_u64().unwrap() as usize);
+            assert!(off >= end && off + len <= size, "{name}.{}: {off}+{len} after {end} in {size}", f["name"]);
+            end = off + len;
+        }
+        for (field, offset) in known {
+            let f = fields.iter().find(|f| f["name"] == *field).unwrap_or_else(|| panic!("{name}.{field}"));
+            assert_eq!(f["offset"].as_u64(), Some(*offset as u64), "{name}.{field}");
+        }
+        p["type_name"].as_str().unwrap().to_owned()
+    };
+    let t = layout(
+        "flexjoint/joint/sensor",
+        size_of::<JointSensorSample>(),
+        align_of::<JointSensorSample>(),
+        &[
+            ("seq", offset_of!(JointSensorSample, seq)),
+            ("stamp_ns", offset_of!(JointSensorSample, stamp_ns)),
+            ("joint_count", offset_of!(JointSensorSample, joint_count)),
+            ("status", offset_of!(JointSensorSample, status)),
+            ("tau_nm", offset_of!(JointSensorSample, tau_nm)),
+            ("motor_velocity_rad_s", offset_of!(JointSensorSample, motor_velocity_rad_s)),
+        ],
+    );
+    assert_eq!(t, "flexjoint::JointSensorSample_v2");
+    let t = layout(
+        "flexjoint/motor/command",
+        size_of::<MotorCommand>(),
+        align_of::<MotorCommand>(),
+        &[
+            ("seq", offset_of!(MotorCommand, seq)),
+            ("flags", offset_of!(MotorCommand, flags)),
+            ("tau_m_nm", offset_of!(MotorCommand, tau_m_nm)),
+        ],
+    );
+    assert_eq!(t, "flexjoint::MotorCommand_v2");
+    layout(
+        "flexjoint/plant/truth",
+        size_of::<PlantTruth>(),
+        align_of::<PlantTruth>(),
+        &[("seq", offset_of!(PlantTruth, seq))],
+    );
+    // The flags a driver must honour are named with their values.
+    let cmd = &svc("flexjoint/motor/command")["payload"]["constants"];
+    let shutdown = cmd.as_array().unwrap().iter().find(|k| k["name"] == "SHUTDOWN").expect("SHUTDOWN");
+    assert_eq!(shutdown["value"].as_u64(), Some(flexjoint_common::samples::command_flags::SHUTDOWN));
+    // QoS: real time drops the oldest for a full buffer, lockstep never.
+    assert_eq!(svc("flexjoint/joint/sensor")["qos"]["enable_safe_overflow"], true);
+    let o = flexjoint(&["contract", "--json", "--lockstep"]);
+    let l: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let sensor = l["services"].as_array().unwrap().iter().find(|s| s["service"] == "flexjoint/joint/sensor").unwrap();
+    assert_eq!(sensor["qos"]["enable_safe_overflow"], false);
+    let (out, _) = text(&flexjoint(&["contract"]));
+    assert!(out.contains("flexjoint::JointSensorSample_v2") && out.contains("publish within"), "{out}");
+}

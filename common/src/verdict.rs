@@ -161,10 +161,8 @@ pub fn judge(e: &Evidence<'_>) -> Judgement {
     if let Some(why) = &e.failure {
         add("process", Failed, why.clone());
     }
-    let lost: u64 = e.lost.iter().map(|(_, n)| n).sum();
-    if lost > 0 {
-        let list: Vec<String> = e.lost.iter().filter(|(_, n)| *n > 0).map(|(t, n)| format!("{t} {n}")).collect();
-        add("record", Failed, format!("the logger lost samples ({}): the record is incomplete", list.join(", ")));
+    if let Some(r) = record_loss(&e.lost) {
+        add(&r.rule, r.verdict, r.reason);
     }
     if e.undecodable > 0 {
         add("record", Failed, format!("{} message(s) of the record do not decode", e.undecodable));
@@ -304,6 +302,27 @@ pub fn judge(e: &Evidence<'_>) -> Judgement {
     }
     let cause = timing_broken.then(|| cause(c, e.controller_cpu));
     finish(f, cause)
+}
+
+/// The `record` finding of samples missing from a record, if any are.
+fn record_loss(lost: &[(String, u64)]) -> Option<Finding> {
+    let list: Vec<String> = lost.iter().filter(|(_, n)| *n > 0).map(|(t, n)| format!("{t} {n}")).collect();
+    (!list.is_empty()).then(|| Finding {
+        rule: "record".to_owned(),
+        verdict: Verdict::Failed,
+        reason: format!("the logger lost samples ({}): the record is incomplete", list.join(", ")),
+    })
+}
+
+impl Judgement {
+    /// This judgement for a record that also lost `lost` samples: a remote logger's file, whose
+    /// run was judged at the robot (where the config's URDF and the reports are) without its own
+    /// losses.
+    pub fn with_record_losses(self, lost: &[(String, u64)]) -> Self {
+        let mut findings = self.findings;
+        findings.extend(record_loss(lost));
+        finish(findings, self.cause)
+    }
 }
 
 fn finish(mut findings: Vec<Finding>, cause: Option<String>) -> Judgement {
@@ -538,6 +557,18 @@ mod tests {
         assert_eq!(rules(&judge(&e)), ["process"]);
         let e = Evidence { controller: None, ..evidence(&c, &p) };
         assert_eq!(rules(&judge(&e)), ["no_controller"]);
+    }
+
+    #[test]
+    fn a_judgement_amended_with_a_records_losses_fails_and_keeps_the_rest() {
+        let (mut c, p) = clean();
+        c.stale_cycles = 2;
+        let j = judge(&evidence(&c, &p));
+        assert_eq!(j.verdict, Verdict::Degraded);
+        assert_eq!(j.clone().with_record_losses(&[]), j, "nothing lost: unchanged");
+        let k = j.with_record_losses(&[("/joint/sensor".to_owned(), 40), ("/plant/truth".to_owned(), 0)]);
+        assert_eq!((k.verdict, rules(&k)), (Verdict::Failed, vec!["record", "stale_sensor"]));
+        assert!(k.findings[0].reason.contains("(/joint/sensor 40)"), "{}", k.findings[0].reason);
     }
 
     #[test]

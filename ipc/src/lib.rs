@@ -45,4 +45,32 @@ mod tests {
         assert_eq!(name::<ParameterReply>(), "flexjoint::ParameterReply_v1");
         assert_eq!(name::<ParameterState>(), "flexjoint::ParameterState_v2");
     }
+
+    /// The declaration's own type name and layout (what `flexjoint contract` prints for drivers in
+    /// other languages) are iceoryx2's.
+    #[test]
+    fn the_declared_type_names_and_layouts_are_iceoryx2s() {
+        use flexjoint_msgs::msg::Message;
+        fn check<T: ZeroCopySend + Message>() {
+            assert_eq!(T::TYPE_NAME, name::<T>());
+            assert_eq!((T::SIZE, T::ALIGN), (std::mem::size_of::<T>(), std::mem::align_of::<T>()));
+            let fields: usize = T::FIELDS.iter().map(|f| f.size).sum();
+            assert!(fields <= T::SIZE, "{}: fields {fields} B in {} B", T::TYPE_NAME, T::SIZE);
+            for w in T::FIELDS.windows(2) {
+                assert!(
+                    w[0].offset + w[0].size <= w[1].offset,
+                    "{}: {} overlaps {}",
+                    T::TYPE_NAME,
+                    w[0].name,
+                    w[1].name
+                );
+            }
+        }
+        check::<JointSensorSample>();
+        check::<MotorCommand>();
+        check::<ControllerState>();
+        check::<PlantTruth>();
+        check::<TimingSummary>();
+        check::<ParameterState>();
+    }
 }

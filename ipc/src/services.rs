@@ -101,7 +101,11 @@ pub const LOGGED_TOPIC_BUFFER: usize = 1000;
 
 /// Nodes that may open one service: plant, controller, logger, launcher, one inspector or
 /// test-only injector, and a restarted process whose dead predecessor is not cleaned yet.
-const MAX_NODES: usize = 6;
+pub const MAX_NODES: usize = 6;
+/// Samples a subscriber may hold borrowed at once (every service).
+pub const SUBSCRIBER_MAX_BORROWED: usize = 2;
+/// Notifiers and listeners of an event service (the publisher's process and its subscriber's).
+pub const EVENT_PORTS: usize = 2;
 
 /// What went wrong setting up iceoryx2 for an instance: its runtime directory, node, services or
 /// ports. The one error every process returns for its shared-memory set-up.
@@ -584,12 +588,25 @@ fn name_err(name: &str, e: impl Debug) -> IpcError {
     IpcError::Name { name: name.to_owned(), detail: format!("{e:?}") }
 }
 
-/// QoS of one publish-subscribe topic.
-struct TopicQos {
-    max_publishers: usize,
-    max_subscribers: usize,
-    buffer: usize,
-    history: usize,
+/// QoS of one publish-subscribe topic, fixed when its service is created: a process opening the
+/// service with other values is refused by iceoryx2 (`flexjoint contract` prints them).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TopicQos {
+    /// `max_publishers`.
+    pub max_publishers: usize,
+    /// `max_subscribers`.
+    pub max_subscribers: usize,
+    /// `subscriber_max_buffer_size`.
+    pub buffer: usize,
+    /// `history_size`.
+    pub history: usize,
+}
+
+/// Whether a service of a run drops the oldest sample when a subscriber's buffer is full
+/// (`enable_safe_overflow`): in real time yes (the newest sample wins), in lockstep no (every
+/// sample is delivered; a full buffer blocks the publisher).
+pub fn safe_overflow(lockstep: bool) -> bool {
+    !lockstep
 }
 
 fn open_pubsub<T: Debug + ZeroCopySend>(
@@ -605,8 +622,8 @@ fn open_pubsub<T: Debug + ZeroCopySend>(
         .max_nodes(MAX_NODES)
         .history_size(qos.history)
         .subscriber_max_buffer_size(qos.buffer)
-        .subscriber_max_borrowed_samples(2)
-        .enable_safe_overflow(node.delivery == Delivery::Lossy)
+        .subscriber_max_borrowed_samples(SUBSCRIBER_MAX_BORROWED)
+        .enable_safe_overflow(safe_overflow(node.delivery == Delivery::Lossless))
         .open_or_create()
         .map_err(|source| IpcError::PubSub { service, source })
 }
@@ -615,8 +632,8 @@ fn open_event(node: &StackNode, service: &'static str) -> Result<EventService, I
     let name = ServiceName::new(service).map_err(|e| name_err(service, e))?;
     node.service_builder(&name)
         .event()
-        .max_notifiers(2)
-        .max_listeners(2)
+        .max_notifiers(EVENT_PORTS)
+        .max_listeners(EVENT_PORTS)
         .max_nodes(MAX_NODES)
         .open_or_create()
         .map_err(|source| IpcError::Event { service, source })
@@ -625,6 +642,30 @@ fn open_event(node: &StackNode, service: &'static str) -> Result<EventService, I
 // Two publishers on the sensor and command topics: the real one plus a test-only injector of bad
 // samples (or a restarted process whose dead predecessor is not yet cleaned).
 const LOGGED: TopicQos = TopicQos { max_publishers: 2, max_subscribers: 4, buffer: LOGGED_TOPIC_BUFFER, history: 0 };
+const TIMING_QOS: TopicQos = TopicQos { max_publishers: 2, max_subscribers: 4, buffer: 16, history: 0 };
+const EVENTS_QOS: TopicQos = TopicQos { max_publishers: 6, max_subscribers: 4, buffer: 64, history: 16 };
+const PARAMETER_REQUEST_QOS: TopicQos = TopicQos { max_publishers: 4, max_subscribers: 2, buffer: 16, history: 0 };
+const PARAMETER_REPLY_QOS: TopicQos = TopicQos { max_publishers: 2, max_subscribers: 4, buffer: 16, history: 0 };
+const PARAMETER_STATE_QOS: TopicQos = TopicQos { max_publishers: 2, max_subscribers: 4, buffer: 16, history: 1 };
+
+/// Every publish-subscribe service of an instance with its QoS: the one table the openers below
+/// and `flexjoint contract` read.
+pub const PUBSUB_SERVICES: [(&str, TopicQos); 9] = [
+    (names::SENSOR, LOGGED),
+    (names::COMMAND, LOGGED),
+    (names::CONTROLLER_STATE, LOGGED),
+    (names::PLANT_TRUTH, LOGGED),
+    (names::CONTROLLER_TIMING, TIMING_QOS),
+    (names::EVENTS, EVENTS_QOS),
+    (names::PARAMETER_REQUEST, PARAMETER_REQUEST_QOS),
+    (names::PARAMETER_REPLY, PARAMETER_REPLY_QOS),
+    (names::PARAMETER_STATE, PARAMETER_STATE_QOS),
+];
+
+/// The QoS of the publish-subscribe service `name` (one of [`names`]).
+pub fn topic_qos(name: &str) -> Option<TopicQos> {
+    PUBSUB_SERVICES.iter().find(|(n, _)| *n == name).map(|(_, q)| *q)
+}
 
 /// Subscribers currently connected to a topic.
 pub fn subscriber_count<T: Debug + ZeroCopySend>(svc: &PubSub<T>) -> usize {
@@ -696,44 +737,28 @@ pub fn open_plant_truth(node: &StackNode) -> Result<PubSub<PlantTruth>, IpcError
 
 /// The once-per-second timing summary topic.
 pub fn open_controller_timing(node: &StackNode) -> Result<PubSub<TimingSummary>, IpcError> {
-    open_pubsub(
-        node,
-        names::CONTROLLER_TIMING,
-        TopicQos { max_publishers: 2, max_subscribers: 4, buffer: 16, history: 0 },
-    )
+    open_pubsub(node, names::CONTROLLER_TIMING, TIMING_QOS)
 }
 
 /// The text-event topic. Every process may publish (plant, controller, logger, launcher, tools);
 /// a subscriber that joins late gets the last 16 events (history).
 pub fn open_events(node: &StackNode) -> Result<PubSub<LogEvent>, IpcError> {
-    open_pubsub(node, names::EVENTS, TopicQos { max_publishers: 6, max_subscribers: 4, buffer: 64, history: 16 })
+    open_pubsub(node, names::EVENTS, EVENTS_QOS)
 }
 
 /// Parameter change requests: several tools may publish; the controller drains them every cycle.
 pub fn open_parameter_requests(node: &StackNode) -> Result<PubSub<ParameterRequest>, IpcError> {
-    open_pubsub(
-        node,
-        names::PARAMETER_REQUEST,
-        TopicQos { max_publishers: 4, max_subscribers: 2, buffer: 16, history: 0 },
-    )
+    open_pubsub(node, names::PARAMETER_REQUEST, PARAMETER_REQUEST_QOS)
 }
 
 /// Replies to parameter requests (each tool picks its own request id).
 pub fn open_parameter_replies(node: &StackNode) -> Result<PubSub<ParameterReply>, IpcError> {
-    open_pubsub(
-        node,
-        names::PARAMETER_REPLY,
-        TopicQos { max_publishers: 2, max_subscribers: 4, buffer: 16, history: 0 },
-    )
+    open_pubsub(node, names::PARAMETER_REPLY, PARAMETER_REPLY_QOS)
 }
 
 /// The parameters in force; a subscriber that joins late gets the newest state (history 1).
 pub fn open_parameter_state(node: &StackNode) -> Result<PubSub<ParameterState>, IpcError> {
-    open_pubsub(
-        node,
-        names::PARAMETER_STATE,
-        TopicQos { max_publishers: 2, max_subscribers: 4, buffer: 16, history: 1 },
-    )
+    open_pubsub(node, names::PARAMETER_STATE, PARAMETER_STATE_QOS)
 }
 
 /// The "sensor sample published" event.

@@ -32,6 +32,8 @@ pub trait WireField: Copy {
     const ROS_TYPE: &'static str;
     /// True for a per-joint array (`float64[]` in the schema).
     const PER_JOINT: bool = false;
+    /// Elements in shared memory: 1 for a scalar, N for an array `[T; N]`.
+    const COUNT: usize = 1;
     /// What the record holds, as serde decodes it.
     type Decoded: for<'de> serde::Deserialize<'de>;
     /// Write the field as the record holds it: a scalar as it is, an array's first `joints`
@@ -47,6 +49,7 @@ where
 {
     const ROS_TYPE: &'static str = T::ROS_TYPE;
     const PER_JOINT: bool = true;
+    const COUNT: usize = N;
     type Decoded = Vec<T>;
     fn serialize_wire<S: serde::Serializer>(&self, joints: usize, s: S) -> Result<S::Ok, S::Error> {
         serde::Serialize::serialize(&self[..joints.min(N)], s)
@@ -99,6 +102,12 @@ pub struct FieldDef {
     pub per_joint: bool,
     /// The field's doc comment, line by line (units in brackets).
     pub doc: &'static [&'static str],
+    /// Byte offset in the shared-memory struct (`#[repr(C)]`).
+    pub offset: usize,
+    /// Bytes in the shared-memory struct (all elements of an array).
+    pub size: usize,
+    /// Elements: 1 for a scalar, the array length of a per-joint field.
+    pub count: usize,
 }
 
 /// One named constant (a flag bit or an enumeration value) of a message.
@@ -116,6 +125,13 @@ pub struct ConstDef {
 pub trait Message: serde::Serialize {
     /// Its ROS 2 name, e.g. `flexjoint_msgs/msg/JointSensorSample`.
     const ROS_NAME: &'static str;
+    /// Its iceoryx2 type name (`flexjoint::JointSensorSample_v2`): a subscriber or publisher of
+    /// another type name, size or alignment gets `IncompatibleTypes` from iceoryx2.
+    const TYPE_NAME: &'static str;
+    /// Bytes of the shared-memory struct.
+    const SIZE: usize;
+    /// Its alignment [bytes].
+    const ALIGN: usize;
     /// The message's doc comment.
     const DOC: &'static [&'static str];
     /// Fields in declaration (= CDR) order.
@@ -211,6 +227,9 @@ macro_rules! wire_message {
 
         impl $crate::msg::Message for $name {
             const ROS_NAME: &'static str = $ros;
+            const TYPE_NAME: &'static str = $type_name;
+            const SIZE: usize = ::core::mem::size_of::<$name>();
+            const ALIGN: usize = ::core::mem::align_of::<$name>();
             const DOC: &'static [&'static str] = &[$($doc),*];
             const FIELDS: &'static [$crate::msg::FieldDef] = &[
                 $( $crate::msg::FieldDef {
@@ -218,6 +237,9 @@ macro_rules! wire_message {
                     ros_type: <$ty as $crate::msg::WireField>::ROS_TYPE,
                     per_joint: <$ty as $crate::msg::WireField>::PER_JOINT,
                     doc: &[$($fdoc),*],
+                    offset: ::core::mem::offset_of!($name, $field),
+                    size: ::core::mem::size_of::<$ty>(),
+                    count: <$ty as $crate::msg::WireField>::COUNT,
                 } ),*
             ];
             const CONSTANTS: &'static [&'static [$crate::msg::ConstDef]] = &[$($consts::DEFS),*];

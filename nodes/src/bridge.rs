@@ -26,7 +26,7 @@
 //! - `bridge/end`, once, when it is stopped after the controller and the plant (their reports
 //!   written): the metadata and attachments known only then, and the drops.
 
-use crate::logger::{attachments, end_metadata, start_metadata, time_base};
+use crate::logger::{attachments, end_metadata, start_metadata, time_base, verdict_metadata};
 use crate::topics::{TopicSink, TopicSubscribers};
 use flexjoint_common::clock::{EpochMap, monotonic_ns};
 use flexjoint_common::config::Config;
@@ -449,7 +449,17 @@ pub fn run(cfg: &Config, opts: &BridgeOptions) -> Result<BridgeReport, BridgeErr
     }
     let run_end = RunEnd {
         reason: end.clone(),
-        metadata: opts.dir.as_deref().map(end_metadata).unwrap_or_default(),
+        // The verdict is judged here, where the URDF and the reports are; a remote logger adds
+        // its own record's losses.
+        metadata: opts
+            .dir
+            .as_deref()
+            .map(|d| {
+                let mut m = end_metadata(d);
+                m.push(verdict_metadata(cfg, opts.lockstep, d, Vec::new()));
+                m
+            })
+            .unwrap_or_default(),
         attachments: opts
             .dir
             .as_deref()

@@ -124,10 +124,7 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
     let mut end_records = end_metadata(&opts.dir);
     let lost: Vec<(String, u64)> =
         Topic::ALL.iter().map(|&t| (t.channel().to_owned(), rec.stats(t).lost)).filter(|(_, n)| *n > 0).collect();
-    let controller = report::read_in::<report::ControllerReport>(&opts.dir, report::CONTROLLER_REPORT).ok().flatten();
-    let plant = report::read_in::<report::PlantReport>(&opts.dir, report::PLANT_REPORT).ok().flatten();
-    let mode = Some(report::RunMode::of(opts.lockstep));
-    end_records.push(verdict_metadata(cfg, mode, controller.as_ref(), plant.as_ref(), lost));
+    end_records.push(verdict_metadata(cfg, opts.lockstep, &opts.dir, lost));
     let metadata = RunMetadata { start: start_metadata(cfg, &time), end: end_records };
     let run = RecordEnd { start_ns: start, stop_ns: stop, metadata, attachments: attachments(&opts.dir), reason: end };
     let mut report = finish_record(rec, &path, run, |t| log.warn(t))?;
@@ -177,33 +174,49 @@ pub(crate) fn end_metadata(dir: &Path) -> Vec<MetadataRecord> {
     vec![("rt_settings".to_owned(), rt_settings(dir))]
 }
 
-/// The run's verdict as a logger has it when it finishes its file (metadata `verdict`:
+/// The run's verdict as the robot's side has it when the run ends (metadata `verdict`:
 /// `verdict`, `summary`, and the whole judgement as `json`), from the controller's and the plant's
-/// reports (the local logger's run directory; a remote logger's attachments) and the samples this
-/// record lost, under the run's config. What only `launch` knows (a process that failed) is not in
-/// it; `report RUN` recomputes it from the file (docs/LAUNCH.md).
-pub(crate) fn verdict_metadata(
-    cfg: &Config,
-    mode: Option<report::RunMode>,
-    controller: Option<&report::ControllerReport>,
-    plant: Option<&report::PlantReport>,
-    lost: Vec<(String, u64)>,
-) -> MetadataRecord {
+/// reports in the run directory, the samples the record lost, and the run's config (its analysis
+/// and simulation: the URDF is read here, where the stack runs). The local logger writes it; the
+/// bridge sends it with the run's end (`lost` empty: a remote logger adds its own,
+/// [`amend_verdict`]). What only `launch` knows (a process that failed) is not in it; `report RUN`
+/// recomputes it from the file (docs/LAUNCH.md).
+pub(crate) fn verdict_metadata(cfg: &Config, lockstep: bool, dir: &Path, lost: Vec<(String, u64)>) -> MetadataRecord {
+    let controller = report::read_in::<report::ControllerReport>(dir, report::CONTROLLER_REPORT).ok().flatten();
+    let plant = report::read_in::<report::PlantReport>(dir, report::PLANT_REPORT).ok().flatten();
     let j = flexjoint_common::verdict::judge(&flexjoint_common::verdict::Evidence {
-        mode,
-        controller,
-        plant,
+        mode: Some(report::RunMode::of(lockstep)),
+        controller: controller.as_ref(),
+        plant: plant.as_ref(),
         lost,
         ..flexjoint_sim::verdict::evidence(cfg)
     });
+    verdict_record(&j)
+}
+
+fn verdict_record(j: &flexjoint_common::verdict::Judgement) -> MetadataRecord {
     (
-        "verdict".to_owned(),
+        VERDICT.to_owned(),
         BTreeMap::from([
             ("verdict".to_owned(), j.verdict.to_string()),
             ("summary".to_owned(), j.summary()),
-            ("json".to_owned(), serde_json::to_string(&j).unwrap_or_default()),
+            ("json".to_owned(), serde_json::to_string(j).unwrap_or_default()),
         ]),
     )
+}
+
+/// The name of the verdict's metadata record.
+pub(crate) const VERDICT: &str = "verdict";
+
+/// The bridge's verdict record (among `records`) amended with the samples a remote record lost
+/// (`Judgement::with_record_losses`); nothing changes when none was lost or no verdict came.
+pub(crate) fn amend_verdict(records: &mut [MetadataRecord], lost: &[(String, u64)]) {
+    for (_, map) in records.iter_mut().filter(|(name, _)| name == VERDICT) {
+        let judged = map.get("json").and_then(|j| serde_json::from_str::<flexjoint_common::verdict::Judgement>(j).ok());
+        if let Some(j) = judged {
+            *map = verdict_record(&j.with_record_losses(lost)).1;
+        }
+    }
 }
 
 /// What a record is finished with: the span it covers, its metadata and attachments, and why the

@@ -7,6 +7,7 @@ pub mod bode;
 pub mod bridge;
 pub mod common_args;
 pub mod config;
+pub mod contract;
 pub mod doctor;
 pub mod inject;
 pub mod launch;

@@ -23,7 +23,7 @@
 use super::{LoggerError, RecordEnd, RunMetadata, finish_record};
 use flexjoint_common::clock::{EpochMap, monotonic_ns};
 use flexjoint_common::config::Config;
-use flexjoint_common::report::{self, LoggerReport};
+use flexjoint_common::report::LoggerReport;
 use flexjoint_common::samples::{ParameterReply, ParameterRequest, ParameterState, param_status};
 use flexjoint_common::signals::termination_requested;
 use flexjoint_common::topics::{TOPICS, Topic};
@@ -403,9 +403,9 @@ pub fn run_remote(cfg: &Config, opts: &RemoteOptions) -> Result<RemoteRun, Logge
         }
     }
     let mut end_metadata = end_metadata;
-    if let Some(record) = remote_verdict(&info.metadata, &attachments, &rec) {
-        end_metadata.push(record);
-    }
+    let lost: Vec<(String, u64)> =
+        Topic::ALL.iter().map(|&t| (t.channel().to_owned(), rec.stats(t).lost)).filter(|(_, n)| *n > 0).collect();
+    crate::logger::amend_verdict(&mut end_metadata, &lost);
     let metadata = RunMetadata { start: info.metadata.clone(), end: end_metadata };
     let run = RecordEnd { start_ns: start, stop_ns: stop, metadata, attachments, reason };
     let mut report = finish_record(rec, &path, run, |t| say(&format!("WARNING: {t}")))?;
@@ -419,27 +419,4 @@ pub fn run_remote(cfg: &Config, opts: &RemoteOptions) -> Result<RemoteRun, Logge
     let _ = session.close().wait();
     say(&format!("finished {} ({} bytes, {:.1} s)", report.path, report.logged.file_bytes, report.duration_s));
     Ok(RemoteRun { report, end })
-}
-
-/// The verdict of a remote record (metadata `verdict`, as the local logger writes it): the run's
-/// config from its `run_config` metadata, the controller's and the plant's reports from the
-/// attachments the bridge sent at the end, and the samples this record lost. None when the run's
-/// end (and so its reports) never arrived.
-fn remote_verdict(
-    start: &[wire::MetadataRecord],
-    attachments: &[(String, String, Vec<u8>)],
-    rec: &McapRecorder,
-) -> Option<wire::MetadataRecord> {
-    let toml = start.iter().find(|(name, _)| name == "run_config")?.1.get("toml")?;
-    let cfg = Config::from_toml_str(toml, "the run's run_config").ok()?;
-    let report_of =
-        |file: &str| attachments.iter().find(|(name, _, _)| name == file).map(|(_, _, data)| data.as_slice());
-    let controller: Option<report::ControllerReport> =
-        report_of(report::CONTROLLER_REPORT).and_then(|d| serde_json::from_slice(d).ok());
-    controller.as_ref()?;
-    let plant: Option<report::PlantReport> =
-        report_of(report::PLANT_REPORT).and_then(|d| serde_json::from_slice(d).ok());
-    let lost: Vec<(String, u64)> =
-        Topic::ALL.iter().map(|&t| (t.channel().to_owned(), rec.stats(t).lost)).filter(|(_, n)| *n > 0).collect();
-    Some(crate::logger::verdict_metadata(&cfg, None, controller.as_ref(), plant.as_ref(), lost))
 }
