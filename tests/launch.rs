@@ -538,6 +538,27 @@ fn a_stalled_controller_degrades_the_run_naming_each_rule_and_the_cause() {
     assert_clean(&inst);
 }
 
+/// Issue #30: the controller's phase offset set to 0.85 ms puts the loop delay (sensor stamp ->
+/// command applied, ~0.92 ms) past the loop's delay margin (858 us, `flexjoint analyze`): DEGRADED
+/// by `loop_delay`, and the loop, unstable as the analysis predicts, by `saturation` and by
+/// `tracking` (rms e several times simulate's, which applies each command at once).
+#[test]
+fn a_loop_delay_beyond_the_delay_margin_degrades_the_run_and_its_tracking() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("vdelay");
+    let cfg = inst.path("late.toml");
+    std::fs::write(&cfg, "[timing]\ncontroller_phase_offset_s = 0.00085\nsensor_wait_s = 0.00004\n").unwrap();
+    let (o, report) = launch_json(&inst, &["--config", &cfg, "--duration", "2"]);
+    let v = &report["verdict"];
+    assert_eq!(o.status.code(), Some(DEGRADED), "{}\n{v:#}", String::from_utf8_lossy(&o.stderr));
+    let delay = finding(v, "loop_delay").unwrap_or_else(|| panic!("{v:#}"));
+    assert!(delay["reason"].as_str().unwrap().contains("exceeds the loop's delay margin 858 us"), "{delay:#}");
+    let tracking = finding(v, "tracking").unwrap_or_else(|| panic!("{v:#}"));
+    assert!(tracking["reason"].as_str().unwrap().contains("in simulate for the same config"), "{tracking:#}");
+    assert!(report["plant_timing"]["loop_delay"]["p50_ns"].as_f64().unwrap() > 858e3, "{report:#}");
+    assert_clean(&inst);
+}
+
 /// Issue #30: the plant stopped for 40 ms: the controller's sensor goes stale (5 ms) and it
 /// commands zero torque: DEGRADED by the stale-sensor rule.
 #[test]
