@@ -118,9 +118,9 @@ fn established_local_addr(fd: i32) -> Option<SocketAddr> {
 /// oldest first (socket inodes are numbered as sockets are made).
 ///
 /// From this process's own descriptors (`/proc/self/fd`, `fstat`, `TCP_INFO`, `getsockname`),
-/// not the kernel's socket table: reading `/proc/net/tcp` walks every TCP socket
-/// of the host, 20 ms a scan on this VM even when idle (measured: the gate thread's scans), and
-/// over a second during a flood, while a flood is what the gate must keep up with.
+/// not the kernel's socket table: reading `/proc/net/tcp` walks every TCP socket of the host, a
+/// cost that grows with the flood the gate must keep up with (with it the flood test's logger grew
+/// +150 MB at the flood's height, without it +4 MB: `cargo test --test live a_thousand`).
 fn accepted_connections(server: SocketAddr) -> Vec<(u64, i32)> {
     let Ok(fds) = std::fs::read_dir("/proc/self/fd") else { return Vec::new() };
     let mut found: Vec<(u64, i32)> = fds

@@ -122,9 +122,7 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
     let stop = monotonic_ns();
 
     let mut end_records = end_metadata(&opts.dir);
-    let lost: Vec<(String, u64)> =
-        Topic::ALL.iter().map(|&t| (t.channel().to_owned(), rec.stats(t).lost)).filter(|(_, n)| *n > 0).collect();
-    end_records.push(verdict_metadata(cfg, opts.lockstep, &opts.dir, lost));
+    end_records.push(verdict_metadata(cfg, opts.lockstep, &opts.dir, record_losses(&rec)));
     let metadata = RunMetadata { start: start_metadata(cfg, &time), end: end_records };
     let run = RecordEnd { start_ns: start, stop_ns: stop, metadata, attachments: attachments(&opts.dir), reason: end };
     let mut report = finish_record(rec, &path, run, |t| log.warn(t))?;
@@ -203,6 +201,11 @@ fn verdict_record(j: &flexjoint_common::verdict::Judgement) -> MetadataRecord {
             ("json".to_owned(), serde_json::to_string(j).unwrap_or_default()),
         ]),
     )
+}
+
+/// The samples a record lost so far, per channel that lost any.
+pub(crate) fn record_losses(rec: &McapRecorder) -> Vec<(String, u64)> {
+    Topic::ALL.iter().map(|&t| (t.channel().to_owned(), rec.stats(t).lost)).filter(|(_, n)| *n > 0).collect()
 }
 
 /// The name of the verdict's metadata record.

@@ -403,9 +403,7 @@ pub fn run_remote(cfg: &Config, opts: &RemoteOptions) -> Result<RemoteRun, Logge
         }
     }
     let mut end_metadata = end_metadata;
-    let lost: Vec<(String, u64)> =
-        Topic::ALL.iter().map(|&t| (t.channel().to_owned(), rec.stats(t).lost)).filter(|(_, n)| *n > 0).collect();
-    crate::logger::amend_verdict(&mut end_metadata, &lost);
+    crate::logger::amend_verdict(&mut end_metadata, &crate::logger::record_losses(&rec));
     let metadata = RunMetadata { start: info.metadata.clone(), end: end_metadata };
     let run = RecordEnd { start_ns: start, stop_ns: stop, metadata, attachments, reason };
     let mut report = finish_record(rec, &path, run, |t| say(&format!("WARNING: {t}")))?;
