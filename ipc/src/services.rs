@@ -680,6 +680,18 @@ pub fn publisher_count<T: Debug + ZeroCopySend>(svc: &PubSub<T>) -> usize {
 /// The processes that own a topic's publishers, for messages: `controller (pid 1234)` per
 /// publisher (the node's name, `?` if unknown).
 pub fn publisher_owners<T: Debug + ZeroCopySend>(node: &StackNode, svc: &PubSub<T>) -> Vec<String> {
+    publisher_processes(node, svc)
+        .into_iter()
+        .map(|(name, pid)| match pid {
+            Some(pid) => format!("{name} (pid {pid})"),
+            None => name,
+        })
+        .collect()
+}
+
+/// The processes that own a topic's publishers: (node name, `?` if unknown; pid, if known), one
+/// per publisher — how `launch --external-plant` finds the driver it supervises.
+pub fn publisher_processes<T: Debug + ZeroCopySend>(node: &StackNode, svc: &PubSub<T>) -> Vec<(String, Option<u32>)> {
     use iceoryx2::node::NodeView;
     let mut ids = Vec::new();
     svc.dynamic_config().list_publishers(|p| {
@@ -697,10 +709,7 @@ pub fn publisher_owners<T: Debug + ZeroCopySend>(node: &StackNode, svc: &PubSub<
     ids.iter()
         .map(|id| {
             let name = names.get(id).cloned().unwrap_or_else(|| "?".to_owned());
-            match id.pid::<ipc::Service>() {
-                Ok(pid) => format!("{name} (pid {})", pid.value()),
-                Err(_) => name,
-            }
+            (name, id.pid::<ipc::Service>().ok().map(|p| p.value() as u32))
         })
         .collect()
 }

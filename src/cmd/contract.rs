@@ -31,8 +31,17 @@ pub struct ContractArgs {
     #[arg(long)]
     lockstep: bool,
     /// Print the whole contract as JSON (what a driver reads); without it, a summary for people.
-    #[arg(long)]
+    #[arg(long, conflicts_with_all = ["python", "c"])]
     json: bool,
+    /// Print the contract as a Python module (ctypes payloads with their type names, flags,
+    /// services, QoS, the config's defaults, the ports): examples/python/flexjoint_contract.py.
+    /// It does not depend on the config or instance (the driver computes what does).
+    #[arg(long, conflicts_with_all = ["c", "config", "instance", "lockstep"])]
+    python: bool,
+    /// Print the contract as a C header (structs with static size/offset asserts, flags,
+    /// services, QoS): examples/c/flexjoint_contract.h. Independent of the config and instance.
+    #[arg(long, conflicts_with_all = ["config", "instance", "lockstep"])]
+    c: bool,
 }
 
 /// One payload: iceoryx2 type name, size, alignment, fields with offsets, named constants.
@@ -163,6 +172,12 @@ pub fn contract(cfg: &Config, lockstep: bool) -> Result<Value> {
 
 /// Run it.
 pub fn run(a: ContractArgs) -> Result<ExitCode> {
+    if a.python || a.c {
+        let c = contract(&Config::default(), false)?;
+        let text = if a.python { super::bindings::python(&c) } else { super::bindings::c_header(&c) };
+        super::write_stdout(&text)?;
+        return Ok(ExitCode::SUCCESS);
+    }
     let cfg = with_instance(Config::load(a.config.as_deref())?, a.instance.as_ref())?;
     let c = contract(&cfg, a.lockstep)?;
     if a.json {

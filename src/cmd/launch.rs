@@ -82,6 +82,77 @@ pub struct LaunchArgs {
     /// (`zenoh.users_file`, `zenoh.tuning_users`; docs/REMOTE.md).
     #[arg(long)]
     pub remote_tuning: bool,
+    /// A joint driver runs the joint instead of plant-sim (docs/DRIVER.md): launch starts the
+    /// logger and the controller, waits for the driver's sensor samples per the contract's start
+    /// handshake, supervises it (its death is detected and named), reports and records as usual
+    /// ("no plant report: external driver") and ends when the driver sends SHUTDOWN. With a command
+    /// after `--`, launch starts the driver itself, like its own processes, with FLEXJOINT_INSTANCE,
+    /// FLEXJOINT_CONFIG (the run's config file), FLEXJOINT_LOCKSTEP (0/1),
+    /// FLEXJOINT_SENSOR_SUBSCRIBERS and FLEXJOINT_RUN_DIR in its environment and its output in
+    /// <run dir>/driver.log; without one it waits --driver-timeout seconds for a driver started
+    /// by hand (start it after launch says so).
+    #[arg(long)]
+    pub external_plant: bool,
+    /// With --external-plant and no driver command: how long to wait for the driver's first
+    /// sensor publisher [s].
+    #[arg(long, value_name = "S", default_value_t = 60.0, requires = "external_plant")]
+    pub driver_timeout: f64,
+    /// With --external-plant: the driver's command line, e.g.
+    /// `-- python3 examples/python/plant.py`.
+    #[arg(last = true, value_name = "DRIVER", requires = "external_plant")]
+    pub driver: Vec<String>,
+}
+
+/// The process that runs the joint: plant-sim, a driver launch started, or a driver started by
+/// hand that launch found by its sensor publisher.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum PlantRole {
+    PlantSim,
+    Driver,
+    ExternalPeer,
+}
+
+impl PlantRole {
+    fn name(self) -> &'static str {
+        match self {
+            PlantRole::PlantSim => "plant-sim",
+            PlantRole::Driver | PlantRole::ExternalPeer => "driver",
+        }
+    }
+}
+
+/// A driver started by hand, supervised through a pidfd of the process owning the sensor
+/// publisher: readable once it ended (a pidfd never names a reused pid).
+struct ExternalPeer {
+    who: String,
+    pidfd: i32,
+    gone: bool,
+}
+
+impl ExternalPeer {
+    fn open(name: &str, pid: u32) -> Result<Self> {
+        // SAFETY: pidfd_open takes a pid and flags; the result is a descriptor we own (or -1).
+        let fd = unsafe { libc::syscall(libc::SYS_pidfd_open, pid as libc::pid_t, 0) } as i32;
+        if fd < 0 {
+            bail!("cannot watch the driver {name} (pid {pid}): pidfd_open: {}", std::io::Error::last_os_error());
+        }
+        Ok(Self { who: format!("{name} (pid {pid})"), pidfd: fd, gone: false })
+    }
+    fn poll(&mut self) -> bool {
+        if !self.gone {
+            let mut p = libc::pollfd { fd: self.pidfd, events: libc::POLLIN, revents: 0 };
+            // SAFETY: one valid pollfd, no wait.
+            self.gone = unsafe { libc::poll(&mut p, 1, 0) } > 0;
+        }
+        self.gone
+    }
+}
+
+impl Drop for ExternalPeer {
+    fn drop(&mut self) {
+        // SAFETY: our descriptor, closed once.
+        unsafe { libc::close(self.pidfd) };
+    }
 }
 
 /// A supervised child process.
@@ -142,14 +213,22 @@ fn signal_name(s: i32) -> &'static str {
     }
 }
 
+/// Start one of the stack's roles: this executable, re-run with the role subcommand.
 fn spawn(role: &'static str, args: &[String], dir: &Path) -> Result<Supervised> {
+    let exe = std::env::current_exe().context("cannot find the flexjoint executable")?;
+    let mut cmd = Command::new(exe);
+    cmd.arg(role).args(args);
+    spawn_command(role, cmd, dir)
+}
+
+/// Start `cmd` as the supervised `role`: its own process group, output in `<dir>/<role>.log`,
+/// no stdin, and killed with the launcher.
+fn spawn_command(role: &'static str, mut cmd: Command, dir: &Path) -> Result<Supervised> {
     let log = std::fs::File::create(dir.join(format!("{role}.log")))
         .with_context(|| format!("cannot create {}/{role}.log", dir.display()))?;
-    let exe = std::env::current_exe().context("cannot find the flexjoint executable")?;
     // SAFETY: getpid is async-signal-safe.
     let launcher = unsafe { libc::getpid() };
-    let mut cmd = Command::new(exe);
-    cmd.arg(role).args(args).stdin(Stdio::null()).stdout(log.try_clone()?).stderr(log).process_group(0);
+    cmd.stdin(Stdio::null()).stdout(log.try_clone()?).stderr(log).process_group(0);
     // SAFETY: only async-signal-safe calls between fork and exec.
     unsafe {
         cmd.pre_exec(move || {
@@ -181,6 +260,16 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     if !(a.wait_remote >= 0.0 && a.wait_remote <= 3600.0) {
         return Err(super::UsageError(format!("--wait-remote must be 0 ..= 3600 s, not {}", a.wait_remote)).into());
     }
+    if !(a.driver_timeout > 0.0 && a.driver_timeout <= 3600.0) {
+        return Err(
+            super::UsageError(format!("--driver-timeout must be > 0 and <= 3600 s, not {}", a.driver_timeout)).into()
+        );
+    }
+    let plant_role = match (a.external_plant, a.driver.is_empty()) {
+        (false, _) => PlantRole::PlantSim,
+        (true, false) => PlantRole::Driver,
+        (true, true) => PlantRole::ExternalPeer,
+    };
     if a.wait_remote > 0.0 && a.zenoh.endpoints(&cfg).is_empty() {
         return Err(
             super::UsageError("--wait-remote needs a bridge: --zenoh-listen or --zenoh-connect".to_owned()).into()
@@ -210,8 +299,13 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     let alive = instance.alive_stack_nodes()?;
     if alive > 0 {
         bail!(
-            "instance {:?} is in use: {alive} live process(es) of it are running; stop them or choose another --instance",
-            cfg.instance
+            "instance {:?} is in use: {alive} live process(es) of it are running; stop them or choose another --instance{}",
+            cfg.instance,
+            if a.external_plant {
+                " (with --external-plant, start the driver after launch: it waits for the stack)"
+            } else {
+                ""
+            }
         );
     }
     instance.remove_leftovers()?;
@@ -305,20 +399,51 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         }
     }
     let sensor_subscribers = if with_bridge && bridge_lost.is_none() { 3 } else { 2 };
-    // 2. Controller, 3. plant (which starts the scenario clock once all are connected).
+    // 2. Controller, 3. plant (which starts the scenario clock once all are connected) or driver.
+    let mut peer: Option<ExternalPeer> = None;
     if failure.is_none() {
         children.push(spawn("controller", &[common.clone(), out_args.clone(), lockstep.clone()].concat(), &dir)?);
-        children.push(spawn(
-            "plant-sim",
-            &[
-                common.clone(),
-                out_args.clone(),
-                lockstep.clone(),
-                vec!["--wait-subscribers".to_owned(), sensor_subscribers.to_string()],
-            ]
-            .concat(),
-            &dir,
-        )?);
+        match plant_role {
+            PlantRole::PlantSim => children.push(spawn(
+                "plant-sim",
+                &[
+                    common.clone(),
+                    out_args.clone(),
+                    lockstep.clone(),
+                    vec!["--wait-subscribers".to_owned(), sensor_subscribers.to_string()],
+                ]
+                .concat(),
+                &dir,
+            )?),
+            PlantRole::Driver => {
+                let mut cmd = Command::new(&a.driver[0]);
+                cmd.args(&a.driver[1..])
+                    .env("FLEXJOINT_INSTANCE", cfg.instance.to_string())
+                    .env("FLEXJOINT_CONFIG", &config_path)
+                    .env("FLEXJOINT_LOCKSTEP", if a.lockstep { "1" } else { "0" })
+                    .env("FLEXJOINT_SENSOR_SUBSCRIBERS", sensor_subscribers.to_string())
+                    .env("FLEXJOINT_RUN_DIR", &dir);
+                children.push(spawn_command("driver", cmd, &dir).with_context(|| {
+                    format!("the driver command {:?} (after --) could not be started", a.driver.join(" "))
+                })?);
+            }
+            PlantRole::ExternalPeer => {
+                errln!(
+                    "flexjoint launch: waiting up to {} s for an external driver on instance {:?} (docs/DRIVER.md), e.g. python3 examples/python/plant.py --instance {} --config {}",
+                    a.driver_timeout,
+                    cfg.instance,
+                    cfg.instance,
+                    config_path.display()
+                );
+                match wait_for_driver(&node, &sensor_svc, &mut children, Duration::from_secs_f64(a.driver_timeout)) {
+                    Ok(p) => {
+                        errln!("flexjoint launch: external driver {} connected", p.who);
+                        peer = Some(p);
+                    }
+                    Err(why) => failure = Some(why),
+                }
+            }
+        }
     }
 
     // Every child is started (with the full affinity mask): now the launcher moves to the logger's
@@ -342,6 +467,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     let mut last_status = Instant::now();
     let mut summary = None;
     let mut interrupted = None;
+    let mut plant_gone_at: Option<f64> = None;
     while failure.is_none() {
         while let Ok(Some(s)) = timing_sub.receive() {
             summary = Some(*s);
@@ -357,8 +483,13 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
             break;
         }
         // The plant ends the scenario; the controller follows; the logger waits for our signal.
-        let plant_done = children.iter().any(|c| c.role == "plant-sim" && c.status.is_some());
-        let mut all_roles_done = children.iter().any(|c| c.role == "plant-sim");
+        let plant = plant_role.name();
+        let peer_gone = peer.as_mut().is_some_and(|p| p.poll());
+        let plant_done = peer_gone || children.iter().any(|c| c.role == plant && c.status.is_some());
+        if plant_done && plant_gone_at.is_none() {
+            plant_gone_at = Some(started.elapsed().as_secs_f64());
+        }
+        let mut all_roles_done = peer_gone || children.iter().any(|c| c.role == plant);
         for c in children.iter_mut() {
             let st = c.poll();
             if c.role == "bridge" {
@@ -386,13 +517,29 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
                 continue;
             }
             match st {
+                // A controller that fails after the joint's process ended: that process ended the
+                // run without a SHUTDOWN sample (the controller says "plant silent").
+                Some(s)
+                    if !s.success() && c.role == "controller" && plant_role != PlantRole::PlantSim && plant_done =>
+                {
+                    failure = Some(format!(
+                        "the external driver{} ended at t = {:.1} s without a SHUTDOWN sample; the controller then failed: {}",
+                        peer.as_ref().map_or(String::new(), |p| format!(" {}", p.who)),
+                        plant_gone_at.unwrap_or_default(),
+                        describe(s)
+                    ))
+                }
                 Some(s) if !s.success() => failure = Some(format!("{} failed: {}", c.role, describe(s))),
                 Some(_) if c.role == "logger" => failure = Some("logger exited before the run ended".to_owned()),
                 Some(_) if c.role == "controller" && !plant_done => {
                     // A controller that ends cleanly while the plant still runs left the loop open.
                     std::thread::sleep(Duration::from_millis(300));
-                    if children.iter_mut().find(|c| c.role == "plant-sim").is_some_and(|p| p.poll().is_none()) {
-                        failure = Some("controller exited while the plant was still running".to_owned());
+                    let plant_runs = match peer.as_mut() {
+                        Some(p) => !p.poll(),
+                        None => children.iter_mut().find(|c| c.role == plant).is_some_and(|p| p.poll().is_none()),
+                    };
+                    if plant_runs {
+                        failure = Some(format!("controller exited while the {plant} was still running"));
                     }
                     break;
                 }
@@ -425,7 +572,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     }
     // Stop in order: controller, plant (their reports written), the bridge (which sends the end
     // of the run with those reports), then the logger after it drained.
-    for role in ["controller", "plant-sim", "bridge", "logger"] {
+    for role in ["controller", plant_role.name(), "bridge", "logger"] {
         if let Some(c) = children.iter_mut().find(|c| c.role == role) {
             c.stop(Duration::from_secs(match role {
                 "logger" => 15,
@@ -452,10 +599,19 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         }
         outcome.push((c.role, s));
     }
+    if let Some(p) = peer.as_mut() {
+        let state = if p.poll() { "ended (not launch's child: its exit status is its own)" } else { "still running" };
+        outcome.push(("driver", format!("external {}: {state}", p.who)));
+    }
     if let Some(sig) = interrupted {
         failure.get_or_insert(format!("interrupted by signal {sig}"));
     }
-    let mut report = super::launch_report::collect(&dir, &cfg, a.lockstep, &outcome, failure.as_deref());
+    let external = match plant_role {
+        PlantRole::PlantSim => None,
+        PlantRole::Driver => Some(a.driver.join(" ")),
+        PlantRole::ExternalPeer => Some(peer.as_ref().map_or("none connected".to_owned(), |p| p.who.clone())),
+    };
+    let mut report = super::launch_report::collect(&dir, &cfg, a.lockstep, &outcome, failure.as_deref(), external);
     report.logger_lost = logger_lost;
     report.bridge_lost = bridge_lost;
     if a.json {
@@ -481,6 +637,40 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         errln!("flexjoint launch: {}", v.summary());
     }
     Ok(ExitCode::from(v.verdict.exit_code()))
+}
+
+/// Wait for a driver started by hand: the first publisher of the sensor topic, then watch the
+/// process that owns it. The stack's processes started so far must stay alive meanwhile.
+fn wait_for_driver(
+    node: &services::StackNode,
+    sensor_svc: &services::PubSub<flexjoint_common::samples::JointSensorSample>,
+    children: &mut [Supervised],
+    timeout: Duration,
+) -> std::result::Result<ExternalPeer, String> {
+    let t = Instant::now();
+    loop {
+        if let Some(sig) = signals::termination_requested() {
+            return Err(format!("interrupted by signal {sig} while waiting for the driver"));
+        }
+        for c in children.iter_mut() {
+            if let Some(s) = c.poll() {
+                return Err(format!("{} ended while launch waited for the driver: {}", c.role, describe(s)));
+            }
+        }
+        if let Some((name, pid)) = services::publisher_processes(node, sensor_svc).into_iter().next() {
+            let Some(pid) = pid else {
+                return Err(format!("the driver's node {name} publishes sensor samples but its pid is unknown"));
+            };
+            return ExternalPeer::open(&name, pid).map_err(|e| e.to_string());
+        }
+        if t.elapsed() > timeout {
+            return Err(format!(
+                "no external driver published sensor samples within {} s (--driver-timeout); start it after launch (docs/DRIVER.md)",
+                timeout.as_secs_f64()
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }
 
 /// A run directory holds one run: one that is not empty is refused (a previous run's MCAP would be

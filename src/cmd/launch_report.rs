@@ -74,6 +74,11 @@ pub struct LaunchReport {
     pub delay_margin_us: Option<f64>,
     /// With `--keep-running-without-logger`: how and when the logger died (the run went on).
     pub logger_lost: Option<String>,
+    /// With `--external-plant`: the driver that ran the joint (its command, or the process found
+    /// by its sensor publisher); then there is no plant report and no loop delay measured by the
+    /// stack (docs/DRIVER.md).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub external_driver: Option<String>,
     /// With `--zenoh-listen`/`--zenoh-connect`: the Zenoh bridge's report (null without a bridge).
     #[serde(default)]
     pub bridge: Option<BridgeReport>,
@@ -115,28 +120,30 @@ impl Reports {
 /// (`failure`: a process the supervisor saw fail). The logger's lost samples count when it wrote
 /// its report (a logger that died is `launch`'s failure, or, with
 /// `--keep-running-without-logger`, its warning).
-fn judge_reports(r: &Reports, cfg: &Config, lockstep: bool, failure: Option<&str>) -> Judgement {
+fn judge_reports(r: &Reports, cfg: &Config, lockstep: bool, failure: Option<&str>, plant_expected: bool) -> Judgement {
     judge(&Evidence {
         mode: Some(RunMode::of(lockstep)),
         controller: r.controller.as_ref(),
         plant: r.plant.as_ref(),
-        plant_expected: true,
+        plant_expected,
         lost: r.logger.as_ref().map(|l| l.logged.lost()).unwrap_or_default(),
         failure: failure.map(str::to_owned),
         ..flexjoint_sim::verdict::evidence(cfg)
     })
 }
 
-/// Assemble the report.
+/// Assemble the report; `external_driver`: the driver that ran the joint instead of plant-sim
+/// (then no plant report is expected).
 pub fn collect(
     dir: &Path,
     cfg: &Config,
     lockstep: bool,
     outcome: &[(&'static str, String)],
     failure: Option<&str>,
+    external_driver: Option<String>,
 ) -> LaunchReport {
     let reports = Reports::read(dir);
-    let verdict = judge_reports(&reports, cfg, lockstep, failure);
+    let verdict = judge_reports(&reports, cfg, lockstep, failure, external_driver.is_none());
     let failed = verdict.findings.iter().find(|f| f.verdict == Verdict::Failed);
     let failure = failure.map(str::to_owned).or_else(|| failed.map(|f| f.reason.clone()));
     let mut rt = BTreeMap::new();
@@ -182,6 +189,7 @@ pub fn collect(
         // The smallest over the joints' loops (the paper's joint: its own).
         delay_margin_us: flexjoint_sim::analysis::stack_delay_margin_s(cfg).map(|d| d * 1e6),
         logger_lost: None,
+        external_driver,
         bridge: reports.bridge,
         bridge_lost: None,
         unreadable_reports: reports.unreadable,
@@ -271,6 +279,9 @@ pub fn print(r: &LaunchReport) {
             "cycles {}, commands {}, missed periods {}, overruns {}, late samples {}, cycles without a new sample {}\n",
             c.cycles, c.commands, c.missed_periods, c.overruns, c.late_samples, c.cycles_without_new_sample
         );
+    }
+    if let (None, Some(d)) = (&r.plant_timing, &r.external_driver) {
+        s += &format!("plant: no plant report: external driver ({d}); the loop delay is the driver's to measure\n");
     }
     if let Some(p) = &r.plant_timing {
         s += &format!(

@@ -113,6 +113,9 @@ pub fn run(a: ReportArgs) -> Result<ExitCode> {
     if let Some(c) = &r.controller_report {
         if c.mode == RunMode::RealTime {
             s += &super::launch_report::timing_table(&c.timing, r.plant_report.as_ref().map(|p| &p.timing));
+            if r.plant_report.is_none() {
+                s += "loop delay: not in the file: no plant report (an external driver ran the joint: the loop delay is the driver's to measure)\n";
+            }
         }
         s += &format!(
             "controller: {} cycles, missed periods {}, overruns {}; real-time settings: {}\n",

@@ -228,24 +228,34 @@ impl Watched {
 /// Python interpreter of the venv that holds the official `mcap` reader (target/py-mcap),
 /// created on first use from tests/requirements-mcap.txt (`.ci/run` creates it ahead).
 pub fn mcap_python() -> String {
+    venv_python("py-mcap", "tests/requirements-mcap.txt", "import mcap, mcap_ros2, mcap_protobuf")
+}
+
+/// Python interpreter of the venv that holds the official iceoryx2 bindings the example driver
+/// needs (target/py-iox), created on first use from examples/python/requirements.txt, as a
+/// driver author would (`.ci/run` creates it ahead).
+pub fn iceoryx2_python() -> String {
+    venv_python("py-iox", "examples/python/requirements.txt", "import iceoryx2")
+}
+
+/// The interpreter of `target/<venv>`, made on first use with `requirements` (relative to the
+/// repository) installed, unless `check` already imports there.
+fn venv_python(venv: &str, requirements: &str, check: &str) -> String {
     let root = env!("CARGO_MANIFEST_DIR");
-    let venv = format!("{root}/target/py-mcap");
+    let venv = format!("{root}/target/{venv}");
     let py = format!("{venv}/bin/python");
     static ONCE: std::sync::Mutex<()> = std::sync::Mutex::new(());
     let _guard = ONCE.lock().unwrap_or_else(|e| e.into_inner());
-    let have = Command::new(&py)
-        .args(["-c", "import mcap, mcap_ros2, mcap_protobuf"])
-        .output()
-        .is_ok_and(|o| o.status.success());
+    let have = Command::new(&py).args(["-c", check]).output().is_ok_and(|o| o.status.success());
     if !have {
         let made = Command::new("python3").args(["-m", "venv", &venv]).status().is_ok_and(|s| s.success())
             && Command::new(&py)
-                .args(["-m", "pip", "install", "-q", "-r", &format!("{root}/tests/requirements-mcap.txt")])
+                .args(["-m", "pip", "install", "-q", "-r", &format!("{root}/{requirements}")])
                 .status()
                 .is_ok_and(|s| s.success());
         assert!(
             made,
-            "cannot set up the Python mcap reader in {venv}: run `python3 -m venv {venv} && {py} -m pip install -r tests/requirements-mcap.txt`"
+            "cannot set up the Python venv {venv}: run `python3 -m venv {venv} && {py} -m pip install -r {requirements}`"
         );
     }
     py
