@@ -151,13 +151,15 @@ print(json.dumps({
     assert!(String::from_utf8_lossy(&out.stderr).contains("tau_nm: ctypes puts it at 40, the stack at 48"));
 }
 
-fn launch_with_python_driver(inst: &TestInstance, extra: &[&str]) -> std::process::Output {
+/// `launch --external-plant [launch_args] -- python plant.py [driver_args]`.
+fn launch_with_python_driver(inst: &TestInstance, launch_args: &[&str], driver_args: &[&str]) -> std::process::Output {
     let py = iceoryx2_python();
     let out_dir = inst.path("run");
     let mut args = vec!["launch", "--instance", &inst.name, "--out", &out_dir, "--external-plant"];
-    args.extend_from_slice(extra);
+    args.extend_from_slice(launch_args);
     let plant = format!("{ROOT}/{PLANT_PY}");
     args.extend_from_slice(&["--", &py, &plant]);
+    args.extend_from_slice(driver_args);
     flexjoint(&args)
 }
 
@@ -172,35 +174,81 @@ fn whole_topic(check: &serde_json::Value, topic: &str) -> u64 {
     n
 }
 
-/// `launch --external-plant -- python plant.py`: the Python driver runs the joint in real time;
-/// the run ends on its SHUTDOWN, the record is whole, the report says whose joint it was, and the
-/// controller's gains track on it. No file of the instance is left.
+/// `launch --external-plant -- python plant.py` for 5 s in real time: the run ends on the driver's
+/// SHUTDOWN, no sample refused, no sequence gap, the record whole, the loop delay reported (from
+/// the driver's own report), the shipped gains track on the Python joint, no file left.
 #[test]
 fn the_python_driver_runs_the_joint_under_launch_in_real_time() {
     let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     let inst = TestInstance::new("py_rt");
-    let out = launch_with_python_driver(&inst, &["--duration", "2"]);
+    let out = launch_with_python_driver(&inst, &["--duration", "5"], &[]);
     ran(&out, "launch --external-plant -- python plant.py");
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(text.contains("plant: no plant report: external driver ("), "{text}");
+    assert!(text.contains("plant (external driver "), "{text}");
     assert!(text.contains("process driver: exit code 0"), "{text}");
-    let log = std::fs::read_to_string(inst.path("run/driver.log")).unwrap();
-    assert!(log.contains("real-time run ended (rc 0)"), "{log}");
-    let samples = number_after(&log, "(rc 0): ");
-    // Its count holds the final SHUTDOWN sample: 2001 in 2 s at 1 kHz, fewer by any missed tick.
-    assert!((1980..=2001).contains(&samples), "{samples} samples in 2 s at 1 kHz:\n{log}");
-
-    let check = mcap_check(&inst.path("run/flexjoint.mcap"), &[]);
-    assert_eq!(whole_topic(&check, "/joint/sensor"), samples, "every sample the driver sent");
-    assert_eq!(whole_topic(&check, "/plant/truth"), samples);
-    let ctrl = read_json(&inst.path("run/controller_report.json"));
-    assert_eq!(whole_topic(&check, "/motor/command"), ctrl["commands"].as_u64().unwrap());
+    assert!(
+        text.contains("loop delay (plant)") && text.contains("loop delay: worst "),
+        "no loop delay reported:\n{text}"
+    );
     // The shipped gains track on the Python joint as on simulate's: the verdict's tracking rule
     // (rms e within 1.25 x simulate's + 0.1 Nm) and saturation rule hold. A driver that applied
     // the commands a period late breaks both (the loop's delay margin is 0.86 ms).
-    for rule in ["tracking:", "saturation:", "stale_sensor:"] {
+    for rule in ["tracking:", "saturation:", "stale_sensor:", "watchdog:"] {
         assert!(!text.contains(rule), "{rule} broken on the Python joint:\n{text}");
     }
+    assert_driver_run_is_whole(&inst, "real-time");
+}
+
+/// The same in lockstep under launch: OK, every sample in step, the record whole.
+#[test]
+fn the_python_driver_runs_the_joint_under_launch_in_lockstep() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("py_ls_launch");
+    let out = launch_with_python_driver(&inst, &["--lockstep", "--duration", "2"], &[]);
+    ok(&out, "launch --lockstep --external-plant -- python plant.py");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("result: OK"), "{text}");
+    let (ctrl, _) = assert_driver_run_is_whole(&inst, "lockstep");
+    assert_eq!(ctrl["commands"].as_u64(), Some(2000), "one command per sample in lockstep");
+}
+
+/// The driver's run and its record: its report read, no refused sample, no gap, every sample and
+/// command in the MCAP (official reader), nothing of the instance left. Returns the controller's
+/// and the driver's reports.
+fn assert_driver_run_is_whole(inst: &TestInstance, mode: &str) -> (serde_json::Value, serde_json::Value) {
+    let log = std::fs::read_to_string(inst.path("run/driver.log")).unwrap();
+    assert!(log.contains(&format!("{mode} run ended (rc 0)")), "{log}");
+    let driver = read_json(&inst.path("run/plant_report.json"));
+    let ctrl = read_json(&inst.path("run/controller_report.json"));
+    assert_eq!(driver["mode"], mode);
+    assert_eq!(driver["end"], "scenario_complete", "the driver ends the scenario, as plant-sim does");
+    assert_eq!(driver["commands_rejected"], 0, "{driver:#}");
+    assert_eq!(ctrl["rejected_samples"], 0, "{ctrl:#}");
+    assert_eq!(ctrl["sensor_seq_gaps"], 0, "{ctrl:#}");
+    let samples = driver["samples_published"].as_u64().unwrap();
+    let check = mcap_check(&inst.path("run/flexjoint.mcap"), &[]);
+    assert_eq!(whole_topic(&check, "/joint/sensor"), samples, "every sample the driver sent, the SHUTDOWN one too");
+    assert_eq!(whole_topic(&check, "/plant/truth"), samples);
+    assert_eq!(whole_topic(&check, "/motor/command"), ctrl["commands"].as_u64().unwrap());
+    if mode == "real-time" {
+        assert!(driver["loop_delay"]["count"].as_u64().unwrap() > 0, "{driver:#}");
+    }
+    inst.assert_clean_after_run();
+    (ctrl, driver)
+}
+
+/// A driver that ends without its SHUTDOWN sample breaks the duty: the controller waits for the
+/// plant's silence bound, launch names the driver and the missing sample, and the MCAP is finished.
+#[test]
+fn a_driver_that_ends_without_shutdown_is_named_and_the_record_finished() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("py_noshut");
+    let out = launch_with_python_driver(&inst, &["--duration", "1"], &["--skip-shutdown"]);
+    assert_eq!(out.status.code(), Some(1), "{}", String::from_utf8_lossy(&out.stderr));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("the external driver ended at t = ") && err.contains("without a SHUTDOWN sample"), "{err}");
+    let check = mcap_check(&inst.path("run/flexjoint.mcap"), &[]);
+    assert!(whole_topic(&check, "/joint/sensor") >= 990, "{check:#}");
     inst.assert_clean_after_run();
 }
 

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import json
 import math
 import os
 import signal
@@ -161,8 +162,16 @@ class Driver:
         self.cmd_delay_ns = 0
         self.stamps = {}  # seq -> stamp of the last samples, for the loop delay
         self.loop_delays = []
+        self.tick_latencies = []
+        self.publish_latencies = []  # tick -> sample sent [ns]
+        self.watchdog_trips = 0
+        self.watchdog_since = None  # tick the watchdog fired at, while it holds
+        self.longest_watchdog_ticks = 0
+        self.max_abs_tau_m = 0.0
+        self.end = "scenario_complete"
         self.counts = {"samples": 0, "commands_applied": 0, "commands_rejected": 0, "missed_ticks": 0, "late_publish": 0}
         self.shutdown_asked = False
+        self.skip_shutdown = False
 
     def sample(self, stamp_ns: int, extra_status: int = 0):
         x = self.x
@@ -203,6 +212,7 @@ class Driver:
             self.status &= ~fj.JointSensorSample.COMMAND_REJECTED
             stale = c.flags & fj.MotorCommand.STALE_SENSOR
             self.tau_m = 0.0 if stale else max(-self.joint.tau_limit, min(self.joint.tau_limit, tau))
+            self.max_abs_tau_m = max(self.max_abs_tau_m, abs(self.tau_m))
             self.cmd_seq = c.seq
             if c.sensor_seq in self.stamps:
                 self.cmd_delay_ns = max(0, arrival_ns - self.stamps[c.sensor_seq])
@@ -212,6 +222,9 @@ class Driver:
             self.counts["commands_applied"] += 1
             self.last_command_tick = self.k
             self.status &= ~fj.JointSensorSample.WATCHDOG_SAFE_TORQUE
+            if self.watchdog_since is not None:
+                self.longest_watchdog_ticks = max(self.longest_watchdog_ticks, self.k - self.watchdog_since)
+                self.watchdog_since = None
         return applied
 
     def watchdog(self) -> None:
@@ -219,6 +232,41 @@ class Driver:
         if self.k - self.last_command_tick > self.watchdog_periods:
             self.tau_m = 0.0
             self.status |= fj.JointSensorSample.WATCHDOG_SAFE_TORQUE
+            if self.watchdog_since is None:
+                self.watchdog_trips += 1
+                self.watchdog_since = self.k
+
+    def note_end(self) -> None:
+        """Why the run ends, as plant-sim's report says it (`PlantEnd`)."""
+        if "safety_stop" in self.end:
+            return
+        if stop_signal is not None:
+            self.end = {"signal": stop_signal}
+        elif self.shutdown_asked:
+            self.end = "controller_shutdown"
+
+    def report(self, mode: str, rt: dict) -> dict:
+        """The run's report in plant-sim's schema (`plant_report.json`, docs/DRIVER.md): launch
+        reads it from the run directory, with the loop delay the stack cannot measure itself."""
+        c = self.counts
+        return {
+            "mode": mode,
+            "samples_published": c["samples"],
+            "commands_applied": c["commands_applied"],
+            "commands_rejected": c["commands_rejected"],
+            "publish_failures": 0,
+            "missed_ticks": c["missed_ticks"],
+            "command_seq_gaps": 0,
+            "loop_delay": percentiles(self.loop_delays if mode == "real-time" else []),
+            "end": self.end,
+            # The Python bindings cannot tell publishers apart (no list_publishers): not counted.
+            "commands_from_second_publisher": 0,
+            "watchdog_trips": self.watchdog_trips,
+            "longest_watchdog_safe_torque_ms": self.longest_watchdog_ticks * self.period_s * 1e3,
+            "max_abs_applied_torque_nm": self.max_abs_tau_m,
+            "tick_latency": percentiles(self.tick_latencies),
+            **rt,
+        }
 
     def safety_stop(self) -> bool:
         """Beyond a safety limit (or non-finite): zero torque, SAFETY_STOP on the last sample, exit 1."""
@@ -227,6 +275,7 @@ class Driver:
             return False
         self.status |= fj.JointSensorSample.SAFETY_STOP
         self.tau_m = 0.0
+        self.end = {"safety_stop": f"link state beyond its limits: q {x[0]} rad, q' {x[1]} rad/s"}
         print(f"plant.py: SAFETY STOP at t = {self.k * self.period_s:.3f} s: q {x[0]} rad, q' {x[1]} rad/s", file=sys.stderr)
         return True
 
@@ -241,6 +290,7 @@ class Driver:
         while True:
             sleep_until(tick)
             late = now_ns() - tick
+            self.tick_latencies.append(max(0, late))
             if late >= T:  # woke too late for whole ticks: integrate through them, count them
                 skipped = late // T
                 self.x = self.joint.advance(self.x, self.k * self.period_s, skipped * self.period_s, self.tau_m)
@@ -249,8 +299,13 @@ class Driver:
                 self.counts["missed_ticks"] += skipped
             stop = self.safety_stop()
             end = stop or self.k >= ticks or stop_signal is not None or self.shutdown_asked
+            self.note_end()
+            if end and self.skip_shutdown:
+                return 0  # the fault this option stands for: gone without the SHUTDOWN sample
             self.publish(tick, fj.JointSensorSample.SHUTDOWN if end else 0)
-            if now_ns() - tick > phase_ns:
+            sent = now_ns() - tick
+            self.publish_latencies.append(sent)
+            if sent > phase_ns:
                 self.counts["late_publish"] += 1
             if end:
                 return 1 if stop else 0
@@ -288,6 +343,9 @@ class Driver:
         while True:
             stop = self.safety_stop()
             end = stop or self.k >= ticks or stop_signal is not None or self.shutdown_asked
+            self.note_end()
+            if end and self.skip_shutdown:
+                return 0
             self.publish(now_ns(), fj.JointSensorSample.SHUTDOWN if end else 0)
             if end:
                 return 1 if stop else 0
@@ -312,27 +370,42 @@ def fj_duration(ns: int):
     return iox2.Duration.from_nanos(int(ns))
 
 
-def real_time_settings(cfg: dict) -> list[str]:
-    """Pin to `realtime.plant_cpu` at SCHED_FIFO `realtime.plant_priority`; every refusal returned."""
-    refused = []
+def real_time_settings(cfg: dict, wanted: bool) -> dict:
+    """Pin to `realtime.plant_cpu` at SCHED_FIFO `realtime.plant_priority` (if `wanted`); what
+    was obtained and refused, in the report's `RtSettings` keys. Memory is not locked (Python
+    allocates as it runs) and no CPU latency request is held."""
     rt = cfg["realtime"]
-    try:
-        os.sched_setaffinity(0, {rt["plant_cpu"]})
-    except OSError as e:
-        refused.append(f"pinning to CPU {rt['plant_cpu']} refused: {e}")
-    if rt["plant_priority"] > 0:
+    got = {"rt": "", "fifo": False, "pinned": False, "memory_locked": False,
+           "cpu_latency": {"requested_us": None, "held": False, "effective_us": None}, "rt_refusals": []}
+    words = []
+    if wanted and rt["plant_priority"] > 0:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt["plant_priority"]))
+            got["fifo"] = True
+            words.append(f"SCHED_FIFO {rt['plant_priority']}")
         except OSError as e:
-            refused.append(f"SCHED_FIFO {rt['plant_priority']} refused: {e}")
-    return refused
+            got["rt_refusals"].append(f"SCHED_FIFO {rt['plant_priority']} refused: {e}")
+    if wanted:
+        try:
+            os.sched_setaffinity(0, {rt["plant_cpu"]})
+            got["pinned"] = True
+            words.append(f"pinned to CPU {rt['plant_cpu']}")
+        except OSError as e:
+            got["rt_refusals"].append(f"pinning to CPU {rt['plant_cpu']} refused: {e}")
+    got["rt"] = ", ".join(words + ["memory not locked (Python)"]) if wanted else "no real-time settings"
+    return got
 
 
-def percentile(values: list[int], p: float) -> float:
-    if not values:
-        return float("nan")
+def percentiles(values: list[int]) -> dict:
+    """count, min, p50 ... p99.99, max [ns] (nearest rank), the report's `Percentiles`."""
     s = sorted(values)
-    return s[min(len(s) - 1, int(p / 100.0 * len(s)))]
+    if not s:
+        return {k: 0 for k in ("count", "min_ns", "p50_ns", "p90_ns", "p99_ns", "p999_ns", "p9999_ns", "max_ns")}
+    at = lambda q: int(s[min(len(s) - 1, math.ceil(q * len(s)) - 1)])  # noqa: E731
+    return {
+        "count": len(s), "min_ns": int(s[0]), "p50_ns": at(0.5), "p90_ns": at(0.9), "p99_ns": at(0.99),
+        "p999_ns": at(0.999), "p9999_ns": at(0.9999), "max_ns": int(s[-1]),
+    }
 
 
 def main() -> int:
@@ -354,6 +427,16 @@ def main() -> int:
     ap.add_argument("--duration", type=float, help="seconds to run [default: scenario.duration_s]")
     ap.add_argument("--connect-timeout", type=float, default=30.0, help="seconds to wait for the stack [default: %(default)s]")
     ap.add_argument("--no-rt", action="store_true", help="do not ask for CPU pinning and SCHED_FIFO")
+    ap.add_argument(
+        "--report",
+        default=os.path.join(env["FLEXJOINT_RUN_DIR"], "plant_report.json") if env.get("FLEXJOINT_RUN_DIR") else None,
+        help="write the run's report (plant-sim's schema) here [default: <FLEXJOINT_RUN_DIR>/plant_report.json, else none]",
+    )
+    ap.add_argument(
+        "--skip-shutdown",
+        action="store_true",
+        help="a fault for tests: end without the final SHUTDOWN sample (the stack must say so)",
+    )
     a = ap.parse_args()
 
     try:
@@ -392,23 +475,29 @@ def main() -> int:
                 return 1
             time.sleep(0.005)
         ports.connect()
-        if not a.lockstep and not a.no_rt:
-            for r in real_time_settings(cfg):
-                print(f"plant.py: WARNING: {r}; timing figures of this run are not real-time figures", file=sys.stderr)
+        rt = real_time_settings(cfg, not a.lockstep and not a.no_rt)
+        if a.lockstep:
+            rt["rt"] = "lockstep (no real-time settings)"
+        for r in rt["rt_refusals"]:
+            print(f"plant.py: WARNING: {r}; timing figures of this run are not real-time figures", file=sys.stderr)
         driver = Driver(cfg, ports, FlexibleJoint(cfg))
+        driver.skip_shutdown = a.skip_shutdown
         mode = "lockstep" if a.lockstep else "real-time"
         print(f"plant.py: {mode} run of instance {instance!r} for {duration} s started", flush=True)
         rc = driver.run_lockstep(duration, a.connect_timeout) if a.lockstep else driver.run_real_time(duration)
         c = driver.counts
-        d = driver.loop_delays
+        report = driver.report(mode, rt)
+        us = lambda p: f"p50 {p['p50_ns'] / 1e3:.1f} us, p99 {p['p99_ns'] / 1e3:.1f} us, max {p['max_ns'] / 1e3:.1f} us"  # noqa: E731
         print(
             f"plant.py: {mode} run ended (rc {rc}): {c['samples']} samples, {c['commands_applied']} commands applied, "
             f"{c['commands_rejected']} rejected, {c['missed_ticks']} missed ticks, {c['late_publish']} published after "
-            f"the controller's phase offset; loop delay p50 {percentile(d, 50) / 1e3:.1f} us, p99 "
-            f"{percentile(d, 99) / 1e3:.1f} us, p99.9 {percentile(d, 99.9) / 1e3:.1f} us, max "
-            f"{(max(d) if d else float('nan')) / 1e3:.1f} us",
+            f"the controller's phase offset; loop delay {us(report['loop_delay'])}; tick latency "
+            f"{us(report['tick_latency'])}; publish latency after the tick {us(percentiles(driver.publish_latencies))}",
             flush=True,
         )
+        if a.report:
+            with open(a.report, "w") as f:
+                json.dump(report, f, indent=2)
         return rc
     finally:
         ports.close()

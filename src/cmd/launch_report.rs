@@ -151,7 +151,8 @@ pub fn collect(
         rt.insert("controller".to_owned(), c.rt.clone());
     }
     if let Some(p) = &reports.plant {
-        rt.insert("plant-sim".to_owned(), p.rt.clone());
+        let role = if external_driver.is_some() { "driver" } else { "plant-sim" };
+        rt.insert(role.to_owned(), p.rt.clone());
     }
     let mut hgrm_files: Vec<String> = std::fs::read_dir(dir)
         .map(|d| {
@@ -281,11 +282,14 @@ pub fn print(r: &LaunchReport) {
         );
     }
     if let (None, Some(d)) = (&r.plant_timing, &r.external_driver) {
-        s += &format!("plant: no plant report: external driver ({d}); the loop delay is the driver's to measure\n");
+        s += &format!(
+            "plant: no plant report: external driver ({d}); it wrote no plant_report.json, so no loop delay was measured (docs/DRIVER.md)\n"
+        );
     }
     if let Some(p) = &r.plant_timing {
+        let whose = r.external_driver.as_ref().map_or(String::new(), |d| format!(" (external driver {d}: its report)"));
         s += &format!(
-            "plant: {} samples, {} commands applied, {} missed ticks\n",
+            "plant{whose}: {} samples, {} commands applied, {} missed ticks\n",
             p.samples_published, p.commands_applied, p.missed_ticks
         );
         if r.mode == RunMode::RealTime {
