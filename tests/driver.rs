@@ -287,6 +287,50 @@ fn the_python_driver_in_lockstep_is_simulates_joint() {
     }
 }
 
+/// The minimal Rust driver (examples/minimal_driver.rs), on the stack's public API around
+/// plant-sim's own model, runs an arm (two-link) under `launch --lockstep --external-plant`, and its
+/// joints' sensor record equals plant-sim's in the same run, bit for bit: plant-sim is a driver of
+/// the same contract.
+#[test]
+fn the_minimal_rust_driver_is_plant_sim_under_the_contract() {
+    let exe = std::env::current_exe().unwrap();
+    let example = exe.parent().unwrap().parent().unwrap().join("examples/minimal_driver");
+    if !example.exists() {
+        // `cargo test` builds the examples; `cargo test --test driver` alone does not.
+        let built = Command::new(env!("CARGO")).args(["build", "--example", "minimal_driver"]).status().unwrap();
+        assert!(built.success(), "cargo build --example minimal_driver failed");
+    }
+    let config = format!("{ROOT}/config/two-link.toml");
+    let series = "/joint/sensor.tau_nm,/joint/sensor.link_angle_rad,/motor/command.tau_m_nm";
+    let mut records = Vec::new();
+    for driver in [Some(example.display().to_string()), None] {
+        let inst = TestInstance::new(if driver.is_some() { "min_drv" } else { "min_ref" });
+        let run = inst.path("run");
+        let mut args = vec![
+            "launch",
+            "--config",
+            &config,
+            "--instance",
+            &inst.name,
+            "--out",
+            &run,
+            "--lockstep",
+            "--duration",
+            "1",
+        ];
+        if let Some(d) = &driver {
+            args.extend_from_slice(&["--external-plant", "--", d]);
+        }
+        let out = flexjoint(&args);
+        ok(&out, &format!("launch --lockstep with {}", driver.as_deref().unwrap_or("plant-sim")));
+        let check = mcap_check(&format!("{run}/flexjoint.mcap"), &["--series", series]);
+        assert_eq!(whole_topic(&check, "/joint/sensor"), 1001);
+        records.push(check["series"].clone());
+        inst.assert_clean_after_run();
+    }
+    assert!(records[0] == records[1], "the minimal driver's record differs from plant-sim's");
+}
+
 /// A driver that dies mid-run (SIGKILL) is named: by launch's own child status when launch
 /// started it; by its pid (found from its sensor publisher) when it was started by hand, which
 /// otherwise runs as the launched one does.

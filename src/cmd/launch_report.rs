@@ -282,8 +282,9 @@ pub fn print(r: &LaunchReport) {
         );
     }
     if let (None, Some(d)) = (&r.plant_timing, &r.external_driver) {
+        let delay = if r.mode == RunMode::RealTime { ", so no loop delay was measured" } else { "" };
         s += &format!(
-            "plant: no plant report: external driver ({d}); it wrote no plant_report.json, so no loop delay was measured (docs/DRIVER.md)\n"
+            "plant: no plant report: external driver ({d}); it wrote no plant_report.json{delay} (docs/DRIVER.md)\n"
         );
     }
     if let Some(p) = &r.plant_timing {
