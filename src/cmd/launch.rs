@@ -401,6 +401,8 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     let sensor_subscribers = if with_bridge && bridge_lost.is_none() { 3 } else { 2 };
     // 2. Controller, 3. plant (which starts the scenario clock once all are connected) or driver.
     let mut peer: Option<ExternalPeer> = None;
+    // A driver started by hand takes its time: the run's deadline counts from when it came.
+    let mut waited_for_driver = Duration::ZERO;
     if failure.is_none() {
         children.push(spawn("controller", &[common.clone(), out_args.clone(), lockstep.clone()].concat(), &dir)?);
         match plant_role {
@@ -435,7 +437,11 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
                     cfg.instance,
                     config_path.display()
                 );
-                match wait_for_driver(&node, &sensor_svc, &mut children, Duration::from_secs_f64(a.driver_timeout)) {
+                let t = Instant::now();
+                let found =
+                    wait_for_driver(&node, &sensor_svc, &mut children, Duration::from_secs_f64(a.driver_timeout));
+                waited_for_driver = t.elapsed();
+                match found {
                     Ok(p) => {
                         errln!("flexjoint launch: external driver {} connected", p.who);
                         peer = Some(p);
@@ -461,8 +467,10 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
     // Supervise.
     let duration = cfg.scenario.duration_s;
     // Real time: the scenario plus start-up; lockstep: at least 20x slower than simulate's speed.
-    let deadline =
-        Duration::from_secs_f64(a.wait_remote + if a.lockstep { 60.0 + duration * 2.0 } else { 40.0 + duration * 1.5 });
+    let deadline = waited_for_driver
+        + Duration::from_secs_f64(
+            a.wait_remote + if a.lockstep { 60.0 + duration * 2.0 } else { 40.0 + duration * 1.5 },
+        );
     let tty = std::io::stdout().is_terminal() && !a.json;
     let mut last_status = Instant::now();
     let mut summary = None;
