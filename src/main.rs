@@ -64,6 +64,11 @@ enum Command {
     /// Read a recorded run (its MCAP file or run directory): counts and gaps per channel, tracking
     /// metrics, the timing tables the processes attached; `--plot DIR` draws it as PNGs.
     Report(cmd::report::ReportArgs),
+    /// Run a recorded run's sensor samples through the controller again, in process: with the
+    /// run's own config every command must come out bit for bit as recorded (exit 0, else 1 and
+    /// the first cycle that differs); with --set/--config, the open-loop what-if, written beside
+    /// the recorded commands into a new MCAP (docs/REPLAY.md).
+    Replay(cmd::replay::ReplayArgs),
     /// Regenerate the paper's simulation section: Figs. 3 and 5-8 as PNGs (plus PD+DOB+FF) and a
     /// Markdown table of metrics and loop margins, for the Table 1 config and config/sea.toml.
     Reproduce(cmd::reproduce::ReproduceArgs),
@@ -119,6 +124,7 @@ fn main() -> ExitCode {
         Command::Contract(a) => cmd::contract::run(a),
         Command::Reproduce(a) => cmd::reproduce::run(a),
         Command::Report(a) => cmd::report::run(a),
+        Command::Replay(a) => cmd::replay::run(a),
         Command::Bench(c) => cmd::bench::run(c),
         Command::PlantSim(a) => cmd::roles::run_plant(a),
         Command::Controller(a) => cmd::roles::run_controller(a),

@@ -208,6 +208,11 @@ fn a_remote_logger_on_another_host_records_every_sample_and_the_same_metadata_as
         assert_eq!(t["published"], t["received"], "{topic}: {t}");
     }
     assert!(report["bridge_lost"].is_null(), "{report:#}");
+    // Issue #27: the run recorded over Zenoh replays bit for bit, like the local record.
+    let o = flexjoint(&["replay", "--json", &remote_mcap]);
+    let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(o.status.success() && v["equal"] == true && v["gap"].is_null(), "replay of the remote file: {v:#}");
+    assert_eq!(v["commands_compared"], v["cycles_recorded"], "{v:#}");
     let _ = std::fs::remove_dir_all(&out);
 }
 

@@ -19,4 +19,5 @@ pub mod foxglove_log;
 pub mod layout;
 pub mod reader;
 pub mod recorder;
+pub mod replay_file;
 pub mod schema;

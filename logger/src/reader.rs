@@ -145,7 +145,8 @@ pub fn resolve(path: &Path) -> PathBuf {
     if path.is_dir() { path.join(MCAP_FILE) } else { path.to_path_buf() }
 }
 
-fn decode<T: serde::de::DeserializeOwned>(data: &[u8]) -> Result<T, String> {
+/// Decode a flexjoint message of the record (CDR behind its header) as `T`.
+pub fn decode<T: serde::de::DeserializeOwned>(data: &[u8]) -> Result<T, String> {
     crate::schema::decode_cdr(data).map(|(_stamp, v)| v)
 }
 
@@ -284,57 +285,143 @@ fn sample_into<'a>(
     }
 }
 
-/// Read a run: the summary (from the end of the file), metadata and attachments (by their
-/// indexes), then every message once, from the file in pieces — never the whole file in memory.
-fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), ReadError> {
-    let path = resolve(path);
-    let name = path.display().to_string();
-    let (mut f, size) = open_file(&path, &name)?;
-    if size < 8 || read_at(&mut f, size, 0, 8, &name)? != mcap::MAGIC {
-        return Err(ReadError::NotMcap(name));
-    }
-    if size < 16 || read_at(&mut f, size, size - 8, 8, &name)? != mcap::MAGIC {
-        return Err(ReadError::NoSummary(name)); // a finished file ends with the magic too
-    }
-    let corrupt = |e: mcap::McapError| ReadError::Corrupt { path: name.clone(), detail: e.to_string() };
-    let io = |source| ReadError::Io { path: name.clone(), source };
-    let mut sr = mcap::sans_io::SummaryReader::new_with_options(
-        mcap::sans_io::SummaryReaderOptions::default()
-            .with_file_size(size)
-            .with_record_length_limit(MAX_CHUNK_BYTES as usize),
-    );
-    while let Some(event) = sr.next_event() {
-        match event.map_err(corrupt)? {
-            mcap::sans_io::SummaryReadEvent::ReadRequest(need) => {
-                let n = f.read(sr.insert(need)).map_err(io)?;
-                sr.notify_read(n);
-            }
-            mcap::sans_io::SummaryReadEvent::SeekRequest(to) => {
-                let pos = f.seek(to).map_err(io)?;
-                sr.notify_seeked(pos);
+/// A finished run file, opened for reading: its summary, metadata and attachments read (by their
+/// indexes), its run config parsed; the messages are read by [`RunFile::for_each_message`], from
+/// the file in pieces — never the whole file in memory. What `report` and `replay` read from.
+pub struct RunFile {
+    /// The file's name, for messages.
+    pub name: String,
+    f: File,
+    size: u64,
+    summary: mcap::Summary,
+    /// The metadata records by name.
+    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    /// The run's config (metadata `run_config`).
+    pub cfg: Config,
+    /// The attachments.
+    pub attachments: Vec<mcap::Attachment<'static>>,
+}
+
+impl RunFile {
+    /// Open the run at `path` (its `.mcap`, or its run directory).
+    pub fn open(path: &Path) -> Result<Self, ReadError> {
+        let path = resolve(path);
+        let name = path.display().to_string();
+        let (mut f, size) = open_file(&path, &name)?;
+        if size < 8 || read_at(&mut f, size, 0, 8, &name)? != mcap::MAGIC {
+            return Err(ReadError::NotMcap(name));
+        }
+        if size < 16 || read_at(&mut f, size, size - 8, 8, &name)? != mcap::MAGIC {
+            return Err(ReadError::NoSummary(name)); // a finished file ends with the magic too
+        }
+        let corrupt = |e: mcap::McapError| ReadError::Corrupt { path: name.clone(), detail: e.to_string() };
+        let io = |source| ReadError::Io { path: name.clone(), source };
+        let mut sr = mcap::sans_io::SummaryReader::new_with_options(
+            mcap::sans_io::SummaryReaderOptions::default()
+                .with_file_size(size)
+                .with_record_length_limit(MAX_CHUNK_BYTES as usize),
+        );
+        while let Some(event) = sr.next_event() {
+            match event.map_err(corrupt)? {
+                mcap::sans_io::SummaryReadEvent::ReadRequest(need) => {
+                    let n = f.read(sr.insert(need)).map_err(io)?;
+                    sr.notify_read(n);
+                }
+                mcap::sans_io::SummaryReadEvent::SeekRequest(to) => {
+                    let pos = f.seek(to).map_err(io)?;
+                    sr.notify_seeked(pos);
+                }
             }
         }
-    }
-    let summary = sr.finish().ok_or_else(|| ReadError::NoSummary(name.clone()))?;
+        let summary = sr.finish().ok_or_else(|| ReadError::NoSummary(name.clone()))?;
 
-    let mut metadata = BTreeMap::new();
-    for idx in &summary.metadata_indexes {
-        let region = read_at(&mut f, size, idx.offset, idx.length, &name)?;
-        let m = mcap::read::metadata(&region, &mcap::records::MetadataIndex { offset: 0, ..idx.clone() })
-            .map_err(corrupt)?;
-        metadata.insert(m.name, m.metadata);
+        let mut metadata = BTreeMap::new();
+        for idx in &summary.metadata_indexes {
+            let region = read_at(&mut f, size, idx.offset, idx.length, &name)?;
+            let m = mcap::read::metadata(&region, &mcap::records::MetadataIndex { offset: 0, ..idx.clone() })
+                .map_err(corrupt)?;
+            metadata.insert(m.name, m.metadata);
+        }
+        let toml = metadata
+            .get("run_config")
+            .and_then(|m| m.get("toml"))
+            .ok_or_else(|| ReadError::NotFlexjoint(name.clone()))?;
+        let cfg = Config::from_toml_str(toml, "run_config metadata").map_err(|e| ReadError::Corrupt {
+            path: name.clone(),
+            detail: format!("its run_config is invalid: {e}"),
+        })?;
+        let mut attachments = Vec::new();
+        for idx in &summary.attachment_indexes {
+            let region = read_at(&mut f, size, idx.offset, idx.length, &name)?;
+            let a = mcap::read::attachment(&region, &mcap::records::AttachmentIndex { offset: 0, ..idx.clone() })
+                .map_err(corrupt)?;
+            attachments.push(mcap::Attachment { data: std::borrow::Cow::Owned(a.data.into_owned()), ..a });
+        }
+        Ok(Self { name, f, size, summary, metadata, cfg, attachments })
     }
-    let toml =
-        metadata.get("run_config").and_then(|m| m.get("toml")).ok_or_else(|| ReadError::NotFlexjoint(name.clone()))?;
-    let cfg = Config::from_toml_str(toml, "run_config metadata")
-        .map_err(|e| ReadError::Corrupt { path: name.clone(), detail: format!("its run_config is invalid: {e}") })?;
 
+    /// The channels and schemas the file declares (by channel id).
+    pub fn channels(&self) -> &std::collections::HashMap<u16, std::sync::Arc<mcap::Channel<'static>>> {
+        &self.summary.channels
+    }
+
+    /// Every message, in file order: `visit(topic, header, data)`, data as recorded (CDR for
+    /// flexjoint's channels: [`decode`]).
+    pub fn for_each_message(
+        &mut self,
+        mut visit: impl FnMut(&str, &mcap::records::MessageHeader, &[u8]) -> Result<(), ReadError>,
+    ) -> Result<(), ReadError> {
+        let name = self.name.clone();
+        let corrupt = |e: mcap::McapError| ReadError::Corrupt { path: name.clone(), detail: e.to_string() };
+        let io = |source| ReadError::Io { path: name.clone(), source };
+        // The bounded reader: record and chunk lengths are capped and every chunk's CRC is checked
+        // before any record in it is parsed. With the default MessageStream, a corrupt length
+        // inside a chunk made the decompressor reserve an absurd buffer and abort the process
+        // (found by the fuzz test in tests/report.rs).
+        let opts = mcap::sans_io::LinearReaderOptions::default()
+            .with_record_length_limit(MAX_CHUNK_BYTES as usize)
+            .with_prevalidate_chunk_crcs(true);
+        let mut reader = mcap::sans_io::LinearReader::new_with_options(opts);
+        self.f.seek(SeekFrom::Start(0)).map_err(io)?;
+        let _ = self.size;
+        while let Some(event) = reader.next_event() {
+            let (opcode, data) = match event.map_err(corrupt)? {
+                mcap::sans_io::LinearReadEvent::ReadRequest(need) => {
+                    let n = self.f.read(reader.insert(need)).map_err(io)?;
+                    reader.notify_read(n);
+                    continue;
+                }
+                mcap::sans_io::LinearReadEvent::Record { data, opcode } => (opcode, data),
+            };
+            if opcode != mcap::records::op::MESSAGE {
+                continue;
+            }
+            let mcap::records::Record::Message { header, data } = mcap::parse_record(opcode, data).map_err(corrupt)?
+            else {
+                continue;
+            };
+            let Some(channel) = self.summary.channels.get(&header.channel_id) else {
+                return Err(ReadError::Corrupt {
+                    path: name.clone(),
+                    detail: format!(
+                        "a message refers to channel {} which the summary does not declare",
+                        header.channel_id
+                    ),
+                });
+            };
+            visit(&channel.topic, &header, &data)?;
+        }
+        Ok(())
+    }
+}
+
+/// Read a run: the summary, metadata and attachments ([`RunFile`]), then every message once.
+fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), ReadError> {
+    let mut file = RunFile::open(path)?;
+    let cfg = file.cfg.clone();
     let mut attachments = Vec::new();
     let (mut controller_report, mut plant_report) = (None, None);
-    for idx in &summary.attachment_indexes {
-        let region = read_at(&mut f, size, idx.offset, idx.length, &name)?;
-        let a = mcap::read::attachment(&region, &mcap::records::AttachmentIndex { offset: 0, ..idx.clone() })
-            .map_err(corrupt)?;
+    for a in &file.attachments {
         match a.name.as_str() {
             report::CONTROLLER_REPORT => controller_report = serde_json::from_slice(&a.data).ok(),
             report::PLANT_REPORT => plant_report = serde_json::from_slice(&a.data).ok(),
@@ -355,45 +442,9 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), Re
         (0..if controlled { joints } else { 0 }).map(|_| TrackingAccumulator::for_run(&cfg)).collect();
     let mut channels: BTreeMap<String, ChannelSummary> = BTreeMap::new();
     let mut undecodable = Vec::new();
-    // The bounded reader: record and chunk lengths are capped and every chunk's CRC is checked
-    // before any record in it is parsed. With the default MessageStream, a corrupt length inside a
-    // chunk made the decompressor reserve an absurd buffer and abort the process (found by the
-    // fuzz test in tests/report.rs).
-    let opts = mcap::sans_io::LinearReaderOptions::default()
-        .with_record_length_limit(MAX_CHUNK_BYTES as usize)
-        .with_prevalidate_chunk_crcs(true);
-    let mut reader = mcap::sans_io::LinearReader::new_with_options(opts);
-    f.seek(SeekFrom::Start(0)).map_err(io)?;
-    while let Some(event) = reader.next_event() {
-        let (opcode, data) = match event.map_err(corrupt)? {
-            mcap::sans_io::LinearReadEvent::ReadRequest(need) => {
-                let n = f.read(reader.insert(need)).map_err(io)?;
-                reader.notify_read(n);
-                continue;
-            }
-            mcap::sans_io::LinearReadEvent::Record { data, opcode } => (opcode, data),
-        };
-        if opcode != mcap::records::op::MESSAGE {
-            continue;
-        }
-        let mcap::records::Record::Message { header, data } = mcap::parse_record(opcode, data).map_err(corrupt)? else {
-            continue;
-        };
-        let topic = match summary.channels.get(&header.channel_id) {
-            Some(c) => c.topic.clone(),
-            None => {
-                return Err(ReadError::Corrupt {
-                    path: name.clone(),
-                    detail: format!(
-                        "a message refers to channel {} which the summary does not declare",
-                        header.channel_id
-                    ),
-                });
-            }
-        };
-        let (sequence, data) = (header.sequence, &data[..]);
-        let topic = &topic;
-        let c = channels.entry(topic.clone()).or_default();
+    file.for_each_message(|topic, header, data| {
+        let sequence = header.sequence;
+        let c = channels.entry(topic.to_owned()).or_default();
         if let Some(last) = c.last_seq {
             // Forward jumps are lost samples (mod 2^32); a jump backwards is a restarted publisher.
             let missing = sequence.wrapping_sub(last).wrapping_sub(1);
@@ -409,7 +460,7 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), Re
             c.undecodable += 1;
             if undecodable.len() < MAX_UNDECODABLE_LISTED {
                 undecodable.push(UndecodableMessage {
-                    topic: topic.clone(),
+                    topic: topic.to_owned(),
                     index,
                     sequence,
                     log_time_ns: header.log_time,
@@ -444,15 +495,17 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), Re
             bad(e);
         }
         join.emit(false, sample_into(want_trace, &mut accs, &mut trace));
-    }
+        Ok(())
+    })?;
     join.emit(true, sample_into(want_trace, &mut accs, &mut trace));
     // The /log channel's sequence numbers are the logger's own count; gaps are meaningless there.
     if let Some(c) = channels.get_mut(Topic::Log.channel()) {
         c.gaps = 0;
     }
     let joint_metrics: Vec<TrackingMetrics> = accs.iter().map(TrackingAccumulator::finish).collect();
+    let metadata = std::mem::take(&mut file.metadata);
     let run = RunSummary {
-        path: name,
+        path: file.name.clone(),
         joints,
         channels,
         // The joint the controller's own summary follows (`Config::summary_joint`).

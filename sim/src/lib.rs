@@ -21,6 +21,7 @@
 
 pub mod analysis;
 pub mod arm;
+pub mod replay;
 pub mod setup;
 pub mod verdict;
 

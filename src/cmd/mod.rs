@@ -16,6 +16,7 @@ pub mod launch_report;
 pub mod layout;
 pub mod live_addr;
 pub mod param;
+pub mod replay;
 pub mod report;
 pub mod reproduce;
 pub mod roles;
