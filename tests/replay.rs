@@ -154,6 +154,16 @@ fn a_replay_with_other_gains_writes_the_what_if_beside_the_run() {
         );
         assert_ne!(mine, first(&recorded[k]), "cycle {k}: Kp 1.5 sent the recorded command");
     }
+    // `report` reads the what-if as the run it is, and says what was replayed.
+    let rep = flexjoint(&["report", &out_dir]);
+    ok(&rep, "report on the what-if");
+    let text = String::from_utf8_lossy(&rep.stdout);
+    assert!(
+        text.contains("replay of ")
+            && text.contains("controller.kp = 1.5")
+            && text.contains("first differing command at cycle 0"),
+        "{text}"
+    );
     // A replay never overwrites a record.
     let o = flexjoint(&["replay", &run, "--set", "controller.kp=1.5", "--out", &out_dir]);
     assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));

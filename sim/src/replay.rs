@@ -87,7 +87,10 @@ pub struct Gap {
 /// The replay of a recording.
 #[derive(Debug)]
 pub struct Replay {
-    /// The replayed command and controller state of every reproducible cycle, in order.
+    /// Cycles replayed (every reproducible one).
+    pub replayed: u64,
+    /// The replayed command and controller state of every reproducible cycle, in order (kept only
+    /// when asked for: 3 KB a cycle).
     pub cycles: Vec<(MotorCommand, ControllerState)>,
     /// Commands compared with a recorded one (the others were not in the record).
     pub compared: u64,
@@ -150,8 +153,9 @@ fn same(a: &MotorCommand, b: &MotorCommand) -> bool {
 }
 
 /// Replay `rec` through the controller of `cfg` (the run's own config, or one with changed gains
-/// or mode), the run's live changes applied at their cycles on top of it.
-pub fn replay(cfg: &Config, rec: &mut Recording) -> Result<Replay, ReplayError> {
+/// or mode), the run's live changes applied at their cycles on top of it; `keep`: keep every
+/// replayed command and state in [`Replay::cycles`] (for a what-if record).
+pub fn replay(cfg: &Config, rec: &mut Recording, keep: bool) -> Result<Replay, ReplayError> {
     let mut cycle: ControlCycle = setup::control_cycle(cfg)?;
     rec.cycles.sort_by_key(|c| c.seq);
     rec.cycles.dedup_by_key(|c| c.seq);
@@ -163,7 +167,8 @@ pub fn replay(cfg: &Config, rec: &mut Recording) -> Result<Replay, ReplayError> 
     let mut next_change = 0;
     let mut running = cfg.clone();
     let mut out = Replay {
-        cycles: Vec::with_capacity(rec.cycles.len()),
+        replayed: 0,
+        cycles: Vec::with_capacity(if keep { rec.cycles.len() } else { 0 }),
         compared: 0,
         first_difference: None,
         differing: 0,
@@ -232,7 +237,10 @@ pub fn replay(cfg: &Config, rec: &mut Recording) -> Result<Replay, ReplayError> 
                 }
             }
         }
-        out.cycles.push((cmd, st));
+        out.replayed += 1;
+        if keep {
+            out.cycles.push((cmd, st));
+        }
     }
     Ok(out)
 }
@@ -291,7 +299,7 @@ mod tests {
     fn the_same_config_replays_every_command_bit_for_bit_stalls_and_live_changes_included() {
         let cfg = Config::default();
         let mut rec = recorded_run(&cfg);
-        let r = replay(&cfg, &mut rec).unwrap();
+        let r = replay(&cfg, &mut rec, true).unwrap();
         assert_eq!(r.cycles.len(), 100);
         assert_eq!(r.compared, 100);
         assert_eq!(r.first_difference, None);
@@ -304,7 +312,7 @@ mod tests {
         let mut rec = recorded_run(&cfg);
         let at = rec.parameters[0].applied_cycle;
         rec.parameters.clear();
-        let r = replay(&cfg, &mut rec).unwrap();
+        let r = replay(&cfg, &mut rec, true).unwrap();
         assert_eq!(r.first_difference.map(|d| d.cycle), Some(at), "the first cycle the change shaped");
     }
 
@@ -313,7 +321,7 @@ mod tests {
         let cfg = Config::default();
         let mut rec = recorded_run(&cfg);
         let (stiffer, _) = params::with_change(&cfg, "controller.kp", &params::ParamValue::Number(1.5)).unwrap();
-        let r = replay(&stiffer, &mut rec).unwrap();
+        let r = replay(&stiffer, &mut rec, false).unwrap();
         let d = r.first_difference.expect("other gains, other commands");
         assert_eq!(d.cycle, 0, "the step's error meets the other Kp at once");
         assert!(d.torque_nm() > 0.0);
@@ -325,7 +333,7 @@ mod tests {
         // A hole in the record: cycles 40..=44 lost.
         let mut rec = recorded_run(&cfg);
         rec.cycles.retain(|c| !(40..=44).contains(&c.seq));
-        let r = replay(&cfg, &mut rec).unwrap();
+        let r = replay(&cfg, &mut rec, true).unwrap();
         assert_eq!(r.cycles.len(), 40);
         assert_eq!(r.gap.map(|g| g.from_cycle), Some(40));
         assert_eq!(r.first_difference, None);

@@ -13,11 +13,11 @@ use anyhow::{Context, Result};
 use clap::Args;
 use flexjoint_common::config::Config;
 use flexjoint_common::params::{self, ParamValue};
-use flexjoint_common::samples::{ControllerState, JointSensorSample, MotorCommand, ParameterState, command_flags};
+use flexjoint_common::samples::{JointSensorSample, MotorCommand, ParameterState, command_flags};
 use flexjoint_logger::reader::{RunFile, decode};
 use flexjoint_logger::recorder::Topic;
 use flexjoint_logger::replay_file;
-use flexjoint_sim::replay::{Recording, Replay, replay};
+use flexjoint_sim::replay::{RecordedCycle, Recording, Replay, replay};
 use serde_json::json;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -81,6 +81,19 @@ fn replay_config(run: &Config, a: &ReplayArgs) -> Result<(Config, Vec<String>)> 
     Ok((cfg, changes))
 }
 
+/// The first fields of a `ControllerState`, in its declaration order (CDR decodes a prefix; the
+/// test below holds it to the struct).
+#[derive(serde::Deserialize)]
+struct StateHead {
+    seq: u64,
+    sensor_seq: u64,
+    stamp_ns: u64,
+    _joint_count: u64,
+    _wake_latency_ns: u64,
+    _exec_ns: u64,
+    flags: u64,
+}
+
 /// The recording's inputs, decoded from the file; (recording, undecodable messages).
 fn recording(file: &mut RunFile) -> Result<(Recording, u64)> {
     let mut rec = Recording::default();
@@ -94,8 +107,15 @@ fn recording(file: &mut RunFile) -> Result<(Recording, u64)> {
                 Err(_) => bad += 1,
             }
         } else if topic == Topic::ControllerState.channel() {
-            match decode::<ControllerState>(data) {
-                Ok(s) => rec.cycles.push((&s).into()),
+            // Only the head of the state: which cycle, which sample, its flags (2.6 KB less to
+            // decode per cycle).
+            match decode::<StateHead>(data) {
+                Ok(h) => rec.cycles.push(RecordedCycle {
+                    seq: h.seq,
+                    sensor_seq: h.sensor_seq,
+                    stamp_ns: h.stamp_ns,
+                    flags: h.flags,
+                }),
                 Err(_) => bad += 1,
             }
         } else if topic == Topic::Command.channel() {
@@ -124,7 +144,8 @@ pub fn run(a: ReplayArgs) -> Result<ExitCode> {
     let (mut rec, undecodable) = recording(&mut file)?;
     let read_s = read_at.elapsed().as_secs_f64();
     let what_if = !changes.is_empty();
-    let r: Replay = replay(&cfg, &mut rec).with_context(|| format!("cannot replay {}", file.name))?;
+    let keep = what_if || a.out.is_some();
+    let r: Replay = replay(&cfg, &mut rec, keep).with_context(|| format!("cannot replay {}", file.name))?;
     let recorded_cycles = rec.cycles.len() as u64;
     let replay_s = started.elapsed().as_secs_f64() - read_s;
 
@@ -150,7 +171,7 @@ pub fn run(a: ReplayArgs) -> Result<ExitCode> {
             ("source".to_owned(), file.name.clone()),
             ("changes".to_owned(), if changes.is_empty() { "none".to_owned() } else { changes.join("; ") }),
             ("config_toml".to_owned(), cfg.to_toml_string()),
-            ("cycles_replayed".to_owned(), r.cycles.len().to_string()),
+            ("cycles_replayed".to_owned(), r.replayed.to_string()),
             (
                 "first_difference_cycle".to_owned(),
                 r.first_difference.map_or("none".to_owned(), |d| d.cycle.to_string()),
@@ -179,7 +200,7 @@ pub fn run(a: ReplayArgs) -> Result<ExitCode> {
             "what_if": what_if,
             "changes": changes,
             "cycles_recorded": recorded_cycles,
-            "cycles_replayed": r.cycles.len(),
+            "cycles_replayed": r.replayed,
             "commands_compared": r.compared,
             "commands_differing": r.differing,
             "equal": equal,
@@ -197,7 +218,7 @@ pub fn run(a: ReplayArgs) -> Result<ExitCode> {
         let mut s = format!(
             "== replay of {}: {} of {} recorded cycles through {} ({} live change(s) at their cycles, {} stale-sensor cycle(s)); read {:.3} s, replayed {:.3} s\n",
             file.name,
-            r.cycles.len(),
+            r.replayed,
             recorded_cycles,
             if what_if {
                 format!("a changed controller ({})", changes.join("; "))
@@ -266,4 +287,29 @@ pub fn run(a: ReplayArgs) -> Result<ExitCode> {
         super::write_stdout(&s)?;
     }
     Ok(if (equal || what_if) && complete { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use flexjoint_common::samples::ControllerState;
+    use flexjoint_logger::schema::{Header, encode_cdr};
+
+    #[test]
+    fn the_state_head_is_the_head_of_a_recorded_controller_state() {
+        let st = ControllerState {
+            seq: 11,
+            sensor_seq: 7,
+            stamp_ns: 123,
+            joint_count: 1,
+            wake_latency_ns: 5,
+            exec_ns: 6,
+            flags: command_flags::STALE_SENSOR,
+            ..Default::default()
+        };
+        let mut buf = Vec::new();
+        encode_cdr(&Header::at(1), &st, &mut buf).unwrap();
+        let h: StateHead = decode(&buf).unwrap();
+        assert_eq!((h.seq, h.sensor_seq, h.stamp_ns, h.flags), (11, 7, 123, command_flags::STALE_SENSOR));
+    }
 }

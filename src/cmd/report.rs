@@ -126,6 +126,18 @@ pub fn run(a: ReportArgs) -> Result<ExitCode> {
         let period_s = run_config(&r)?.timing.period_s;
         s += &super::launch_report::host_text(&c.host_cpu, Some(&c.worst_wake), Some(&c.longest_stall), period_s);
     }
+    if let Some(m) = r.metadata.get(flexjoint_logger::replay_file::REPLAY_METADATA) {
+        let get = |k: &str| m.get(k).map_or("?", |v| v.as_str());
+        s += &format!(
+            "replay of {} ({}): {} cycles replayed, first differing command at cycle {}; the replayed series: {} and {} (open loop: the plant did not answer them)\n",
+            get("source"),
+            get("changes"),
+            get("cycles_replayed"),
+            get("first_difference_cycle"),
+            flexjoint_logger::replay_file::REPLAY_COMMAND,
+            flexjoint_logger::replay_file::REPLAY_STATE
+        );
+    }
     if let Some(rt) = r.metadata.get("host") {
         s += &format!(
             "host: {} ({}), kernel {}\n",
