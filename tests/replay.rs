@@ -154,6 +154,13 @@ fn a_replay_with_other_gains_writes_the_what_if_beside_the_run() {
         );
         assert_ne!(mine, first(&recorded[k]), "cycle {k}: Kp 1.5 sent the recorded command");
     }
+    // The layout beside it plots the replayed commands with the recorded ones.
+    let layout = read_json(&format!("{out_dir}/layout.json"));
+    let motor = layout["configById"]["Plot!motor"]["paths"].to_string();
+    assert!(
+        motor.contains("/replay/controller/state.tau_m_nm[0]") && motor.contains("/controller/state.tau_m_nm[0]"),
+        "{motor}"
+    );
     // `report` reads the what-if as the run it is, and says what was replayed.
     let rep = flexjoint(&["report", &out_dir]);
     ok(&rep, "report on the what-if");

@@ -169,6 +169,22 @@ pub fn layout(joint_names: &[String]) -> Value {
     })
 }
 
+/// The layout of a replay's what-if record (`flexjoint replay --set`): the run's [`layout`] with the
+/// replayed commands beside the recorded ones in the motor-torque plot, in a colour of their own.
+pub fn with_replay(joint_names: &[String]) -> Value {
+    let mut l = layout(joint_names);
+    let mut replayed = per_joint(joint_names, &[("/replay/controller/state.tau_m_nm", "tau_m replayed (what-if)")]);
+    for p in &mut replayed {
+        p["color"] = json!("#d62728");
+        p["lineSize"] = json!(1);
+    }
+    if let Some(paths) = l["configById"]["Plot!motor"]["paths"].as_array_mut() {
+        paths.extend(replayed);
+    }
+    l["configById"]["Plot!motor"]["title"] = json!("Motor torque: recorded vs replayed (open loop) [Nm]");
+    l
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -188,7 +204,11 @@ mod tests {
             (Some("/controller/state.tau_d_nm[0]"), Some("/controller/state.tau_nm[0]"))
         );
         assert_eq!(torque[0]["label"], "tau_d (desired)");
-        for l in [l, one] {
+        let replay = with_replay(&names);
+        let motor = replay["configById"]["Plot!motor"]["paths"].as_array().unwrap();
+        assert_eq!(motor.len(), 6, "the recorded pair per joint, then one replayed series per joint");
+        assert_eq!(motor[5]["value"], "/replay/controller/state.tau_m_nm[1]");
+        for l in [l, one, replay] {
             let tree = l["layout"].to_string();
             for id in l["configById"].as_object().unwrap().keys() {
                 assert!(tree.contains(&format!("\"{id}\"")), "{id} is not placed in the layout tree");

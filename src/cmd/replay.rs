@@ -178,6 +178,10 @@ pub fn run(a: ReplayArgs) -> Result<ExitCode> {
             ),
         ]);
         replay_file::write(&mut file, out, &r.cycles, meta)?;
+        let names = flexjoint_sim::setup::joint_names(&cfg)?;
+        let layout = serde_json::to_string_pretty(&flexjoint_logger::layout::with_replay(&names))? + "\n";
+        let layout_file = dir.join("layout.json");
+        std::fs::write(&layout_file, layout).with_context(|| format!("cannot write {}", layout_file.display()))?;
     }
 
     let equal = r.first_difference.is_none();
@@ -275,10 +279,11 @@ pub fn run(a: ReplayArgs) -> Result<ExitCode> {
         }
         if let Some(o) = &out_file {
             s += &format!(
-                "written {} (the run, plus {} and {}: open it in Foxglove with the run's layout)\n",
+                "written {} (the run, plus {} and {}); Foxglove: open it, then Import from file {} (the run's layout with the replayed series)\n",
                 o.display(),
                 replay_file::REPLAY_COMMAND,
-                replay_file::REPLAY_STATE
+                replay_file::REPLAY_STATE,
+                o.with_file_name("layout.json").display()
             );
         }
         if undecodable > 0 {
