@@ -46,6 +46,7 @@ use flexjoint_ipc::events::EventLog;
 use flexjoint_ipc::services::{self, Instance, IpcError, port_qos};
 use flexjoint_rt::runner::MonotonicClock;
 use flexjoint_rt::session::RtSession;
+use flexjoint_rt::wakeup::{LOCKSTEP_SPIN, spin_until};
 use flexjoint_sim::SetupError;
 use hdrhistogram::Histogram;
 use iceoryx2::port::listener::Listener;
@@ -343,6 +344,12 @@ impl ControllerIo for Ports {
         loans
     }
     fn wait_for_sensor(&self, timeout: Duration) {
+        // The plant answers within microseconds: poll for it (bounded) before the kernel's
+        // wake-up path; the event it also sent is then drained without a wait.
+        if spin_until(LOCKSTEP_SPIN, || self.sensor_sub.has_samples().unwrap_or(false)) {
+            let _ = self.listener.try_wait(|_| {});
+            return;
+        }
         let _ = self.listener.timed_wait(|_| {}, timeout);
     }
     #[inline]

@@ -49,7 +49,7 @@ use flexjoint_ipc::services::{self, Instance, IpcError, port_qos};
 use flexjoint_plant_sim::{CommandWatchdog, Plant, PlantModel};
 use flexjoint_rt::runner::{Clock, Grid, MonotonicClock};
 use flexjoint_rt::session::RtSession;
-use flexjoint_rt::wakeup::{PeriodicTimer, Wakeup, wait_tick_or_event};
+use flexjoint_rt::wakeup::{LOCKSTEP_SPIN, PeriodicTimer, Wakeup, spin_until, wait_tick_or_event};
 use flexjoint_sim::SetupError;
 use hdrhistogram::Histogram;
 use iceoryx2::port::listener::Listener;
@@ -383,6 +383,12 @@ impl PlantIo for Ports {
         self.failures.set(self.failures.get() + failed);
     }
     fn wait_for_command(&mut self, timeout: Duration) {
+        // The controller answers within microseconds: poll for it (bounded) before the kernel's
+        // wake-up path; the event it also sent is then drained without a wait.
+        if spin_until(LOCKSTEP_SPIN, || self.command_sub.has_samples().unwrap_or(false)) {
+            let _ = self.listener.try_wait(|_| {});
+            return;
+        }
         let _ = self.listener.timed_wait(|_| {}, timeout);
     }
     fn log_quiet(&mut self, level: LogLevel, text: &str) {

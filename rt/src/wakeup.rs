@@ -75,6 +75,29 @@ pub fn wait_tick_or_event(timer: &PeriodicTimer, event_fd: libc::c_int) -> Wakeu
     Wakeup { ticks, event: fds[1].revents & libc::POLLIN != 0 }
 }
 
+/// The lockstep hand-off's bounded spin: how long a lockstep process polls for its peer's answer
+/// before it falls back to the event wait. The event path costs a kernel wake-up, ~110 µs at p50
+/// on this VM against ~3.5 µs for a polled round trip (BENCHMARKS.md, "IPC round trip"); a peer's
+/// work per step is far shorter than the bound (the paper's joint: a few µs; the Panda's plant
+/// tick: 38 µs), so the spin nearly always ends with the answer, and a peer that is gone or slow
+/// costs at most this much CPU per wait before the process sleeps in the event wait.
+pub const LOCKSTEP_SPIN: std::time::Duration = std::time::Duration::from_micros(200);
+
+/// Poll `ready` until it holds or `bound` has passed, yielding the CPU between polls (a process
+/// that shares the CPU, the logger, runs meanwhile); whether it held. Allocation-free.
+pub fn spin_until(bound: std::time::Duration, mut ready: impl FnMut() -> bool) -> bool {
+    let start = std::time::Instant::now();
+    loop {
+        if ready() {
+            return true;
+        }
+        if start.elapsed() >= bound {
+            return false;
+        }
+        std::thread::yield_now();
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
