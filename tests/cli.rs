@@ -671,3 +671,18 @@ fn the_driver_contract_matches_the_rust_layouts_and_the_instance() {
     let (out, _) = text(&flexjoint(&["contract"]));
     assert!(out.contains("flexjoint::JointSensorSample_v2") && out.contains("publish within"), "{out}");
 }
+
+/// `bench lockstep` runs its three measurements and splits a period into compute and hand-off
+/// (the figures are BENCHMARKS.md's, taken on a quiet machine; here only that it runs and says so).
+#[test]
+fn bench_lockstep_splits_a_lockstep_period_into_compute_and_hand_off() {
+    let out = flexjoint(&["bench", "lockstep", "--seconds", "0.2", "--rounds", "1"]);
+    assert!(out.status.success(), "bench lockstep: {}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("medians: lockstep ") && text.contains("hand-off ") && text.contains("us a period"),
+        "{text}"
+    );
+    let bad = flexjoint(&["bench", "lockstep", "--seconds", "0"]);
+    assert_eq!(bad.status.code(), Some(2), "{}", String::from_utf8_lossy(&bad.stderr));
+}

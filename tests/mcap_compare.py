@@ -10,9 +10,12 @@ so must the metadata records: every record of the local file by name, with equal
 `logger_stats` (each recorder's own: only the per-channel counts of the 1 kHz topics are
 compared, and only without --joined-late) and, with --joined-late, `verdict` (each file's own:
 the late file's `record` finding for the samples it never had is allowed, nothing else).
+With --dropped JSON ({topic: n}, the bridge's own count of messages it dropped for the network
+while this remote was connected), a late joiner's record may miss up to n of the local messages of
+a topic after its first one, never reorder or alter one.
 Prints JSON {"channels": {topic: {"local": n, "remote": n, "first_remote_seq": s}}, "problems": [...]}
 and exits 1 if there is any problem.
-Usage: mcap_compare.py LOCAL.mcap REMOTE.mcap [--joined-late]
+Usage: mcap_compare.py LOCAL.mcap REMOTE.mcap [--joined-late [--dropped JSON]]
 """
 import json
 import sys
@@ -42,7 +45,21 @@ def load(path):
     return channels, messages, metadata, log_lines
 
 
-def main(local_path, remote_path, joined_late):
+def missing_from(local, remote):
+    """How many of `local` are missing in `remote`, if `remote` is `local` with some left out (in
+    order, unaltered); else None."""
+    i = 0
+    for m in remote:
+        while i < len(local) and local[i] != m:
+            i += 1
+        if i == len(local):
+            return None
+        i += 1
+    return len(local) - len(remote)
+
+
+def main(local_path, remote_path, joined_late, dropped=None):
+    dropped = dropped or {}
     problems = []
     lc, lm, lmeta, _ = load(local_path)
     rc, rm, rmeta, rlog = load(remote_path)
@@ -78,8 +95,11 @@ def main(local_path, remote_path, joined_late):
             if start is None:
                 problems.append(f"{topic}: the remote's first message (seq {remote[0][0]}) is not in the local file")
             elif local[start:] != remote:
-                problems.append(f"{topic}: from seq {remote[0][0]} on, the remote file differs from the local one "
-                                f"({len(local) - start} local vs {len(remote)} remote messages)")
+                holes = missing_from(local[start:], remote)
+                if holes is None or holes > dropped.get(topic, 0):
+                    problems.append(f"{topic}: from seq {remote[0][0]} on, the remote file differs from the local one "
+                                    f"({len(local) - start} local vs {len(remote)} remote messages; the bridge "
+                                    f"dropped {dropped.get(topic, 0)})")
     for name, local_map in lmeta.items():
         if name not in rmeta:
             problems.append(f"metadata {name!r} missing remotely")
@@ -104,5 +124,9 @@ def main(local_path, remote_path, joined_late):
 
 
 if __name__ == "__main__":
-    args = [a for a in sys.argv[1:] if not a.startswith("--")]
-    sys.exit(main(args[0], args[1], "--joined-late" in sys.argv))
+    argv = sys.argv[1:]
+    dropped = json.loads(argv[argv.index("--dropped") + 1]) if "--dropped" in argv else {}
+    if "--dropped" in argv:
+        del argv[argv.index("--dropped"):argv.index("--dropped") + 2]
+    args = [a for a in argv if not a.startswith("--")]
+    sys.exit(main(args[0], args[1], "--joined-late" in argv, dropped))

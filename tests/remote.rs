@@ -245,7 +245,16 @@ fn killing_the_remote_logger_mid_run_leaves_the_run_and_its_local_record_complet
     assert_eq!(b["remote_joined"].as_u64(), Some(2), "and the second one come: {b:#}");
     let (status, stdout, stderr) = again.wait(Duration::from_secs(30));
     assert!(status.success(), "second remote logger: {status}\n{stdout}\n{stderr}");
-    compare(&inst.path("run/flexjoint.mcap"), &format!("{again_out}/flexjoint.mcap"), &["--joined-late"]);
+    // While the dead link congests, the bridge may drop (and count) messages for the network; the
+    // second logger's record may miss those, never more, never reordered or altered.
+    let dropped: serde_json::Map<String, Value> =
+        b["topics"].as_object().unwrap().iter().map(|(topic, t)| (topic.clone(), t["dropped"].clone())).collect();
+    let dropped = Value::Object(dropped).to_string();
+    compare(
+        &inst.path("run/flexjoint.mcap"),
+        &format!("{again_out}/flexjoint.mcap"),
+        &["--joined-late", "--dropped", &dropped],
+    );
     let _ = std::fs::remove_dir_all(&again_out);
     assert!(report["bridge_lost"].is_null(), "{report:#}");
     // Said loudly, into the local record too.

@@ -37,6 +37,10 @@ pub enum BenchCommand {
     /// stack's ports, QoS, payloads and control cycle vs a bare ping-pong of the same payload
     /// sizes, each with event wake-ups and with bounded busy polling; stack/bare ratios.
     Ipc(IpcArgs),
+    /// The lockstep stack's speed for a config: `launch --lockstep` against its fixed cost and
+    /// against `simulate` (the same work in one process), alternately; per period: the lockstep
+    /// period, the compute and the hand-off (BENCHMARKS.md).
+    Lockstep(super::bench_lockstep::LockstepArgs),
     /// The responder process of `bench ipc` (started by it).
     #[command(hide = true)]
     IpcPeer(IpcPeerArgs),
@@ -394,6 +398,7 @@ fn run_ipc(a: IpcArgs) -> Result<ExitCode> {
 pub fn run(c: BenchCommand) -> Result<ExitCode> {
     match c {
         BenchCommand::Ipc(a) => run_ipc(a),
+        BenchCommand::Lockstep(a) => super::bench_lockstep::run(a),
         BenchCommand::IpcPeer(a) => {
             let cfg = flexjoint_common::config::Config::load(a.config.as_deref())?;
             signals::install_termination_handler();

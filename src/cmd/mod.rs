@@ -3,6 +3,7 @@
 
 pub mod analyze;
 pub mod bench;
+pub mod bench_lockstep;
 pub mod bindings;
 pub mod bode;
 pub mod bridge;
