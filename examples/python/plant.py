@@ -56,6 +56,15 @@ class _Timespec(ctypes.Structure):
     _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
 
 
+def say(*args, file=None, flush=True) -> None:
+    """Print, but never die of it: a closed stdout or stderr (a pipe gone, a full disk) must not
+    take the joint down mid-run."""
+    try:
+        print(*args, file=file or sys.stdout, flush=flush)
+    except (OSError, ValueError):
+        pass
+
+
 def now_ns() -> int:
     return time.clock_gettime_ns(time.CLOCK_MONOTONIC)
 
@@ -276,7 +285,7 @@ class Driver:
         self.status |= fj.JointSensorSample.SAFETY_STOP
         self.tau_m = 0.0
         self.end = {"safety_stop": f"link state beyond its limits: q {x[0]} rad, q' {x[1]} rad/s"}
-        print(f"plant.py: SAFETY STOP at t = {self.k * self.period_s:.3f} s: q {x[0]} rad, q' {x[1]} rad/s", file=sys.stderr)
+        say(f"plant.py: SAFETY STOP at t = {self.k * self.period_s:.3f} s: q {x[0]} rad, q' {x[1]} rad/s", file=sys.stderr)
         return True
 
     def run_real_time(self, duration_s: float) -> int:
@@ -357,7 +366,7 @@ class Driver:
                 answered = self.take(mine, now_ns()) if mine else False
                 if not answered and not self.shutdown_asked:
                     if time.monotonic() - t_wait > silence_s:
-                        print(f"plant.py: controller silent for {silence_s} s in lockstep mode", file=sys.stderr)
+                        say(f"plant.py: controller silent for {silence_s} s in lockstep mode", file=sys.stderr)
                         return 1
                     self.ports.command_listener.timed_wait(fj_duration(100_000_000))
             self.watchdog()
@@ -442,15 +451,15 @@ def main() -> int:
     try:
         cfg = fj.load_config(a.config)
     except (OSError, ValueError) as e:
-        print(f"plant.py: cannot read the config {a.config}: {e}", file=sys.stderr)
+        say(f"plant.py: cannot read the config {a.config}: {e}", file=sys.stderr)
         return 2
     if cfg.get("arm"):
-        print("plant.py: this example models the paper's one joint; the config has an [arm] (plant-sim models arms)", file=sys.stderr)
+        say("plant.py: this example models the paper's one joint; the config has an [arm] (plant-sim models arms)", file=sys.stderr)
         return 2
     instance = a.instance or cfg["instance"]
     duration = a.duration if a.duration is not None else cfg["scenario"]["duration_s"]
     if not duration > 0:
-        print(f"plant.py: --duration must be > 0 s, not {duration}", file=sys.stderr)
+        say(f"plant.py: --duration must be > 0 s, not {duration}", file=sys.stderr)
         return 2
     signal.signal(signal.SIGINT, _on_signal)
     signal.signal(signal.SIGTERM, _on_signal)
@@ -458,7 +467,7 @@ def main() -> int:
     try:
         import iceoryx2  # noqa: F401
     except ImportError:
-        print("plant.py: the iceoryx2 Python bindings are missing: pip install -r examples/python/requirements.txt", file=sys.stderr)
+        say("plant.py: the iceoryx2 Python bindings are missing: pip install -r examples/python/requirements.txt", file=sys.stderr)
         return 2
     ports = fj.DriverPorts(instance, lockstep=a.lockstep, name="plant-py", truth=True)
     try:
@@ -467,7 +476,7 @@ def main() -> int:
             if stop_signal is not None:
                 return 1
             if time.monotonic() - t > a.connect_timeout:
-                print(
+                say(
                     f"plant.py: the stack of instance {instance!r} did not connect within {a.connect_timeout} s "
                     f"({a.wait_subscribers} sensor subscribers and a command publisher expected)",
                     file=sys.stderr,
@@ -479,16 +488,16 @@ def main() -> int:
         if a.lockstep:
             rt["rt"] = "lockstep (no real-time settings)"
         for r in rt["rt_refusals"]:
-            print(f"plant.py: WARNING: {r}; timing figures of this run are not real-time figures", file=sys.stderr)
+            say(f"plant.py: WARNING: {r}; timing figures of this run are not real-time figures", file=sys.stderr)
         driver = Driver(cfg, ports, FlexibleJoint(cfg))
         driver.skip_shutdown = a.skip_shutdown
         mode = "lockstep" if a.lockstep else "real-time"
-        print(f"plant.py: {mode} run of instance {instance!r} for {duration} s started", flush=True)
+        say(f"plant.py: {mode} run of instance {instance!r} for {duration} s started", flush=True)
         rc = driver.run_lockstep(duration, a.connect_timeout) if a.lockstep else driver.run_real_time(duration)
         c = driver.counts
         report = driver.report(mode, rt)
         us = lambda p: f"p50 {p['p50_ns'] / 1e3:.1f} us, p99 {p['p99_ns'] / 1e3:.1f} us, max {p['max_ns'] / 1e3:.1f} us"  # noqa: E731
-        print(
+        say(
             f"plant.py: {mode} run ended (rc {rc}): {c['samples']} samples, {c['commands_applied']} commands applied, "
             f"{c['commands_rejected']} rejected, {c['missed_ticks']} missed ticks, {c['late_publish']} published after "
             f"the controller's phase offset; loop delay {us(report['loop_delay'])}; tick latency "
