@@ -292,7 +292,6 @@ pub struct RunFile {
     /// The file's name, for messages.
     pub name: String,
     f: File,
-    size: u64,
     summary: mcap::Summary,
     /// The metadata records by name.
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
@@ -357,7 +356,7 @@ impl RunFile {
                 .map_err(corrupt)?;
             attachments.push(mcap::Attachment { data: std::borrow::Cow::Owned(a.data.into_owned()), ..a });
         }
-        Ok(Self { name, f, size, summary, metadata, cfg, attachments })
+        Ok(Self { name, f, summary, metadata, cfg, attachments })
     }
 
     /// The channels and schemas the file declares (by channel id).
@@ -383,7 +382,6 @@ impl RunFile {
             .with_prevalidate_chunk_crcs(true);
         let mut reader = mcap::sans_io::LinearReader::new_with_options(opts);
         self.f.seek(SeekFrom::Start(0)).map_err(io)?;
-        let _ = self.size;
         while let Some(event) = reader.next_event() {
             let (opcode, data) = match event.map_err(corrupt)? {
                 mcap::sans_io::LinearReadEvent::ReadRequest(need) => {

@@ -5,7 +5,7 @@
 //! `/replay/motor/command.tau_m_nm[0]` beside `/motor/command.tau_m_nm[0]` on one time axis, with
 //! the run's layout, and `report` reads it as the run it is.
 
-use crate::reader::{ReadError, RunFile, decode};
+use crate::reader::{ReadError, RunFile};
 use crate::recorder::Topic;
 use crate::schema::{Header, decode_cdr, encode_cdr};
 use flexjoint_common::samples::{ControllerState, MotorCommand};
@@ -121,18 +121,4 @@ pub fn write(
     }
     w.finish().map_err(|e| werr(&e))?;
     Ok(())
-}
-
-/// The replayed commands of a what-if record, by seq (`report`, the tests).
-pub fn replayed_commands(file: &mut RunFile) -> Result<Vec<MotorCommand>, ReadError> {
-    let mut out = Vec::new();
-    file.for_each_message(|topic, _, data| {
-        if topic == REPLAY_COMMAND
-            && let Ok(c) = decode::<MotorCommand>(data)
-        {
-            out.push(c);
-        }
-        Ok(())
-    })?;
-    Ok(out)
 }
