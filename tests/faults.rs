@@ -463,6 +463,8 @@ fn divergence_ends_in_a_safe_stop_with_a_reason_not_nan() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{err}");
     assert!(err.contains("plant-sim failed: exit code 1"), "{err}");
+    // The process's own reason, from its log, in launch's verdict.
+    assert!(err.contains("exit code 1 (plant-sim: error: plant-sim: safety stop: joint 1 link angle"), "{err}");
     let log = std::fs::read_to_string(format!("{out}/plant-sim.log")).unwrap();
     assert!(log.contains("safety stop: joint 1 link angle"), "{log}");
     // Issue #30: the file's verdict, recomputed by `report`, is FAILED by the safety stop.

@@ -12,10 +12,13 @@ compared, and only without --joined-late) and, with --joined-late, `verdict` (ea
 the late file's `record` finding for the samples it never had is allowed, nothing else).
 With --dropped JSON ({topic: n}, the bridge's own count of messages it dropped for the network
 while this remote was connected), a late joiner's record may miss up to n of the local messages of
-a topic after its first one, never reorder or alter one.
+a topic after its first one, never reorder or alter one. With --join-transient N, it may also miss
+up to N more per topic that Zenoh did not deliver while the new subscription was being routed (seen
+when a logger joins right after another one's link died: a hole of 2 ms next to its first
+message), provided the remote file declares every hole itself (`gaps=` in its `logger_stats`).
 Prints JSON {"channels": {topic: {"local": n, "remote": n, "first_remote_seq": s}}, "problems": [...]}
 and exits 1 if there is any problem.
-Usage: mcap_compare.py LOCAL.mcap REMOTE.mcap [--joined-late [--dropped JSON]]
+Usage: mcap_compare.py LOCAL.mcap REMOTE.mcap [--joined-late [--dropped JSON] [--join-transient N]]
 """
 import json
 import sys
@@ -58,7 +61,21 @@ def missing_from(local, remote):
     return len(local) - len(remote)
 
 
-def main(local_path, remote_path, joined_late, dropped=None):
+def missing_seqs(local, remote):
+    """The sequence numbers of `local` that `remote` lacks."""
+    have = {m[0] for m in remote}
+    return [m[0] for m in local if m[0] not in have]
+
+
+def declared_gaps(stats, topic):
+    """The samples a file's `logger_stats` says it lost in sequence gaps on `topic`."""
+    for part in stats.get(topic, "").split():
+        if part.startswith("gaps="):
+            return int(part[5:])
+    return 0
+
+
+def main(local_path, remote_path, joined_late, dropped=None, join_transient=0):
     dropped = dropped or {}
     problems = []
     lc, lm, lmeta, _ = load(local_path)
@@ -96,10 +113,14 @@ def main(local_path, remote_path, joined_late, dropped=None):
                 problems.append(f"{topic}: the remote's first message (seq {remote[0][0]}) is not in the local file")
             elif local[start:] != remote:
                 holes = missing_from(local[start:], remote)
-                if holes is None or holes > dropped.get(topic, 0):
+                declared = declared_gaps(rmeta.get("logger_stats", {}), topic)
+                allowed = dropped.get(topic, 0) + (min(join_transient, declared) if holes == declared else 0)
+                out["channels"][topic].update(holes=holes, declared_gaps=declared)
+                if holes is None or holes > allowed:
                     problems.append(f"{topic}: from seq {remote[0][0]} on, the remote file differs from the local one "
                                     f"({len(local) - start} local vs {len(remote)} remote messages; the bridge "
-                                    f"dropped {dropped.get(topic, 0)})")
+                                    f"dropped {dropped.get(topic, 0)}; the remote file declares {declared} lost in "
+                                    f"gaps; missing seqs {missing_seqs(local[start:], remote)[:10]})")
     for name, local_map in lmeta.items():
         if name not in rmeta:
             problems.append(f"metadata {name!r} missing remotely")
@@ -128,5 +149,8 @@ if __name__ == "__main__":
     dropped = json.loads(argv[argv.index("--dropped") + 1]) if "--dropped" in argv else {}
     if "--dropped" in argv:
         del argv[argv.index("--dropped"):argv.index("--dropped") + 2]
+    transient = int(argv[argv.index("--join-transient") + 1]) if "--join-transient" in argv else 0
+    if "--join-transient" in argv:
+        del argv[argv.index("--join-transient"):argv.index("--join-transient") + 2]
     args = [a for a in argv if not a.startswith("--")]
-    sys.exit(main(args[0], args[1], "--joined-late" in argv, dropped))
+    sys.exit(main(args[0], args[1], "--joined-late" in argv, dropped, transient))

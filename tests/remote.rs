@@ -246,15 +246,22 @@ fn killing_the_remote_logger_mid_run_leaves_the_run_and_its_local_record_complet
     let (status, stdout, stderr) = again.wait(Duration::from_secs(30));
     assert!(status.success(), "second remote logger: {status}\n{stdout}\n{stderr}");
     // While the dead link congests, the bridge may drop (and count) messages for the network; the
-    // second logger's record may miss those, never more, never reordered or altered.
+    // second logger's record may miss those, and — seen on CI, not in 5 runs alone here — up
+    // to 20 per topic next to its first message that Zenoh did not route to the new subscription
+    // yet, provided its own record declares them as gaps; never more, never reordered or altered.
     let dropped: serde_json::Map<String, Value> =
         b["topics"].as_object().unwrap().iter().map(|(topic, t)| (topic.clone(), t["dropped"].clone())).collect();
     let dropped = Value::Object(dropped).to_string();
-    compare(
+    let receipt: Value =
+        serde_json::from_str(&std::fs::read_to_string(format!("{again_out}/logger_report.json")).unwrap()).unwrap();
+    assert_eq!(receipt["remote"]["malformed"], 0, "{:#}", receipt["remote"]);
+    assert_eq!(receipt["remote"]["foreign"], 0, "{:#}", receipt["remote"]);
+    let compared = compare(
         &inst.path("run/flexjoint.mcap"),
         &format!("{again_out}/flexjoint.mcap"),
-        &["--joined-late", "--dropped", &dropped],
+        &["--joined-late", "--dropped", &dropped, "--join-transient", "20"],
     );
+    eprintln!("second remote logger against the local file: {:#}", compared["channels"]);
     let _ = std::fs::remove_dir_all(&again_out);
     assert!(report["bridge_lost"].is_null(), "{report:#}");
     // Said loudly, into the local record too.

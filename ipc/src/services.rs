@@ -615,28 +615,91 @@ fn open_pubsub<T: Debug + ZeroCopySend>(
     qos: TopicQos,
 ) -> Result<PubSub<T>, IpcError> {
     let name = ServiceName::new(service).map_err(|e| name_err(service, e))?;
-    node.service_builder(&name)
-        .publish_subscribe::<T>()
-        .max_publishers(qos.max_publishers)
-        .max_subscribers(qos.max_subscribers)
-        .max_nodes(MAX_NODES)
-        .history_size(qos.history)
-        .subscriber_max_buffer_size(qos.buffer)
-        .subscriber_max_borrowed_samples(SUBSCRIBER_MAX_BORROWED)
-        .enable_safe_overflow(safe_overflow(node.delivery == Delivery::Lossless))
-        .open_or_create()
-        .map_err(|source| IpcError::PubSub { service, source })
+    retry_in_flux(
+        || {
+            node.service_builder(&name)
+                .publish_subscribe::<T>()
+                .max_publishers(qos.max_publishers)
+                .max_subscribers(qos.max_subscribers)
+                .max_nodes(MAX_NODES)
+                .history_size(qos.history)
+                .subscriber_max_buffer_size(qos.buffer)
+                .subscriber_max_borrowed_samples(SUBSCRIBER_MAX_BORROWED)
+                .enable_safe_overflow(safe_overflow(node.delivery == Delivery::Lossless))
+                .open_or_create()
+        },
+        pubsub_in_flux,
+    )
+    .map_err(|source| IpcError::PubSub { service, source })
+}
+
+/// How long a service that another process of the stack is creating or removing at the same
+/// moment is retried for. iceoryx2 gives up after `creation_timeout` (500 ms) with
+/// `HangsInCreation`/`SystemInFlux`, or at once with `ServiceInCorruptedState` when it opens a
+/// service whose creator has written only part of it (the notes' #1578: "retry"); on a loaded
+/// 2-core machine a creator preempted for longer than that is normal. A service that is still in
+/// that state after this long is reported.
+pub const IN_FLUX_RETRY: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// `open` again while `in_flux(error)` and [`IN_FLUX_RETRY`] has not passed.
+fn retry_in_flux<T, E>(mut open: impl FnMut() -> Result<T, E>, in_flux: impl Fn(&E) -> bool) -> Result<T, E> {
+    let until = std::time::Instant::now() + IN_FLUX_RETRY;
+    loop {
+        match open() {
+            Err(e) if in_flux(&e) && std::time::Instant::now() < until => {
+                std::thread::sleep(std::time::Duration::from_millis(10))
+            }
+            other => return other,
+        }
+    }
+}
+
+/// The errors of a publish-subscribe service that another process is creating or removing.
+fn pubsub_in_flux(e: &PublishSubscribeOpenOrCreateError) -> bool {
+    use iceoryx2::service::builder::publish_subscribe::{
+        PublishSubscribeCreateError as C, PublishSubscribeOpenError as O,
+    };
+    matches!(
+        e,
+        PublishSubscribeOpenOrCreateError::SystemInFlux
+            | PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+                O::HangsInCreation | O::ServiceInCorruptedState | O::IsMarkedForDestruction | O::DoesNotExist
+            )
+            | PublishSubscribeOpenOrCreateError::PublishSubscribeCreateError(
+                C::HangsInCreation | C::ServiceInCorruptedState | C::IsBeingCreatedByAnotherInstance | C::AlreadyExists
+            )
+    )
+}
+
+/// The errors of an event service that another process is creating or removing.
+fn event_in_flux(e: &EventOpenOrCreateError) -> bool {
+    use iceoryx2::service::builder::event::{EventCreateError as C, EventOpenError as O};
+    matches!(
+        e,
+        EventOpenOrCreateError::SystemInFlux
+            | EventOpenOrCreateError::EventOpenError(
+                O::HangsInCreation | O::ServiceInCorruptedState | O::IsMarkedForDestruction | O::DoesNotExist
+            )
+            | EventOpenOrCreateError::EventCreateError(
+                C::ServiceInCorruptedState | C::IsBeingCreatedByAnotherInstance | C::AlreadyExists
+            )
+    )
 }
 
 fn open_event(node: &StackNode, service: &'static str) -> Result<EventService, IpcError> {
     let name = ServiceName::new(service).map_err(|e| name_err(service, e))?;
-    node.service_builder(&name)
-        .event()
-        .max_notifiers(EVENT_PORTS)
-        .max_listeners(EVENT_PORTS)
-        .max_nodes(MAX_NODES)
-        .open_or_create()
-        .map_err(|source| IpcError::Event { service, source })
+    retry_in_flux(
+        || {
+            node.service_builder(&name)
+                .event()
+                .max_notifiers(EVENT_PORTS)
+                .max_listeners(EVENT_PORTS)
+                .max_nodes(MAX_NODES)
+                .open_or_create()
+        },
+        event_in_flux,
+    )
+    .map_err(|source| IpcError::Event { service, source })
 }
 
 // Two publishers on the sensor and command topics: the real one plus a test-only injector of bad
@@ -784,6 +847,33 @@ pub fn open_command_event(node: &StackNode) -> Result<EventService, IpcError> {
 mod tests {
     use super::*;
     use flexjoint_msgs::samples::per_joint;
+
+    #[test]
+    fn a_service_in_flux_is_retried_and_any_other_error_returned_at_once() {
+        use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError as O;
+        let flux = PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(O::HangsInCreation);
+        let mut calls = 0;
+        let r = retry_in_flux(
+            || {
+                calls += 1;
+                if calls < 3 { Err(flux) } else { Ok(calls) }
+            },
+            pubsub_in_flux,
+        );
+        assert_eq!(r, Ok(3));
+        let wrong = PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(O::IncompatibleTypes);
+        let mut calls = 0;
+        let r: Result<(), _> = retry_in_flux(
+            || {
+                calls += 1;
+                Err(wrong)
+            },
+            pubsub_in_flux,
+        );
+        assert_eq!((r, calls), (Err(wrong), 1));
+        assert!(pubsub_in_flux(&PublishSubscribeOpenOrCreateError::SystemInFlux));
+        assert!(event_in_flux(&EventOpenOrCreateError::SystemInFlux));
+    }
 
     #[test]
     fn instance_names_are_validated() {

@@ -213,6 +213,16 @@ fn signal_name(s: i32) -> &'static str {
     }
 }
 
+/// Why a role ended badly, in its own words: the last error line of `<dir>/<role>.log` (what its
+/// `main` printed before exiting), as " (ROLE: error: ...)", or "" when the log says nothing.
+fn reason_in_log(dir: &Path, role: &str) -> String {
+    let Ok(log) = std::fs::read_to_string(dir.join(format!("{role}.log"))) else { return String::new() };
+    let Some(line) = log.lines().rev().map(str::trim).find(|l| l.contains("error:")) else { return String::new() };
+    let line = line.trim_start_matches("flexjoint: ");
+    let short: String = line.chars().take(300).collect();
+    format!(" ({role}: {short}{})", if short.len() < line.len() { "..." } else { "" })
+}
+
 /// Start one of the stack's roles: this executable, re-run with the role subcommand.
 fn spawn(role: &'static str, args: &[String], dir: &Path) -> Result<Supervised> {
     let exe = std::env::current_exe().context("cannot find the flexjoint executable")?;
@@ -531,13 +541,16 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
                     if !s.success() && c.role == "controller" && plant_role != PlantRole::PlantSim && plant_done =>
                 {
                     failure = Some(format!(
-                        "the external driver{} ended at t = {:.1} s without a SHUTDOWN sample; the controller then failed: {}",
+                        "the external driver{} ended at t = {:.1} s without a SHUTDOWN sample; the controller then failed: {}{}",
                         peer.as_ref().map_or(String::new(), |p| format!(" {}", p.who)),
                         plant_gone_at.unwrap_or_default(),
-                        describe(s)
+                        describe(s),
+                        reason_in_log(&dir, c.role)
                     ))
                 }
-                Some(s) if !s.success() => failure = Some(format!("{} failed: {}", c.role, describe(s))),
+                Some(s) if !s.success() => {
+                    failure = Some(format!("{} failed: {}{}", c.role, describe(s), reason_in_log(&dir, c.role)))
+                }
                 Some(_) if c.role == "logger" => failure = Some("logger exited before the run ended".to_owned()),
                 Some(_) if c.role == "controller" && !plant_done => {
                     // A controller that ends cleanly while the plant still runs left the loop open.
@@ -603,7 +616,7 @@ pub fn run(a: LaunchArgs) -> Result<ExitCode> {
         }
         let tolerated = (c.role == "logger" && logger_lost.is_some()) || c.role == "bridge";
         if !tolerated && !c.status.is_some_and(|st| st.success()) {
-            failure.get_or_insert(format!("{} failed: {s}", c.role));
+            failure.get_or_insert(format!("{} failed: {s}{}", c.role, reason_in_log(&dir, c.role)));
         }
         outcome.push((c.role, s));
     }
