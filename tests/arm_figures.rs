@@ -22,7 +22,7 @@ fn panda_step_figures() {
         (ControlMode::PdDobFf, "panda_step_pd_dob_ff.png"),
     ] {
         // The study of sim/tests/arm.rs: 1 Nm on joint 4 at 0.1 s, with and without the step.
-        let mut cfg = Config::from_file(&root.join("config/panda.toml")).unwrap();
+        let mut cfg = Config::from_file(&root.join("config/panda-step.toml")).unwrap();
         cfg.arm.as_mut().unwrap().enforce_urdf_limits = false; // as the study (sim/tests/arm.rs)
         cfg.controller.mode = mode;
         cfg.scenario.step_nm = 1.0;

@@ -31,6 +31,17 @@ fn edited_preset(inst: &TestInstance, preset: &str, (from, to): (&str, &str)) ->
     path
 }
 
+/// A config of `extra` on top of `config/{preset}.toml` (its `base`), in the test's directory.
+fn on_top_of(inst: &TestInstance, preset: &str, extra: &str) -> String {
+    let path = inst.path(&format!("{preset}-on-top.toml"));
+    std::fs::write(&path, format!("base = {:?}\n{extra}", config(&format!("{preset}.toml")))).unwrap();
+    path
+}
+
+/// The Panda preset under gravity compensation alone, without a step: the floating arm held only by
+/// its torque loops.
+const GRAVITY_COMP_ONLY: &str = "[scenario]\narm_scenario = \"gravity-comp\"\ntip_move_m = []\n";
+
 fn launch(inst: &TestInstance, cfg: &str, extra: &[&str]) -> Value {
     let out = inst.path("run");
     let args = [&["launch", "--config", cfg, "--instance", &inst.name, "--out", &out, "--json"][..], extra].concat();
@@ -139,7 +150,7 @@ fn realtime_panda_launch_holds_the_arm_and_records_all_seven_joints() {
     let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     // The preset without its step: gravity-comp alone must keep the floating arm where it is.
     let inst = TestInstance::new("arm_rt");
-    let cfg = edited_preset(&inst, "panda", ("arm_step_joint = 4", "# no step"));
+    let cfg = on_top_of(&inst, "panda", GRAVITY_COMP_ONLY);
     let report = launch(&inst, &cfg, &["--duration", "3"]);
     assert_eq!(report["ok"], true, "{report:#}");
     assert_eq!(report["scenario"], "gravity-comp");
@@ -188,9 +199,10 @@ fn realtime_panda_launch_holds_the_arm_and_records_all_seven_joints() {
     assert!((reported - smallest).abs() < 1e-6 * smallest, "report {reported} vs analyze {smallest} us");
     inst.assert_clean_after_run();
 
-    // The preset as it is: the 1 Nm step on joint 4 at 0.5 s, tracked through the real loop delay
-    // about as well as in `simulate` (which applies every command with zero delay).
-    let o = flexjoint(&["simulate", "--config", &config("panda.toml"), "--json"]);
+    // The torque-step study (config/panda-step.toml): the 1 Nm step on joint 4 at 0.5 s, tracked
+    // through the real loop delay about as well as in `simulate` (which applies every command with
+    // zero delay).
+    let o = flexjoint(&["simulate", "--config", &config("panda-step.toml"), "--json"]);
     ok(&o, "simulate");
     let sim: Value = serde_json::from_slice(&o.stdout).unwrap();
     let sim_e4 = sim["joint_metrics"][3]["rms_e"].as_f64().unwrap();
@@ -203,7 +215,7 @@ fn realtime_panda_launch_holds_the_arm_and_records_all_seven_joints() {
     // 0.4 s on) and run again, at most three times.
     for attempt in 1..=3 {
         let inst = TestInstance::new("arm_rt_step");
-        let report = launch(&inst, &config("panda.toml"), &[]);
+        let report = launch(&inst, &config("panda-step.toml"), &[]);
         assert_eq!(report["ok"], true, "{report:#}");
         let rt_e4 = report["joint_metrics"][3]["rms_e"].as_f64().unwrap();
         println!("joint 4 after the step: rms_e real time {rt_e4:.4} Nm, simulate {sim_e4:.4} Nm");
@@ -279,10 +291,8 @@ fn the_arm_layouts_are_generated_and_plot_fields_that_exist() {
 fn param_set_of_one_panda_joint_changes_only_that_joint_and_is_recorded() {
     let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     let inst = TestInstance::new("arm_tune");
-    let cfg = edited_preset(&inst, "panda", ("arm_step_joint = 4", "# no step"));
     // Noisy torque sensors, so that every joint's torque error, and with it the gain, shows in u.
-    let text = std::fs::read_to_string(&cfg).unwrap().replace("[plant]\n", "[plant]\ntorque_noise_std_nm = 0.01\n");
-    std::fs::write(&cfg, text).unwrap();
+    let cfg = on_top_of(&inst, "panda", &format!("{GRAVITY_COMP_ONLY}[plant]\ntorque_noise_std_nm = 0.01\n"));
     let out = inst.path("run");
     let launch = Proc::spawn(
         "launch",
@@ -368,5 +378,97 @@ fn param_set_of_one_panda_joint_changes_only_that_joint_and_is_recorded() {
     assert!(jkp[first_new..].iter().all(|v| row(v, 3) == new_kp), "{jkp:?}");
     assert!(jkp.iter().all(|v| (0..7).filter(|&j| j != 3).all(|j| row(v, j) == kp[j])), "other joints: {jkp:?}");
     assert_eq!(cycle[first_new].as_u64(), Some(applied));
+    inst.assert_clean_after_run();
+}
+
+/// Issue #28: the Panda pushes a plane through the real processes in lockstep, equal to `simulate`
+/// bit for bit (the tip and the plane's force as `/plant/truth` records them, read by the official
+/// reader), holding the force of the impedance and the plane in series; `report` reads the tip's
+/// tracking and the contact force back from the file.
+#[test]
+fn the_panda_pushes_a_plane_in_lockstep_equal_to_simulate_and_report_reads_the_tip() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("arm_push");
+    // Where the flange starts: the first row of a short simulate of the preset.
+    let probe = inst.path("probe.csv");
+    ok(&flexjoint(&["simulate", "--config", &config("panda.toml"), "--duration", "0.01", "--csv", &probe]), "simulate");
+    let col = |path: &str, c: &str| -> Vec<f64> { csv_column(path, c).iter().map(|v| v.parse().unwrap()).collect() };
+    let (x0, y0, z0) = (col(&probe, "ee_x_m")[0], col(&probe, "ee_y_m")[0], col(&probe, "ee_z_m")[0]);
+    // A 5000 N/m floor 5 cm below it; the reference 2 cm beyond the floor; K_x = 500 N/m.
+    let floor = z0 - 0.05;
+    let cfg = on_top_of(
+        &inst,
+        "panda",
+        &format!(
+            "[scenario]\ntip_move_m = [0.0, 0.0, -0.07]\n[arm.cartesian]\nstiffness_n_per_m = 500.0\n[plant.contact]\npoint_m = [{x0}, {y0}, {floor}]\nstiffness_n_per_m = 5000.0\ndamping_ns_per_m = 50.0\n"
+        ),
+    );
+    let report = launch(&inst, &cfg, &["--lockstep", "--duration", "4"]);
+    assert_eq!(report["ok"], true, "{report:#}");
+    let run = inst.path("run");
+    let (check, _) = assert_mcap_holds_every_sample_with(
+        &run,
+        &["--series", "/plant/truth.tip_z_m,/plant/truth.contact_force_z_n,/controller/state.tip_ref_z_m"],
+    );
+    let csv = inst.path("sim.csv");
+    ok(&flexjoint(&["simulate", "--config", &cfg, "--duration", "4", "--csv", &csv]), "simulate");
+    let series = |name: &str| -> Vec<f64> {
+        check["series"][name].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect()
+    };
+    let (tip_z, f_z) = (series("/plant/truth.tip_z_m"), series("/plant/truth.contact_force_z_n"));
+    let (sim_z, sim_f) = (col(&csv, "ee_z_m"), col(&csv, "f_contact_n"));
+    assert_eq!(sim_z.len(), 4000);
+    for k in 0..4000 {
+        assert!(
+            tip_z[k].to_bits() == sim_z[k].to_bits(),
+            "sample {k}: tip z processes {:e}, simulate {:e}",
+            tip_z[k],
+            sim_z[k]
+        );
+        // The plane pushes straight up: |F| = F_z.
+        assert!(
+            f_z[k].to_bits() == sim_f[k].to_bits(),
+            "sample {k}: F processes {:e}, simulate {:e}",
+            f_z[k],
+            sim_f[k]
+        );
+    }
+    let predicted = 500.0 * 5000.0 / 5500.0 * 0.02;
+    let end = f_z[3999];
+    assert!((end - predicted).abs() < 0.02 * predicted, "contact force {end} N vs {predicted} N");
+    assert!((floor - tip_z[3999] - end / 5000.0).abs() < 1e-6, "F = k pen");
+    let o = flexjoint(&["report", "--json", report["mcap"].as_str().unwrap()]);
+    ok(&o, "report");
+    let read: Value = serde_json::from_slice(&o.stdout).unwrap();
+    let tip = &read["tip"];
+    assert!((tip["final_contact_force_n"].as_f64().unwrap() - end).abs() < 1e-9, "{tip:#}");
+    assert!(tip["max_contact_force_n"].as_f64().unwrap() >= end, "{tip:#}");
+    // Pushing, the tip stays short of its reference by F / K_x (the impedance's spring).
+    let short = tip["final_error_m"].as_f64().unwrap();
+    assert!((short - end / 500.0).abs() < 1e-3 * short.max(1e-3) + 1e-5, "{tip:#}");
+    let text = String::from_utf8_lossy(&flexjoint(&["report", report["mcap"].as_str().unwrap()]).stdout).into_owned();
+    assert!(text.contains("tip: |tip - reference|") && text.contains("contact force max"), "{text}");
+    inst.assert_clean_after_run();
+}
+
+/// Issue #28: `flexjoint launch --config config/panda.toml` as shipped — 10 s in real time, the
+/// Cartesian impedance holding the flange and moving it 10 cm — ends without a safety stop, the
+/// flange at its target (the file, by `report`).
+#[test]
+fn the_panda_preset_runs_its_10_s_in_real_time_and_ends_at_its_target() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("arm_preset");
+    let report = launch(&inst, &config("panda.toml"), &[]);
+    assert_eq!(report["ok"], true, "{report:#}");
+    assert_eq!(report["scenario"], "cartesian-move");
+    let plant = read_json(&inst.path("run/plant_report.json"));
+    assert_eq!(plant["end"], "scenario_complete", "no safety stop: {plant:#}");
+    assert!(plant["samples_published"].as_u64().unwrap() >= 9_900, "{plant:#}");
+    let o = flexjoint(&["report", "--json", report["mcap"].as_str().unwrap()]);
+    ok(&o, "report");
+    let tip = serde_json::from_slice::<Value>(&o.stdout).unwrap()["tip"].clone();
+    let end_mm = tip["final_error_m"].as_f64().unwrap() * 1e3;
+    println!("the flange ends {end_mm:.3} mm from its target; {tip:#}");
+    assert!(end_mm < 1.0, "{tip:#}");
     inst.assert_clean_after_run();
 }

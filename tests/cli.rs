@@ -108,9 +108,14 @@ fn config_check_rejects_bad_values_with_exit_2_naming_the_key() {
 
 #[test]
 fn shipped_configs_are_valid() {
-    for f in
-        ["config/paper.toml", "config/sea.toml", "config/two-link.toml", "config/panda.toml", "config/chain20.toml"]
-    {
+    for f in [
+        "config/paper.toml",
+        "config/sea.toml",
+        "config/two-link.toml",
+        "config/panda.toml",
+        "config/panda-step.toml",
+        "config/chain20.toml",
+    ] {
         let o = flexjoint(&["config", "check", &repo(f)]);
         assert!(o.status.success(), "{f}: {}", text(&o).1);
     }
@@ -259,14 +264,29 @@ fn simulate_an_arm_writes_per_joint_columns_and_metrics() {
     let body = std::fs::read_to_string(&csv).unwrap();
     let mut lines = body.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    assert_eq!(header.len(), 1 + 16 * 7);
+    // The per-joint columns, then the tip's (issue #28).
+    assert_eq!(header.len(), 1 + 16 * 7 + 7);
+    assert_eq!(
+        header[1 + 16 * 7..],
+        ["ee_x_m", "ee_y_m", "ee_z_m", "ee_ref_x_m", "ee_ref_y_m", "ee_ref_z_m", "f_contact_n"]
+    );
     assert_eq!(header[..4], ["t_s", "tau_d1_nm", "tau_d_rate1_nm_s", "tau1_nm"]);
     for name in ["q1_rad", "dq1_rad_s", "theta1_rad", "dtheta1_rad_s", "tau1_nm", "tau_m1_nm", "d7_nm", "coupling7_nm"]
     {
         assert!(header.contains(&name), "{name} not in {header:?}");
     }
     assert_eq!(header[1 + 16 * 6 + 7], "tau_m7_nm");
-    assert_eq!(lines.count(), 600, "one row per control sample");
+    let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|x| x.parse().unwrap()).collect()).collect();
+    assert_eq!(rows.len(), 600, "one row per control sample");
+    // The preset holds the flange (0.5 s of the 0.6 s before its move starts) where it started:
+    // ~0.3 m ahead of the base and 0.5 m up (Franka's ready pose), the reference on it, no contact.
+    for r in &rows {
+        let (tip, reference) = (&r[1 + 16 * 7..1 + 16 * 7 + 3], &r[1 + 16 * 7 + 3..1 + 16 * 7 + 6]);
+        assert!(tip[0] > 0.2 && tip[0] < 0.4 && tip[2] > 0.4 && tip[2] < 0.7, "{tip:?}");
+        let err: f64 = tip.iter().zip(reference).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
+        assert!(err < 1e-3, "the flange {err} m from its reference");
+        assert_eq!(r[1 + 16 * 7 + 6], 0.0, "no plane: no contact force");
+    }
     let _ = std::fs::remove_file(csv);
     // The two-link preset runs too (and the 1-DOF CSV kept its 12 first columns: the test above).
     let o = flexjoint(&["simulate", "--config", &repo("config/two-link.toml"), "--duration", "0.2"]);

@@ -69,14 +69,26 @@ fn a_real_time_run_with_a_live_change_and_stalls_replays_bit_for_bit() {
 }
 
 /// A lockstep run of the Panda replays bit for bit (an arm: gravity compensation with its
-/// prediction prepared between cycles), in well under its simulated time.
+/// prediction prepared between cycles, the preset's Cartesian impedance and the start of its move),
+/// in well under its simulated time.
 #[test]
 fn a_lockstep_arm_run_replays_bit_for_bit() {
     let inst = TestInstance::new("rp_panda");
     let run = inst.path("run");
     let config = format!("{}/config/panda.toml", env!("CARGO_MANIFEST_DIR"));
     ok(
-        &flexjoint(&["launch", "--config", &config, "--instance", &inst.name, "--out", &run, "--lockstep"]),
+        &flexjoint(&[
+            "launch",
+            "--config",
+            &config,
+            "--instance",
+            &inst.name,
+            "--out",
+            &run,
+            "--lockstep",
+            "--duration",
+            "1",
+        ]),
         "launch --lockstep panda",
     );
     let (o, v) = replay_json(&[&run]);

@@ -29,7 +29,9 @@
 //! Every buffer is allocated by [`FlexibleArm::new`] / [`ArmState::zeros`]; a step allocates
 //! nothing.
 
+use crate::contact::ContactPlane;
 use crate::model::{ArmModel, ArmWorkspace, DynamicsError};
+use nalgebra::Vector3;
 
 /// The physical parameters of one flexible joint (the names of the config's `[joint]` keys).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -183,12 +185,15 @@ pub struct ArmEnergy {
     pub motor_kinetic_j: f64,
     /// `Σ ½ K_i (theta_i/n_i − q_i)²`.
     pub spring_j: f64,
+    /// `½ k pen²` of the contact plane's spring ([`crate::contact`]; 0 without a plane or out of
+    /// contact).
+    pub contact_j: f64,
 }
 
 impl ArmEnergy {
     /// The sum of the parts.
     pub fn total_j(&self) -> f64 {
-        self.link_kinetic_j + self.gravity_j + self.motor_kinetic_j + self.spring_j
+        self.link_kinetic_j + self.gravity_j + self.motor_kinetic_j + self.spring_j + self.contact_j
     }
 }
 
@@ -208,6 +213,8 @@ pub struct FlexibleArm {
     /// Motor brakes engaged: every motor shaft held still (theta' = 0, theta'' = 0), the links
     /// on their springs.
     brakes: bool,
+    /// The plane the tip may touch, if any.
+    contact: Option<ContactPlane>,
 }
 
 impl FlexibleArm {
@@ -248,6 +255,7 @@ impl FlexibleArm {
             k: std::array::from_fn(|_| ArmState::zeros(n)),
             stage: ArmState::zeros(n),
             brakes: false,
+            contact: None,
             model,
         })
     }
@@ -259,6 +267,26 @@ impl FlexibleArm {
     /// gravity. What a torque-controlled arm does when its controller falls silent.
     pub fn set_brakes(&mut self, engaged: bool) {
         self.brakes = engaged;
+    }
+
+    /// A plane the tip touches (None: free space). Its force enters the link side as
+    /// `Jᵥ(q)ᵀ F` at every derivative, from that stage's q and q' ([`crate::contact`]).
+    pub fn set_contact(&mut self, plane: Option<ContactPlane>) {
+        self.contact = plane;
+    }
+
+    /// The contact plane, if any.
+    pub fn contact(&self) -> Option<&ContactPlane> {
+        self.contact.as_ref()
+    }
+
+    /// The force the plane applies to the tip in state `x` [N, base frame] (zero without a plane or
+    /// out of contact), and the tip's position [m].
+    pub fn contact_force(&mut self, x: &ArmState) -> (Vector3<f64>, Vector3<f64>) {
+        let (tip, j) = self.model.tip_jacobian(&mut self.ws, &x.q_rad);
+        let Some(plane) = &self.contact else { return (Vector3::zeros(), tip.pos) };
+        let v = tip_velocity(j, &x.q_dot_rad_per_s);
+        (plane.force_n(&tip.pos, &v), tip.pos)
     }
 
     /// Whether the motor brakes are engaged.
@@ -304,6 +332,16 @@ impl FlexibleArm {
                 - p.motor_damping_nms_per_rad * x.theta_dot_rad_per_s[i]
                 - tau / p.gear_ratio)
                 / p.motor_inertia_kgm2;
+        }
+        if let Some(plane) = &self.contact {
+            let (tip, j) = self.model.tip_jacobian(&mut self.ws, &x.q_rad);
+            let f = plane.force_n(&tip.pos, &tip_velocity(j, &x.q_dot_rad_per_s));
+            if f != Vector3::zeros() {
+                // The generalised force of a force at the tip's origin: Jv^T F.
+                for (i, l) in self.link_nm.iter_mut().enumerate() {
+                    *l += j[(0, i)] * f.x + j[(1, i)] * f.y + j[(2, i)] * f.z;
+                }
+            }
         }
         dx.q_rad.copy_from_slice(&x.q_dot_rad_per_s);
         dx.theta_rad.copy_from_slice(&x.theta_dot_rad_per_s);
@@ -387,6 +425,19 @@ impl FlexibleArm {
             motor_kinetic_j += 0.5 * p.motor_inertia_kgm2 * w * w;
             spring_j += 0.5 * p.stiffness_nm_per_rad * d * d;
         }
-        ArmEnergy { link_kinetic_j, gravity_j, motor_kinetic_j, spring_j }
+        let contact_j = match &self.contact {
+            Some(plane) => plane.energy_j(&self.model.tip_pose(&mut self.ws, &x.q_rad).pos),
+            None => 0.0,
+        };
+        ArmEnergy { link_kinetic_j, gravity_j, motor_kinetic_j, spring_j, contact_j }
     }
+}
+
+/// The linear velocity of the tip's origin, the first three rows of `J q'` [m/s].
+fn tip_velocity(j: &nalgebra::DMatrix<f64>, qd: &[f64]) -> Vector3<f64> {
+    let mut v = Vector3::zeros();
+    for (i, &w) in qd.iter().enumerate() {
+        v += Vector3::new(j[(0, i)], j[(1, i)], j[(2, i)]) * w;
+    }
+    v
 }

@@ -12,6 +12,8 @@
 //!   forward dynamics by Cholesky, energies — allocation-free with an [`ArmWorkspace`];
 //! - [`flex`]: the reduced Spong flexible-joint arm ([`FlexibleArm`]), its state, derivative,
 //!   RK4 step and total energy;
+//! - [`contact`]: a plane the tip can touch ([`ContactPlane`]), its force entering through the
+//!   tip Jacobian ([`ArmModel::tip_jacobian`], with the tip's forward kinematics);
 //! - [`spatial`]: the 6-D spatial algebra those are written in.
 //!
 //! ```no_run
@@ -38,11 +40,13 @@
 //! ```
 #![warn(missing_docs)]
 
+pub mod contact;
 pub mod flex;
 pub mod model;
 pub mod spatial;
 pub mod urdf;
 
+pub use contact::{ContactError, ContactPlane};
 pub use flex::{
     ArmEnergy, ArmState, ExternalTorques, FlexJointParams, FlexParamsError, FlexibleArm, NoExternalTorques,
 };

@@ -126,6 +126,9 @@ pub struct ArmModel {
     pub(crate) joints: Vec<JointInfo>,
     pub(crate) locked_joints: Vec<String>,
     pub(crate) gravity_m_per_s2: Vector3<f64>,
+    /// The tip link's frame in the last body's frame (fixed joints after the last degree of
+    /// freedom composed; the identity when the tip link is the last joint's child).
+    pub(crate) tip_offset: Transform,
 }
 
 /// Preallocated scratch space for N bodies: every [`ArmModel`] method writes only here.
@@ -139,6 +142,11 @@ pub struct ArmWorkspace {
     mass: DMatrix<f64>,
     chol: DMatrix<f64>,
     rhs: Vec<f64>,
+    /// Every body's pose in the base frame (the last [`ArmModel::tip_jacobian`] or
+    /// [`ArmModel::body_poses`]).
+    pose: Vec<Transform>,
+    /// The tip Jacobian, 6 x N (rows: linear velocity of the tip origin, then angular velocity).
+    jac: DMatrix<f64>,
 }
 
 impl ArmWorkspace {
@@ -210,6 +218,8 @@ impl ArmModel {
             mass: DMatrix::zeros(n, n),
             chol: DMatrix::zeros(n, n),
             rhs: vec![0.0; n],
+            pose: vec![Transform::IDENTITY; n],
+            jac: DMatrix::zeros(6, n),
         }
     }
 
@@ -396,6 +406,48 @@ impl ArmModel {
     pub fn body_pose(&self, ws: &mut ArmWorkspace, q_rad: &[f64], i: usize) -> Transform {
         self.update_transforms(ws, q_rad);
         ws.x[..=i].iter().fold(Transform::IDENTITY, |pose, x| pose.compose(x))
+    }
+
+    /// The tip link's frame in the last body's frame (identity unless fixed joints follow the last
+    /// revolute joint up to the configured tip link).
+    pub fn tip_offset(&self) -> &Transform {
+        &self.tip_offset
+    }
+
+    /// Every body's pose in the base frame at q, body 1 (joint 1's child link) first.
+    pub fn body_poses<'w>(&self, ws: &'w mut ArmWorkspace, q_rad: &[f64]) -> &'w [Transform] {
+        self.update_transforms(ws, q_rad);
+        let mut pose = Transform::IDENTITY;
+        for (p, x) in ws.pose.iter_mut().zip(&ws.x) {
+            pose = pose.compose(x);
+            *p = pose;
+        }
+        &ws.pose
+    }
+
+    /// Forward kinematics of the tip: the tip link's frame in the base (URDF root) frame at q.
+    pub fn tip_pose(&self, ws: &mut ArmWorkspace, q_rad: &[f64]) -> Transform {
+        let n = self.dof();
+        self.body_poses(ws, q_rad)[n - 1].compose(&self.tip_offset)
+    }
+
+    /// The tip's pose and its geometric Jacobian at q: `J` (6 x N) maps q' to the tip's twist in
+    /// the base frame, rows 0-2 the linear velocity of the tip frame's origin, rows 3-5 the
+    /// angular velocity (Pinocchio's `LOCAL_WORLD_ALIGNED`, the robotics convention; note the
+    /// order is the reverse of the spatial vectors' `[ω; v]`). Column i is `[zᵢ × (p_tip − pᵢ); zᵢ]`,
+    /// zᵢ joint i's axis and pᵢ its frame's origin in the base frame. Allocation-free; the
+    /// Jacobian lives in `ws` until its next use.
+    pub fn tip_jacobian<'w>(&self, ws: &'w mut ArmWorkspace, q_rad: &[f64]) -> (Transform, &'w DMatrix<f64>) {
+        let tip = self.tip_pose(ws, q_rad);
+        for (i, (b, pose)) in self.bodies.iter().zip(&ws.pose).enumerate() {
+            let z = pose.rot * b.axis;
+            let v = z.cross(&(tip.pos - pose.pos));
+            for r in 0..3 {
+                ws.jac[(r, i)] = v[r];
+                ws.jac[(r + 3, i)] = z[r];
+            }
+        }
+        (tip, &ws.jac)
     }
 }
 

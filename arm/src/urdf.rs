@@ -461,6 +461,9 @@ fn build(robot: &urdf_rs::Robot, chain: &Chain) -> Result<ArmModel, LoadError> {
         inertia[b] = inertia[b].add(&pose_in_body[l].inertia_to_parent(&li));
     }
 
+    // The tip link lies on the path after the last degree of freedom: it belongs to the last body.
+    debug_assert_eq!(body_of[tip_link], n, "the tip link is part of the last body");
+    let tip_offset = pose_in_body[tip_link];
     let mut bodies = Vec::with_capacity(n);
     let mut joints = Vec::with_capacity(n);
     for (k, info) in joints_info.into_iter().enumerate() {
@@ -481,5 +484,6 @@ fn build(robot: &urdf_rs::Robot, chain: &Chain) -> Result<ArmModel, LoadError> {
         joints,
         locked_joints: locked,
         gravity_m_per_s2: Vector3::new(0.0, 0.0, -DEFAULT_GRAVITY_M_PER_S2),
+        tip_offset,
     })
 }

@@ -9,13 +9,7 @@ mod support;
 use flexjoint_arm::{ArmModel, ArmState, Chain, FlexJointParams, FlexibleArm, NoExternalTorques};
 use support::urdf;
 
-const JOINT: FlexJointParams = FlexJointParams {
-    gear_ratio: 100.0,
-    stiffness_nm_per_rad: 1e4,
-    motor_inertia_kgm2: 1e-4,
-    motor_damping_nms_per_rad: 0.0,
-    link_damping_nms_per_rad: 0.0,
-};
+const JOINT: FlexJointParams = support::UNDAMPED_JOINT;
 
 /// Away from equilibrium: the upper arm leaning forward, elbow bent, wrist turned.
 const Q0: [f64; 7] = [0.3, 0.6, -0.4, -1.2, 0.5, 1.4, 0.9];

@@ -2,7 +2,8 @@
 //! `pinocchio.buildModelFromUrdf` (reduced to the same degrees of freedom by locking every other
 //! joint at 0), compared at seeded random states: M(q), g(q), inverse dynamics (RNEA),
 //! C(q, q') q' + g(q), forward dynamics (Pinocchio's ABA against our CRBA + Cholesky), the
-//! kinetic and potential energy, and the joint limits. Pinocchio comes from PyPI `pin` in a venv
+//! kinetic and potential energy, the joint limits, and the tip link's pose and Jacobian
+//! (`framesForwardKinematics`, `computeFrameJacobian` in `LOCAL_WORLD_ALIGNED`). Pinocchio comes from PyPI `pin` in a venv
 //! under target/py-pin (tests/requirements-pin.txt), made on first use.
 
 mod support;
@@ -50,6 +51,7 @@ fn pinocchio(path: &str, model: &ArmModel, states: &[State]) -> Value {
         "urdf": path,
         "dofs": model.joints().iter().map(|j| j.name.clone()).collect::<Vec<_>>(),
         "gravity": model.gravity_m_per_s2().as_slice(),
+        "tip": model.tip_link(),
         "states": states.iter().map(|s| json!({"q": s.q, "v": s.v, "a": s.a, "tau": s.tau})).collect::<Vec<_>>(),
     });
     let mut child = Command::new(pin_python())
@@ -108,6 +110,17 @@ fn check_against_pinocchio(path: &str, model: &ArmModel, seed: u64) -> f64 {
         check("kinetic energy", &[ke], &[r["kinetic"].as_f64().unwrap()], 1e-6);
         let pe = model.potential_energy(&mut ws, &s.q);
         check("potential energy", &[pe], &[r["potential"].as_f64().unwrap()], 1e-6);
+        let (tip, j) = model.tip_jacobian(&mut ws, &s.q);
+        let j: Vec<f64> = (0..6).flat_map(|r| (0..n).map(move |c| (r, c))).map(|(r, c)| j[(r, c)]).collect();
+        let rot: Vec<f64> = (0..3).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| tip.rot[(r, c)]).collect();
+        check("tip position", tip.pos.as_slice(), &floats(&r["tip_pos"]), 1e-3);
+        check(
+            "tip orientation",
+            &rot,
+            &r["tip_rot"].as_array().unwrap().iter().flat_map(floats).collect::<Vec<_>>(),
+            1.0,
+        );
+        check("tip Jacobian", &j, &r["tip_jac"].as_array().unwrap().iter().flat_map(floats).collect::<Vec<_>>(), 1e-3);
     }
     worst
 }
@@ -154,4 +167,10 @@ fn example_robot_data_panda_with_hand_and_fingers_matches_pinocchio() {
     assert_eq!(model4.dof(), 4);
     assert_eq!(model4.locked_joints().len(), 5);
     check_against_pinocchio(&path, &model4, 4);
+    // The tip beyond the last revolute joint: the hand, two fixed joints after joint 7 (the
+    // flange 0.107 m along link 7's z, then the hand turned -pi/4 about it).
+    let hand = ArmModel::from_urdf_file(&path, &Chain::ToTip("panda_hand".into())).unwrap();
+    assert_eq!((hand.dof(), hand.tip_link()), (7, "panda_hand"));
+    assert!((hand.tip_offset().pos - Vector3::new(0.0, 0.0, 0.107)).norm() < 1e-12, "{:?}", hand.tip_offset());
+    check_against_pinocchio(&path, &hand, 5);
 }

@@ -3,12 +3,15 @@
 
 Reads one JSON request on stdin:
   {"urdf": path, "dofs": [joint names, chain order], "gravity": [gx, gy, gz],
-   "states": [{"q": [...], "v": [...], "a": [...], "tau": [...]}, ...]}
+   "states": [{"q": [...], "v": [...], "a": [...], "tau": [...]}, ...], "tip": link name}
 Every joint of the URDF not in "dofs" is locked at its neutral position (0) with
 pinocchio.buildReducedModel. Prints one JSON object on stdout:
   {"version": pinocchio version, "limits": [[lower, upper], ...],
    "results": [{"M": [[...]], "g": [...], "rnea": [...], "nle": [...], "aba": [...],
-                "kinetic": float, "potential": float}, ...]}
+                "kinetic": float, "potential": float,
+                "tip_pos": [x, y, z], "tip_rot": [[...]], "tip_jac": [[...] x 6]}, ...]}
+(the tip link's frame by framesForwardKinematics, its Jacobian by computeFrameJacobian in
+LOCAL_WORLD_ALIGNED: rows linear then angular velocity, columns in the order of "dofs").
 Vectors are in the order of "dofs".
 With the single argument --erd-panda it prints the path of example-robot-data's panda.urdf instead.
 """
@@ -66,6 +69,9 @@ def main():
     def out(v):
         return [float(v[i]) for i in iv]
 
+    tip = model.getFrameId(req["tip"])
+    if tip >= len(model.frames):
+        sys.exit(f"no frame {req['tip']!r} in the model")
     results = []
     for s in req["states"]:
         q, v, a, tau = to_q(s["q"]), to_v(s["v"]), to_v(s["a"]), to_v(s["tau"])
@@ -79,6 +85,14 @@ def main():
             "aba": out(pin.aba(model, data, q, v, tau)),
             "kinetic": float(pin.computeKineticEnergy(model, data, q, v)),
             "potential": float(pin.computePotentialEnergy(model, data, q)),
+        })
+        pin.framesForwardKinematics(model, data, q)
+        placement = data.oMf[tip]
+        jac = pin.computeFrameJacobian(model, data, q, tip, pin.LOCAL_WORLD_ALIGNED)
+        results[-1].update({
+            "tip_pos": [float(x) for x in placement.translation],
+            "tip_rot": [[float(x) for x in row] for row in placement.rotation],
+            "tip_jac": [[float(jac[r, i]) for i in iv] for r in range(6)],
         })
     limits = [[float(model.lowerPositionLimit[model.joints[j].idx_q]),
                float(model.upperPositionLimit[model.joints[j].idx_q])] for j in jids]

@@ -44,6 +44,7 @@
 //! [`GravityCompensation::prepare_next`] allocate nothing (N = 7 tested, `tests/arm_alloc.rs`).
 
 use crate::cycle::JointsInput;
+use crate::impedance::Impedance;
 use flexjoint_arm::{ArmModel, ArmWorkspace};
 use flexjoint_common::config::Config;
 use flexjoint_common::metrics::WINDOW_TOLERANCE_S;
@@ -90,8 +91,9 @@ pub fn nominal_link_inertias_kgm2(cfg: &Config, model: &ArmModel) -> Vec<f64> {
     arm.joints.iter().enumerate().map(|(i, j)| j.nominal_link_inertia_kgm2.unwrap_or(m_nom[(i, i)])).collect()
 }
 
-/// Gravity compensation (+ the torque step of `scenario.arm_step_joint`): every joint's desired
-/// torque from the controller's own rigid-body model. Build once (allocates), then
+/// Gravity compensation (+ the torque step of `scenario.arm_step_joint`, + the impedance of the
+/// scenario, [`crate::impedance`]): every joint's desired torque from the controller's own
+/// rigid-body model. Build once (allocates), then
 /// [`Self::desired`] once per period (allocation-free).
 #[derive(Debug, Clone)]
 pub struct GravityCompensation {
@@ -109,6 +111,8 @@ pub struct GravityCompensation {
     /// Gravity at `q_pred_rad`, for the sample at `next_t_s` ([`Self::prepare_next`]).
     g_next_nm: Vec<f64>,
     next_t_s: Option<f64>,
+    /// The impedance on top of gravity (scenarios `hold`, `joint-move`, `cartesian-*`).
+    impedance: Option<Box<Impedance>>,
 }
 
 impl GravityCompensation {
@@ -120,6 +124,7 @@ impl GravityCompensation {
         let step = s.arm_step_joint.map(|j| ArmStep { joint: j - 1, step_nm: s.step_nm, time_s: s.arm_step_time_s });
         Self {
             ws: model.workspace(),
+            impedance: Impedance::new(cfg, &model).map(Box::new),
             model,
             g_nm: vec![0.0; n],
             tau_d_nm: vec![0.0; n],
@@ -163,6 +168,11 @@ impl GravityCompensation {
         }
     }
 
+    /// The impedance outer loop on top of gravity, if the scenario has one.
+    pub fn impedance(&self) -> Option<&Impedance> {
+        self.impedance.as_deref()
+    }
+
     /// The gravity torques the last call used, g(q̂) or g(q) (module doc) [Nm].
     pub fn gravity_nm(&self) -> &[f64] {
         &self.g_nm
@@ -193,6 +203,9 @@ impl GravityCompensation {
             && x.t_s >= s.time_s - WINDOW_TOLERANCE_S
         {
             self.tau_d_nm[s.joint] += s.step_nm;
+        }
+        if let Some(imp) = self.impedance.as_mut() {
+            imp.add_torques(&self.model, &mut self.ws, x, &mut self.tau_d_nm);
         }
         &self.tau_d_nm
     }

@@ -166,7 +166,11 @@ impl ControlCycle {
         let specs = JointSpecs::arm(cfg, &model);
         let outer = match cfg.scenario.arm_scenario {
             ArmScenario::Free => OuterLoop::Free,
-            ArmScenario::GravityComp => OuterLoop::Gravity(Box::new(GravityCompensation::new(cfg, model))),
+            ArmScenario::GravityComp
+            | ArmScenario::Hold
+            | ArmScenario::JointMove
+            | ArmScenario::CartesianHold
+            | ArmScenario::CartesianMove => OuterLoop::Gravity(Box::new(GravityCompensation::new(cfg, model))),
         };
         let ratios = arm.joints.iter().map(|j| j.gear_ratio).collect();
         Self::with(cfg, specs, outer, Some(ratios))
@@ -406,7 +410,11 @@ impl ControlCycle {
         (cmd.flags, st.flags) = (flags, flags);
         self.saturated_commands += u64::from(flags & command_flags::SATURATED != 0);
         match &self.outer {
-            OuterLoop::Gravity(g) => st.gravity_nm[..n].copy_from_slice(g.gravity_nm()),
+            OuterLoop::Gravity(g) => {
+                st.gravity_nm[..n].copy_from_slice(g.gravity_nm());
+                let r = g.impedance().map_or_else(nalgebra::Vector3::zeros, |i| i.tip_ref_m());
+                (st.tip_ref_x_m, st.tip_ref_y_m, st.tip_ref_z_m) = (r.x, r.y, r.z);
+            }
             OuterLoop::Reference | OuterLoop::Free => st.gravity_nm[..n].fill(0.0),
         }
         (&self.command, &self.state)

@@ -7,7 +7,8 @@
 //!   state out): a [`TorqueController`] per joint under an outer loop — the paper's reference, or
 //!   an arm's gravity compensation.
 //! - [`arm`]: an arm's outer loop, gravity compensation from the controller's own
-//!   `flexjoint_arm::ArmModel` (issue #18).
+//!   `flexjoint_arm::ArmModel` (issue #18), and on top of it
+//! - [`impedance`]: joint or Cartesian impedance with minimum-jerk moves (issue #28).
 //!
 //! Pure math in the stack's sample vocabulary: no iceoryx2, no MCAP, no CLI, no clock (the cycle is
 //! handed the time). All of it is allocation-free after construction; the controller node
@@ -18,11 +19,13 @@
 pub mod arm;
 pub mod cycle;
 pub mod dob;
+pub mod impedance;
 pub mod qfilter;
 pub mod torque;
 
 pub use arm::GravityCompensation;
 pub use cycle::{ControlCycle, JointSpecs, JointsInput, OuterLoop};
 pub use dob::{DisturbanceObserver, NominalPlant};
+pub use impedance::Impedance;
 pub use qfilter::QFilter;
 pub use torque::{ControlInput, ControlOutput, TorqueController, TorqueReference};

@@ -36,7 +36,7 @@ impl Sample {
 }
 
 fn panda(predict: bool) -> (ControlCycle, ArmModel) {
-    let mut cfg = Config::from_file(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/panda.toml")).unwrap();
+    let mut cfg = Config::from_file(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/panda-step.toml")).unwrap();
     cfg.arm.as_mut().unwrap().predict_gravity = predict;
     let model =
         ArmModel::from_urdf_file(&cfg.arm.as_ref().unwrap().urdf, &Chain::Auto).unwrap().with_gravity_magnitude(9.81);

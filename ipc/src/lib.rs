@@ -37,8 +37,8 @@ mod tests {
     fn type_names_are_stable_and_versioned() {
         assert_eq!(name::<JointSensorSample>(), "flexjoint::JointSensorSample_v2");
         assert_eq!(name::<MotorCommand>(), "flexjoint::MotorCommand_v2");
-        assert_eq!(name::<ControllerState>(), "flexjoint::ControllerState_v2");
-        assert_eq!(name::<PlantTruth>(), "flexjoint::PlantTruth_v2");
+        assert_eq!(name::<ControllerState>(), "flexjoint::ControllerState_v3");
+        assert_eq!(name::<PlantTruth>(), "flexjoint::PlantTruth_v3");
         assert_eq!(name::<TimingSummary>(), "flexjoint::TimingSummary_v1");
         assert_eq!(name::<LogEvent>(), "flexjoint::LogEvent_v2");
         assert_eq!(name::<ParameterRequest>(), "flexjoint::ParameterRequest_v1");

@@ -44,6 +44,10 @@ pub struct RunSummary {
     pub attachments: Vec<String>,
     /// The metadata records by name.
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    /// An arm's tip (issue #28): its tracking of the controller's tip reference and the contact
+    /// force, from `/plant/truth` and `/controller/state` (None: the paper's joint, or no
+    /// impedance scenario, or no plant truth in the file).
+    pub tip: Option<TipSummary>,
     /// Messages of a flexjoint channel that do not decode as its schema: counted per channel
     /// (`ChannelSummary::undecodable`), left out of the metrics, and the first
     /// [`MAX_UNDECODABLE_LISTED`] named here. One bad message does not make the rest of a run
@@ -68,6 +72,98 @@ pub struct UndecodableMessage {
 
 /// How many undecodable messages a summary names (all are counted).
 pub const MAX_UNDECODABLE_LISTED: usize = 20;
+
+/// An arm's tip over a recorded run: the true tip (`/plant/truth.tip_*_m`) against the
+/// controller's reference for the same sensor sample (`/controller/state.tip_ref_*_m`), over the
+/// metrics window, and the contact plane's force.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct TipSummary {
+    /// Samples compared (t >= the metrics window's start).
+    pub samples: u64,
+    /// RMS of |tip − reference| [m].
+    pub rms_error_m: f64,
+    /// max |tip − reference| [m].
+    pub max_error_m: f64,
+    /// |tip − reference| at the last sample [m].
+    pub final_error_m: f64,
+    /// max |contact force| over the whole run [N].
+    pub max_contact_force_n: f64,
+    /// |contact force| at the last sample [N].
+    pub final_contact_force_n: f64,
+}
+
+/// The join of plant truths (time, tip, force) with the controller states' tip references of the
+/// same sensor sample, whichever comes first in the file, in bounded memory (entries more than
+/// [`JOIN_WINDOW`] behind the newest are dropped).
+#[derive(Default)]
+struct TipJoin {
+    truth: BTreeMap<u64, (f64, [f64; 3], f64)>,
+    refs: BTreeMap<u64, [f64; 3]>,
+    newest: u64,
+    /// The sensor seq of the newest sample compared (the "final" values are its).
+    last: Option<u64>,
+    sum_sq: f64,
+    summary: TipSummary,
+}
+
+impl TipJoin {
+    fn truth(&mut self, t: &PlantTruth) {
+        let f = [t.contact_force_x_n, t.contact_force_y_n, t.contact_force_z_n];
+        let force = f.iter().map(|x| x * x).sum::<f64>().sqrt();
+        self.summary.max_contact_force_n = self.summary.max_contact_force_n.max(force);
+        let entry = (t.sim_time_s, [t.tip_x_m, t.tip_y_m, t.tip_z_m], force);
+        match self.refs.remove(&t.seq) {
+            Some(r) => self.compare(t.seq, entry, r),
+            None => {
+                self.truth.insert(t.seq, entry);
+            }
+        }
+        self.prune(t.seq);
+    }
+
+    fn state(&mut self, s: &ControllerState) {
+        let r = [s.tip_ref_x_m, s.tip_ref_y_m, s.tip_ref_z_m];
+        match self.truth.remove(&s.sensor_seq) {
+            Some(entry) => self.compare(s.sensor_seq, entry, r),
+            None => {
+                self.refs.insert(s.sensor_seq, r);
+            }
+        }
+        self.prune(s.sensor_seq);
+    }
+
+    fn compare(&mut self, seq: u64, (t, tip, force): (f64, [f64; 3], f64), r: [f64; 3]) {
+        if t < flexjoint_common::metrics::WINDOW_START_S - flexjoint_common::metrics::WINDOW_TOLERANCE_S {
+            return;
+        }
+        let e = tip.iter().zip(r).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
+        let m = &mut self.summary;
+        m.samples += 1;
+        self.sum_sq += e * e;
+        m.max_error_m = m.max_error_m.max(e);
+        if self.last.is_none_or(|l| seq > l) {
+            self.last = Some(seq);
+            (m.final_error_m, m.final_contact_force_n) = (e, force);
+        }
+    }
+
+    fn prune(&mut self, seq: u64) {
+        self.newest = self.newest.max(seq);
+        if self.truth.len() + self.refs.len() > 4 * JOIN_WINDOW as usize {
+            let low = self.newest.saturating_sub(JOIN_WINDOW);
+            self.truth = self.truth.split_off(&low);
+            self.refs = self.refs.split_off(&low);
+        }
+    }
+
+    fn finish(mut self) -> Option<TipSummary> {
+        if self.summary.samples == 0 {
+            return None;
+        }
+        self.summary.rms_error_m = (self.sum_sq / self.summary.samples as f64).sqrt();
+        Some(self.summary)
+    }
+}
 
 /// One channel of a recorded run.
 #[derive(Debug, Clone, Copy, Default, Serialize)]
@@ -433,6 +529,8 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), Re
     // precede its sensor sample in the file. One accumulator per joint, fed as the controller
     // feeds its own (none when no control law runs: an arm's scenario `free`).
     let mut join = Join::new(want_trace);
+    let tips = cfg.scenario.arm_scenario.joint_impedance() || cfg.scenario.arm_scenario.cartesian_impedance();
+    let mut tip = TipJoin::default();
     let mut trace = Vec::new();
     let joints = cfg.joint_count();
     let controlled = cfg.runs_control_law();
@@ -476,6 +574,9 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), Re
                 // Neither stale-sensor cycles (zero torque, no measurement) nor rejected inputs
                 // (the last output held) are control samples.
                 Ok(s) if controlled && s.flags & (command_flags::STALE_SENSOR | command_flags::INPUT_REJECTED) == 0 => {
+                    if tips {
+                        tip.state(&s);
+                    }
                     join.pending.push_back(s)
                 }
                 Ok(_) => {}
@@ -483,8 +584,14 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), Re
             }
         } else if topic == Topic::PlantTruth.channel() {
             match decode::<PlantTruth>(data) {
-                Ok(s) if want_trace => join.truth(s.seq, s.disturbance_equiv_nm),
-                Ok(_) => {}
+                Ok(s) => {
+                    if tips {
+                        tip.truth(&s);
+                    }
+                    if want_trace {
+                        join.truth(s.seq, s.disturbance_equiv_nm);
+                    }
+                }
                 Err(e) => bad(e),
             }
         } else if topic == Topic::Command.channel()
@@ -513,6 +620,7 @@ fn read(path: &Path, want_trace: bool) -> Result<(RunSummary, Vec<TraceRow>), Re
         plant_report,
         attachments,
         metadata,
+        tip: tip.finish(),
         undecodable,
     };
     Ok((run, trace))

@@ -136,7 +136,7 @@ crate::wire_message! {
 
 crate::wire_message! {
     /// The controller's internals for logging (controller → logger), once per cycle.
-    #[type_name("flexjoint::ControllerState_v2")]
+    #[type_name("flexjoint::ControllerState_v3")]
     #[ros(name = "flexjoint_msgs/msg/ControllerState", stamp = stamp_ns, tick = sensor_seq, joints = joint_count, constants = [command_flags])]
     pub struct ControllerState {
         /// Equal to the [`MotorCommand::seq`] published in the same cycle.
@@ -173,6 +173,13 @@ crate::wire_message! {
         pub gravity_nm: PerJoint,
         /// Commanded motor torques tau_m,i = u_i - d_hat_i, after saturation [Nm].
         pub tau_m_nm: PerJoint,
+        /// An arm's tip reference, x in the URDF's root frame: the Cartesian impedance's x_ref, or
+        /// the tip of the joint impedance's q_ref (0 without an impedance scenario) [m].
+        pub tip_ref_x_m: f64,
+        /// Its y [m].
+        pub tip_ref_y_m: f64,
+        /// Its z [m].
+        pub tip_ref_z_m: f64,
     }
 }
 
@@ -180,7 +187,7 @@ crate::wire_message! {
     /// Ground truth of the simulated plant for logging (plant → logger), once per period.
     ///
     /// A real joint driver does not publish this topic; everything else it must publish.
-    #[type_name("flexjoint::PlantTruth_v2")]
+    #[type_name("flexjoint::PlantTruth_v3")]
     #[ros(name = "flexjoint_msgs/msg/PlantTruth", stamp = stamp_ns, tick = seq, joints = joint_count, constants = [sensor_status])]
     pub struct PlantTruth {
         /// Equal to the [`JointSensorSample::seq`] published at the same tick.
@@ -222,6 +229,20 @@ crate::wire_message! {
         /// Coupling torques on each joint from the other links' motion: sum over k != i of
         /// M_ik(q) q_k'' + (C(q, q') q')_i [Nm] (0 for one joint).
         pub coupling_nm: PerJoint,
+        /// An arm's tip: the origin of the tip link's frame, x in the URDF's root frame (0 for the
+        /// paper's joint) [m].
+        pub tip_x_m: f64,
+        /// Its y [m].
+        pub tip_y_m: f64,
+        /// Its z [m].
+        pub tip_z_m: f64,
+        /// The force of the `[plant.contact]` plane on the tip, x in the root frame (0 without a
+        /// plane or out of contact) [N].
+        pub contact_force_x_n: f64,
+        /// Its y [N].
+        pub contact_force_y_n: f64,
+        /// Its z [N].
+        pub contact_force_z_n: f64,
     }
 }
 
@@ -749,8 +770,9 @@ mod tests {
         const J: usize = 8 * MAX_JOINTS;
         assert_eq!((size_of::<JointSensorSample>(), align_of::<JointSensorSample>()), (40 + 5 * J, 8));
         assert_eq!((size_of::<MotorCommand>(), align_of::<MotorCommand>()), (48 + J, 8));
-        assert_eq!((size_of::<ControllerState>(), align_of::<ControllerState>()), (56 + 9 * J, 8));
-        assert_eq!((size_of::<PlantTruth>(), align_of::<PlantTruth>()), (64 + 9 * J, 8));
+        // v3 (issue #28): + the tip reference (3 f64) / the tip and the contact force (6 f64).
+        assert_eq!((size_of::<ControllerState>(), align_of::<ControllerState>()), (56 + 9 * J + 24, 8));
+        assert_eq!((size_of::<PlantTruth>(), align_of::<PlantTruth>()), (64 + 9 * J + 48, 8));
         assert_eq!((size_of::<TimingSummary>(), align_of::<TimingSummary>()), (80, 8));
         assert_eq!((size_of::<ParameterState>(), align_of::<ParameterState>()), (104 + 3 * J, 8));
     }

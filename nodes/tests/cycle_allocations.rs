@@ -70,15 +70,15 @@ fn each_cycle_allocates_exactly_its_iceoryx2_loans() {
     }
 }
 
-/// The 7-joint Panda's cycle (gravity by RNEA, seven PD + DOB joint controllers, the arm samples):
-/// the same rule, N = 7.
+/// The 7-joint Panda's cycle (gravity by RNEA, the preset's Cartesian impedance with its tip
+/// Jacobian and null space, seven PD + DOB joint controllers, the arm samples): the same rule,
+/// N = 7, with the outer loop on.
 #[test]
 fn the_seven_joint_arm_cycle_allocates_exactly_its_iceoryx2_loans() {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/panda.toml");
-    let mut cfg = Config::load(Some(std::path::Path::new(path))).expect("config/panda.toml");
-    // Held (no step): the 1.5 s run stays inside the URDF limits (the step would reach joint 6's
-    // velocity limit after 0.43 s, docs/ARM.md §9).
-    cfg.scenario.arm_step_joint = None;
+    let cfg = Config::load(Some(std::path::Path::new(path))).expect("config/panda.toml");
+    // The preset as it is: held by the Cartesian impedance, its move starting at 0.5 s.
+    assert!(cfg.scenario.arm_scenario.cartesian_impedance(), "config/panda.toml runs a Cartesian impedance");
     for (lockstep, tag) in [(false, "arm_rt"), (true, "arm_ls")] {
         let (p, commands) = run_config(cfg.clone(), lockstep, tag);
         assert!(p.loans >= 2 * commands && p.loans <= 2 * commands + 3, "{} loans for {commands} commands", p.loans);

@@ -33,7 +33,7 @@
 
 use crate::Trace;
 use crate::setup::SetupError;
-use flexjoint_arm::{ArmModel, ArmState, DynamicsError, FlexJointParams, FlexibleArm};
+use flexjoint_arm::{ArmModel, ArmState, ContactPlane, DynamicsError, FlexJointParams, FlexibleArm};
 use flexjoint_common::config::{ArmScenario, Config};
 use flexjoint_common::metrics::WINDOW_TOLERANCE_S;
 use flexjoint_common::samples::{JointSensorSample, PlantTruth};
@@ -129,6 +129,23 @@ impl ArmPlant {
                 x.theta_rad[i] = p.gear_ratio * (q0[i] + g[i] / p.stiffness_nm_per_rad);
                 tau_m_applied[i] = (g[i] / p.gear_ratio).clamp(-torque_limits_nm[i], torque_limits_nm[i]);
             }
+        }
+        if let Some(c) = &cfg.plant.contact {
+            // The config checked every value ContactPlane refuses.
+            let plane = ContactPlane::new(c.normal, c.point_m, c.stiffness_n_per_m, c.damping_ns_per_m)
+                .expect("plant.contact was validated with the config");
+            let tip = {
+                let (model, ws) = arm.model_and_workspace();
+                model.tip_pose(ws, &q0).pos
+            };
+            let depth = plane.penetration_m(&tip);
+            if depth > 0.0 {
+                return Err(SetupError::ContactAtStart {
+                    tip_link: arm.model().tip_link().to_owned(),
+                    depth_mm: depth * 1e3,
+                });
+            }
+            arm.set_contact(Some(plane));
         }
         let loads = arm_cfg
             .joints
@@ -385,6 +402,9 @@ impl PlantModel for ArmPlant {
             t.disturbance_equiv_nm[..n].fill(f64::NAN);
         }
         t.energy_j = self.energy_j();
+        let (f, tip) = self.arm.contact_force(&self.x);
+        (t.tip_x_m, t.tip_y_m, t.tip_z_m) = (tip.x, tip.y, tip.z);
+        (t.contact_force_x_n, t.contact_force_y_n, t.contact_force_z_n) = (f.x, f.y, f.z);
     }
     fn apply(&mut self, tau_m_nm: &[f64]) {
         ArmPlant::apply(self, tau_m_nm);

@@ -71,9 +71,23 @@ pub struct Trace {
     pub d_nm: Vec<f64>,
     /// Coupling torques from the other links' motion [Nm] (0 for one joint).
     pub coupling_nm: Vec<f64>,
-    /// Total energy (links, motors, springs, gravity) [J], one per sample.
+    /// Total energy (links, motors, springs, gravity, the contact plane's spring) [J], one per
+    /// sample.
     pub energy_j: Vec<f64>,
+    /// An arm: the tip columns below are recorded (and written to the CSV).
+    pub arm: bool,
+    /// The tip's position (the origin of the tip link's frame, URDF root frame) [m], three per
+    /// sample (x, y, z).
+    pub tip_m: Vec<f64>,
+    /// The controller's tip reference [m], three per sample (0 without an impedance scenario).
+    pub tip_ref_m: Vec<f64>,
+    /// The magnitude of the contact plane's force on the tip [N], one per sample.
+    pub f_contact_n: Vec<f64>,
 }
+
+/// The arm's tip columns of the CSV, after the per-joint ones.
+pub const TIP_COLUMNS: [&str; 7] =
+    ["ee_x_m", "ee_y_m", "ee_z_m", "ee_ref_x_m", "ee_ref_y_m", "ee_ref_z_m", "f_contact_n"];
 
 /// One column of the CSV: its name (with the joint's number after the base for N > 1:
 /// `tau2_nm`; without it for the paper's one joint: `tau_nm`) and what it reads.
@@ -127,6 +141,10 @@ impl Trace {
             d_nm: v(),
             coupling_nm: v(),
             energy_j: Vec::with_capacity(samples),
+            arm: false,
+            tip_m: Vec::new(),
+            tip_ref_m: Vec::new(),
+            f_contact_n: Vec::new(),
         }
     }
     /// Number of samples.
@@ -171,6 +189,9 @@ impl Trace {
         for i in 0..self.n {
             h.extend(COLUMNS.iter().map(|c| joint_column(c.base, c.unit, i, self.n)));
         }
+        if self.arm {
+            h.extend(TIP_COLUMNS.iter().map(|c| (*c).to_owned()));
+        }
         h
     }
     /// Row k of the CSV, in the order of [`Self::csv_header`].
@@ -179,6 +200,11 @@ impl Trace {
         r.push(self.t_s[k]);
         for i in 0..self.n {
             r.extend(COLUMNS.iter().map(|c| (c.value)(self, k * self.n + i)));
+        }
+        if self.arm {
+            r.extend_from_slice(&self.tip_m[3 * k..3 * k + 3]);
+            r.extend_from_slice(&self.tip_ref_m[3 * k..3 * k + 3]);
+            r.push(self.f_contact_n[k]);
         }
         r
     }
@@ -273,6 +299,7 @@ pub fn simulate(cfg: &Config) -> Result<SimResult, SetupError> {
     let mut history = vec![None::<MotorCommand>; delay_periods + 2];
     let cycles = cfg.cycles() as usize;
     let mut tr = Trace::with_capacity(n, gear_ratio, cycles);
+    tr.arm = cfg.arm.is_some();
     let mut safety_stop = None;
     for k in 0..cycles {
         // The sample and the answer live in the plant and the cycle until their next call: record
@@ -288,6 +315,9 @@ pub fn simulate(cfg: &Config) -> Result<SimResult, SetupError> {
         tr.u_nm.extend_from_slice(&st.u_nm[..n]);
         tr.d_hat_nm.extend_from_slice(&st.d_hat_nm[..n]);
         tr.tau_m_nm.extend_from_slice(&st.tau_m_nm[..n]);
+        if tr.arm {
+            tr.tip_ref_m.extend_from_slice(&[st.tip_ref_x_m, st.tip_ref_y_m, st.tip_ref_z_m]);
+        }
         let cmd = *cmd;
         // As the controller process does once its command is out.
         cycle.prepare_next();
@@ -311,6 +341,11 @@ pub fn simulate(cfg: &Config) -> Result<SimResult, SetupError> {
         tr.d_nm.extend_from_slice(&truth.disturbance_equiv_nm[..n]);
         tr.coupling_nm.extend_from_slice(&truth.coupling_nm[..n]);
         tr.energy_j.push(truth.energy_j);
+        if tr.arm {
+            tr.tip_m.extend_from_slice(&[truth.tip_x_m, truth.tip_y_m, truth.tip_z_m]);
+            let f = [truth.contact_force_x_n, truth.contact_force_y_n, truth.contact_force_z_n];
+            tr.f_contact_n.push(f.iter().map(|x| x * x).sum::<f64>().sqrt());
+        }
         if delayed {
             plant.advance(remainder_s);
             if k >= delay_periods

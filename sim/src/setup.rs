@@ -72,6 +72,16 @@ pub enum SetupError {
         /// Upper limit [rad].
         upper_rad: f64,
     },
+    /// The contact plane touches the tip at the start (the initial equilibrium ignores it).
+    #[error(
+        "invalid value for `plant.contact`: the tip ({tip_link}) starts {depth_mm:.1} mm inside the plane; place the plane where the tip is free at scenario.initial_link_angles_rad"
+    )]
+    ContactAtStart {
+        /// The tip link.
+        tip_link: String,
+        /// How deep [mm].
+        depth_mm: f64,
+    },
     /// A joint parameter the arm refuses (validation normally catches it first).
     #[error("invalid value for `arm.joint[{joint}]`: {source}", joint = joint_of(.0), source = .0)]
     Params(FlexParamsError),
@@ -97,6 +107,7 @@ impl SetupError {
             }
             SetupError::Params(FlexParamsError::JointCount { .. }) => "arm.joint".to_owned(),
             SetupError::UnsafeLoop(_) => "controller".to_owned(),
+            SetupError::ContactAtStart { .. } => "plant.contact".to_owned(),
         }
     }
 }

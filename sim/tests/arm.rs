@@ -114,7 +114,7 @@ fn set_up_errors_name_the_key() {
     let mut cfg = preset("two-link.toml");
     cfg.arm.as_mut().unwrap().tip_link = "link7".into();
     assert_eq!(load_arm(&cfg).unwrap_err().key(), "arm.tip_link");
-    let mut cfg = preset("panda.toml");
+    let mut cfg = preset("panda-step.toml");
     cfg.arm.as_mut().unwrap().joints.pop();
     cfg.scenario.initial_link_angles_rad.pop();
     cfg.scenario.arm_step_joint = None;
@@ -122,7 +122,7 @@ fn set_up_errors_name_the_key() {
     assert_eq!(e.key(), "arm.joint");
     assert!(e.to_string().contains("6 [[arm.joint]] tables") && e.to_string().contains("7 revolute joints"), "{e}");
     // A tip inside the chain makes it shorter: then 4 tables are right.
-    let mut cfg = preset("panda.toml");
+    let mut cfg = preset("panda-step.toml");
     let arm = cfg.arm.as_mut().unwrap();
     arm.tip_link = "panda_link4".into();
     arm.joints.truncate(4);
@@ -133,7 +133,7 @@ fn set_up_errors_name_the_key() {
 /// The PD vs PD+DOB study (docs/ARM.md §8): the Panda in gravity-comp at its ready pose, a 1 Nm
 /// step on joint 4 at 0.1 s, 300 ms after it; each mode run with and without the step.
 fn panda_study(mode: ControlMode) -> (Vec<StepResponse>, f64, f64) {
-    let mut cfg = preset("panda.toml");
+    let mut cfg = preset("panda-step.toml");
     // Under pd+dob the sagging wrist passes joint 6's URDF velocity limit at 0.13 s (a safety stop
     // when enforced, as by default): the laws are compared over the same 300 ms without them.
     cfg.arm.as_mut().unwrap().enforce_urdf_limits = false;
@@ -161,7 +161,7 @@ fn panda_study(mode: ControlMode) -> (Vec<StepResponse>, f64, f64) {
 fn predicted_gravity_changes_the_panda_study_by_a_small_fraction() {
     for mode in [ControlMode::Pd, ControlMode::PdDob, ControlMode::PdDobFf] {
         let run = |predict: bool| {
-            let mut cfg = preset("panda.toml");
+            let mut cfg = preset("panda-step.toml");
             let arm = cfg.arm.as_mut().unwrap();
             arm.enforce_urdf_limits = false;
             arm.predict_gravity = predict;
@@ -231,7 +231,7 @@ fn panda_pd_dob_vs_pd_on_a_torque_step_in_gravity_comp() {
 #[test]
 fn braked_motors_keep_the_panda_up_where_zero_torque_lets_it_fall() {
     use flexjoint_sim::arm::ArmPlant;
-    let cfg = preset("panda.toml");
+    let cfg = preset("panda-step.toml");
     let (model, joints) = load_arm(&cfg).unwrap();
     let start = ArmPlant::new(&cfg, model, joints).unwrap();
     let q0 = start.state().q_rad.clone();
@@ -274,7 +274,7 @@ fn a_stale_sensor_command_brakes_the_arm_and_the_next_command_releases_it() {
     use flexjoint_common::samples::{MotorCommand, command_flags, per_joint};
     use flexjoint_plant_sim::Plant;
     use flexjoint_sim::arm::ArmPlant;
-    let cfg = preset("panda.toml");
+    let cfg = preset("panda-step.toml");
     let (model, joints) = load_arm(&cfg).unwrap();
     let mut p = Plant::new(ArmPlant::new(&cfg, model, joints).unwrap());
     let hold: Vec<f64> = p.model().applied_torques().to_vec();
@@ -302,7 +302,7 @@ fn a_stale_sensor_command_brakes_the_arm_and_the_next_command_releases_it() {
 fn the_urdf_effort_bounds_each_motor_at_effort_over_the_gear_ratio() {
     use flexjoint_controller::arm::motor_torque_limits_nm;
     use flexjoint_sim::arm::ArmPlant;
-    let mut cfg = preset("panda.toml");
+    let mut cfg = preset("panda-step.toml");
     let (model, joints) = load_arm(&cfg).unwrap();
     let expected = [0.87, 0.87, 0.87, 0.87, 0.12, 0.12, 0.12];
     let limits = motor_torque_limits_nm(&cfg, cfg.plant.motor_torque_limit_nm, &model);
@@ -326,7 +326,7 @@ fn the_urdf_effort_bounds_each_motor_at_effort_over_the_gear_ratio() {
 fn panda_step_with_an_outage(hold_ms: usize, brake_after_ms: Option<usize>) -> (f64, f64) {
     use flexjoint_controller::{ControlCycle, JointsInput};
     use flexjoint_sim::arm::ArmPlant;
-    let cfg = preset("panda.toml");
+    let cfg = preset("panda-step.toml");
     let (model, joints) = load_arm(&cfg).unwrap();
     let mut controller = ControlCycle::arm(&cfg, model.clone());
     let mut plant = ArmPlant::new(&cfg, model, joints).unwrap();
@@ -457,7 +457,7 @@ fn an_arms_sensors_add_the_configured_noise_and_counts_on_every_joint() {
 #[test]
 #[allow(clippy::needless_range_loop)] // k and i index the trace, d and the joints alike
 fn each_joints_dob_estimates_q31_of_its_coupling_and_gravity_as_derived() {
-    let mut cfg = preset("panda.toml");
+    let mut cfg = preset("panda-step.toml");
     cfg.arm.as_mut().unwrap().enforce_urdf_limits = false;
     cfg.scenario.step_nm = 1.0;
     cfg.scenario.arm_step_joint = Some(4);

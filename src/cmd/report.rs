@@ -110,6 +110,17 @@ pub fn run(a: ReportArgs) -> Result<ExitCode> {
             f(m.max_abs_tau_m)
         );
     }
+    if let Some(t) = &r.tip {
+        s += &format!(
+            "tip: |tip - reference| rms {:.3} mm, max {:.3} mm, at the end {:.3} mm ({} samples from 0.5 s); contact force max {:.3} N, at the end {:.3} N\n",
+            t.rms_error_m * 1e3,
+            t.max_error_m * 1e3,
+            t.final_error_m * 1e3,
+            t.samples,
+            t.max_contact_force_n,
+            t.final_contact_force_n
+        );
+    }
     if let Some(c) = &r.controller_report {
         if c.mode == RunMode::RealTime {
             s += &super::launch_report::timing_table(&c.timing, r.plant_report.as_ref().map(|p| &p.timing));

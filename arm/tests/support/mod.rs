@@ -79,3 +79,13 @@ pub fn pin_python() -> String {
 pub fn pin_script() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/pinocchio_reference.py")
 }
+
+/// The flexible joint of the free-swing and contact tests: K = 1e4 Nm/rad, n = 100,
+/// J_m = 1e-4 kg m², no damping (nothing dissipates: the energy checks).
+pub const UNDAMPED_JOINT: flexjoint_arm::FlexJointParams = flexjoint_arm::FlexJointParams {
+    gear_ratio: 100.0,
+    stiffness_nm_per_rad: 1e4,
+    motor_inertia_kgm2: 1e-4,
+    motor_damping_nms_per_rad: 0.0,
+    link_damping_nms_per_rad: 0.0,
+};

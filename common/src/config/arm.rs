@@ -7,6 +7,7 @@
 
 use super::ConfigError;
 use super::check::{invalid, non_negative};
+use super::impedance::CartesianParams;
 use serde::{Deserialize, Serialize};
 
 /// An arm of N flexible joints whose links come from a URDF (issue #18, docs/ARM.md).
@@ -39,6 +40,9 @@ pub struct ArmParams {
     /// model (`flexjoint_controller::arm`). `false`: g(q_k) of the sample itself, inside the path.
     #[serde(default = "yes", skip_serializing_if = "is_true")]
     pub predict_gravity: bool,
+    /// The Cartesian impedance of the `cartesian-*` scenarios (`[arm.cartesian]`).
+    #[serde(default, skip_serializing_if = "CartesianParams::is_default")]
+    pub cartesian: CartesianParams,
     /// One table per revolute joint of the chain, in chain order (`[[arm.joint]]`).
     #[serde(rename = "joint", default)]
     pub joints: Vec<ArmJointParams>,
@@ -97,6 +101,14 @@ pub struct ArmJointParams {
     /// Its angular frequency [rad/s].
     #[serde(default, skip_serializing_if = "is_zero")]
     pub disturbance_frequency_rad_per_s: f64,
+    /// K_q,i, this joint's stiffness in the joint impedance of scenarios `hold` and `joint-move`
+    /// [Nm/rad] (needed by them; no default: it depends on the arm and the task).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub impedance_stiffness_nm_per_rad: Option<f64>,
+    /// D_q,i, its damping [Nm s/rad]; default 2 sqrt(K_q,i M_ii), M_ii at the nominal pose
+    /// (a critically damped joint when the others are still).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub impedance_damping_nms_per_rad: Option<f64>,
 }
 
 fn is_zero(v: &f64) -> bool {
@@ -130,7 +142,7 @@ impl ArmParams {
         for (i, j) in self.joints.iter().enumerate() {
             j.validate(i + 1, period_s)?;
         }
-        Ok(())
+        self.cartesian.validate()
     }
 }
 
@@ -167,6 +179,8 @@ impl ArmJointParams {
             ("kp", self.kp.unwrap_or(0.0)),
             ("kd_s", self.kd_s.unwrap_or(0.0)),
             ("disturbance_frequency_rad_per_s", self.disturbance_frequency_rad_per_s),
+            ("impedance_stiffness_nm_per_rad", self.impedance_stiffness_nm_per_rad.unwrap_or(0.0)),
+            ("impedance_damping_nms_per_rad", self.impedance_damping_nms_per_rad.unwrap_or(0.0)),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(bad(field, v, nonneg));

@@ -30,6 +30,7 @@ mod arm;
 mod check;
 mod controller;
 mod error;
+mod impedance;
 mod joint;
 mod logger;
 mod plant;
@@ -45,10 +46,13 @@ pub use arm::{ArmJointParams, ArmParams};
 pub use controller::{ControlMode, ControllerParams, Discretisation, TorqueRateSource};
 pub use error::ConfigError;
 pub use flexjoint_msgs::instance::{DEFAULT_INSTANCE, InstanceName, InstanceNameError};
+pub use impedance::{CartesianParams, ContactParams};
 pub use joint::JointParams;
 pub use logger::{Compression, LoggerParams};
 pub use plant::{DisturbanceParams, DisturbancePlacement, PlantParams};
-pub use scenario::{ArmScenario, DEFAULT_ARM_STEP_TIME_S, Reference, ScenarioParams};
+pub use scenario::{
+    ArmScenario, DEFAULT_ARM_STEP_TIME_S, DEFAULT_MOVE_DURATION_S, DEFAULT_MOVE_START_S, Reference, ScenarioParams,
+};
 pub use timing::{RealtimeParams, TimingParams};
 pub use zenoh::{ZenohMode, ZenohParams, check_zenoh_endpoint};
 
@@ -95,30 +99,93 @@ impl Config {
     }
 
     /// Read, parse and validate a TOML file.
+    ///
+    /// A file may start from another: `base = "panda.toml"` (relative to the file) takes every key
+    /// of that file and lets this one's override them, table by table (an array of tables, such
+    /// as `[[arm.joint]]`, is replaced as a whole). So a study is a few lines on top of a preset
+    /// (`config/panda-step.toml`) instead of a copy of it that could drift. Bases may chain, at
+    /// most [`MAX_BASE_DEPTH`] deep; a cycle is refused.
     pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
-        // A regular file within a bound: a FIFO or a device named as the config is refused.
+        let origin = path.display().to_string();
         let text = flexjoint_files::read_bounded_to_string(path, flexjoint_files::MAX_CONFIG_BYTES)
-            .map_err(|source| ConfigError::Read { path: path.display().to_string(), source })?;
-        let mut cfg = Self::from_toml_str(&text, &path.display().to_string())?;
-        // Paths in the file are relative to it, and become absolute here: the effective config,
-        // copied into a run directory and read by processes started elsewhere, then still names
-        // the same file (`--config config/panda.toml` from the repository's root included).
+            .map_err(|source| ConfigError::Read { path: origin.clone(), source })?;
+        let layered = toml::from_str::<toml::Table>(&text).is_ok_and(|t| t.contains_key("base"));
+        if !layered {
+            // Parsed from the text itself, so that an error points at the file's own line.
+            let mut cfg = Self::from_toml_str(&text, &origin)?;
+            cfg.make_paths_absolute(path);
+            return Ok(cfg);
+        }
+        let table = Self::layered_table(path, 0)?;
+        let text = toml::to_string(&table)
+            .map_err(|e| ConfigError::Parse { origin: origin.clone(), message: e.to_string() })?;
+        Self::from_toml_str(&text, &format!("{origin} (over its base)"))
+    }
+
+    /// Paths in the file at `path` are relative to it, and become absolute here (see
+    /// [`Self::layered_table`]).
+    fn make_paths_absolute(&mut self, path: &Path) {
         let base = std::path::absolute(path)
             .ok()
             .and_then(|p| p.parent().map(Path::to_path_buf))
             .unwrap_or_else(|| PathBuf::from("."));
-        let z = &mut cfg.zenoh;
+        let z = &mut self.zenoh;
         for f in [&mut z.config_file, &mut z.password_file, &mut z.users_file] {
             if !f.is_empty() && Path::new(f.as_str()).is_relative() {
                 *f = base.join(f.as_str()).display().to_string();
             }
         }
-        if let Some(arm) = &mut cfg.arm
+        if let Some(arm) = &mut self.arm
             && Path::new(arm.urdf.as_str()).is_relative()
         {
             arm.urdf = base.join(arm.urdf.as_str()).display().to_string();
         }
-        Ok(cfg)
+    }
+
+    /// The TOML table of `path` over its `base` (if any), every relative path in each file already
+    /// made absolute against that file's directory: the effective config, copied into a run
+    /// directory and read by processes started elsewhere, then still names the same files
+    /// (`--config config/panda.toml` from the repository's root included).
+    fn layered_table(path: &Path, depth: usize) -> Result<toml::Table, ConfigError> {
+        let origin = path.display().to_string();
+        // A regular file within a bound: a FIFO or a device named as the config is refused.
+        let text = flexjoint_files::read_bounded_to_string(path, flexjoint_files::MAX_CONFIG_BYTES)
+            .map_err(|source| ConfigError::Read { path: origin.clone(), source })?;
+        let mut table: toml::Table = toml::from_str(&text)
+            .map_err(|e| ConfigError::Parse { origin: origin.clone(), message: e.to_string().trim_end().to_owned() })?;
+        let dir = std::path::absolute(path)
+            .ok()
+            .and_then(|p| p.parent().map(Path::to_path_buf))
+            .unwrap_or_else(|| PathBuf::from("."));
+        let absolute = |v: &mut toml::Value| {
+            if let toml::Value::String(f) = v
+                && !f.is_empty()
+                && Path::new(f.as_str()).is_relative()
+            {
+                *f = dir.join(f.as_str()).display().to_string();
+            }
+        };
+        for (section, key) in
+            [("zenoh", "config_file"), ("zenoh", "password_file"), ("zenoh", "users_file"), ("arm", "urdf")]
+        {
+            if let Some(v) = table.get_mut(section).and_then(|t| t.as_table_mut()).and_then(|t| t.get_mut(key)) {
+                absolute(v);
+            }
+        }
+        let Some(base) = table.remove("base") else { return Ok(table) };
+        let toml::Value::String(base) = base else {
+            return Err(invalid("base", base, "the file name of the config this one starts from, e.g. \"panda.toml\""));
+        };
+        if depth >= MAX_BASE_DEPTH {
+            return Err(invalid(
+                "base",
+                format!("{base:?} in {origin}"),
+                &format!("at most {MAX_BASE_DEPTH} configs deep (is there a cycle?)"),
+            ));
+        }
+        let mut merged = Self::layered_table(&dir.join(&base), depth + 1)?;
+        merge_tables(&mut merged, table);
+        Ok(merged)
     }
 
     /// The file if given, else the defaults (validated either way).
@@ -183,6 +250,29 @@ impl Config {
             if s.arm_step_time_s != DEFAULT_ARM_STEP_TIME_S {
                 return Err(invalid("scenario.arm_step_time_s", s.arm_step_time_s, only));
             }
+            if !s.target_link_angles_rad.is_empty() {
+                return Err(invalid(
+                    "scenario.target_link_angles_rad",
+                    format!("{:?}", s.target_link_angles_rad),
+                    only,
+                ));
+            }
+            if !s.tip_move_m.is_empty() {
+                return Err(invalid("scenario.tip_move_m", format!("{:?}", s.tip_move_m), only));
+            }
+            if s.move_start_s != DEFAULT_MOVE_START_S {
+                return Err(invalid("scenario.move_start_s", s.move_start_s, only));
+            }
+            if s.move_duration_s != DEFAULT_MOVE_DURATION_S {
+                return Err(invalid("scenario.move_duration_s", s.move_duration_s, only));
+            }
+            if self.plant.contact.is_some() {
+                return Err(invalid(
+                    "plant.contact",
+                    "a [plant.contact] table",
+                    "only with an [arm] table (the plane is touched by the arm's tip)",
+                ));
+            }
             return Ok(());
         };
         let n = arm.joints.len();
@@ -207,6 +297,7 @@ impl Config {
             ));
         }
         non_negative("scenario.arm_step_time_s", s.arm_step_time_s)?;
+        self.validate_arm_moves(arm)?;
         // What the arm's simulation does not model yet: refused rather than silently ignored.
         if s.command_delay_s != 0.0 {
             return Err(invalid(
@@ -225,6 +316,64 @@ impl Config {
             ));
         }
         Ok(())
+    }
+
+    /// The keys of the impedance scenarios against `[arm]`: each names what it needs, and what it
+    /// does not use must be absent (a target of another scenario would be silently ignored).
+    fn validate_arm_moves(&self, arm: &ArmParams) -> Result<(), ConfigError> {
+        let s = &self.scenario;
+        let n = arm.joints.len();
+        let what = s.arm_scenario;
+        if what.joint_impedance()
+            && let Some(i) = arm.joints.iter().position(|j| j.impedance_stiffness_nm_per_rad.is_none())
+        {
+            return Err(ConfigError::InvalidArmJoint {
+                joint: i + 1,
+                field: "impedance_stiffness_nm_per_rad",
+                value: "absent".to_owned(),
+                allowed: format!("a stiffness [Nm/rad] on every joint with arm_scenario = \"{}\"", what.as_str()),
+            });
+        }
+        let t = &s.target_link_angles_rad;
+        match what {
+            ArmScenario::JointMove if t.len() != n || t.iter().any(|q| !q.is_finite()) => {
+                return Err(invalid(
+                    "scenario.target_link_angles_rad",
+                    format!("{t:?}"),
+                    &format!("{n} finite angles (one per [[arm.joint]]) with arm_scenario = \"joint-move\""),
+                ));
+            }
+            ArmScenario::JointMove => {}
+            _ if !t.is_empty() => {
+                return Err(invalid(
+                    "scenario.target_link_angles_rad",
+                    format!("{t:?}"),
+                    "absent unless arm_scenario = \"joint-move\"",
+                ));
+            }
+            _ => {}
+        }
+        let m = &s.tip_move_m;
+        match what {
+            ArmScenario::CartesianMove if m.len() != 3 || m.iter().any(|x| !x.is_finite()) => {
+                return Err(invalid(
+                    "scenario.tip_move_m",
+                    format!("{m:?}"),
+                    "[x, y, z], three finite numbers [m], with arm_scenario = \"cartesian-move\"",
+                ));
+            }
+            ArmScenario::CartesianMove => {}
+            _ if !m.is_empty() => {
+                return Err(invalid(
+                    "scenario.tip_move_m",
+                    format!("{m:?}"),
+                    "absent unless arm_scenario = \"cartesian-move\"",
+                ));
+            }
+            _ => {}
+        }
+        non_negative("scenario.move_start_s", s.move_start_s)?;
+        check::positive("scenario.move_duration_s", s.move_duration_s)
     }
 
     /// What only this machine can answer, checked when the stack starts (`launch` and the roles),
@@ -278,6 +427,22 @@ impl Config {
             ));
         }
         w
+    }
+}
+
+/// How many `base` files a config may stand on (a cycle ends here with an error).
+pub const MAX_BASE_DEPTH: usize = 8;
+
+/// `over`'s keys into `base`: tables merge key by key, anything else (numbers, strings, arrays,
+/// arrays of tables) replaces.
+fn merge_tables(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge_tables(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
     }
 }
 

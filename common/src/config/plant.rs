@@ -6,6 +6,7 @@
 
 use super::ConfigError;
 use super::check::{finite, non_negative, positive, range};
+use super::impedance::ContactParams;
 use serde::{Deserialize, Serialize};
 
 /// Settings of the simulated plant that a real joint would not have.
@@ -34,6 +35,9 @@ pub struct PlantParams {
     /// Command watchdog [s]: in real-time mode, if no command arrives for this long the plant
     /// applies zero motor torque and flags every sample, until commands resume.
     pub command_watchdog_s: f64,
+    /// Arm only: a plane the tip can touch (`[plant.contact]`); absent: free space.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub contact: Option<ContactParams>,
 }
 
 impl Default for PlantParams {
@@ -47,6 +51,7 @@ impl Default for PlantParams {
             link_velocity_limit_rad_per_s: 30.0,
             motor_torque_limit_nm: 200.0,
             command_watchdog_s: 0.005,
+            contact: None,
         }
     }
 }
@@ -123,7 +128,8 @@ impl PlantParams {
             2.0 * period_s,
             1.0,
             &format!("2 periods ({} s) ..= 1 s", 2.0 * period_s),
-        )
+        )?;
+        self.contact.as_ref().map_or(Ok(()), ContactParams::validate)
     }
 }
 

@@ -19,6 +19,18 @@ pub enum ArmScenario {
     /// No controller: zero motor torque, no disturbance, released at rest with unloaded springs
     /// (a physics check: with zero damping the total energy is conserved).
     Free,
+    /// Joint impedance about the start pose: tau_d = g(q) + K_q (q_start − q) − D_q q' (the
+    /// per-joint `impedance_*` keys of `[[arm.joint]]`).
+    Hold,
+    /// Joint impedance along a minimum-jerk move from the start pose to
+    /// `scenario.target_link_angles_rad`, from `move_start_s` over `move_duration_s`.
+    JointMove,
+    /// Cartesian impedance (`[arm.cartesian]`) about the tip's start pose.
+    CartesianHold,
+    /// Cartesian impedance along a minimum-jerk move of the tip by `scenario.tip_move_m` (base
+    /// frame, orientation held), from `move_start_s` over `move_duration_s`; with a
+    /// `[plant.contact]` plane in the way, a push against it.
+    CartesianMove,
 }
 
 impl ArmScenario {
@@ -27,7 +39,21 @@ impl ArmScenario {
         match self {
             ArmScenario::GravityComp => "gravity-comp",
             ArmScenario::Free => "free",
+            ArmScenario::Hold => "hold",
+            ArmScenario::JointMove => "joint-move",
+            ArmScenario::CartesianHold => "cartesian-hold",
+            ArmScenario::CartesianMove => "cartesian-move",
         }
+    }
+
+    /// Joint impedance (`hold`, `joint-move`).
+    pub fn joint_impedance(self) -> bool {
+        matches!(self, ArmScenario::Hold | ArmScenario::JointMove)
+    }
+
+    /// Cartesian impedance (`cartesian-hold`, `cartesian-move`).
+    pub fn cartesian_impedance(self) -> bool {
+        matches!(self, ArmScenario::CartesianHold | ArmScenario::CartesianMove)
     }
     fn is_default(&self) -> bool {
         *self == ArmScenario::default()
@@ -76,7 +102,8 @@ pub struct ScenarioParams {
     /// nominal pose of the per-joint nominal link inertias.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub initial_link_angles_rad: Vec<f64>,
-    /// Arm only: "gravity-comp" (default) or "free".
+    /// Arm only: "gravity-comp" (default), "free", "hold", "joint-move", "cartesian-hold" or
+    /// "cartesian-move".
     #[serde(skip_serializing_if = "ArmScenario::is_default")]
     pub arm_scenario: ArmScenario,
     /// Arm only, gravity-comp: the joint (1 ..= N, as in `[[arm.joint]]` order) that gets a torque
@@ -86,6 +113,31 @@ pub struct ScenarioParams {
     /// Arm only: when the step starts [s] (default 0.5 s, the start of the metrics window).
     #[serde(skip_serializing_if = "is_default_arm_step_time")]
     pub arm_step_time_s: f64,
+    /// Arm only, `joint-move`: the link angles to move to [rad], one per `[[arm.joint]]`.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub target_link_angles_rad: Vec<f64>,
+    /// Arm only, `cartesian-move`: how far the tip moves, [x, y, z] in the URDF's root frame [m].
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub tip_move_m: Vec<f64>,
+    /// Arm only, the moves: when the move starts [s] (default 0.5 s).
+    #[serde(skip_serializing_if = "is_default_move_start")]
+    pub move_start_s: f64,
+    /// Arm only, the moves: how long it lasts, a minimum-jerk profile [s] (default 2 s).
+    #[serde(skip_serializing_if = "is_default_move_duration")]
+    pub move_duration_s: f64,
+}
+
+/// Default of [`ScenarioParams::move_start_s`] [s].
+pub const DEFAULT_MOVE_START_S: f64 = 0.5;
+/// Default of [`ScenarioParams::move_duration_s`] [s].
+pub const DEFAULT_MOVE_DURATION_S: f64 = 2.0;
+
+fn is_default_move_start(v: &f64) -> bool {
+    *v == DEFAULT_MOVE_START_S
+}
+
+fn is_default_move_duration(v: &f64) -> bool {
+    *v == DEFAULT_MOVE_DURATION_S
 }
 
 /// Default of [`ScenarioParams::arm_step_time_s`] [s].
@@ -108,6 +160,10 @@ impl Default for ScenarioParams {
             arm_scenario: ArmScenario::GravityComp,
             arm_step_joint: None,
             arm_step_time_s: DEFAULT_ARM_STEP_TIME_S,
+            target_link_angles_rad: Vec::new(),
+            tip_move_m: Vec::new(),
+            move_start_s: DEFAULT_MOVE_START_S,
+            move_duration_s: DEFAULT_MOVE_DURATION_S,
         }
     }
 }

@@ -3,10 +3,10 @@
 
 use super::*;
 
+/// The dotted key a config's error names (`arm.joint[i].<key>` too), or its message.
 fn key_of(text: &str) -> String {
     match Config::from_toml_str(text, "test") {
-        Err(ConfigError::Invalid { key, .. }) => key.to_owned(),
-        Err(e) => e.to_string(),
+        Err(e) => e.key().unwrap_or_else(|| e.to_string()),
         Ok(_) => panic!("config {text:?} was accepted"),
     }
 }
@@ -263,5 +263,114 @@ fn command_line_names_are_the_config_names() {
     }
     for r in [Reference::Step, Reference::Tracking] {
         assert_eq!(Reference::from_str(r.as_str(), false), Ok(r));
+    }
+}
+
+/// `base = "..."`: a config on top of another (docs/CONFIG.md). Keys override table by table, an
+/// array of tables is replaced whole, `[]` empties a list, paths stay relative to the file that
+/// names them, a chain works and a cycle is refused naming `base`.
+#[test]
+fn a_config_on_top_of_a_base_overrides_key_by_key() {
+    let d = std::env::temp_dir().join(format!("fj-base-cfg-{}", std::process::id()));
+    let sub = d.join("presets");
+    std::fs::create_dir_all(&sub).unwrap();
+    std::fs::write(sub.join("arm.urdf"), "<robot name='x'/>").unwrap();
+    std::fs::write(
+        sub.join("base.toml"),
+        r#"[controller]
+kp = 2.0
+kd_s = 0.004
+[scenario]
+initial_link_angles_rad = [0.1, 0.2]
+arm_scenario = "cartesian-move"
+tip_move_m = [0.0, 0.1, 0.0]
+[arm]
+urdf = "arm.urdf"
+[[arm.joint]]
+gear_ratio = 100.0
+stiffness_nm_per_rad = 1e4
+motor_inertia_kgm2 = 1e-4
+[[arm.joint]]
+gear_ratio = 100.0
+stiffness_nm_per_rad = 1e4
+motor_inertia_kgm2 = 1e-4
+"#,
+    )
+    .unwrap();
+    let top = d.join("study.toml");
+    std::fs::write(
+        &top,
+        "base = \"presets/base.toml\"\n[controller]\nkp = 3.0\n[scenario]\narm_scenario = \"gravity-comp\"\ntip_move_m = []\n",
+    )
+    .unwrap();
+    let cfg = Config::from_file(&top).unwrap();
+    assert_eq!((cfg.controller.kp, cfg.controller.kd_s), (3.0, 0.004), "kp from the top, kd_s from the base");
+    assert_eq!(cfg.scenario.arm_scenario, ArmScenario::GravityComp);
+    assert!(cfg.scenario.tip_move_m.is_empty());
+    assert_eq!(cfg.scenario.initial_link_angles_rad, [0.1, 0.2]);
+    let arm = cfg.arm.as_ref().unwrap();
+    assert_eq!(arm.joints.len(), 2);
+    assert_eq!(Path::new(&arm.urdf), sub.join("arm.urdf").as_path(), "the URDF relative to the base that names it");
+    // An array of tables is replaced as a whole: one [[arm.joint]] on top leaves one joint.
+    std::fs::write(&top, "base = \"presets/base.toml\"\n[scenario]\ninitial_link_angles_rad = [0.3]\narm_scenario = \"gravity-comp\"\ntip_move_m = []\n[[arm.joint]]\ngear_ratio = 50.0\nstiffness_nm_per_rad = 1e4\nmotor_inertia_kgm2 = 1e-4\n").unwrap();
+    let cfg = Config::from_file(&top).unwrap();
+    assert_eq!(cfg.arm.as_ref().unwrap().joints.iter().map(|j| j.gear_ratio).collect::<Vec<_>>(), [50.0]);
+    // The merged config is validated as one: the base's move without its scenario is refused.
+    std::fs::write(&top, "base = \"presets/base.toml\"\n[scenario]\narm_scenario = \"hold\"\n").unwrap();
+    assert!(Config::from_file(&top).is_err());
+    // A cycle, and a base that is not a file name.
+    std::fs::write(sub.join("a.toml"), "base = \"b.toml\"\n").unwrap();
+    std::fs::write(sub.join("b.toml"), "base = \"a.toml\"\n").unwrap();
+    let e = Config::from_file(&sub.join("a.toml")).unwrap_err();
+    assert_eq!(e.key().as_deref(), Some("base"), "{e}");
+    assert!(e.to_string().contains("deep"), "{e}");
+    std::fs::write(&top, "base = 7\n").unwrap();
+    assert_eq!(Config::from_file(&top).unwrap_err().key().as_deref(), Some("base"));
+    std::fs::write(&top, "base = \"missing.toml\"\n").unwrap();
+    assert!(matches!(Config::from_file(&top), Err(ConfigError::Read { .. })));
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// The impedance scenarios name what they miss, and the keys of one scenario are refused in
+/// another (or without an arm).
+#[test]
+fn the_impedance_scenarios_name_what_they_need() {
+    let arm = "[arm]\nurdf = \"x.urdf\"\n[[arm.joint]]\ngear_ratio = 100.0\nstiffness_nm_per_rad = 1e4\nmotor_inertia_kgm2 = 1e-4\n";
+    let with = |scenario: &str| format!("[scenario]\n{scenario}\n{arm}");
+    match Config::from_toml_str(&with("arm_scenario = \"hold\""), "t") {
+        Err(ConfigError::InvalidArmJoint { joint: 1, field: "impedance_stiffness_nm_per_rad", .. }) => {}
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(key_of(&with("arm_scenario = \"joint-move\"")), "arm.joint[1].impedance_stiffness_nm_per_rad");
+    assert_eq!(key_of(&with("arm_scenario = \"cartesian-move\"")), "scenario.tip_move_m");
+    assert_eq!(key_of(&with("arm_scenario = \"cartesian-move\"\ntip_move_m = [0.0, 1.0]")), "scenario.tip_move_m");
+    assert_eq!(key_of(&with("arm_scenario = \"cartesian-hold\"\ntip_move_m = [0.0, 0.0, 0.1]")), "scenario.tip_move_m");
+    assert_eq!(key_of(&with("target_link_angles_rad = [0.1]")), "scenario.target_link_angles_rad");
+    assert_eq!(key_of(&with("arm_scenario = \"cartesian-hold\"\nmove_duration_s = 0.0")), "scenario.move_duration_s");
+    assert!(
+        Config::from_toml_str(&with("arm_scenario = \"cartesian-move\"\ntip_move_m = [0.0, 0.0, 0.1]"), "t").is_ok()
+    );
+    assert_eq!(
+        key_of(&format!("{}[arm.cartesian]\nstiffness_n_per_m = 0.0\n", with(""))),
+        "arm.cartesian.stiffness_n_per_m"
+    );
+    // The plane: arm only, and its values checked.
+    let plane = "[plant.contact]\npoint_m = [0.0, 0.0, 0.1]\nstiffness_n_per_m = 5000.0\n";
+    assert_eq!(key_of(plane), "plant.contact");
+    assert!(Config::from_toml_str(&format!("{plane}{}", with("")), "t").is_ok());
+    assert_eq!(
+        key_of(&format!(
+            "[plant.contact]\npoint_m = [0.0, 0.0, 0.1]\nnormal = [0.0, 0.0, 0.0]\nstiffness_n_per_m = 1.0\n{}",
+            with("")
+        )),
+        "plant.contact.normal"
+    );
+    assert_eq!(
+        key_of(&format!("[plant.contact]\npoint_m = [0.0, 0.0, 0.1]\nstiffness_n_per_m = -1.0\n{}", with(""))),
+        "plant.contact.stiffness_n_per_m"
+    );
+    for key in ["tip_move_m = [0.0, 0.0, 0.1]", "move_start_s = 1.0", "move_duration_s = 1.0"] {
+        let k = key.split(' ').next().unwrap();
+        assert_eq!(key_of(&format!("[scenario]\n{key}\n")), format!("scenario.{k}"), "without an arm");
     }
 }

@@ -1,0 +1,256 @@
+//! The arm's compliant outer loops (issue #28): joint and Cartesian impedance above every joint's
+//! torque loop, as the DLR/KUKA LWR and the Franka Panda put them over their joint-torque feedback
+//! (Albu-Schäffer, Ott, Hirzinger, IJRR 2007; Ott 2008). Their output is each joint's desired
+//! torque τd,i, which the paper's PD (+ DOB) of that joint then tracks
+//! ([`crate::cycle::ControlCycle`]); gravity compensation g(q) is added by
+//! [`crate::arm::GravityCompensation`], which owns this term.
+//!
+//! ```text
+//! joint:      τd = g(q) + K_q (q_ref − q) + D_q (q'_ref − q')
+//! Cartesian:  τd = g(q) + Jᵀ(q) [K (x_ref − x) − D (ẋ − ẋ_ref)] + (1 − Jᵀ (J Jᵀ)⁻¹ J) [K_n (q_s − q) − D_n q']
+//! ```
+//!
+//! - x is the tip: the origin of the tip link's frame and its orientation, in the URDF's root
+//!   frame, from the controller's own [`ArmModel`] (forward kinematics and the geometric
+//!   Jacobian J, rows linear then angular: [`ArmModel::tip_jacobian`]). The orientation error is
+//!   the rotation vector of R_ref Rᵀ (angle times axis, in the root frame).
+//! - **References.** The start pose q_s (and its tip pose) is the first plausible sample's: the
+//!   arm holds where it is when the controller takes over. Moves follow a minimum-jerk profile
+//!   s(τ) = 10τ³ − 15τ⁴ + 6τ⁵, τ = (t − t0)/T, with its velocity fed forward (q'_ref, ẋ_ref), so
+//!   the damper does not drag against the move; `joint-move` goes to
+//!   `scenario.target_link_angles_rad`, `cartesian-move` shifts the tip's position by
+//!   `scenario.tip_move_m` and holds its orientation.
+//! - **Damping.** Given per joint, or from a damping ratio: D_q,i = 2 ζ sqrt(K_q,i M_ii) and, per
+//!   Cartesian axis, D_i = 2 ζ sqrt(K_i Λ_i) with Λ_i = 1/(J M⁻¹ Jᵀ)_ii, the arm's apparent mass
+//!   (inertia) at the tip along that axis — both at the nominal pose, computed once. Libfranka's
+//!   example takes 2 sqrt(K), i.e. a unit mass; the apparent mass makes ζ mean what it says.
+//! - **Null space** (more than 6 joints): the joint-space spring towards q_s, projected by
+//!   1 − Jᵀ (J Jᵀ)⁻¹ J so that it produces no force at the tip, keeps a 7-joint arm's elbow from
+//!   drifting. J Jᵀ is regularised by 1e-6 so a singular pose does not blow it up.
+//! - **Where it runs.** Inside the sample-to-command path, at the sample's measured q and q':
+//!   J(q) and the tip pose are one pass over the chain plus a 6 x N product (BENCHMARKS.md "The
+//!   arm" has its cost next to gravity's). Allocation-free after [`Impedance::new`] (its scratch is
+//!   preallocated; `tests/arm_alloc.rs`).
+//! - A real driver sees the same law: nothing here reads the plant's truth.
+
+use crate::cycle::JointsInput;
+use flexjoint_arm::{ArmModel, ArmWorkspace};
+use flexjoint_common::config::{ArmScenario, Config};
+use nalgebra::{Matrix3, Matrix6, Rotation3, Vector3, Vector6};
+
+/// Regularisation of J Jᵀ in the null-space projector.
+const NULLSPACE_REGULARISATION: f64 = 1e-6;
+
+/// The minimum-jerk profile s(t) in [0, 1] from `t0_s` over `duration_s`, and its rate [1/s].
+pub fn minimum_jerk(t_s: f64, t0_s: f64, duration_s: f64) -> (f64, f64) {
+    let tau = ((t_s - t0_s) / duration_s).clamp(0.0, 1.0);
+    let (t2, t3) = (tau * tau, tau * tau * tau);
+    let s = t3 * (10.0 - 15.0 * tau + 6.0 * t2);
+    let ds =
+        if (0.0..1.0).contains(&tau) && tau > 0.0 { 30.0 * t2 * (1.0 - tau) * (1.0 - tau) / duration_s } else { 0.0 };
+    (s, ds)
+}
+
+/// Which impedance, with its gains.
+#[derive(Debug, Clone)]
+enum Law {
+    /// Joint impedance: K_q, D_q per joint, and the move's target (None: hold).
+    Joint { k: Vec<f64>, d: Vec<f64>, target: Option<Vec<f64>> },
+    /// Cartesian impedance: stiffness and damping per axis (x, y, z, rx, ry, rz), the null space's
+    /// stiffness and per-joint damping, and the move's shift (None: hold).
+    Cartesian { k: Vector6<f64>, d: Vector6<f64>, k_null: f64, d_null: Vec<f64>, shift: Option<Vector3<f64>> },
+}
+
+/// The start the references are taken from (the first plausible sample).
+#[derive(Debug, Clone)]
+struct Start {
+    /// Taken (false until the first sample).
+    taken: bool,
+    q_rad: Vec<f64>,
+    tip_m: Vector3<f64>,
+    tip_rot: Matrix3<f64>,
+}
+
+/// An impedance outer loop (module docs). Build with [`Impedance::new`] (allocates), then
+/// [`Impedance::add_torques`] once per sample (allocation-free).
+#[derive(Debug, Clone)]
+pub struct Impedance {
+    law: Law,
+    move_start_s: f64,
+    move_duration_s: f64,
+    start: Start,
+    /// The last sample's tip position and its reference [m] (root frame).
+    tip_m: Vector3<f64>,
+    tip_ref_m: Vector3<f64>,
+    /// Scratch: the null-space torque, and the joint reference of the last sample.
+    null_nm: Vec<f64>,
+    q_ref_rad: Vec<f64>,
+}
+
+impl Impedance {
+    /// The impedance of `cfg`'s scenario on `model` (the controller's own), or None unless the
+    /// scenario is one of `hold`, `joint-move`, `cartesian-hold`, `cartesian-move`. The config
+    /// was validated (every key a scenario needs is there).
+    pub fn new(cfg: &Config, model: &ArmModel) -> Option<Self> {
+        let arm = cfg.arm.as_ref()?;
+        let s = &cfg.scenario;
+        let n = model.dof();
+        let q_nom = cfg.nominal_pose_rad();
+        let mut ws = model.workspace();
+        let m = model.mass_matrix(&mut ws, &q_nom).clone();
+        let law = if s.arm_scenario.joint_impedance() {
+            let k: Vec<f64> = arm.joints.iter().map(|j| j.impedance_stiffness_nm_per_rad.unwrap_or(0.0)).collect();
+            let d = arm
+                .joints
+                .iter()
+                .zip(&k)
+                .enumerate()
+                .map(|(i, (j, k))| j.impedance_damping_nms_per_rad.unwrap_or_else(|| 2.0 * (k * m[(i, i)]).sqrt()))
+                .collect();
+            let target = (s.arm_scenario == ArmScenario::JointMove).then(|| s.target_link_angles_rad.clone());
+            Law::Joint { k, d, target }
+        } else if s.arm_scenario.cartesian_impedance() {
+            let c = &arm.cartesian;
+            let k = Vector6::new(
+                c.stiffness_n_per_m,
+                c.stiffness_n_per_m,
+                c.stiffness_n_per_m,
+                c.rotational_stiffness_nm_per_rad,
+                c.rotational_stiffness_nm_per_rad,
+                c.rotational_stiffness_nm_per_rad,
+            );
+            // Apparent mass along each axis at the nominal pose: 1 / (J M^-1 J^T)_ii.
+            let (_, j) = model.tip_jacobian(&mut ws, &q_nom);
+            let mobility =
+                j * m.clone().try_inverse().unwrap_or_else(|| nalgebra::DMatrix::zeros(n, n)) * j.transpose();
+            let d = Vector6::from_fn(|i, _| {
+                let mob = mobility[(i, i)];
+                if mob > 0.0 { 2.0 * c.damping_ratio * (k[i] / mob).sqrt() } else { 0.0 }
+            });
+            let d_null = (0..n)
+                .map(|i| 2.0 * c.nullspace_damping_ratio * (c.nullspace_stiffness_nm_per_rad * m[(i, i)]).sqrt())
+                .collect();
+            let shift = (s.arm_scenario == ArmScenario::CartesianMove)
+                .then(|| Vector3::new(s.tip_move_m[0], s.tip_move_m[1], s.tip_move_m[2]));
+            Law::Cartesian { k, d, k_null: c.nullspace_stiffness_nm_per_rad, d_null, shift }
+        } else {
+            return None;
+        };
+        Some(Self {
+            law,
+            move_start_s: s.move_start_s,
+            move_duration_s: s.move_duration_s,
+            start: Start { taken: false, q_rad: vec![0.0; n], tip_m: Vector3::zeros(), tip_rot: Matrix3::identity() },
+            tip_m: Vector3::zeros(),
+            tip_ref_m: Vector3::zeros(),
+            null_nm: vec![0.0; n],
+            q_ref_rad: vec![0.0; n],
+        })
+    }
+
+    /// The last sample's tip position [m] (root frame), as the controller's model computes it.
+    pub fn tip_m(&self) -> Vector3<f64> {
+        self.tip_m
+    }
+
+    /// The last sample's tip reference [m] (root frame): the Cartesian reference, or the tip of the
+    /// joint reference.
+    pub fn tip_ref_m(&self) -> Vector3<f64> {
+        self.tip_ref_m
+    }
+
+    /// Add the impedance torques for sample `x` to `tau_d_nm` (which holds g(q) and any step),
+    /// with `model`/`ws` the controller's own model at work. `x`'s link angles must be finite.
+    /// The first call takes the start pose from `x`. Allocation-free.
+    pub fn add_torques(&mut self, model: &ArmModel, ws: &mut ArmWorkspace, x: &JointsInput<'_>, tau_d_nm: &mut [f64]) {
+        let q = x.link_angle_rad;
+        let qd = x.link_velocity_rad_s;
+        let (tip, j) = model.tip_jacobian(ws, q);
+        let start = &mut self.start;
+        if !start.taken {
+            start.q_rad.copy_from_slice(q);
+            (start.tip_m, start.tip_rot, start.taken) = (tip.pos, tip.rot, true);
+        }
+        let (s, ds) = minimum_jerk(x.t_s, self.move_start_s, self.move_duration_s);
+        self.tip_m = tip.pos;
+        match &self.law {
+            Law::Joint { k, d, target } => {
+                for i in 0..q.len() {
+                    let (span, q0) = (target.as_ref().map_or(0.0, |t| t[i] - start.q_rad[i]), start.q_rad[i]);
+                    let (q_ref, qd_ref) = (q0 + s * span, ds * span);
+                    self.q_ref_rad[i] = q_ref;
+                    tau_d_nm[i] += k[i] * (q_ref - q[i]) + d[i] * (qd_ref - qd[i]);
+                }
+                // The tip of the joint reference (after the torques: it reuses the workspace).
+                self.tip_ref_m = model.tip_pose(ws, &self.q_ref_rad).pos;
+            }
+            Law::Cartesian { k, d, k_null, d_null, shift } => {
+                let (x_ref, v_ref) = match shift {
+                    Some(dx) => (start.tip_m + dx * s, dx * ds),
+                    None => (start.tip_m, Vector3::zeros()),
+                };
+                self.tip_ref_m = x_ref;
+                let e_pos = x_ref - tip.pos;
+                let e_rot = Rotation3::from_matrix_unchecked(start.tip_rot * tip.rot.transpose()).scaled_axis();
+                let mut twist = Vector6::<f64>::zeros();
+                for (c, &w) in qd.iter().enumerate() {
+                    for r in 0..6 {
+                        twist[r] += j[(r, c)] * w;
+                    }
+                }
+                let mut f = Vector6::<f64>::zeros();
+                for r in 0..3 {
+                    f[r] = k[r] * e_pos[r] - d[r] * (twist[r] - v_ref[r]);
+                    f[r + 3] = k[r + 3] * e_rot[r] - d[r + 3] * twist[r + 3];
+                }
+                let n = q.len();
+                for (c, t) in tau_d_nm.iter_mut().enumerate() {
+                    *t += (0..6).map(|r| j[(r, c)] * f[r]).sum::<f64>();
+                }
+                if n > 6 {
+                    // tau0 - J^T (J J^T + eps)^-1 J tau0: no force at the tip.
+                    for (i, t0) in self.null_nm.iter_mut().enumerate() {
+                        *t0 = k_null * (start.q_rad[i] - q[i]) - d_null[i] * qd[i];
+                    }
+                    let mut jjt = Matrix6::<f64>::identity() * NULLSPACE_REGULARISATION;
+                    let mut y = Vector6::<f64>::zeros();
+                    for r in 0..6 {
+                        for c in 0..6 {
+                            jjt[(r, c)] += (0..n).map(|i| j[(r, i)] * j[(c, i)]).sum::<f64>();
+                        }
+                        y[r] = (0..n).map(|i| j[(r, i)] * self.null_nm[i]).sum::<f64>();
+                    }
+                    if let Some(z) = jjt.cholesky().map(|ch| ch.solve(&y)) {
+                        for (i, t) in tau_d_nm.iter_mut().enumerate() {
+                            *t += self.null_nm[i] - (0..6).map(|r| j[(r, i)] * z[r]).sum::<f64>();
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_minimum_jerk_profile_starts_and_ends_at_rest() {
+        let (t0, t) = (0.5, 2.0);
+        assert_eq!(minimum_jerk(0.0, t0, t), (0.0, 0.0));
+        assert_eq!(minimum_jerk(t0, t0, t), (0.0, 0.0));
+        assert_eq!(minimum_jerk(t0 + t, t0, t), (1.0, 0.0));
+        assert_eq!(minimum_jerk(9.0, t0, t), (1.0, 0.0));
+        let (s, ds) = minimum_jerk(t0 + 0.5 * t, t0, t);
+        assert!((s - 0.5).abs() < 1e-15);
+        // The peak rate of 10 tau^3 - 15 tau^4 + 6 tau^5 is 15/8 at the middle.
+        assert!((ds - 15.0 / 8.0 / t).abs() < 1e-12, "{ds}");
+        // The rate is the derivative of the position.
+        let h = 1e-6;
+        for tt in [0.7, 1.1, 1.9, 2.4] {
+            let num = (minimum_jerk(tt + h, t0, t).0 - minimum_jerk(tt - h, t0, t).0) / (2.0 * h);
+            assert!((num - minimum_jerk(tt, t0, t).1).abs() < 1e-8);
+        }
+    }
+}
