@@ -3,10 +3,12 @@
 //! sample, as for the paper's one joint), and the official Python reader reads the MCAP back:
 //! every sample of every joint, no gap. In lockstep the joint
 //! torques through the processes equal `flexjoint simulate`'s to the last bit (the same calls in
-//! the same order, iceoryx2 in between); in real time the 7-joint Panda is held in gravity-comp.
+//! the same order, iceoryx2 in between); in real time the 7-joint Panda is held in gravity-comp,
+//! and as its preset does a Cartesian move; a push against a plane (issue #28) is equal to
+//! `simulate` in lockstep and its file shows the arm in Foxglove's 3D panel.
 
 mod support;
-use serde_json::Value;
+use serde_json::{Value, json};
 use std::sync::Mutex;
 use support::*;
 
@@ -448,6 +450,31 @@ fn the_panda_pushes_a_plane_in_lockstep_equal_to_simulate_and_report_reads_the_t
     assert!((short - end / 500.0).abs() < 1e-3 * short.max(1e-3) + 1e-5, "{tip:#}");
     let text = String::from_utf8_lossy(&flexjoint(&["report", report["mcap"].as_str().unwrap()]).stdout).into_owned();
     assert!(text.contains("tip: |tip - reference|") && text.contains("contact force max"), "{text}");
+    // The 3D view, by the official reader's protobuf decoder: 50 Hz of link frames whose every
+    // parent is the URDF's root, the tip's reference, the plane, and the force's arrow once in
+    // contact.
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/scene_check.py");
+    let o =
+        std::process::Command::new(mcap_python()).arg(script).arg(report["mcap"].as_str().unwrap()).output().unwrap();
+    assert!(o.status.success(), "scene_check.py: {}", String::from_utf8_lossy(&o.stderr));
+    let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+    let (tf, scene) = (&v["tf"], &v["scene"]);
+    assert_eq!(tf["schema"], "foxglove.FrameTransforms", "{v:#}");
+    assert_eq!(scene["schema"], "foxglove.SceneUpdate", "{v:#}");
+    // Samples 0, 20, ..., 4000 (the plant's last, its SHUTDOWN sample).
+    assert_eq!(tf["messages"], 201, "4 s at 50 Hz: {v:#}");
+    assert_eq!(scene["messages"], 201, "{v:#}");
+    assert_eq!(tf["roots"], json!(["panda_link0"]), "every transform's parent resolves to the root: {v:#}");
+    assert_eq!(tf["unresolved"], 0);
+    let mut want: Vec<String> = (1..=8).map(|i| format!("panda_link{i}")).collect();
+    want.push("tip_reference".into());
+    want.sort();
+    assert_eq!(tf["children"], json!(want), "{v:#}");
+    assert_eq!(tf["publish_time_matches"], true, "each update at its truth sample's time: {v:#}");
+    assert_eq!(scene["frame_id"], "panda_link0");
+    assert_eq!((scene["arrows_last"].as_u64(), scene["cubes_last"].as_u64()), (Some(1), Some(1)), "{v:#}");
+    // The base, the seven joints and the flange.
+    assert_eq!(scene["lines_last_points"], 9, "{v:#}");
     inst.assert_clean_after_run();
 }
 

@@ -54,7 +54,11 @@ fn per_joint(joints: &[String], series: &[(&str, &str)]) -> Vec<Value> {
 /// estimates (the plant's truth), the motor torque commanded and applied, the link angles, an
 /// arm's coupling torques, the loop timing, `/log`, the timing summary and the Parameters panel
 /// (live tuning).
-pub fn layout(joint_names: &[String]) -> Value {
+///
+/// An arm (`root_frame`: its URDF's root link) also gets the 3D panel of its frames and geometry
+/// (`/tf`, `/arm/scene`: [`crate::scene`]) and a plot of its tip against the tip reference and the
+/// contact force.
+pub fn layout(joint_names: &[String], root_frame: Option<&str>) -> Value {
     let j = joint_names;
     let one = j.len() == 1;
     let torque = if one {
@@ -133,17 +137,68 @@ pub fn layout(joint_names: &[String]) -> Value {
                 per_joint(j, &[("/plant/truth.coupling_nm", "coupling")]),
             ),
         );
-        json!({
-            "direction": "row",
-            "splitPercentage": 33,
-            "first": { "direction": "column", "first": "Plot!torque", "second": "Plot!coupling", "splitPercentage": 50 },
-            "second": {
+        match root_frame {
+            None => json!({
                 "direction": "row",
-                "splitPercentage": 50,
-                "first": { "direction": "column", "first": "Plot!disturbance", "second": "Plot!motor", "splitPercentage": 50 },
-                "second": "Plot!link",
-            },
-        })
+                "splitPercentage": 33,
+                "first": { "direction": "column", "first": "Plot!torque", "second": "Plot!coupling", "splitPercentage": 50 },
+                "second": {
+                    "direction": "row",
+                    "splitPercentage": 50,
+                    "first": { "direction": "column", "first": "Plot!disturbance", "second": "Plot!motor", "splitPercentage": 50 },
+                    "second": "Plot!link",
+                },
+            }),
+            Some(root) => {
+                panels.insert("3D!arm".into(), arm_3d(root));
+                panels.insert(
+                    "Plot!tip".into(),
+                    plot(
+                        "Tip (truth) vs its reference (controller) [m]",
+                        vec![
+                            path("/plant/truth.tip_x_m".into(), "x".into(), "#1f77b4"),
+                            path("/controller/state.tip_ref_x_m".into(), "x_ref".into(), "#aec7e8"),
+                            path("/plant/truth.tip_y_m".into(), "y".into(), "#2ca02c"),
+                            path("/controller/state.tip_ref_y_m".into(), "y_ref".into(), "#98df8a"),
+                            path("/plant/truth.tip_z_m".into(), "z".into(), "#d62728"),
+                            path("/controller/state.tip_ref_z_m".into(), "z_ref".into(), "#ff9896"),
+                        ],
+                    ),
+                );
+                panels.insert(
+                    "Plot!contact".into(),
+                    plot(
+                        "Contact force on the tip (truth) [N]",
+                        vec![
+                            path("/plant/truth.contact_force_x_n".into(), "F_x".into(), "#1f77b4"),
+                            path("/plant/truth.contact_force_y_n".into(), "F_y".into(), "#2ca02c"),
+                            path("/plant/truth.contact_force_z_n".into(), "F_z".into(), "#d62728"),
+                        ],
+                    ),
+                );
+                json!({
+                    "direction": "row",
+                    "splitPercentage": 33,
+                    "first": {
+                        "direction": "column",
+                        "first": "Plot!torque",
+                        "second": { "direction": "column", "first": "Plot!coupling", "second": "Plot!link", "splitPercentage": 50 },
+                        "splitPercentage": 34,
+                    },
+                    "second": {
+                        "direction": "row",
+                        "splitPercentage": 50,
+                        "first": { "direction": "column", "first": "Plot!disturbance", "second": "Plot!motor", "splitPercentage": 50 },
+                        "second": {
+                            "direction": "column",
+                            "first": "3D!arm",
+                            "second": { "direction": "row", "first": "Plot!tip", "second": "Plot!contact", "splitPercentage": 60 },
+                            "splitPercentage": 60,
+                        },
+                    },
+                })
+            }
+        }
     };
     json!({
         "configById": panels,
@@ -169,10 +224,37 @@ pub fn layout(joint_names: &[String]) -> Value {
     })
 }
 
+/// Foxglove's 3D panel on an arm's root frame: the link frames (`/tf`) and the geometry
+/// (`/arm/scene`), a grid on the root's floor, looking at the arm from the front right.
+fn arm_3d(root: &str) -> Value {
+    json!({
+        "followTf": root,
+        "followMode": "follow-none",
+        "scene": { "enableStats": false },
+        "transforms": { "labelSize": 0.02, "axisScale": 0.5 },
+        "topics": { crate::scene::SCENE_CHANNEL: { "visible": true } },
+        "layers": {
+            "grid": { "layerId": "foxglove.Grid", "visible": true, "frameId": root, "size": 2, "divisions": 20 }
+        },
+        "cameraState": {
+            "distance": 2.2,
+            "perspective": true,
+            "phi": 60,
+            "thetaOffset": 45,
+            "targetOffset": [0.0, 0.0, 0.4],
+            "target": [0, 0, 0],
+            "targetOrientation": [0, 0, 0, 1],
+            "fovy": 45,
+            "near": 0.01,
+            "far": 100
+        }
+    })
+}
+
 /// The layout of a replay's what-if record (`flexjoint replay --set`): the run's [`layout`] with the
 /// replayed commands beside the recorded ones in the motor-torque plot, in a colour of their own.
 pub fn with_replay(joint_names: &[String]) -> Value {
-    let mut l = layout(joint_names);
+    let mut l = layout(joint_names, None);
     let mut replayed = per_joint(joint_names, &[("/replay/controller/state.tau_m_nm", "tau_m replayed (what-if)")]);
     for p in &mut replayed {
         p["color"] = json!("#d62728");
@@ -192,12 +274,12 @@ mod tests {
     #[test]
     fn a_layout_has_its_series_per_joint_and_every_panel_placed() {
         let names: Vec<String> = ["shoulder", "elbow"].map(String::from).to_vec();
-        let l = layout(&names);
+        let l = layout(&names, None);
         let err = &l["configById"]["Plot!torque"]["paths"];
         assert_eq!(err.as_array().unwrap().len(), 2);
         assert_eq!(err[1]["value"], "/controller/state.e_nm[1]");
         assert_eq!(err[1]["label"], "2 elbow e");
-        let one = layout(&["joint".to_owned()]);
+        let one = layout(&["joint".to_owned()], None);
         let torque = &one["configById"]["Plot!torque"]["paths"];
         assert_eq!(
             (torque[0]["value"].as_str(), torque[1]["value"].as_str()),

@@ -8,6 +8,7 @@
 //! - [`layout`]: Foxglove layouts, made for a run's joints (one, or an arm's N).
 //! - [`reader`]: reading a recorded run back for `flexjoint report`, every joint's metrics and
 //!   per-sample trace.
+//! - [`scene`]: an arm in Foxglove's 3D panel (`/tf`, `/arm/scene`), from the recorded truth.
 //! - [`foxglove_log`]: the `/log` channel's `foxglove.Log` schema and encoding, from the SDK
 //!   (its message types only: no WebSocket server, no tokio).
 //!
@@ -20,4 +21,5 @@ pub mod layout;
 pub mod reader;
 pub mod recorder;
 pub mod replay_file;
+pub mod scene;
 pub mod schema;

@@ -19,6 +19,7 @@
 //! loses at most the open chunk; the complete chunks before it stay readable.
 
 use crate::foxglove_log::{LogEncodeError, LogLine, encode_log, log_message_encoding, log_schema};
+use crate::scene::ArmScene;
 use crate::schema::{Header, Message, encode_cdr, ros2msg_schema};
 use flexjoint_common::clock::EpochMap;
 use flexjoint_common::config::{Compression, LoggerParams};
@@ -162,6 +163,17 @@ impl MessageEncoder {
         &self.time
     }
 
+    /// A sample's header stamp and `log_time` [Unix ns] (module docs), received at `recv_ns`.
+    pub fn times<T: Message>(&self, sample: &T, recv_ns: u64) -> (u64, u64) {
+        match self.time {
+            TimeBase::RealTime(e) => (e.to_unix_ns(sample.stamp_ns()), e.to_unix_ns(recv_ns)),
+            TimeBase::Lockstep { start_unix_ns, period_ns, .. } => {
+                let at = sample.tick().map_or(self.newest_unix_ns, |k| start_unix_ns + k * period_ns);
+                (at, at)
+            }
+        }
+    }
+
     /// One sample: `recv_ns` (CLOCK_MONOTONIC) is when it was received, `publisher` its iceoryx2
     /// publisher id; sequence number, stamp and tick come from the sample.
     pub fn sample<T: Message>(
@@ -171,13 +183,7 @@ impl MessageEncoder {
         recv_ns: u64,
         sample: &T,
     ) -> Result<Encoded<'_>, RecorderError> {
-        let (stamp, log_time) = match self.time {
-            TimeBase::RealTime(e) => (e.to_unix_ns(sample.stamp_ns()), e.to_unix_ns(recv_ns)),
-            TimeBase::Lockstep { start_unix_ns, period_ns, .. } => {
-                let at = sample.tick().map_or(self.newest_unix_ns, |k| start_unix_ns + k * period_ns);
-                (at, at)
-            }
-        };
+        let (stamp, log_time) = self.times(sample, recv_ns);
         self.newest_unix_ns = self.newest_unix_ns.max(stamp);
         encode_cdr(&Header::at(stamp), sample, &mut self.buf)?;
         Ok(Encoded {
@@ -220,7 +226,20 @@ pub struct McapRecorder {
     write_ns: u64,
     writes: u64,
     mirror: Option<Mirror>,
+    scene: Option<SceneChannels>,
 }
+
+/// An arm's 3D view in the file (`crate::scene`): its two channels and how many updates went in.
+struct SceneChannels {
+    scene: ArmScene,
+    tf: u16,
+    geometry: u16,
+    written: u64,
+    mirror: Option<SceneMirror>,
+}
+
+/// Sees every 3D-view message right after the file has it (the live view).
+pub type SceneMirror = Box<dyn FnMut(usize, u64, &[u8]) + Send>;
 
 /// Sees every message right after it is written to the file: its topic, `log_time` and bytes
 /// (the live view, `crate::live`).
@@ -305,7 +324,66 @@ impl McapRecorder {
             write_ns: 0,
             writes: 0,
             mirror: None,
+            scene: None,
         })
+    }
+
+    /// Also write `scene`'s 3D view of the arm (`/tf`, `/arm/scene`, [`crate::scene`]), from the
+    /// plant truths and controller states handed to [`Self::plant_truth`] and
+    /// [`Self::controller_state`].
+    pub fn add_scene(&mut self, scene: ArmScene) -> Result<(), RecorderError> {
+        let mut ids = [0u16; 2];
+        for (id, c) in ids.iter_mut().zip(crate::scene::channel_specs()) {
+            let schema = self.writer.add_schema(&c.schema_name, &c.schema_encoding, &c.schema_data)?;
+            *id = self.writer.add_channel(schema, &c.topic, &c.message_encoding, &BTreeMap::new())?;
+        }
+        self.scene = Some(SceneChannels { scene, tf: ids[0], geometry: ids[1], written: 0, mirror: None });
+        Ok(())
+    }
+
+    /// Show every 3D-view message written from now on to `mirror` too: (0 for `/tf`, 1 for
+    /// `/arm/scene`, `log_time`, bytes). Nothing without [`Self::add_scene`].
+    pub fn mirror_scene_to(&mut self, mirror: SceneMirror) {
+        if let Some(s) = self.scene.as_mut() {
+            s.mirror = Some(mirror);
+        }
+    }
+
+    /// A plant truth just recorded (received at `recv_ns`): the 3D view's update, if one is due.
+    pub fn plant_truth(&mut self, t: &PlantTruth, recv_ns: u64) -> Result<(), RecorderError> {
+        if self.scene.is_none() {
+            return Ok(());
+        }
+        let (stamp, log_time) = self.encoder.times(t, recv_ns);
+        self.plant_truth_at(t, stamp, log_time)
+    }
+
+    /// [`Self::plant_truth`] for a truth whose record times are known (a remote logger's: the
+    /// bridge's header stamp, its own receive time) [Unix ns].
+    pub fn plant_truth_at(&mut self, t: &PlantTruth, stamp: u64, log_time: u64) -> Result<(), RecorderError> {
+        let Some(s) = self.scene.as_mut() else { return Ok(()) };
+        let every = s.scene.every();
+        if let Some(m) = s.scene.on_truth(t, stamp) {
+            // Numbered by the truth it shows (seq / every): the same in every file of the run,
+            // a remote logger's that joined late included.
+            let sequence = (t.seq / every) as u32;
+            for (k, (channel, data)) in [(s.tf, m.tf), (s.geometry, m.scene)].into_iter().enumerate() {
+                let header = MessageHeader { channel_id: channel, sequence, log_time, publish_time: stamp };
+                self.writer.write_to_known_channel(&header, data)?;
+                if let Some(mirror) = s.mirror.as_mut() {
+                    mirror(k, log_time, data);
+                }
+            }
+            s.written += 1;
+        }
+        Ok(())
+    }
+
+    /// A controller state just recorded: the 3D view's tip reference.
+    pub fn controller_state(&mut self, c: &ControllerState) {
+        if let Some(s) = self.scene.as_mut() {
+            s.scene.on_state(c);
+        }
     }
 
     /// Write one sample: `recv_ns` (CLOCK_MONOTONIC) is when the logger got it, `publisher` its

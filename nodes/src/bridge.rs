@@ -312,6 +312,13 @@ pub fn run(cfg: &Config, opts: &BridgeOptions) -> Result<BridgeReport, BridgeErr
         bridged: bridged_list.iter().map(|t| t.channel().to_owned()).collect(),
         config_toml: cfg.to_toml_string(),
         metadata: start_metadata(cfg, &time),
+        urdf: cfg.arm.as_ref().and_then(|a| {
+            flexjoint_files::read_bounded_to_string(
+                std::path::Path::new(&a.urdf),
+                flexjoint_files::MAX_CONFIG_BYTES * 16,
+            )
+            .ok()
+        }),
     };
     let info_bytes = Arc::new(wire::to_json(&info));
     let info_key = keys.info();

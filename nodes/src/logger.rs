@@ -74,6 +74,9 @@ pub enum LoggerError {
     /// No bridge answered in time (the remote logger).
     #[error("{0}")]
     NoBridge(String),
+    /// The arm's 3D view cannot be made (its URDF).
+    #[error(transparent)]
+    Scene(#[from] flexjoint_logger::scene::SceneError),
     /// The bridge's run cannot be recorded by this logger (another wire version or schemas).
     #[error("cannot record this run: {0}")]
     Incompatible(String),
@@ -90,6 +93,9 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
     let path = opts.dir.join(MCAP_FILE);
     let time = time_base(cfg, opts.lockstep, opts.epoch.unwrap_or_else(EpochMap::now));
     let mut rec = McapRecorder::create(&path, &cfg.logger, time)?;
+    if let Some(scene) = flexjoint_logger::scene::ArmScene::new(cfg)? {
+        rec.add_scene(scene)?;
+    }
     if let Some(l) = &live {
         l.mirror(&mut rec);
     }

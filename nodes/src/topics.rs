@@ -45,6 +45,13 @@ pub trait TopicSink {
     fn sample<T: Message>(&mut self, topic: Topic, publisher: u128, recv_ns: u64, s: &T) -> Result<(), Self::Error>;
     /// One event for `/log`.
     fn log(&mut self, e: &LogEvent, recv_ns: u64) -> Result<(), Self::Error>;
+    /// A plant truth, after [`Self::sample`] had it (what a recorder derives from it: an arm's 3D
+    /// view).
+    fn plant_truth(&mut self, _t: &PlantTruth, _recv_ns: u64) -> Result<(), Self::Error> {
+        Ok(())
+    }
+    /// A controller state, after [`Self::sample`] had it.
+    fn controller_state(&mut self, _s: &ControllerState) {}
 }
 
 impl TopicSink for flexjoint_logger::recorder::McapRecorder {
@@ -54,6 +61,12 @@ impl TopicSink for flexjoint_logger::recorder::McapRecorder {
     }
     fn log(&mut self, e: &LogEvent, recv_ns: u64) -> Result<(), Self::Error> {
         flexjoint_logger::recorder::McapRecorder::log(self, e, recv_ns)
+    }
+    fn plant_truth(&mut self, t: &PlantTruth, recv_ns: u64) -> Result<(), Self::Error> {
+        flexjoint_logger::recorder::McapRecorder::plant_truth(self, t, recv_ns)
+    }
+    fn controller_state(&mut self, s: &ControllerState) {
+        flexjoint_logger::recorder::McapRecorder::controller_state(self, s)
     }
 }
 
@@ -129,8 +142,16 @@ impl TopicSubscribers {
     pub fn drain<S: TopicSink>(&self, sink: &mut S, shutdown_seen: &mut Option<u64>) -> Result<(), S::Error> {
         drain_sensor!(self.sensor, sink, Topic::Sensor, shutdown_seen);
         drain!(self.command, sink, Topic::Command);
-        drain!(self.state, sink, Topic::ControllerState);
-        drain!(self.truth, sink, Topic::PlantTruth);
+        while let Ok(Some(s)) = self.state.receive() {
+            let recv = monotonic_ns();
+            sink.sample(Topic::ControllerState, s.header().publisher_id().value(), recv, &*s)?;
+            sink.controller_state(&s);
+        }
+        while let Ok(Some(s)) = self.truth.receive() {
+            let recv = monotonic_ns();
+            sink.sample(Topic::PlantTruth, s.header().publisher_id().value(), recv, &*s)?;
+            sink.plant_truth(&s, recv)?;
+        }
         drain!(self.timing, sink, Topic::Timing);
         drain!(self.params, sink, Topic::Parameters);
         while let Ok(Some(e)) = self.events.receive() {

@@ -91,6 +91,11 @@ pub struct RunInfo {
     pub config_toml: String,
     /// The metadata known at the start: `run_config`, `host` (the stack's machine), `time_base`.
     pub metadata: Vec<MetadataRecord>,
+    /// An arm's URDF as the stack loaded it (`arm.urdf` names a file on the robot, not here): what
+    /// a remote logger draws the arm's 3D view with. Absent for the paper's joint (and from a
+    /// bridge older than it).
+    #[serde(default)]
+    pub urdf: Option<String>,
 }
 
 /// A file of the stack's run directory, attached to the MCAP.

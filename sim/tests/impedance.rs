@@ -56,7 +56,12 @@ fn a_10_cm_cartesian_move_in_2_s_ends_within_1_mm_of_its_target() {
         let tip = Vector3::from_row_slice(&r.trace.tip_m[3 * k..3 * k + 3]);
         let reference = Vector3::from_row_slice(&r.trace.tip_ref_m[3 * k..3 * k + 3]);
         let err_mm = (tip - target).norm() * 1e3;
-        println!("cartesian move, {mode}: error at 3.5 s {err_mm:.3} mm");
+        let rms_e: Vec<String> =
+            r.joint_metrics.iter().map(|j| format!("{:.3}", j.tracking.rms_e.unwrap_or(f64::NAN))).collect();
+        println!(
+            "cartesian move, {mode}: error at 3.5 s {err_mm:.3} mm; torque error rms per joint [Nm]: {}",
+            rms_e.join(" ")
+        );
         assert!((reference - target).norm() < 1e-12, "{mode}: the reference ends at the target");
         // PD and the paper's PD+DOB leave a static error of the torque loop (1/(1 + n Kp) and
         // an/(an + Kp b) of tau_d, docs/ARM.md §8), which the impedance's stiffness turns into a sag:

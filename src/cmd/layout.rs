@@ -22,7 +22,12 @@ pub struct LayoutArgs {
 pub fn run(a: LayoutArgs) -> Result<ExitCode> {
     let cfg = a.scenario.load_stack()?;
     let names = flexjoint_sim::setup::joint_names(&cfg)?;
-    let text = serde_json::to_string_pretty(&flexjoint_logger::layout::layout(&names))? + "\n";
+    // An arm's 3D panel follows its URDF's root link.
+    let root = match cfg.arm.is_some() {
+        true => Some(flexjoint_sim::setup::load_arm(&cfg)?.0.root_link().to_owned()),
+        false => None,
+    };
+    let text = serde_json::to_string_pretty(&flexjoint_logger::layout::layout(&names, root.as_deref()))? + "\n";
     match &a.out {
         Some(p) => std::fs::write(p, &text).with_context(|| format!("cannot write {}", p.display()))?,
         None => out!("{text}"),

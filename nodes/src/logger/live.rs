@@ -25,31 +25,48 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use std::net::SocketAddr;
 
-/// The channels the live view serves (the file's, in its order) and each [`Topic`]'s index
-/// among them.
-pub(crate) fn served_channels() -> (Vec<flexjoint_common::msg::ChannelSpec>, [usize; TOPICS]) {
+/// Where each channel the live view serves sits in its list: every [`Topic`]'s index, and an
+/// arm's two 3D-view channels (`/tf`, `/arm/scene`).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct ServedIndex {
+    topics: [usize; TOPICS],
+    scene: Option<[usize; 2]>,
+}
+
+/// The channels the live view serves (the file's, in its order: the topics, then an arm's 3D
+/// view) and where each sits.
+pub(crate) fn served_channels(cfg: &Config) -> (Vec<flexjoint_common::msg::ChannelSpec>, ServedIndex) {
     let schemas = channel_schemas();
-    let mut index = [0usize; TOPICS];
+    let mut topics = [0usize; TOPICS];
     for (i, (topic, _)) in schemas.iter().enumerate() {
-        index[*topic as usize] = i;
+        topics[*topic as usize] = i;
     }
-    (schemas.into_iter().map(|(_, spec)| spec).collect(), index)
+    let mut specs: Vec<_> = schemas.into_iter().map(|(_, spec)| spec).collect();
+    let scene = cfg.arm.is_some().then(|| {
+        specs.extend(flexjoint_logger::scene::channel_specs());
+        [specs.len() - 2, specs.len() - 1]
+    });
+    (specs, ServedIndex { topics, scene })
 }
 
 /// Serve every message `rec` writes from now on through `feeder`, right after the file has it.
-pub(crate) fn mirror_into(feeder: &Feeder, index: [usize; TOPICS], rec: &mut McapRecorder) {
-    let feeder = feeder.clone();
+pub(crate) fn mirror_into(feeder: &Feeder, index: ServedIndex, rec: &mut McapRecorder) {
+    let f = feeder.clone();
     rec.mirror_to(Box::new(move |topic: Topic, log_time, data: &[u8]| {
-        feeder.offer(index[topic as usize], log_time, data);
+        f.offer(index.topics[topic as usize], log_time, data);
     }));
+    if let Some(scene) = index.scene {
+        let f = feeder.clone();
+        rec.mirror_scene_to(Box::new(move |k, log_time, data: &[u8]| f.offer(scene[k], log_time, data)));
+    }
 }
 
 /// The live view of one logger.
 pub struct LiveLink {
     server: LiveServer,
     feeder: Feeder,
-    /// Channel index of each [`Topic`] in the server's order.
-    index: [usize; TOPICS],
+    /// Where each channel sits in the server's order.
+    index: ServedIndex,
     requests: Publisher<ipc::Service, ParameterRequest, ()>,
     replies: Subscriber<ipc::Service, ParameterReply, ()>,
     states: Subscriber<ipc::Service, ParameterState, ()>,
@@ -76,7 +93,7 @@ impl LiveLink {
         let states =
             services::late_joiner(&state_svc, "live view's parameter state subscriber", port_qos::PARAMETERS, 1)?;
 
-        let (specs, index) = served_channels();
+        let (specs, index) = served_channels(cfg);
         let opts = LiveOptions { tuning, ..LiveOptions::at(addr) };
         let (server, feeder) = LiveServer::start(&opts, &specs, Values::from_config(cfg))?;
         Ok(Self { server, feeder, index, requests, replies, states, request_svc, _services: (reply_svc, state_svc) })

@@ -24,9 +24,11 @@ use super::{LoggerError, RecordEnd, RunMetadata, finish_record};
 use flexjoint_common::clock::{EpochMap, monotonic_ns};
 use flexjoint_common::config::Config;
 use flexjoint_common::report::LoggerReport;
-use flexjoint_common::samples::{ParameterReply, ParameterRequest, ParameterState, param_status};
+use flexjoint_common::samples::{
+    ControllerState, ParameterReply, ParameterRequest, ParameterState, PlantTruth, param_status,
+};
 use flexjoint_common::signals::termination_requested;
-use flexjoint_common::topics::{TOPICS, Topic};
+use flexjoint_common::topics::Topic;
 use flexjoint_live::params::Values;
 use flexjoint_live::{Feeder, LiveOptions, LiveServer};
 use flexjoint_logger::recorder::{Encoded, MCAP_FILE, McapRecorder, TimeBase, channel_schemas};
@@ -174,13 +176,13 @@ fn check_compatible(info: &RunInfo) -> Result<(), LoggerError> {
 struct RemoteLive {
     server: LiveServer,
     feeder: Feeder,
-    index: [usize; TOPICS],
+    index: super::live::ServedIndex,
     in_flight: Option<(ParameterRequest, FifoChannelHandler<Reply>, u64)>,
 }
 
 impl RemoteLive {
     fn start(addr: SocketAddr, stack: &Config, live_tuning: bool) -> Result<Self, LoggerError> {
-        let (specs, index) = super::live::served_channels();
+        let (specs, index) = super::live::served_channels(stack);
         let opts = LiveOptions { tuning: live_tuning, ..LiveOptions::at(addr) };
         let (server, feeder) = LiveServer::start(&opts, &specs, Values::from_config(stack))?;
         Ok(Self { server, feeder, index, in_flight: None })
@@ -275,6 +277,17 @@ pub fn run_remote(cfg: &Config, opts: &RemoteOptions) -> Result<RemoteRun, Logge
     // This host's clock for log_time; the stamps are the stack's, as the bridge sent them.
     let epoch = EpochMap::now();
     let mut rec = McapRecorder::create(&path, &cfg.logger, TimeBase::RealTime(epoch))?;
+    // The arm's 3D view, from the URDF the robot loaded (its bridge sends it; `arm.urdf` names a
+    // file on the robot). Without one: recorded without the view, said once.
+    let scene = match &info.urdf {
+        Some(xml) => flexjoint_logger::scene::ArmScene::with_urdf(&stack, xml),
+        None => flexjoint_logger::scene::ArmScene::new(&stack),
+    };
+    match scene {
+        Ok(Some(scene)) => rec.add_scene(scene)?,
+        Ok(None) => {}
+        Err(e) => say(&format!("WARNING: {e}: the file has no 3D view")),
+    }
     let mut live = opts.live.map(|addr| RemoteLive::start(addr, &stack, opts.live_tuning)).transpose()?;
     if let Some(l) = &live {
         super::live::mirror_into(&l.feeder, l.index, &mut rec);
@@ -326,6 +339,20 @@ pub fn run_remote(cfg: &Config, opts: &RemoteOptions) -> Result<RemoteRun, Logge
                         data: &data,
                     };
                     rec.write(&m)?;
+                    // The arm's 3D view, derived here from what arrived (as the local logger does).
+                    match topic {
+                        Topic::PlantTruth => {
+                            if let Ok((_, t)) = decode_cdr::<PlantTruth>(&data) {
+                                rec.plant_truth_at(&t, meta.publish_time, log_time)?;
+                            }
+                        }
+                        Topic::ControllerState => {
+                            if let Ok((_, c)) = decode_cdr::<ControllerState>(&data) {
+                                rec.controller_state(&c);
+                            }
+                        }
+                        _ => {}
+                    }
                     if let (Topic::Parameters, Some(l)) = (topic, live.as_mut())
                         && let Ok((_, state)) = decode_cdr::<ParameterState>(&data)
                     {
