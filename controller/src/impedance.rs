@@ -79,8 +79,7 @@ pub struct Impedance {
     move_start_s: f64,
     move_duration_s: f64,
     start: Start,
-    /// The last sample's tip position and its reference [m] (root frame).
-    tip_m: Vector3<f64>,
+    /// The last sample's tip reference [m] (root frame).
     tip_ref_m: Vector3<f64>,
     /// Scratch: the null-space torque, and the joint reference of the last sample.
     null_nm: Vec<f64>,
@@ -141,16 +140,10 @@ impl Impedance {
             move_start_s: s.move_start_s,
             move_duration_s: s.move_duration_s,
             start: Start { taken: false, q_rad: vec![0.0; n], tip_m: Vector3::zeros(), tip_rot: Matrix3::identity() },
-            tip_m: Vector3::zeros(),
             tip_ref_m: Vector3::zeros(),
             null_nm: vec![0.0; n],
             q_ref_rad: vec![0.0; n],
         })
-    }
-
-    /// The last sample's tip position [m] (root frame), as the controller's model computes it.
-    pub fn tip_m(&self) -> Vector3<f64> {
-        self.tip_m
     }
 
     /// The last sample's tip reference [m] (root frame): the Cartesian reference, or the tip of the
@@ -172,7 +165,6 @@ impl Impedance {
             (start.tip_m, start.tip_rot, start.taken) = (tip.pos, tip.rot, true);
         }
         let (s, ds) = minimum_jerk(x.t_s, self.move_start_s, self.move_duration_s);
-        self.tip_m = tip.pos;
         match &self.law {
             Law::Joint { k, d, target } => {
                 for i in 0..q.len() {

@@ -229,12 +229,11 @@ pub struct McapRecorder {
     scene: Option<SceneChannels>,
 }
 
-/// An arm's 3D view in the file (`crate::scene`): its two channels and how many updates went in.
+/// An arm's 3D view in the file (`crate::scene`): its two channels and the live view's copy.
 struct SceneChannels {
     scene: ArmScene,
     tf: u16,
     geometry: u16,
-    written: u64,
     mirror: Option<SceneMirror>,
 }
 
@@ -337,7 +336,7 @@ impl McapRecorder {
             let schema = self.writer.add_schema(&c.schema_name, &c.schema_encoding, &c.schema_data)?;
             *id = self.writer.add_channel(schema, &c.topic, &c.message_encoding, &BTreeMap::new())?;
         }
-        self.scene = Some(SceneChannels { scene, tf: ids[0], geometry: ids[1], written: 0, mirror: None });
+        self.scene = Some(SceneChannels { scene, tf: ids[0], geometry: ids[1], mirror: None });
         Ok(())
     }
 
@@ -374,7 +373,6 @@ impl McapRecorder {
                     mirror(k, log_time, data);
                 }
             }
-            s.written += 1;
         }
         Ok(())
     }

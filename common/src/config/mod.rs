@@ -355,11 +355,17 @@ impl Config {
         }
         let m = &s.tip_move_m;
         match what {
-            ArmScenario::CartesianMove if m.len() != 3 || m.iter().any(|x| !x.is_finite()) => {
+            ArmScenario::CartesianMove
+                if m.len() != 3
+                    || m.iter().any(|x| !x.is_finite())
+                    || m.iter().map(|x| x * x).sum::<f64>().sqrt() > MAX_TIP_MOVE_M =>
+            {
                 return Err(invalid(
                     "scenario.tip_move_m",
                     format!("{m:?}"),
-                    "[x, y, z], three finite numbers [m], with arm_scenario = \"cartesian-move\"",
+                    &format!(
+                        "[x, y, z], three finite numbers [m] at most {MAX_TIP_MOVE_M} m long, with arm_scenario = \"cartesian-move\""
+                    ),
                 ));
             }
             ArmScenario::CartesianMove => {}
@@ -429,6 +435,10 @@ impl Config {
         w
     }
 }
+
+/// The longest Cartesian move a config may ask for [m]: beyond the reach of the arms this stack is
+/// for (the Panda's is 0.855 m), a typo, not a task.
+pub const MAX_TIP_MOVE_M: f64 = 2.0;
 
 /// How many `base` files a config may stand on (a cycle ends here with an error).
 pub const MAX_BASE_DEPTH: usize = 8;

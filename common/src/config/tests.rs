@@ -344,6 +344,7 @@ fn the_impedance_scenarios_name_what_they_need() {
     assert_eq!(key_of(&with("arm_scenario = \"joint-move\"")), "arm.joint[1].impedance_stiffness_nm_per_rad");
     assert_eq!(key_of(&with("arm_scenario = \"cartesian-move\"")), "scenario.tip_move_m");
     assert_eq!(key_of(&with("arm_scenario = \"cartesian-move\"\ntip_move_m = [0.0, 1.0]")), "scenario.tip_move_m");
+    assert_eq!(key_of(&with("arm_scenario = \"cartesian-move\"\ntip_move_m = [0.0, 0.0, 2.5]")), "scenario.tip_move_m");
     assert_eq!(key_of(&with("arm_scenario = \"cartesian-hold\"\ntip_move_m = [0.0, 0.0, 0.1]")), "scenario.tip_move_m");
     assert_eq!(key_of(&with("target_link_angles_rad = [0.1]")), "scenario.target_link_angles_rad");
     assert_eq!(key_of(&with("arm_scenario = \"cartesian-hold\"\nmove_duration_s = 0.0")), "scenario.move_duration_s");
