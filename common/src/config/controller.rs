@@ -125,7 +125,7 @@ pub struct ControllerParams {
 /// Default of `controller.min_delay_margin_s` [s]: above the loop delay a 1 kHz loop of this stack
 /// has by design at the median (the controller's 0.125 ms phase, its cycle and the hand-off:
 /// 0.15-0.18 ms, BENCHMARKS.md), below the thinnest shipped loop (the Panda's wrist, joint 7: a
-/// 239 µs margin, docs/ARM.md §10). The tail of the measured delay is what a live change is held to.
+/// 411 µs margin, docs/ARM.md §10). The tail of the measured delay is what a live change is held to.
 pub const DEFAULT_MIN_DELAY_MARGIN_S: f64 = 0.2e-3;
 
 impl Default for ControllerParams {
