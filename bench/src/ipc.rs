@@ -210,6 +210,10 @@ struct StackResponder {
     ports: Ports,
     cycle: ControlCycle,
     last: Option<JointSensorSample>,
+    /// The sensor event's listener: the controller opens none (its real-time loop runs on its
+    /// timer, its lockstep wait polls), so the benchmark's event-driven variant adds one.
+    listener: Listener<ipc::Service>,
+    _events: (services::EventService, services::StackNode),
 }
 
 impl Side for StackResponder {
@@ -231,10 +235,11 @@ impl Side for StackResponder {
         newest.map(|s| s.seq)
     }
     fn event_fd(&self) -> libc::c_int {
-        self.ports.sensor_event_fd()
+        // SAFETY: the listener outlives every use of its descriptor (same struct).
+        unsafe { self.listener.file_descriptor().native_handle() }
     }
     fn drain(&self) {
-        let _ = self.ports.listener.try_wait(|_| {});
+        let _ = self.listener.try_wait(|_| {});
     }
 }
 
@@ -468,7 +473,10 @@ pub fn run_responder(
         Variant::Stack => {
             let (ports, _log) = Ports::open(instance)?;
             let cycle = flexjoint_sim::setup::control_cycle(cfg)?;
-            Box::new(StackResponder { ports, cycle, last: None })
+            let node = instance.create_node("ipc-responder-events")?;
+            let sensor_ev = services::open_sensor_event(&node)?;
+            let listener = services::listener(&sensor_ev, "sensor listener")?;
+            Box::new(StackResponder { ports, cycle, last: None, listener, _events: (sensor_ev, node) })
         }
         Variant::Bare => Box::new(BareSide::<BareRequest, BareReply>::open(
             instance,

@@ -369,6 +369,10 @@ pub struct LoggerReport {
     /// A remote logger's account of what it refused (absent for a local logger).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub remote: Option<RemoteReceipt>,
+    /// The config's figures the file's verdict was judged with (absent: a logger that judged
+    /// none, a remote one or one of an older version); `launch` reuses them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub verdict_figures: Option<crate::verdict::ConfigFigures>,
 }
 
 /// What a remote logger received under the run's keys but did not record.

@@ -108,10 +108,37 @@ impl Judgement {
 }
 
 /// `simulate`'s tracking for the same config: what the run is compared with.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Reference {
     /// rms e of the joint the summaries follow [Nm].
     pub rms_e_nm: f64,
+}
+
+/// The figures a config's verdict is held to that take computing: the loop analysis's delay
+/// margin and `simulate`'s reference (`flexjoint_sim::verdict::figures`). The logger computes
+/// them for the file's verdict and puts them in its report, so that `launch` does not simulate
+/// the scenario a second time.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct ConfigFigures {
+    /// The loop's delay margin [us] (the smallest over the joints; None if unstable).
+    pub delay_margin_us: Option<f64>,
+    /// `simulate`'s tracking (None if it does not run to its end or has none).
+    pub reference: Option<Reference>,
+}
+
+impl ConfigFigures {
+    /// The evidence of `cfg` with these figures: period, watchdog, the controller's CPU, the
+    /// delay margin and the reference; the caller adds the run's reports, losses and failures.
+    pub fn evidence<'a>(self, cfg: &crate::config::Config) -> Evidence<'a> {
+        Evidence {
+            period_s: cfg.timing.period_s,
+            command_watchdog_s: cfg.plant.command_watchdog_s,
+            controller_cpu: cfg.realtime.controller_cpu,
+            delay_margin_us: self.delay_margin_us,
+            reference: self.reference,
+            ..Default::default()
+        }
+    }
 }
 
 /// Everything a verdict is judged on.

@@ -463,7 +463,7 @@ pub fn run(cfg: &Config, opts: &BridgeOptions) -> Result<BridgeReport, BridgeErr
             .as_deref()
             .map(|d| {
                 let mut m = end_metadata(d);
-                m.push(verdict_metadata(cfg, opts.lockstep, d, Vec::new()));
+                m.push(verdict_metadata(cfg, opts.lockstep, d, Vec::new(), flexjoint_sim::verdict::figures(cfg)));
                 m
             })
             .unwrap_or_default(),

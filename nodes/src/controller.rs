@@ -25,7 +25,8 @@
 //! `tests/cycle_allocations.rs` counts both and checks that they are equal, for N = 1 and N = 7.
 //!
 //! # Lockstep mode (`--lockstep`)
-//! Wait for the sensor event, answer every sample in order, never look at the clock.
+//! Wait for the next sensor sample by polling (`flexjoint_rt::wakeup::lockstep_wait`: no event,
+//! no listener), answer every sample in order, never look at the clock.
 
 pub mod companion;
 pub(crate) mod loops;
@@ -46,10 +47,9 @@ use flexjoint_ipc::events::EventLog;
 use flexjoint_ipc::services::{self, Instance, IpcError, port_qos};
 use flexjoint_rt::runner::MonotonicClock;
 use flexjoint_rt::session::RtSession;
-use flexjoint_rt::wakeup::{LOCKSTEP_SPIN, spin_until};
+use flexjoint_rt::wakeup::lockstep_wait;
 use flexjoint_sim::SetupError;
 use hdrhistogram::Histogram;
-use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -177,8 +177,6 @@ pub struct Ports {
     state_pub: Publisher<ipc::Service, ControllerState, ()>,
     timing_pub: Publisher<ipc::Service, TimingSummary, ()>,
     notifier: Notifier<ipc::Service>,
-    /// The sensor event listener.
-    pub listener: Listener<ipc::Service>,
     param_requests: Subscriber<ipc::Service, ParameterRequest, ()>,
     param_replies: Publisher<ipc::Service, ParameterReply, ()>,
     param_state: Publisher<ipc::Service, ParameterState, ()>,
@@ -217,7 +215,6 @@ impl Ports {
             state_pub: services::publisher(&state, "state publisher")?,
             timing_pub: services::publisher(&timing, "timing publisher")?,
             notifier: services::notifier(&command_ev, "command notifier")?,
-            listener: services::listener(&sensor_ev, "sensor listener")?,
             param_requests: services::subscriber(&requests, "parameter request subscriber", None)?,
             param_replies: services::publisher(&replies, "parameter reply publisher")?,
             param_state: services::publisher(&params, "parameter state publisher")?,
@@ -232,12 +229,6 @@ impl Ports {
             _node: node,
         };
         Ok((ports, log))
-    }
-
-    /// The sensor listener's descriptor (readable when the plant notified).
-    pub fn sensor_event_fd(&self) -> libc::c_int {
-        // SAFETY: the listener lives as long as `self`; its descriptor never changes.
-        unsafe { self.listener.file_descriptor().native_handle() }
     }
 
     /// Loan, write, send one sample; returns the loans taken (0 or 1).
@@ -344,13 +335,8 @@ impl ControllerIo for Ports {
         loans
     }
     fn wait_for_sensor(&self, timeout: Duration) {
-        // The plant answers within microseconds: poll for it (bounded) before the kernel's
-        // wake-up path; the event it also sent is then drained without a wait.
-        if spin_until(LOCKSTEP_SPIN, || self.sensor_sub.has_samples().unwrap_or(false)) {
-            let _ = self.listener.try_wait(|_| {});
-            return;
-        }
-        let _ = self.listener.timed_wait(|_| {}, timeout);
+        // The plant answers within microseconds: poll for it, no event (`lockstep_wait`).
+        lockstep_wait(timeout, || self.sensor_sub.has_samples().unwrap_or(false));
     }
     #[inline]
     fn forward_requests(&self, link: &mut CompanionLink) {

@@ -17,9 +17,11 @@ use flexjoint_common::config::Config;
 use flexjoint_common::report::{self, Logged, RtSettings};
 use flexjoint_common::samples::{LogEvent, LogLevel};
 use flexjoint_common::signals::termination_requested;
+use flexjoint_common::verdict::ConfigFigures;
 use flexjoint_ipc::services::IpcError;
 use flexjoint_logger::recorder::{McapRecorder, RecorderError, TimeBase, Topic};
 use flexjoint_remote::wire::MetadataRecord;
+use flexjoint_sim::verdict::FiguresInBackground;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -88,6 +90,9 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
     // The live view first: an address in use ends the logger before the stack waits for it.
     let mut live = opts.live.map(|addr| live::LiveLink::start(&node, cfg, addr, opts.live_tuning)).transpose()?;
     let subs: TopicSubscribers = TopicSubscribers::open::<LoggerError>(&node)?;
+    // The verdict's figures: in lockstep computed meanwhile (the reference is a whole `simulate`),
+    // in real time after the run, so as not to load its CPUs.
+    let figures = opts.lockstep.then(|| FiguresInBackground::start(cfg));
     std::fs::create_dir_all(&opts.dir)
         .map_err(|source| LoggerError::Dir { path: opts.dir.display().to_string(), source })?;
     let path = opts.dir.join(MCAP_FILE);
@@ -128,11 +133,13 @@ pub fn run(cfg: &Config, opts: &LoggerOptions) -> Result<LoggerReport, LoggerErr
     let stop = monotonic_ns();
 
     let mut end_records = end_metadata(&opts.dir);
-    end_records.push(verdict_metadata(cfg, opts.lockstep, &opts.dir, record_losses(&rec)));
+    let figures = figures.map_or_else(|| flexjoint_sim::verdict::figures(cfg), |f| f.finish(cfg));
+    end_records.push(verdict_metadata(cfg, opts.lockstep, &opts.dir, record_losses(&rec), figures));
     let metadata = RunMetadata { start: start_metadata(cfg, &time), end: end_records };
     let run = RecordEnd { start_ns: start, stop_ns: stop, metadata, attachments: attachments(&opts.dir), reason: end };
     let mut report = finish_record(rec, &path, run, |t| log.warn(t))?;
     report.logged.live = live.take().map(live::LiveLink::finish);
+    report.verdict_figures = Some(figures);
     log.info(&format!("finished {} ({} bytes, {:.1} s)", report.path, report.logged.file_bytes, report.duration_s));
     Ok(report)
 }
@@ -184,8 +191,15 @@ pub(crate) fn end_metadata(dir: &Path) -> Vec<MetadataRecord> {
 /// and simulation: the URDF is read here, where the stack runs). The local logger writes it; the
 /// bridge sends it with the run's end (`lost` empty: a remote logger adds its own,
 /// [`amend_verdict`]). What only `launch` knows (a process that failed) is not in it; `report RUN`
-/// recomputes it from the file (docs/LAUNCH.md).
-pub(crate) fn verdict_metadata(cfg: &Config, lockstep: bool, dir: &Path, lost: Vec<(String, u64)>) -> MetadataRecord {
+/// recomputes it from the file (docs/LAUNCH.md). `figures`: the config's computed figures
+/// (`flexjoint_sim::verdict::figures`).
+pub(crate) fn verdict_metadata(
+    cfg: &Config,
+    lockstep: bool,
+    dir: &Path,
+    lost: Vec<(String, u64)>,
+    figures: ConfigFigures,
+) -> MetadataRecord {
     let controller = report::read_in::<report::ControllerReport>(dir, report::CONTROLLER_REPORT).ok().flatten();
     let plant = report::read_in::<report::PlantReport>(dir, report::PLANT_REPORT).ok().flatten();
     let j = flexjoint_common::verdict::judge(&flexjoint_common::verdict::Evidence {
@@ -193,7 +207,7 @@ pub(crate) fn verdict_metadata(cfg: &Config, lockstep: bool, dir: &Path, lost: V
         controller: controller.as_ref(),
         plant: plant.as_ref(),
         lost,
-        ..flexjoint_sim::verdict::evidence(cfg)
+        ..figures.evidence(cfg)
     });
     verdict_record(&j)
 }
@@ -304,6 +318,7 @@ pub(crate) fn finish_record(
         duration_s,
         end,
         remote: None,
+        verdict_figures: None,
     })
 }
 

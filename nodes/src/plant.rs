@@ -49,7 +49,7 @@ use flexjoint_ipc::services::{self, Instance, IpcError, port_qos};
 use flexjoint_plant_sim::{CommandWatchdog, Plant, PlantModel};
 use flexjoint_rt::runner::{Clock, Grid, MonotonicClock};
 use flexjoint_rt::session::RtSession;
-use flexjoint_rt::wakeup::{LOCKSTEP_SPIN, PeriodicTimer, Wakeup, spin_until, wait_tick_or_event};
+use flexjoint_rt::wakeup::{PeriodicTimer, Wakeup, lockstep_wait, wait_tick_or_event};
 use flexjoint_sim::SetupError;
 use hdrhistogram::Histogram;
 use iceoryx2::port::listener::Listener;
@@ -172,7 +172,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions) -> Result<PlantRun, PlantError> {
     };
     let mut plant = flexjoint_sim::setup::plant(cfg)?;
     let instance = Instance::for_mode(&cfg.instance, opts.lockstep)?;
-    let mut ports = Ports::open(&instance)?;
+    let mut ports = Ports::open(&instance, opts.lockstep)?;
     if !opts.lockstep {
         rt.enter_loop(cfg.realtime.plant_cpu, (cfg.realtime.plant_priority > 0).then_some(cfg.realtime.plant_priority));
         for r in &rt.report().refusals {
@@ -305,7 +305,8 @@ pub struct Ports {
     truth_pub: Publisher<ipc::Service, PlantTruth, ()>,
     command_sub: Subscriber<ipc::Service, MotorCommand, ()>,
     notifier: Notifier<ipc::Service>,
-    listener: Listener<ipc::Service>,
+    /// The command event's listener, in real time only: lockstep polls (`lockstep_wait`).
+    listener: Option<Listener<ipc::Service>>,
     timer: Option<PeriodicTimer>,
     /// Loans, sends and notifications refused so far (a `Cell`: single-threaded, no lock).
     failures: Cell<u64>,
@@ -317,8 +318,8 @@ pub struct Ports {
 }
 
 impl Ports {
-    /// The plant's node and every port it uses.
-    pub fn open(instance: &Instance) -> Result<Self, PlantError> {
+    /// The plant's node and every port it uses (in lockstep no command listener: the wait polls).
+    pub fn open(instance: &Instance, lockstep: bool) -> Result<Self, PlantError> {
         let node = instance.create_node("plant-sim")?;
         let log = EventLog::open(&node, "plant-sim")?;
         let sensor_svc = services::open_sensor(&node)?;
@@ -331,7 +332,7 @@ impl Ports {
             truth_pub: services::publisher(&truth_svc, "truth publisher")?,
             command_sub: services::subscriber(&command_svc, "command subscriber", Some(port_qos::LOOP_INPUT))?,
             notifier: services::notifier(&sensor_ev, "sensor notifier")?,
-            listener: services::listener(&command_ev, "command listener")?,
+            listener: if lockstep { None } else { Some(services::listener(&command_ev, "command listener")?) },
             timer: None,
             failures: Cell::new(0),
             log,
@@ -355,14 +356,14 @@ impl PlantIo for Ports {
         Ok(())
     }
     fn wait(&mut self) -> Wakeup {
-        // SAFETY: the listener lives as long as `self`; its descriptor never changes.
-        let event_fd = unsafe { self.listener.file_descriptor().native_handle() };
-        let w = match &self.timer {
-            Some(t) => wait_tick_or_event(t, event_fd),
-            None => Wakeup::default(),
+        let (Some(t), Some(listener)) = (&self.timer, &self.listener) else {
+            return Wakeup::default();
         };
+        // SAFETY: the listener lives as long as `self`; its descriptor never changes.
+        let event_fd = unsafe { listener.file_descriptor().native_handle() };
+        let w = wait_tick_or_event(t, event_fd);
         if w.event {
-            let _ = self.listener.try_wait(|_| {});
+            let _ = listener.try_wait(|_| {});
         }
         w
     }
@@ -383,13 +384,8 @@ impl PlantIo for Ports {
         self.failures.set(self.failures.get() + failed);
     }
     fn wait_for_command(&mut self, timeout: Duration) {
-        // The controller answers within microseconds: poll for it (bounded) before the kernel's
-        // wake-up path; the event it also sent is then drained without a wait.
-        if spin_until(LOCKSTEP_SPIN, || self.command_sub.has_samples().unwrap_or(false)) {
-            let _ = self.listener.try_wait(|_| {});
-            return;
-        }
-        let _ = self.listener.timed_wait(|_| {}, timeout);
+        // The controller answers within microseconds: poll for it, no event (`lockstep_wait`).
+        lockstep_wait(timeout, || self.command_sub.has_samples().unwrap_or(false));
     }
     fn log_quiet(&mut self, level: LogLevel, text: &str) {
         self.log.publish_quiet(level, text);

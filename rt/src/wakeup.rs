@@ -7,6 +7,7 @@
 //! command arrived). Both are created before the loop; waiting allocates nothing.
 
 use std::io;
+use std::time::{Duration, Instant};
 
 /// An absolute, periodic CLOCK_MONOTONIC timer (a `timerfd`).
 #[derive(Debug)]
@@ -75,18 +76,26 @@ pub fn wait_tick_or_event(timer: &PeriodicTimer, event_fd: libc::c_int) -> Wakeu
     Wakeup { ticks, event: fds[1].revents & libc::POLLIN != 0 }
 }
 
-/// The lockstep hand-off's bounded spin: how long a lockstep process polls for its peer's answer
-/// before it falls back to the event wait. The event path costs a kernel wake-up, ~110 µs at p50
-/// on this VM against ~3.5 µs for a polled round trip (BENCHMARKS.md, "IPC round trip"); a peer's
-/// work per step is far shorter than the bound (the paper's joint: a few µs; the Panda's plant
-/// tick: 38 µs), so the spin nearly always ends with the answer, and a peer that is gone or slow
-/// costs at most this much CPU per wait before the process sleeps in the event wait.
-pub const LOCKSTEP_SPIN: std::time::Duration = std::time::Duration::from_micros(200);
+/// The lockstep hand-off's bounded spin: how long a lockstep process polls for its peer's answer,
+/// yielding the CPU between polls, before it sleeps between polls. A peer's work per step is far
+/// shorter than the bound (the paper's joint: a few µs; the Panda's plant tick: 38 µs), so the spin
+/// nearly always ends with the answer; a peer that is gone or slow costs at most this much CPU per
+/// wait before the process sleeps.
+pub const LOCKSTEP_SPIN: Duration = Duration::from_micros(200);
+
+/// After [`LOCKSTEP_SPIN`], a lockstep wait sleeps this long before its next poll, doubling up
+/// to [`LOCKSTEP_POLL_MAX`].
+pub const LOCKSTEP_POLL_MIN: Duration = Duration::from_micros(20);
+
+/// The longest sleep between two polls of a lockstep wait: what an answer that comes after the
+/// spin can be late by, and the idle cost of a wait whose peer is gone or stopped (one poll a
+/// millisecond, a few µs of CPU each).
+pub const LOCKSTEP_POLL_MAX: Duration = Duration::from_millis(1);
 
 /// Poll `ready` until it holds or `bound` has passed, yielding the CPU between polls (a process
 /// that shares the CPU, the logger, runs meanwhile); whether it held. Allocation-free.
-pub fn spin_until(bound: std::time::Duration, mut ready: impl FnMut() -> bool) -> bool {
-    let start = std::time::Instant::now();
+pub fn spin_until(bound: Duration, mut ready: impl FnMut() -> bool) -> bool {
+    let start = Instant::now();
     loop {
         if ready() {
             return true;
@@ -98,10 +107,77 @@ pub fn spin_until(bound: std::time::Duration, mut ready: impl FnMut() -> bool) -
     }
 }
 
+/// The lockstep hand-off: wait up to `timeout` for `ready` (the peer's sample is there) by polling
+/// alone — [`LOCKSTEP_SPIN`] of polls with yields, then polls between sleeps of
+/// [`LOCKSTEP_POLL_MIN`] doubling to [`LOCKSTEP_POLL_MAX`]; whether it held.
+///
+/// Why no event: an iceoryx2 event is a datagram on a Unix socket; notifying it and draining it
+/// cost the two peers four to five syscalls a period, most of a one-joint lockstep period
+/// (BENCHMARKS.md, "Lockstep hand-off"), and a waiter in the spin never needed the wake-up. A
+/// lockstep process therefore opens no listener; the peers still notify, for any other listener
+/// (an external driver's, docs/DRIVER.md), which costs nothing when there is none.
+/// Allocation-free.
+pub fn lockstep_wait(timeout: Duration, mut ready: impl FnMut() -> bool) -> bool {
+    if spin_until(LOCKSTEP_SPIN.min(timeout), &mut ready) {
+        return true;
+    }
+    let start = Instant::now();
+    let mut nap = LOCKSTEP_POLL_MIN;
+    loop {
+        let left = timeout.saturating_sub(LOCKSTEP_SPIN + start.elapsed());
+        if left.is_zero() {
+            return ready();
+        }
+        std::thread::sleep(nap.min(left));
+        if ready() {
+            return true;
+        }
+        nap = (nap * 2).min(LOCKSTEP_POLL_MAX);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use flexjoint_common::clock::monotonic_ns;
+
+    #[test]
+    fn a_lockstep_wait_ends_when_ready_or_at_its_timeout() {
+        // Ready at once: no wait at all.
+        let t = Instant::now();
+        assert!(lockstep_wait(Duration::from_secs(5), || true));
+        assert!(t.elapsed() < Duration::from_millis(100));
+        // Never ready: false, after the timeout and not much more (the last nap is cut to it).
+        let t = Instant::now();
+        assert!(!lockstep_wait(Duration::from_millis(30), || false));
+        let waited = t.elapsed();
+        assert!(waited >= Duration::from_millis(30) && waited < Duration::from_millis(500), "{waited:?}");
+        // Ready after the spin: found by the first poll after it, not a poll later.
+        let t = Instant::now();
+        let due = Duration::from_millis(5);
+        let mut polls_after_due = 0;
+        assert!(lockstep_wait(Duration::from_secs(5), || {
+            let now = t.elapsed() >= due;
+            polls_after_due += u32::from(now);
+            now
+        }));
+        assert_eq!(polls_after_due, 1, "the first poll after it was ready returned");
+        assert!(t.elapsed() < Duration::from_millis(200), "{:?}", t.elapsed());
+    }
+
+    /// The idle cost of a wait whose peer never answers: after its spin it sleeps between polls,
+    /// so 300 ms of it polls about 300 times (naps doubling from 20 µs to 1 ms), never thousands.
+    #[test]
+    fn a_lockstep_wait_sleeps_between_polls_after_its_spin() {
+        let t = Instant::now();
+        let mut polls = 0u32;
+        assert!(!lockstep_wait(Duration::from_millis(300), || {
+            polls += u32::from(t.elapsed() >= LOCKSTEP_SPIN);
+            false
+        }));
+        assert!(polls <= 310, "{polls} polls after the spin in 300 ms");
+        assert!(polls >= 50, "{polls}: it did poll while it slept");
+    }
 
     #[test]
     fn timer_ticks_on_its_absolute_grid() {

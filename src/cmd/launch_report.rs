@@ -12,6 +12,7 @@ use flexjoint_common::report::{
     RunMode,
 };
 use flexjoint_common::timing::percentile_rows;
+use flexjoint_common::verdict::ConfigFigures;
 use flexjoint_common::verdict::{Evidence, Judgement, Verdict, judge};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -120,7 +121,14 @@ impl Reports {
 /// (`failure`: a process the supervisor saw fail). The logger's lost samples count when it wrote
 /// its report (a logger that died is `launch`'s failure, or, with
 /// `--keep-running-without-logger`, its warning).
-fn judge_reports(r: &Reports, cfg: &Config, lockstep: bool, failure: Option<&str>, plant_expected: bool) -> Judgement {
+fn judge_reports(
+    r: &Reports,
+    cfg: &Config,
+    lockstep: bool,
+    failure: Option<&str>,
+    plant_expected: bool,
+    figures: ConfigFigures,
+) -> Judgement {
     judge(&Evidence {
         mode: Some(RunMode::of(lockstep)),
         controller: r.controller.as_ref(),
@@ -128,12 +136,14 @@ fn judge_reports(r: &Reports, cfg: &Config, lockstep: bool, failure: Option<&str
         plant_expected,
         lost: r.logger.as_ref().map(|l| l.logged.lost()).unwrap_or_default(),
         failure: failure.map(str::to_owned),
-        ..flexjoint_sim::verdict::evidence(cfg)
+        ..figures.evidence(cfg)
     })
 }
 
 /// Assemble the report; `external_driver`: the driver that ran the joint instead of plant-sim
-/// (then no plant report is expected).
+/// (then no plant report is expected). The config's figures (its delay margin and simulated
+/// reference) are the logger's, from its report, when it judged its file with them; else computed
+/// here.
 pub fn collect(
     dir: &Path,
     cfg: &Config,
@@ -143,7 +153,9 @@ pub fn collect(
     external_driver: Option<String>,
 ) -> LaunchReport {
     let reports = Reports::read(dir);
-    let verdict = judge_reports(&reports, cfg, lockstep, failure, external_driver.is_none());
+    let figures =
+        reports.logger.as_ref().and_then(|l| l.verdict_figures).unwrap_or_else(|| flexjoint_sim::verdict::figures(cfg));
+    let verdict = judge_reports(&reports, cfg, lockstep, failure, external_driver.is_none(), figures);
     let failed = verdict.findings.iter().find(|f| f.verdict == Verdict::Failed);
     let failure = failure.map(str::to_owned).or_else(|| failed.map(|f| f.reason.clone()));
     let mut rt = BTreeMap::new();
@@ -188,7 +200,7 @@ pub fn collect(
         rt,
         hgrm_files,
         // The smallest over the joints' loops (the paper's joint: its own).
-        delay_margin_us: flexjoint_sim::analysis::stack_delay_margin_s(cfg).map(|d| d * 1e6),
+        delay_margin_us: figures.delay_margin_us,
         logger_lost: None,
         external_driver,
         bridge: reports.bridge,

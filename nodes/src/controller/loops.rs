@@ -396,8 +396,8 @@ fn is_shutdown(s: &JointSensorSample) -> bool {
     s.status_bits().has(sensor_status::SHUTDOWN)
 }
 
-/// The lockstep loop: wait for the sensor event, answer every sample in order, never look at the
-/// clock (but for the silence bound).
+/// The lockstep loop: wait for the next sensor sample (polled, `lockstep_wait`), answer every
+/// sample in order, never look at the clock (but for the silence bound).
 pub(crate) fn run_lockstep<C: Clock>(
     opts: &ControllerOptions,
     clock: &C,
