@@ -73,9 +73,9 @@ fn an_idle_lockstep_wait_sleeps_instead_of_spinning() {
 
     // A controller waiting for a plant that never comes.
     let inst = TestInstance::new("ls_idle_c");
-    let ctrl = Proc::spawn("controller", &["controller", "--lockstep", "--instance", &inst.name]);
-    std::thread::sleep(Duration::from_millis(500));
-    let share = idle_share(ctrl.pid());
+    let ctrl = Watched::spawn("controller", &["controller", "--lockstep", "--instance", &inst.name]);
+    ctrl.wait_for_line("waiting for sensor samples", Duration::from_secs(20));
+    let share = idle_share(ctrl.proc.pid());
     println!("lockstep controller without a plant: {:.2} % of a CPU", share * 100.0);
     assert!(share < 0.10, "the waiting controller used {:.0} % of a CPU", share * 100.0);
     drop(ctrl);
@@ -95,7 +95,12 @@ fn an_idle_lockstep_wait_sleeps_instead_of_spinning() {
         std::thread::sleep(Duration::from_millis(10));
     }
     unsafe { libc::kill(controller, libc::SIGSTOP) };
-    std::thread::sleep(Duration::from_millis(100));
+    // Stopped: the kernel says so ("T" in /proc/<pid>/stat) before the plant's idle time counts.
+    let t = std::time::Instant::now();
+    while !std::fs::read_to_string(format!("/proc/{controller}/stat")).unwrap().contains(") T ") {
+        assert!(t.elapsed() < Duration::from_secs(5), "the controller did not stop");
+        std::thread::sleep(Duration::from_millis(1));
+    }
     let share = idle_share(plant);
     unsafe { libc::kill(controller, libc::SIGCONT) };
     println!("lockstep plant with its controller stopped: {:.2} % of a CPU", share * 100.0);

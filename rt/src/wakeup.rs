@@ -118,13 +118,13 @@ pub fn spin_until(bound: Duration, mut ready: impl FnMut() -> bool) -> bool {
 /// (an external driver's, docs/DRIVER.md), which costs nothing when there is none.
 /// Allocation-free.
 pub fn lockstep_wait(timeout: Duration, mut ready: impl FnMut() -> bool) -> bool {
+    let start = Instant::now();
     if spin_until(LOCKSTEP_SPIN.min(timeout), &mut ready) {
         return true;
     }
-    let start = Instant::now();
     let mut nap = LOCKSTEP_POLL_MIN;
     loop {
-        let left = timeout.saturating_sub(LOCKSTEP_SPIN + start.elapsed());
+        let left = timeout.saturating_sub(start.elapsed());
         if left.is_zero() {
             return ready();
         }
