@@ -146,6 +146,38 @@ impl Impedance {
         })
     }
 
+    /// The law linearised at the pose `q_rad`, its diagonal in joint space: per joint the stiffness
+    /// K_ii [Nm/rad] and damping D_ii [Nm s/rad] the impedance adds to that joint's desired torque
+    /// (τd,i ≈ … − K_ii q_i − D_ii q'_i). Joint law: K_q, D_q. Cartesian law: the diagonals of
+    /// Jᵀ K J + P K_n and Jᵀ D J + P D_n, P the null-space projector (more than 6 joints; the
+    /// force's own geometric stiffness, zero at rest out of contact, is left out). What the
+    /// stability rule puts into each joint's loop (`flexjoint_sim::analysis`). Allocates.
+    pub fn joint_space_gains(&self, model: &ArmModel, q_rad: &[f64]) -> (Vec<f64>, Vec<f64>) {
+        match &self.law {
+            Law::Joint { k, d, .. } => (k.clone(), d.clone()),
+            Law::Cartesian { k, d, k_null, d_null, .. } => {
+                let n = q_rad.len();
+                let mut ws = model.workspace();
+                let j = model.tip_jacobian(&mut ws, q_rad).1.clone();
+                let diag = |g: &Vector6<f64>, i: usize| (0..6).map(|r| j[(r, i)] * j[(r, i)] * g[r]).sum::<f64>();
+                let mut stiffness: Vec<f64> = (0..n).map(|i| diag(k, i)).collect();
+                let mut damping: Vec<f64> = (0..n).map(|i| diag(d, i)).collect();
+                if n > 6 {
+                    // P = 1 - Jᵀ (J Jᵀ + eps)⁻¹ J, as `add_torques` projects.
+                    let jjt = &j * j.transpose() + nalgebra::DMatrix::identity(6, 6) * NULLSPACE_REGULARISATION;
+                    if let Some(inv) = jjt.try_inverse() {
+                        let p = nalgebra::DMatrix::identity(n, n) - j.transpose() * inv * &j;
+                        for i in 0..n {
+                            stiffness[i] += p[(i, i)] * k_null;
+                            damping[i] += p[(i, i)] * d_null[i];
+                        }
+                    }
+                }
+                (stiffness, damping)
+            }
+        }
+    }
+
     /// The last sample's tip reference [m] (root frame): the Cartesian reference, or the tip of the
     /// joint reference.
     pub fn tip_ref_m(&self) -> Vector3<f64> {

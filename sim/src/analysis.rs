@@ -85,8 +85,16 @@ pub struct JointLoop<'a> {
     /// a hanging pendulum's m g l). Replaces the `[joint]` pendulum's m g l cos q.
     pub gravity_stiffness_nm_per_rad: f64,
     /// The desired torque's slope over q [Nm/rad]: an outer loop's gravity compensation
-    /// tau_d = g(q) linearised (0: a fixed reference, the one-joint stack).
+    /// tau_d = g(q) linearised, less an impedance's stiffness (0: a fixed reference, the one-joint
+    /// stack).
     pub reference_stiffness_nm_per_rad: f64,
+    /// The desired torque's slope over q', negated [Nm s/rad]: an impedance's damping
+    /// (tau_d = … − D q'; 0 without one).
+    pub reference_damping_nms_per_rad: f64,
+    /// The link inertia the plant moves [kg m^2]: the `[joint]`'s own, or for an arm's joint the
+    /// inertia it sees at the nominal pose ([`ArmJointLoop`]: M_ii or the articulated one).
+    /// The controller's nominal Jn stays `cfg.controller.nominal_link_inertia_kgm2`.
+    pub link_inertia_kgm2: f64,
 }
 
 impl<'a> JointLoop<'a> {
@@ -97,6 +105,8 @@ impl<'a> JointLoop<'a> {
             cfg,
             gravity_stiffness_nm_per_rad: JointModel::from(&cfg.joint).mgl(),
             reference_stiffness_nm_per_rad: 0.0,
+            reference_damping_nms_per_rad: 0.0,
+            link_inertia_kgm2: cfg.joint.link_inertia_kgm2,
         }
     }
 }
@@ -105,11 +115,13 @@ impl<'a> JointLoop<'a> {
 /// outputs from the gradient of eq. (3): tau = Cτ x, tau' = Cτ x' = Cτ A x (the input does not
 /// reach tau directly, Cτ B = 0).
 fn linear_plant(jl: &JointLoop) -> Linear {
-    let model = JointModel::from(&jl.cfg.joint);
+    let joint =
+        flexjoint_common::config::JointParams { link_inertia_kgm2: jl.link_inertia_kgm2, ..jl.cfg.joint.clone() };
+    let model = JointModel::from(&joint);
     let jac = model.jacobian(&JointState::default());
     let mut a = Matrix4::from_fn(|i, j| jac.df_dx[i][j]);
     // The Jacobian's own (-ks - m g l cos 0) / Jl, with the loop's gravity slope for m g l.
-    a[(1, 0)] = (-jl.cfg.joint.stiffness_nm_per_rad - jl.gravity_stiffness_nm_per_rad) / jl.cfg.joint.link_inertia_kgm2;
+    a[(1, 0)] = (-joint.stiffness_nm_per_rad - jl.gravity_stiffness_nm_per_rad) / joint.link_inertia_kgm2;
     let c_tau = RowVector4::from(model.joint_torque_gradient());
     Linear { a, b: Vector4::from(jac.df_dtau_m), c_tau, c_rate: c_tau * a }
 }
@@ -136,9 +148,9 @@ struct Law {
 fn control_law(jl: &JointLoop, mode: ControlMode, l: &Linear) -> Law {
     let cfg = jl.cfg;
     let c = &cfg.controller;
-    // tau_d = r x (r = reference slope on q); PD on tau_d - tau, no reference rate (as the arm
-    // controller: tau_d' = 0); pd+dob+ff adds an tau_d / b. u = -k x.
-    let r = RowVector4::new(jl.reference_stiffness_nm_per_rad, 0.0, 0.0, 0.0);
+    // tau_d = r x (r = reference slopes on q and q'); PD on tau_d - tau, no reference rate (as the
+    // arm controller: tau_d' = 0); pd+dob+ff adds an tau_d / b. u = -k x.
+    let r = RowVector4::new(jl.reference_stiffness_nm_per_rad, -jl.reference_damping_nms_per_rad, 0.0, 0.0);
     let mut k = (l.c_tau - r) * c.kp + l.c_rate * c.kd_s;
     if mode == ControlMode::PdDobFf {
         let nominal = NominalPlant::new(&cfg.joint, c.nominal_link_inertia_kgm2);
@@ -388,18 +400,46 @@ fn phase_margin(jl: &JointLoop, mode: ControlMode) -> (Option<f64>, Option<f64>)
     (pm, wc)
 }
 
+/// Which link inertia an arm joint's loop is analysed with (docs/ARM.md §10): the two ends of
+/// what its neighbours do to it. The rule and `analyze` take the worse of the two.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LinkInertia {
+    /// M_ii: the other joints held (stiff neighbours), what a fast torque loop sees against the
+    /// neighbours' heavy motors behind their springs.
+    Held,
+    /// 1/(M⁻¹)_ii: the other joints free (soft neighbours: torque-controlled joints under a soft
+    /// impedance), the inertia left to joint i when they give way, M_ii − the coupling; what an
+    /// impedance's outer loop sees (a stiff K_ii against it).
+    Articulated,
+}
+
+impl LinkInertia {
+    /// The name `analyze` and the rule's messages use.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Held => "held",
+            Self::Articulated => "articulated",
+        }
+    }
+}
+
 /// One joint as the paper's 1-DOF loop: the paper's joint itself ([`joint_loops`]), or one joint
-/// of an `[arm]` at the nominal pose (`Config::nominal_pose_rad`), the other joints held there.
+/// of an `[arm]` at the nominal pose (`Config::nominal_pose_rad`).
 ///
 /// The choices (docs/ARM.md §10):
-/// - link inertia: the plant's M_ii(q_nom), the inertia joint i moves with the others held; the
-///   off-diagonal M_ij and the Coriolis terms are the coupling, which this joint's DOB lumps
-///   into its disturbance and the analysis leaves out;
+/// - link inertia: both ends of the coupling ([`LinkInertia`]): M_ii(q_nom), the inertia joint i
+///   moves with the others held, and the articulated 1/(M⁻¹)_ii, with the others free; the rest
+///   of the coupling (the off-diagonal M_ij's dynamics, Coriolis) is this joint's DOB's
+///   disturbance and the analysis leaves it out. [`ArmJointLoop::loops`] gives both; the rule
+///   holds on each;
 /// - the DOB's nominal inertia Jn: the controller's (`nominal_link_inertia_kgm2`, default M_ii);
 /// - gravity: its slope ∂g_i/∂q_i at q_nom enters the link as a spring, and the controller's
 ///   gravity compensation tau_d,i = g_i(q) linearised feeds the same slope into the reference.
 ///   The two cancel in the outer loop as far as the torque loop tracks; what is left shows in
-///   the link-pendulum pair (under PD, whose torque gain is below 1 at DC, a residual spring).
+///   the link-pendulum pair (under PD, whose torque gain is below 1 at DC, a residual spring);
+/// - an impedance (`hold`, `joint-move`, `cartesian-*`): its joint-space stiffness K_ii and
+///   damping D_ii at q_nom (`Impedance::joint_space_gains`) in the reference too,
+///   tau_d,i = g_i(q) − K_ii q_i − D_ii q'_i, so its outer loop is judged with the torque loop.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ArmJointLoop {
     /// The joint's URDF name.
@@ -413,16 +453,43 @@ pub struct ArmJointLoop {
     /// Whether the controller's gravity compensation feeds the same slope into the reference (an
     /// arm; the paper's joint follows a fixed reference).
     pub compensated: bool,
+    /// 1/(M⁻¹)_ii at the nominal pose [kg m^2] (≤ M_ii; the paper's joint: its own inertia).
+    pub articulated_inertia_kgm2: f64,
+    /// The impedance's joint-space stiffness K_ii at the nominal pose [Nm/rad] (0: none).
+    pub impedance_stiffness_nm_per_rad: f64,
+    /// The impedance's joint-space damping D_ii at the nominal pose [Nm s/rad] (0: none).
+    pub impedance_damping_nms_per_rad: f64,
 }
 
 impl ArmJointLoop {
-    /// The loop the analysis solves: gravity slope in the link and, compensated, in the reference.
-    pub fn as_loop(&self) -> JointLoop<'_> {
+    /// The loop the analysis solves with the link inertia `inertia`: gravity slope in the link
+    /// and, compensated, in the reference, with the impedance.
+    pub fn as_loop_with(&self, inertia: LinkInertia) -> JointLoop<'_> {
+        let gravity = if self.compensated { self.gravity_stiffness_nm_per_rad } else { 0.0 };
         JointLoop {
             cfg: &self.cfg,
             gravity_stiffness_nm_per_rad: self.gravity_stiffness_nm_per_rad,
-            reference_stiffness_nm_per_rad: if self.compensated { self.gravity_stiffness_nm_per_rad } else { 0.0 },
+            reference_stiffness_nm_per_rad: gravity - self.impedance_stiffness_nm_per_rad,
+            reference_damping_nms_per_rad: self.impedance_damping_nms_per_rad,
+            link_inertia_kgm2: match inertia {
+                LinkInertia::Held => self.link_inertia_kgm2(),
+                LinkInertia::Articulated => self.articulated_inertia_kgm2,
+            },
         }
+    }
+
+    /// The loop with M_ii ([`LinkInertia::Held`]).
+    pub fn as_loop(&self) -> JointLoop<'_> {
+        self.as_loop_with(LinkInertia::Held)
+    }
+
+    /// The loops the rule checks: M_ii, and the articulated inertia where it differs (a joint
+    /// with coupling; not the paper's joint, not a one-joint arm).
+    pub fn loops(&self) -> impl Iterator<Item = (LinkInertia, JointLoop<'_>)> {
+        let coupled = self.articulated_inertia_kgm2 < self.link_inertia_kgm2() * (1.0 - 1e-9);
+        std::iter::once(LinkInertia::Held)
+            .chain(coupled.then_some(LinkInertia::Articulated))
+            .map(|m| (m, self.as_loop_with(m)))
     }
 
     /// M_ii at the nominal pose [kg m^2].
@@ -446,6 +513,13 @@ pub fn arm_joint_loops(cfg: &Config, model: &ArmModel) -> Vec<ArmJointLoop> {
     let q_nom = cfg.nominal_pose_rad();
     let mut ws = model.workspace();
     let m_nom = model.mass_matrix(&mut ws, &q_nom).clone();
+    // M is symmetric positive definite for a valid model; a singular one (massless links) leaves
+    // the articulated inertia at M_ii.
+    let m_inv = m_nom.clone().cholesky().map(|c| c.inverse());
+    let (k_imp, d_imp) = match flexjoint_controller::Impedance::new(cfg, model) {
+        Some(imp) if cfg.runs_control_law() => imp.joint_space_gains(model, &q_nom),
+        _ => (vec![0.0; n], vec![0.0; n]),
+    };
     const H_RAD: f64 = 1e-6;
     let (mut g_plus, mut g_minus) = (vec![0.0; n], vec![0.0; n]);
     let mut q = q_nom.clone();
@@ -458,11 +532,15 @@ pub fn arm_joint_loops(cfg: &Config, model: &ArmModel) -> Vec<ArmJointLoop> {
             q[i] = q_nom[i];
             let jl = m_nom[(i, i)];
             let jn = arm.joints[i].nominal_link_inertia_kgm2.unwrap_or(jl);
+            let articulated = m_inv.as_ref().map_or(jl, |mi| (1.0 / mi[(i, i)]).min(jl));
             ArmJointLoop {
                 name: model.joints()[i].name.clone(),
                 cfg: cfg.arm_joint_config(i, jl, jn),
                 gravity_stiffness_nm_per_rad: (g_plus[i] - g_minus[i]) / (2.0 * H_RAD),
                 compensated: true,
+                articulated_inertia_kgm2: articulated,
+                impedance_stiffness_nm_per_rad: k_imp[i],
+                impedance_damping_nms_per_rad: d_imp[i],
             }
         })
         .collect()
@@ -488,10 +566,36 @@ pub fn joint_loops_of(cfg: &Config, arm: Option<&ArmModel>) -> Vec<ArmJointLoop>
             cfg: cfg.clone(),
             gravity_stiffness_nm_per_rad: JointLoop::one_joint(cfg).gravity_stiffness_nm_per_rad,
             compensated: false,
+            articulated_inertia_kgm2: cfg.joint.link_inertia_kgm2,
+            impedance_stiffness_nm_per_rad: 0.0,
+            impedance_damping_nms_per_rad: 0.0,
         }],
         None => panic!("joint_loops_of: an [arm] config needs its model"),
         Some(model) => arm_joint_loops(cfg, model),
     }
+}
+
+/// Analyse `l` under `mode` with each of its link inertias ([`ArmJointLoop::loops`]) and return
+/// the worse: an unstable loop before a stable one (the larger radius first), then the smaller
+/// delay margin (a stable loop without one within 10 periods counts as the larger).
+pub fn analyze_joint(l: &ArmJointLoop, mode: ControlMode) -> Result<(LinkInertia, LoopAnalysis), AnalysisError> {
+    let mut worst: Option<(LinkInertia, LoopAnalysis)> = None;
+    for (inertia, jl) in l.loops() {
+        let a = analyze_loop(&jl, mode)?;
+        let worse = match &worst {
+            None => true,
+            Some((_, w)) => match (a.stable, w.stable) {
+                (false, true) => true,
+                (false, false) => a.torque_loop_radius > w.torque_loop_radius,
+                (true, false) => false,
+                (true, true) => a.delay_margin_s.unwrap_or(f64::INFINITY) < w.delay_margin_s.unwrap_or(f64::INFINITY),
+            },
+        };
+        if worse {
+            worst = Some((inertia, a));
+        }
+    }
+    Ok(worst.expect("a joint has at least its held loop"))
 }
 
 /// The stack's delay margin in its configured mode [s]: the smallest of its joints' (the paper's
@@ -502,7 +606,7 @@ pub fn stack_delay_margin_s(cfg: &Config) -> Option<f64> {
     let mode = cfg.controller.mode;
     let mut smallest: Option<f64> = None;
     for l in joint_loops(cfg).ok()? {
-        let d = analyze_loop(&l.as_loop(), mode).ok()?.delay_margin_s?;
+        let d = analyze_joint(&l, mode).ok()?.1.delay_margin_s?;
         smallest = Some(smallest.map_or(d, |s| s.min(d)));
     }
     smallest
@@ -555,8 +659,17 @@ pub fn check_loops(
     required_delay_s: f64,
     why: &str,
 ) -> Result<(), UnsafeLoop> {
-    for l in loops {
-        let jl = l.as_loop();
+    for (l, inertia, jl) in loops.iter().flat_map(|l| l.loops().map(move |(m, jl)| (l, m, jl))) {
+        // The articulated loop is named in the message; the held one is the joint's own.
+        let joint = match inertia {
+            LinkInertia::Held => l.name.clone(),
+            LinkInertia::Articulated => {
+                format!(
+                    "{} (its neighbours free: articulated inertia {:.4} kg m^2)",
+                    l.name, l.articulated_inertia_kgm2
+                )
+            }
+        };
         if jl.cfg.controller.torque_rate_source != TorqueRateSource::Encoders {
             return Err(UnsafeLoop::NotAnalysable(AnalysisError::UnsupportedRateSource.to_string()));
         }
@@ -564,7 +677,7 @@ pub fn check_loops(
         // (NaN counts as unstable)
         let stable = |r: f64| r < 1.0;
         if !stable(r0) {
-            return Err(UnsafeLoop::Unstable { joint: l.name.clone(), mode, radius: r0 });
+            return Err(UnsafeLoop::Unstable { joint, mode, radius: r0 });
         }
         // T/100 as `analyze` scans, at most 200 steps (a requirement of many periods, a fast loop).
         let step = (jl.cfg.timing.period_s / 100.0).max(required_delay_s / 200.0);
@@ -577,7 +690,7 @@ pub fn check_loops(
                     if radii(&jl, mode, mid).0 < 1.0 { a = mid } else { b = mid }
                 }
                 return Err(UnsafeLoop::MarginTooSmall {
-                    joint: l.name.clone(),
+                    joint,
                     mode,
                     margin_us: a * 1e6,
                     required_us: required_delay_s * 1e6,

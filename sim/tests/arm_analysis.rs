@@ -155,3 +155,80 @@ fn joint_2_s_gain_margin_separates_a_bounded_two_link_run_from_a_growing_one() {
     let (growing, stopped) = ripple(1.25);
     assert!(stopped || growing > 1e-2, "1.25 x the margin: oscillating ({growing} Nm per sample)");
 }
+
+/// The impedance is under the stability rule (issue #28): joint 2's joint-impedance stiffness
+/// bound from the analysis — the worse of its link inertias, here the articulated one (joint 1
+/// soft at 100 Nm/rad gives way) — against the nonlinear two-link simulation of a 0.02 rad joint
+/// move: 0.8 x the bound stays bounded, 2 x it grows. The bound with M_22 alone (joint 1 held) lies
+/// above what the simulation survives: the reason the rule takes both.
+#[test]
+fn the_impedance_stiffness_bound_is_conservative_and_close_against_the_two_link_simulation() {
+    use flexjoint_common::config::ArmScenario;
+    use flexjoint_sim::analysis::{LinkInertia, analyze_joint};
+    let mode = ControlMode::PdDobFf;
+    let mut cfg = preset("two-link.toml");
+    cfg.controller.mode = mode;
+    cfg.scenario.arm_scenario = ArmScenario::JointMove;
+    cfg.scenario.target_link_angles_rad = vec![0.0, 0.02];
+    (cfg.scenario.move_start_s, cfg.scenario.move_duration_s, cfg.scenario.duration_s) = (0.1, 0.3, 1.0);
+    cfg.arm.as_mut().unwrap().enforce_urdf_limits = false;
+    let (model, _) = load_arm(&cfg).unwrap();
+    let with_k = |k2: f64| {
+        let mut c = cfg.clone();
+        let joints = &mut c.arm.as_mut().unwrap().joints;
+        joints[0].impedance_stiffness_nm_per_rad = Some(100.0);
+        joints[1].impedance_stiffness_nm_per_rad = Some(k2);
+        c
+    };
+    // The largest K_22 the analysis calls stable, by bisection on the torque loop's radius.
+    let bound = |inertia: Option<LinkInertia>| {
+        let stable = |k2: f64| {
+            let c = with_k(k2);
+            let l = &arm_joint_loops(&c, &model)[1];
+            match inertia {
+                None => analyze_joint(l, mode).unwrap().1.stable,
+                Some(m) => analyze_loop(&l.as_loop_with(m), mode).unwrap().stable,
+            }
+        };
+        let (mut lo, mut hi) = (100.0, 1e6);
+        assert!(stable(lo) && !stable(hi));
+        for _ in 0..40 {
+            let mid = (lo * hi).sqrt();
+            if stable(mid) { lo = mid } else { hi = mid }
+        }
+        lo
+    };
+    let k_rule = bound(None);
+    let k_held = bound(Some(LinkInertia::Held));
+    let k_free = bound(Some(LinkInertia::Articulated));
+    println!(
+        "joint 2's stiffness bound, {mode}: rule {k_rule:.0}, held (M_22) {k_held:.0}, articulated {k_free:.0} Nm/rad"
+    );
+    assert_eq!(k_rule, k_held.min(k_free), "the rule takes the worse of the two");
+    let ends = |k2: f64| {
+        let run = simulate(&with_k(k2)).unwrap();
+        let tr = &run.trace;
+        let end = tr.t_s[tr.len() - 1];
+        let e: Vec<f64> = tr.joint(&tr.tau_d_nm, 1).zip(tr.joint(&tr.tau_nm, 1)).map(|(d, t)| d - t).collect();
+        let r = (1..e.len()).filter(|&k| tr.t_s[k] >= end - 0.1).map(|k| (e[k] - e[k - 1]).abs()).fold(0.0, f64::max);
+        let q2 = tr.joint(&tr.q_rad, 1).last().unwrap();
+        println!(
+            "K_22 = {k2:.0}: max |e_k - e_k-1| over the last 0.1 s {r:.3e} Nm, q2 {q2:.5} rad, stop {:?}",
+            run.safety_stop
+        );
+        (run.safety_stop.is_none() && r < 1e-3 && (q2 - 0.02).abs() < 2e-3, run.safety_stop.is_some() || r > 1e-2)
+    };
+    let (settled, _) = ends(0.8 * k_rule);
+    assert!(settled, "0.8 x the rule's bound: the move ends settled at its target");
+    let (_, growing) = ends(2.0 * k_rule);
+    assert!(growing, "2 x the rule's bound: unstable");
+    assert!(k_held > 2.0 * k_rule, "M_22 alone would allow what the simulation does not survive");
+    // The rule refuses the config that would go unstable, naming the joint and its inertia.
+    match flexjoint_sim::analysis::check_config_stability(&with_k(2.0 * k_rule)) {
+        Err(e) => {
+            let msg = e.to_string();
+            assert!(msg.contains("joint2") && msg.contains("articulated inertia"), "{msg}");
+        }
+        Ok(()) => panic!("a joint impedance of 2 x the bound passed the stability rule"),
+    }
+}

@@ -6,16 +6,17 @@ use super::common_args::ScenarioArgs;
 use anyhow::Result;
 use clap::Args;
 use flexjoint_common::config::{Config, ControlMode};
-use flexjoint_sim::analysis::{ArmJointLoop, LoopAnalysis, analyze_loop, joint_loops};
+use flexjoint_sim::analysis::{ArmJointLoop, LinkInertia, LoopAnalysis, analyze_joint, joint_loops};
 use std::process::ExitCode;
 
 /// Arguments of `flexjoint analyze`.
 #[derive(Debug, Args)]
 #[command(
     after_help = "For an [arm] config every joint is analysed as the paper's one-joint loop at the nominal pose \
-(scenario.initial_link_angles_rad): link inertia M_ii there, the other joints held, gravity's slope dg_i/dq_i in the \
-link and, through the gravity compensation, in the reference; the coupling between joints is left to each joint's DOB \
-(docs/ARM.md §10)."
+(scenario.initial_link_angles_rad): gravity's slope dg_i/dq_i in the link and, through the gravity compensation, in \
+the reference, with an impedance scenario's joint-space stiffness and damping there too; the link inertia both M_ii (the \
+other joints held) and the articulated 1/(M^-1)_ii (the others free), and what is shown is the worse of the two \
+(`inertia`); the rest of the coupling is left to each joint's DOB (docs/ARM.md §10)."
 )]
 pub struct AnalyzeArgs {
     #[command(flatten)]
@@ -29,9 +30,10 @@ fn opt(v: Option<f64>, digits: usize) -> String {
     v.map_or("-".to_owned(), |x| format!("{x:.digits$}"))
 }
 
-fn json(a: &LoopAnalysis, period_s: f64) -> serde_json::Value {
+fn json(inertia: LinkInertia, a: &LoopAnalysis, period_s: f64) -> serde_json::Value {
     serde_json::json!({
         "mode": a.mode.as_str(),
+        "link_inertia_model": inertia.as_str(),
         "stable": a.stable,
         "torque_loop_radius": a.torque_loop_radius,
         "pendulum_radius": a.pendulum_radius,
@@ -62,8 +64,18 @@ fn modes(a: &AnalyzeArgs, cfg: &Config, loops: &[ArmJointLoop]) -> Vec<ControlMo
 const PENDULUM_GROWS: &str = "grows: add link damping, see docs/PHYSICS.md §7";
 const ARM_LINK_GROWS: &str = "grows: the gravity compensation leaves part of a falling slope dg/dq < 0 in the loop; pd+dob+ff leaves the least, see docs/ARM.md §10";
 
-fn print_analysis(x: &LoopAnalysis, t: f64, indent: &str, grows: &str) {
-    outln!("{indent}== {}", x.mode);
+fn print_analysis(l: &ArmJointLoop, inertia: LinkInertia, x: &LoopAnalysis, t: f64, indent: &str, grows: &str) {
+    match inertia {
+        LinkInertia::Held if l.articulated_inertia_kgm2 < l.link_inertia_kgm2() => {
+            outln!("{indent}== {} (worse with the other joints held: M_ii)", x.mode)
+        }
+        LinkInertia::Held => outln!("{indent}== {}", x.mode),
+        LinkInertia::Articulated => outln!(
+            "{indent}== {} (worse with the other joints free: articulated inertia {:.6} kg m^2)",
+            x.mode,
+            l.articulated_inertia_kgm2
+        ),
+    }
     outln!(
         "{indent}  torque loop: {} (largest |pole| {:.6})",
         if x.stable { "stable" } else { "UNSTABLE" },
@@ -95,11 +107,11 @@ pub fn run(a: AnalyzeArgs) -> Result<ExitCode> {
     let loops = joint_loops(&cfg)?;
     let t = cfg.timing.period_s;
     let modes = modes(&a, &cfg, &loops);
-    let mut results: Vec<(&ArmJointLoop, Vec<LoopAnalysis>)> = Vec::new();
+    let mut results: Vec<(&ArmJointLoop, Vec<(LinkInertia, LoopAnalysis)>)> = Vec::new();
     for l in &loops {
         let mut per_mode = Vec::new();
         for &m in &modes {
-            per_mode.push(analyze_loop(&l.as_loop(), m)?);
+            per_mode.push(analyze_joint(l, m)?);
         }
         results.push((l, per_mode));
     }
@@ -113,12 +125,15 @@ pub fn run(a: AnalyzeArgs) -> Result<ExitCode> {
                     "joint": i + 1,
                     "name": l.name,
                     "link_inertia_kgm2": l.link_inertia_kgm2(),
+                    "articulated_inertia_kgm2": l.articulated_inertia_kgm2,
                     "nominal_link_inertia_kgm2": l.nominal_link_inertia_kgm2(),
+                    "impedance_stiffness_nm_per_rad": l.impedance_stiffness_nm_per_rad,
+                    "impedance_damping_nms_per_rad": l.impedance_damping_nms_per_rad,
                     "gravity_stiffness_nm_per_rad": l.gravity_stiffness_nm_per_rad,
                     "gravity_compensated": l.compensated,
                     "kp": l.cfg.controller.kp,
                     "kd_s": l.cfg.controller.kd_s,
-                    "modes": per_mode.iter().map(|x| json(x, t)).collect::<Vec<_>>(),
+                    "modes": per_mode.iter().map(|(m, x)| json(*m, x, t)).collect::<Vec<_>>(),
                 })
             })
             .collect();
@@ -131,7 +146,7 @@ pub fn run(a: AnalyzeArgs) -> Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     outln!(
-        "{} joint{}, each the paper's sampled-data loop linearised at the nominal pose q = {pose:?} rad (an arm's other joints held, the coupling left to each DOB), T = {t} s; pd+dob+ff has the loop of pd+dob but for a gravity compensation",
+        "{} joint{}, each the paper's sampled-data loop linearised at the nominal pose q = {pose:?} rad (an arm's: the worse of its other joints held and free, the rest of the coupling left to each DOB), T = {t} s; pd+dob+ff has the loop of pd+dob but for a gravity compensation",
         loops.len(),
         if loops.len() == 1 { "" } else { "s" },
     );
@@ -140,20 +155,29 @@ pub fn run(a: AnalyzeArgs) -> Result<ExitCode> {
     }
     for (i, (l, per_mode)) in results.iter().enumerate() {
         outln!(
-            "joint {} ({}): M_ii = {:.6} kg m^2, Jn = {:.6} kg m^2, dg/dq = {:.4} Nm/rad ({}), Kp = {}, Kd = {} s",
+            "joint {} ({}): M_ii = {:.6} kg m^2 (articulated {:.6}), Jn = {:.6} kg m^2, dg/dq = {:.4} Nm/rad ({}), Kp = {}, Kd = {} s{}",
             i + 1,
             l.name,
             l.link_inertia_kgm2(),
+            l.articulated_inertia_kgm2,
             l.nominal_link_inertia_kgm2(),
             l.gravity_stiffness_nm_per_rad,
             if l.compensated { "compensated" } else { "a fixed reference" },
             l.cfg.controller.kp,
-            l.cfg.controller.kd_s
+            l.cfg.controller.kd_s,
+            if l.impedance_stiffness_nm_per_rad > 0.0 || l.impedance_damping_nms_per_rad > 0.0 {
+                format!(
+                    ", impedance K = {:.4} Nm/rad, D = {:.4} Nm s/rad",
+                    l.impedance_stiffness_nm_per_rad, l.impedance_damping_nms_per_rad
+                )
+            } else {
+                String::new()
+            }
         );
-        for x in per_mode {
+        for (inertia, x) in per_mode {
             let grows =
                 if l.compensated && l.gravity_stiffness_nm_per_rad < 0.0 { ARM_LINK_GROWS } else { PENDULUM_GROWS };
-            print_analysis(x, t, "  ", grows);
+            print_analysis(l, *inertia, x, t, "  ", grows);
         }
     }
     Ok(ExitCode::SUCCESS)
