@@ -110,9 +110,27 @@ enum Command {
     /// Publish bad samples (NaN, inf, absurd) into a running instance: fault injection for tests.
     #[command(hide = true)]
     Inject(cmd::inject::InjectArgs),
+    /// Panic on purpose: checks that a panic aborts the process (tests/cli.rs).
+    #[command(hide = true)]
+    PanicCheck,
+}
+
+/// A panic ends the process where it happens: std's default hook prints the message (and the
+/// backtrace, with RUST_BACKTRACE), then the process aborts, so no panic ever unwinds through the
+/// 1 kHz cycle or leaves a half-done role running. This is what `panic = "abort"` gave; the release
+/// profile keeps `unwind` only so that `cargo test --release` reuses the release build's
+/// dependencies instead of compiling them all again (the test harness needs unwinding; BENCHMARKS.md
+/// "The first build"). Checked by `tests/cli.rs` (`a_panic_aborts_the_process`).
+fn abort_on_panic() {
+    let print = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        print(info);
+        std::process::abort();
+    }));
 }
 
 fn main() -> ExitCode {
+    abort_on_panic();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Config(c) => cmd::config::run(c),
@@ -133,6 +151,7 @@ fn main() -> ExitCode {
         Command::Bridge(a) => cmd::bridge::run(a),
         Command::Param(c) => cmd::param::run(c),
         Command::Inject(a) => cmd::inject::run(a),
+        Command::PanicCheck => panic!("panic-check: a panic on purpose (the process must abort)"),
     };
     match result {
         Ok(code) => code,

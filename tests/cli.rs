@@ -706,3 +706,14 @@ fn bench_lockstep_splits_a_lockstep_period_into_compute_and_hand_off() {
     let bad = flexjoint(&["bench", "lockstep", "--seconds", "0"]);
     assert_eq!(bad.status.code(), Some(2), "{}", String::from_utf8_lossy(&bad.stderr));
 }
+
+/// A panic anywhere ends the process by SIGABRT, in every build profile (the binary's panic hook,
+/// src/main.rs: no panic unwinds through the control cycle), after std's message on stderr.
+#[test]
+fn a_panic_aborts_the_process() {
+    use std::os::unix::process::ExitStatusExt;
+    let o = flexjoint(&["panic-check"]);
+    let (_, err) = text(&o);
+    assert_eq!(o.status.signal(), Some(libc::SIGABRT), "status {:?}, stderr {err}", o.status);
+    assert!(err.contains("a panic on purpose"), "{err}");
+}

@@ -296,10 +296,20 @@ fn the_python_driver_in_lockstep_is_simulates_joint() {
 #[test]
 fn the_minimal_rust_driver_is_plant_sim_under_the_contract() {
     let exe = std::env::current_exe().unwrap();
-    let example = exe.parent().unwrap().parent().unwrap().join("examples/minimal_driver");
+    let profile_dir = exe.parent().unwrap().parent().unwrap();
+    let example = profile_dir.join("examples/minimal_driver");
     if !example.exists() {
-        // `cargo test` builds the examples; `cargo test --test driver` alone does not.
-        let built = Command::new(env!("CARGO")).args(["build", "--example", "minimal_driver"]).status().unwrap();
+        // `cargo test` builds the examples; `cargo test --test driver` alone does not. Build it in
+        // this test's own profile (target/release: `--release`; target/debug: the dev profile).
+        let profile = match profile_dir.file_name().and_then(|n| n.to_str()) {
+            Some("debug") => "dev",
+            Some(other) => other,
+            None => "dev",
+        };
+        let built = Command::new(env!("CARGO"))
+            .args(["build", "--profile", profile, "--example", "minimal_driver"])
+            .status()
+            .unwrap();
         assert!(built.success(), "cargo build --example minimal_driver failed");
     }
     let config = format!("{ROOT}/config/two-link.toml");

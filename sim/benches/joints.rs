@@ -9,6 +9,9 @@
 //!   and the energy). Every iteration starts from the initial state (a fresh clone, not timed):
 //!   millions of periods of the holding command in a row would carry a floating arm into a safety
 //!   stop, after which `advance` does nothing.
+//! - `N/forward_dynamics` (arms): one of those evaluations, the rigid-body forward dynamics at the
+//!   nominal pose (RNEA for the bias torques, CRBA, a Cholesky solve) — beside Pinocchio's ABA on
+//!   the same URDF (`bench/scripts/pinocchio-aba.py`), the algorithmic floor of the tick.
 //! - `N/controller_cycle`: `ControlCycle::run` on a sensor sample (every joint's PD + DOB and, for
 //!   an arm, the desired torques from the gravity predicted last cycle) then `prepare_next` (the
 //!   arm's next RNEA), the controller process's whole cycle without iceoryx2.
@@ -46,6 +49,17 @@ fn joints(c: &mut Criterion) {
             // The Panda's step lets the floating arm reach a limit within 1 s; hold it instead.
             cfg.scenario.arm_step_joint = None;
             let (model, joints) = setup::load_arm(&cfg).expect("the preset's URDF");
+            // One of the plant tick's 40 evaluations: the rigid-body forward dynamics alone (the
+            // figure to set beside Pinocchio's ABA, bench/scripts/pinocchio-aba.py).
+            let n = model.dof();
+            let (q, qd, tau) = (cfg.nominal_pose_rad(), vec![0.3; n], vec![1.0; n]);
+            let (mut ws, mut qdd) = (model.workspace(), vec![0.0; n]);
+            g.bench_function("forward_dynamics", |b| {
+                b.iter(|| {
+                    model.forward_dynamics(&mut ws, black_box(&q), black_box(&qd), black_box(&tau), &mut qdd).unwrap();
+                    black_box(qdd[0])
+                })
+            });
             bench(&mut g, &cfg, Plant::new(ArmPlant::new(&cfg, model, joints).expect("the preset's arm")));
         } else {
             bench(&mut g, &cfg, Plant::new(JointPlant::new(&cfg)));
