@@ -649,10 +649,12 @@ pub enum UnsafeLoop {
 }
 
 /// Check the stability rule on every joint loop `loops` of a config run in `mode`: each torque
-/// loop stable, and stable for every loop delay up to `required_delay_s` (scanned from 0 in steps
-/// of T/100, or of a 200th of the requirement if that is coarser, so a loop that loses stability
-/// below it is found; the margin reported is bisected). `why` says where the requirement comes from, for the message. Cost: one eigenvalue
-/// problem per step and joint (BENCHMARKS.md); the controller runs it off its real-time thread.
+/// loop, with each of its link inertias ([`ArmJointLoop::loops`]), stable, and stable for every
+/// loop delay up to `required_delay_s` (scanned from 0 in steps of T/100, or of a 200th of the
+/// requirement if that is coarser, so a loop that loses stability below it is found; the margin
+/// reported is bisected). `why` says where the requirement comes from, for the message. Cost: one
+/// eigenvalue problem per step, joint and inertia (BENCHMARKS.md); the controller runs it off its
+/// real-time thread.
 pub fn check_loops(
     loops: &[ArmJointLoop],
     mode: ControlMode,
