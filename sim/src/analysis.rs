@@ -486,10 +486,15 @@ impl ArmJointLoop {
     /// The loops the rule checks: M_ii, and the articulated inertia where it differs (a joint
     /// with coupling; not the paper's joint, not a one-joint arm).
     pub fn loops(&self) -> impl Iterator<Item = (LinkInertia, JointLoop<'_>)> {
-        let coupled = self.articulated_inertia_kgm2 < self.link_inertia_kgm2() * (1.0 - 1e-9);
         std::iter::once(LinkInertia::Held)
-            .chain(coupled.then_some(LinkInertia::Articulated))
+            .chain(self.coupled().then_some(LinkInertia::Articulated))
             .map(|m| (m, self.as_loop_with(m)))
+    }
+
+    /// Whether the neighbours change the inertia this joint sees (its articulated inertia below
+    /// M_ii): false for the paper's joint and a one-joint arm.
+    pub fn coupled(&self) -> bool {
+        self.articulated_inertia_kgm2 < self.link_inertia_kgm2() * (1.0 - 1e-9)
     }
 
     /// M_ii at the nominal pose [kg m^2].
@@ -516,9 +521,10 @@ pub fn arm_joint_loops(cfg: &Config, model: &ArmModel) -> Vec<ArmJointLoop> {
     // M is symmetric positive definite for a valid model; a singular one (massless links) leaves
     // the articulated inertia at M_ii.
     let m_inv = m_nom.clone().cholesky().map(|c| c.inverse());
+    // (None unless the scenario is an impedance one.)
     let (k_imp, d_imp) = match flexjoint_controller::Impedance::new(cfg, model) {
-        Some(imp) if cfg.runs_control_law() => imp.joint_space_gains(model, &q_nom),
-        _ => (vec![0.0; n], vec![0.0; n]),
+        Some(imp) => imp.joint_space_gains(model, &q_nom),
+        None => (vec![0.0; n], vec![0.0; n]),
     };
     const H_RAD: f64 = 1e-6;
     let (mut g_plus, mut g_minus) = (vec![0.0; n], vec![0.0; n]);
@@ -797,6 +803,7 @@ mod tests {
             let c = cfg(mode);
             let margin_s = analyze(&c, mode).unwrap().delay_margin_s.unwrap();
             let loops = joint_loops(&c).unwrap();
+            assert_eq!(loops[0].loops().count(), 1, "the paper's joint has no neighbour: one loop");
             check_loops(&loops, mode, 0.99 * margin_s, "test").unwrap();
             match check_loops(&loops, mode, 1.01 * margin_s, "test") {
                 Err(UnsafeLoop::MarginTooSmall { margin_us, required_us, why, .. }) => {

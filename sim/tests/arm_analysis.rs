@@ -26,11 +26,21 @@ fn two_link_joint_loops_have_the_hand_computed_inertia_and_gravity_slope() {
     // config/urdf/two-link.urdf's comment: M11 = 0.5075 + 0.25 cos q2, M22 = 0.0825,
     // g1 = g (cos q1 + 0.25 cos(q1 + q2)), g2 = 0.25 g cos(q1 + q2).
     let m = [0.5075 + 0.25 * q[1].cos(), 0.0825];
+    // M12 = 0.0825 + 0.125 cos q2: with the other joint free, each is left M_ii - M12^2 / M_jj.
+    let m12 = 0.0825 + 0.125 * q[1].cos();
+    let articulated = [m[0] - m12 * m12 / m[1], m[1] - m12 * m12 / m[0]];
     let dg = [-G * (q[0].sin() + 0.25 * (q[0] + q[1]).sin()), -0.25 * G * (q[0] + q[1]).sin()];
     for i in 0..2 {
         let l = &loops[i];
         assert!((l.link_inertia_kgm2() - m[i]).abs() < 1e-12, "joint {i}: M_ii {} vs {}", l.link_inertia_kgm2(), m[i]);
         assert_eq!(l.nominal_link_inertia_kgm2(), l.link_inertia_kgm2(), "Jn defaults to M_ii");
+        assert!(
+            (l.articulated_inertia_kgm2 - articulated[i]).abs() < 1e-12,
+            "joint {i}: articulated {} vs {}",
+            l.articulated_inertia_kgm2,
+            articulated[i]
+        );
+        assert_eq!(l.loops().count(), 2, "a coupled joint is checked with both inertias");
         assert!(
             (l.gravity_stiffness_nm_per_rad - dg[i]).abs() < 1e-7,
             "joint {i}: dg/dq {} vs {}",
@@ -77,6 +87,9 @@ fn the_fall_rate_the_analysis_predicts_is_the_upright_one_link_arm_s_in_simulate
         let loops = arm_joint_loops(&cfg, &model);
         assert_eq!(loops.len(), 1);
         assert!((loops[0].gravity_stiffness_nm_per_rad + 1.25 * G).abs() < 1e-7);
+        // One joint has no neighbour: its articulated inertia is M11, one loop to check.
+        assert_eq!(loops[0].articulated_inertia_kgm2, loops[0].link_inertia_kgm2());
+        assert_eq!(loops[0].loops().count(), 1);
         let a = analyze_loop(&loops[0].as_loop(), mode).unwrap();
         assert!(a.stable, "{mode}: the torque loop itself is stable");
         let t = cfg.timing.period_s;

@@ -66,7 +66,7 @@ const ARM_LINK_GROWS: &str = "grows: the gravity compensation leaves part of a f
 
 fn print_analysis(l: &ArmJointLoop, inertia: LinkInertia, x: &LoopAnalysis, t: f64, indent: &str, grows: &str) {
     match inertia {
-        LinkInertia::Held if l.articulated_inertia_kgm2 < l.link_inertia_kgm2() => {
+        LinkInertia::Held if l.coupled() => {
             outln!("{indent}== {} (worse with the other joints held: M_ii)", x.mode)
         }
         LinkInertia::Held => outln!("{indent}== {}", x.mode),
