@@ -280,7 +280,11 @@ fn a_second_plant_on_the_instance_is_refused_and_ends_the_run_safely() {
         let c = read_json(&format!("{out}/controller_report.json"));
         assert_eq!(c["end"], "second_sensor_source", "arm {arm}: {c:#}");
         assert!(c["sensor_samples_from_second_publisher"].as_u64().unwrap() >= 1, "{c:#}");
-        assert_eq!(c["sensor_seq_gaps"], 0, "arm {arm}: the second numbering is not a gap of the first: {c:#}");
+        // The second plant's numbering is not a gap of the first; the first's own samples may be
+        // lost in a controller stall longer than its input buffer (an 18 ms cycle seen in CI, the
+        // Panda's, in the cycle the second plant's publisher appeared).
+        let gaps = c["sensor_seq_gaps"].as_u64().unwrap();
+        assert!(gaps <= lost_in_own_stall(&c), "arm {arm}: the second numbering is not a gap of the first: {c:#}");
         // The launched plant was told to stop, at once, not left on foreign commands for 3 s.
         let p = read_json(&format!("{out}/plant_report.json"));
         assert_eq!(p["end"], "controller_shutdown", "arm {arm}: {p:#}");
@@ -300,6 +304,16 @@ fn a_second_plant_on_the_instance_is_refused_and_ends_the_run_safely() {
         assert_no_processes_left(&inst.name, Duration::from_secs(5));
         inst.assert_clean_after_run();
     }
+}
+
+/// The sensor samples a controller can lose to its own stall: a period longer than its input
+/// buffer (`LOOP_INPUT` samples) drops the oldest, and each lost sample is at most one gap. Zero
+/// for a run without such a stall, so a gap with no stall to explain it still fails.
+fn lost_in_own_stall(controller_report: &Value) -> u64 {
+    let period_ns = flexjoint_common::config::Config::default().timing.period_s * 1e9;
+    let longest_ns = controller_report["period"]["max_ns"].as_f64().unwrap();
+    let buffer = flexjoint_ipc::services::port_qos::LOOP_INPUT as f64;
+    (longest_ns / period_ns - buffer).max(0.0).ceil() as u64
 }
 
 fn inject(inst: &TestInstance, args: &[&str]) {
@@ -421,12 +435,8 @@ fn bad_samples_are_rejected_counted_and_never_reach_the_actuator() {
     // The injector's own numbering does not show up as lost samples of the real publishers: no
     // gap, unless the controller itself stalled longer than its 16-sample input buffer (a
     // hypervisor stall of this VM, seen in CI), and then at most the samples of that stall.
-    let period_ns = flexjoint_common::config::Config::default().timing.period_s * 1e9;
-    let longest_ns = c["period"]["max_ns"].as_f64().unwrap();
-    let buffer = flexjoint_ipc::services::port_qos::LOOP_INPUT as f64;
-    let lost_in_stall = (longest_ns / period_ns - buffer).max(0.0).ceil() as u64;
     let gaps = c["sensor_seq_gaps"].as_u64().unwrap();
-    assert!(gaps <= lost_in_stall, "{gaps} sensor gaps, longest controller period {longest_ns} ns: {c:#}");
+    assert!(gaps <= lost_in_own_stall(&c), "{gaps} sensor gaps: {c:#}");
     assert_no_processes_left(&inst.name, Duration::from_secs(5));
     inst.assert_clean_after_run();
 }
