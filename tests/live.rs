@@ -228,6 +228,76 @@ fn a_foxglove_client_watches_every_topic_tunes_kp_and_the_mcap_records_the_chang
     inst.assert_clean_after_run();
 }
 
+/// Every message of `topics` in the file: per topic, its schema (base64) and `[log_time, hex]` of
+/// each message, in order (the official Python reader).
+fn mcap_topic_messages(path: &str, topics: &[&str]) -> Value {
+    let script = r#"
+import base64, json, sys
+from mcap.reader import make_reader
+topics = sys.argv[2].split(",")
+out = {}
+with open(sys.argv[1], "rb") as f:
+    for schema, channel, m in make_reader(f).iter_messages(topics=topics):
+        t = out.setdefault(channel.topic, {"schema_b64": base64.b64encode(schema.data).decode(), "messages": []})
+        t["messages"].append([str(m.log_time), m.data.hex()])
+print(json.dumps(out))
+"#;
+    let o = Command::new(mcap_python()).args(["-c", script, path, &topics.join(",")]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice(&o.stdout).unwrap()
+}
+
+/// Issue #28: the arm's 3D view live. A Foxglove client on `--live` of the Panda preset in real
+/// time gets `/tf` (foxglove.FrameTransforms) and `/arm/scene` (foxglove.SceneUpdate) with the
+/// file's schemas, and every message it gets is the file's, byte for byte at the same log time;
+/// the file's are decoded by the official reader's protobuf decoder (tests/scene_check.py), so
+/// what the live panel draws is what that decoder read: the links under the URDF's root.
+#[test]
+fn a_foxglove_client_sees_the_arm_move_in_3d_live_with_the_files_bytes() {
+    let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = TestInstance::new("live_arm");
+    let port = free_port();
+    let preset = concat!(env!("CARGO_MANIFEST_DIR"), "/config/panda.toml");
+    let launch = launch_live(&inst, port, "3", &["--config", preset]);
+    let seen = client("watch", &format!("ws://127.0.0.1:{port}"), &["/tf,/arm/scene"]);
+    let report = launch_report(launch);
+    assert_eq!(seen["errors"].as_array().unwrap().len(), 0, "{:#}", seen["errors"]);
+    let mcap = format!("{}/flexjoint.mcap", inst.path("run"));
+    let file = mcap_topic_messages(&mcap, &["/tf", "/arm/scene"]);
+    for (topic, schema) in [("/tf", "foxglove.FrameTransforms"), ("/arm/scene", "foxglove.SceneUpdate")] {
+        let live = &seen["watched"][topic];
+        assert_eq!(
+            (live["schemaName"].as_str(), live["encoding"].as_str()),
+            (Some(schema), Some("protobuf")),
+            "{topic}"
+        );
+        assert_eq!(live["schemaEncoding"], "protobuf", "{topic}");
+        assert_eq!(live["schema"], file[topic]["schema_b64"], "{topic}: the served schema is not the file's");
+        let in_file: std::collections::HashMap<&str, &str> = file[topic]["messages"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|m| (m[0].as_str().unwrap(), m[1].as_str().unwrap()))
+            .collect();
+        let got = live["messages"].as_array().unwrap();
+        // 3 s at 50 Hz; the client subscribes once it has connected, a few tenths of a second in.
+        assert!(in_file.len() >= 150, "{topic}: {} in the file", in_file.len());
+        assert!(got.len() + 25 >= in_file.len(), "{topic}: {} live of the file's {}", got.len(), in_file.len());
+        for m in got {
+            let (t, hex) = (m[0].as_str().unwrap(), m[1].as_str().unwrap());
+            assert_eq!(in_file.get(t), Some(&hex), "{topic} at {t}: the live message is not the file's");
+        }
+    }
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/scene_check.py");
+    let o = Command::new(mcap_python()).arg(script).arg(&mcap).output().unwrap();
+    assert!(o.status.success(), "scene_check.py: {}", String::from_utf8_lossy(&o.stderr));
+    let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["tf"]["roots"], serde_json::json!(["panda_link0"]), "{v:#}");
+    assert_eq!(v["tf"]["unresolved"], 0, "{v:#}");
+    assert!(report["logged"]["live"]["sent"].as_u64().unwrap() > 0, "{report:#}");
+    inst.assert_clean_after_run();
+}
+
 #[test]
 fn a_client_that_stalls_then_vanishes_costs_the_record_nothing() {
     let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());

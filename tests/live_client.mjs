@@ -6,6 +6,9 @@
 // Usage: node live_client.mjs tune  ws://HOST:PORT   connect, watch, get/set/refuse parameters
 //        node live_client.mjs stall ws://HOST:PORT S  connect, subscribe to everything, stop
 //                                                     reading for S seconds, vanish (no close)
+//        node live_client.mjs watch ws://HOST:PORT T1,T2  subscribe to the topics T1, T2 and
+//                                                     keep every message's log time and bytes
+//                                                     (hex) until the server closes
 // Prints one JSON object on stdout (what it saw); the Rust test judges it.
 //
 // The SDK server speaks the protocol under the subprotocol names `foxglove.sdk.v1[.1]`; the
@@ -101,6 +104,34 @@ if (mode === "stall") {
   // Vanish without a close handshake.
   ws.terminate();
   out.stalled_s = Number(stallArg);
+  process.stdout.write(JSON.stringify(out) + "\n", () => process.exit(0));
+}
+
+if (mode === "watch") {
+  // Any encoding (the 3D view's channels are protobuf): the bytes as served, judged against the
+  // file by the Rust test; the advertisement with its schema as the client got it.
+  const topics = stallArg.split(",");
+  const byId = new Map();
+  out.watched = {};
+  for (const topic of topics) {
+    const c = channels.get(topic);
+    if (!c) {
+      out.errors.push(`${topic} is not advertised`);
+      continue;
+    }
+    out.watched[topic] = { schemaName: c.schemaName, schemaEncoding: c.schemaEncoding, encoding: c.encoding,
+                           schema: c.schema, messages: [] };
+    byId.set(client.subscribe(c.id), out.watched[topic]);
+  }
+  client.on("message", ({ subscriptionId, timestamp, data }) => {
+    const w = byId.get(subscriptionId);
+    if (w) w.messages.push([timestamp.toString(), Buffer.from(data.buffer, data.byteOffset, data.byteLength).toString("hex")]);
+  });
+  // Until the run ends and the server goes away (or the deadline).
+  await new Promise((resolve) => {
+    ws.on("close", resolve);
+    setTimeout(resolve, Math.max(0, deadline - Date.now()));
+  });
   process.stdout.write(JSON.stringify(out) + "\n", () => process.exit(0));
 }
 
