@@ -562,7 +562,7 @@ fn doctor_examines_this_host_and_passes_a_host_set_up_for_the_loop() {
     let o = flexjoint(&["doctor", "--json"]);
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     let findings = j["findings"].as_array().unwrap();
-    assert_eq!(findings.len(), 12, "{j:#}");
+    assert_eq!(findings.len(), 13, "{j:#}");
     let hurts: Vec<&serde_json::Value> = findings.iter().filter(|f| f["status"] == "hurts").collect();
     assert_eq!(o.status.code(), Some(if hurts.is_empty() { 0 } else { 1 }), "{j:#}");
     assert_eq!(j["passes"], hurts.is_empty());

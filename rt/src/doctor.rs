@@ -336,6 +336,38 @@ pub fn examine(t: &HostTree, need: LoopNeeds, lim: Limits) -> Vec<Finding> {
         )
     });
 
+    // The kernel's memory monitor (DAMON): its thread works at normal priority, but in kernel
+    // sections the loop's wake-up waits behind when it runs on the loop's CPU.
+    let kdamonds = running_kdamonds(t);
+    out.push(if kdamonds.is_empty() {
+        finding("memory monitor (DAMON)", Ok, "no kdamond running".to_owned(), "no kernel thread samples and reclaims memory on its own schedule", None)
+    } else {
+        let on_loop_cpu: Vec<&Kdamond> = kdamonds.iter().filter(|k| k.cpus.as_ref().is_none_or(|c| c.contains(&cpu))).collect();
+        let found = kdamonds.iter().map(|k| k.describe()).collect::<Vec<_>>().join("; ");
+        if on_loop_cpu.is_empty() {
+            finding(
+                "memory monitor (DAMON)",
+                Note,
+                found,
+                "kept off the loop's CPU: the loop is spared, the CPUs it may run on (the plant's, the logger's) are not",
+                Some("echo off > /sys/kernel/mm/damon/admin/kdamonds/N/state (or the damon_reclaim / damon_lru_sort module's enabled=N)"),
+            )
+        } else {
+            let pids = on_loop_cpu.iter().map(|k| k.pid.clone()).collect::<Vec<_>>().join(" ");
+            finding(
+                "memory monitor (DAMON)",
+                Hurts,
+                found,
+                &format!(
+                    "a kdamond may run on CPU {cpu}, and the loop's wake-up waits behind its kernel work: on a 2-vCPU VM, cyclictest's p99.9 was 245-487 us with it there, 75-108 us with it off or kept off that CPU (BENCHMARKS.md)"
+                ),
+                Some(&format!(
+                    "keep it off CPU {cpu}: taskset -pc <the other CPUs> {pids}; or stop it: echo off > /sys/kernel/mm/damon/admin/kdamonds/N/state (damon_reclaim / damon_lru_sort: the module's enabled=N)"
+                )),
+            )
+        }
+    });
+
     // A hypervisor under the host.
     let vm = t
         .read("/proc/cpuinfo")
@@ -357,6 +389,70 @@ pub fn examine(t: &HostTree, need: LoopNeeds, lim: Limits) -> Vec<Finding> {
     } else {
         finding("hypervisor", Ok, format!("bare metal{steal_text}"), "no hypervisor takes the CPU away", None)
     });
+    out
+}
+
+/// One running DAMON thread: the sysfs interface's `kdamonds/N` or a module's (`damon_reclaim`,
+/// `damon_lru_sort`).
+struct Kdamond {
+    /// `kdamond N` or the module's name.
+    name: String,
+    pid: String,
+    /// What it monitors and does: `paddr, sampling every 500 ms, pageout`.
+    what: String,
+    /// The CPUs it may run on (`Cpus_allowed_list` of its `/proc/PID/status`); None if unreadable.
+    cpus: Option<Vec<usize>>,
+}
+
+impl Kdamond {
+    fn describe(&self) -> String {
+        let cpus = self.cpus.as_ref().map_or("unknown CPUs".to_owned(), |c| format!("CPUs {c:?}"));
+        format!("{} (pid {}) on{}, may run on {cpus}", self.name, self.pid, self.what)
+    }
+}
+
+fn running_kdamonds(t: &HostTree) -> Vec<Kdamond> {
+    let cpus_of = |pid: &str| {
+        t.read(&format!("/proc/{pid}/status"))?
+            .lines()
+            .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+            .and_then(|l| parse_cpu_list(l.trim()))
+    };
+    let mut out = Vec::new();
+    let admin = "/sys/kernel/mm/damon/admin/kdamonds";
+    for (n, _) in t.entries(admin) {
+        if n.parse::<u32>().is_err() || t.read(&format!("{admin}/{n}/state")).as_deref() != Some("on") {
+            continue;
+        }
+        let pid = t.read(&format!("{admin}/{n}/pid")).unwrap_or_else(|| "?".to_owned());
+        let mut what = String::new();
+        for (c, _) in t.entries(&format!("{admin}/{n}/contexts")) {
+            let ctx = format!("{admin}/{n}/contexts/{c}");
+            if let Some(ops) = t.read(&format!("{ctx}/operations")) {
+                what += &format!(" {ops}");
+            }
+            if let Some(us) =
+                t.read(&format!("{ctx}/monitoring_attrs/intervals/sample_us")).and_then(|u| u.parse::<u64>().ok())
+            {
+                what += &format!(", sampling every {} ms", us as f64 / 1e3);
+            }
+            for (sch, _) in t.entries(&format!("{ctx}/schemes")) {
+                if let Some(action) = t.read(&format!("{ctx}/schemes/{sch}/action")) {
+                    what += &format!(", {action}");
+                }
+            }
+        }
+        let cpus = cpus_of(&pid);
+        out.push(Kdamond { name: format!("kdamond {n}"), pid, what, cpus });
+    }
+    for module in ["damon_reclaim", "damon_lru_sort"] {
+        let param = |f: &str| t.read(&format!("/sys/module/{module}/parameters/{f}"));
+        if param("enabled").as_deref() == Some("Y") {
+            let pid = param("kdamond_pid").unwrap_or_else(|| "?".to_owned());
+            let cpus = cpus_of(&pid);
+            out.push(Kdamond { name: module.to_owned(), pid, what: String::new(), cpus });
+        }
+    }
     out
 }
 
@@ -504,6 +600,39 @@ mod tests {
         assert!(vm.found.contains("10.00 % of CPU 1's time stolen since boot"), "{}", vm.found);
     }
 
+    /// A running DAMON thread hurts the loop where it may run on the loop's CPU; kept off it, it
+    /// is a note; stopped, nothing.
+    #[test]
+    fn a_memory_monitor_thread_on_the_loops_cpu_is_found_with_its_pid() {
+        let k = "/sys/kernel/mm/damon/admin/kdamonds/0";
+        let t = Tree::new("damon");
+        good(&t);
+        t.file(&format!("{k}/state"), "on\n")
+            .file(&format!("{k}/pid"), "4242\n")
+            .file(&format!("{k}/contexts/0/operations"), "paddr\n")
+            .file(&format!("{k}/contexts/0/monitoring_attrs/intervals/sample_us"), "500000\n")
+            .file(&format!("{k}/contexts/0/schemes/0/action"), "pageout\n")
+            .file("/proc/4242/status", "Name:\tkdamond.0\nCpus_allowed_list:\t0-1\n");
+        let f = examine(&t.host(), NEED, USER_WITH_LIMITS);
+        let d = f.iter().find(|x| x.check == "memory monitor (DAMON)").unwrap();
+        assert_eq!(d.status, Status::Hurts, "{}", render(&f));
+        assert_eq!(d.found, "kdamond 0 (pid 4242) on paddr, sampling every 500 ms, pageout, may run on CPUs [0, 1]");
+        assert!(d.fix.as_deref().unwrap().contains("taskset -pc <the other CPUs> 4242"), "{d:?}");
+        assert!(!passes(&f));
+        t.file("/proc/4242/status", "Cpus_allowed_list:\t0\n");
+        let f = examine(&t.host(), NEED, USER_WITH_LIMITS);
+        assert_eq!(status_of(&f, "memory monitor (DAMON)"), Status::Note, "{}", render(&f));
+        assert!(passes(&f));
+        t.file(&format!("{k}/state"), "off\n");
+        assert_eq!(status_of(&examine(&t.host(), NEED, USER_WITH_LIMITS), "memory monitor (DAMON)"), Status::Ok);
+        // The reclaim module's own thread, its CPUs unreadable: assumed anywhere.
+        t.file("/sys/module/damon_reclaim/parameters/enabled", "Y\n")
+            .file("/sys/module/damon_reclaim/parameters/kdamond_pid", "77\n");
+        let f = examine(&t.host(), NEED, USER_WITH_LIMITS);
+        let d = f.iter().find(|x| x.check == "memory monitor (DAMON)").unwrap();
+        assert_eq!((d.status, d.found.as_str()), (Status::Hurts, "damon_reclaim (pid 77) on, may run on unknown CPUs"));
+    }
+
     #[test]
     fn the_processs_limits_are_judged_against_the_loops_needs() {
         let t = Tree::new("limits");
@@ -528,6 +657,6 @@ mod tests {
     #[test]
     fn this_host_is_examined_without_error() {
         let f = examine(&HostTree::at("/"), NEED, Limits::of_this_process());
-        assert_eq!(f.len(), 12, "{}", render(&f));
+        assert_eq!(f.len(), 13, "{}", render(&f));
     }
 }
