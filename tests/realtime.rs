@@ -107,7 +107,7 @@ fn realtime_run_once(attempt: u32) -> bool {
             "{key}: real-time {a} vs simulate with {delay_s} s delay {b} (tolerance {tolerance}, {faults} timing faults)\ncontroller: {report:#}\nplant: {plant_report:#}\nsimulate: {sim:#}"
         );
     }
-    assert!(report["cycles"].as_u64().unwrap() >= 1900, "{report}");
+    assert!(report["cycles"].as_u64().unwrap() + report["missed_periods"].as_u64().unwrap() >= 1900, "{report}");
     for f in ["wake_latency.hgrm", "period.hgrm", "exec.hgrm", "sensor_age.hgrm", "loop_delay.hgrm"] {
         let text = std::fs::read_to_string(format!("{out}/{f}")).unwrap();
         assert!(text.contains("Total count"), "{f}");
