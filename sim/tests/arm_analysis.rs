@@ -5,7 +5,7 @@
 //! leaves a net negative spring, and the gain margin of a joint's torque loop.
 
 use flexjoint_common::config::{Config, ControlMode};
-use flexjoint_sim::analysis::{JointLoop, analyze_loop, arm_joint_loops};
+use flexjoint_sim::analysis::{JointLoop, analyze_joint, analyze_loop, arm_joint_loops};
 use flexjoint_sim::setup::load_arm;
 use flexjoint_sim::simulate;
 use std::path::Path;
@@ -243,5 +243,57 @@ fn the_impedance_stiffness_bound_is_conservative_and_close_against_the_two_link_
             assert!(msg.contains("joint2") && msg.contains("articulated inertia"), "{msg}");
         }
         Ok(()) => panic!("a joint impedance of 2 x the bound passed the stability rule"),
+    }
+}
+
+/// The stability rule linearises each joint's loop at the nominal pose (the scenario's start). The
+/// Panda preset's Cartesian move takes the arm away from it: along the simulated path (a pose every
+/// 0.5 s of the 10 s), every joint's loop, with both link inertias and the impedance's joint-space
+/// gains at that pose, stays stable, keeps the delay margin the rule required at the start
+/// (`controller.min_delay_margin_s`), and moves by little from its start pose's margin — so the
+/// rule's one pose stands for the preset's path.
+#[test]
+fn the_panda_presets_loops_keep_their_margin_along_its_move() {
+    let cfg = preset("panda.toml");
+    let (model, _) = load_arm(&cfg).unwrap();
+    let margins_s = |cfg: &Config| -> Vec<f64> {
+        arm_joint_loops(cfg, &model)
+            .iter()
+            .map(|l| analyze_joint(l, cfg.controller.mode).unwrap().1.delay_margin_s.expect("stable with a margin"))
+            .collect()
+    };
+    let at_start = margins_s(&cfg);
+    let run = simulate(&cfg).unwrap();
+    assert!(run.safety_stop.is_none());
+    let n = model.dof();
+    let (mut lo, mut hi, mut moved) = (at_start.clone(), at_start.clone(), 0.0f64);
+    for k in (0..run.trace.len()).step_by(500) {
+        let q = run.trace.q_rad[k * n..(k + 1) * n].to_vec();
+        moved = moved.max(q.iter().zip(cfg.nominal_pose_rad()).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max));
+        let mut at = cfg.clone();
+        at.scenario.initial_link_angles_rad = q;
+        for (i, m) in margins_s(&at).into_iter().enumerate() {
+            (lo[i], hi[i]) = (lo[i].min(m), hi[i].max(m));
+        }
+    }
+    assert!(moved > 0.1, "the move moves the joints: {moved} rad");
+    for i in 0..n {
+        println!(
+            "joint {}: {:.1} us at the start, {:.1}-{:.1} us along the path",
+            i + 1,
+            at_start[i] * 1e6,
+            lo[i] * 1e6,
+            hi[i] * 1e6
+        );
+        assert!(lo[i] >= cfg.controller.min_delay_margin_s, "joint {}: {} s below the rule's floor", i + 1, lo[i]);
+        let spread = (at_start[i] - lo[i]).max(hi[i] - at_start[i]);
+        assert!(
+            spread < 0.05 * at_start[i],
+            "joint {}: {}-{} s against {} s at the start",
+            i + 1,
+            lo[i],
+            hi[i],
+            at_start[i]
+        );
     }
 }
