@@ -146,6 +146,9 @@ impl GravityCompensation {
         self.next_t_s = None;
         if let Some(t) = self.pred_t_s.take() {
             self.model.gravity_torques(&mut self.ws, &self.q_pred_rad, &mut self.g_next_nm);
+            if let Some(imp) = self.impedance.as_mut() {
+                imp.prepare_next(&self.model, &mut self.ws, &self.q_pred_rad);
+            }
             self.next_t_s = Some(t);
         }
     }
@@ -154,6 +157,9 @@ impl GravityCompensation {
     pub fn forget_prediction(&mut self) {
         self.pred_t_s = None;
         self.next_t_s = None;
+        if let Some(imp) = self.impedance.as_mut() {
+            imp.forget_prediction();
+        }
     }
 
     /// The step on top of gravity compensation, if any.
@@ -184,11 +190,17 @@ impl GravityCompensation {
     pub fn desired(&mut self, x: &JointsInput<'_>) -> &[f64] {
         self.pred_t_s = None;
         // The prediction made for this sample's time, else g(q) of the sample (module doc).
-        match self.next_t_s.take() {
+        let predicted = match self.next_t_s.take() {
             // Half a period: a real driver's sample times jitter; a skipped sample is a whole one.
-            Some(t) if (x.t_s - t).abs() < 0.5 * self.period_s => std::mem::swap(&mut self.g_nm, &mut self.g_next_nm),
-            _ => self.model.gravity_torques(&mut self.ws, x.link_angle_rad, &mut self.g_nm),
-        }
+            Some(t) if (x.t_s - t).abs() < 0.5 * self.period_s => {
+                std::mem::swap(&mut self.g_nm, &mut self.g_next_nm);
+                true
+            }
+            _ => {
+                self.model.gravity_torques(&mut self.ws, x.link_angle_rad, &mut self.g_nm);
+                false
+            }
+        };
         // What the next sample's gravity will be taken at (computed after the command is out).
         if self.predict {
             for ((p, &q), &qd) in self.q_pred_rad.iter_mut().zip(x.link_angle_rad).zip(x.link_velocity_rad_s) {
@@ -205,7 +217,7 @@ impl GravityCompensation {
             self.tau_d_nm[s.joint] += s.step_nm;
         }
         if let Some(imp) = self.impedance.as_mut() {
-            imp.add_torques(&self.model, &mut self.ws, x, &mut self.tau_d_nm);
+            imp.add_torques(&self.model, &mut self.ws, x, predicted, &mut self.tau_d_nm);
         }
         &self.tau_d_nm
     }

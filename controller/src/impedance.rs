@@ -27,19 +27,36 @@
 //! - **Null space** (more than 6 joints): the joint-space spring towards q_s, projected by
 //!   1 − Jᵀ (J Jᵀ)⁻¹ J so that it produces no force at the tip, keeps a 7-joint arm's elbow from
 //!   drifting. J Jᵀ is regularised by 1e-6 so a singular pose does not blow it up.
-//! - **Where it runs.** Inside the sample-to-command path, at the sample's measured q and q':
-//!   J(q) and the tip pose are one pass over the chain plus a 6 x N product (BENCHMARKS.md "The
-//!   arm" has its cost next to gravity's). Allocation-free after [`Impedance::new`] (its scratch is
-//!   preallocated; `tests/arm_alloc.rs`).
+//! - **Where it runs.** The Cartesian law's kinematics — the tip pose, J and, for the null space,
+//!   (J Jᵀ + ε)⁻¹ — are computed off the sample-to-command path, with gravity
+//!   ([`crate::arm`]): after command k−1 has gone out, at the predicted angles q̂ = q + T q'
+//!   ([`Impedance::prepare_next`]). The path corrects them to the sample's measured q to first
+//!   order: x ≈ x(q̂) + J_v δq, R ≈ exp([J_ω δq]×) R(q̂), δq = q − q̂ (T q'' T/2 ≈ 5e-5 rad at
+//!   100 rad/s², so the tip is off by O(δq²): nanometres), and uses J(q̂) itself (off by O(δq)
+//!   relative). Whenever no prediction was made for this sample (the first, after a restart or a
+//!   skipped sample, `arm.predict_gravity = false`) they are computed exactly at q, in the path.
+//!   The joint law needs no kinematics for its torques. Allocation-free after [`Impedance::new`]
+//!   (its scratch is preallocated; `tests/arm_alloc.rs`).
 //! - A real driver sees the same law: nothing here reads the plant's truth.
 
 use crate::cycle::JointsInput;
 use flexjoint_arm::{ArmModel, ArmWorkspace};
 use flexjoint_common::config::{ArmScenario, Config};
-use nalgebra::{Matrix3, Matrix6, Rotation3, Vector3, Vector6};
+use nalgebra::{DMatrix, Matrix3, Matrix6, Rotation3, Vector3, Vector6};
 
 /// Regularisation of J Jᵀ in the null-space projector.
 const NULLSPACE_REGULARISATION: f64 = 1e-6;
+
+/// J Jᵀ + ε 1 of a 6 x `n` Jacobian (the null-space projector's, [`NULLSPACE_REGULARISATION`]).
+fn jjt_regularised(j: &DMatrix<f64>, n: usize) -> Matrix6<f64> {
+    let mut jjt = Matrix6::<f64>::identity() * NULLSPACE_REGULARISATION;
+    for r in 0..6 {
+        for c in 0..6 {
+            jjt[(r, c)] += (0..n).map(|i| j[(r, i)] * j[(c, i)]).sum::<f64>();
+        }
+    }
+    jjt
+}
 
 /// The minimum-jerk profile s(t) in [0, 1] from `t0_s` over `duration_s`, and its rate [1/s].
 pub fn minimum_jerk(t_s: f64, t0_s: f64, duration_s: f64) -> (f64, f64) {
@@ -71,8 +88,24 @@ struct Start {
     tip_rot: Matrix3<f64>,
 }
 
+/// The Cartesian law's kinematics at the predicted angles of the next sample
+/// ([`Impedance::prepare_next`]), preallocated.
+#[derive(Debug, Clone)]
+struct Predicted {
+    /// Whether the fields hold a prediction for the next sample.
+    ready: bool,
+    q_rad: Vec<f64>,
+    tip_m: Vector3<f64>,
+    tip_rot: Matrix3<f64>,
+    /// J(q̂), 6 x N.
+    jacobian: DMatrix<f64>,
+    /// (J Jᵀ + ε)⁻¹ at q̂ (more than 6 joints; None if not invertible).
+    jjt_inv: Option<Matrix6<f64>>,
+}
+
 /// An impedance outer loop (module docs). Build with [`Impedance::new`] (allocates), then
-/// [`Impedance::add_torques`] once per sample (allocation-free).
+/// [`Impedance::add_torques`] once per sample and [`Impedance::prepare_next`] after its command
+/// has gone out (both allocation-free).
 #[derive(Debug, Clone)]
 pub struct Impedance {
     law: Law,
@@ -84,6 +117,8 @@ pub struct Impedance {
     /// Scratch: the null-space torque, and the joint reference of the last sample.
     null_nm: Vec<f64>,
     q_ref_rad: Vec<f64>,
+    /// The kinematics predicted for the next sample (Cartesian law).
+    predicted: Predicted,
 }
 
 impl Impedance {
@@ -143,7 +178,39 @@ impl Impedance {
             tip_ref_m: Vector3::zeros(),
             null_nm: vec![0.0; n],
             q_ref_rad: vec![0.0; n],
+            predicted: Predicted {
+                ready: false,
+                q_rad: vec![0.0; n],
+                tip_m: Vector3::zeros(),
+                tip_rot: Matrix3::identity(),
+                jacobian: DMatrix::zeros(6, n),
+                jjt_inv: None,
+            },
         })
+    }
+
+    /// Off the sample-to-command path, after the last sample's command has gone out: the Cartesian
+    /// law's kinematics at `q_pred_rad`, the angles predicted for the next sample (module docs), for
+    /// [`Self::add_torques`] to correct to that sample's q. Nothing for the joint law.
+    /// Allocation-free.
+    pub fn prepare_next(&mut self, model: &ArmModel, ws: &mut ArmWorkspace, q_pred_rad: &[f64]) {
+        let p = &mut self.predicted;
+        p.ready = false;
+        if !matches!(self.law, Law::Cartesian { .. }) {
+            return;
+        }
+        let (tip, j) = model.tip_jacobian(ws, q_pred_rad);
+        p.jacobian.copy_from(j);
+        (p.tip_m, p.tip_rot) = (tip.pos, tip.rot);
+        p.q_rad.copy_from_slice(q_pred_rad);
+        let n = q_pred_rad.len();
+        p.jjt_inv = (n > 6).then(|| jjt_regularised(&p.jacobian, n).cholesky().map(|ch| ch.inverse())).flatten();
+        p.ready = true;
+    }
+
+    /// Forget the prediction: the next sample's kinematics are computed at its q.
+    pub fn forget_prediction(&mut self) {
+        self.predicted.ready = false;
     }
 
     /// The law linearised at the pose `q_rad`, its diagonal in joint space: per joint the stiffness
@@ -185,16 +252,48 @@ impl Impedance {
     }
 
     /// Add the impedance torques for sample `x` to `tau_d_nm` (which holds g(q) and any step),
-    /// with `model`/`ws` the controller's own model at work. `x`'s link angles must be finite.
-    /// The first call takes the start pose from `x`. Allocation-free.
-    pub fn add_torques(&mut self, model: &ArmModel, ws: &mut ArmWorkspace, x: &JointsInput<'_>, tau_d_nm: &mut [f64]) {
+    /// with `model`/`ws` the controller's own model at work; `predicted`: the kinematics of
+    /// [`Self::prepare_next`] are for this sample (the caller matched its time), else they are
+    /// computed at `x`'s q. `x`'s link angles must be finite. The first call takes the start pose
+    /// from `x`. Allocation-free.
+    pub fn add_torques(
+        &mut self,
+        model: &ArmModel,
+        ws: &mut ArmWorkspace,
+        x: &JointsInput<'_>,
+        predicted: bool,
+        tau_d_nm: &mut [f64],
+    ) {
         let q = x.link_angle_rad;
         let qd = x.link_velocity_rad_s;
-        let (tip, j) = model.tip_jacobian(ws, q);
+        let p = &mut self.predicted;
+        let use_prediction = predicted && p.ready && self.start.taken;
+        p.ready = false;
+        let (tip_pos, tip_rot, j, jjt_inv) = if use_prediction {
+            // First order from q̂ to q (module docs): x = x̂ + J_v δq, R = exp([J_ω δq]×) R̂.
+            let (mut dx, mut dphi) = (Vector3::<f64>::zeros(), Vector3::<f64>::zeros());
+            for (c, (&qi, &qp)) in q.iter().zip(&p.q_rad).enumerate() {
+                let dq = qi - qp;
+                for r in 0..3 {
+                    dx[r] += p.jacobian[(r, c)] * dq;
+                    dphi[r] += p.jacobian[(r + 3, c)] * dq;
+                }
+            }
+            let rot = Rotation3::new(dphi).into_inner() * p.tip_rot;
+            (p.tip_m + dx, rot, &p.jacobian, p.jjt_inv)
+        } else {
+            let (tip, j) = model.tip_jacobian(ws, q);
+            let n = q.len();
+            let inv = match &self.law {
+                Law::Cartesian { .. } if n > 6 => jjt_regularised(j, n).cholesky().map(|ch| ch.inverse()),
+                _ => None,
+            };
+            (tip.pos, tip.rot, j, inv)
+        };
         let start = &mut self.start;
         if !start.taken {
             start.q_rad.copy_from_slice(q);
-            (start.tip_m, start.tip_rot, start.taken) = (tip.pos, tip.rot, true);
+            (start.tip_m, start.tip_rot, start.taken) = (tip_pos, tip_rot, true);
         }
         let (s, ds) = minimum_jerk(x.t_s, self.move_start_s, self.move_duration_s);
         match &self.law {
@@ -214,8 +313,8 @@ impl Impedance {
                     None => (start.tip_m, Vector3::zeros()),
                 };
                 self.tip_ref_m = x_ref;
-                let e_pos = x_ref - tip.pos;
-                let e_rot = Rotation3::from_matrix_unchecked(start.tip_rot * tip.rot.transpose()).scaled_axis();
+                let e_pos = x_ref - tip_pos;
+                let e_rot = Rotation3::from_matrix_unchecked(start.tip_rot * tip_rot.transpose()).scaled_axis();
                 let mut twist = Vector6::<f64>::zeros();
                 for (c, &w) in qd.iter().enumerate() {
                     for r in 0..6 {
@@ -236,15 +335,11 @@ impl Impedance {
                     for (i, t0) in self.null_nm.iter_mut().enumerate() {
                         *t0 = k_null * (start.q_rad[i] - q[i]) - d_null[i] * qd[i];
                     }
-                    let mut jjt = Matrix6::<f64>::identity() * NULLSPACE_REGULARISATION;
                     let mut y = Vector6::<f64>::zeros();
                     for r in 0..6 {
-                        for c in 0..6 {
-                            jjt[(r, c)] += (0..n).map(|i| j[(r, i)] * j[(c, i)]).sum::<f64>();
-                        }
                         y[r] = (0..n).map(|i| j[(r, i)] * self.null_nm[i]).sum::<f64>();
                     }
-                    if let Some(z) = jjt.cholesky().map(|ch| ch.solve(&y)) {
+                    if let Some(z) = jjt_inv.map(|inv| inv * y) {
                         for (i, t) in tau_d_nm.iter_mut().enumerate() {
                             *t += self.null_nm[i] - (0..6).map(|r| j[(r, i)] * z[r]).sum::<f64>();
                         }

@@ -101,3 +101,53 @@ fn predict_gravity_false_is_the_exact_law() {
         c.prepare_next();
     }
 }
+
+/// The Cartesian impedance's kinematics predicted at q̂ and corrected to first order
+/// (`flexjoint_controller::impedance`, "Where it runs"): at rest at the start pose, a sample that
+/// comes δ away from the prediction gets an impedance torque (τd − g) equal to the exact law's up to
+/// O(δ²) — halving δ quarters the difference — while the torque itself is O(δ); without the
+/// correction the difference would be the whole torque.
+#[test]
+fn the_cartesian_law_corrects_its_predicted_kinematics_to_second_order() {
+    let preset = || Config::from_file(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/panda.toml")).unwrap();
+    let cycle = |predict: bool| {
+        let mut cfg = preset();
+        cfg.arm.as_mut().unwrap().predict_gravity = predict;
+        let model = ArmModel::from_urdf_file(&cfg.arm.as_ref().unwrap().urdf, &Chain::Auto)
+            .unwrap()
+            .with_gravity_magnitude(9.81);
+        ControlCycle::arm(&cfg, model)
+    };
+    let q_s: Vec<f64> = preset().nominal_pose_rad();
+    // The impedance torque of the second sample, δ away from the first (at rest: q̂ = q_s).
+    let impedance_torque = |predict: bool, delta: f64| -> Vec<f64> {
+        let mut c = cycle(predict);
+        let (zero, tau) = ([0.0; 7], [1.0; 7]);
+        fn input<'a>(t_s: f64, q: &'a [f64], tau: &'a [f64], zero: &'a [f64]) -> JointsInput<'a> {
+            JointsInput { t_s, tau_nm: tau, link_angle_rad: q, link_velocity_rad_s: zero, motor_velocity_rad_s: zero }
+        }
+        c.step(&input(0.0, &q_s, &tau, &zero));
+        c.prepare_next();
+        let q: Vec<f64> =
+            q_s.iter().enumerate().map(|(i, q)| q + delta * [1.0, -0.7, 0.5, 0.9, -1.0, 0.6, -0.8][i]).collect();
+        let tau_d: Vec<f64> = c.step(&input(1e-3, &q, &tau, &zero)).iter().map(|o| o.tau_d).collect();
+        tau_d.iter().zip(c.gravity_nm()).map(|(t, g)| t - g).collect()
+    };
+    let max_abs = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    let mut last: Option<(f64, f64)> = None;
+    for delta in [1e-3, 5e-4, 2.5e-4] {
+        let (predicted, exact) = (impedance_torque(true, delta), impedance_torque(false, delta));
+        let size = max_abs(&exact);
+        let diff = max_abs(&predicted.iter().zip(&exact).map(|(p, e)| p - e).collect::<Vec<_>>());
+        println!("delta {delta:e} rad: impedance torque {size:.3e} Nm, predicted - exact {diff:.3e} Nm");
+        assert!(size > 1e3 * delta * 0.05, "the law pulls back: {size} Nm");
+        assert!(diff > 0.0, "delta {delta}: the predicted kinematics were used");
+        assert!(diff < 0.01 * size, "delta {delta}: {diff} Nm of {size} Nm");
+        if let Some((d0, diff0)) = last {
+            let (d0, diff0): (f64, f64) = (d0, diff0);
+            let order = (diff0 / diff).ln() / (d0 / delta).ln();
+            assert!((1.7..2.3).contains(&order), "the difference shrinks as delta^{order}, not delta^2");
+        }
+        last = Some((delta, diff));
+    }
+}

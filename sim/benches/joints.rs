@@ -15,6 +15,8 @@
 //! - `N/controller_cycle`: `ControlCycle::run` on a sensor sample (every joint's PD + DOB and, for
 //!   an arm, the desired torques from the gravity predicted last cycle) then `prepare_next` (the
 //!   arm's next RNEA), the controller process's whole cycle without iceoryx2.
+//! - `N/command_path`: `ControlCycle::run` alone, timed without the `prepare_next` after it: the
+//!   sample-to-command path (for an arm with an impedance, its kinematics predicted off it).
 //! - `N/simulate_1s`: `flexjoint simulate` of the preset for 1 s (1000 periods); with
 //!   `Throughput::Elements(1000)`, periods per second / 1000 = the real-time factor.
 //! - `N/stability_rule`: what the controller's companion thread does for a live parameter change
@@ -107,6 +109,25 @@ fn bench<M: PlantModel + Clone>(g: &mut BenchmarkGroup<WallTime>, cfg: &Config, 
             let (cmd, state) = cycle.run(black_box(&sample), 0);
             black_box((cmd.tau_m_nm[0], state.u_nm[0]));
             cycle.prepare_next();
+        })
+    });
+
+    // The sample-to-command path alone (`run`), what the loop's latency is made of: the work
+    // `prepare_next` does after the command (gravity, an impedance's kinematics) left out.
+    let mut cycle = setup::control_cycle(cfg).expect("the preset's controller");
+    let mut sample = *plant.clone().sense(0);
+    g.bench_function("command_path", |b| {
+        b.iter_custom(|iters| {
+            let mut spent = std::time::Duration::ZERO;
+            for _ in 0..iters {
+                sample.sim_time_s += period_s;
+                let t = std::time::Instant::now();
+                let (cmd, state) = cycle.run(black_box(&sample), 0);
+                black_box((cmd.tau_m_nm[0], state.u_nm[0]));
+                spent += t.elapsed();
+                cycle.prepare_next();
+            }
+            spent
         })
     });
 

@@ -37,7 +37,9 @@ pub struct ArmParams {
     pub enforce_urdf_limits: bool,
     /// The controller's gravity compensation for sample k is computed at the end of cycle k−1, at
     /// the predicted angles q + T q', so the sample-to-command path does not hold the rigid-body
-    /// model (`flexjoint_controller::arm`). `false`: g(q_k) of the sample itself, inside the path.
+    /// model (`flexjoint_controller::arm`); so are a Cartesian impedance's tip pose and Jacobian,
+    /// corrected to the sample's angles to first order (`flexjoint_controller::impedance`).
+    /// `false`: g(q_k) and the kinematics of the sample itself, inside the path.
     #[serde(default = "yes", skip_serializing_if = "is_true")]
     pub predict_gravity: bool,
     /// The Cartesian impedance of the `cartesian-*` scenarios (`[arm.cartesian]`).
