@@ -81,8 +81,7 @@ enum Command {
     Contract(cmd::contract::ContractArgs),
     /// Check this host for what would hurt the loop's worst case (PREEMPT_RT, isolated CPU,
     /// interrupts, frequency, idle states, limits, a kernel memory monitor, a hypervisor), each with
-    /// its fix; exit 0 only
-    /// when nothing would.
+    /// its fix; exit 0 only when nothing would.
     Doctor(cmd::doctor::DoctorArgs),
     /// Print the Foxglove layout for a config's stack: the one-joint layout, or one made for an
     /// arm's N joints (Foxglove: Layouts -> Import from file).

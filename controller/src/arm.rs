@@ -157,9 +157,6 @@ impl GravityCompensation {
     pub fn forget_prediction(&mut self) {
         self.pred_t_s = None;
         self.next_t_s = None;
-        if let Some(imp) = self.impedance.as_mut() {
-            imp.forget_prediction();
-        }
     }
 
     /// The step on top of gravity compensation, if any.

@@ -47,15 +47,16 @@ use nalgebra::{DMatrix, Matrix3, Matrix6, Rotation3, Vector3, Vector6};
 /// Regularisation of J Jᵀ in the null-space projector.
 const NULLSPACE_REGULARISATION: f64 = 1e-6;
 
-/// J Jᵀ + ε 1 of a 6 x `n` Jacobian (the null-space projector's, [`NULLSPACE_REGULARISATION`]).
-fn jjt_regularised(j: &DMatrix<f64>, n: usize) -> Matrix6<f64> {
+/// (J Jᵀ + ε 1)⁻¹ of a 6 x N Jacobian, the null-space projector's ([`NULLSPACE_REGULARISATION`]);
+/// None if it is not positive definite. Allocation-free.
+fn jjt_inverse(j: &DMatrix<f64>) -> Option<Matrix6<f64>> {
     let mut jjt = Matrix6::<f64>::identity() * NULLSPACE_REGULARISATION;
     for r in 0..6 {
         for c in 0..6 {
-            jjt[(r, c)] += (0..n).map(|i| j[(r, i)] * j[(c, i)]).sum::<f64>();
+            jjt[(r, c)] += (0..j.ncols()).map(|i| j[(r, i)] * j[(c, i)]).sum::<f64>();
         }
     }
-    jjt
+    jjt.cholesky().map(|ch| ch.inverse())
 }
 
 /// The minimum-jerk profile s(t) in [0, 1] from `t0_s` over `duration_s`, and its rate [1/s].
@@ -92,8 +93,6 @@ struct Start {
 /// ([`Impedance::prepare_next`]), preallocated.
 #[derive(Debug, Clone)]
 struct Predicted {
-    /// Whether the fields hold a prediction for the next sample.
-    ready: bool,
     q_rad: Vec<f64>,
     tip_m: Vector3<f64>,
     tip_rot: Matrix3<f64>,
@@ -179,7 +178,6 @@ impl Impedance {
             null_nm: vec![0.0; n],
             q_ref_rad: vec![0.0; n],
             predicted: Predicted {
-                ready: false,
                 q_rad: vec![0.0; n],
                 tip_m: Vector3::zeros(),
                 tip_rot: Matrix3::identity(),
@@ -194,23 +192,15 @@ impl Impedance {
     /// [`Self::add_torques`] to correct to that sample's q. Nothing for the joint law.
     /// Allocation-free.
     pub fn prepare_next(&mut self, model: &ArmModel, ws: &mut ArmWorkspace, q_pred_rad: &[f64]) {
-        let p = &mut self.predicted;
-        p.ready = false;
         if !matches!(self.law, Law::Cartesian { .. }) {
             return;
         }
+        let p = &mut self.predicted;
         let (tip, j) = model.tip_jacobian(ws, q_pred_rad);
         p.jacobian.copy_from(j);
         (p.tip_m, p.tip_rot) = (tip.pos, tip.rot);
         p.q_rad.copy_from_slice(q_pred_rad);
-        let n = q_pred_rad.len();
-        p.jjt_inv = (n > 6).then(|| jjt_regularised(&p.jacobian, n).cholesky().map(|ch| ch.inverse())).flatten();
-        p.ready = true;
-    }
-
-    /// Forget the prediction: the next sample's kinematics are computed at its q.
-    pub fn forget_prediction(&mut self) {
-        self.predicted.ready = false;
+        p.jjt_inv = if q_pred_rad.len() > 6 { jjt_inverse(&p.jacobian) } else { None };
     }
 
     /// The law linearised at the pose `q_rad`, its diagonal in joint space: per joint the stiffness
@@ -231,9 +221,8 @@ impl Impedance {
                 let mut damping: Vec<f64> = (0..n).map(|i| diag(d, i)).collect();
                 if n > 6 {
                     // P = 1 - Jᵀ (J Jᵀ + eps)⁻¹ J, as `add_torques` projects.
-                    let jjt = &j * j.transpose() + nalgebra::DMatrix::identity(6, 6) * NULLSPACE_REGULARISATION;
-                    if let Some(inv) = jjt.try_inverse() {
-                        let p = nalgebra::DMatrix::identity(n, n) - j.transpose() * inv * &j;
+                    if let Some(inv) = jjt_inverse(&j) {
+                        let p = DMatrix::identity(n, n) - j.transpose() * inv * &j;
                         for i in 0..n {
                             stiffness[i] += p[(i, i)] * k_null;
                             damping[i] += p[(i, i)] * d_null[i];
@@ -252,9 +241,9 @@ impl Impedance {
     }
 
     /// Add the impedance torques for sample `x` to `tau_d_nm` (which holds g(q) and any step),
-    /// with `model`/`ws` the controller's own model at work; `predicted`: the kinematics of
-    /// [`Self::prepare_next`] are for this sample (the caller matched its time), else they are
-    /// computed at `x`'s q. `x`'s link angles must be finite. The first call takes the start pose
+    /// with `model`/`ws` the controller's own model at work; `predicted`: [`Self::prepare_next`]
+    /// ran for this sample's predicted angles (the caller matched its time: `crate::arm`), else
+    /// the kinematics are computed at `x`'s q. `x`'s link angles must be finite. The first call takes the start pose
     /// from `x`. Allocation-free.
     pub fn add_torques(
         &mut self,
@@ -266,10 +255,9 @@ impl Impedance {
     ) {
         let q = x.link_angle_rad;
         let qd = x.link_velocity_rad_s;
-        let p = &mut self.predicted;
-        let use_prediction = predicted && p.ready && self.start.taken;
-        p.ready = false;
-        let (tip_pos, tip_rot, j, jjt_inv) = if use_prediction {
+        let p = &self.predicted;
+        // (The first sample is never predicted: its pose becomes the references' start.)
+        let (tip_pos, tip_rot, j, jjt_inv) = if predicted && self.start.taken {
             // First order from q̂ to q (module docs): x = x̂ + J_v δq, R = exp([J_ω δq]×) R̂.
             let (mut dx, mut dphi) = (Vector3::<f64>::zeros(), Vector3::<f64>::zeros());
             for (c, (&qi, &qp)) in q.iter().zip(&p.q_rad).enumerate() {
@@ -283,9 +271,8 @@ impl Impedance {
             (p.tip_m + dx, rot, &p.jacobian, p.jjt_inv)
         } else {
             let (tip, j) = model.tip_jacobian(ws, q);
-            let n = q.len();
             let inv = match &self.law {
-                Law::Cartesian { .. } if n > 6 => jjt_regularised(j, n).cholesky().map(|ch| ch.inverse()),
+                Law::Cartesian { .. } if q.len() > 6 => jjt_inverse(j),
                 _ => None,
             };
             (tip.pos, tip.rot, j, inv)

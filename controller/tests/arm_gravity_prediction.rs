@@ -144,7 +144,6 @@ fn the_cartesian_law_corrects_its_predicted_kinematics_to_second_order() {
         assert!(diff > 0.0, "delta {delta}: the predicted kinematics were used");
         assert!(diff < 0.01 * size, "delta {delta}: {diff} Nm of {size} Nm");
         if let Some((d0, diff0)) = last {
-            let (d0, diff0): (f64, f64) = (d0, diff0);
             let order = (diff0 / diff).ln() / (d0 / delta).ln();
             assert!((1.7..2.3).contains(&order), "the difference shrinks as delta^{order}, not delta^2");
         }
