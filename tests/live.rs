@@ -41,14 +41,15 @@ fn launch_report(launch: Proc) -> Value {
     report
 }
 
-/// Per channel of the file: message and schema encodings, schema name and data (base64), and the
-/// log time and bytes (hex) of the `/controller/state` messages with the given sequence numbers.
-fn mcap_channels_and_messages(path: &str, seqs: &[u64]) -> Value {
+/// What the official Python reader reads from the file: per channel, its message and schema
+/// encodings, schema name and data (base64); per topic of `topics`, every message in order as
+/// `{"sequence", "log_time", "hex"}` (log time as a string: a u64 of nanoseconds).
+fn mcap_read(path: &str, topics: &[&str]) -> Value {
     let script = r#"
 import base64, json, sys
 from mcap.reader import make_reader
-seqs = set(json.loads(sys.argv[2]))
-out = {"channels": {}, "messages": {}}
+topics = sys.argv[2].split(",")
+out = {"channels": {}, "messages": {t: [] for t in topics}}
 with open(sys.argv[1], "rb") as f:
     r = make_reader(f)
     s = r.get_summary()
@@ -56,13 +57,11 @@ with open(sys.argv[1], "rb") as f:
         sc = s.schemas[c.schema_id]
         out["channels"][c.topic] = {"encoding": c.message_encoding, "schema_name": sc.name,
                                     "schema_encoding": sc.encoding, "schema_b64": base64.b64encode(sc.data).decode()}
-    for schema, channel, m in r.iter_messages(topics=["/controller/state"]):
-        if m.sequence in seqs:
-            out["messages"][str(m.sequence)] = {"log_time": str(m.log_time), "hex": m.data.hex()}
+    for schema, channel, m in r.iter_messages(topics=topics):
+        out["messages"][channel.topic].append({"sequence": m.sequence, "log_time": str(m.log_time), "hex": m.data.hex()})
 print(json.dumps(out))
 "#;
-    let seqs = serde_json::to_string(seqs).unwrap();
-    let o = Command::new(mcap_python()).args(["-c", script, path, &seqs]).output().unwrap();
+    let o = Command::new(mcap_python()).args(["-c", script, path, &topics.join(",")]).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     serde_json::from_slice(&o.stdout).unwrap()
 }
@@ -90,8 +89,7 @@ fn a_foxglove_client_watches_every_topic_tunes_kp_and_the_mcap_records_the_chang
     let out = inst.path("run");
     let mcap = format!("{out}/flexjoint.mcap");
     let raw = seen["state"]["raw"].as_array().unwrap();
-    let seqs: Vec<u64> = raw.iter().map(|r| r["seq"].as_u64().unwrap()).collect();
-    let file = mcap_channels_and_messages(&mcap, &seqs);
+    let file = mcap_read(&mcap, &["/controller/state"]);
     let served = seen["channels"].as_object().unwrap();
     let channels = file["channels"].as_object().unwrap();
     assert_eq!(served.len(), channels.len(), "served {served:#?}\nfile {channels:#?}");
@@ -105,8 +103,14 @@ fn a_foxglove_client_watches_every_topic_tunes_kp_and_the_mcap_records_the_chang
     assert_eq!(served["/log"]["encoding"], "protobuf");
     // The same bytes, logged at the same time, as the file.
     assert!(raw.len() >= 3, "{raw:?}");
+    let by_seq: std::collections::HashMap<u64, &Value> = file["messages"]["/controller/state"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| (m["sequence"].as_u64().unwrap(), m))
+        .collect();
     for r in raw {
-        let m = &file["messages"][r["seq"].as_u64().unwrap().to_string()];
+        let m = by_seq[&r["seq"].as_u64().unwrap()];
         assert_eq!(r["hex"], m["hex"], "seq {}: the live bytes differ from the file's", r["seq"]);
         assert_eq!(r["log_time"], m["log_time"], "seq {}: log time", r["seq"]);
     }
@@ -228,25 +232,6 @@ fn a_foxglove_client_watches_every_topic_tunes_kp_and_the_mcap_records_the_chang
     inst.assert_clean_after_run();
 }
 
-/// Every message of `topics` in the file: per topic, its schema (base64) and `[log_time, hex]` of
-/// each message, in order (the official Python reader).
-fn mcap_topic_messages(path: &str, topics: &[&str]) -> Value {
-    let script = r#"
-import base64, json, sys
-from mcap.reader import make_reader
-topics = sys.argv[2].split(",")
-out = {}
-with open(sys.argv[1], "rb") as f:
-    for schema, channel, m in make_reader(f).iter_messages(topics=topics):
-        t = out.setdefault(channel.topic, {"schema_b64": base64.b64encode(schema.data).decode(), "messages": []})
-        t["messages"].append([str(m.log_time), m.data.hex()])
-print(json.dumps(out))
-"#;
-    let o = Command::new(mcap_python()).args(["-c", script, path, &topics.join(",")]).output().unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    serde_json::from_slice(&o.stdout).unwrap()
-}
-
 /// Issue #28: the arm's 3D view live. A Foxglove client on `--live` of the Panda preset in real
 /// time gets `/tf` (foxglove.FrameTransforms) and `/arm/scene` (foxglove.SceneUpdate) with the
 /// file's schemas, and every message it gets is the file's, byte for byte at the same log time;
@@ -263,7 +248,7 @@ fn a_foxglove_client_sees_the_arm_move_in_3d_live_with_the_files_bytes() {
     let report = launch_report(launch);
     assert_eq!(seen["errors"].as_array().unwrap().len(), 0, "{:#}", seen["errors"]);
     let mcap = format!("{}/flexjoint.mcap", inst.path("run"));
-    let file = mcap_topic_messages(&mcap, &["/tf", "/arm/scene"]);
+    let file = mcap_read(&mcap, &["/tf", "/arm/scene"]);
     for (topic, schema) in [("/tf", "foxglove.FrameTransforms"), ("/arm/scene", "foxglove.SceneUpdate")] {
         let live = &seen["watched"][topic];
         assert_eq!(
@@ -272,12 +257,15 @@ fn a_foxglove_client_sees_the_arm_move_in_3d_live_with_the_files_bytes() {
             "{topic}"
         );
         assert_eq!(live["schemaEncoding"], "protobuf", "{topic}");
-        assert_eq!(live["schema"], file[topic]["schema_b64"], "{topic}: the served schema is not the file's");
-        let in_file: std::collections::HashMap<&str, &str> = file[topic]["messages"]
+        assert_eq!(
+            live["schema"], file["channels"][topic]["schema_b64"],
+            "{topic}: the served schema is not the file's"
+        );
+        let in_file: std::collections::HashMap<&str, &str> = file["messages"][topic]
             .as_array()
             .unwrap()
             .iter()
-            .map(|m| (m[0].as_str().unwrap(), m[1].as_str().unwrap()))
+            .map(|m| (m["log_time"].as_str().unwrap(), m["hex"].as_str().unwrap()))
             .collect();
         let got = live["messages"].as_array().unwrap();
         // 3 s at 50 Hz (fewer if the host stalled the plant); the client subscribes once it has

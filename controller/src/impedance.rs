@@ -234,6 +234,43 @@ impl Impedance {
         }
     }
 
+    /// The law's torques [Nm] (gravity not included) with the arm at rest at `q_rad`, the start
+    /// taken at `start_q_rad` and the references held at fraction `s` of the move's path (0: the
+    /// start, 1: the target; no reference velocity, as when the move has ended there): what the
+    /// stability rule solves for the law's equilibria along a move
+    /// (`flexjoint_sim::analysis::rule_poses`). The law itself computes them ([`Self::add_torques`]
+    /// on a copy whose move ends at that fraction). Off the real-time path: allocates.
+    pub fn rest_torques(&self, model: &ArmModel, start_q_rad: &[f64], q_rad: &[f64], s: f64) -> Vec<f64> {
+        let mut law = self.clone();
+        match &mut law.law {
+            Law::Joint { target: Some(t), .. } => {
+                for (t, &q0) in t.iter_mut().zip(start_q_rad) {
+                    *t = q0 + s * (*t - q0);
+                }
+            }
+            Law::Cartesian { shift: Some(dx), .. } => *dx *= s,
+            _ => {}
+        }
+        let n = q_rad.len();
+        let (mut ws, zeros, mut tau) = (model.workspace(), vec![0.0; n], vec![0.0; n]);
+        fn at_rest<'a>(t_s: f64, q: &'a [f64], zeros: &'a [f64]) -> JointsInput<'a> {
+            JointsInput {
+                t_s,
+                tau_nm: zeros,
+                link_angle_rad: q,
+                link_velocity_rad_s: zeros,
+                motor_velocity_rad_s: zeros,
+            }
+        }
+        // The first call takes the start; the second is after the move's end (s = 1, no rate).
+        law.start.taken = false;
+        law.add_torques(model, &mut ws, &at_rest(f64::NEG_INFINITY, start_q_rad, &zeros), false, &mut tau);
+        tau.fill(0.0);
+        let after_s = self.move_start_s + self.move_duration_s + 1.0;
+        law.add_torques(model, &mut ws, &at_rest(after_s, q_rad, &zeros), false, &mut tau);
+        tau
+    }
+
     /// The last sample's tip reference [m] (root frame): the Cartesian reference, or the tip of the
     /// joint reference.
     pub fn tip_ref_m(&self) -> Vector3<f64> {

@@ -70,7 +70,7 @@ fn joints(c: &mut Criterion) {
         g.throughput(Throughput::Elements(1));
         g.bench_function("stability_rule", |b| {
             b.iter(|| {
-                let loops = analysis::joint_loops_of(black_box(&cfg), model.as_ref());
+                let loops = analysis::joint_loops_of(black_box(&cfg), model.as_ref()).expect("the preset's poses");
                 analysis::check_loops(&loops, cfg.controller.mode, cfg.controller.min_delay_margin_s, "bench")
                     .expect("the preset's gains pass")
             })

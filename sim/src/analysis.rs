@@ -16,9 +16,10 @@
 //!   reference only and does not change the loop.
 //!
 //! Every joint is analysed as this 1-DOF loop ([`joint_loops`]): the paper's joint as it is
-//! (hanging at q = 0, a fixed reference); an arm's joints at the nominal pose, each with its link
-//! inertia M_ii and its gravity slope, the coupling left to its DOB ([`ArmJointLoop`] says what is
-//! assumed).
+//! (hanging at q = 0, a fixed reference); an arm's joints at every pose the scenario takes them
+//! through ([`rule_poses`]: the start and, for a move, the law's equilibria along its path, a
+//! push's in contact), each with its link inertia M_ii and its gravity slope there, the coupling
+//! left to its DOB ([`ArmJointLoop`] says what is assumed).
 //!
 //! The closed loop is stable iff every eigenvalue of the augmented transition matrix has |λ| < 1.
 //! The delay margin is found by scanning d in steps of T/100 up to 10 T and bisecting the first
@@ -26,11 +27,11 @@
 //! bl = 0 it is slightly unstable under PD+DOB (docs/PHYSICS.md §7), a slow mode the torque loop's
 //! margins are not about.
 
-use flexjoint_arm::ArmModel;
-use flexjoint_common::config::{Config, ControlMode, TorqueRateSource};
+use flexjoint_arm::{ArmModel, ArmWorkspace, ContactPlane};
+use flexjoint_common::config::{ArmScenario, Config, ControlMode, TorqueRateSource};
 use flexjoint_controller::{DisturbanceObserver, NominalPlant};
 use flexjoint_plant_sim::{JointModel, JointState};
-use nalgebra::{DMatrix, Matrix4, RowVector4, SMatrix, Vector4};
+use nalgebra::{DMatrix, DVector, Matrix4, RowVector4, SMatrix, Vector3, Vector4};
 use num_complex::Complex64;
 use std::f64::consts::PI;
 
@@ -287,32 +288,9 @@ pub fn analyze_loop(jl: &JointLoop, mode: ControlMode) -> Result<LoopAnalysis, A
     if cfg.controller.torque_rate_source != TorqueRateSource::Encoders {
         return Err(AnalysisError::UnsupportedRateSource);
     }
-    let t = cfg.timing.period_s;
     let (torque_loop_radius, pendulum_radius, poles) = radii(jl, mode, 0.0);
     let stable = torque_loop_radius < 1.0;
-    let delay_margin_s = if stable {
-        let step = t / 100.0;
-        let mut lo = 0.0;
-        let mut found = None;
-        let mut d = step;
-        while d <= 10.0 * t + 1e-15 {
-            if radii(jl, mode, d).0 >= 1.0 {
-                found = Some((lo, d));
-                break;
-            }
-            lo = d;
-            d += step;
-        }
-        found.map(|(mut a, mut b)| {
-            for _ in 0..40 {
-                let mid = 0.5 * (a + b);
-                if radii(jl, mode, mid).0 < 1.0 { a = mid } else { b = mid }
-            }
-            a
-        })
-    } else {
-        None
-    };
+    let delay_margin_s = if stable { delay_margin_of_stable(jl, mode) } else { None };
     let (phase_margin_deg, crossover_hz) = phase_margin(jl, mode);
     // Gain margin, exactly: the factor on the plant input at which the torque loop loses stability
     // (scan up to 1000x, then bisect).
@@ -351,6 +329,50 @@ pub fn analyze_loop(jl: &JointLoop, mode: ControlMode) -> Result<LoopAnalysis, A
         crossover_hz,
         delay_margin_s,
     })
+}
+
+/// The delay margin [s] of a loop stable without delay: scanned in steps of T/100 up to 10 T, the
+/// first crossing bisected; None if it keeps its stability over 10 periods.
+fn delay_margin_of_stable(jl: &JointLoop, mode: ControlMode) -> Option<f64> {
+    let step = jl.cfg.timing.period_s / 100.0;
+    let mut lo = 0.0;
+    let mut found = None;
+    let mut d = step;
+    while d <= 10.0 * jl.cfg.timing.period_s + 1e-15 {
+        if radii(jl, mode, d).0 >= 1.0 {
+            found = Some((lo, d));
+            break;
+        }
+        lo = d;
+        d += step;
+    }
+    found.map(|(mut a, mut b)| {
+        for _ in 0..40 {
+            let mid = 0.5 * (a + b);
+            if radii(jl, mode, mid).0 < 1.0 { a = mid } else { b = mid }
+        }
+        a
+    })
+}
+
+/// A joint's stability and delay margin under `mode` over its link inertias
+/// ([`ArmJointLoop::loops`]), without the rest of [`analyze_joint`]'s figures: whether every loop
+/// is stable without delay, and the smallest delay margin [s] of those that lose stability within
+/// 10 periods (None: unstable, or none does).
+pub fn joint_delay_margin_s(l: &ArmJointLoop, mode: ControlMode) -> Result<(bool, Option<f64>), AnalysisError> {
+    if l.cfg.controller.torque_rate_source != TorqueRateSource::Encoders {
+        return Err(AnalysisError::UnsupportedRateSource);
+    }
+    let mut smallest: Option<f64> = None;
+    for (_, jl) in l.loops() {
+        if radii(&jl, mode, 0.0).0 >= 1.0 {
+            return Ok((false, None));
+        }
+        if let Some(d) = delay_margin_of_stable(&jl, mode) {
+            smallest = Some(smallest.map_or(d, |s| s.min(d)));
+        }
+    }
+    Ok((true, smallest))
 }
 
 /// Phase margin and crossover of the loop transfer broken at the plant input,
@@ -424,40 +446,52 @@ impl LinkInertia {
 }
 
 /// One joint as the paper's 1-DOF loop: the paper's joint itself ([`joint_loops`]), or one joint
-/// of an `[arm]` at the nominal pose (`Config::nominal_pose_rad`).
+/// of an `[arm]` at one of the poses the rule checks ([`rule_poses`]: the scenario's start, poses
+/// along a move, in contact with the plane).
 ///
 /// The choices (docs/ARM.md §10):
-/// - link inertia: both ends of the coupling ([`LinkInertia`]): M_ii(q_nom), the inertia joint i
+/// - link inertia: both ends of the coupling ([`LinkInertia`]): M_ii(q), the inertia joint i
 ///   moves with the others held, and the articulated 1/(M⁻¹)_ii, with the others free; the rest
 ///   of the coupling (the off-diagonal M_ij's dynamics, Coriolis) is this joint's DOB's
 ///   disturbance and the analysis leaves it out. [`ArmJointLoop::loops`] gives both; the rule
 ///   holds on each;
-/// - the DOB's nominal inertia Jn: the controller's (`nominal_link_inertia_kgm2`, default M_ii);
-/// - gravity: its slope ∂g_i/∂q_i at q_nom enters the link as a spring, and the controller's
+/// - the DOB's nominal inertia Jn: the controller's (`nominal_link_inertia_kgm2`, default M_ii at
+///   the start, which the controller keeps whatever the pose);
+/// - gravity: its slope ∂g_i/∂q_i at q enters the link as a spring, and the controller's
 ///   gravity compensation tau_d,i = g_i(q) linearised feeds the same slope into the reference.
 ///   The two cancel in the outer loop as far as the torque loop tracks; what is left shows in
 ///   the link-pendulum pair (under PD, whose torque gain is below 1 at DC, a residual spring);
-/// - an impedance (`hold`, `joint-move`, `cartesian-*`): its joint-space stiffness K_ii and
-///   damping D_ii at q_nom (`Impedance::joint_space_gains`) in the reference too,
-///   tau_d,i = g_i(q) − K_ii q_i − D_ii q'_i, so its outer loop is judged with the torque loop.
+/// - an impedance (`hold`, `joint-move`, `cartesian-*`): its joint-space stiffness K_ii at q (the
+///   slope of the law's torque at rest, which in contact includes its force's geometric stiffness
+///   ∂Jᵀ/∂q_i F) and its damping D_ii (`Impedance::joint_space_gains`) in the reference too,
+///   tau_d,i = g_i(q) − K_ii q_i − D_ii q'_i, so its outer loop is judged with the torque loop;
+/// - in contact the pose is the equilibrium against the plane and the law's force is there, but
+///   the plane itself is not a spring on each link: its stiffness is one constraint at the tip
+///   that the other joints share, which a per-joint k (n·J_v,i)² misjudges (it refused pushes
+///   that the simulation runs stably: docs/ARM.md §10). Like the rest of the coupling, it is left
+///   to each joint's DOB.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ArmJointLoop {
     /// The joint's URDF name.
     pub name: String,
+    /// The joint's index (0-based).
+    pub joint: usize,
+    /// The pose the loop is linearised at ([`RulePose::what`]; [`START_POSE`] for the start).
+    pub pose: String,
     /// The joint as a one-joint config (`Config::arm_joint_config`): plant Jl = M_ii, the
     /// controller's gains and Jn.
     pub cfg: Config,
-    /// ∂g_i/∂q_i at the nominal pose [Nm/rad] (> 0: restoring), by a central difference of the
-    /// RNEA gravity torques (h = 1e-6 rad); the paper's joint: m g l, hanging at q = 0.
+    /// ∂g_i/∂q_i at the pose [Nm/rad] (> 0: restoring), by a central difference of the RNEA
+    /// gravity torques (h = 1e-6 rad); the paper's joint: m g l, hanging at q = 0.
     pub gravity_stiffness_nm_per_rad: f64,
     /// Whether the controller's gravity compensation feeds the same slope into the reference (an
     /// arm; the paper's joint follows a fixed reference).
     pub compensated: bool,
-    /// 1/(M⁻¹)_ii at the nominal pose [kg m^2] (≤ M_ii; the paper's joint: its own inertia).
+    /// 1/(M⁻¹)_ii at the pose [kg m^2] (≤ M_ii; the paper's joint: its own inertia).
     pub articulated_inertia_kgm2: f64,
-    /// The impedance's joint-space stiffness K_ii at the nominal pose [Nm/rad] (0: none).
+    /// The impedance's joint-space stiffness K_ii at the pose [Nm/rad] (0: none).
     pub impedance_stiffness_nm_per_rad: f64,
-    /// The impedance's joint-space damping D_ii at the nominal pose [Nm s/rad] (0: none).
+    /// The impedance's joint-space damping D_ii at the pose [Nm s/rad] (0: none).
     pub impedance_damping_nms_per_rad: f64,
 }
 
@@ -508,41 +542,194 @@ impl ArmJointLoop {
     }
 }
 
+/// The name of the scenario's start pose ([`RulePose::what`]).
+pub const START_POSE: &str = "the start";
+
+/// The fractions of a move's path the rule checks the law's equilibrium at (the start is the
+/// first pose anyway).
+const MOVE_FRACTIONS: [f64; 4] = [0.25, 0.5, 0.75, 1.0];
+
+/// A pose the stability rule linearises an arm's loops at ([`rule_poses`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RulePose {
+    /// What it is, for messages: [`START_POSE`], "the move at 50 %", "the move's end, in contact".
+    pub what: String,
+    /// The link angles [rad].
+    pub q_rad: Vec<f64>,
+    /// The fraction of the move's path the references are at (0: the start, 1: the target).
+    pub move_fraction: f64,
+    /// In contact: the plane's force on the tip [N] (root frame).
+    pub contact_force_n: Option<[f64; 3]>,
+}
+
+/// Why the law's equilibrium along a move was not found ([`rule_poses`]).
+fn no_equilibrium(what: &str, residual_nm: f64) -> UnsafeLoop {
+    UnsafeLoop::NotAnalysable(format!(
+        "the impedance's equilibrium at {what} was not found (residual {residual_nm:.2e} Nm after {EQUILIBRIUM_ITERATIONS} Newton steps): the move's target may be out of the arm's reach"
+    ))
+}
+
+/// Newton steps allowed to find one equilibrium.
+const EQUILIBRIUM_ITERATIONS: usize = 60;
+
+/// The poses the stability rule checks an arm at (docs/ARM.md §10): the scenario's start (the
+/// nominal pose) and, for a move, the law's equilibrium with its references at 25, 50, 75 and
+/// 100 % of the path — for a Cartesian move into a `[plant.contact]` plane, the equilibrium of the
+/// law against the plane (the push's steady contact). An equilibrium is where the impedance's
+/// torque at rest (gravity compensated exactly) balances the plane's force on the tip, found by
+/// Newton steps with a numerical Jacobian from the previous pose; for a 7-joint arm the law's null
+/// space decides the elbow, as it does in the run. Not found (a target out of reach): refused as
+/// not analysable.
+pub fn rule_poses(cfg: &Config, model: &ArmModel) -> Result<Vec<RulePose>, UnsafeLoop> {
+    let q0 = cfg.nominal_pose_rad();
+    let mut poses =
+        vec![RulePose { what: START_POSE.to_owned(), q_rad: q0.clone(), move_fraction: 0.0, contact_force_n: None }];
+    let moves = matches!(cfg.scenario.arm_scenario, ArmScenario::JointMove | ArmScenario::CartesianMove);
+    let Some(law) = flexjoint_controller::Impedance::new(cfg, model).filter(|_| moves) else {
+        return Ok(poses);
+    };
+    let plane = cfg
+        .plant
+        .contact
+        .as_ref()
+        .and_then(|c| ContactPlane::new(c.normal, c.point_m, c.stiffness_n_per_m, c.damping_ns_per_m).ok());
+    let n = model.dof();
+    let mut ws = model.workspace();
+    // The torque on the arm at rest: the law's plus the plane's on the tip.
+    let mut residual = |q: &[f64], s: f64| -> (Vec<f64>, Option<Vector3<f64>>) {
+        let mut r = law.rest_torques(model, &q0, q, s);
+        let force = plane.as_ref().and_then(|p| {
+            let (tip, j) = model.tip_jacobian(&mut ws, q);
+            let f = p.force_n(&tip.pos, &Vector3::zeros());
+            for (i, r) in r.iter_mut().enumerate() {
+                *r += (0..3).map(|k| j[(k, i)] * f[k]).sum::<f64>();
+            }
+            (p.penetration_m(&tip.pos) > 0.0).then_some(f)
+        });
+        (r, force)
+    };
+    let mut q = q0.clone();
+    for s in MOVE_FRACTIONS {
+        let what = if s == 1.0 { "the move's end".to_owned() } else { format!("the move at {:.0} %", s * 100.0) };
+        let norm = |r: &[f64]| r.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        let (mut r, mut force) = residual(&q, s);
+        let mut iterations = 0;
+        while norm(&r) > EQUILIBRIUM_TOLERANCE_NM {
+            if iterations == EQUILIBRIUM_ITERATIONS {
+                return Err(no_equilibrium(&what, norm(&r)));
+            }
+            iterations += 1;
+            // Newton: dr/dq by central differences, its pseudo-inverse (a free null space is
+            // singular), the step halved until the residual falls (the plane's force has a kink).
+            let h = 1e-7;
+            let mut jac = DMatrix::zeros(n, n);
+            for c in 0..n {
+                let (mut qp, mut qm) = (q.clone(), q.clone());
+                qp[c] += h;
+                qm[c] -= h;
+                let (rp, rm) = (residual(&qp, s).0, residual(&qm, s).0);
+                for k in 0..n {
+                    jac[(k, c)] = (rp[k] - rm[k]) / (2.0 * h);
+                }
+            }
+            let Ok(pinv) = jac.pseudo_inverse(1e-9) else {
+                return Err(no_equilibrium(&what, norm(&r)));
+            };
+            let step = -(pinv * DVector::from_column_slice(&r));
+            let mut scale = 1.0;
+            loop {
+                let trial: Vec<f64> = q.iter().zip(step.iter()).map(|(q, d)| q + scale * d).collect();
+                let (rt, ft) = residual(&trial, s);
+                if norm(&rt) < norm(&r) || scale < 1e-3 {
+                    (q, r, force) = (trial, rt, ft);
+                    break;
+                }
+                scale *= 0.5;
+            }
+        }
+        let what = if force.is_some() { format!("{what}, in contact") } else { what };
+        poses.push(RulePose {
+            what,
+            q_rad: q.clone(),
+            move_fraction: s,
+            contact_force_n: force.map(|f| [f.x, f.y, f.z]),
+        });
+    }
+    Ok(poses)
+}
+
+/// The residual torque [Nm] at which a pose counts as the law's equilibrium.
+const EQUILIBRIUM_TOLERANCE_NM: f64 = 1e-6;
+
 /// Every joint of `cfg`'s `[arm]` as its 1-DOF loop at the nominal pose, `model` being the arm's
 /// rigid-body model (`crate::setup::load_arm`, gravity set). Panics if `cfg` has no `[arm]` or
 /// `model` another joint count (`load_arm` checks both).
 pub fn arm_joint_loops(cfg: &Config, model: &ArmModel) -> Vec<ArmJointLoop> {
+    let start = RulePose {
+        what: START_POSE.to_owned(),
+        q_rad: cfg.nominal_pose_rad(),
+        move_fraction: 0.0,
+        contact_force_n: None,
+    };
+    arm_joint_loops_at(cfg, model, &start)
+}
+
+/// A torque function of the link angles: (workspace, q [rad], out [Nm]).
+type TorquesAt<'a> = dyn FnMut(&mut ArmWorkspace, &[f64], &mut [f64]) + 'a;
+
+/// Every joint of `cfg`'s `[arm]` as its 1-DOF loop at `pose` (one of [`rule_poses`]), the law's
+/// gains those of the run (its damping from the start) linearised there. Panics as
+/// [`arm_joint_loops`].
+pub fn arm_joint_loops_at(cfg: &Config, model: &ArmModel, pose: &RulePose) -> Vec<ArmJointLoop> {
     let arm = cfg.arm.as_ref().expect("arm_joint_loops needs a config with [arm]");
     let n = model.dof();
     assert_eq!(n, arm.joints.len(), "the model and [[arm.joint]] disagree on the joint count");
-    let q_nom = cfg.nominal_pose_rad();
+    let (q0, q_at) = (cfg.nominal_pose_rad(), pose.q_rad.clone());
     let mut ws = model.workspace();
-    let m_nom = model.mass_matrix(&mut ws, &q_nom).clone();
+    // The DOB's Jn is the start's M_ii whatever the pose (the controller's, computed once).
+    let jn_start = flexjoint_controller::arm::nominal_link_inertias_kgm2(cfg, model);
+    let m_at = model.mass_matrix(&mut ws, &q_at).clone();
     // M is symmetric positive definite for a valid model; a singular one (massless links) leaves
     // the articulated inertia at M_ii.
-    let m_inv = m_nom.clone().cholesky().map(|c| c.inverse());
-    // (None unless the scenario is an impedance one.)
+    let m_inv = m_at.clone().cholesky().map(|c| c.inverse());
+    // A slope at the pose by a central difference of a torque function, joint by joint, step h.
+    let mut slopes = |h: f64, torques: &mut TorquesAt| -> Vec<f64> {
+        let (mut plus, mut minus, mut q) = (vec![0.0; n], vec![0.0; n], q_at.clone());
+        (0..n)
+            .map(|i| {
+                q[i] = q_at[i] + h;
+                torques(&mut ws, &q, &mut plus);
+                q[i] = q_at[i] - h;
+                torques(&mut ws, &q, &mut minus);
+                q[i] = q_at[i];
+                (plus[i] - minus[i]) / (2.0 * h)
+            })
+            .collect()
+    };
+    let gravity = slopes(1e-6, &mut |ws, q, g| model.gravity_torques(ws, q, g));
+    // The law's stiffness: the slope of its torque at rest (its force's geometric stiffness in
+    // it), its damping from `joint_space_gains` (None unless the scenario is an impedance one).
     let (k_imp, d_imp) = match flexjoint_controller::Impedance::new(cfg, model) {
-        Some(imp) => imp.joint_space_gains(model, &q_nom),
+        Some(law) => {
+            // h = 1e-4 rad: the law's orientation error (nalgebra's rotation vector, an acos of the
+            // trace) is exact to ~1e-8 rad only, which a step of 1e-6 rad would turn into a
+            // stiffness off by ~1e-3 Nm/rad (the law's curvature costs ~1e-8 relative at 1e-4).
+            let k =
+                slopes(1e-4, &mut |_, q, t| t.copy_from_slice(&law.rest_torques(model, &q0, q, pose.move_fraction)));
+            (k.iter().map(|k| -k).collect(), law.joint_space_gains(model, &q_at).1)
+        }
         None => (vec![0.0; n], vec![0.0; n]),
     };
-    const H_RAD: f64 = 1e-6;
-    let (mut g_plus, mut g_minus) = (vec![0.0; n], vec![0.0; n]);
-    let mut q = q_nom.clone();
     (0..n)
         .map(|i| {
-            q[i] = q_nom[i] + H_RAD;
-            model.gravity_torques(&mut ws, &q, &mut g_plus);
-            q[i] = q_nom[i] - H_RAD;
-            model.gravity_torques(&mut ws, &q, &mut g_minus);
-            q[i] = q_nom[i];
-            let jl = m_nom[(i, i)];
-            let jn = arm.joints[i].nominal_link_inertia_kgm2.unwrap_or(jl);
+            let jl = m_at[(i, i)];
             let articulated = m_inv.as_ref().map_or(jl, |mi| (1.0 / mi[(i, i)]).min(jl));
             ArmJointLoop {
                 name: model.joints()[i].name.clone(),
-                cfg: cfg.arm_joint_config(i, jl, jn),
-                gravity_stiffness_nm_per_rad: (g_plus[i] - g_minus[i]) / (2.0 * H_RAD),
+                joint: i,
+                pose: pose.what.clone(),
+                cfg: cfg.arm_joint_config(i, jl, jn_start[i]),
+                gravity_stiffness_nm_per_rad: gravity[i],
                 compensated: true,
                 articulated_inertia_kgm2: articulated,
                 impedance_stiffness_nm_per_rad: k_imp[i],
@@ -552,23 +739,25 @@ pub fn arm_joint_loops(cfg: &Config, model: &ArmModel) -> Vec<ArmJointLoop> {
         .collect()
 }
 
-/// Every joint of `cfg` as its 1-DOF loop: the paper's joint hanging at q = 0 with a fixed
-/// reference ([`JointLoop::one_joint`]), or each joint of an `[arm]` at the nominal pose
-/// ([`arm_joint_loops`]; its URDF is loaded here).
+/// Every joint of `cfg` as its 1-DOF loop at every pose the rule checks: the paper's joint hanging
+/// at q = 0 with a fixed reference ([`JointLoop::one_joint`]), or each joint of an `[arm]` at each
+/// of [`rule_poses`] (the start's first, pose by pose; its URDF is loaded here).
 pub fn joint_loops(cfg: &Config) -> Result<Vec<ArmJointLoop>, crate::SetupError> {
     Ok(match &cfg.arm {
-        None => joint_loops_of(cfg, None),
-        Some(_) => arm_joint_loops(cfg, &crate::setup::load_arm(cfg)?.0),
+        None => joint_loops_of(cfg, None)?,
+        Some(_) => joint_loops_of(cfg, Some(&crate::setup::load_arm(cfg)?.0))?,
     })
 }
 
 /// [`joint_loops`] with the arm's model already loaded (`None` for the paper's joint): what a
 /// controller checks a live change with, without reading its URDF again. Panics if `cfg` has an
 /// `[arm]` and `arm` is `None` or of another joint count.
-pub fn joint_loops_of(cfg: &Config, arm: Option<&ArmModel>) -> Vec<ArmJointLoop> {
-    match arm {
+pub fn joint_loops_of(cfg: &Config, arm: Option<&ArmModel>) -> Result<Vec<ArmJointLoop>, UnsafeLoop> {
+    Ok(match arm {
         None if cfg.arm.is_none() => vec![ArmJointLoop {
             name: "joint".to_owned(),
+            joint: 0,
+            pose: START_POSE.to_owned(),
             cfg: cfg.clone(),
             gravity_stiffness_nm_per_rad: JointLoop::one_joint(cfg).gravity_stiffness_nm_per_rad,
             compensated: false,
@@ -577,8 +766,8 @@ pub fn joint_loops_of(cfg: &Config, arm: Option<&ArmModel>) -> Vec<ArmJointLoop>
             impedance_damping_nms_per_rad: 0.0,
         }],
         None => panic!("joint_loops_of: an [arm] config needs its model"),
-        Some(model) => arm_joint_loops(cfg, model),
-    }
+        Some(model) => rule_poses(cfg, model)?.iter().flat_map(|p| arm_joint_loops_at(cfg, model, p)).collect(),
+    })
 }
 
 /// Analyse `l` under `mode` with each of its link inertias ([`ArmJointLoop::loops`]) and return
@@ -612,7 +801,7 @@ pub fn stack_delay_margin_s(cfg: &Config) -> Option<f64> {
     let mode = cfg.controller.mode;
     let mut smallest: Option<f64> = None;
     for l in joint_loops(cfg).ok()? {
-        let d = analyze_joint(&l, mode).ok()?.1.delay_margin_s?;
+        let d = joint_delay_margin_s(&l, mode).ok()?.1?;
         smallest = Some(smallest.map_or(d, |s| s.min(d)));
     }
     smallest
@@ -668,12 +857,14 @@ pub fn check_loops(
     why: &str,
 ) -> Result<(), UnsafeLoop> {
     for (l, inertia, jl) in loops.iter().flat_map(|l| l.loops().map(move |(m, jl)| (l, m, jl))) {
-        // The articulated loop is named in the message; the held one is the joint's own.
+        // The pose and the articulated loop are named in the message; the held one at the start
+        // is the joint's own.
+        let at = if l.pose == START_POSE { String::new() } else { format!(" at {}", l.pose) };
         let joint = match inertia {
-            LinkInertia::Held => l.name.clone(),
+            LinkInertia::Held => format!("{}{at}", l.name),
             LinkInertia::Articulated => {
                 format!(
-                    "{} (its neighbours free: articulated inertia {:.4} kg m^2)",
+                    "{}{at} (its neighbours free: articulated inertia {:.4} kg m^2)",
                     l.name, l.articulated_inertia_kgm2
                 )
             }
@@ -816,6 +1007,49 @@ mod tests {
         }
     }
 
+    fn preset(name: &str) -> Config {
+        Config::from_file(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config").join(name)).unwrap()
+    }
+
+    /// The law's stiffness at a pose is the slope of its torque at rest, by a central difference
+    /// ([`arm_joint_loops_at`]); at the start, out of contact, its force is zero and the slope is
+    /// the law linearised analytically (`Impedance::joint_space_gains`: diag(Jᵀ K J + P K_n)).
+    #[test]
+    fn the_laws_numerical_stiffness_is_its_analytic_one_at_the_start() {
+        let c = preset("panda.toml");
+        let model = crate::setup::load_arm(&c).unwrap().0;
+        let law = flexjoint_controller::Impedance::new(&c, &model).unwrap();
+        let (k, _) = law.joint_space_gains(&model, &c.nominal_pose_rad());
+        for (l, k) in arm_joint_loops(&c, &model).iter().zip(k) {
+            let rel = (l.impedance_stiffness_nm_per_rad - k).abs() / k;
+            assert!(rel < 1e-6, "{}: {} against {k} Nm/rad", l.name, l.impedance_stiffness_nm_per_rad);
+        }
+    }
+
+    /// A joint move's poses are its references: the joint law's equilibrium at rest is q_ref, at
+    /// 25, 50, 75 and 100 % of the straight line from the start to the target.
+    #[test]
+    fn a_joint_moves_poses_are_its_references_along_the_path() {
+        let mut c = preset("two-link.toml");
+        c.scenario.arm_scenario = ArmScenario::JointMove;
+        c.scenario.target_link_angles_rad = vec![0.4, -1.2];
+        for j in &mut c.arm.as_mut().unwrap().joints {
+            j.impedance_stiffness_nm_per_rad = Some(200.0);
+        }
+        let model = crate::setup::load_arm(&c).unwrap().0;
+        let poses = rule_poses(&c, &model).unwrap();
+        assert_eq!(poses.len(), 5);
+        for (p, s) in poses.iter().zip([0.0, 0.25, 0.5, 0.75, 1.0]) {
+            assert_eq!(p.move_fraction, s);
+            for (q, t) in p.q_rad.iter().zip([0.4 * s, -1.2 * s]) {
+                assert!((q - t).abs() < 1e-9, "{}: {q} against {t}", p.what);
+            }
+        }
+        // A hold has one pose: the start.
+        c.scenario.arm_scenario = ArmScenario::Hold;
+        assert_eq!(rule_poses(&c, &model).unwrap().len(), 1);
+    }
+
     /// An arm's joints are checked with the model read once ([`joint_loops_of`]) exactly as
     /// [`joint_loops`] reads it; the shipped presets pass.
     #[test]
@@ -824,7 +1058,7 @@ mod tests {
             let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../config/{preset}.toml"));
             let c = Config::from_file(&path).unwrap();
             let model = crate::setup::load_arm(&c).unwrap().0;
-            assert_eq!(joint_loops_of(&c, Some(&model)), joint_loops(&c).unwrap(), "{preset}");
+            assert_eq!(joint_loops_of(&c, Some(&model)).unwrap(), joint_loops(&c).unwrap(), "{preset}");
             check_config_stability(&c).unwrap_or_else(|e| panic!("{preset}: {e}"));
         }
     }

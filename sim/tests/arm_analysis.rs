@@ -4,8 +4,12 @@
 //! N-joint simulation, a different code path: the drift rate of a link whose gravity compensation
 //! leaves a net negative spring, and the gain margin of a joint's torque loop.
 
-use flexjoint_common::config::{Config, ControlMode};
-use flexjoint_sim::analysis::{JointLoop, analyze_joint, analyze_loop, arm_joint_loops};
+use flexjoint_common::config::{Config, ContactParams, ControlMode};
+use flexjoint_controller::impedance::minimum_jerk;
+use flexjoint_sim::analysis::{
+    JointLoop, RulePose, analyze_loop, arm_joint_loops, arm_joint_loops_at, check_config_stability, check_loops,
+    joint_delay_margin_s, rule_poses,
+};
 use flexjoint_sim::setup::load_arm;
 use flexjoint_sim::simulate;
 use std::path::Path;
@@ -169,6 +173,28 @@ fn joint_2_s_gain_margin_separates_a_bounded_two_link_run_from_a_growing_one() {
     assert!(stopped || growing > 1e-2, "1.25 x the margin: oscillating ({growing} Nm per sample)");
 }
 
+/// The two-link arm under `mode` on a joint move from `start` to `target` (`(move start, move
+/// duration, run)` [s]), the URDF's limits off.
+fn two_link_joint_move(mode: ControlMode, start: [f64; 2], target: [f64; 2], (t0, t, run): (f64, f64, f64)) -> Config {
+    let mut cfg = preset("two-link.toml");
+    cfg.controller.mode = mode;
+    cfg.scenario.arm_scenario = flexjoint_common::config::ArmScenario::JointMove;
+    cfg.scenario.initial_link_angles_rad = start.to_vec();
+    cfg.scenario.target_link_angles_rad = target.to_vec();
+    (cfg.scenario.move_start_s, cfg.scenario.move_duration_s, cfg.scenario.duration_s) = (t0, t, run);
+    cfg.arm.as_mut().unwrap().enforce_urdf_limits = false;
+    cfg
+}
+
+/// `cfg` with joint 1's impedance stiffness at 100 Nm/rad and joint 2's at `k2`.
+fn with_stiffness(cfg: &Config, k2: f64) -> Config {
+    let mut c = cfg.clone();
+    let joints = &mut c.arm.as_mut().unwrap().joints;
+    joints[0].impedance_stiffness_nm_per_rad = Some(100.0);
+    joints[1].impedance_stiffness_nm_per_rad = Some(k2);
+    c
+}
+
 /// The impedance is under the stability rule (issue #28): joint 2's joint-impedance stiffness
 /// bound from the analysis — the worse of its link inertias, here the articulated one (joint 1
 /// soft at 100 Nm/rad gives way) — against the nonlinear two-link simulation of a 0.02 rad joint
@@ -176,23 +202,11 @@ fn joint_2_s_gain_margin_separates_a_bounded_two_link_run_from_a_growing_one() {
 /// above what the simulation survives: the reason the rule takes both.
 #[test]
 fn the_impedance_stiffness_bound_is_conservative_and_close_against_the_two_link_simulation() {
-    use flexjoint_common::config::ArmScenario;
     use flexjoint_sim::analysis::{LinkInertia, analyze_joint};
     let mode = ControlMode::PdDobFf;
-    let mut cfg = preset("two-link.toml");
-    cfg.controller.mode = mode;
-    cfg.scenario.arm_scenario = ArmScenario::JointMove;
-    cfg.scenario.target_link_angles_rad = vec![0.0, 0.02];
-    (cfg.scenario.move_start_s, cfg.scenario.move_duration_s, cfg.scenario.duration_s) = (0.1, 0.3, 1.0);
-    cfg.arm.as_mut().unwrap().enforce_urdf_limits = false;
+    let cfg = two_link_joint_move(mode, [0.0, 0.0], [0.0, 0.02], (0.1, 0.3, 1.0));
     let (model, _) = load_arm(&cfg).unwrap();
-    let with_k = |k2: f64| {
-        let mut c = cfg.clone();
-        let joints = &mut c.arm.as_mut().unwrap().joints;
-        joints[0].impedance_stiffness_nm_per_rad = Some(100.0);
-        joints[1].impedance_stiffness_nm_per_rad = Some(k2);
-        c
-    };
+    let with_k = |k2: f64| with_stiffness(&cfg, k2);
     // The largest K_22 the analysis calls stable, by bisection on the torque loop's radius.
     let bound = |inertia: Option<LinkInertia>| {
         let stable = |k2: f64| {
@@ -246,54 +260,160 @@ fn the_impedance_stiffness_bound_is_conservative_and_close_against_the_two_link_
     }
 }
 
-/// The stability rule linearises each joint's loop at the nominal pose (the scenario's start). The
-/// Panda preset's Cartesian move takes the arm away from it: along the simulated path (a pose every
-/// 0.5 s of the 10 s), every joint's loop, with both link inertias and the impedance's joint-space
-/// gains at that pose, stays stable, keeps the delay margin the rule required at the start
-/// (`controller.min_delay_margin_s`), and moves by little from its start pose's margin — so the
-/// rule's one pose stands for the preset's path.
+/// The rule checks a move along its path (issue #28): the preset's Cartesian move at its start and
+/// at the law's equilibria with the references at 25-100 % of the path (`rule_poses`). Against the
+/// nonlinear simulation, a different code path: the rule's end pose is where `simulate` brings the
+/// arm (the flexible joints, their torque loops and the law), and along the simulated path (a pose
+/// every 0.5 s of the 10 s) every joint's delay margin stays within 3 µs of the smallest the rule
+/// found over its poses — so its five poses stand for the path.
 #[test]
-fn the_panda_presets_loops_keep_their_margin_along_its_move() {
+fn the_rule_checks_the_presets_move_where_simulate_takes_it() {
     let cfg = preset("panda.toml");
     let (model, _) = load_arm(&cfg).unwrap();
-    let margins_s = |cfg: &Config| -> Vec<f64> {
-        arm_joint_loops(cfg, &model)
+    let mode = cfg.controller.mode;
+    let margins_s = |pose: &RulePose| -> Vec<f64> {
+        arm_joint_loops_at(&cfg, &model, pose)
             .iter()
-            .map(|l| analyze_joint(l, cfg.controller.mode).unwrap().1.delay_margin_s.expect("stable with a margin"))
+            .map(|l| joint_delay_margin_s(l, mode).unwrap().1.expect("stable with a margin"))
             .collect()
     };
-    let at_start = margins_s(&cfg);
+    let poses = rule_poses(&cfg, &model).unwrap();
+    let whats: Vec<&str> = poses.iter().map(|p| p.what.as_str()).collect();
+    assert_eq!(whats, ["the start", "the move at 25 %", "the move at 50 %", "the move at 75 %", "the move's end"]);
+    assert_eq!(poses[0].q_rad, cfg.nominal_pose_rad());
+    let n = model.dof();
+    let mut rule_min = vec![f64::INFINITY; n];
+    for p in &poses {
+        for (i, m) in margins_s(p).into_iter().enumerate() {
+            rule_min[i] = rule_min[i].min(m);
+        }
+    }
     let run = simulate(&cfg).unwrap();
     assert!(run.safety_stop.is_none());
-    let n = model.dof();
-    let (mut lo, mut hi, mut moved) = (at_start.clone(), at_start.clone(), 0.0f64);
+    let last = &run.trace.q_rad[(run.trace.len() - 1) * n..];
+    for (i, (sim, rule)) in last.iter().zip(&poses[4].q_rad).enumerate() {
+        assert!((sim - rule).abs() < 1e-4, "joint {}: simulate ends at {sim} rad, the rule's end pose {rule}", i + 1);
+    }
+    let (mut lo, mut moved) = (vec![f64::INFINITY; n], 0.0f64);
     for k in (0..run.trace.len()).step_by(500) {
         let q = run.trace.q_rad[k * n..(k + 1) * n].to_vec();
         moved = moved.max(q.iter().zip(cfg.nominal_pose_rad()).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max));
-        let mut at = cfg.clone();
-        at.scenario.initial_link_angles_rad = q;
+        let s = minimum_jerk(run.trace.t_s[k], cfg.scenario.move_start_s, cfg.scenario.move_duration_s).0;
+        let at =
+            RulePose { what: format!("t = {} s", run.trace.t_s[k]), q_rad: q, move_fraction: s, contact_force_n: None };
         for (i, m) in margins_s(&at).into_iter().enumerate() {
-            (lo[i], hi[i]) = (lo[i].min(m), hi[i].max(m));
+            lo[i] = lo[i].min(m);
         }
     }
     assert!(moved > 0.1, "the move moves the joints: {moved} rad");
     for i in 0..n {
         println!(
-            "joint {}: {:.1} us at the start, {:.1}-{:.1} us along the path",
+            "joint {}: {:.1} us over the rule's poses, {:.1} us along the path",
             i + 1,
-            at_start[i] * 1e6,
-            lo[i] * 1e6,
-            hi[i] * 1e6
+            rule_min[i] * 1e6,
+            lo[i] * 1e6
         );
         assert!(lo[i] >= cfg.controller.min_delay_margin_s, "joint {}: {} s below the rule's floor", i + 1, lo[i]);
-        let spread = (at_start[i] - lo[i]).max(hi[i] - at_start[i]);
-        assert!(
-            spread < 0.05 * at_start[i],
-            "joint {}: {}-{} s against {} s at the start",
-            i + 1,
-            lo[i],
-            hi[i],
-            at_start[i]
-        );
+        assert!(lo[i] > rule_min[i] - 3e-6, "joint {}: {} s on the path, {} s the rule's", i + 1, lo[i], rule_min[i]);
     }
+}
+
+/// A push's last pose is the law's equilibrium against the plane (issue #28): the tests/arm_launch.rs
+/// push (K_x = 500 N/m, the reference 2 cm beyond a 5000 N/m plane) ends in contact with the force
+/// of the two springs in series, K_x k / (K_x + k) · 2 cm = 9.0909 N, straight up — the analytic
+/// figure, to 1e-5 — and `simulate` (pd+dob+ff) settles there: the same force within 1 %, the same pose
+/// within 1e-4 rad.
+#[test]
+fn the_rules_push_pose_is_the_contact_equilibrium_simulate_settles_in() {
+    let mut cfg = preset("panda.toml");
+    let (model, _) = load_arm(&cfg).unwrap();
+    let tip0 = model.tip_pose(&mut model.workspace(), &cfg.nominal_pose_rad()).pos;
+    let (k_x, k) = (500.0, 5000.0);
+    cfg.scenario.tip_move_m = vec![0.0, 0.0, -0.07];
+    cfg.scenario.duration_s = 4.0;
+    cfg.arm.as_mut().unwrap().cartesian.stiffness_n_per_m = k_x;
+    cfg.plant.contact = Some(ContactParams {
+        point_m: [tip0.x, tip0.y, tip0.z - 0.05],
+        normal: [0.0, 0.0, 1.0],
+        stiffness_n_per_m: k,
+        damping_ns_per_m: 50.0,
+    });
+    let poses = rule_poses(&cfg, &model).unwrap();
+    let end = poses.last().unwrap();
+    assert_eq!(end.what, "the move's end, in contact");
+    assert!(
+        poses[1].contact_force_n.is_none() && poses[2].contact_force_n.is_none(),
+        "25 and 50 % are above the plane"
+    );
+    let f = end.contact_force_n.unwrap();
+    let expected = k_x * k / (k_x + k) * 0.02;
+    // (1e-5: the null space's regularisation of J Jᵀ, 1e-6, leaks a few tens of µN into the tip.)
+    assert!((f[2] - expected).abs() < 1e-5 * expected && f[0] == 0.0 && f[1] == 0.0, "{f:?} against {expected} N up");
+    check_config_stability(&cfg).unwrap();
+    let run = simulate(&cfg).unwrap();
+    assert!(run.safety_stop.is_none());
+    let (tr, n) = (&run.trace, model.dof());
+    let f_sim = tr.f_contact_n[tr.len() - 1];
+    assert!((f_sim - expected).abs() < 0.01 * expected, "simulate's force {f_sim} N against {expected} N");
+    for (i, (sim, rule)) in tr.q_rad[(tr.len() - 1) * n..].iter().zip(&end.q_rad).enumerate() {
+        assert!((sim - rule).abs() < 1e-4, "joint {}: simulate ends at {sim} rad, the rule's pose {rule}", i + 1);
+    }
+}
+
+/// Why the rule checks the path (issue #28): the two-link arm's elbow moves from 2.8 rad to 0, where
+/// its articulated inertia is smallest (the shoulder, free, gives way most), with joint 2's
+/// impedance stiffness between the stability bounds at the two ends. Every loop passes at the
+/// start; the rule refuses the config, naming joint 2 on the move; the nonlinear simulation of the
+/// move is settled before it and goes unstable on the way (a safety stop by its end).
+#[test]
+fn the_rule_refuses_a_move_into_a_pose_its_loop_does_not_survive() {
+    let mode = ControlMode::PdDobFf;
+    let cfg = two_link_joint_move(mode, [0.0, 2.8], [0.0, 0.0], (0.5, 1.0, 3.0));
+    let (model, _) = load_arm(&cfg).unwrap();
+    let with_k = |k2: f64| with_stiffness(&cfg, k2);
+    // Joint 2's largest stable stiffness at elbow angle q2 (the worse inertia), by bisection.
+    let bound = |q2: f64| {
+        let at = RulePose { what: "probe".into(), q_rad: vec![0.0, q2], move_fraction: 0.0, contact_force_n: None };
+        let stable = |k2: f64| joint_delay_margin_s(&arm_joint_loops_at(&with_k(k2), &model, &at)[1], mode).unwrap().0;
+        let (mut lo, mut hi) = (100.0, 1e6);
+        assert!(stable(lo) && !stable(hi));
+        for _ in 0..40 {
+            let mid = (lo * hi).sqrt();
+            if stable(mid) { lo = mid } else { hi = mid }
+        }
+        lo
+    };
+    let (at_start, at_end) = (bound(2.8), bound(0.0));
+    println!("joint 2's stiffness bound: {at_start:.0} Nm/rad at q2 = 2.8, {at_end:.0} at q2 = 0");
+    assert!(at_start > 1.5 * at_end, "the bound falls along the move");
+    let k2 = (at_start * at_end).sqrt();
+    let c = with_k(k2);
+    let start = arm_joint_loops(&c, &model);
+    check_loops(&start, mode, c.controller.min_delay_margin_s, "test").expect("the start's loops pass");
+    match check_config_stability(&c) {
+        Err(e) => {
+            let msg = e.to_string();
+            assert!(msg.contains("joint2 at the move"), "{msg}");
+            println!("refused: {msg}");
+        }
+        Ok(()) => panic!("a move into an unstable pose passed the rule"),
+    }
+    let run = simulate(&c).unwrap();
+    let tr = &run.trace;
+    let e: Vec<f64> = tr.joint(&tr.tau_d_nm, 1).zip(tr.joint(&tr.tau_nm, 1)).map(|(d, t)| d - t).collect();
+    let ripple = |from_s: f64, to_s: f64| {
+        (1..e.len())
+            .filter(|&k| (from_s..to_s).contains(&tr.t_s[k]))
+            .map(|k| (e[k] - e[k - 1]).abs())
+            .fold(0.0, f64::max)
+    };
+    let before = ripple(0.4, 0.5);
+    let end = tr.t_s[tr.len() - 1];
+    let after = ripple(end - 0.1, end + 1.0);
+    println!(
+        "K_22 = {k2:.0}: max |e_k - e_k-1| {before:.2e} Nm before the move, {after:.2e} at the end ({end} s), stop {:?}",
+        run.safety_stop
+    );
+    assert!(before < 1e-3, "settled at the start: {before} Nm per sample");
+    assert!(run.safety_stop.is_some() || after > 1e-2, "unstable after the move: {after} Nm per sample");
 }

@@ -1,12 +1,16 @@
 //! `flexjoint analyze`: margins of every joint's sampled-data torque loop (see
 //! `flexjoint_sim::analysis`): the paper's joint hanging at q = 0, an arm's joints at the nominal
-//! pose.
+//! pose in full and at the other poses the stability rule checks (a move's path) by their delay
+//! margins.
 
 use super::common_args::ScenarioArgs;
 use anyhow::Result;
 use clap::Args;
 use flexjoint_common::config::{Config, ControlMode};
-use flexjoint_sim::analysis::{ArmJointLoop, LinkInertia, LoopAnalysis, analyze_joint, joint_loops};
+use flexjoint_sim::analysis::{
+    ArmJointLoop, LinkInertia, LoopAnalysis, RulePose, analyze_joint, arm_joint_loops_at, joint_delay_margin_s,
+    joint_loops, rule_poses,
+};
 use std::process::ExitCode;
 
 /// Arguments of `flexjoint analyze`.
@@ -16,7 +20,12 @@ use std::process::ExitCode;
 (scenario.initial_link_angles_rad): gravity's slope dg_i/dq_i in the link and, through the gravity compensation, in \
 the reference, with an impedance scenario's joint-space stiffness and damping there too; the link inertia both M_ii (the \
 other joints held) and the articulated 1/(M^-1)_ii (the others free), and what is shown is the worse of the two \
-(`inertia`); the rest of the coupling is left to each joint's DOB (docs/ARM.md §10)."
+(`inertia`); the rest of the coupling is left to each joint's DOB (docs/ARM.md §10).\n\n\
+A move (joint-move, cartesian-move) is also analysed where it takes the arm: at the impedance's equilibrium with its \
+references at 25, 50, 75 and 100 % of the path (into a [plant.contact] plane: the equilibrium against the plane, its \
+force on the tip, the law's force in its stiffness). `along the scenario` prints each pose and, per mode, the smallest \
+delay margin and its joint (`--json`: `poses`, every joint). The stability rule and the verdict's delay margin take \
+every pose."
 )]
 pub struct AnalyzeArgs {
     #[command(flatten)]
@@ -100,11 +109,27 @@ fn print_analysis(l: &ArmJointLoop, inertia: LinkInertia, x: &LoopAnalysis, t: f
     );
 }
 
+/// A joint's stability without delay and its delay margin [s] (`joint_delay_margin_s`).
+type JointMargin = (bool, Option<f64>);
+
 /// Run it: both modes with a DOB difference (pd, pd+dob), or the one given with `--mode`, for
 /// every joint.
 pub fn run(a: AnalyzeArgs) -> Result<ExitCode> {
     let cfg = a.scenario.load_stack()?;
-    let loops = joint_loops(&cfg)?;
+    // The start's loops in full; an arm's other poses the rule checks (a move's path, contact).
+    let (loops, others): (Vec<ArmJointLoop>, Vec<(RulePose, Vec<ArmJointLoop>)>) = match &cfg.arm {
+        None => (joint_loops(&cfg)?, Vec::new()),
+        Some(_) => {
+            let model = flexjoint_sim::setup::load_arm(&cfg)?.0;
+            let mut poses = rule_poses(&cfg, &model)?.into_iter();
+            let start = poses.next().expect("the start is the first pose");
+            let others = poses.map(|p| {
+                let l = arm_joint_loops_at(&cfg, &model, &p);
+                (p, l)
+            });
+            (arm_joint_loops_at(&cfg, &model, &start), others.collect())
+        }
+    };
     let t = cfg.timing.period_s;
     let modes = modes(&a, &cfg, &loops);
     let mut results: Vec<(&ArmJointLoop, Vec<(LinkInertia, LoopAnalysis)>)> = Vec::new();
@@ -114,6 +139,15 @@ pub fn run(a: AnalyzeArgs) -> Result<ExitCode> {
             per_mode.push(analyze_joint(l, m)?);
         }
         results.push((l, per_mode));
+    }
+    // Per other pose, per mode, each joint's stability and delay margin (the worse inertia) [s].
+    let mut along: Vec<(&RulePose, Vec<Vec<JointMargin>>)> = Vec::new();
+    for (p, ls) in &others {
+        let mut per_mode = Vec::new();
+        for &m in &modes {
+            per_mode.push(ls.iter().map(|l| Ok(joint_delay_margin_s(l, m)?)).collect::<Result<Vec<_>>>()?);
+        }
+        along.push((p, per_mode));
     }
     let pose = cfg.nominal_pose_rad();
     if a.json {
@@ -137,10 +171,32 @@ pub fn run(a: AnalyzeArgs) -> Result<ExitCode> {
                 })
             })
             .collect();
+        let poses: Vec<_> = along
+            .iter()
+            .zip(&others)
+            .map(|((p, per_mode), (_, ls))| {
+                serde_json::json!({
+                    "what": p.what,
+                    "q_rad": p.q_rad,
+                    "move_fraction": p.move_fraction,
+                    "contact_force_n": p.contact_force_n,
+                    "joints": ls.iter().enumerate().map(|(i, l)| serde_json::json!({
+                        "name": l.name,
+                        "impedance_stiffness_nm_per_rad": l.impedance_stiffness_nm_per_rad,
+                            "modes": modes.iter().zip(per_mode).map(|(m, d)| serde_json::json!({
+                            "mode": m.as_str(),
+                            "stable": d[i].0,
+                            "delay_margin_us": d[i].1.map(|d| d * 1e6),
+                        })).collect::<Vec<_>>(),
+                    })).collect::<Vec<_>>(),
+                })
+            })
+            .collect();
         let doc = serde_json::json!({
             "nominal_pose_rad": pose,
             "period_s": t,
             "joints": joints,
+            "poses": poses,
         });
         outln!("{}", serde_json::to_string_pretty(&doc)?);
         return Ok(ExitCode::SUCCESS);
@@ -179,6 +235,31 @@ pub fn run(a: AnalyzeArgs) -> Result<ExitCode> {
                 if l.compensated && l.gravity_stiffness_nm_per_rad < 0.0 { ARM_LINK_GROWS } else { PENDULUM_GROWS };
             print_analysis(l, *inertia, x, t, "  ", grows);
         }
+    }
+    if !along.is_empty() {
+        outln!(
+            "along the scenario (the stability rule checks each pose as the start; per mode the smallest delay margin, the worse inertia):"
+        );
+    }
+    for (p, per_mode) in &along {
+        let force = p.contact_force_n.map_or(String::new(), |f| {
+            format!(", the plane's force {:.2} N", f.iter().map(|x| x * x).sum::<f64>().sqrt())
+        });
+        let q: Vec<String> = p.q_rad.iter().map(|q| format!("{q:.4}")).collect();
+        let margins: Vec<String> = modes
+            .iter()
+            .zip(per_mode)
+            .map(|(m, d)| {
+                let smallest =
+                    d.iter().enumerate().filter_map(|(i, d)| d.1.map(|d| (i, d))).min_by(|a, b| a.1.total_cmp(&b.1));
+                match (d.iter().position(|d| !d.0), smallest) {
+                    (Some(i), _) => format!("{m} UNSTABLE ({})", loops[i].name),
+                    (None, Some((i, d))) => format!("{m} {:.0} us ({})", d * 1e6, loops[i].name),
+                    (None, None) => format!("{m} - (no joint loses stability within 10 periods)"),
+                }
+            })
+            .collect();
+        outln!("  {} (q = [{}] rad{force}): {}", p.what, q.join(", "), margins.join(", "));
     }
     Ok(ExitCode::SUCCESS)
 }

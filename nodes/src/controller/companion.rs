@@ -246,16 +246,22 @@ impl Worker {
             Some(m) if m > floor_s => (m, format!("measured loop delay p99.9, {} cycles", self.loop_delay.len())),
             _ => (floor_s, "controller.min_delay_margin_s".to_owned()),
         };
-        let (new, old) =
-            (analysis::joint_loops_of(candidate, self.arm.as_ref()), analysis::joint_loops_of(base, self.arm.as_ref()));
+        let (new, old) = (
+            analysis::joint_loops_of(candidate, self.arm.as_ref())?,
+            analysis::joint_loops_of(base, self.arm.as_ref())?,
+        );
+        // Joint i's loops at every pose the rule checks.
+        let of = |loops: &[analysis::ArmJointLoop], i: usize| {
+            loops.iter().filter(|l| l.joint == i).cloned().collect::<Vec<_>>()
+        };
         for &i in joints {
-            let verdict = analysis::check_loops(&new[i..=i], candidate.controller.mode, required_s, &why);
+            let verdict = analysis::check_loops(&of(&new, i), candidate.controller.mode, required_s, &why);
             let Err(UnsafeLoop::MarginTooSmall { margin_us, .. }) = &verdict else {
                 verdict?;
                 continue;
             };
             // Below the requirement: allowed only if the loop had less margin before (or none).
-            match analysis::check_loops(&old[i..=i], base.controller.mode, required_s, &why) {
+            match analysis::check_loops(&of(&old, i), base.controller.mode, required_s, &why) {
                 Err(UnsafeLoop::MarginTooSmall { margin_us: before_us, .. }) if *margin_us >= before_us => {}
                 Err(UnsafeLoop::Unstable { .. }) => {}
                 _ => return verdict,
