@@ -153,13 +153,41 @@ pub fn examine(t: &HostTree, need: LoopNeeds, lim: Limits) -> Vec<Finding> {
         finding("kernel preemption", Ok, format!("PREEMPT_RT ({version})"), "the kernel can preempt almost anywhere: bounded wake-up latency", None)
     } else {
         let model = ["PREEMPT_DYNAMIC", "PREEMPT", "VOLUNTARY"].into_iter().find(|m| version.contains(m)).unwrap_or("no preemption");
-        finding(
-            "kernel preemption",
-            Hurts,
-            format!("{model}, not PREEMPT_RT ({version})"),
-            "a non-RT kernel holds the loop's wake-up behind non-preemptible kernel sections: worst cases of hundreds of microseconds to milliseconds",
-            Some("boot a PREEMPT_RT kernel (e.g. Debian/Ubuntu linux-image-rt, or CONFIG_PREEMPT_RT=y)"),
-        )
+        // A PREEMPT_DYNAMIC kernel runs one of its modes: the scheduler's debugfs file marks the
+        // current one "(full)"; where it cannot be read, the boot's `preempt=` says it.
+        let mode = (model == "PREEMPT_DYNAMIC")
+            .then(|| {
+                let debugfs = t.read("/sys/kernel/debug/sched/preempt").and_then(|s| {
+                    let m = s.split_whitespace().find(|w| w.starts_with('(') && w.ends_with(')'))?;
+                    Some((m.trim_matches(|c| c == '(' || c == ')').to_owned(), "sched/preempt"))
+                });
+                debugfs.or_else(|| {
+                    let cmdline = t.read("/proc/cmdline")?;
+                    let m = cmdline.split_whitespace().find_map(|w| w.strip_prefix("preempt="))?;
+                    Some((m.to_owned(), "preempt= on the kernel command line"))
+                })
+            })
+            .flatten();
+        let (found, meaning) = match &mode {
+            Some((m, from)) if m == "none" => (
+                format!("{model} in mode none ({from}), not PREEMPT_RT ({version})"),
+                "no kernel preemption at all: a woken real-time thread waits until the kernel work on its CPU returns to user space or yields (a peer's file writes, reclaim), worst cases of milliseconds",
+            ),
+            Some((m, from)) => (
+                format!("{model} in mode {m} ({from}), not PREEMPT_RT ({version})"),
+                "a non-RT kernel holds the loop's wake-up behind non-preemptible kernel sections: worst cases of hundreds of microseconds to milliseconds",
+            ),
+            None => (
+                format!("{model}, not PREEMPT_RT ({version})"),
+                "a non-RT kernel holds the loop's wake-up behind non-preemptible kernel sections: worst cases of hundreds of microseconds to milliseconds",
+            ),
+        };
+        let fix = if mode.as_ref().is_some_and(|(m, _)| m != "full") {
+            "boot a PREEMPT_RT kernel (e.g. Debian/Ubuntu linux-image-rt, or CONFIG_PREEMPT_RT=y); short of that, preempt=full on the kernel command line"
+        } else {
+            "boot a PREEMPT_RT kernel (e.g. Debian/Ubuntu linux-image-rt, or CONFIG_PREEMPT_RT=y)"
+        };
+        finding("kernel preemption", Hurts, found, meaning, Some(fix))
     });
 
     // The loop's CPU: isolated from the scheduler, without the tick.
@@ -594,6 +622,20 @@ mod tests {
         t.file("/sys/kernel/realtime", "0\n").file("/proc/sys/kernel/version", "#1 SMP PREEMPT_DYNAMIC Tue\n");
         let f = examine(&t.host(), NEED, USER_WITH_LIMITS);
         assert!(f[0].found.starts_with("PREEMPT_DYNAMIC, not PREEMPT_RT"), "{}", f[0].found);
+        // Its mode: from the boot's preempt=, and from the scheduler's debugfs file where readable.
+        t.file("/proc/cmdline", "console=ttyS0 quiet preempt=none rdinit=/x\n");
+        let f = examine(&t.host(), NEED, USER_WITH_LIMITS);
+        assert!(
+            f[0].found.starts_with("PREEMPT_DYNAMIC in mode none (preempt= on the kernel command line)"),
+            "{}",
+            f[0].found
+        );
+        assert!(f[0].meaning.starts_with("no kernel preemption at all"), "{}", f[0].meaning);
+        assert!(f[0].fix.as_deref().unwrap().ends_with("preempt=full on the kernel command line"));
+        t.file("/sys/kernel/debug/sched/preempt", "none voluntary (full) lazy\n");
+        let f = examine(&t.host(), NEED, USER_WITH_LIMITS);
+        assert!(f[0].found.starts_with("PREEMPT_DYNAMIC in mode full (sched/preempt)"), "{}", f[0].found);
+        assert!(!f[0].fix.as_deref().unwrap().contains("preempt=full"));
         t.file("/proc/cpuinfo", "flags\t\t: hypervisor\n").file("/proc/stat", "cpu1 100 0 0 800 0 0 0 100 0 0\n");
         let f = examine(&t.host(), NEED, USER_WITH_LIMITS);
         let vm = f.iter().find(|x| x.check == "hypervisor").unwrap();

@@ -10,12 +10,14 @@ use std::process::ExitCode;
 
 /// Arguments of `flexjoint doctor`.
 #[derive(Debug, Args)]
-#[command(after_help = "Checks: kernel preemption (PREEMPT_RT), the loop's CPU isolated (isolcpus) and tickless \
+#[command(
+    after_help = "Checks: kernel preemption (PREEMPT_RT; a PREEMPT_DYNAMIC kernel's mode, none/voluntary/full), the loop's CPU isolated (isolcpus) and tickless \
 (nohz_full), device interrupts allowed on it, its cpufreq governor and idle states, RT throttling \
 (sched_rt_runtime_us), timer migration, this process's memlock and rtprio limits, swap, a hypervisor (and its \
 stolen time). Each finding says what it means for the loop and the command that changes it; `hurts` marks what \
 would make a latency figure this host's rather than the stack's (docs/REALTIME.md, \"Is this host fit for the \
-loop?\").")]
+loop?\")."
+)]
 pub struct DoctorArgs {
     /// TOML config: the loop's CPU (`realtime.controller_cpu`) and priority
     /// (`realtime.controller_priority`) [default: the defaults, CPU 1, priority 80].
