@@ -20,9 +20,12 @@
 //! - `N/simulate_1s`: `flexjoint simulate` of the preset for 1 s (1000 periods); with
 //!   `Throughput::Elements(1000)`, periods per second / 1000 = the real-time factor.
 //! - `N/stability_rule`: what the controller's companion thread does for a live parameter change
-//!   before it accepts it (issue #25): every joint's loop linearised at the nominal pose
-//!   (`analysis::joint_loops_of`, the arm's model already loaded) and checked stable for every
-//!   loop delay up to the preset's `controller.min_delay_margin_s` (`analysis::check_loops`).
+//!   before it accepts it (issue #25): every joint's loop linearised at each pose the rule checks
+//!   (`analysis::arm_joint_loops_at_poses`, the arm's model loaded and its poses found once; the
+//!   paper's joint: `joint_loops_of`) and checked stable for every loop delay up to the preset's
+//!   `controller.min_delay_margin_s` (`analysis::check_loops`).
+//! - `N/rule_poses`: finding those poses (`analysis::rule_poses`: the impedance's equilibria along
+//!   a move), once per config, at every process's start.
 //!
 //! Results and method: BENCHMARKS.md ("One stack for N joints").
 
@@ -68,13 +71,22 @@ fn joints(c: &mut Criterion) {
         }
         let model = cfg.arm.as_ref().map(|_| setup::load_arm(&cfg).expect("the preset's URDF").0);
         g.throughput(Throughput::Elements(1));
+        let poses = model.as_ref().map(|m| analysis::rule_poses(&cfg, m).expect("the preset's poses"));
         g.bench_function("stability_rule", |b| {
             b.iter(|| {
-                let loops = analysis::joint_loops_of(black_box(&cfg), model.as_ref()).expect("the preset's poses");
+                let loops = match (&model, &poses) {
+                    (Some(m), Some(p)) => analysis::arm_joint_loops_at_poses(black_box(&cfg), m, p),
+                    _ => analysis::joint_loops_of(black_box(&cfg), None).expect("the paper's joint"),
+                };
                 analysis::check_loops(&loops, cfg.controller.mode, cfg.controller.min_delay_margin_s, "bench")
                     .expect("the preset's gains pass")
             })
         });
+        if let Some(m) = &model {
+            g.bench_function("rule_poses", |b| {
+                b.iter(|| analysis::rule_poses(black_box(&cfg), m).expect("the preset's poses"))
+            });
+        }
         g.finish();
     }
 }

@@ -766,8 +766,16 @@ pub fn joint_loops_of(cfg: &Config, arm: Option<&ArmModel>) -> Result<Vec<ArmJoi
             impedance_damping_nms_per_rad: 0.0,
         }],
         None => panic!("joint_loops_of: an [arm] config needs its model"),
-        Some(model) => rule_poses(cfg, model)?.iter().flat_map(|p| arm_joint_loops_at(cfg, model, p)).collect(),
+        Some(model) => arm_joint_loops_at_poses(cfg, model, &rule_poses(cfg, model)?),
     })
+}
+
+/// Every joint of `cfg`'s `[arm]` at each of `poses` (pose by pose): [`joint_loops_of`] with the
+/// poses already found. What the controller's companion checks a live change with: a change of
+/// the torque loops' gains or mode moves none of [`rule_poses`] (they are the impedance's
+/// equilibria), so it finds them once. Panics as [`arm_joint_loops`].
+pub fn arm_joint_loops_at_poses(cfg: &Config, model: &ArmModel, poses: &[RulePose]) -> Vec<ArmJointLoop> {
+    poses.iter().flat_map(|p| arm_joint_loops_at(cfg, model, p)).collect()
 }
 
 /// Analyse `l` under `mode` with each of its link inertias ([`ArmJointLoop::loops`]) and return

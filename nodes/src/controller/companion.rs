@@ -204,6 +204,10 @@ struct Worker {
     specs: JointSpecs,
     /// The arm's model, for the stability rule (None: the paper's joint).
     arm: Option<ArmModel>,
+    /// The poses the rule checks the arm at, found once at the start (`analysis::rule_poses`: no
+    /// live change moves them); None for the paper's joint, or if they could not be found (each
+    /// change then finds them again, and is refused with the reason).
+    poses: Option<Vec<analysis::RulePose>>,
     /// Sensor age of every command so far [ns]: the loop delay a change must tolerate.
     loop_delay: hdrhistogram::Histogram<u64>,
     pending: Vec<Pending>,
@@ -226,7 +230,16 @@ impl Worker {
     ) -> Self {
         let last_change = (0, param_key::KEY_NONE, 0, 0);
         let loop_delay = new_histogram();
-        Self { cfg, specs, arm, loop_delay, pending: Vec::new(), rx, tx, interval_ns, state_seq: 0, last_change }
+        let poses = arm.as_ref().and_then(|m| analysis::rule_poses(&cfg, m).ok());
+        Self { cfg, specs, arm, poses, loop_delay, pending: Vec::new(), rx, tx, interval_ns, state_seq: 0, last_change }
+    }
+
+    /// Every joint's loop of `cfg` at every pose the rule checks (the poses found at the start).
+    fn loops(&self, cfg: &Config) -> Result<Vec<analysis::ArmJointLoop>, UnsafeLoop> {
+        match (&self.arm, &self.poses) {
+            (Some(model), Some(poses)) => Ok(analysis::arm_joint_loops_at_poses(cfg, model, poses)),
+            _ => analysis::joint_loops_of(cfg, self.arm.as_ref()),
+        }
     }
 
     /// The stability rule on a change from `base` to `candidate` touching `joints` (docs/FAULTS.md):
@@ -246,10 +259,7 @@ impl Worker {
             Some(m) if m > floor_s => (m, format!("measured loop delay p99.9, {} cycles", self.loop_delay.len())),
             _ => (floor_s, "controller.min_delay_margin_s".to_owned()),
         };
-        let (new, old) = (
-            analysis::joint_loops_of(candidate, self.arm.as_ref())?,
-            analysis::joint_loops_of(base, self.arm.as_ref())?,
-        );
+        let (new, old) = (self.loops(candidate)?, self.loops(base)?);
         // Joint i's loops at every pose the rule checks.
         let of = |loops: &[analysis::ArmJointLoop], i: usize| {
             loops.iter().filter(|l| l.joint == i).cloned().collect::<Vec<_>>()
