@@ -621,7 +621,9 @@ pub fn rule_poses(cfg: &Config, model: &ArmModel) -> Result<Vec<RulePose>, Unsaf
             iterations += 1;
             // Newton: dr/dq by central differences, its pseudo-inverse (a free null space is
             // singular), the step halved until the residual falls (the plane's force has a kink).
-            let h = 1e-7;
+            // h = 1e-5 rad: well above the law's ~1e-8 rad orientation-error precision
+            // (`arm_joint_loops_at`), well below the curvature's scale.
+            let h = 1e-5;
             let mut jac = DMatrix::zeros(n, n);
             for c in 0..n {
                 let (mut qp, mut qm) = (q.clone(), q.clone());
