@@ -94,11 +94,6 @@ impl ContactPlane {
         self.stiffness_n_per_m
     }
 
-    /// c [N s/m].
-    pub fn damping_ns_per_m(&self) -> f64 {
-        self.damping_ns_per_m
-    }
-
     /// How deep point `p` is in the plane [m] (positive in contact, negative on the free side).
     pub fn penetration_m(&self, p: &Vector3<f64>) -> f64 {
         self.offset_m - self.normal.dot(p)

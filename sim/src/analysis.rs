@@ -1058,6 +1058,20 @@ mod tests {
         // A hold has one pose: the start.
         c.scenario.arm_scenario = ArmScenario::Hold;
         assert_eq!(rule_poses(&c, &model).unwrap().len(), 1);
+        // One joint (the two-link arm cut at its first link) is the same rule: N = 1.
+        c.scenario.arm_scenario = ArmScenario::JointMove;
+        c.scenario.initial_link_angles_rad = vec![0.1];
+        c.scenario.target_link_angles_rad = vec![0.5];
+        let arm = c.arm.as_mut().unwrap();
+        (arm.tip_link, arm.joints) = ("link1".to_owned(), arm.joints[..1].to_vec());
+        let one = crate::setup::load_arm(&c).unwrap().0;
+        assert_eq!(one.dof(), 1);
+        let poses = rule_poses(&c, &one).unwrap();
+        let q: Vec<f64> = poses.iter().map(|p| p.q_rad[0]).collect();
+        for (q, s) in q.iter().zip([0.0, 0.25, 0.5, 0.75, 1.0]) {
+            assert!((q - (0.1 + 0.4 * s)).abs() < 1e-9, "{q:?}");
+        }
+        assert_eq!(joint_loops(&c).unwrap().len(), 5, "one joint at five poses");
     }
 
     /// An arm's joints are checked with the model read once ([`joint_loops_of`]) exactly as

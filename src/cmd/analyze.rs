@@ -183,7 +183,7 @@ pub fn run(a: AnalyzeArgs) -> Result<ExitCode> {
                     "joints": ls.iter().enumerate().map(|(i, l)| serde_json::json!({
                         "name": l.name,
                         "impedance_stiffness_nm_per_rad": l.impedance_stiffness_nm_per_rad,
-                            "modes": modes.iter().zip(per_mode).map(|(m, d)| serde_json::json!({
+                        "modes": modes.iter().zip(per_mode).map(|(m, d)| serde_json::json!({
                             "mode": m.as_str(),
                             "stable": d[i].0,
                             "delay_margin_us": d[i].1.map(|d| d * 1e6),
