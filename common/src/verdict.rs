@@ -327,7 +327,7 @@ pub fn judge(e: &Evidence<'_>) -> Judgement {
     if e.plant_expected && e.plant.is_none() && e.failure.is_none() {
         add("process", Failed, "the plant wrote no report".to_owned());
     }
-    let cause = timing_broken.then(|| cause(c, e.controller_cpu));
+    let cause = timing_broken.then(|| cause(c, e.controller_cpu, e.period_s));
     finish(f, cause)
 }
 
@@ -359,7 +359,12 @@ fn finish(mut findings: Vec<Finding>, cause: Option<String>) -> Judgement {
 }
 
 /// Why the timing rules broke, from the host's counters and the loop's own figures.
-fn cause(c: &ControllerReport, cpu: usize) -> String {
+///
+/// An overrun (wake-up to command past a period) is the loop's own fault only when its
+/// computation took that long (`exec.max_ns` over the period). With the computation inside the
+/// period, the overrunning cycle was held mid-way (preempted, or the process stopped), which is the
+/// host's doing, and the cause says so.
+fn cause(c: &ControllerReport, cpu: usize, period_s: f64) -> String {
     let steal = |cpu: usize| c.host_cpu.iter().find(|s| s.cpu == cpu).map(|s| s.steal_pct);
     let worst = &c.worst_wake;
     let late = format!("worst wake-up {:.1} ms late{}", worst.size as f64 / 1e6, at(worst.at_s));
@@ -370,20 +375,26 @@ fn cause(c: &ControllerReport, cpu: usize) -> String {
         let l: Vec<String> = others.iter().map(|s| format!("{} of CPU {}", pct(s.steal_pct), s.cpu)).collect();
         format!(", and {}", l.join(", "))
     };
+    let exec_max_us = c.timing.exec.max_ns as f64 / 1e3;
+    let computation_overran = c.timing.overruns > 0 && exec_max_us > period_s * 1e6;
+    let held = if c.timing.overruns > 0 && !computation_overran {
+        format!("; {} cycle(s) held past a period mid-way (execution max {exec_max_us:.0} us)", c.timing.overruns)
+    } else {
+        String::new()
+    };
     match steal(cpu) {
         Some(s) if s >= STEAL_CAUSE_PCT => {
-            format!("the host stole {} of CPU {cpu} (the controller's){elsewhere} during the run; {late}", pct(s))
+            format!("the host stole {} of CPU {cpu} (the controller's){elsewhere} during the run; {late}{held}", pct(s))
         }
-        _ if c.timing.overruns > 0 => format!(
-            "the loop overran: {} cycle(s) took longer than a period (execution max {:.0} us); {late}",
+        _ if computation_overran => format!(
+            "the loop overran: {} cycle(s) took longer than a period (execution max {exec_max_us:.0} us); {late}",
             c.timing.overruns,
-            c.timing.exec.max_ns as f64 / 1e3
         ),
         Some(s) => format!(
-            "wake-ups came late with {} of CPU {cpu} stolen: another task, an interrupt or the kernel held the CPU; {late}",
+            "wake-ups came late with {} of CPU {cpu} stolen: another task, an interrupt or the kernel held the CPU; {late}{held}",
             pct(s)
         ),
-        None => format!("no host figures (no /proc/stat reading); {late}"),
+        None => format!("no host figures (no /proc/stat reading); {late}{held}"),
     }
 }
 
@@ -611,5 +622,24 @@ mod tests {
         c.timing.overruns = 0;
         let j = judge(&evidence(&c, &p));
         assert!(j.cause.as_deref().unwrap().starts_with("wake-ups came late with 0.2 % of CPU 1 stolen"), "{j:?}");
+    }
+
+    /// A cycle stopped mid-way (a SIGSTOP, a preemption) overruns with its computation well inside
+    /// the period: the loop did not overrun, it was held, and the cause says the host held it.
+    #[test]
+    fn an_overrun_whose_computation_fit_the_period_is_a_held_cycle_not_the_loops_fault() {
+        let (mut c, p) = clean();
+        c.timing.missed_periods = 60;
+        c.timing.cycles = 9_940;
+        c.longest_stall = TimingEvent { size: 60, at_s: Some(1.2) };
+        c.timing.overruns = 1;
+        c.timing.exec.max_ns = 182_000;
+        let cause = judge(&evidence(&c, &p)).cause.unwrap();
+        assert!(cause.starts_with("wake-ups came late with 0.2 % of CPU 1 stolen"), "{cause}");
+        assert!(cause.ends_with("; 1 cycle(s) held past a period mid-way (execution max 182 us)"), "{cause}");
+        // Its computation past the period (1 ms): the loop's own overrun.
+        c.timing.exec.max_ns = 1_200_000;
+        let cause = judge(&evidence(&c, &p)).cause.unwrap();
+        assert!(cause.starts_with("the loop overran: 1 cycle(s)"), "{cause}");
     }
 }
