@@ -20,6 +20,7 @@
 //! Jacobian ([`crate::ArmModel::tip_jacobian`]), evaluated at every RK4 stage from that stage's
 //! q and q' ([`crate::FlexibleArm::set_contact`]).
 
+use flexjoint_common::config::ContactParams;
 use nalgebra::Vector3;
 
 /// A plane the tip can push on (module docs).
@@ -77,6 +78,12 @@ impl ContactPlane {
         }
         let normal = n / norm;
         Ok(Self { normal, offset_m: normal.dot(&Vector3::from(point_m)), stiffness_n_per_m, damping_ns_per_m })
+    }
+
+    /// The plane a config's `[plant.contact]` describes: the one way the plant, the stability
+    /// rule and the 3D view build it, so the three never read the section differently.
+    pub fn from_params(c: &ContactParams) -> Result<Self, ContactError> {
+        Self::new(c.normal, c.point_m, c.stiffness_n_per_m, c.damping_ns_per_m)
     }
 
     /// The unit normal (towards the free side).
@@ -149,5 +156,22 @@ mod tests {
         assert!(e.to_string().contains("damping_ns_per_m"), "{e}");
         let e = ContactPlane::new([0.0, 0.0, 1.0], [f64::NAN, 0.0, 0.0], 1.0, 0.0).unwrap_err();
         assert!(e.to_string().contains("point_m"), "{e}");
+    }
+
+    /// `[plant.contact]`'s fields reach the plane each in its place (a normal and a point that
+    /// give different planes if swapped, a damping that differs from the stiffness).
+    #[test]
+    fn a_configs_contact_section_is_the_plane_it_describes() {
+        let c = ContactParams {
+            point_m: [0.3, -0.2, 0.1],
+            normal: [0.0, 0.0, 2.0],
+            stiffness_n_per_m: 5000.0,
+            damping_ns_per_m: 20.0,
+        };
+        let p = ContactPlane::from_params(&c).unwrap();
+        assert_eq!(p, ContactPlane::new([0.0, 0.0, 2.0], [0.3, -0.2, 0.1], 5000.0, 20.0).unwrap());
+        assert_eq!(p.offset_m(), 0.1);
+        let bad = ContactParams { stiffness_n_per_m: -1.0, ..c };
+        assert!(ContactPlane::from_params(&bad).unwrap_err().to_string().contains("stiffness_n_per_m"));
     }
 }

@@ -73,7 +73,7 @@ pub fn channel_specs() -> [flexjoint_common::msg::ChannelSpec; 2] {
 #[derive(Debug, thiserror::Error)]
 #[error("the 3D view: cannot load the arm from {path}: {message}")]
 pub struct SceneError {
-    /// The URDF.
+    /// The URDF, or the config section at fault (`[plant.contact]`).
     pub path: String,
     /// Why.
     pub message: String,
@@ -141,11 +141,10 @@ impl ArmScene {
         let chain = if arm.tip_link.is_empty() { Chain::Auto } else { Chain::ToTip(arm.tip_link.clone()) };
         let model = ArmModel::from_urdf_str(xml, &chain)
             .map_err(|e| SceneError { path: arm.urdf.clone(), message: e.to_string() })?;
-        let plane = cfg
-            .plant
-            .contact
-            .as_ref()
-            .and_then(|c| ContactPlane::new(c.normal, c.point_m, c.stiffness_n_per_m, c.damping_ns_per_m).ok());
+        let plane = (cfg.plant.contact.as_ref())
+            .map(ContactPlane::from_params)
+            .transpose()
+            .map_err(|e| SceneError { path: "[plant.contact]".to_owned(), message: e.to_string() })?;
         let mut links: Vec<String> = model.joints().iter().map(|j| j.child_link.clone()).collect();
         if model.tip_link() != links.last().map_or("", String::as_str) {
             links.push(model.tip_link().to_owned());

@@ -588,11 +588,10 @@ pub fn rule_poses(cfg: &Config, model: &ArmModel) -> Result<Vec<RulePose>, Unsaf
     let Some(law) = flexjoint_controller::Impedance::new(cfg, model).filter(|_| moves) else {
         return Ok(poses);
     };
-    let plane = cfg
-        .plant
-        .contact
-        .as_ref()
-        .and_then(|c| ContactPlane::new(c.normal, c.point_m, c.stiffness_n_per_m, c.damping_ns_per_m).ok());
+    let plane = (cfg.plant.contact.as_ref())
+        .map(ContactPlane::from_params)
+        .transpose()
+        .map_err(|e| UnsafeLoop::NotAnalysable(format!("plant.contact: {e}")))?;
     let n = model.dof();
     let mut ws = model.workspace();
     // The torque on the arm at rest: the law's plus the plane's on the tip.

@@ -132,8 +132,7 @@ impl ArmPlant {
         }
         if let Some(c) = &cfg.plant.contact {
             // The config checked every value ContactPlane refuses.
-            let plane = ContactPlane::new(c.normal, c.point_m, c.stiffness_n_per_m, c.damping_ns_per_m)
-                .expect("plant.contact was validated with the config");
+            let plane = ContactPlane::from_params(c).expect("plant.contact was validated with the config");
             let tip = {
                 let (model, ws) = arm.model_and_workspace();
                 model.tip_pose(ws, &q0).pos
