@@ -363,7 +363,10 @@ fn finish(mut findings: Vec<Finding>, cause: Option<String>) -> Judgement {
 /// An overrun (wake-up to command past a period) is the loop's own fault only when its
 /// computation took that long (`exec.max_ns` over the period). With the computation inside the
 /// period, the overrunning cycle was held mid-way (preempted, or the process stopped), which is the
-/// host's doing, and the cause says so.
+/// host's doing, and the cause says so. The execution time is wall time from wake-up to command
+/// less the wait for a late sample, so a hold inside the computation itself (its few µs) still
+/// counts as execution and reads as the loop's overrun: telling the two apart would take the
+/// thread's CPU clock in every cycle, which the loop does not read.
 fn cause(c: &ControllerReport, cpu: usize, period_s: f64) -> String {
     let steal = |cpu: usize| c.host_cpu.iter().find(|s| s.cpu == cpu).map(|s| s.steal_pct);
     let worst = &c.worst_wake;
