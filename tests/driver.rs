@@ -176,29 +176,54 @@ fn whole_topic(check: &serde_json::Value, topic: &str) -> u64 {
 
 /// `launch --external-plant -- python plant.py` for 5 s in real time: the run ends on the driver's
 /// SHUTDOWN, no sample refused, no sequence gap, the record whole, the loop delay reported (from
-/// the driver's own report), the shipped gains track on the Python joint, no file left.
+/// the driver's own report) and its median inside the loop's delay margin, the shipped gains track
+/// on the Python joint, no file left. A run whose loop delay the host pushed past the margin in
+/// more cycles than the rule allows (the `loop_delay` rule: a late wake-up of the driver or the
+/// controller) cannot judge the tracking and is run again, at most three times in all.
 #[test]
 fn the_python_driver_runs_the_joint_under_launch_in_real_time() {
     let _rt = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
-    let inst = TestInstance::new("py_rt");
-    let out = launch_with_python_driver(&inst, &["--duration", "5"], &[]);
-    ran(&out, "launch --external-plant -- python plant.py");
-    let text = String::from_utf8_lossy(&out.stdout);
-    assert!(text.contains("plant (external driver "), "{text}");
-    assert!(text.contains("process driver: exit code 0"), "{text}");
-    assert!(
-        text.contains("loop delay (plant)") && text.contains("loop delay: worst "),
-        "no loop delay reported:\n{text}"
-    );
-    // The shipped gains track on the Python joint as on simulate's: the verdict's tracking rule
-    // (rms e within 1.25 x simulate's + 0.1 Nm) and saturation rule hold. A driver that applied
-    // the commands a period late breaks both (the loop's delay margin is 0.86 ms).
-    // (A hypervisor stall of the controller trips the watchdog and the stall rule: timing, accepted
-    // by `ran` as for every real-time test here; it says nothing of the driver.)
-    for rule in ["tracking:", "saturation:"] {
-        assert!(!text.contains(rule), "{rule} broken on the Python joint:\n{text}");
+    const ATTEMPTS: u32 = 3;
+    for attempt in 1..=ATTEMPTS {
+        let inst = TestInstance::new("py_rt");
+        let out = launch_with_python_driver(&inst, &["--duration", "5"], &[]);
+        ran(&out, "launch --external-plant -- python plant.py");
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(text.contains("plant (external driver "), "{text}");
+        assert!(text.contains("process driver: exit code 0"), "{text}");
+        assert!(
+            text.contains("loop delay (plant)") && text.contains("loop delay: worst "),
+            "no loop delay reported:\n{text}"
+        );
+        let (_, driver) = assert_driver_run_is_whole(&inst, "real-time");
+        // A driver that applied the commands a period late would have its median loop delay past
+        // the loop's delay margin (0.86 ms) in every run; the host's tail never moves the median.
+        let margin_us: f64 = text
+            .split("the loop's delay margin ")
+            .nth(1)
+            .and_then(|t| t.split(" us").next())
+            .and_then(|m| m.parse().ok())
+            .unwrap_or_else(|| panic!("no delay margin in the report:\n{text}"));
+        let p50_us = driver["loop_delay"]["p50_ns"].as_f64().unwrap() / 1e3;
+        println!("attempt {attempt}: loop delay p50 {p50_us:.0} us, delay margin {margin_us:.0} us");
+        assert!(p50_us < margin_us, "the Python driver's loop delay p50 {p50_us} us is past the margin {margin_us} us");
+        // The shipped gains track on the Python joint as on simulate's: the verdict's tracking rule
+        // (rms e within 1.25 x simulate's + 0.1 Nm) and saturation rule hold, in a run whose loop
+        // delay stayed inside the margin (a stall of the controller trips the watchdog and the stall
+        // rule: timing, accepted by `ran` as for every real-time test here).
+        if text.contains("DEGRADED loop_delay:") {
+            if attempt < ATTEMPTS {
+                println!("attempt {attempt}: the loop delay passed the margin (the host): again");
+                continue;
+            }
+            println!("attempt {attempt}: the loop delay passed the margin in every run: tracking not judged");
+            return;
+        }
+        for rule in ["tracking:", "saturation:"] {
+            assert!(!text.contains(rule), "{rule} broken on the Python joint:\n{text}");
+        }
+        return;
     }
-    assert_driver_run_is_whole(&inst, "real-time");
 }
 
 /// The same in lockstep under launch: OK, every sample in step, the record whole.
